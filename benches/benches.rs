@@ -1,0 +1,55 @@
+//! igoal's criterion benchmarks: one binary, a module per subsystem. Throughput is counted
+//! in elements: env-steps (one env of a batch advanced by one agent action, adversary move
+//! and auto-reset included). Published runs live in `benches/runs/` with machine, commit
+//! and threads.
+
+use criterion::{criterion_group, criterion_main};
+
+mod env_step {
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use igoal::bench::{ACTION_BATCHES, random_actions};
+    use igoal::env::BatchEnv;
+    use igoal::env::registry::{self, EnvOptions};
+    use igoal::with_env;
+
+    /// DigitFlip(9,4) and BitFlip(50) at N in {1024, 4096, 65536} on 1 and 2 threads, with
+    /// actions generated before the clock starts.
+    pub fn bench(c: &mut Criterion) {
+        let mut group = c.benchmark_group("env_step");
+        for id in ["digitflip:9,4", "bitflip:50"] {
+            for num_envs in [1024usize, 4096, 65536] {
+                for threads in [1usize, 2] {
+                    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                    let mut any = registry::make(id, num_envs, &EnvOptions::default()).unwrap();
+                    group.throughput(Throughput::Elements(num_envs as u64));
+                    let name = format!("{id}/threads={threads}");
+                    group.bench_function(BenchmarkId::new(name, num_envs), |b| {
+                        with_env!(&mut any, env => {
+                            let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
+                            env.reset(1);
+                            let mut step = 0;
+                            // One pool.install around the whole timing loop, as a learner
+                            // would run: the workers stay hot between lockstep steps.
+                            pool.install(|| {
+                                b.iter(|| {
+                                    env.step(&actions[step % ACTION_BATCHES]).unwrap();
+                                    step += 1;
+                                })
+                            });
+                        })
+                    });
+                }
+            }
+        }
+        group.finish();
+    }
+}
+
+criterion_group! {
+    name = benches;
+    config = criterion::Criterion::default()
+        .warm_up_time(std::time::Duration::from_millis(500))
+        .measurement_time(std::time::Duration::from_secs(2));
+    targets = env_step::bench
+}
+criterion_main!(benches);

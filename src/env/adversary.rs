@@ -1,0 +1,131 @@
+//! The adversary slot of an env: who acts on the environment after each agent move.
+//!
+//! Built-in kinds are computed inside the env kernel (`random`, `competent`). A *policy*
+//! adversary (a frozen Q-network snapshot, or a pool of them drawn per episode) acts through
+//! [`AdversaryPolicy`]: once per lockstep step the env writes the *mirrored* observation of
+//! every env (DigitFlip: agent and adversary cursors swapped, the anti-goal as the goal), the
+//! policy chooses one action per env for the whole batch, and the env applies them. Because
+//! the mirrored rows have exactly the agent's layout, a copy of the agent's own network is a
+//! valid adversary: that is IGOAL.
+
+use std::fmt;
+use std::str::FromStr;
+
+use super::{RowCodec, RowElement};
+use crate::error::{Error, Result};
+
+/// Which adversary acts after the agent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AdversaryKind {
+    /// No adversary: the agent acts alone.
+    #[default]
+    None,
+    /// Uniform random actions.
+    Random,
+    /// Greedy toward the anti-goal (env-specific).
+    Competent,
+    /// Actions chosen by an installed [`AdversaryPolicy`] (a frozen snapshot or a pool).
+    Policy,
+}
+
+impl AdversaryKind {
+    pub const ALL: [AdversaryKind; 4] = [
+        AdversaryKind::None,
+        AdversaryKind::Random,
+        AdversaryKind::Competent,
+        AdversaryKind::Policy,
+    ];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            AdversaryKind::None => "none",
+            AdversaryKind::Random => "random",
+            AdversaryKind::Competent => "competent",
+            AdversaryKind::Policy => "policy",
+        }
+    }
+}
+
+impl fmt::Display for AdversaryKind {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for AdversaryKind {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        AdversaryKind::ALL
+            .into_iter()
+            .find(|kind| kind.name() == text)
+            .ok_or_else(|| {
+                Error::parameter(
+                    "adversary",
+                    format!("`{text}` is not one of none, random, competent, policy"),
+                )
+            })
+    }
+}
+
+/// Where a competent DigitFlip adversary drives each digit.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum AntiGoal {
+    /// `(g + 1) mod (r + 1)`: under increment-only flips the agent is then `r` flips from
+    /// every digit, the farthest possible.
+    #[default]
+    Farthest,
+    /// `(g + ceil((r + 1) / 2)) mod (r + 1)`: the paper's literal text.
+    Halfway,
+}
+
+impl AntiGoal {
+    pub fn name(self) -> &'static str {
+        match self {
+            AntiGoal::Farthest => "farthest",
+            AntiGoal::Halfway => "halfway",
+        }
+    }
+}
+
+impl FromStr for AntiGoal {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        match text {
+            "farthest" => Ok(AntiGoal::Farthest),
+            "halfway" => Ok(AntiGoal::Halfway),
+            _ => Err(Error::parameter(
+                "anti-goal",
+                format!("`{text}` is not one of farthest, halfway"),
+            )),
+        }
+    }
+}
+
+/// The batch a policy adversary acts on: mirrored compact rows of every env.
+pub struct MirroredBatch<'a, E: RowElement> {
+    /// One mirrored state row per env (the adversary in the agent's place).
+    pub states: &'a [E],
+    /// One goal row per env: the adversary's goal (the anti-goal).
+    pub goals: &'a [E],
+    /// Whether the env's adversary acts this step (false after the agent's winning step);
+    /// actions of inactive envs are ignored.
+    pub active: &'a [bool],
+    /// Episode number per env, so that a pool can draw a snapshot per episode.
+    pub episodes: &'a [u32],
+    /// The env's codec, to encode the rows for a network.
+    pub codec: &'a dyn RowCodec<E>,
+}
+
+impl<E: RowElement> MirroredBatch<'_, E> {
+    pub fn num_envs(&self) -> usize {
+        self.active.len()
+    }
+}
+
+/// A policy that chooses the adversary's actions for a whole batch.
+pub trait AdversaryPolicy<E: RowElement>: Send + Sync {
+    /// Writes one action per env into `actions` (length = number of envs).
+    fn act(&mut self, batch: &MirroredBatch<'_, E>, actions: &mut [u32]) -> Result<()>;
+}

@@ -1,0 +1,1299 @@
+//! DigitFlip(n, r): a perpetual flip calendar (Purves, Liò, Cangea, section 2.2).
+//!
+//! | item | value |
+//! |---|---|
+//! | state | digits `v[0..n]` in `0..=r`, agent cursor `p` in `0..n`; with an adversary also its cursor `q` |
+//! | state row (`u8`) | `[v_0, ..., v_{n-1}, p]`, then `q` when an adversary is configured |
+//! | goal row (`u8`) | `[g_0, ..., g_{n-1}]` |
+//! | actions | `0 = FLIP` (`v[p] = (v[p] + 1) mod (r + 1)`), `1 = MOVE` (`p = (p + 1) mod n`) |
+//! | reward | 0 if `v == g` after the step (agent move, then adversary move), else -1 |
+//! | termination | success (`v == g`) |
+//! | truncation | `max_steps` agent steps without success (default `n (r + 1) + n`) |
+//! | reset | `v`, `g`, `p`, `q` uniform, `g` redrawn until `g != v` |
+//! | adversary | after every agent action that does not reach the goal, one action at `q` |
+//!
+//! The reward is a function of the state after the whole step, so that hindsight relabelling
+//! (`compute_reward` of the achieved digits) agrees with what the env returned: if the
+//! adversary's move happens to complete the goal, the step is a success too.
+//!
+//! Layout: the digits of an env are packed into `u64` words of `bits = ceil(log2(r + 1))`
+//! bits per digit (digits never straddle words), env-major, so the whole state of the usual
+//! configurations (n * bits <= 64, e.g. (9, 4) in 27 bits) is one word. A flip is a shift,
+//! add, wrap and blend; success is one word comparison, so there is no mismatch counting to
+//! maintain at all. The kernel is branch-free except for the rare auto-reset.
+
+use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
+use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
+use super::parallel::{
+    SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
+};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec};
+use crate::error::{Error, Result};
+use crate::rng::{Fraction, StreamKey, draws_per_value, episode_key};
+
+/// Largest digit count.
+pub const MAX_DIGITS: usize = 64;
+/// Largest digit value bound `r` (digits take `r + 1` values, at most 255).
+pub const MAX_RANGE: u32 = 254;
+
+/// Counter offset of the random adversary's draws within an episode's stream; reset draws
+/// use counters below it.
+const ADVERSARY_COUNTER_BASE: u64 = 1 << 40;
+/// Distinguishes DigitFlip's streams from other envs' for the same (seed, env, episode).
+const STREAM_TAG: u64 = 0xD161_7F11;
+
+// ---------------------------------------------------------------------------------------
+// Config and spec
+// ---------------------------------------------------------------------------------------
+
+/// Parameters of a DigitFlip batch.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+pub struct DigitFlipConfig {
+    /// Number of digits, `1..=64`.
+    pub n: usize,
+    /// Largest digit value, `1..=254`; digits take `r + 1` values.
+    pub r: u32,
+    /// Step limit; `None` means `n (r + 1) + n`.
+    pub max_steps: Option<u32>,
+    /// Who acts after the agent.
+    pub adversary: AdversaryKind,
+    /// Target of the competent adversary.
+    pub anti_goal: AntiGoal,
+}
+
+impl DigitFlipConfig {
+    pub fn new(n: usize, r: u32) -> Self {
+        DigitFlipConfig {
+            n,
+            r,
+            max_steps: None,
+            adversary: AdversaryKind::None,
+            anti_goal: AntiGoal::Farthest,
+        }
+    }
+
+    /// The default step limit `n (r + 1) + n`: room for every flip and a lap of moves.
+    pub fn default_max_steps(n: usize, r: u32) -> u32 {
+        (n as u32) * (r + 1) + n as u32
+    }
+
+    pub fn max_steps(&self) -> u32 {
+        self.max_steps
+            .unwrap_or_else(|| Self::default_max_steps(self.n, self.r))
+    }
+
+    /// The registry id, e.g. `digitflip:9,4`.
+    pub fn id(&self) -> String {
+        format!("digitflip:{},{}", self.n, self.r)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        if !(1..=MAX_DIGITS).contains(&self.n) {
+            return Err(Error::parameter(
+                "DigitFlip n",
+                format!("n = {} digits; n must be in 1..={MAX_DIGITS}", self.n),
+            ));
+        }
+        if !(1..=MAX_RANGE).contains(&self.r) {
+            return Err(Error::parameter(
+                "DigitFlip r",
+                format!(
+                    "r = {}; digits take r + 1 values, so r must be in 1..={MAX_RANGE}",
+                    self.r
+                ),
+            ));
+        }
+        if self.max_steps == Some(0) {
+            return Err(Error::parameter(
+                "DigitFlip max_steps",
+                "max_steps = 0 would truncate every episode before it starts; use >= 1",
+            ));
+        }
+        Ok(())
+    }
+
+    fn has_adversary_cursor(&self) -> bool {
+        self.adversary != AdversaryKind::None
+    }
+}
+
+/// How digits pack into words.
+#[derive(Clone, Copy, Debug)]
+struct Packing {
+    n: usize,
+    /// `r + 1`.
+    values: u64,
+    bits: u32,
+    mask: u64,
+    per_word: usize,
+    words: usize,
+    /// Digits drawn from one 64-bit random value at reset.
+    digits_per_draw: usize,
+    /// `(word index << 8) | shift` of each digit position.
+    locate: [u16; MAX_DIGITS],
+}
+
+impl Packing {
+    fn new(n: usize, r: u32) -> Self {
+        let values = r as u64 + 1;
+        let bits = (u32::BITS - r.leading_zeros()).max(1);
+        let per_word = 64 / bits as usize;
+        let words = n.div_ceil(per_word);
+        let mut locate = [0u16; MAX_DIGITS];
+        for (position, slot) in locate.iter_mut().enumerate().take(n) {
+            let word = position / per_word;
+            let shift = (position % per_word) as u32 * bits;
+            *slot = ((word as u16) << 8) | shift as u16;
+        }
+        let mask = if bits == 64 {
+            u64::MAX
+        } else {
+            (1u64 << bits) - 1
+        };
+        Packing {
+            n,
+            values,
+            bits,
+            mask,
+            per_word,
+            words,
+            digits_per_draw: draws_per_value(values),
+            locate,
+        }
+    }
+
+    /// Word index and bit shift of digit `position`. `W` is the word count when known at
+    /// compile time (1), or 0.
+    #[inline(always)]
+    fn locate<const W: usize>(&self, position: u32) -> (usize, u32) {
+        if W == 1 {
+            (0, position * self.bits)
+        } else {
+            let packed = self.locate[position as usize & (MAX_DIGITS - 1)];
+            ((packed >> 8) as usize, (packed & 0xff) as u32)
+        }
+    }
+
+    #[inline(always)]
+    fn digit(&self, row: &[u64], position: usize) -> u8 {
+        let (word, shift) = self.locate::<0>(position as u32);
+        ((row[word] >> shift) & self.mask) as u8
+    }
+
+    #[inline(always)]
+    fn set_digit(&self, row: &mut [u64], position: usize, value: u64) {
+        let (word, shift) = self.locate::<0>(position as u32);
+        row[word] = (row[word] & !(self.mask << shift)) | (value << shift);
+    }
+
+    /// The word with digit at `shift` incremented modulo `r + 1`, branch-free.
+    #[inline(always)]
+    fn flipped(&self, word: u64, shift: u32) -> u64 {
+        let digit = (word >> shift) & self.mask;
+        let next = digit + 1;
+        let next = if next == self.values { 0 } else { next };
+        (word & !(self.mask << shift)) | (next << shift)
+    }
+
+    /// The cursor after a MOVE.
+    #[inline(always)]
+    fn moved(&self, cursor: u32) -> u32 {
+        let next = cursor + 1;
+        if next == self.n as u32 { 0 } else { next }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Codec: pure functions over compact rows
+// ---------------------------------------------------------------------------------------
+
+/// Encodes, relabels and rewards DigitFlip rows.
+#[derive(Clone, Debug)]
+pub struct DigitFlipCodec {
+    n: usize,
+    r: u32,
+    with_adversary: bool,
+}
+
+impl DigitFlipCodec {
+    fn state_len(&self) -> usize {
+        self.n + 1 + self.with_adversary as usize
+    }
+}
+
+impl RowCodec<u8> for DigitFlipCodec {
+    fn state_len(&self) -> usize {
+        DigitFlipCodec::state_len(self)
+    }
+
+    fn goal_len(&self) -> usize {
+        self.n
+    }
+
+    fn encoded_len(&self, encoding: Encoding) -> EncodedLen {
+        let n = self.n;
+        let cursors = 1 + self.with_adversary as usize;
+        let values = self.r as usize + 1;
+        match encoding {
+            Encoding::OneHot => EncodedLen {
+                observation: n * values + cursors * n,
+                goal: n * values,
+            },
+            Encoding::Raw => EncodedLen {
+                observation: n + cursors,
+                goal: n,
+            },
+        }
+    }
+
+    fn encode(&self, states: &[u8], goals: &[u8], encoding: Encoding, out: &mut [f32]) {
+        let n = self.n;
+        let state_len = self.state_len();
+        debug_check_rows(states.len(), state_len, goals.len(), n);
+        let lens = self.encoded_len(encoding);
+        let values = self.r as usize + 1;
+        let rows = states
+            .chunks_exact(state_len)
+            .zip(goals.chunks_exact(n))
+            .zip(out.chunks_exact_mut(lens.input()));
+        for ((state, goal), input) in rows {
+            let (observation, goal_input) = input.split_at_mut(lens.observation);
+            match encoding {
+                Encoding::OneHot => {
+                    let (digits, cursors) = observation.split_at_mut(n * values);
+                    write_one_hot(&state[..n], values, digits);
+                    write_one_hot(&state[n..], n, cursors);
+                    write_one_hot(goal, values, goal_input);
+                }
+                Encoding::Raw => {
+                    write_raw(state, observation);
+                    write_raw(goal, goal_input);
+                }
+            }
+        }
+    }
+
+    fn achieved_goals(&self, states: &[u8], out: &mut [u8]) {
+        let n = self.n;
+        for (state, goal) in states
+            .chunks_exact(self.state_len())
+            .zip(out.chunks_exact_mut(n))
+        {
+            goal.copy_from_slice(&state[..n]);
+        }
+    }
+
+    fn compute_reward(&self, achieved: &[u8], desired: &[u8], out: &mut [f32]) {
+        let n = self.n;
+        for ((a, d), reward) in achieved
+            .chunks_exact(n)
+            .zip(desired.chunks_exact(n))
+            .zip(out.iter_mut())
+        {
+            *reward = if a == d { 0.0 } else { -1.0 };
+        }
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// State columns
+// ---------------------------------------------------------------------------------------
+
+/// A batch of DigitFlip envs over structure-of-arrays columns.
+pub struct DigitFlip {
+    config: DigitFlipConfig,
+    spec: EnvSpec,
+    codec: DigitFlipCodec,
+    packing: Packing,
+    num_envs: usize,
+    seed: u64,
+    /// Packed digits, `words` per env, env-major.
+    digits: Vec<u64>,
+    /// Packed goal digits.
+    goal: Vec<u64>,
+    /// Packed anti-goal digits (the competent or policy adversary's goal).
+    anti_goal: Vec<u64>,
+    cursor: Vec<u32>,
+    adversary_cursor: Vec<u32>,
+    steps: Vec<u32>,
+    episode: Vec<u32>,
+    /// Stream key of each env's current episode.
+    stream: Vec<u64>,
+    reward: Vec<f32>,
+    terminated: Vec<bool>,
+    truncated: Vec<bool>,
+    final_states: Vec<u8>,
+    /// Buffers of the policy adversary, allocated when one is installed.
+    policy: Option<PolicySlot>,
+}
+
+struct PolicySlot {
+    policy: Box<dyn AdversaryPolicy<u8>>,
+    states: Vec<u8>,
+    goals: Vec<u8>,
+    active: Vec<bool>,
+    actions: Vec<u32>,
+}
+
+/// What the kernel does with the adversary in one pass.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Pass {
+    /// Agent move, built-in adversary move (`Builtin`), step bookkeeping and resets.
+    Full,
+    /// Agent move only; `terminated` holds success. First half of a policy step.
+    AgentOnly,
+    /// Adversary moves from given actions where the agent did not win, then bookkeeping.
+    GivenAdversary,
+}
+
+/// Everything the kernel reads but does not write.
+#[derive(Clone, Copy)]
+struct KernelParams {
+    packing: Packing,
+    max_steps: u32,
+    /// Key of the current seed; episode streams derive from it.
+    seed_key: StreamKey,
+    adversary: AdversaryKind,
+    anti_goal: AntiGoal,
+    state_len: usize,
+    with_cursor_q: bool,
+}
+
+/// Mutable column slices of a contiguous range of envs, plus the actions they consume.
+struct Columns<'a> {
+    words: usize,
+    state_len: usize,
+    digits: &'a mut [u64],
+    goal: &'a mut [u64],
+    anti_goal: &'a mut [u64],
+    cursor: &'a mut [u32],
+    adversary_cursor: &'a mut [u32],
+    steps: &'a mut [u32],
+    episode: &'a mut [u32],
+    stream: &'a mut [u64],
+    reward: &'a mut [f32],
+    terminated: &'a mut [bool],
+    truncated: &'a mut [bool],
+    final_states: &'a mut [u8],
+    actions: &'a [u32],
+    adversary_actions: &'a [u32],
+}
+
+impl SplitColumns for Columns<'_> {
+    fn num_envs(&self) -> usize {
+        self.cursor.len()
+    }
+
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let w = self.words;
+        let (digits_l, digits_r) = split_column(self.digits, mid, w);
+        let (goal_l, goal_r) = split_column(self.goal, mid, w);
+        let (anti_l, anti_r) = split_column(self.anti_goal, mid, w);
+        let (cursor_l, cursor_r) = self.cursor.split_at_mut(mid);
+        let (adv_l, adv_r) = self.adversary_cursor.split_at_mut(mid);
+        let (steps_l, steps_r) = self.steps.split_at_mut(mid);
+        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
+        let (stream_l, stream_r) = self.stream.split_at_mut(mid);
+        let (reward_l, reward_r) = self.reward.split_at_mut(mid);
+        let (term_l, term_r) = self.terminated.split_at_mut(mid);
+        let (trunc_l, trunc_r) = self.truncated.split_at_mut(mid);
+        let (final_l, final_r) = split_column(self.final_states, mid, self.state_len);
+        let (actions_l, actions_r) = split_inputs(self.actions, mid);
+        let (adv_actions_l, adv_actions_r) = split_inputs(self.adversary_actions, mid);
+        (
+            Columns {
+                words: w,
+                state_len: self.state_len,
+                digits: digits_l,
+                goal: goal_l,
+                anti_goal: anti_l,
+                cursor: cursor_l,
+                adversary_cursor: adv_l,
+                steps: steps_l,
+                episode: episode_l,
+                stream: stream_l,
+                reward: reward_l,
+                terminated: term_l,
+                truncated: trunc_l,
+                final_states: final_l,
+                actions: actions_l,
+                adversary_actions: adv_actions_l,
+            },
+            Columns {
+                words: w,
+                state_len: self.state_len,
+                digits: digits_r,
+                goal: goal_r,
+                anti_goal: anti_r,
+                cursor: cursor_r,
+                adversary_cursor: adv_r,
+                steps: steps_r,
+                episode: episode_r,
+                stream: stream_r,
+                reward: reward_r,
+                terminated: term_r,
+                truncated: trunc_r,
+                final_states: final_r,
+                actions: actions_r,
+                adversary_actions: adv_actions_r,
+            },
+        )
+    }
+}
+
+impl DigitFlip {
+    /// Builds a batch of `num_envs` envs and resets it with seed 0.
+    pub fn new(config: DigitFlipConfig, num_envs: usize) -> Result<Self> {
+        config.validate()?;
+        super::registry::check_num_envs(num_envs, 3 * 8 + 40 + config.n + 2)?;
+        let packing = Packing::new(config.n, config.r);
+        let codec = DigitFlipCodec {
+            n: config.n,
+            r: config.r,
+            with_adversary: config.has_adversary_cursor(),
+        };
+        let spec = EnvSpec {
+            id: config.id(),
+            state_len: codec.state_len(),
+            goal_len: config.n,
+            dtype: "uint8",
+            num_actions: 2,
+            max_steps: config.max_steps(),
+            one_hot: codec.encoded_len(Encoding::OneHot),
+            raw: codec.encoded_len(Encoding::Raw),
+            adversary: config.adversary,
+        };
+        let words = packing.words * num_envs;
+        let mut env = DigitFlip {
+            spec,
+            packing,
+            num_envs,
+            seed: 0,
+            digits: vec![0; words],
+            goal: vec![0; words],
+            anti_goal: vec![0; words],
+            cursor: vec![0; num_envs],
+            adversary_cursor: vec![0; num_envs],
+            steps: vec![0; num_envs],
+            episode: vec![0; num_envs],
+            stream: vec![0; num_envs],
+            reward: vec![0.0; num_envs],
+            terminated: vec![false; num_envs],
+            truncated: vec![false; num_envs],
+            final_states: vec![0; num_envs * codec.state_len()],
+            codec,
+            config,
+            policy: None,
+        };
+        env.reset(0);
+        Ok(env)
+    }
+
+    pub fn config(&self) -> &DigitFlipConfig {
+        &self.config
+    }
+
+    /// The stream key of each env's current episode (see [`random_adversary_flips`]).
+    pub fn streams(&self) -> &[u64] {
+        &self.stream
+    }
+
+    fn params(&self) -> KernelParams {
+        KernelParams {
+            packing: self.packing,
+            max_steps: self.spec.max_steps,
+            seed_key: StreamKey::new(&[self.seed, STREAM_TAG]),
+            adversary: self.config.adversary,
+            anti_goal: self.config.anti_goal,
+            state_len: self.codec.state_len(),
+            with_cursor_q: self.config.has_adversary_cursor(),
+        }
+    }
+
+    fn columns<'a>(&'a mut self, actions: &'a [u32], adversary_actions: &'a [u32]) -> Columns<'a> {
+        Columns {
+            words: self.packing.words,
+            state_len: self.codec.state_len(),
+            digits: &mut self.digits,
+            goal: &mut self.goal,
+            anti_goal: &mut self.anti_goal,
+            cursor: &mut self.cursor,
+            adversary_cursor: &mut self.adversary_cursor,
+            steps: &mut self.steps,
+            episode: &mut self.episode,
+            stream: &mut self.stream,
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            final_states: &mut self.final_states,
+            actions,
+            adversary_actions,
+        }
+    }
+
+    /// Overwrites env `env`'s state and goal from compact rows (tests, analysis, replays of
+    /// recorded episodes). The step counter restarts at 0 and the episode stream is kept.
+    pub fn load_state(&mut self, env: usize, state: &[u8], goal: &[u8]) -> Result<()> {
+        let n = self.config.n;
+        let what = format!("DigitFlip env {env}");
+        if env >= self.num_envs {
+            return Err(Error::parameter(
+                "env index",
+                format!("{env} >= batch size {}", self.num_envs),
+            ));
+        }
+        Error::check_len(
+            &format!("{what} state row"),
+            self.codec.state_len(),
+            state.len(),
+        )?;
+        Error::check_len(&format!("{what} goal row"), n, goal.len())?;
+        let in_range = |value: &u8| (*value as u32) <= self.config.r;
+        let cursors_ok = state[n..].iter().all(|&c| (c as usize) < n);
+        if !state[..n].iter().all(in_range) || !goal.iter().all(in_range) || !cursors_ok {
+            return Err(Error::parameter(
+                what,
+                format!(
+                    "digits must be <= r = {} and cursors < n = {n}",
+                    self.config.r
+                ),
+            ));
+        }
+        let words = self.packing.words;
+        let range = env * words..(env + 1) * words;
+        let packing = self.packing;
+        let (digits, goal_words, anti) = (
+            &mut self.digits[range.clone()],
+            &mut self.goal[range.clone()],
+            &mut self.anti_goal[range],
+        );
+        digits.fill(0);
+        goal_words.fill(0);
+        anti.fill(0);
+        for position in 0..n {
+            packing.set_digit(digits, position, state[position] as u64);
+            packing.set_digit(goal_words, position, goal[position] as u64);
+            let anti_digit =
+                anti_goal_digit(goal[position] as u64, packing.values, self.config.anti_goal);
+            packing.set_digit(anti, position, anti_digit);
+        }
+        self.cursor[env] = state[n] as u32;
+        if self.config.has_adversary_cursor() {
+            self.adversary_cursor[env] = state[n + 1] as u32;
+        }
+        self.steps[env] = 0;
+        Ok(())
+    }
+
+    fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
+        Error::check_len(what, self.num_envs, actions.len())?;
+        // A branch-free scan first (vectorised); the slow search only on failure.
+        let bad = actions.iter().zip(0..).fold(false, |bad, (&a, e)| {
+            bad | ((a >= 2) & active.is_none_or(|m: &[bool]| m[e]))
+        });
+        if !bad {
+            return Ok(());
+        }
+        let env = (0..actions.len())
+            .find(|&e| actions[e] >= 2 && active.is_none_or(|m| m[e]))
+            .unwrap_or(0);
+        Err(Error::Action {
+            env,
+            action: actions[env],
+            env_id: format!("{} ({what})", self.spec.id),
+            num_actions: 2,
+        })
+    }
+
+    fn run_pass(&mut self, pass: Pass, actions: &[u32], adversary_actions: &[u32]) {
+        let params = self.params();
+        let words = self.packing.words;
+        let columns = self.columns(actions, adversary_actions);
+        let adversary = params.adversary;
+        for_each_chunk(columns, 0, &|chunk, first| match (words, pass, adversary) {
+            (1, Pass::AgentOnly, _) => step_chunk::<1>(&params, pass, chunk, first),
+            (1, Pass::GivenAdversary, _) => step_one_word::<ADVERSARY_GIVEN>(&params, chunk, first),
+            (1, Pass::Full, AdversaryKind::Random) => {
+                step_one_word::<ADVERSARY_RANDOM>(&params, chunk, first)
+            }
+            (1, Pass::Full, AdversaryKind::Competent) => {
+                step_one_word::<ADVERSARY_COMPETENT>(&params, chunk, first)
+            }
+            (1, Pass::Full, _) => step_one_word::<ADVERSARY_NONE>(&params, chunk, first),
+            _ => step_chunk::<0>(&params, pass, chunk, first),
+        });
+    }
+
+    fn step_with_policy(&mut self, actions: &[u32]) -> Result<()> {
+        let Some(mut slot) = self.policy.take() else {
+            return Err(Error::Message(format!(
+                "{}: adversary kind `policy` needs a policy installed with \
+                 set_adversary_policy before stepping",
+                self.spec.id
+            )));
+        };
+        self.run_pass(Pass::AgentOnly, actions, actions);
+        self.write_mirrored(&mut slot);
+        let batch = MirroredBatch {
+            states: &slot.states,
+            goals: &slot.goals,
+            active: &slot.active,
+            episodes: &self.episode,
+            codec: &self.codec,
+        };
+        let acted = slot.policy.act(&batch, &mut slot.actions);
+        let checked = acted.and_then(|()| {
+            self.validate_actions(
+                &slot.actions,
+                "adversary policy actions",
+                Some(&slot.active),
+            )
+        });
+        if let Err(error) = checked {
+            self.policy = Some(slot);
+            return Err(error);
+        }
+        self.run_pass(Pass::GivenAdversary, actions, &slot.actions);
+        self.policy = Some(slot);
+        Ok(())
+    }
+
+    /// Writes every env's state as its adversary sees it: cursors swapped, anti-goal as goal.
+    fn write_mirrored(&self, slot: &mut PolicySlot) {
+        let state_len = self.codec.state_len();
+        let n = self.config.n;
+        let packing = self.packing;
+        let words = packing.words;
+        for_each_row_chunk(&mut slot.states, state_len, &|rows, first| {
+            for (offset, row) in rows.chunks_exact_mut(state_len).enumerate() {
+                let env = first + offset;
+                let digits = &self.digits[env * words..(env + 1) * words];
+                for (position, slot) in row[..n].iter_mut().enumerate() {
+                    *slot = packing.digit(digits, position);
+                }
+                row[n] = self.adversary_cursor[env] as u8;
+                row[n + 1] = self.cursor[env] as u8;
+            }
+        });
+        for_each_row_chunk(&mut slot.goals, n, &|rows, first| {
+            for (offset, row) in rows.chunks_exact_mut(n).enumerate() {
+                let env = first + offset;
+                let anti = &self.anti_goal[env * words..(env + 1) * words];
+                for (position, slot) in row.iter_mut().enumerate() {
+                    *slot = packing.digit(anti, position);
+                }
+            }
+        });
+        for (active, &won) in slot.active.iter_mut().zip(&self.terminated) {
+            *active = !won;
+        }
+    }
+
+    fn write_digit_rows(&self, column: &[u64], out: &mut [u8]) {
+        let n = self.config.n;
+        let packing = self.packing;
+        let words = packing.words;
+        for_each_row_chunk(out, n, &|rows, first| {
+            for (offset, row) in rows.chunks_exact_mut(n).enumerate() {
+                let env = first + offset;
+                let packed = &column[env * words..(env + 1) * words];
+                for (position, slot) in row.iter_mut().enumerate() {
+                    *slot = packing.digit(packed, position);
+                }
+            }
+        });
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Reset
+// ---------------------------------------------------------------------------------------
+
+/// The competent adversary's target digit for goal digit `goal`.
+#[inline]
+fn anti_goal_digit(goal: u64, values: u64, anti_goal: AntiGoal) -> u64 {
+    // `goal < values`, so one conditional subtraction is the modulo (no division).
+    let target = match anti_goal {
+        AntiGoal::Farthest => goal + 1,
+        AntiGoal::Halfway => goal + values.div_ceil(2),
+    };
+    if target >= values {
+        target - values
+    } else {
+        target
+    }
+}
+
+/// Draws episode `episode` of env `env`: digits, cursors, then goals until `g != v`. The
+/// adversary cursor is drawn whatever the adversary kind, so the agent's start states are
+/// the same with and without an adversary for one seed.
+#[allow(clippy::too_many_arguments)]
+fn reset_env(
+    params: &KernelParams,
+    env: usize,
+    episode: u32,
+    digits: &mut [u64],
+    goal: &mut [u64],
+    anti_goal: &mut [u64],
+    cursor: &mut u32,
+    adversary_cursor: &mut u32,
+    steps: &mut u32,
+    stream: &mut u64,
+) {
+    let packing = &params.packing;
+    let key = episode_key(params.seed_key, env as u64, episode);
+    // Digits, cursors and goals come from separate 64-bit values: independent multiply
+    // chains that the CPU runs side by side.
+    let mut counter = 0u64;
+    draw_digits(packing, key, &mut counter, digits);
+    let mut cursors = Fraction(key.draw(counter));
+    counter += 1;
+    *cursor = cursors.below(packing.n as u64) as u32;
+    *adversary_cursor = cursors.below(packing.n as u64) as u32;
+    loop {
+        draw_digits(packing, key, &mut counter, goal);
+        // Word-wise comparison: the rows are at most 8 words.
+        if goal
+            .iter()
+            .zip(digits.iter())
+            .fold(false, |differ, (g, v)| differ | (g != v))
+        {
+            break;
+        }
+    }
+    for (index, word) in anti_goal.iter_mut().enumerate() {
+        let goal_word = goal[index];
+        let count = packing.per_word.min(packing.n - index * packing.per_word);
+        let mut packed = 0u64;
+        for slot in 0..count {
+            let shift = slot as u32 * packing.bits;
+            let target = anti_goal_digit(
+                (goal_word >> shift) & packing.mask,
+                packing.values,
+                params.anti_goal,
+            );
+            packed |= target << shift;
+        }
+        *word = packed;
+    }
+    *steps = 0;
+    *stream = key.0;
+}
+
+/// Fills a packed row with uniform digits, [`draws_per_value`] digits per 64-bit value.
+#[inline]
+fn draw_digits(packing: &Packing, key: StreamKey, counter: &mut u64, row: &mut [u64]) {
+    // Digits accumulate in a register per word: or-ing into `row` in memory would chain
+    // every digit through a store and a reload.
+    let mut fraction = Fraction(0);
+    let mut left = 0;
+    for (index, word) in row.iter_mut().enumerate() {
+        let count = packing.per_word.min(packing.n - index * packing.per_word);
+        let mut packed = 0u64;
+        for slot in 0..count {
+            if left == 0 {
+                fraction = Fraction(key.draw(*counter));
+                *counter += 1;
+                left = packing.digits_per_draw;
+            }
+            left -= 1;
+            packed |= fraction.below(packing.values) << (slot as u32 * packing.bits);
+        }
+        *word = packed;
+    }
+}
+
+fn reset_all(env: &mut DigitFlip) {
+    let params = env.params();
+    // Reset consumes no actions: empty action slices split into empty halves.
+    let columns = env.columns(&[], &[]);
+    for_each_chunk(columns, 0, &|chunk, first| {
+        reset_chunk(&params, chunk, first)
+    });
+}
+
+fn reset_chunk(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+    let words = columns.words;
+    for env in 0..columns.cursor.len() {
+        let range = env * words..(env + 1) * words;
+        columns.episode[env] = 0;
+        reset_env(
+            params,
+            first_env + env,
+            0,
+            &mut columns.digits[range.clone()],
+            &mut columns.goal[range.clone()],
+            &mut columns.anti_goal[range],
+            &mut columns.cursor[env],
+            &mut columns.adversary_cursor[env],
+            &mut columns.steps[env],
+            &mut columns.stream[env],
+        );
+    }
+    columns.reward.fill(0.0);
+    columns.terminated.fill(false);
+    columns.truncated.fill(false);
+}
+
+// ---------------------------------------------------------------------------------------
+// Step
+// ---------------------------------------------------------------------------------------
+
+/// One agent or adversary action on one env's packed row: FLIP at `cursor` or MOVE it.
+#[inline(always)]
+fn act<const W: usize>(packing: &Packing, row: &mut [u64], cursor: &mut u32, flip: bool) {
+    let (word_index, shift) = packing.locate::<W>(*cursor);
+    let word = row[word_index];
+    let flipped = packing.flipped(word, shift);
+    row[word_index] = if flip { flipped } else { word };
+    let moved = packing.moved(*cursor);
+    *cursor = if flip { *cursor } else { moved };
+}
+
+#[inline(always)]
+fn rows_equal<const W: usize>(a: &[u64], b: &[u64]) -> bool {
+    if W == 1 {
+        a[0] == b[0]
+    } else {
+        a.iter().zip(b).fold(true, |equal, (x, y)| equal & (x == y))
+    }
+}
+
+/// Steps the envs of one chunk; `first_env` is the batch index of its first env.
+fn step_chunk<const W: usize>(
+    params: &KernelParams,
+    pass: Pass,
+    columns: Columns<'_>,
+    first_env: usize,
+) {
+    let words = if W == 1 { 1 } else { columns.words };
+    let packing = params.packing;
+    let len = columns.cursor.len();
+    let mut any_done = false;
+    for env in 0..len {
+        let range = env * words..(env + 1) * words;
+        let row = &mut columns.digits[range.clone()];
+        let goal = &columns.goal[range.clone()];
+
+        let mut success;
+        if pass == Pass::GivenAdversary {
+            success = columns.terminated[env];
+        } else {
+            act::<W>(
+                &packing,
+                row,
+                &mut columns.cursor[env],
+                columns.actions[env] == 0,
+            );
+            success = rows_equal::<W>(row, goal);
+            if pass == Pass::AgentOnly {
+                columns.terminated[env] = success;
+                continue;
+            }
+        }
+
+        // The adversary moves only where the agent did not just win.
+        let adversary_flip = match (pass, params.adversary) {
+            (Pass::GivenAdversary, _) => Some(columns.adversary_actions[env] == 0),
+            (_, AdversaryKind::Random) => Some(random_adversary_flips(
+                columns.stream[env],
+                columns.steps[env],
+            )),
+            (_, AdversaryKind::Competent) => {
+                let (word_index, shift) = packing.locate::<W>(columns.adversary_cursor[env]);
+                let digit = (row[word_index] >> shift) & packing.mask;
+                let target = (columns.anti_goal[range.start + word_index] >> shift) & packing.mask;
+                Some(digit != target)
+            }
+            _ => None,
+        };
+        if let Some(flip) = adversary_flip {
+            let mut moved_row = [0u64; 8];
+            let moved_row = &mut moved_row[..words];
+            moved_row.copy_from_slice(row);
+            let mut adversary_cursor = columns.adversary_cursor[env];
+            act::<W>(&packing, moved_row, &mut adversary_cursor, flip);
+            // Blend: keep the pre-adversary state where the agent won.
+            for (word, &moved) in row.iter_mut().zip(moved_row.iter()) {
+                *word = if success { *word } else { moved };
+            }
+            let old_cursor = columns.adversary_cursor[env];
+            columns.adversary_cursor[env] = if success {
+                old_cursor
+            } else {
+                adversary_cursor
+            };
+            success |= rows_equal::<W>(row, goal);
+        }
+
+        let steps = columns.steps[env] + 1;
+        columns.steps[env] = steps;
+        let truncated = !success & (steps >= params.max_steps);
+        columns.reward[env] = if success { 0.0 } else { -1.0 };
+        columns.terminated[env] = success;
+        columns.truncated[env] = truncated;
+        any_done |= success | truncated;
+    }
+    if any_done && pass != Pass::AgentOnly {
+        reset_done(params, columns, first_env);
+    }
+}
+
+/// Whether the random adversary flips (rather than moves) at agent step `step` (0-based) of
+/// the episode whose stream key is `stream`: one fair coin per step.
+#[inline(always)]
+pub fn random_adversary_flips(stream: u64, step: u32) -> bool {
+    StreamKey(stream).draw(ADVERSARY_COUNTER_BASE + step as u64) >> 63 == 0
+}
+
+const ADVERSARY_NONE: u8 = 0;
+const ADVERSARY_RANDOM: u8 = 1;
+const ADVERSARY_COMPETENT: u8 = 2;
+/// The agent already moved (policy pass one); the adversary's actions are given.
+const ADVERSARY_GIVEN: u8 = 3;
+
+/// The fast path for envs whose digits fit one word (n * bits <= 64: every configuration
+/// of the paper). The same transition as [`step_chunk`], written as one loop over plain
+/// slices with selects instead of branches so that LLVM vectorises it across envs (AVX2
+/// variable shifts and blends, four envs per instruction). Auto-reset runs afterwards,
+/// only for the chunks where some env finished.
+fn step_one_word<const ADVERSARY: u8>(
+    params: &KernelParams,
+    columns: Columns<'_>,
+    first_env: usize,
+) {
+    let packing = params.packing;
+    let (bits, mask, values, n) = (
+        packing.bits as u64,
+        packing.mask,
+        packing.values,
+        packing.n as u32,
+    );
+    let max_steps = params.max_steps;
+    let len = columns.cursor.len();
+    // Re-slicing every column to `len` lets LLVM drop the bounds checks.
+    let digits = &mut columns.digits[..len];
+    let goal = &columns.goal[..len];
+    let anti_goal = &columns.anti_goal[..len];
+    let cursor = &mut columns.cursor[..len];
+    let adversary_cursor = &mut columns.adversary_cursor[..len];
+    let steps = &mut columns.steps[..len];
+    let stream = &columns.stream[..len];
+    let reward = &mut columns.reward[..len];
+    let terminated = &mut columns.terminated[..len];
+    let truncated = &mut columns.truncated[..len];
+    let actions = &columns.actions[..len];
+    let adversary_actions = if ADVERSARY == ADVERSARY_GIVEN {
+        &columns.adversary_actions[..len]
+    } else {
+        actions
+    };
+
+    // FLIP or MOVE at `position`, as selects.
+    let act = |word: u64, position: u32, flip: bool| {
+        let shift = position as u64 * bits;
+        let digit = (word >> shift) & mask;
+        let next = digit + 1;
+        let next = if next == values { 0 } else { next };
+        let flipped = (word & !(mask << shift)) | (next << shift);
+        let moved = position + 1;
+        let moved = if moved == n { 0 } else { moved };
+        (
+            if flip { flipped } else { word },
+            if flip { position } else { moved },
+        )
+    };
+
+    let mut any_done = false;
+    for env in 0..len {
+        let mut word = digits[env];
+        let mut success = if ADVERSARY == ADVERSARY_GIVEN {
+            terminated[env]
+        } else {
+            let (agent_word, agent_cursor) = act(word, cursor[env], actions[env] == 0);
+            word = agent_word;
+            cursor[env] = agent_cursor;
+            word == goal[env]
+        };
+        if ADVERSARY != ADVERSARY_NONE {
+            let position = adversary_cursor[env];
+            let flip = match ADVERSARY {
+                ADVERSARY_RANDOM => random_adversary_flips(stream[env], steps[env]),
+                ADVERSARY_COMPETENT => {
+                    let shift = position as u64 * bits;
+                    (word >> shift) & mask != (anti_goal[env] >> shift) & mask
+                }
+                _ => adversary_actions[env] == 0,
+            };
+            let (adversary_word, moved_cursor) = act(word, position, flip);
+            // No adversary move after the agent's winning step.
+            word = if success { word } else { adversary_word };
+            adversary_cursor[env] = if success { position } else { moved_cursor };
+            success = word == goal[env];
+        }
+        digits[env] = word;
+        let step = steps[env] + 1;
+        steps[env] = step;
+        let cut = !success & (step >= max_steps);
+        reward[env] = if success { 0.0 } else { -1.0 };
+        terminated[env] = success;
+        truncated[env] = cut;
+        any_done |= success | cut;
+    }
+    if any_done {
+        reset_done(params, columns, first_env);
+    }
+}
+
+/// Saves the final state of every done env of the chunk and starts its next episode.
+fn reset_done(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+    let words = columns.words;
+    let n = params.packing.n;
+    let state_len = params.state_len;
+    for env in 0..columns.cursor.len() {
+        if !(columns.terminated[env] | columns.truncated[env]) {
+            continue;
+        }
+        let range = env * words..(env + 1) * words;
+        let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
+        for (position, slot) in final_row[..n].iter_mut().enumerate() {
+            *slot = params
+                .packing
+                .digit(&columns.digits[range.clone()], position);
+        }
+        final_row[n] = columns.cursor[env] as u8;
+        if params.with_cursor_q {
+            final_row[n + 1] = columns.adversary_cursor[env] as u8;
+        }
+        let episode = columns.episode[env] + 1;
+        columns.episode[env] = episode;
+        reset_env(
+            params,
+            first_env + env,
+            episode,
+            &mut columns.digits[range.clone()],
+            &mut columns.goal[range.clone()],
+            &mut columns.anti_goal[range],
+            &mut columns.cursor[env],
+            &mut columns.adversary_cursor[env],
+            &mut columns.steps[env],
+            &mut columns.stream[env],
+        );
+    }
+}
+
+impl BatchEnv for DigitFlip {
+    type Element = u8;
+    type Codec = DigitFlipCodec;
+
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn num_envs(&self) -> usize {
+        self.num_envs
+    }
+
+    fn codec(&self) -> &DigitFlipCodec {
+        &self.codec
+    }
+
+    fn reset(&mut self, seed: u64) {
+        self.seed = seed;
+        reset_all(self);
+    }
+
+    fn step(&mut self, actions: &[u32]) -> Result<()> {
+        self.validate_actions(actions, "agent actions", None)?;
+        if self.config.adversary == AdversaryKind::Policy {
+            return self.step_with_policy(actions);
+        }
+        self.run_pass(Pass::Full, actions, actions);
+        Ok(())
+    }
+
+    fn rewards(&self) -> &[f32] {
+        &self.reward
+    }
+
+    fn terminated(&self) -> &[bool] {
+        &self.terminated
+    }
+
+    fn truncated(&self) -> &[bool] {
+        &self.truncated
+    }
+
+    fn episode_steps(&self) -> &[u32] {
+        &self.steps
+    }
+
+    fn episodes(&self) -> &[u32] {
+        &self.episode
+    }
+
+    fn write_states(&self, out: &mut [u8]) {
+        let n = self.config.n;
+        let state_len = self.codec.state_len();
+        let packing = self.packing;
+        let words = packing.words;
+        let with_q = self.config.has_adversary_cursor();
+        for_each_row_chunk(out, state_len, &|rows, first| {
+            for (offset, row) in rows.chunks_exact_mut(state_len).enumerate() {
+                let env = first + offset;
+                let digits = &self.digits[env * words..(env + 1) * words];
+                for (position, slot) in row[..n].iter_mut().enumerate() {
+                    *slot = packing.digit(digits, position);
+                }
+                row[n] = self.cursor[env] as u8;
+                if with_q {
+                    row[n + 1] = self.adversary_cursor[env] as u8;
+                }
+            }
+        });
+    }
+
+    fn write_goals(&self, out: &mut [u8]) {
+        self.write_digit_rows(&self.goal, out);
+    }
+
+    fn final_states(&self) -> &[u8] {
+        &self.final_states
+    }
+
+    fn set_adversary_policy(&mut self, policy: Box<dyn AdversaryPolicy<u8>>) -> Result<()> {
+        if self.config.adversary != AdversaryKind::Policy {
+            return Err(Error::parameter(
+                "adversary",
+                format!(
+                    "{} was built with adversary `{}`; build it with adversary `policy` to \
+                     install a policy",
+                    self.spec.id, self.config.adversary
+                ),
+            ));
+        }
+        let n = self.num_envs;
+        self.policy = Some(PolicySlot {
+            policy,
+            states: vec![0; n * self.codec.state_len()],
+            goals: vec![0; n * self.config.n],
+            active: vec![false; n],
+            actions: vec![0; n],
+        });
+        Ok(())
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Analytic helpers
+// ---------------------------------------------------------------------------------------
+
+/// The paper's state-space size `|S| = n (r + 1)^n` (digits times agent cursor), as a float
+/// (it overflows integers for large n).
+pub fn state_space_size(n: usize, r: u32) -> f64 {
+    n as f64 * (r as f64 + 1.0).powi(n as i32)
+}
+
+/// `log10 |S|`, exact enough for the difficulty figure at any size.
+pub fn state_space_size_log10(n: usize, r: u32) -> f64 {
+    (n as f64).log10() + n as f64 * (r as f64 + 1.0).log10()
+}
+
+/// The fewest agent steps from `(digits, cursor)` to `goal` with no adversary: every digit
+/// needs `(g - v) mod (r + 1)` flips, and the cursor must travel forward to the farthest
+/// mismatched digit, flipping each on the way.
+pub fn optimal_steps(r: u32, digits: &[u8], cursor: usize, goal: &[u8]) -> u32 {
+    let n = digits.len();
+    let values = r + 1;
+    let mut flips = 0u32;
+    let mut farthest = None;
+    for (position, (&value, &target)) in digits.iter().zip(goal).enumerate() {
+        if value != target {
+            flips += (target as u32 + values - value as u32) % values;
+            let distance = (position + n - cursor) % n;
+            farthest = farthest.max(Some(distance as u32));
+        }
+    }
+    flips + farthest.unwrap_or(0)
+}
+
+/// The scripted optimal policy: flip while the digit under the cursor differs from the
+/// goal, else move. Reaches the goal in exactly [`optimal_steps`] steps with no adversary.
+pub fn optimal_action(digits: &[u8], cursor: usize, goal: &[u8]) -> u32 {
+    if digits[cursor] != goal[cursor] { 0 } else { 1 }
+}
+
+/// The optimal policy over a batch of compact rows: the baseline and the test oracle.
+#[derive(Clone, Debug)]
+pub struct ScriptedOptimal {
+    pub n: usize,
+    pub state_len: usize,
+}
+
+impl ScriptedOptimal {
+    pub fn for_env(env: &DigitFlip) -> Self {
+        ScriptedOptimal {
+            n: env.config.n,
+            state_len: env.codec.state_len(),
+        }
+    }
+
+    /// One action per (state, goal) row pair.
+    pub fn act_rows(&self, states: &[u8], goals: &[u8], actions: &mut [u32]) {
+        let n = self.n;
+        for ((state, goal), action) in states
+            .chunks_exact(self.state_len)
+            .zip(goals.chunks_exact(n))
+            .zip(actions.iter_mut())
+        {
+            *action = optimal_action(&state[..n], state[n] as usize, goal);
+        }
+    }
+}
+
+/// Acting optimally toward the mirrored goal (the anti-goal) from the mirrored state is
+/// exactly the competent adversary: the contract tests use this to check mirroring.
+impl AdversaryPolicy<u8> for ScriptedOptimal {
+    fn act(&mut self, batch: &MirroredBatch<'_, u8>, actions: &mut [u32]) -> Result<()> {
+        self.act_rows(batch.states, batch.goals, actions);
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn packing_fits_digits() {
+        let packing = Packing::new(9, 4);
+        assert_eq!((packing.bits, packing.words), (3, 1));
+        let packing = Packing::new(64, 254);
+        assert_eq!((packing.bits, packing.words), (8, 8));
+        let packing = Packing::new(64, 1);
+        assert_eq!((packing.bits, packing.words), (1, 1));
+        let packing = Packing::new(9, 3);
+        assert_eq!(packing.bits, 2);
+        let mut row = [0u64; 1];
+        let (_, shift) = packing.locate::<1>(8);
+        for expected in [1, 2, 3, 0, 1] {
+            row[0] = packing.flipped(row[0], shift);
+            assert_eq!(packing.digit(&row, 8), expected);
+        }
+    }
+
+    #[test]
+    fn optimal_steps_counts_flips_and_moves() {
+        // Digit 2 needs 3 flips (1 -> 4 with r = 4), cursor at 0 must move twice.
+        assert_eq!(optimal_steps(4, &[0, 0, 1], 0, &[0, 0, 4]), 5);
+        // Wrap-around: cursor at 2, mismatch at 0, one move around.
+        assert_eq!(optimal_steps(4, &[3, 0, 0], 2, &[4, 0, 0]), 2);
+        assert_eq!(optimal_steps(4, &[1, 2], 1, &[1, 2]), 0);
+    }
+
+    #[test]
+    fn state_space_matches_paper() {
+        assert_eq!(state_space_size(4, 2), 4.0 * 81.0);
+        assert!((state_space_size_log10(9, 4) - (9f64 * 5f64.powi(9)).log10()).abs() < 1e-12);
+    }
+}

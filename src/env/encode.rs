@@ -1,0 +1,79 @@
+//! Observation encodings: how compact integer rows become the float rows a network reads.
+//!
+//! Encoders write straight into the learner's `f32` batch buffer, one `[observation | goal]`
+//! row per sample, with no intermediate allocation.
+
+use std::fmt;
+use std::str::FromStr;
+
+use crate::error::{Error, Result};
+
+/// How compact rows are turned into network inputs.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum Encoding {
+    /// Each integer becomes a one-hot block over its range (the paper's encoding).
+    #[default]
+    OneHot,
+    /// Each integer is written as its value, as a float.
+    Raw,
+}
+
+impl Encoding {
+    pub fn name(self) -> &'static str {
+        match self {
+            Encoding::OneHot => "one-hot",
+            Encoding::Raw => "raw",
+        }
+    }
+}
+
+impl fmt::Display for Encoding {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for Encoding {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        match text {
+            "one-hot" | "onehot" => Ok(Encoding::OneHot),
+            "raw" => Ok(Encoding::Raw),
+            _ => Err(Error::parameter(
+                "encoding",
+                format!("`{text}` is not one of one-hot, raw"),
+            )),
+        }
+    }
+}
+
+/// Writes one-hot blocks of width `width` for each value of `values` into `out`, which must
+/// hold `values.len() * width` floats. Values must be below `width`.
+#[inline]
+pub fn write_one_hot(values: &[u8], width: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), values.len() * width);
+    out.fill(0.0);
+    for (block, &value) in out.chunks_exact_mut(width).zip(values) {
+        block[value as usize] = 1.0;
+    }
+}
+
+/// Writes each value as a float.
+#[inline]
+pub fn write_raw(values: &[u8], out: &mut [f32]) {
+    debug_assert_eq!(out.len(), values.len());
+    for (slot, &value) in out.iter_mut().zip(values) {
+        *slot = value as f32;
+    }
+}
+
+/// Checks the lengths a codec's `encode` receives, in debug builds and tests.
+#[inline]
+pub fn debug_check_rows(states: usize, state_len: usize, goals: usize, goal_len: usize) {
+    debug_assert_eq!(states % state_len.max(1), 0);
+    debug_assert_eq!(goals % goal_len.max(1), 0);
+    debug_assert_eq!(states / state_len.max(1), goals / goal_len.max(1));
+}

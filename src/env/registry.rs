@@ -1,0 +1,256 @@
+//! The env registry: ids such as `digitflip:9,4` or `bitflip:50`, parsed into configs and
+//! built into batches. Every malformed id or parameter is an [`Error`] naming the problem.
+//!
+//! | id | env |
+//! |---|---|
+//! | `digitflip:N,R` | DigitFlip with N digits of R + 1 values |
+//! | `digitflip:easy`, `:medium`, `:hard` | the paper's presets (5,3), (9,3), (9,4) |
+//! | `bitflip:N` | BitFlip with N bits |
+//!
+//! Options that are not part of the id (adversary, anti-goal, step limit) come in
+//! [`EnvOptions`].
+
+use super::adversary::{AdversaryKind, AntiGoal};
+use super::bit_flip::{BitFlip, BitFlipConfig};
+use super::digit_flip::{DigitFlip, DigitFlipConfig};
+use super::{BatchEnv, EnvSpec};
+use crate::error::{Error, Result};
+
+/// Largest batch an env accepts.
+pub const MAX_ENVS: usize = 1 << 28;
+
+/// Options shared by the env families.
+#[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EnvOptions {
+    pub adversary: AdversaryKind,
+    pub anti_goal: AntiGoal,
+    /// Step limit; the env's default when absent.
+    pub max_steps: Option<u32>,
+}
+
+/// A parsed env id.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub enum EnvId {
+    DigitFlip { n: usize, r: u32 },
+    BitFlip { n: usize },
+}
+
+/// Named DigitFlip difficulties from the paper.
+pub const DIGITFLIP_PRESETS: [(&str, usize, u32); 3] =
+    [("easy", 5, 3), ("medium", 9, 3), ("hard", 9, 4)];
+
+fn parse_number<T: std::str::FromStr>(id: &str, text: &str, what: &str) -> Result<T> {
+    text.trim()
+        .parse()
+        .map_err(|_| Error::env_id(id, format!("{what} `{text}` is not a non-negative integer")))
+}
+
+/// Parses an id without building anything.
+pub fn parse(id: &str) -> Result<EnvId> {
+    let Some((family, params)) = id.split_once(':') else {
+        return Err(Error::env_id(
+            id,
+            "expected FAMILY:PARAMS, e.g. digitflip:9,4 or bitflip:50",
+        ));
+    };
+    match family.trim().to_ascii_lowercase().as_str() {
+        "digitflip" => {
+            if let Some(&(_, n, r)) = DIGITFLIP_PRESETS
+                .iter()
+                .find(|(name, _, _)| *name == params.trim())
+            {
+                return Ok(EnvId::DigitFlip { n, r });
+            }
+            let Some((n, r)) = params.split_once(',') else {
+                return Err(Error::env_id(
+                    id,
+                    "DigitFlip takes `digitflip:N,R` (or easy, medium, hard)",
+                ));
+            };
+            Ok(EnvId::DigitFlip {
+                n: parse_number(id, n, "n")?,
+                r: parse_number(id, r, "r")?,
+            })
+        }
+        "bitflip" => Ok(EnvId::BitFlip {
+            n: parse_number(id, params, "n")?,
+        }),
+        other => Err(Error::env_id(
+            id,
+            format!("unknown env family `{other}`; known: digitflip, bitflip"),
+        )),
+    }
+}
+
+/// Checks a batch size before anything is allocated: at least one env, at most
+/// [`MAX_ENVS`], and the columns (about `bytes_per_env` each) must fit in 64 GiB.
+pub fn check_num_envs(num_envs: usize, bytes_per_env: usize) -> Result<()> {
+    if num_envs == 0 {
+        return Err(Error::parameter(
+            "number of envs",
+            "0 envs; a batch needs at least 1",
+        ));
+    }
+    if num_envs > MAX_ENVS {
+        return Err(Error::parameter(
+            "number of envs",
+            format!(
+                "{num_envs} envs exceeds the limit of {MAX_ENVS}; split the work over several batches"
+            ),
+        ));
+    }
+    let bytes = num_envs.saturating_mul(bytes_per_env);
+    if bytes > 64 << 30 {
+        return Err(Error::parameter(
+            "number of envs",
+            format!(
+                "{num_envs} envs would need about {} GiB of columns; use fewer envs",
+                bytes >> 30
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// A built batch of any registered kind, for code that dispatches on the id at run time
+/// (the CLI). Learners are generic over [`BatchEnv`] instead. Built once per run, so the
+/// variants' size difference does not matter.
+#[allow(clippy::large_enum_variant)]
+pub enum AnyEnv {
+    DigitFlip(DigitFlip),
+    BitFlip(BitFlip),
+}
+
+/// Calls `$body` with `$env` bound to the concrete env inside an [`AnyEnv`].
+#[macro_export]
+macro_rules! with_env {
+    ($any:expr, $env:ident => $body:expr) => {
+        match $any {
+            $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
+            $crate::env::registry::AnyEnv::BitFlip($env) => $body,
+        }
+    };
+}
+
+impl AnyEnv {
+    pub fn spec(&self) -> &EnvSpec {
+        with_env!(self, env => env.spec())
+    }
+}
+
+/// The DigitFlip config for an id and options.
+pub fn digit_flip_config(id: &str, options: &EnvOptions) -> Result<DigitFlipConfig> {
+    match parse(id)? {
+        EnvId::DigitFlip { n, r } => {
+            let config = DigitFlipConfig {
+                n,
+                r,
+                max_steps: options.max_steps,
+                adversary: options.adversary,
+                anti_goal: options.anti_goal,
+            };
+            config
+                .validate()
+                .map_err(|error| Error::env_id(id, error.to_string()))?;
+            Ok(config)
+        }
+        _ => Err(Error::env_id(id, "not a DigitFlip id")),
+    }
+}
+
+/// Builds a DigitFlip batch (typed, for learners and tests).
+pub fn make_digit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<DigitFlip> {
+    DigitFlip::new(digit_flip_config(id, options)?, num_envs)
+}
+
+/// Builds a BitFlip batch (typed).
+pub fn make_bit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<BitFlip> {
+    match parse(id)? {
+        EnvId::BitFlip { n } => {
+            if options.adversary != AdversaryKind::None {
+                return Err(Error::env_id(
+                    id,
+                    format!(
+                        "BitFlip has no adversary slot (asked for `{}`); use adversary none",
+                        options.adversary
+                    ),
+                ));
+            }
+            let config = BitFlipConfig {
+                n,
+                max_steps: options.max_steps,
+            };
+            config
+                .validate()
+                .map_err(|error| Error::env_id(id, error.to_string()))?;
+            BitFlip::new(config, num_envs)
+        }
+        _ => Err(Error::env_id(id, "not a BitFlip id")),
+    }
+}
+
+/// Builds a batch of any registered env.
+pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
+    match parse(id)? {
+        EnvId::DigitFlip { .. } => make_digit_flip(id, num_envs, options).map(AnyEnv::DigitFlip),
+        EnvId::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
+    }
+}
+
+/// One row of `igoal envs`.
+pub struct Entry {
+    pub id: String,
+    pub summary: &'static str,
+    pub spec: EnvSpec,
+}
+
+/// Representative registered envs with their specs: the paper's DigitFlip presets, the
+/// families' bounds, and BitFlip sizes.
+pub fn entries() -> Vec<Entry> {
+    let mut ids: Vec<(String, &'static str)> = vec![
+        ("digitflip:4,2".into(), "DigitFlip easy (4,2)"),
+        (
+            "digitflip:5,3".into(),
+            "DigitFlip easy (5,3), the paper's `easy`",
+        ),
+        ("digitflip:9,3".into(), "DigitFlip medium (9,3)"),
+        ("digitflip:9,4".into(), "DigitFlip hard (9,4)"),
+        (
+            "digitflip:64,254".into(),
+            "DigitFlip, largest (n <= 64, r <= 254)",
+        ),
+        ("bitflip:8".into(), "BitFlip(8), the learning smoke test"),
+        ("bitflip:50".into(), "BitFlip(50), HER's headline size"),
+        ("bitflip:256".into(), "BitFlip, largest (n <= 256)"),
+    ];
+    ids.dedup();
+    ids.into_iter()
+        .map(|(id, summary)| {
+            let env = make(&id, 1, &EnvOptions::default()).expect("registry entries are valid");
+            Entry {
+                spec: env.spec().clone(),
+                id,
+                summary,
+            }
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn parses_ids() {
+        assert_eq!(
+            parse("digitflip:9,4").unwrap(),
+            EnvId::DigitFlip { n: 9, r: 4 }
+        );
+        assert_eq!(
+            parse("digitflip:hard").unwrap(),
+            EnvId::DigitFlip { n: 9, r: 4 }
+        );
+        assert_eq!(parse("bitflip:50").unwrap(), EnvId::BitFlip { n: 50 });
+    }
+}

@@ -1,0 +1,84 @@
+//! The crate's error type. Every failure a user can cause (a wrong env id, an impossible
+//! size, a bad action, a corrupt file) is a variant here whose message names the problem
+//! and, where there is one, the fix.
+
+use std::path::PathBuf;
+
+/// Result alias used throughout igoal.
+pub type Result<T, E = Error> = std::result::Result<T, E>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum Error {
+    /// An env id that does not parse or names no registered env.
+    #[error("invalid env id `{id}`: {reason} (run `igoal envs` for the registered ids)")]
+    EnvId { id: String, reason: String },
+
+    /// A parameter outside its valid range.
+    #[error("invalid {what}: {reason}")]
+    Parameter { what: String, reason: String },
+
+    /// An action outside `0..num_actions`.
+    #[error("env {env}: action {action} is out of range; {env_id} has {num_actions} actions")]
+    Action {
+        env: usize,
+        action: u32,
+        env_id: String,
+        num_actions: usize,
+    },
+
+    /// A buffer whose length does not match the batch.
+    #[error("{what}: expected {expected} elements, got {actual}")]
+    Shape {
+        what: String,
+        expected: usize,
+        actual: usize,
+    },
+
+    /// A file could not be read or written.
+    #[error("{path}: {source}")]
+    Io {
+        path: PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+
+    /// Anything else with a message that already names the problem and the fix.
+    #[error("{0}")]
+    Message(String),
+}
+
+impl Error {
+    pub fn parameter(what: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::Parameter {
+            what: what.into(),
+            reason: reason.into(),
+        }
+    }
+
+    pub fn env_id(id: impl Into<String>, reason: impl Into<String>) -> Self {
+        Error::EnvId {
+            id: id.into(),
+            reason: reason.into(),
+        }
+    }
+
+    pub fn io(path: impl Into<PathBuf>, source: std::io::Error) -> Self {
+        Error::Io {
+            path: path.into(),
+            source,
+        }
+    }
+
+    /// Checks that a buffer has the length the batch needs.
+    pub fn check_len(what: &str, expected: usize, actual: usize) -> Result<()> {
+        if expected == actual {
+            Ok(())
+        } else {
+            Err(Error::Shape {
+                what: what.to_string(),
+                expected,
+                actual,
+            })
+        }
+    }
+}

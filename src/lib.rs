@@ -1,0 +1,15 @@
+//! igoal: batched goal-conditioned reinforcement learning in the presence of an adversary.
+//!
+//! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
+//!   adversary slot, registry and observation encoders.
+//! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
+//! - [`bench`]: the throughput measurements behind `igoal bench`.
+//!
+//! ARCHITECTURE.md at the repository root is the map.
+
+pub mod bench;
+pub mod env;
+pub mod error;
+pub mod rng;
+
+pub use error::{Error, Result};

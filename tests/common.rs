@@ -1,0 +1,102 @@
+//! Helpers shared by the test modules.
+
+use igoal::env::registry::{self, AnyEnv, EnvOptions};
+use igoal::env::{AdversaryKind, BatchEnv};
+use igoal::rng::{StreamKey, uniform_below};
+use igoal::with_env;
+
+/// Every env configuration the contract suite runs over: each registered family, both the
+/// one-word fast path and the multi-word general path of DigitFlip, every built-in
+/// adversary.
+pub fn contract_cases() -> Vec<(&'static str, EnvOptions)> {
+    let with = |adversary| EnvOptions {
+        adversary,
+        ..EnvOptions::default()
+    };
+    vec![
+        ("digitflip:4,2", with(AdversaryKind::None)),
+        ("digitflip:5,3", with(AdversaryKind::Random)),
+        ("digitflip:9,4", with(AdversaryKind::Competent)),
+        ("digitflip:9,4", with(AdversaryKind::None)),
+        ("digitflip:1,1", with(AdversaryKind::Random)),
+        ("digitflip:20,9", with(AdversaryKind::Competent)),
+        ("digitflip:64,254", with(AdversaryKind::Random)),
+        ("bitflip:8", with(AdversaryKind::None)),
+        ("bitflip:50", with(AdversaryKind::None)),
+        ("bitflip:130", with(AdversaryKind::None)),
+    ]
+}
+
+/// Everything observable about a run, step by step.
+#[derive(Debug, PartialEq)]
+pub struct Trajectory {
+    pub states: Vec<u8>,
+    pub goals: Vec<u8>,
+    pub rewards: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    pub final_states: Vec<u8>,
+}
+
+/// Uniform random actions for one lockstep step, a pure function of (seed, step).
+pub fn random_actions(num_envs: usize, num_actions: usize, seed: u64, step: usize) -> Vec<u32> {
+    let key = StreamKey::new(&[seed, step as u64, 0x7E57]);
+    (0..num_envs)
+        .map(|env| uniform_below(key.draw(env as u64), num_actions as u64) as u32)
+        .collect()
+}
+
+/// Resets with `seed`, steps `steps` times with random actions, and records everything.
+pub fn record<E: BatchEnv<Element = u8>>(env: &mut E, seed: u64, steps: usize) -> Trajectory {
+    let n = env.num_envs();
+    let spec = env.spec().clone();
+    env.reset(seed);
+    let mut trajectory = Trajectory {
+        states: vec![],
+        goals: vec![],
+        rewards: vec![],
+        terminated: vec![],
+        truncated: vec![],
+        final_states: vec![],
+    };
+    let mut states = vec![0u8; n * spec.state_len];
+    let mut goals = vec![0u8; n * spec.goal_len];
+    for step in 0..steps {
+        let actions = random_actions(n, spec.num_actions, seed, step);
+        env.step(&actions).expect("valid actions step");
+        env.write_states(&mut states);
+        env.write_goals(&mut goals);
+        trajectory.states.extend_from_slice(&states);
+        trajectory.goals.extend_from_slice(&goals);
+        trajectory.rewards.extend_from_slice(env.rewards());
+        trajectory.terminated.extend_from_slice(env.terminated());
+        trajectory.truncated.extend_from_slice(env.truncated());
+        for (index, row) in env.final_states().chunks_exact(spec.state_len).enumerate() {
+            if env.terminated()[index] || env.truncated()[index] {
+                trajectory.final_states.extend_from_slice(row);
+            }
+        }
+    }
+    trajectory
+}
+
+/// Builds a registered env and records a run on a rayon pool of `threads` threads.
+pub fn record_id(
+    id: &str,
+    options: &EnvOptions,
+    num_envs: usize,
+    seed: u64,
+    steps: usize,
+    threads: usize,
+) -> Trajectory {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    let mut env = registry::make(id, num_envs, options).unwrap();
+    pool.install(|| with_env!(&mut env, env => record(env, seed, steps)))
+}
+
+pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> AnyEnv {
+    registry::make(id, num_envs, options).unwrap_or_else(|error| panic!("{id}: {error}"))
+}

@@ -1,0 +1,12 @@
+//! igoal's integration tests: one binary, a module per area. Tests sit at the crate's
+//! boundaries (the `BatchEnv` contract, the registry, the CLI) and are driven by data
+//! through one `check` helper per area.
+
+// Index loops over env ids read more plainly than zipped iterators in these checks.
+#![allow(clippy::needless_range_loop)]
+
+mod adversary;
+mod bad_input;
+mod common;
+mod env_contract;
+mod env_oracle;
