@@ -3,6 +3,8 @@
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
 //!   adversary slot, registry and observation encoders.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
+//! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
+//!   SVG/PNG figures in the paper's style.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //!
 //! ARCHITECTURE.md at the repository root is the map.
@@ -10,6 +12,7 @@
 pub mod bench;
 pub mod env;
 pub mod error;
+pub mod report;
 pub mod rng;
 
 pub use error::{Error, Result};
