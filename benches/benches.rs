@@ -19,7 +19,10 @@ mod env_step {
         for id in ["digitflip:9,4", "bitflip:50"] {
             for num_envs in [1024usize, 4096, 65536] {
                 for threads in [1usize, 2] {
-                    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().unwrap();
+                    let pool = rayon::ThreadPoolBuilder::new()
+                        .num_threads(threads)
+                        .build()
+                        .unwrap();
                     let mut any = registry::make(id, num_envs, &EnvOptions::default()).unwrap();
                     group.throughput(Throughput::Elements(num_envs as u64));
                     let name = format!("{id}/threads={threads}");
