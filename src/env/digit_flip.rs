@@ -25,7 +25,7 @@
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
 use super::parallel::{
-    SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
+    SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec};
 use crate::error::{Error, Result};
@@ -175,15 +175,21 @@ impl Packing {
     }
 
     #[inline(always)]
-    fn digit(&self, row: &[u64], position: usize) -> u8 {
-        let (word, shift) = self.locate::<0>(position as u32);
-        ((row[word] >> shift) & self.mask) as u8
-    }
-
-    #[inline(always)]
     fn set_digit(&self, row: &mut [u64], position: usize, value: u64) {
         let (word, shift) = self.locate::<0>(position as u32);
         row[word] = (row[word] & !(self.mask << shift)) | (value << shift);
+    }
+
+    /// Writes the `n` digits of a packed row as bytes, word by word with running shifts.
+    #[inline]
+    fn unpack(&self, row: &[u64], out: &mut [u8]) {
+        for (word, digits) in row.iter().zip(out.chunks_mut(self.per_word)) {
+            let mut shift = 0;
+            for slot in digits {
+                *slot = ((word >> shift) & self.mask) as u8;
+                shift += self.bits;
+            }
+        }
     }
 
     /// The word with digit at `shift` incremented modulo `r + 1`, branch-free.
@@ -353,6 +359,8 @@ struct KernelParams {
     max_steps: u32,
     /// Key of the current seed; episode streams derive from it.
     seed_key: StreamKey,
+    /// Whether resets compute the anti-goal (competent and policy adversaries).
+    needs_anti_goal: bool,
     adversary: AdversaryKind,
     anti_goal: AntiGoal,
     state_len: usize,
@@ -503,6 +511,10 @@ impl DigitFlip {
             packing: self.packing,
             max_steps: self.spec.max_steps,
             seed_key: StreamKey::new(&[self.seed, STREAM_TAG]),
+            needs_anti_goal: matches!(
+                self.config.adversary,
+                AdversaryKind::Competent | AdversaryKind::Policy
+            ),
             adversary: self.config.adversary,
             anti_goal: self.config.anti_goal,
             state_len: self.codec.state_len(),
@@ -662,44 +674,33 @@ impl DigitFlip {
     fn write_mirrored(&self, slot: &mut PolicySlot) {
         let state_len = self.codec.state_len();
         let n = self.config.n;
-        let packing = self.packing;
-        let words = packing.words;
-        for_each_row_chunk(&mut slot.states, state_len, &|rows, first| {
-            for (offset, row) in rows.chunks_exact_mut(state_len).enumerate() {
-                let env = first + offset;
-                let digits = &self.digits[env * words..(env + 1) * words];
-                for (position, slot) in row[..n].iter_mut().enumerate() {
-                    *slot = packing.digit(digits, position);
-                }
-                row[n] = self.adversary_cursor[env] as u8;
-                row[n + 1] = self.cursor[env] as u8;
-            }
+        self.write_packed_rows(&self.digits, &mut slot.states, state_len, |env, cursors| {
+            cursors[0] = self.adversary_cursor[env] as u8;
+            cursors[1] = self.cursor[env] as u8;
         });
-        for_each_row_chunk(&mut slot.goals, n, &|rows, first| {
-            for (offset, row) in rows.chunks_exact_mut(n).enumerate() {
-                let env = first + offset;
-                let anti = &self.anti_goal[env * words..(env + 1) * words];
-                for (position, slot) in row.iter_mut().enumerate() {
-                    *slot = packing.digit(anti, position);
-                }
-            }
-        });
+        self.write_packed_rows(&self.anti_goal, &mut slot.goals, n, |_, _| {});
         for (active, &won) in slot.active.iter_mut().zip(&self.terminated) {
             *active = !won;
         }
     }
 
-    fn write_digit_rows(&self, column: &[u64], out: &mut [u8]) {
+    /// Writes one row per env: the `n` digits of `column`, then `tail(env, rest of row)`.
+    fn write_packed_rows(
+        &self,
+        column: &[u64],
+        out: &mut [u8],
+        row_len: usize,
+        tail: impl Fn(usize, &mut [u8]) + Sync,
+    ) {
         let n = self.config.n;
         let packing = self.packing;
         let words = packing.words;
-        for_each_row_chunk(out, n, &|rows, first| {
-            for (offset, row) in rows.chunks_exact_mut(n).enumerate() {
+        for_each_row_chunk(out, row_len, &|rows, first| {
+            for (offset, row) in rows.chunks_exact_mut(row_len).enumerate() {
                 let env = first + offset;
-                let packed = &column[env * words..(env + 1) * words];
-                for (position, slot) in row.iter_mut().enumerate() {
-                    *slot = packing.digit(packed, position);
-                }
+                let (digits, rest) = row.split_at_mut(n);
+                packing.unpack(&column[env * words..(env + 1) * words], digits);
+                tail(env, rest);
             }
         });
     }
@@ -761,23 +762,32 @@ fn reset_env(
             break;
         }
     }
-    for (index, word) in anti_goal.iter_mut().enumerate() {
-        let goal_word = goal[index];
-        let count = packing.per_word.min(packing.n - index * packing.per_word);
-        let mut packed = 0u64;
-        for slot in 0..count {
-            let shift = slot as u32 * packing.bits;
-            let target = anti_goal_digit(
-                (goal_word >> shift) & packing.mask,
-                packing.values,
-                params.anti_goal,
-            );
-            packed |= target << shift;
+    // Only the competent and policy adversaries read the anti-goal.
+    if params.needs_anti_goal {
+        for (word, &goal_word) in anti_goal.iter_mut().zip(goal.iter()) {
+            *word = anti_goal_word(packing, goal_word, params.anti_goal);
         }
-        *word = packed;
     }
     *steps = 0;
     *stream = key.0;
+}
+
+/// The anti-goal of one packed goal word, digit by digit (digits past `n` are zero and map
+/// to digits the env never reads).
+#[inline]
+fn anti_goal_word(packing: &Packing, goal_word: u64, anti_goal: AntiGoal) -> u64 {
+    let mut packed = 0u64;
+    let mut shift = 0;
+    while shift + packing.bits <= 64 {
+        let target = anti_goal_digit(
+            (goal_word >> shift) & packing.mask,
+            packing.values,
+            anti_goal,
+        );
+        packed |= target << shift;
+        shift += packing.bits;
+    }
+    packed
 }
 
 /// Fills a packed row with uniform digits, [`draws_per_value`] digits per 64-bit value.
@@ -785,19 +795,24 @@ fn reset_env(
 fn draw_digits(packing: &Packing, key: StreamKey, counter: &mut u64, row: &mut [u64]) {
     // Digits accumulate in a register per word: or-ing into `row` in memory would chain
     // every digit through a store and a reload.
+    let (values, bits) = (packing.values, packing.bits);
     let mut fraction = Fraction(0);
     let mut left = 0;
-    for (index, word) in row.iter_mut().enumerate() {
-        let count = packing.per_word.min(packing.n - index * packing.per_word);
+    let mut remaining = packing.n;
+    for word in row.iter_mut() {
+        let count = packing.per_word.min(remaining);
+        remaining -= count;
         let mut packed = 0u64;
-        for slot in 0..count {
+        let mut shift = 0;
+        for _ in 0..count {
             if left == 0 {
                 fraction = Fraction(key.draw(*counter));
                 *counter += 1;
                 left = packing.digits_per_draw;
             }
             left -= 1;
-            packed |= fraction.below(packing.values) << (slot as u32 * packing.bits);
+            packed |= fraction.below(values) << shift;
+            shift += bits;
         }
         *word = packed;
     }
@@ -1041,8 +1056,66 @@ fn step_one_word<const ADVERSARY: u8>(
         any_done |= success | cut;
     }
     if any_done {
-        reset_done(params, columns, first_env);
+        reset_done_one_word(params, columns, first_env);
     }
+}
+
+/// [`reset_done`] for one-word rows: the same draws as [`reset_env`] (so both paths give
+/// identical episodes), with every row held in a register.
+fn reset_done_one_word(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+    let packing = params.packing;
+    let (n, values, bits, state_len) = (packing.n, packing.values, packing.bits, params.state_len);
+    let draw_word = |key: StreamKey, counter: &mut u64| {
+        let mut packed = 0u64;
+        let mut shift = 0;
+        let mut fraction = Fraction(0);
+        let mut left = 0;
+        for _ in 0..n {
+            // Same refill points as `draw_digits`: a fresh value every `digits_per_draw`.
+            if left == 0 {
+                fraction = Fraction(key.draw(*counter));
+                *counter += 1;
+                left = packing.digits_per_draw;
+            }
+            left -= 1;
+            packed |= fraction.below(values) << shift;
+            shift += bits;
+        }
+        packed
+    };
+    for_each_done(columns.terminated, columns.truncated, |env| {
+        let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
+        let (digits_out, cursors_out) = final_row.split_at_mut(n);
+        let word = columns.digits[env];
+        for (slot, shift) in digits_out.iter_mut().zip((0..).step_by(bits as usize)) {
+            *slot = ((word >> shift) & packing.mask) as u8;
+        }
+        cursors_out[0] = columns.cursor[env] as u8;
+        if params.with_cursor_q {
+            cursors_out[1] = columns.adversary_cursor[env] as u8;
+        }
+
+        let episode = columns.episode[env] + 1;
+        columns.episode[env] = episode;
+        let key = episode_key(params.seed_key, (first_env + env) as u64, episode);
+        let mut counter = 0;
+        let digits = draw_word(key, &mut counter);
+        let mut cursors = Fraction(key.draw(counter));
+        counter += 1;
+        columns.cursor[env] = cursors.below(n as u64) as u32;
+        columns.adversary_cursor[env] = cursors.below(n as u64) as u32;
+        let mut goal = draw_word(key, &mut counter);
+        while goal == digits {
+            goal = draw_word(key, &mut counter);
+        }
+        columns.digits[env] = digits;
+        columns.goal[env] = goal;
+        if params.needs_anti_goal {
+            columns.anti_goal[env] = anti_goal_word(&packing, goal, params.anti_goal);
+        }
+        columns.steps[env] = 0;
+        columns.stream[env] = key.0;
+    });
 }
 
 /// Saves the final state of every done env of the chunk and starts its next episode.
@@ -1050,17 +1123,12 @@ fn reset_done(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
     let words = columns.words;
     let n = params.packing.n;
     let state_len = params.state_len;
-    for env in 0..columns.cursor.len() {
-        if !(columns.terminated[env] | columns.truncated[env]) {
-            continue;
-        }
+    for_each_done(columns.terminated, columns.truncated, |env| {
         let range = env * words..(env + 1) * words;
         let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
-        for (position, slot) in final_row[..n].iter_mut().enumerate() {
-            *slot = params
-                .packing
-                .digit(&columns.digits[range.clone()], position);
-        }
+        params
+            .packing
+            .unpack(&columns.digits[range.clone()], &mut final_row[..n]);
         final_row[n] = columns.cursor[env] as u8;
         if params.with_cursor_q {
             final_row[n + 1] = columns.adversary_cursor[env] as u8;
@@ -1079,7 +1147,7 @@ fn reset_done(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
             &mut columns.steps[env],
             &mut columns.stream[env],
         );
-    }
+    });
 }
 
 impl BatchEnv for DigitFlip {
@@ -1133,28 +1201,17 @@ impl BatchEnv for DigitFlip {
     }
 
     fn write_states(&self, out: &mut [u8]) {
-        let n = self.config.n;
-        let state_len = self.codec.state_len();
-        let packing = self.packing;
-        let words = packing.words;
         let with_q = self.config.has_adversary_cursor();
-        for_each_row_chunk(out, state_len, &|rows, first| {
-            for (offset, row) in rows.chunks_exact_mut(state_len).enumerate() {
-                let env = first + offset;
-                let digits = &self.digits[env * words..(env + 1) * words];
-                for (position, slot) in row[..n].iter_mut().enumerate() {
-                    *slot = packing.digit(digits, position);
-                }
-                row[n] = self.cursor[env] as u8;
-                if with_q {
-                    row[n + 1] = self.adversary_cursor[env] as u8;
-                }
+        self.write_packed_rows(&self.digits, out, self.codec.state_len(), |env, cursors| {
+            cursors[0] = self.cursor[env] as u8;
+            if with_q {
+                cursors[1] = self.adversary_cursor[env] as u8;
             }
         });
     }
 
     fn write_goals(&self, out: &mut [u8]) {
-        self.write_digit_rows(&self.goal, out);
+        self.write_packed_rows(&self.goal, out, self.config.n, |_, _| {});
     }
 
     fn final_states(&self) -> &[u8] {
@@ -1278,7 +1335,57 @@ mod tests {
         let (_, shift) = packing.locate::<1>(8);
         for expected in [1, 2, 3, 0, 1] {
             row[0] = packing.flipped(row[0], shift);
-            assert_eq!(packing.digit(&row, 8), expected);
+            assert_eq!((row[0] >> shift) & packing.mask, expected);
+        }
+    }
+
+    /// The one-word reset path must draw exactly the episodes of the general one.
+    #[test]
+    fn one_word_resets_match_general_resets() {
+        for (n, r, adversary) in [
+            (9usize, 4u32, AdversaryKind::Competent),
+            (64, 1, AdversaryKind::None),
+            (20, 2, AdversaryKind::Policy),
+            (1, 1, AdversaryKind::Random),
+            (7, 254, AdversaryKind::Competent),
+        ] {
+            let config = DigitFlipConfig {
+                adversary,
+                ..DigitFlipConfig::new(n, r)
+            };
+            let mut env = DigitFlip::new(config, 16).unwrap();
+            assert_eq!(env.packing.words, 1, "({n},{r}) should be one word");
+            env.reset(5);
+            let params = env.params();
+            // Mark every env done and let the one-word path start episode 1.
+            env.terminated.fill(true);
+            let columns = env.columns(&[], &[]);
+            reset_done_one_word(&params, columns, 0);
+            for index in 0..16 {
+                let (mut digits, mut goal, mut anti) = ([0u64], [0u64], [0u64]);
+                let (mut cursor, mut adversary_cursor, mut steps, mut stream) = (0, 0, 7, 0);
+                reset_env(
+                    &params,
+                    index,
+                    1,
+                    &mut digits,
+                    &mut goal,
+                    &mut anti,
+                    &mut cursor,
+                    &mut adversary_cursor,
+                    &mut steps,
+                    &mut stream,
+                );
+                assert_eq!(env.digits[index], digits[0], "({n},{r}) env {index} digits");
+                assert_eq!(env.goal[index], goal[0]);
+                assert_eq!(env.cursor[index], cursor);
+                assert_eq!(env.adversary_cursor[index], adversary_cursor);
+                assert_eq!(env.stream[index], stream);
+                if params.needs_anti_goal {
+                    assert_eq!(env.anti_goal[index], anti[0]);
+                }
+                assert_eq!((env.steps[index], steps), (0, 0));
+            }
         }
     }
 

@@ -75,3 +75,35 @@ where
         .enumerate()
         .for_each(|(index, rows)| fill(rows, index * CHUNK_ENVS));
 }
+
+/// Calls `reset(env)` for every env of a chunk that is terminated or truncated, in
+/// increasing order. Done envs are rare (about one in fifty per step), so the flags are
+/// scanned eight at a time as one 64-bit word and only set bytes are visited.
+#[inline]
+pub fn for_each_done(terminated: &[bool], truncated: &[bool], mut reset: impl FnMut(usize)) {
+    debug_assert_eq!(terminated.len(), truncated.len());
+    let len = terminated.len().min(truncated.len());
+    // SAFETY: `bool` has size 1 and alignment 1 and its only values are the bytes 0 and 1,
+    // so a `bool` slice is a valid `u8` slice of the same length.
+    let (terminated, truncated) = unsafe {
+        (
+            std::slice::from_raw_parts(terminated.as_ptr().cast::<u8>(), len),
+            std::slice::from_raw_parts(truncated.as_ptr().cast::<u8>(), len),
+        )
+    };
+    let blocks = terminated.chunks_exact(8).zip(truncated.chunks_exact(8));
+    for (block, (a, b)) in blocks.enumerate() {
+        let mut done = u64::from_le_bytes(a.try_into().expect("8 bytes"))
+            | u64::from_le_bytes(b.try_into().expect("8 bytes"));
+        while done != 0 {
+            let byte = done.trailing_zeros() / 8;
+            reset(block * 8 + byte as usize);
+            done &= !(0xFFu64 << (byte * 8));
+        }
+    }
+    for env in len / 8 * 8..len {
+        if terminated[env] | truncated[env] != 0 {
+            reset(env);
+        }
+    }
+}
