@@ -15,6 +15,8 @@ if [ "${IGOAL_HEAVY_TESTS:-0}" = "1" ]; then
 fi
 if cargo nextest --version >/dev/null 2>&1; then
     cargo nextest run "${nextest_args[@]}"
+    # nextest does not run doctests.
+    cargo test --doc
 else
     echo "cargo-nextest not found; falling back to cargo test" >&2
     cargo test

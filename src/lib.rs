@@ -3,6 +3,8 @@
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
 //!   adversary slot, registry and observation encoders.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
+//! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
+//!   and safetensors snapshots with metadata.
 //! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
 //!   SVG/PNG figures in the paper's style.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
@@ -12,6 +14,7 @@
 pub mod bench;
 pub mod env;
 pub mod error;
+pub mod nn;
 pub mod report;
 pub mod rng;
 

@@ -1,0 +1,975 @@
+//! The multilayer perceptron, its workspaces and its gradients.
+//!
+//! Layout (invariant): all parameters live in one contiguous `Vec<f32>`, layer after layer,
+//! each layer its weight matrix `[outputs, inputs]` row-major (PyTorch's `nn.Linear`
+//! layout) followed by its bias `[outputs]`. [`Gradients`] uses the same layout, so the
+//! optimizer, clipping and Polyak averaging are loops over flat slices.
+//!
+//! Activations are row-major `[batch, features]`. A layer computes
+//! `output = input · weightᵀ + bias` with one faer GEMM (`Par::Seq`), then adds the bias
+//! and applies ReLU in a single pass over the output (hidden layers only; the last layer
+//! is linear).
+
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
+
+use super::NnError;
+use super::rng::SplitMix64;
+
+/// How initial weights are drawn. Both are uniform; they differ in the bound.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum Initialization {
+    /// PyTorch's `nn.Linear` default: weights and biases uniform on
+    /// `±1/sqrt(fan_in)`. CleanRL's DQN uses this, so it is the default.
+    #[default]
+    PyTorchDefault,
+    /// Kaiming/He uniform for ReLU: weights uniform on `±sqrt(6/fan_in)`, biases zero.
+    HeUniform,
+}
+
+/// Where one layer's parameters sit in the flat parameter vector.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct LayerShape {
+    pub(super) inputs: usize,
+    pub(super) outputs: usize,
+    pub(super) weight_offset: usize,
+    pub(super) bias_offset: usize,
+}
+
+impl LayerShape {
+    fn weight_range(&self) -> core::ops::Range<usize> {
+        self.weight_offset..self.weight_offset + self.inputs * self.outputs
+    }
+
+    fn bias_range(&self) -> core::ops::Range<usize> {
+        self.bias_offset..self.bias_offset + self.outputs
+    }
+}
+
+/// A fully connected network: ReLU after every hidden layer, linear output.
+///
+/// `layer_sizes` lists the widths from input to output, e.g. `[45, 64, 64, 2]` has three
+/// layers. Cloning gives an independent copy (a target network, a frozen adversary).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Mlp {
+    layer_sizes: Vec<usize>,
+    layers: Vec<LayerShape>,
+    parameters: Vec<f32>,
+}
+
+impl Mlp {
+    /// Builds a network with PyTorch's default initialization drawn from `seed`.
+    ///
+    /// The same sizes and seed always give bit-identical weights, on any machine.
+    pub fn new(layer_sizes: &[usize], seed: u64) -> Result<Self, NnError> {
+        Self::with_initialization(layer_sizes, seed, Initialization::PyTorchDefault)
+    }
+
+    /// Builds a network with the chosen initialization drawn from `seed`.
+    pub fn with_initialization(
+        layer_sizes: &[usize],
+        seed: u64,
+        initialization: Initialization,
+    ) -> Result<Self, NnError> {
+        let mut network = Self::zeros(layer_sizes)?;
+        let mut generator = SplitMix64::new(seed);
+        for layer in network.layers.clone() {
+            let fan_in = layer.inputs as f32;
+            let (weight_bound, bias_bound) = match initialization {
+                Initialization::PyTorchDefault => (1.0 / fan_in.sqrt(), 1.0 / fan_in.sqrt()),
+                Initialization::HeUniform => ((6.0 / fan_in).sqrt(), 0.0),
+            };
+            for weight in &mut network.parameters[layer.weight_range()] {
+                *weight = generator.next_symmetric_f32(weight_bound);
+            }
+            for bias in &mut network.parameters[layer.bias_range()] {
+                *bias = if bias_bound > 0.0 {
+                    generator.next_symmetric_f32(bias_bound)
+                } else {
+                    0.0
+                };
+            }
+        }
+        Ok(network)
+    }
+
+    /// Builds a network whose parameters are all zero (the loader fills them in).
+    pub(super) fn zeros(layer_sizes: &[usize]) -> Result<Self, NnError> {
+        if layer_sizes.len() < 2 {
+            return Err(NnError::InvalidArchitecture {
+                layer_sizes: layer_sizes.to_vec(),
+                reason: "need at least an input and an output size".into(),
+            });
+        }
+        if let Some(position) = layer_sizes.iter().position(|&size| size == 0) {
+            return Err(NnError::InvalidArchitecture {
+                layer_sizes: layer_sizes.to_vec(),
+                reason: format!("size at position {position} is zero"),
+            });
+        }
+        let mut layers = Vec::with_capacity(layer_sizes.len() - 1);
+        let mut offset = 0usize;
+        for pair in layer_sizes.windows(2) {
+            let (inputs, outputs) = (pair[0], pair[1]);
+            let weight_count =
+                inputs
+                    .checked_mul(outputs)
+                    .ok_or_else(|| NnError::InvalidArchitecture {
+                        layer_sizes: layer_sizes.to_vec(),
+                        reason: "parameter count overflows usize".into(),
+                    })?;
+            layers.push(LayerShape {
+                inputs,
+                outputs,
+                weight_offset: offset,
+                bias_offset: offset + weight_count,
+            });
+            offset = offset
+                .checked_add(weight_count)
+                .and_then(|offset| offset.checked_add(outputs))
+                .ok_or_else(|| NnError::InvalidArchitecture {
+                    layer_sizes: layer_sizes.to_vec(),
+                    reason: "parameter count overflows usize".into(),
+                })?;
+        }
+        Ok(Self {
+            layer_sizes: layer_sizes.to_vec(),
+            layers,
+            parameters: vec![0.0; offset],
+        })
+    }
+
+    /// Number of parameters (weights and biases) a network of these sizes has, or `None`
+    /// if it overflows. Lets the loader check a file's claim before allocating.
+    pub fn parameter_count_of(layer_sizes: &[usize]) -> Option<usize> {
+        layer_sizes.windows(2).try_fold(0usize, |total, pair| {
+            pair[0]
+                .checked_mul(pair[1])?
+                .checked_add(pair[1])?
+                .checked_add(total)
+        })
+    }
+
+    /// Widths from input to output.
+    pub fn layer_sizes(&self) -> &[usize] {
+        &self.layer_sizes
+    }
+
+    /// Number of input features per row.
+    pub fn input_size(&self) -> usize {
+        self.layer_sizes[0]
+    }
+
+    /// Number of outputs per row (Q-values: one per action).
+    pub fn output_size(&self) -> usize {
+        self.layer_sizes[self.layer_sizes.len() - 1]
+    }
+
+    /// Number of layers (weight matrices).
+    pub fn layer_count(&self) -> usize {
+        self.layers.len()
+    }
+
+    /// Widest layer, input included: the size of one row of a scratch buffer.
+    pub fn max_width(&self) -> usize {
+        self.layer_sizes.iter().copied().max().unwrap_or(0)
+    }
+
+    /// All parameters, flat, in the layout the module doc describes.
+    pub fn parameters(&self) -> &[f32] {
+        &self.parameters
+    }
+
+    /// All parameters, flat and writable (the optimizer's view).
+    pub fn parameters_mut(&mut self) -> &mut [f32] {
+        &mut self.parameters
+    }
+
+    /// Weight matrix of `layer`, `[outputs, inputs]` row-major.
+    pub fn weight(&self, layer: usize) -> &[f32] {
+        &self.parameters[self.layers[layer].weight_range()]
+    }
+
+    /// Bias of `layer`, `[outputs]`.
+    pub fn bias(&self, layer: usize) -> &[f32] {
+        &self.parameters[self.layers[layer].bias_range()]
+    }
+
+    pub(super) fn weight_mut(&mut self, layer: usize) -> &mut [f32] {
+        let range = self.layers[layer].weight_range();
+        &mut self.parameters[range]
+    }
+
+    pub(super) fn bias_mut(&mut self, layer: usize) -> &mut [f32] {
+        let range = self.layers[layer].bias_range();
+        &mut self.parameters[range]
+    }
+
+    /// Hard copy: `self = other`, without allocating (the DQN target network update).
+    pub fn copy_from(&mut self, other: &Mlp) -> Result<(), NnError> {
+        self.check_same_architecture(other)?;
+        self.parameters.copy_from_slice(&other.parameters);
+        Ok(())
+    }
+
+    /// Polyak averaging: `self = (1 - tau) * self + tau * other`.
+    ///
+    /// `self` is the target network and `other` the online one; `tau = 1` is a hard copy,
+    /// `tau = 0` leaves `self` unchanged.
+    pub fn polyak(&mut self, other: &Mlp, tau: f32) -> Result<(), NnError> {
+        self.check_same_architecture(other)?;
+        if !(0.0..=1.0).contains(&tau) {
+            return Err(NnError::InvalidArgument {
+                name: "tau",
+                reason: format!("{tau} is outside [0, 1]"),
+            });
+        }
+        let keep = 1.0 - tau;
+        for (target, &online) in self.parameters.iter_mut().zip(&other.parameters) {
+            *target = keep * *target + tau * online;
+        }
+        Ok(())
+    }
+
+    fn check_same_architecture(&self, other: &Mlp) -> Result<(), NnError> {
+        if self.layer_sizes == other.layer_sizes {
+            Ok(())
+        } else {
+            Err(NnError::ArchitectureMismatch {
+                expected: self.layer_sizes.clone(),
+                found: other.layer_sizes.clone(),
+            })
+        }
+    }
+
+    /// Index of the first non-finite parameter, if any (NaN or infinite weights).
+    pub fn first_non_finite(&self) -> Option<usize> {
+        self.parameters.iter().position(|value| !value.is_finite())
+    }
+
+    /// Training forward pass: keeps every layer's activations in `workspace` for
+    /// [`Mlp::backward`] and returns the outputs, `[batch, output_size]` row-major.
+    ///
+    /// `input` is `[batch, input_size]` row-major. Any batch works: a larger batch than
+    /// the workspace has seen grows it once; after that nothing is allocated. DQN can stack
+    /// `s` and `s'` into one batch and back-propagate through the `s` rows only (see
+    /// [`Mlp::backward`]).
+    ///
+    /// # Panics
+    /// If `input.len() != batch * input_size` or the workspace was built for another
+    /// architecture.
+    pub fn forward_into<'workspace>(
+        &self,
+        input: &[f32],
+        batch: usize,
+        workspace: &'workspace mut Workspace,
+    ) -> &'workspace [f32] {
+        self.check_input(input, batch);
+        assert_eq!(
+            workspace.layer_sizes, self.layer_sizes,
+            "workspace was built for another architecture"
+        );
+        workspace.reserve(batch);
+        workspace.batch = batch;
+        workspace.activations[0][..input.len()].copy_from_slice(input);
+        for (index, layer) in self.layers.iter().enumerate() {
+            let (before, after) = workspace.activations.split_at_mut(index + 1);
+            layer_forward(
+                self,
+                index,
+                &before[index][..batch * layer.inputs],
+                &mut after[0][..batch * layer.outputs],
+                &mut workspace.narrow_scratch,
+                batch,
+            );
+        }
+        &workspace.activations[self.layers.len()][..batch * self.output_size()]
+    }
+
+    /// Inference forward pass: only two ping-pong buffers, no stored activations, so one
+    /// small workspace serves thousands of rows (acting, EHER candidate ranking).
+    ///
+    /// Returns `[batch, output_size]` row-major. Grows `workspace` once if `batch` exceeds
+    /// what it has seen; allocation-free after that.
+    ///
+    /// # Panics
+    /// If `input.len() != batch * input_size`.
+    pub fn forward_inference<'workspace>(
+        &self,
+        input: &[f32],
+        batch: usize,
+        workspace: &'workspace mut InferenceWorkspace,
+    ) -> &'workspace [f32] {
+        self.check_input(input, batch);
+        workspace.reserve(batch, self.max_width());
+        let InferenceWorkspace {
+            buffers: [first, second],
+            narrow_scratch,
+            ..
+        } = workspace;
+        let (mut source, mut destination) = (first, second);
+        for (index, layer) in self.layers.iter().enumerate() {
+            let layer_input: &[f32] = if index == 0 {
+                input
+            } else {
+                &source[..batch * layer.inputs]
+            };
+            layer_forward(
+                self,
+                index,
+                layer_input,
+                &mut destination[..batch * layer.outputs],
+                narrow_scratch,
+                batch,
+            );
+            core::mem::swap(&mut source, &mut destination);
+        }
+        &source[..batch * self.output_size()]
+    }
+
+    /// Allocating convenience forward for tests and one-off evaluation.
+    pub fn predict(&self, input: &[f32], batch: usize) -> Vec<f32> {
+        let mut workspace = InferenceWorkspace::new(self, batch);
+        self.forward_inference(input, batch, &mut workspace)
+            .to_vec()
+    }
+
+    /// Backward pass through the activations of the last [`Mlp::forward_into`].
+    ///
+    /// `output_gradient` is d loss / d output for the first `rows` rows of that forward
+    /// batch, `[rows, output_size]` row-major, `rows <= batch`. Rows after it count as
+    /// having zero gradient: this is how DQN back-propagates only the `s` half of a stacked
+    /// `[s; s']` forward without paying for the `s'` rows.
+    ///
+    /// **Overwrites** `gradients` (no accumulation, no need to zero them first). To sum
+    /// over several batches, backward into a second [`Gradients`] and call
+    /// [`Gradients::accumulate`].
+    ///
+    /// # Panics
+    /// If `output_gradient` is not a whole number of rows, has more rows than the forward
+    /// batch, or the workspace or gradients belong to another architecture.
+    pub fn backward(
+        &self,
+        workspace: &mut Workspace,
+        output_gradient: &[f32],
+        gradients: &mut Gradients,
+    ) {
+        let output_size = self.output_size();
+        assert_eq!(
+            output_gradient.len() % output_size,
+            0,
+            "output gradient length {} is not a multiple of the output size {output_size}",
+            output_gradient.len()
+        );
+        let rows = output_gradient.len() / output_size;
+        assert!(
+            rows <= workspace.batch,
+            "output gradient has {rows} rows but the last forward had {}",
+            workspace.batch
+        );
+        assert_eq!(
+            workspace.layer_sizes, self.layer_sizes,
+            "workspace was built for another architecture"
+        );
+        assert_eq!(
+            gradients.values.len(),
+            self.parameters.len(),
+            "gradients were built for another architecture"
+        );
+        let Workspace {
+            activations,
+            delta_current,
+            delta_next,
+            ..
+        } = workspace;
+        let (mut current, mut next) = (delta_current, delta_next);
+        for (index, layer) in self.layers.iter().enumerate().rev() {
+            let delta: &[f32] = if index == self.layers.len() - 1 {
+                output_gradient
+            } else {
+                &current[..rows * layer.outputs]
+            };
+            let layer_input = &activations[index][..rows * layer.inputs];
+            let (weight_gradient, bias_gradient) =
+                gradients.values[layer.weight_offset..].split_at_mut(layer.inputs * layer.outputs);
+            // d weight [outputs, inputs] = deltaᵀ [outputs, rows] · input [rows, inputs].
+            matmul(
+                MatMut::from_row_major_slice_mut(weight_gradient, layer.outputs, layer.inputs),
+                Accum::Replace,
+                MatRef::from_row_major_slice(delta, rows, layer.outputs).transpose(),
+                MatRef::from_row_major_slice(layer_input, rows, layer.inputs),
+                1.0,
+                Par::Seq,
+            );
+            let bias_gradient = &mut bias_gradient[..layer.outputs];
+            bias_gradient.fill(0.0);
+            for delta_row in delta.chunks_exact(layer.outputs) {
+                for (sum, &value) in bias_gradient.iter_mut().zip(delta_row) {
+                    *sum += value;
+                }
+            }
+            if index == 0 {
+                // The input needs no gradient: skip the most expensive product.
+                break;
+            }
+            // d input [rows, inputs] = delta [rows, outputs] · weight [outputs, inputs],
+            // then through the ReLU that produced the input: zero where it was clamped.
+            let input_gradient = &mut next[..rows * layer.inputs];
+            let weight = self.weight(index);
+            matmul(
+                MatMut::from_row_major_slice_mut(&mut *input_gradient, rows, layer.inputs),
+                Accum::Replace,
+                MatRef::from_row_major_slice(delta, rows, layer.outputs),
+                MatRef::from_row_major_slice(weight, layer.outputs, layer.inputs),
+                1.0,
+                Par::Seq,
+            );
+            for (gradient, &activation) in input_gradient.iter_mut().zip(layer_input) {
+                if activation <= 0.0 {
+                    *gradient = 0.0;
+                }
+            }
+            core::mem::swap(&mut current, &mut next);
+        }
+    }
+
+    fn check_input(&self, input: &[f32], batch: usize) {
+        assert_eq!(
+            input.len(),
+            batch * self.input_size(),
+            "input has {} values, expected batch {batch} x input size {}",
+            input.len(),
+            self.input_size()
+        );
+    }
+}
+
+/// Layers with at most this many outputs write their GEMM result column-major into a
+/// scratch buffer and transpose it into the row-major output while adding the bias.
+///
+/// Why: faer's GEMM is slow when the row-major result is this narrow. Measured on the
+/// [45, 64, 64, 2] net at batch 64 (Xeon, AVX-512 kernels): the 64 -> 2 output layer took
+/// 1.8 us written row-major against 0.6 us column-major plus the transpose, and 1.4 us
+/// with hand-written dot products. Q-networks end in a handful of actions, so every
+/// forward pays this.
+const NARROW_OUTPUTS: usize = 8;
+
+/// Layer `index`: `output = input · weightᵀ + bias`, then ReLU unless it is the last layer.
+///
+/// The bias and the ReLU are one pass over the GEMM's output, which is still in cache.
+fn layer_forward(
+    network: &Mlp,
+    index: usize,
+    input: &[f32],
+    output: &mut [f32],
+    narrow_scratch: &mut [f32],
+    batch: usize,
+) {
+    let layer = &network.layers[index];
+    let (weight, bias) = (network.weight(index), network.bias(index));
+    let relu = index + 1 != network.layers.len();
+    if layer.outputs <= NARROW_OUTPUTS {
+        let scratch = &mut narrow_scratch[..batch * layer.outputs];
+        matmul(
+            MatMut::from_column_major_slice_mut(&mut *scratch, batch, layer.outputs),
+            Accum::Replace,
+            MatRef::from_row_major_slice(input, batch, layer.inputs),
+            MatRef::from_row_major_slice(weight, layer.outputs, layer.inputs).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        for (unit, (column, &offset)) in scratch.chunks_exact(batch).zip(bias).enumerate() {
+            for (row, &value) in column.iter().enumerate() {
+                let sum = value + offset;
+                output[row * layer.outputs + unit] = if relu { sum.max(0.0) } else { sum };
+            }
+        }
+        return;
+    }
+    matmul(
+        MatMut::from_row_major_slice_mut(&mut *output, batch, layer.outputs),
+        Accum::Replace,
+        MatRef::from_row_major_slice(input, batch, layer.inputs),
+        MatRef::from_row_major_slice(weight, layer.outputs, layer.inputs).transpose(),
+        1.0,
+        Par::Seq,
+    );
+    if relu {
+        for row in output.chunks_exact_mut(layer.outputs) {
+            for (value, &offset) in row.iter_mut().zip(bias) {
+                *value = (*value + offset).max(0.0);
+            }
+        }
+    } else {
+        for row in output.chunks_exact_mut(layer.outputs) {
+            for (value, &offset) in row.iter_mut().zip(bias) {
+                *value += offset;
+            }
+        }
+    }
+}
+
+/// Scratch memory for training: every layer's activations (the input copied in as layer
+/// zero) and two buffers for back-propagated deltas.
+///
+/// Built for one architecture and a batch capacity; reuse it every step.
+#[derive(Clone, Debug)]
+pub struct Workspace {
+    layer_sizes: Vec<usize>,
+    capacity: usize,
+    batch: usize,
+    activations: Vec<Vec<f32>>,
+    delta_current: Vec<f32>,
+    delta_next: Vec<f32>,
+    narrow_scratch: Vec<f32>,
+}
+
+impl Workspace {
+    /// Allocates room for batches of up to `max_batch` rows of `network`.
+    pub fn new(network: &Mlp, max_batch: usize) -> Self {
+        let mut workspace = Self {
+            layer_sizes: network.layer_sizes.clone(),
+            capacity: 0,
+            batch: 0,
+            activations: vec![Vec::new(); network.layer_sizes.len()],
+            delta_current: Vec::new(),
+            delta_next: Vec::new(),
+            narrow_scratch: Vec::new(),
+        };
+        workspace.reserve(max_batch);
+        workspace
+    }
+
+    /// Rows the last forward pass computed.
+    pub fn batch(&self) -> usize {
+        self.batch
+    }
+
+    /// Largest batch that runs without allocating.
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Outputs of the last forward pass, `[batch, output_size]`.
+    pub fn output(&self) -> &[f32] {
+        let output_size = self.layer_sizes[self.layer_sizes.len() - 1];
+        &self.activations[self.activations.len() - 1][..self.batch * output_size]
+    }
+
+    fn reserve(&mut self, batch: usize) {
+        if batch <= self.capacity {
+            return;
+        }
+        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes) {
+            buffer.resize(batch * size, 0.0);
+        }
+        let max_width = self.layer_sizes.iter().copied().max().unwrap_or(0);
+        self.delta_current.resize(batch * max_width, 0.0);
+        self.delta_next.resize(batch * max_width, 0.0);
+        self.narrow_scratch.resize(batch * NARROW_OUTPUTS, 0.0);
+        self.capacity = batch;
+    }
+}
+
+/// Scratch memory for inference: two ping-pong buffers of `batch x max_width` (and a
+/// small one for narrow layers).
+///
+/// Not tied to one architecture: networks of any shape may share it (one per thread).
+#[derive(Clone, Debug, Default)]
+pub struct InferenceWorkspace {
+    buffers: [Vec<f32>; 2],
+    narrow_scratch: Vec<f32>,
+}
+
+impl InferenceWorkspace {
+    /// Allocates room for batches of up to `max_batch` rows of `network`.
+    pub fn new(network: &Mlp, max_batch: usize) -> Self {
+        let mut workspace = Self::default();
+        workspace.reserve(max_batch, network.max_width());
+        workspace
+    }
+
+    /// Each buffer grows on its own need: a narrow network at a large batch can need more
+    /// scratch than the wide network that sized the ping-pong buffers.
+    fn reserve(&mut self, batch: usize, max_width: usize) {
+        let needed = batch * max_width;
+        for buffer in &mut self.buffers {
+            if buffer.len() < needed {
+                buffer.resize(needed, 0.0);
+            }
+        }
+        let narrow_needed = batch * NARROW_OUTPUTS;
+        if self.narrow_scratch.len() < narrow_needed {
+            self.narrow_scratch.resize(narrow_needed, 0.0);
+        }
+    }
+}
+
+/// Gradients of a loss with respect to every parameter, in the network's flat layout.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Gradients {
+    values: Vec<f32>,
+}
+
+impl Gradients {
+    /// Zero gradients shaped like `network`.
+    pub fn new(network: &Mlp) -> Self {
+        Self {
+            values: vec![0.0; network.parameters.len()],
+        }
+    }
+
+    /// Flat gradient values, aligned with [`Mlp::parameters`].
+    pub fn as_slice(&self) -> &[f32] {
+        &self.values
+    }
+
+    /// Flat gradient values, writable (for custom accumulation or scaling).
+    pub fn as_mut_slice(&mut self) -> &mut [f32] {
+        &mut self.values
+    }
+
+    /// Sets every gradient to zero.
+    pub fn zero(&mut self) {
+        self.values.fill(0.0);
+    }
+
+    /// Adds `other` into `self`, for summing [`Mlp::backward`] results over several
+    /// batches (backward itself overwrites).
+    ///
+    /// # Panics
+    /// If the two belong to different architectures.
+    pub fn accumulate(&mut self, other: &Gradients) {
+        assert_eq!(
+            self.values.len(),
+            other.values.len(),
+            "gradients of different architectures"
+        );
+        for (sum, &value) in self.values.iter_mut().zip(&other.values) {
+            *sum += value;
+        }
+    }
+
+    /// Euclidean norm over all parameters, accumulated in `f64` so that thousands of
+    /// small squares do not lose precision.
+    ///
+    /// Eight independent partial sums: one serial `f64` chain cost 9 us on the 7.2k
+    /// parameters of the DQN net (add latency bound), the lanes vectorize.
+    pub fn global_norm(&self) -> f32 {
+        const SUM_LANES: usize = 8;
+        let mut lanes = [0.0f64; SUM_LANES];
+        let chunks = self.values.chunks_exact(SUM_LANES);
+        let tail: f64 = chunks
+            .remainder()
+            .iter()
+            .map(|&value| f64::from(value) * f64::from(value))
+            .sum();
+        for chunk in chunks {
+            for lane in 0..SUM_LANES {
+                lanes[lane] += f64::from(chunk[lane]) * f64::from(chunk[lane]);
+            }
+        }
+        (lanes.iter().sum::<f64>() + tail).sqrt() as f32
+    }
+
+    /// Scales the gradients so their global norm is at most `max_norm`, like PyTorch's
+    /// `clip_grad_norm_` (scale `max_norm / (norm + 1e-6)`, applied only when below one).
+    ///
+    /// Returns the norm before clipping, for logging.
+    pub fn clip_global_norm(&mut self, max_norm: f32) -> f32 {
+        let norm = self.global_norm();
+        let scale = max_norm / (norm + 1e-6);
+        if scale < 1.0 {
+            for value in &mut self.values {
+                *value *= scale;
+            }
+        }
+        norm
+    }
+}
+
+/// Writes the index of each row's largest value into `actions` (greedy actions).
+///
+/// `values` is `[rows, columns]` row-major. Ties go to the lowest index; NaN never wins.
+///
+/// # Panics
+/// If `values.len() != actions.len() * columns`.
+pub fn argmax_rows(values: &[f32], columns: usize, actions: &mut [u32]) {
+    assert_eq!(
+        values.len(),
+        actions.len() * columns,
+        "values must be rows x columns"
+    );
+    for (row, action) in values.chunks_exact(columns).zip(actions.iter_mut()) {
+        let mut best_index = 0;
+        let mut best_value = f32::NEG_INFINITY;
+        for (index, &value) in row.iter().enumerate() {
+            if value > best_value {
+                best_value = value;
+                best_index = index;
+            }
+        }
+        *action = best_index as u32;
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::reference::reference_forward;
+    use super::*;
+
+    fn sample_input(rows: usize, columns: usize, seed: u64) -> Vec<f32> {
+        let mut generator = SplitMix64::new(seed);
+        (0..rows * columns)
+            .map(|_| generator.next_symmetric_f32(1.0))
+            .collect()
+    }
+
+    #[test]
+    fn rejects_invalid_architectures() {
+        assert!(matches!(
+            Mlp::new(&[4], 0),
+            Err(NnError::InvalidArchitecture { .. })
+        ));
+        assert!(matches!(
+            Mlp::new(&[4, 0, 2], 0),
+            Err(NnError::InvalidArchitecture { .. })
+        ));
+    }
+
+    #[test]
+    fn parameter_layout_matches_pytorch_linear() {
+        let network = Mlp::new(&[3, 5, 2], 1).unwrap();
+        assert_eq!(network.parameters().len(), 3 * 5 + 5 + 5 * 2 + 2);
+        assert_eq!(
+            Mlp::parameter_count_of(&[3, 5, 2]),
+            Some(network.parameters().len())
+        );
+        assert_eq!(Mlp::parameter_count_of(&[usize::MAX, 2]), None);
+        assert_eq!(network.weight(0).len(), 15);
+        assert_eq!(network.bias(1).len(), 2);
+        assert_eq!(network.layer_count(), 2);
+    }
+
+    #[test]
+    fn same_seed_gives_same_weights_and_other_seed_differs() {
+        let first = Mlp::new(&[45, 64, 64, 2], 42).unwrap();
+        let again = Mlp::new(&[45, 64, 64, 2], 42).unwrap();
+        let other = Mlp::new(&[45, 64, 64, 2], 43).unwrap();
+        assert_eq!(first.parameters(), again.parameters());
+        let differing = first
+            .parameters()
+            .iter()
+            .zip(other.parameters())
+            .filter(|(left, right)| left != right)
+            .count();
+        assert!(differing > first.parameters().len() * 9 / 10);
+    }
+
+    #[test]
+    fn initialization_respects_its_bounds() {
+        let network = Mlp::new(&[16, 8, 4], 3).unwrap();
+        let bound = 1.0 / 4.0;
+        assert!(network.weight(0).iter().all(|weight| weight.abs() <= bound));
+        let he = Mlp::with_initialization(&[16, 8, 4], 3, Initialization::HeUniform).unwrap();
+        assert!(he.bias(0).iter().all(|&bias| bias == 0.0));
+        let he_bound = (6.0f32 / 16.0).sqrt();
+        assert!(he.weight(0).iter().all(|weight| weight.abs() <= he_bound));
+        assert!(he.weight(0).iter().any(|weight| weight.abs() > bound));
+    }
+
+    #[test]
+    fn forward_matches_the_f64_reference_at_several_batches() {
+        let network = Mlp::new(&[7, 16, 9, 3], 11).unwrap();
+        let parameters: Vec<f64> = network
+            .parameters()
+            .iter()
+            .map(|&value| value.into())
+            .collect();
+        let mut workspace = Workspace::new(&network, 2);
+        let mut inference = InferenceWorkspace::new(&network, 2);
+        for batch in [1, 2, 5, 64, 130] {
+            let input = sample_input(batch, 7, batch as u64);
+            let input64: Vec<f64> = input.iter().map(|&value| value.into()).collect();
+            let expected = reference_forward(&network, &parameters, &input64);
+            let training = network.forward_into(&input, batch, &mut workspace).to_vec();
+            let inferred = network.forward_inference(&input, batch, &mut inference);
+            assert_eq!(training, inferred, "both forward paths agree bit for bit");
+            for (got, want) in training.iter().zip(&expected) {
+                assert!((f64::from(*got) - want).abs() < 1e-5, "{got} vs {want}");
+            }
+        }
+        assert_eq!(workspace.capacity(), 130);
+    }
+
+    /// Narrow layers go through the column-major scratch, wide ones straight to the
+    /// output: both must agree with the oracle.
+    #[test]
+    fn narrow_and_wide_layers_match_the_reference() {
+        for sizes in [
+            vec![3, 4, 2],
+            vec![70, 5, 33, 1],
+            vec![17, 9, 8, 12],
+            vec![16, 40, 40],
+        ] {
+            let network = Mlp::new(&sizes, 5).unwrap();
+            let parameters: Vec<f64> = network
+                .parameters()
+                .iter()
+                .map(|&value| value.into())
+                .collect();
+            let input = sample_input(13, sizes[0], 2);
+            let input64: Vec<f64> = input.iter().map(|&value| value.into()).collect();
+            let expected = reference_forward(&network, &parameters, &input64);
+            for (got, want) in network.predict(&input, 13).iter().zip(&expected) {
+                assert!(
+                    (f64::from(*got) - want).abs() < 1e-5,
+                    "{sizes:?}: {got} vs {want}"
+                );
+            }
+        }
+    }
+
+    #[test]
+    fn one_inference_workspace_serves_networks_of_any_shape() {
+        let wide = Mlp::new(&[64, 64, 64], 1).unwrap();
+        let narrow = Mlp::new(&[2, 3, 2], 2).unwrap();
+        let mut workspace = InferenceWorkspace::new(&wide, 64);
+        let input = sample_input(1000, 2, 9);
+        let shared = narrow
+            .forward_inference(&input, 1000, &mut workspace)
+            .to_vec();
+        assert_eq!(shared, narrow.predict(&input, 1000));
+        let wide_input = sample_input(3, 64, 1);
+        let again = wide
+            .forward_inference(&wide_input, 3, &mut workspace)
+            .to_vec();
+        assert_eq!(again, wide.predict(&wide_input, 3));
+    }
+
+    #[test]
+    fn single_layer_network_is_linear() {
+        let mut network = Mlp::new(&[2, 1], 0).unwrap();
+        network.weight_mut(0).copy_from_slice(&[2.0, -3.0]);
+        network.bias_mut(0).copy_from_slice(&[0.5]);
+        assert_eq!(network.predict(&[1.0, 1.0, -1.0, 0.0], 2), vec![-0.5, -1.5]);
+    }
+
+    #[test]
+    fn copy_and_polyak_follow_their_formulas() {
+        let online = Mlp::new(&[4, 8, 2], 1).unwrap();
+        let mut target = Mlp::new(&[4, 8, 2], 2).unwrap();
+        let before = target.clone();
+        target.polyak(&online, 0.25).unwrap();
+        for ((&mixed, &old), &new) in target
+            .parameters()
+            .iter()
+            .zip(before.parameters())
+            .zip(online.parameters())
+        {
+            assert!((mixed - (0.75 * old + 0.25 * new)).abs() < 1e-7);
+        }
+        target.polyak(&online, 0.0).unwrap();
+        let unchanged = target.clone();
+        target.polyak(&online, 0.0).unwrap();
+        assert_eq!(target, unchanged);
+        target.polyak(&online, 1.0).unwrap();
+        assert_eq!(target.parameters(), online.parameters());
+        let mut copy = Mlp::new(&[4, 8, 2], 9).unwrap();
+        copy.copy_from(&online).unwrap();
+        assert_eq!(copy, online);
+        let mut wrong = Mlp::new(&[4, 7, 2], 9).unwrap();
+        assert!(matches!(
+            wrong.copy_from(&online),
+            Err(NnError::ArchitectureMismatch { .. })
+        ));
+        assert!(matches!(
+            wrong.polyak(&online, 0.5),
+            Err(NnError::ArchitectureMismatch { .. })
+        ));
+        assert!(matches!(
+            target.polyak(&online, 1.5),
+            Err(NnError::InvalidArgument { .. })
+        ));
+    }
+
+    #[test]
+    fn clipping_scales_to_the_bound_and_returns_the_old_norm() {
+        let network = Mlp::new(&[1, 1], 0).unwrap();
+        let mut gradients = Gradients::new(&network);
+        gradients.as_mut_slice().copy_from_slice(&[3.0, 4.0]);
+        assert_eq!(gradients.global_norm(), 5.0);
+        let norm = gradients.clip_global_norm(1.0);
+        assert_eq!(norm, 5.0);
+        assert!((gradients.global_norm() - 1.0).abs() < 1e-5);
+        let direction = gradients.as_slice()[0] / gradients.as_slice()[1];
+        assert!(
+            (direction - 0.75).abs() < 1e-6,
+            "clipping keeps the direction"
+        );
+        let norm = gradients.clip_global_norm(10.0);
+        assert!((norm - 1.0).abs() < 1e-5);
+        assert!(
+            (gradients.global_norm() - 1.0).abs() < 1e-5,
+            "under the bound: untouched"
+        );
+    }
+
+    /// Networks are shared across rayon workers (acting, ranking); each worker owns its
+    /// workspace.
+    #[test]
+    fn types_can_cross_threads() {
+        fn assert_send_sync<T: Send + Sync>() {}
+        assert_send_sync::<Mlp>();
+        assert_send_sync::<Workspace>();
+        assert_send_sync::<InferenceWorkspace>();
+        assert_send_sync::<Gradients>();
+    }
+
+    #[test]
+    fn accumulate_sums_two_backward_results() {
+        let network = Mlp::new(&[3, 4, 2], 6).unwrap();
+        let input = sample_input(4, 3, 3);
+        let output_gradient = sample_input(4, 2, 4);
+        let mut workspace = Workspace::new(&network, 4);
+        let mut whole = Gradients::new(&network);
+        network.forward_into(&input, 4, &mut workspace);
+        network.backward(&mut workspace, &output_gradient, &mut whole);
+        let mut sum = Gradients::new(&network);
+        let mut part = Gradients::new(&network);
+        for half in 0..2 {
+            network.forward_into(&input[half * 6..half * 6 + 6], 2, &mut workspace);
+            network.backward(
+                &mut workspace,
+                &output_gradient[half * 4..half * 4 + 4],
+                &mut part,
+            );
+            sum.accumulate(&part);
+        }
+        for (&left, &right) in sum.as_slice().iter().zip(whole.as_slice()) {
+            assert!((left - right).abs() < 1e-5, "{left} vs {right}");
+        }
+    }
+
+    #[test]
+    fn argmax_prefers_the_lowest_index_on_ties() {
+        let mut actions = [9u32; 3];
+        argmax_rows(&[1.0, 2.0, 2.0, 0.0, 5.0, 5.0], 2, &mut actions);
+        assert_eq!(actions, [1, 0, 0]);
+    }
+
+    #[test]
+    fn backward_of_a_row_prefix_equals_backward_of_that_batch_alone() {
+        let network = Mlp::new(&[5, 8, 3], 4).unwrap();
+        let input = sample_input(6, 5, 1);
+        let output_gradient = sample_input(3, 3, 2);
+        let mut workspace = Workspace::new(&network, 6);
+        let mut stacked = Gradients::new(&network);
+        network.forward_into(&input, 6, &mut workspace);
+        network.backward(&mut workspace, &output_gradient, &mut stacked);
+        let mut alone = Gradients::new(&network);
+        network.forward_into(&input[..15], 3, &mut workspace);
+        network.backward(&mut workspace, &output_gradient, &mut alone);
+        assert_eq!(stacked, alone);
+    }
+}

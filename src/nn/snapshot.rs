@@ -1,0 +1,867 @@
+//! Network snapshots as safetensors files (frozen IGOAL adversaries, checkpoints).
+//!
+//! File contract, readable from Python with `safetensors.safe_open(path, "pt")`:
+//!
+//! | tensor             | dtype | shape               |
+//! |--------------------|-------|---------------------|
+//! | `layers.{i}.weight`| F32   | `[outputs, inputs]` |
+//! | `layers.{i}.bias`  | F32   | `[outputs]`         |
+//!
+//! Values are little-endian, so a PyTorch `nn.Sequential` of `nn.Linear` layers loads them
+//! with a key rename. The `__metadata__` header (string to string, as safetensors
+//! requires) holds:
+//!
+//! | key              | value                                          |
+//! |------------------|------------------------------------------------|
+//! | `format`         | `igoal.nn.mlp`                                 |
+//! | `format_version` | `1`                                            |
+//! | `activation`     | `relu` (hidden layers; the output is linear)   |
+//! | `layer_sizes`    | JSON array, e.g. `[45,64,64,2]`                |
+//! | `env_id`         | environment registry id                        |
+//! | `training_step`  | decimal `u64`                                  |
+//! | `config_hash`    | free string                                    |
+//! | `extra.{key}`    | one per entry of [`SnapshotMeta::extras`]      |
+//!
+//! Saving writes a temporary file in the target directory, syncs it and renames it over the
+//! target, so a crash leaves either the old snapshot or the new one, never half of one.
+//! Loading checks everything and turns every defect into an [`NnError`] naming the file.
+
+use std::collections::{BTreeMap, HashMap};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+
+use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
+
+use super::{Mlp, NnError};
+
+const FORMAT: &str = "igoal.nn.mlp";
+const FORMAT_VERSION: &str = "1";
+const ACTIVATION: &str = "relu";
+const EXTRA_PREFIX: &str = "extra.";
+/// safetensors refuses headers above 100 MB; anything larger is not a snapshot of ours.
+const MAX_HEADER_BYTES: u64 = 100_000_000;
+
+/// What a snapshot records besides the weights.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SnapshotMeta {
+    /// Widths from input to output; must equal the saved network's.
+    pub layer_sizes: Vec<usize>,
+    /// Registry id of the environment the network was trained on.
+    pub env_id: String,
+    /// Training step at which the snapshot was taken.
+    pub training_step: u64,
+    /// Hash of the training configuration, to tell runs apart.
+    pub config_hash: String,
+    /// Free-form entries (seed, algorithm, git commit, ...).
+    pub extras: BTreeMap<String, String>,
+}
+
+impl SnapshotMeta {
+    /// Metadata for `network`, with its layer sizes filled in and no extras.
+    pub fn for_network(
+        network: &Mlp,
+        env_id: impl Into<String>,
+        training_step: u64,
+        config_hash: impl Into<String>,
+    ) -> Self {
+        Self {
+            layer_sizes: network.layer_sizes().to_vec(),
+            env_id: env_id.into(),
+            training_step,
+            config_hash: config_hash.into(),
+            extras: BTreeMap::new(),
+        }
+    }
+
+    fn to_header(&self) -> HashMap<String, String> {
+        let mut header = HashMap::new();
+        header.insert("format".into(), FORMAT.into());
+        header.insert("format_version".into(), FORMAT_VERSION.into());
+        header.insert("activation".into(), ACTIVATION.into());
+        header.insert(
+            "layer_sizes".into(),
+            serde_json::to_string(&self.layer_sizes).expect("a list of integers serializes"),
+        );
+        header.insert("env_id".into(), self.env_id.clone());
+        header.insert("training_step".into(), self.training_step.to_string());
+        header.insert("config_hash".into(), self.config_hash.clone());
+        for (key, value) in &self.extras {
+            header.insert(format!("{EXTRA_PREFIX}{key}"), value.clone());
+        }
+        header
+    }
+
+    fn from_header(path: &Path, header: &HashMap<String, String>) -> Result<Self, NnError> {
+        let invalid = |key: &str, reason: String| NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: key.to_string(),
+            reason,
+        };
+        let get = |key: &str| {
+            header
+                .get(key)
+                .ok_or_else(|| invalid(key, "missing".into()))
+        };
+        let format = get("format")?;
+        if format != FORMAT {
+            return Err(invalid(
+                "format",
+                format!("is {format:?}, expected {FORMAT:?}: not an igoal network snapshot"),
+            ));
+        }
+        let version = get("format_version")?;
+        if version != FORMAT_VERSION {
+            return Err(invalid(
+                "format_version",
+                format!("is {version:?}; this build reads version {FORMAT_VERSION}"),
+            ));
+        }
+        let activation = get("activation")?;
+        if activation != ACTIVATION {
+            return Err(invalid(
+                "activation",
+                format!("is {activation:?}; only {ACTIVATION:?} is supported"),
+            ));
+        }
+        let layer_sizes: Vec<usize> =
+            serde_json::from_str(get("layer_sizes")?).map_err(|error| {
+                invalid(
+                    "layer_sizes",
+                    format!("is not a JSON list of sizes: {error}"),
+                )
+            })?;
+        let training_step = get("training_step")?.parse::<u64>().map_err(|error| {
+            invalid(
+                "training_step",
+                format!("is not an unsigned integer: {error}"),
+            )
+        })?;
+        let extras = header
+            .iter()
+            .filter_map(|(key, value)| {
+                key.strip_prefix(EXTRA_PREFIX)
+                    .map(|key| (key.to_string(), value.clone()))
+            })
+            .collect();
+        Ok(Self {
+            layer_sizes,
+            env_id: get("env_id")?.clone(),
+            training_step,
+            config_hash: get("config_hash")?.clone(),
+            extras,
+        })
+    }
+}
+
+/// What [`load_expect`] requires of a snapshot before handing it out.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct SnapshotExpectation<'a> {
+    /// Required layer sizes, or `None` for any.
+    pub layer_sizes: Option<&'a [usize]>,
+    /// Required environment id, or `None` for any.
+    pub env_id: Option<&'a str>,
+}
+
+/// Writes `network` and `meta` to `path` atomically (temporary file, sync, rename).
+///
+/// Refuses networks with NaN or infinite weights: such a snapshot could never act, and
+/// refusing here points at the training step that diverged.
+pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Result<(), NnError> {
+    let path = path.as_ref();
+    if meta.layer_sizes != network.layer_sizes() {
+        return Err(NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "layer_sizes".into(),
+            reason: format!(
+                "meta says {:?} but the network is {:?}; build the meta with SnapshotMeta::for_network",
+                meta.layer_sizes,
+                network.layer_sizes()
+            ),
+        });
+    }
+    if let Some(index) = network.first_non_finite() {
+        let (name, offset) = tensor_at(network, index);
+        return Err(NnError::NonFiniteWeight {
+            path: path.to_path_buf(),
+            tensor: name,
+            index: offset,
+            value: network.parameters()[index],
+        });
+    }
+    let bytes = encode(network, meta).map_err(|error| NnError::Corrupt {
+        path: path.to_path_buf(),
+        reason: format!("could not serialize: {error}"),
+    })?;
+    write_atomically(path, &bytes)
+}
+
+/// Reads a snapshot and rebuilds the exact network that was saved.
+pub fn load(path: impl AsRef<Path>) -> Result<(Mlp, SnapshotMeta), NnError> {
+    let path = path.as_ref();
+    let bytes = std::fs::read(path).map_err(|source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    decode(path, &bytes)
+}
+
+/// [`load`], then checks the architecture and environment against `expectation`.
+pub fn load_expect(
+    path: impl AsRef<Path>,
+    expectation: SnapshotExpectation<'_>,
+) -> Result<(Mlp, SnapshotMeta), NnError> {
+    let path = path.as_ref();
+    let (network, meta) = load(path)?;
+    if let Some(expected) = expectation.layer_sizes
+        && expected != network.layer_sizes()
+    {
+        return Err(NnError::SnapshotArchitectureMismatch {
+            path: path.to_path_buf(),
+            expected: expected.to_vec(),
+            found: network.layer_sizes().to_vec(),
+        });
+    }
+    if let Some(expected) = expectation.env_id
+        && expected != meta.env_id
+    {
+        return Err(NnError::EnvMismatch {
+            path: path.to_path_buf(),
+            expected: expected.to_string(),
+            found: meta.env_id.clone(),
+        });
+    }
+    Ok((network, meta))
+}
+
+fn weight_name(layer: usize) -> String {
+    format!("layers.{layer}.weight")
+}
+
+fn bias_name(layer: usize) -> String {
+    format!("layers.{layer}.bias")
+}
+
+/// Tensor name and offset inside it of flat parameter `index`.
+fn tensor_at(network: &Mlp, index: usize) -> (String, usize) {
+    let mut start = 0;
+    for layer in 0..network.layer_count() {
+        let weights = network.weight(layer).len();
+        if index < start + weights {
+            return (weight_name(layer), index - start);
+        }
+        start += weights;
+        let biases = network.bias(layer).len();
+        if index < start + biases {
+            return (bias_name(layer), index - start);
+        }
+        start += biases;
+    }
+    unreachable!("index {index} is past the parameters")
+}
+
+fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
+    values
+        .iter()
+        .flat_map(|value| value.to_le_bytes())
+        .collect()
+}
+
+fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, SafeTensorError> {
+    let sizes = network.layer_sizes();
+    let mut buffers = Vec::with_capacity(2 * network.layer_count());
+    for layer in 0..network.layer_count() {
+        let (inputs, outputs) = (sizes[layer], sizes[layer + 1]);
+        buffers.push((
+            weight_name(layer),
+            vec![outputs, inputs],
+            little_endian_bytes(network.weight(layer)),
+        ));
+        buffers.push((
+            bias_name(layer),
+            vec![outputs],
+            little_endian_bytes(network.bias(layer)),
+        ));
+    }
+    let mut views = Vec::with_capacity(buffers.len());
+    for (name, shape, bytes) in &buffers {
+        views.push((
+            name.clone(),
+            TensorView::new(Dtype::F32, shape.clone(), bytes)?,
+        ));
+    }
+    safetensors::serialize(views, Some(meta.to_header()))
+}
+
+fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
+    let corrupt = |reason: String| NnError::Corrupt {
+        path: path.to_path_buf(),
+        reason,
+    };
+    check_length(path, bytes)?;
+    let tensors = SafeTensors::deserialize(bytes).map_err(|error| match error {
+        SafeTensorError::MetadataIncompleteBuffer => {
+            corrupt("the tensor data does not end where the header says (trailing bytes)".into())
+        }
+        other => corrupt(format!("not a valid safetensors file: {other}")),
+    })?;
+    let (_, header) = SafeTensors::read_metadata(bytes)
+        .map_err(|error| corrupt(format!("not a valid safetensors file: {error}")))?;
+    let header = header
+        .metadata()
+        .as_ref()
+        .ok_or_else(|| NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "__metadata__".into(),
+            reason: "missing: the file was not written by igoal's nn::save".into(),
+        })?;
+    let meta = SnapshotMeta::from_header(path, header)?;
+    // Check the declared architecture against the bytes present before allocating for it:
+    // a damaged header claiming [1e12, 1e12] must be an error, not an allocation abort.
+    let file_bytes = bytes.len();
+    let fits = Mlp::parameter_count_of(&meta.layer_sizes)
+        .and_then(|count| count.checked_mul(size_of::<f32>()))
+        .is_some_and(|needed| needed <= file_bytes);
+    if !fits {
+        return Err(NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "layer_sizes".into(),
+            reason: format!(
+                "{:?} needs more f32 parameters than the whole file ({file_bytes} bytes) \
+                 holds; the metadata and the tensors disagree",
+                meta.layer_sizes
+            ),
+        });
+    }
+    let mut network = Mlp::zeros(&meta.layer_sizes).map_err(|error| NnError::InvalidMetadata {
+        path: path.to_path_buf(),
+        key: "layer_sizes".into(),
+        reason: error.to_string(),
+    })?;
+    let sizes = meta.layer_sizes.clone();
+    let mut expected_names = Vec::with_capacity(2 * network.layer_count());
+    for layer in 0..network.layer_count() {
+        let (inputs, outputs) = (sizes[layer], sizes[layer + 1]);
+        let name = weight_name(layer);
+        read_tensor(
+            path,
+            &tensors,
+            &name,
+            &[outputs, inputs],
+            network.weight_mut(layer),
+        )?;
+        expected_names.push(name);
+        let name = bias_name(layer);
+        read_tensor(path, &tensors, &name, &[outputs], network.bias_mut(layer))?;
+        expected_names.push(name);
+    }
+    let mut names = tensors.names();
+    names.sort_unstable();
+    if let Some(extra) = names
+        .into_iter()
+        .find(|name| !expected_names.iter().any(|expected| expected == name))
+    {
+        return Err(NnError::UnexpectedTensor {
+            path: path.to_path_buf(),
+            tensor: extra.to_string(),
+            layer_sizes: sizes,
+        });
+    }
+    Ok((network, meta))
+}
+
+/// Tells a truncated file (header or data cut short) from other damage, because the fix
+/// differs: a truncated file is usually an interrupted copy that can be fetched again.
+fn check_length(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let actual = bytes.len() as u64;
+    let truncated = |expected: u64| NnError::Truncated {
+        path: path.to_path_buf(),
+        expected_bytes: expected,
+        actual_bytes: actual,
+    };
+    let Some(length_bytes) = bytes.first_chunk::<8>() else {
+        return Err(truncated(8));
+    };
+    let header_length = u64::from_le_bytes(*length_bytes);
+    if header_length > MAX_HEADER_BYTES {
+        return Err(NnError::Corrupt {
+            path: path.to_path_buf(),
+            reason: format!(
+                "header length field says {header_length} bytes: this is not a safetensors file"
+            ),
+        });
+    }
+    let data_start = 8 + header_length;
+    if actual < data_start {
+        return Err(truncated(data_start));
+    }
+    // The header parses on its own; find where the last tensor ends.
+    let header: serde_json::Value = serde_json::from_slice(&bytes[8..data_start as usize])
+        .map_err(|error| NnError::Corrupt {
+            path: path.to_path_buf(),
+            reason: format!("header is not valid JSON: {error}"),
+        })?;
+    let data_end = header
+        .as_object()
+        .into_iter()
+        .flat_map(|entries| entries.values())
+        .filter_map(|entry| entry.get("data_offsets")?.get(1)?.as_u64())
+        .max()
+        .unwrap_or(0);
+    if actual < data_start.saturating_add(data_end) {
+        return Err(truncated(data_start.saturating_add(data_end)));
+    }
+    Ok(())
+}
+
+fn read_tensor(
+    path: &Path,
+    tensors: &SafeTensors<'_>,
+    name: &str,
+    shape: &[usize],
+    destination: &mut [f32],
+) -> Result<(), NnError> {
+    let view = tensors.tensor(name).map_err(|_| NnError::MissingTensor {
+        path: path.to_path_buf(),
+        tensor: name.to_string(),
+    })?;
+    if view.dtype() != Dtype::F32 {
+        return Err(NnError::WrongDtype {
+            path: path.to_path_buf(),
+            tensor: name.to_string(),
+            found: format!("{:?}", view.dtype()),
+        });
+    }
+    if view.shape() != shape {
+        return Err(NnError::ShapeMismatch {
+            path: path.to_path_buf(),
+            tensor: name.to_string(),
+            expected: shape.to_vec(),
+            found: view.shape().to_vec(),
+        });
+    }
+    for (index, (value, chunk)) in destination
+        .iter_mut()
+        .zip(view.data().chunks_exact(4))
+        .enumerate()
+    {
+        *value = f32::from_le_bytes(chunk.try_into().expect("chunks of four bytes"));
+        if !value.is_finite() {
+            return Err(NnError::NonFiniteWeight {
+                path: path.to_path_buf(),
+                tensor: name.to_string(),
+                index,
+                value: *value,
+            });
+        }
+    }
+    Ok(())
+}
+
+/// Distinguishes concurrent saves from one process (e.g. a pool of adversaries).
+static TEMPORARY_COUNTER: AtomicU64 = AtomicU64::new(0);
+
+fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
+    let io_error = |path: &Path, source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    };
+    let file_name = path.file_name().ok_or_else(|| {
+        io_error(
+            path,
+            std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"),
+        )
+    })?;
+    let directory = match path.parent() {
+        Some(parent) if !parent.as_os_str().is_empty() => parent.to_path_buf(),
+        _ => PathBuf::from("."),
+    };
+    let mut temporary_name = std::ffi::OsString::from(".");
+    temporary_name.push(file_name);
+    temporary_name.push(format!(
+        ".tmp.{}.{}",
+        std::process::id(),
+        TEMPORARY_COUNTER.fetch_add(1, Ordering::Relaxed)
+    ));
+    let temporary = directory.join(temporary_name);
+    let result = (|| {
+        let mut file = std::fs::File::create(&temporary)?;
+        file.write_all(bytes)?;
+        file.sync_all()?;
+        drop(file);
+        std::fs::rename(&temporary, path)
+    })();
+    if let Err(source) = result {
+        let _ = std::fs::remove_file(&temporary);
+        return Err(io_error(path, source));
+    }
+    // Make the rename itself durable; some platforms cannot open directories, so best effort.
+    if let Ok(directory) = std::fs::File::open(&directory) {
+        let _ = directory.sync_all();
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::InferenceWorkspace;
+    use super::*;
+
+    fn scratch_directory(name: &str) -> PathBuf {
+        let directory = std::env::temp_dir().join(format!(
+            "igoal-nn-{name}-{}-{}",
+            std::process::id(),
+            TEMPORARY_COUNTER.fetch_add(1, Ordering::Relaxed)
+        ));
+        std::fs::create_dir_all(&directory).unwrap();
+        directory
+    }
+
+    fn sample() -> (Mlp, SnapshotMeta) {
+        let network = Mlp::new(&[5, 8, 3], 17).unwrap();
+        let mut meta = SnapshotMeta::for_network(&network, "DigitFlip-5-3", 4000, "abc123");
+        meta.extras.insert("seed".into(), "7".into());
+        meta.extras
+            .insert("algorithm".into(), "igoal-latest".into());
+        (network, meta)
+    }
+
+    /// Writes a sample snapshot, lets `damage` rewrite its bytes, and loads the result.
+    fn load_damaged(name: &str, damage: impl FnOnce(Vec<u8>) -> Vec<u8>) -> NnError {
+        let directory = scratch_directory(name);
+        let path = directory.join("snapshot.safetensors");
+        let (network, meta) = sample();
+        save(&path, &network, &meta).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        std::fs::write(&path, damage(bytes)).unwrap();
+        let error = load(&path).unwrap_err();
+        let message = error.to_string();
+        assert!(
+            message.contains("snapshot.safetensors"),
+            "message names the file: {message}"
+        );
+        std::fs::remove_dir_all(&directory).unwrap();
+        error
+    }
+
+    /// Re-encodes the sample with a custom tensor list and header.
+    fn custom_file(
+        tensors: Vec<(&str, Vec<usize>, Dtype, Vec<u8>)>,
+        header: Option<HashMap<String, String>>,
+    ) -> Vec<u8> {
+        let views: Vec<(String, TensorView<'_>)> = tensors
+            .iter()
+            .map(|(name, shape, dtype, bytes)| {
+                (
+                    name.to_string(),
+                    TensorView::new(*dtype, shape.clone(), bytes).unwrap(),
+                )
+            })
+            .collect();
+        safetensors::serialize(views, header).unwrap()
+    }
+
+    fn sample_tensors() -> Vec<(&'static str, Vec<usize>, Dtype, Vec<u8>)> {
+        let (network, _) = sample();
+        vec![
+            (
+                "layers.0.weight",
+                vec![8, 5],
+                Dtype::F32,
+                little_endian_bytes(network.weight(0)),
+            ),
+            (
+                "layers.0.bias",
+                vec![8],
+                Dtype::F32,
+                little_endian_bytes(network.bias(0)),
+            ),
+            (
+                "layers.1.weight",
+                vec![3, 8],
+                Dtype::F32,
+                little_endian_bytes(network.weight(1)),
+            ),
+            (
+                "layers.1.bias",
+                vec![3],
+                Dtype::F32,
+                little_endian_bytes(network.bias(1)),
+            ),
+        ]
+    }
+
+    #[test]
+    fn round_trip_gives_bit_identical_q_values() {
+        let directory = scratch_directory("round-trip");
+        let path = directory.join("agent.safetensors");
+        let (network, meta) = sample();
+        save(&path, &network, &meta).unwrap();
+        let (loaded, loaded_meta) = load(&path).unwrap();
+        assert_eq!(loaded_meta, meta);
+        assert_eq!(loaded, network);
+        let input: Vec<f32> = (0..40).map(|index| (index as f32 * 0.37).sin()).collect();
+        let mut workspace = InferenceWorkspace::new(&network, 8);
+        let expected = network
+            .forward_inference(&input, 8, &mut workspace)
+            .to_vec();
+        let got = loaded.forward_inference(&input, 8, &mut workspace);
+        let expected_bits: Vec<u32> = expected.iter().map(|value| value.to_bits()).collect();
+        let got_bits: Vec<u32> = got.iter().map(|value| value.to_bits()).collect();
+        assert_eq!(expected_bits, got_bits);
+        let leftovers: Vec<_> = std::fs::read_dir(&directory).unwrap().collect();
+        assert_eq!(leftovers.len(), 1, "no temporary file is left behind");
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn saving_over_an_existing_snapshot_replaces_it() {
+        let directory = scratch_directory("replace");
+        let path = directory.join("agent.safetensors");
+        let (network, meta) = sample();
+        save(&path, &network, &meta).unwrap();
+        let newer = Mlp::new(&[5, 8, 3], 99).unwrap();
+        let newer_meta = SnapshotMeta {
+            training_step: 8000,
+            ..meta
+        };
+        save(&path, &newer, &newer_meta).unwrap();
+        let (loaded, loaded_meta) = load(&path).unwrap();
+        assert_eq!(loaded, newer);
+        assert_eq!(loaded_meta.training_step, 8000);
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn header_is_readable_as_plain_safetensors() {
+        let (network, meta) = sample();
+        let bytes = encode(&network, &meta).unwrap();
+        let tensors = SafeTensors::deserialize(&bytes).unwrap();
+        let weight = tensors.tensor("layers.1.weight").unwrap();
+        assert_eq!(weight.shape(), &[3, 8]);
+        assert_eq!(&weight.data()[..4], &network.weight(1)[0].to_le_bytes());
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let header = header.metadata().as_ref().unwrap();
+        assert_eq!(header["layer_sizes"], "[5,8,3]");
+        assert_eq!(header["extra.seed"], "7");
+    }
+
+    /// Every single-byte corruption and every truncation of a valid file loads or fails
+    /// with an error; none panics.
+    #[test]
+    fn no_corruption_or_truncation_panics() {
+        let (network, meta) = sample();
+        let bytes = encode(&network, &meta).unwrap();
+        let path = Path::new("fuzzed.safetensors");
+        for position in 0..bytes.len() {
+            for flip in [0x01u8, 0x80, 0xFF] {
+                let mut damaged = bytes.clone();
+                damaged[position] ^= flip;
+                if let Ok((loaded, _)) = decode(path, &damaged) {
+                    assert!(loaded.first_non_finite().is_none());
+                }
+            }
+        }
+        for length in 0..bytes.len() {
+            let error = decode(path, &bytes[..length]).unwrap_err();
+            assert!(error.to_string().contains("fuzzed.safetensors"));
+        }
+    }
+
+    #[test]
+    fn missing_file_is_an_io_error() {
+        let error = load("/nonexistent/igoal/agent.safetensors").unwrap_err();
+        assert!(matches!(error, NnError::Io { .. }), "{error}");
+    }
+
+    #[test]
+    fn truncated_files_are_reported_as_truncated() {
+        for keep in [0, 5, 20, 200] {
+            let error = load_damaged("truncated", |bytes| {
+                let keep = if keep == 200 { bytes.len() - 7 } else { keep };
+                bytes[..keep].to_vec()
+            });
+            assert!(
+                matches!(error, NnError::Truncated { .. }),
+                "keep {keep}: {error}"
+            );
+        }
+    }
+
+    #[test]
+    fn garbage_is_reported_as_corrupt() {
+        let error = load_damaged("garbage", |_| b"this is not a snapshot at all".to_vec());
+        assert!(matches!(error, NnError::Corrupt { .. }), "{error}");
+        let error = load_damaged("bad-json", |mut bytes| {
+            bytes[9] = b'#';
+            bytes
+        });
+        assert!(matches!(error, NnError::Corrupt { .. }), "{error}");
+        let error = load_damaged("trailing", |mut bytes| {
+            bytes.extend_from_slice(&[0; 8]);
+            bytes
+        });
+        assert!(matches!(error, NnError::Corrupt { .. }), "{error}");
+    }
+
+    #[test]
+    fn missing_tensor_is_named() {
+        let (_, meta) = sample();
+        let mut tensors = sample_tensors();
+        tensors.remove(3);
+        let error = load_damaged("missing", |_| custom_file(tensors, Some(meta.to_header())));
+        match error {
+            NnError::MissingTensor { tensor, .. } => assert_eq!(tensor, "layers.1.bias"),
+            other => panic!("expected MissingTensor, got {other}"),
+        }
+    }
+
+    #[test]
+    fn extra_tensor_is_rejected() {
+        let (_, meta) = sample();
+        let mut tensors = sample_tensors();
+        tensors.push(("layers.2.weight", vec![1, 3], Dtype::F32, vec![0; 12]));
+        let error = load_damaged("extra", |_| custom_file(tensors, Some(meta.to_header())));
+        assert!(matches!(error, NnError::UnexpectedTensor { .. }), "{error}");
+    }
+
+    #[test]
+    fn wrong_shape_and_dtype_are_rejected() {
+        let (_, meta) = sample();
+        let mut tensors = sample_tensors();
+        tensors[0].1 = vec![5, 8];
+        let error = load_damaged("shape", |_| custom_file(tensors, Some(meta.to_header())));
+        match error {
+            NnError::ShapeMismatch {
+                tensor,
+                expected,
+                found,
+                ..
+            } => {
+                assert_eq!(tensor, "layers.0.weight");
+                assert_eq!(expected, vec![8, 5]);
+                assert_eq!(found, vec![5, 8]);
+            }
+            other => panic!("expected ShapeMismatch, got {other}"),
+        }
+        let mut tensors = sample_tensors();
+        tensors[1] = ("layers.0.bias", vec![8], Dtype::F64, vec![0; 64]);
+        let error = load_damaged("dtype", |_| custom_file(tensors, Some(meta.to_header())));
+        assert!(matches!(error, NnError::WrongDtype { .. }), "{error}");
+    }
+
+    #[test]
+    fn nan_weights_are_rejected_on_load_and_on_save() {
+        let (_, meta) = sample();
+        let mut tensors = sample_tensors();
+        tensors[2].3[8..12].copy_from_slice(&f32::NAN.to_le_bytes());
+        let error = load_damaged("nan", |_| custom_file(tensors, Some(meta.to_header())));
+        match error {
+            NnError::NonFiniteWeight { tensor, index, .. } => {
+                assert_eq!(tensor, "layers.1.weight");
+                assert_eq!(index, 2);
+            }
+            other => panic!("expected NonFiniteWeight, got {other}"),
+        }
+        let directory = scratch_directory("save-nan");
+        let (mut network, meta) = sample();
+        network.bias_mut(0)[3] = f32::INFINITY;
+        let error = save(directory.join("bad.safetensors"), &network, &meta).unwrap_err();
+        match error {
+            NnError::NonFiniteWeight { tensor, index, .. } => {
+                assert_eq!(tensor, "layers.0.bias");
+                assert_eq!(index, 3);
+            }
+            other => panic!("expected NonFiniteWeight, got {other}"),
+        }
+        assert_eq!(
+            std::fs::read_dir(&directory).unwrap().count(),
+            0,
+            "nothing written"
+        );
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn unparsable_metadata_is_rejected_with_its_key() {
+        let (_, meta) = sample();
+        let cases: [(&str, Option<&str>); 4] = [
+            ("layer_sizes", Some("[5, eight, 3]")),
+            ("training_step", Some("-4")),
+            ("env_id", None),
+            ("format", Some("something-else")),
+        ];
+        for (key, value) in cases {
+            let mut header = meta.to_header();
+            match value {
+                Some(value) => header.insert(key.into(), value.into()),
+                None => header.remove(key),
+            };
+            let error = load_damaged("metadata", |_| custom_file(sample_tensors(), Some(header)));
+            match error {
+                NnError::InvalidMetadata { key: found, .. } => assert_eq!(found, key),
+                other => panic!("{key}: expected InvalidMetadata, got {other}"),
+            }
+        }
+        let error = load_damaged("no-metadata", |_| custom_file(sample_tensors(), None));
+        assert!(matches!(error, NnError::InvalidMetadata { .. }), "{error}");
+        let mut header = meta.to_header();
+        header.insert(
+            "layer_sizes".into(),
+            "[1000000000000, 1000000000000]".into(),
+        );
+        let error = load_damaged("huge", |_| custom_file(sample_tensors(), Some(header)));
+        assert!(matches!(error, NnError::InvalidMetadata { .. }), "{error}");
+        let mut header = meta.to_header();
+        header.insert("layer_sizes".into(), "[5, 9, 3]".into());
+        let error = load_damaged("meta-shape", |_| {
+            custom_file(sample_tensors(), Some(header))
+        });
+        assert!(matches!(error, NnError::ShapeMismatch { .. }), "{error}");
+    }
+
+    #[test]
+    fn load_expect_checks_architecture_and_env() {
+        let directory = scratch_directory("expect");
+        let path = directory.join("adversary.safetensors");
+        let (network, meta) = sample();
+        save(&path, &network, &meta).unwrap();
+        let expectation = SnapshotExpectation {
+            layer_sizes: Some(&[5, 8, 3]),
+            env_id: Some("DigitFlip-5-3"),
+        };
+        assert!(load_expect(&path, expectation).is_ok());
+        let error = load_expect(
+            &path,
+            SnapshotExpectation {
+                layer_sizes: Some(&[5, 64, 3]),
+                ..expectation
+            },
+        )
+        .unwrap_err();
+        assert!(
+            matches!(error, NnError::SnapshotArchitectureMismatch { .. }),
+            "{error}"
+        );
+        let error = load_expect(
+            &path,
+            SnapshotExpectation {
+                env_id: Some("DigitFlip-9-4"),
+                ..expectation
+            },
+        )
+        .unwrap_err();
+        assert!(matches!(error, NnError::EnvMismatch { .. }), "{error}");
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn save_rejects_meta_of_another_architecture() {
+        let directory = scratch_directory("meta-mismatch");
+        let (network, mut meta) = sample();
+        meta.layer_sizes = vec![5, 3];
+        let error = save(directory.join("agent.safetensors"), &network, &meta).unwrap_err();
+        assert!(matches!(error, NnError::InvalidMetadata { .. }), "{error}");
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+}
