@@ -92,3 +92,63 @@ pub fn bench_env(
         })
     })
 }
+
+/// One training-throughput measurement.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainBenchReport {
+    pub label: String,
+    pub env: String,
+    pub hidden: Vec<usize>,
+    pub batch_size: usize,
+    pub train_freq: u64,
+    pub num_envs: usize,
+    pub env_steps: u64,
+    pub gradient_steps: u64,
+    pub seconds: f64,
+    pub env_steps_per_second: f64,
+    pub gradient_steps_per_second: f64,
+}
+
+/// Training throughput of one seed on one thread (the figure): the `throughput`
+/// preset (DigitFlip(5,3), HER, [64, 64], batch 64, one gradient step per 4 env steps),
+/// then one gradient step per env step, then [256, 256]. Evaluation is off; learning starts
+/// after the usual 1000 steps, which the timing includes.
+pub fn bench_train(steps: u64, env: Option<&str>) -> Result<Vec<TrainBenchReport>> {
+    use crate::experiment::{self, RunConfig};
+    let base = experiment::preset("throughput")?;
+    let variants: [(&str, u64, Vec<usize>); 3] = [
+        ("[64,64], 1 update / 4 steps", 4, vec![64, 64]),
+        ("[64,64], 1 update / step", 1, vec![64, 64]),
+        ("[256,256], 1 update / 4 steps", 4, vec![256, 256]),
+    ];
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .map_err(|error| Error::Message(format!("could not start a thread: {error}")))?;
+    let mut reports = Vec::new();
+    for (label, train_freq, hidden) in variants {
+        let mut config: RunConfig = base.clone();
+        if let Some(env) = env {
+            config.env = env.to_string();
+        }
+        config.steps = steps;
+        config.dqn.train_freq = train_freq;
+        config.dqn.hidden = hidden.clone();
+        let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
+        let run = &summary.runs[0];
+        reports.push(TrainBenchReport {
+            label: label.to_string(),
+            env: config.env.clone(),
+            hidden,
+            batch_size: config.dqn.batch_size,
+            train_freq,
+            num_envs: config.num_envs,
+            env_steps: run.env_steps,
+            gradient_steps: run.gradient_steps,
+            seconds: run.seconds,
+            env_steps_per_second: run.env_steps as f64 / run.seconds,
+            gradient_steps_per_second: run.gradient_steps as f64 / run.seconds,
+        });
+    }
+    Ok(reports)
+}

@@ -42,6 +42,14 @@ pub enum Error {
         source: std::io::Error,
     },
 
+    /// A network or snapshot problem (the message names the file where there is one).
+    #[error(transparent)]
+    Nn(#[from] crate::nn::NnError),
+
+    /// A figure or CSV problem (the message names the file).
+    #[error(transparent)]
+    Report(#[from] crate::report::ReportError),
+
     /// Anything else with a message that already names the problem and the fix.
     #[error("{0}")]
     Message(String),

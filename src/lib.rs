@@ -2,6 +2,8 @@
 //!
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
 //!   adversary slot, registry and observation encoders.
+//! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
+//! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
 //!   and safetensors snapshots with metadata.
@@ -11,10 +13,13 @@
 //!
 //! ARCHITECTURE.md at the repository root is the map.
 
+pub mod algo;
 pub mod bench;
 pub mod env;
 pub mod error;
+pub mod experiment;
 pub mod nn;
+pub mod replay;
 pub mod report;
 pub mod rng;
 

@@ -4,8 +4,10 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand};
 
+use igoal::algo::Algo;
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, AntiGoal};
+use igoal::experiment::{self, RunConfig};
 
 #[derive(Parser)]
 #[command(
@@ -26,6 +28,8 @@ enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Train agents over several seeds and write a run folder (CSV, figures, snapshots).
+    Train(TrainArgs),
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
@@ -37,6 +41,18 @@ enum Command {
 enum BenchCommand {
     /// Env-steps/s of one env id with pre-generated random actions.
     Env(BenchEnvArgs),
+    /// Training env-steps/s of one seed on one thread (HER on DigitFlip(5,3) by default).
+    Train {
+        /// Env steps per variant.
+        #[arg(long, default_value_t = 40_000)]
+        steps: u64,
+        /// Env id (default: the throughput preset's digitflip:5,3).
+        #[arg(long)]
+        env: Option<String>,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
 }
 
 #[derive(Args)]
@@ -60,6 +76,153 @@ impl EnvOptionArgs {
             max_steps: self.max_steps,
         }
     }
+}
+
+#[derive(Args)]
+struct TrainArgs {
+    /// A TOML run config (see presets/); flags below override it.
+    #[arg(long)]
+    config: Option<std::path::PathBuf>,
+    /// A named preset (her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput).
+    #[arg(long, conflicts_with = "config")]
+    preset: Option<String>,
+    /// Env id, e.g. digitflip:5,3.
+    #[arg(long)]
+    env: Option<String>,
+    /// Relabelling algorithm: her.
+    #[arg(long)]
+    algo: Option<Algo>,
+    /// Number of seeds (trained in parallel).
+    #[arg(long)]
+    seeds: Option<usize>,
+    /// First seed.
+    #[arg(long)]
+    first_seed: Option<u64>,
+    /// Env steps per seed.
+    #[arg(long)]
+    steps: Option<u64>,
+    /// Envs stepped in lockstep per seed.
+    #[arg(long)]
+    num_envs: Option<usize>,
+    /// Env steps per round of gradient steps.
+    #[arg(long)]
+    train_freq: Option<u64>,
+    /// Hidden layer widths, e.g. 64,64.
+    #[arg(long, value_delimiter = ',')]
+    hidden: Option<Vec<usize>>,
+    /// Adversary of the training env.
+    #[arg(long)]
+    adversary: Option<AdversaryKind>,
+    /// Adversary of the test episodes.
+    #[arg(long)]
+    eval_adversary: Option<AdversaryKind>,
+    /// Env steps between evaluations (0: none).
+    #[arg(long)]
+    eval_interval: Option<u64>,
+    /// Test episodes per evaluation.
+    #[arg(long)]
+    eval_episodes: Option<usize>,
+    /// Rayon threads (seeds run in parallel); default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Run folder; refused if it already holds a run.
+    #[arg(long)]
+    out: Option<std::path::PathBuf>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+impl TrainArgs {
+    fn resolve(&self) -> igoal::Result<RunConfig> {
+        let mut config = match (&self.config, &self.preset) {
+            (Some(path), _) => RunConfig::load(path)?,
+            (None, Some(name)) => experiment::preset(name)?,
+            (None, None) => RunConfig::default(),
+        };
+        macro_rules! set {
+            ($field:expr, $value:expr) => {
+                if let Some(value) = $value.clone() {
+                    $field = value;
+                }
+            };
+        }
+        set!(config.env, self.env);
+        set!(config.algo, self.algo);
+        set!(config.seeds, self.seeds);
+        set!(config.first_seed, self.first_seed);
+        set!(config.steps, self.steps);
+        set!(config.num_envs, self.num_envs);
+        set!(config.dqn.train_freq, self.train_freq);
+        set!(config.dqn.hidden, self.hidden);
+        set!(config.env_options.adversary, self.adversary);
+        set!(config.eval.adversary, self.eval_adversary);
+        set!(config.eval.interval, self.eval_interval);
+        set!(config.eval.episodes, self.eval_episodes);
+        config.validate()?;
+        Ok(config)
+    }
+}
+
+fn train(args: &TrainArgs) -> igoal::Result<()> {
+    use std::io::IsTerminal;
+    let config = args.resolve()?;
+    let threads = args
+        .threads
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads.max(1))
+        .build()
+        .map_err(|error| {
+            igoal::Error::Message(format!("could not start {threads} threads: {error}"))
+        })?;
+    let bar = indicatif::ProgressBar::new(config.steps * config.seeds as u64);
+    if std::io::stderr().is_terminal() && !args.json {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps ({per_sec}, eta {eta})",
+            )
+            .expect("valid template"),
+        );
+        bar.set_message(format!(
+            "{} {} x{} seeds",
+            config.algo, config.env, config.seeds
+        ));
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let summary = pool.install(|| {
+        experiment::run(&config, args.out.as_deref(), &|done, _| {
+            bar.set_position(done)
+        })
+    })?;
+    bar.finish_and_clear();
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&summary).expect("summaries serialise")
+        );
+    } else {
+        println!(
+            "{} on {}: median final success {:.3} over {} seeds ({:.1} s; {:.0} env-steps/s per seed)",
+            summary.algo,
+            summary.env,
+            summary.median_final_success,
+            summary.seeds.len(),
+            summary.seconds,
+            summary.env_steps_per_second.iter().sum::<f64>() / summary.seeds.len() as f64
+        );
+        for (seed, success) in summary.seeds.iter().zip(&summary.final_success) {
+            println!("  seed {seed}: final success {success:.3}");
+        }
+        if let Some(out) = &summary.out {
+            println!(
+                "run folder: {} (success.png, success.csv, seeds.csv, snapshots/)",
+                out.display()
+            );
+        }
+    }
+    Ok(())
 }
 
 #[derive(Args)]
@@ -117,6 +280,32 @@ fn run(cli: Cli) -> igoal::Result<()> {
             println!(
                 "adversaries (DigitFlip): none, random, competent (--anti-goal farthest|halfway), policy"
             );
+            Ok(())
+        }
+        Command::Train(args) => train(&args),
+        Command::Bench {
+            what: BenchCommand::Train { steps, env, json },
+        } => {
+            let reports = igoal::bench::bench_train(steps, env.as_deref())?;
+            if json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&reports).expect("reports serialise")
+                );
+            } else {
+                for report in reports {
+                    println!(
+                        "{}: HER {:>32}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s ({} steps in {:.2} s, {} envs)",
+                        report.env,
+                        report.label,
+                        report.env_steps_per_second,
+                        report.gradient_steps_per_second,
+                        report.env_steps,
+                        report.seconds,
+                        report.num_envs
+                    );
+                }
+            }
             Ok(())
         }
         Command::Bench {

@@ -10,3 +10,4 @@ mod bad_input;
 mod common;
 mod env_contract;
 mod env_oracle;
+mod learning;

@@ -1,0 +1,122 @@
+//! Greedy evaluation: a fixed set of test episodes (one per env of an evaluation batch,
+//! from a fixed seed, so every evaluation of every seed sees the same start states and
+//! goals) against the configured test adversary.
+
+use crate::env::{AdversaryKind, BatchEnv, Encoding, RowCodec};
+use crate::error::Result;
+use crate::nn::{InferenceWorkspace, Mlp, argmax_rows};
+
+/// When and how a run is evaluated.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct EvalConfig {
+    /// Env steps between evaluations (the paper: 4000); 0 disables evaluation.
+    pub interval: u64,
+    /// Test episodes per evaluation (the paper: 200).
+    pub episodes: usize,
+    /// The adversary the test episodes face.
+    pub adversary: AdversaryKind,
+    /// Seed of the test episodes; the same for every evaluation and every training seed.
+    pub seed: u64,
+}
+
+impl Default for EvalConfig {
+    fn default() -> Self {
+        EvalConfig {
+            interval: 4000,
+            episodes: 200,
+            adversary: AdversaryKind::None,
+            seed: 0x7E57_5EED,
+        }
+    }
+}
+
+/// One evaluation: the paper's metrics at a training step.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct EvalPoint {
+    /// Env steps trained so far.
+    pub step: u64,
+    /// Fraction of test episodes that reached the goal before truncation.
+    pub success_rate: f64,
+    /// Mean length of the successful test episodes (NaN when none succeeded).
+    pub mean_success_length: f64,
+    /// Mean absolute TD error of the training batches since the previous evaluation (NaN
+    /// before learning starts).
+    pub mean_td_error: f64,
+}
+
+/// Preallocated buffers for evaluating on one eval batch.
+pub struct Evaluator<E> {
+    encoding: Encoding,
+    states: Vec<E>,
+    goals: Vec<E>,
+    inputs: Vec<f32>,
+    actions: Vec<u32>,
+    finished: Vec<bool>,
+}
+
+impl<E: crate::env::RowElement> Evaluator<E> {
+    pub fn new<B: BatchEnv<Element = E>>(env: &B, encoding: Encoding) -> Self {
+        let spec = env.spec();
+        let n = env.num_envs();
+        Evaluator {
+            encoding,
+            states: vec![E::default(); n * spec.state_len],
+            goals: vec![E::default(); n * spec.goal_len],
+            inputs: vec![0.0; n * spec.encoded_len(encoding).input()],
+            actions: vec![0; n],
+            finished: vec![false; n],
+        }
+    }
+
+    /// Plays the first episode of every env of `env` greedily with `network`.
+    pub fn run<B: BatchEnv<Element = E>>(
+        &mut self,
+        env: &mut B,
+        network: &Mlp,
+        workspace: &mut InferenceWorkspace,
+        seed: u64,
+        step: u64,
+        mean_td_error: f64,
+    ) -> Result<EvalPoint> {
+        let n = env.num_envs();
+        let num_actions = env.spec().num_actions;
+        env.reset(seed);
+        self.finished.fill(false);
+        let (mut successes, mut success_steps, mut remaining) = (0usize, 0u64, n);
+        // All test episodes start together, so an episode that ends at iteration `length`
+        // has that many steps. Every episode ends by the step limit, so the loop ends too.
+        let mut length = 0u64;
+        while remaining > 0 {
+            length += 1;
+            env.write_states(&mut self.states);
+            env.write_goals(&mut self.goals);
+            env.codec()
+                .encode(&self.states, &self.goals, self.encoding, &mut self.inputs);
+            let q = network.forward_inference(&self.inputs, n, workspace);
+            argmax_rows(q, num_actions, &mut self.actions);
+            env.step(&self.actions)?;
+            for index in 0..n {
+                if self.finished[index] || !(env.terminated()[index] || env.truncated()[index]) {
+                    continue;
+                }
+                self.finished[index] = true;
+                remaining -= 1;
+                if env.terminated()[index] {
+                    successes += 1;
+                    success_steps += length;
+                }
+            }
+        }
+        Ok(EvalPoint {
+            step,
+            success_rate: successes as f64 / n as f64,
+            mean_success_length: if successes > 0 {
+                success_steps as f64 / successes as f64
+            } else {
+                f64::NAN
+            },
+            mean_td_error,
+        })
+    }
+}

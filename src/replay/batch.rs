@@ -1,0 +1,166 @@
+//! The learner's batch: encoded network inputs, actions, rewards and terminal flags in
+//! preallocated buffers, plus the compact rows they were made from.
+
+use super::buffer::ReplayBuffer;
+use crate::env::{Encoding, RowElement};
+use crate::error::{Error, Result};
+
+/// What one gradient step reads, `len()` rows of each column, written by
+/// [`ReplayBuffer::fill_batch`] (or, for a selector's forward over candidate goals, by
+/// [`ReplayBuffer::fill_candidate_pairs`]). All buffers are sized for `capacity` rows at
+/// construction; a fill of more rows is an error, so filling never allocates.
+#[derive(Clone, Debug)]
+pub struct LearnerBatch<E: RowElement> {
+    pub(super) encoding: Encoding,
+    pub(super) input_len: usize,
+    state_len: usize,
+    goal_len: usize,
+    capacity: usize,
+    pub(super) len: usize,
+
+    pub(super) obs_goal: Vec<f32>,
+    pub(super) next_obs_goal: Vec<f32>,
+    pub(super) actions: Vec<u32>,
+    pub(super) rewards: Vec<f32>,
+    pub(super) terminated: Vec<bool>,
+
+    /// Compact rows: `s_t`, `s_{t+1}`, the chosen goal, and the goal `s_{t+1}` achieves.
+    pub(super) states: Vec<E>,
+    pub(super) next_states: Vec<E>,
+    pub(super) goals: Vec<E>,
+    pub(super) achieved: Vec<E>,
+
+    /// Scratch: the state each relabelled goal is achieved in, whether a row keeps its
+    /// original goal, and its episode slot.
+    pub(super) goal_states: Vec<E>,
+    pub(super) original: Vec<bool>,
+    pub(super) slots: Vec<u32>,
+}
+
+impl<E: RowElement> LearnerBatch<E> {
+    /// Buffers for up to `capacity` rows of `buffer`'s env under `encoding`.
+    pub fn new(buffer: &ReplayBuffer<E>, encoding: Encoding, capacity: usize) -> Result<Self> {
+        if capacity == 0 {
+            return Err(Error::parameter(
+                "learner batch capacity",
+                "0 rows; a batch needs at least 1",
+            ));
+        }
+        let input_len = buffer.codec().encoded_len(encoding).input();
+        let state_len = buffer.state_len();
+        let goal_len = buffer.goal_len();
+        Ok(LearnerBatch {
+            encoding,
+            input_len,
+            state_len,
+            goal_len,
+            capacity,
+            len: 0,
+            obs_goal: vec![0.0; capacity * input_len],
+            next_obs_goal: vec![0.0; capacity * input_len],
+            actions: vec![0; capacity],
+            rewards: vec![0.0; capacity],
+            terminated: vec![false; capacity],
+            states: vec![E::default(); capacity * state_len],
+            next_states: vec![E::default(); capacity * state_len],
+            goals: vec![E::default(); capacity * goal_len],
+            achieved: vec![E::default(); capacity * goal_len],
+            goal_states: vec![E::default(); capacity * state_len],
+            original: vec![false; capacity],
+            slots: vec![0; capacity],
+        })
+    }
+
+    pub(super) fn check_fits(&self, rows: usize, state_len: usize, goal_len: usize) -> Result<()> {
+        if state_len != self.state_len || goal_len != self.goal_len {
+            return Err(Error::Message(format!(
+                "learner batch was built for state rows of {} and goal rows of {}, the \
+                 buffer has {state_len} and {goal_len}; build it from the same buffer",
+                self.state_len, self.goal_len
+            )));
+        }
+        if rows > self.capacity {
+            return Err(Error::parameter(
+                "learner batch rows",
+                format!(
+                    "{rows} rows exceed its capacity {}; build it with a larger capacity \
+                     (for candidate pairs: batch size x the env's step limit)",
+                    self.capacity
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    pub fn capacity(&self) -> usize {
+        self.capacity
+    }
+
+    /// Rows of the last fill.
+    pub fn len(&self) -> usize {
+        self.len
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len == 0
+    }
+
+    pub fn encoding(&self) -> Encoding {
+        self.encoding
+    }
+
+    /// Width of one `[observation | goal]` input row.
+    pub fn input_len(&self) -> usize {
+        self.input_len
+    }
+
+    /// `len() x input_len()` floats: `[s_t | g]` per row, row-major.
+    pub fn obs_goal(&self) -> &[f32] {
+        &self.obs_goal[..self.len * self.input_len]
+    }
+
+    /// `len() x input_len()` floats: `[s_{t+1} | g]` per row.
+    pub fn next_obs_goal(&self) -> &[f32] {
+        &self.next_obs_goal[..self.len * self.input_len]
+    }
+
+    pub fn actions(&self) -> &[u32] {
+        &self.actions[..self.len]
+    }
+
+    /// Rewards under the chosen goals: 0 on success, -1 otherwise.
+    pub fn rewards(&self) -> &[f32] {
+        &self.rewards[..self.len]
+    }
+
+    /// `reward == 0`: success under the chosen goal ends the episode, so the target does not
+    /// bootstrap. Truncation never appears here.
+    pub fn terminated(&self) -> &[bool] {
+        &self.terminated[..self.len]
+    }
+
+    /// Compact `s_t` rows.
+    pub fn states(&self) -> &[E] {
+        &self.states[..self.len * self.state_len]
+    }
+
+    /// Compact `s_{t+1}` rows.
+    pub fn next_states(&self) -> &[E] {
+        &self.next_states[..self.len * self.state_len]
+    }
+
+    /// The chosen goal rows (relabelled or original).
+    pub fn goals(&self) -> &[E] {
+        &self.goals[..self.len * self.goal_len]
+    }
+
+    /// The goal rows `s_{t+1}` achieves.
+    pub fn achieved_goals(&self) -> &[E] {
+        &self.achieved[..self.len * self.goal_len]
+    }
+
+    /// Whether each row kept its episode's original goal.
+    pub fn kept_original_goal(&self) -> &[bool] {
+        &self.original[..self.len]
+    }
+}

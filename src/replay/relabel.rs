@@ -1,0 +1,414 @@
+//! Hindsight relabelling as a strategy: which steps' achieved goals are candidates
+//! ([`GoalStrategy`]), and who picks one of them ([`GoalSelector`]). HER, EHER and CHER-RND
+//! share the buffer and the candidate sets and differ only in the selector.
+//!
+//! | strategy | candidates of transition `t` of an episode of `T` transitions |
+//! |---|---|
+//! | `future` | achieved goals of `s_{t+1} ..= s_T` |
+//! | `final` | the achieved goal of `s_T` |
+//! | `episode` | achieved goals of `s_1 ..= s_T` |
+//! | `none` | none: every transition keeps its original goal |
+//!
+//! A transition is relabelled with probability `k / (k + 1)` (HER's k = 4 gives 0.8, SB3's
+//! `her_ratio`); the others get an empty candidate range and keep their original goal.
+
+use std::fmt;
+use std::ops::Range;
+use std::str::FromStr;
+
+use super::batch::LearnerBatch;
+use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
+use crate::env::RowElement;
+use crate::error::{Error, Result};
+use crate::rng::Stream;
+
+/// Which achieved goals are candidates for relabelling a transition.
+#[derive(
+    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+)]
+#[serde(rename_all = "kebab-case")]
+pub enum GoalStrategy {
+    /// Goals achieved later in the same episode (HER's best strategy).
+    #[default]
+    Future,
+    /// The goal achieved at the end of the episode.
+    Final,
+    /// Goals achieved anywhere in the episode.
+    Episode,
+    /// No relabelling: plain goal-conditioned DQN.
+    None,
+}
+
+impl GoalStrategy {
+    pub fn name(self) -> &'static str {
+        match self {
+            GoalStrategy::Future => "future",
+            GoalStrategy::Final => "final",
+            GoalStrategy::Episode => "episode",
+            GoalStrategy::None => "none",
+        }
+    }
+
+    /// The candidate steps (half-open) of transition `step` of an episode of `episode_len`
+    /// transitions.
+    pub fn candidate_steps(self, step: u32, episode_len: u32) -> Range<u32> {
+        match self {
+            GoalStrategy::Future => step + 1..episode_len + 1,
+            GoalStrategy::Final => episode_len..episode_len + 1,
+            GoalStrategy::Episode => 1..episode_len + 1,
+            GoalStrategy::None => 0..0,
+        }
+    }
+}
+
+impl fmt::Display for GoalStrategy {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl FromStr for GoalStrategy {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        match text {
+            "future" => Ok(GoalStrategy::Future),
+            "final" => Ok(GoalStrategy::Final),
+            "episode" => Ok(GoalStrategy::Episode),
+            "none" => Ok(GoalStrategy::None),
+            _ => Err(Error::parameter(
+                "relabelling strategy",
+                format!("`{text}` is not one of future, final, episode, none"),
+            )),
+        }
+    }
+}
+
+/// How transitions are relabelled.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RelabelConfig {
+    pub strategy: GoalStrategy,
+    /// Relabelled goals per original goal: a transition is relabelled with probability
+    /// `k / (k + 1)`. HER's default is 4.
+    pub k: u32,
+}
+
+impl Default for RelabelConfig {
+    fn default() -> Self {
+        RelabelConfig {
+            strategy: GoalStrategy::Future,
+            k: 4,
+        }
+    }
+}
+
+impl RelabelConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.k == 0 && self.strategy != GoalStrategy::None {
+            return Err(Error::parameter(
+                "relabelling k",
+                format!(
+                    "k = 0 with strategy `{}` would never relabel; use k >= 1 (HER: 4) or \
+                     strategy `none`",
+                    self.strategy
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Probability that a sampled transition gets a relabelled goal.
+    pub fn relabel_probability(&self) -> f64 {
+        match self.strategy {
+            GoalStrategy::None => 0.0,
+            _ => self.k as f64 / (self.k as f64 + 1.0),
+        }
+    }
+}
+
+/// The goal a transition is trained with.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum GoalChoice {
+    /// The episode's own goal.
+    #[default]
+    Original,
+    /// The goal achieved in state `s_step` of the same episode, `step` in `1..=T`.
+    AchievedAt(u32),
+}
+
+/// The candidate goals of a batch of sampled transitions, as flat arrays: transition `i` of
+/// episode `episodes()[i]` has candidates at steps `step_from[i]..step_to[i]`, which are
+/// pairs `offsets[i]..offsets[i + 1]` of the batch's flat (transition, candidate) list. That
+/// list is what [`ReplayBuffer::fill_candidate_pairs`] encodes for a selector's one batched
+/// forward; an empty range means "keep the original goal".
+#[derive(Clone, Debug)]
+pub struct CandidateBatch {
+    capacity: usize,
+    pub(super) offsets: Vec<usize>,
+    pub(super) episode: Vec<EpisodeId>,
+    pub(super) step_from: Vec<u32>,
+    pub(super) step_to: Vec<u32>,
+}
+
+impl CandidateBatch {
+    /// Room for the candidates of `capacity` transitions.
+    pub fn with_capacity(capacity: usize) -> Self {
+        let mut offsets = Vec::with_capacity(capacity + 1);
+        offsets.push(0);
+        CandidateBatch {
+            capacity,
+            offsets,
+            episode: Vec::with_capacity(capacity),
+            step_from: Vec::with_capacity(capacity),
+            step_to: Vec::with_capacity(capacity),
+        }
+    }
+
+    /// Transitions covered.
+    pub fn len(&self) -> usize {
+        self.episode.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.episode.is_empty()
+    }
+
+    /// (transition, candidate) pairs in all.
+    pub fn total(&self) -> usize {
+        *self.offsets.last().unwrap_or(&0)
+    }
+
+    /// `len() + 1` prefix sums of the candidate counts.
+    pub fn offsets(&self) -> &[usize] {
+        &self.offsets
+    }
+
+    pub fn episodes(&self) -> &[EpisodeId] {
+        &self.episode
+    }
+
+    /// First candidate step of each transition.
+    pub fn step_from(&self) -> &[u32] {
+        &self.step_from
+    }
+
+    /// One past the last candidate step of each transition.
+    pub fn step_to(&self) -> &[u32] {
+        &self.step_to
+    }
+
+    /// Candidate steps of transition `transition`.
+    pub fn steps(&self, transition: usize) -> Range<u32> {
+        self.step_from[transition]..self.step_to[transition]
+    }
+
+    /// Flat pair indices of transition `transition`.
+    pub fn pairs(&self, transition: usize) -> Range<usize> {
+        self.offsets[transition]..self.offsets[transition + 1]
+    }
+
+    fn clear(&mut self) {
+        self.offsets.truncate(1);
+        self.episode.clear();
+        self.step_from.clear();
+        self.step_to.clear();
+    }
+
+    fn push(&mut self, episode: EpisodeId, steps: Range<u32>) {
+        debug_assert!(self.episode.len() < self.capacity);
+        let total = self.total() + steps.len();
+        self.offsets.push(total);
+        self.episode.push(episode);
+        self.step_from.push(steps.start);
+        self.step_to.push(steps.end);
+    }
+}
+
+impl<E: RowElement> ReplayBuffer<E> {
+    /// Decides which sampled transitions are relabelled (one stream value each, none for
+    /// strategy `none`) and writes their candidate ranges into `out`.
+    pub fn candidates(
+        &self,
+        transitions: &SampledTransitions,
+        relabel: &RelabelConfig,
+        stream: &mut Stream,
+        out: &mut CandidateBatch,
+    ) -> Result<()> {
+        relabel.validate()?;
+        if transitions.len() > out.capacity {
+            return Err(Error::parameter(
+                "candidate batch",
+                format!(
+                    "{} transitions exceed its capacity {}",
+                    transitions.len(),
+                    out.capacity
+                ),
+            ));
+        }
+        out.clear();
+        let probability = relabel.relabel_probability();
+        let rows = transitions
+            .episodes()
+            .iter()
+            .zip(transitions.steps())
+            .zip(transitions.episode_lengths());
+        for ((&episode, &step), &len) in rows {
+            let relabelled =
+                relabel.strategy != GoalStrategy::None && stream_f64(stream) < probability;
+            let steps = if relabelled {
+                relabel.strategy.candidate_steps(step, len)
+            } else {
+                0..0
+            };
+            out.push(episode, steps);
+        }
+        Ok(())
+    }
+}
+
+/// A uniform float in `[0, 1)` with 53 bits, so `k / (k + 1)` is met exactly enough for any k.
+fn stream_f64(stream: &mut Stream) -> f64 {
+    (stream.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// Picks the goal of every sampled transition from its candidates. HER, EHER and CHER-RND
+/// differ only here. A selector that scores candidates with a network encodes all pairs with
+/// [`ReplayBuffer::fill_candidate_pairs`] into its own [`LearnerBatch`] and runs one forward.
+pub trait GoalSelector<E: RowElement> {
+    /// Writes one choice per transition; a transition with no candidates must keep
+    /// [`GoalChoice::Original`], and a chosen step must lie in its candidate range.
+    fn select(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        choices: &mut [GoalChoice],
+    ) -> Result<()>;
+}
+
+/// HER: a uniform candidate, one stream value per relabelled transition.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct UniformSelector;
+
+impl<E: RowElement> GoalSelector<E> for UniformSelector {
+    fn select(
+        &mut self,
+        _buffer: &ReplayBuffer<E>,
+        _transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        choices: &mut [GoalChoice],
+    ) -> Result<()> {
+        for (transition, choice) in choices.iter_mut().enumerate() {
+            let steps = candidates.steps(transition);
+            *choice = if steps.is_empty() {
+                GoalChoice::Original
+            } else {
+                GoalChoice::AchievedAt(steps.start + stream.below(steps.len() as u64) as u32)
+            };
+        }
+        Ok(())
+    }
+}
+
+/// The whole sampling pipeline with its index buffers: transitions, candidates, choices,
+/// then the learner batch. One per learner; nothing allocates after [`new`](Self::new).
+#[derive(Clone, Debug)]
+pub struct HindsightSampler {
+    relabel: RelabelConfig,
+    batch_size: usize,
+    transitions: SampledTransitions,
+    candidates: CandidateBatch,
+    choices: Vec<GoalChoice>,
+}
+
+impl HindsightSampler {
+    pub fn new(relabel: RelabelConfig, batch_size: usize) -> Result<Self> {
+        relabel.validate()?;
+        if batch_size == 0 {
+            return Err(Error::parameter(
+                "replay batch size",
+                "0; sample at least 1",
+            ));
+        }
+        Ok(HindsightSampler {
+            relabel,
+            batch_size,
+            transitions: SampledTransitions::with_capacity(batch_size),
+            candidates: CandidateBatch::with_capacity(batch_size),
+            choices: vec![GoalChoice::Original; batch_size],
+        })
+    }
+
+    pub fn relabel(&self) -> &RelabelConfig {
+        &self.relabel
+    }
+
+    pub fn batch_size(&self) -> usize {
+        self.batch_size
+    }
+
+    /// Draws a batch and fills `out`: uniform transitions, relabel decisions and candidates,
+    /// the selector's choices, then encoding and rewards. The stream is consumed in that
+    /// order, so a seed fixes the batch.
+    pub fn sample<E: RowElement>(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        stream: &mut Stream,
+        selector: &mut impl GoalSelector<E>,
+        out: &mut LearnerBatch<E>,
+    ) -> Result<()> {
+        buffer.sample_transitions(stream, self.batch_size, &mut self.transitions)?;
+        buffer.candidates(
+            &self.transitions,
+            &self.relabel,
+            stream,
+            &mut self.candidates,
+        )?;
+        self.choices.fill(GoalChoice::Original);
+        selector.select(
+            buffer,
+            &self.transitions,
+            &self.candidates,
+            stream,
+            &mut self.choices,
+        )?;
+        check_choices(&self.candidates, &self.choices)?;
+        buffer.fill_batch(&self.transitions, &self.choices, out)
+    }
+
+    /// The transitions of the last batch.
+    pub fn transitions(&self) -> &SampledTransitions {
+        &self.transitions
+    }
+
+    /// The candidates of the last batch.
+    pub fn candidates(&self) -> &CandidateBatch {
+        &self.candidates
+    }
+
+    /// The goals chosen in the last batch.
+    pub fn choices(&self) -> &[GoalChoice] {
+        &self.choices
+    }
+}
+
+/// A selector's choices must come from the candidates it was given: that is the contract
+/// that keeps e.g. `future` relabelling from leaking past goals.
+fn check_choices(candidates: &CandidateBatch, choices: &[GoalChoice]) -> Result<()> {
+    for (transition, &choice) in choices.iter().enumerate() {
+        let steps = candidates.steps(transition);
+        let valid = match choice {
+            GoalChoice::Original => true,
+            GoalChoice::AchievedAt(step) => steps.contains(&step),
+        };
+        if !valid {
+            return Err(Error::Message(format!(
+                "goal selector chose {choice:?} for transition {transition}, outside its \
+                 candidate steps {steps:?}"
+            )));
+        }
+    }
+    Ok(())
+}

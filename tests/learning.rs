@@ -1,0 +1,143 @@
+//! The learning core at its boundary: runs learn, are reproducible whatever the thread
+//! count, write their folder, and refuse bad configs.
+
+use igoal::algo::DqnConfig;
+use igoal::experiment::{self, RunConfig};
+use igoal::nn;
+
+fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
+    let mut config = RunConfig {
+        env: env.into(),
+        seeds,
+        steps,
+        num_envs: 4,
+        ..RunConfig::default()
+    };
+    config.eval.interval = steps / 4;
+    config.eval.episodes = 100;
+    config.dqn = DqnConfig {
+        buffer_size: 50_000,
+        learning_starts: 500,
+        ..DqnConfig::default()
+    };
+    config
+}
+
+fn run_on(threads: usize, config: &RunConfig) -> experiment::RunSummary {
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .unwrap();
+    pool.install(|| experiment::run(config, None, &|_, _| {}))
+        .unwrap()
+}
+
+#[test]
+fn her_learns_bitflip_8() {
+    // HER's easy case: a numeric threshold, not a smoke screen. 6000 steps on 4 envs.
+    let mut config = quick("bitflip:8", 1, 6000);
+    config.dqn.epsilon_decay = 0.95;
+    let summary = run_on(1, &config);
+    let success = summary.final_success[0];
+    assert!(
+        success >= 0.9,
+        "BitFlip(8) HER final success {success} < 0.9"
+    );
+}
+
+#[test]
+fn same_seed_same_curve_with_one_and_two_threads() {
+    let config = quick("digitflip:4,2", 2, 2000);
+    let one = run_on(1, &config);
+    let two = run_on(2, &config);
+    for (a, b) in one.runs.iter().zip(&two.runs) {
+        assert_eq!(
+            a.evals, b.evals,
+            "seed {}: curves differ between 1 and 2 threads",
+            a.seed
+        );
+        assert_eq!(
+            a.network.parameters(),
+            b.network.parameters(),
+            "seed {}: weights differ",
+            a.seed
+        );
+    }
+    let mut other = config.clone();
+    other.first_seed = 10;
+    let three = run_on(2, &other);
+    assert_ne!(
+        one.runs[0].network.parameters(),
+        three.runs[0].network.parameters()
+    );
+}
+
+#[test]
+fn run_folder_and_snapshot_round_trip() {
+    let dir = std::env::temp_dir().join(format!("igoal-run-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let config = quick("digitflip:4,2", 2, 2000);
+    let summary = experiment::run(&config, Some(&dir), &|_, _| {}).unwrap();
+    for file in [
+        "config.toml",
+        "seeds.csv",
+        "success.csv",
+        "success.png",
+        "success.svg",
+        "summary.json",
+    ] {
+        assert!(dir.join(file).is_file(), "{file} missing");
+    }
+    let header = std::fs::read_to_string(dir.join("success.csv")).unwrap();
+    assert!(header.starts_with("episode,median,lq,uq"), "{header}");
+    // The resolved config reloads to the same run config.
+    assert_eq!(RunConfig::load(&dir.join("config.toml")).unwrap(), config);
+    // A snapshot rebuilds an identical policy.
+    let (network, meta) = nn::load(dir.join("snapshots/seed-0.safetensors")).unwrap();
+    assert_eq!(meta.env_id, "digitflip:4,2");
+    let input: Vec<f32> = (0..network.input_size() * 3)
+        .map(|i| (i % 3) as f32)
+        .collect();
+    assert_eq!(
+        network.predict(&input, 3),
+        summary.runs[0].network.predict(&input, 3)
+    );
+    // A second run into the same folder is refused rather than overwriting it.
+    let error = experiment::run(&config, Some(&dir), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("already holds a run"), "{error}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn bad_configs_are_named_errors() {
+    let check = |text: &str, expected: &str| {
+        let error = RunConfig::from_toml(text, "test.toml")
+            .and_then(|config| config.validate().map(|()| config))
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {text}"))
+            .to_string();
+        assert!(
+            error.contains(expected),
+            "`{text}`: `{error}` lacks `{expected}`"
+        );
+    };
+    check("env = \"digitflip:0,3\"", "n = 0");
+    check("seeds = 0", "seeds");
+    check("[dqn]\nbatch_size = 0", "batch_size");
+    check("[dqn]\ngamma = 1.5", "gamma");
+    check("[dqn]\nlearning_rate = -1.0", "learning_rate");
+    check("stepz = 10", "unknown field `stepz`");
+    check("algo = \"eher\"", "unknown variant");
+    check("[dqn.relabel]\nk = 0", "k = 0");
+    assert!(
+        experiment::preset("nope")
+            .unwrap_err()
+            .to_string()
+            .contains("her-easy")
+    );
+    for (name, _) in experiment::PRESETS {
+        experiment::preset(name).unwrap().validate().unwrap();
+    }
+}
