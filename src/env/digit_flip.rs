@@ -42,6 +42,53 @@ const ADVERSARY_COUNTER_BASE: u64 = 1 << 40;
 /// Distinguishes DigitFlip's streams from other envs' for the same (seed, env, episode).
 const STREAM_TAG: u64 = 0xD161_7F11;
 
+/// The integer type digits are packed into: `u32` when a board fits 32 bits (eight envs
+/// per AVX2 instruction), `u64` otherwise.
+trait Word:
+    Copy
+    + Default
+    + Eq
+    + Send
+    + Sync
+    + std::fmt::Debug
+    + 'static
+    + std::ops::BitAnd<Output = Self>
+    + std::ops::BitOr<Output = Self>
+    + std::ops::Not<Output = Self>
+    + std::ops::Add<Output = Self>
+    + std::ops::Shl<u32, Output = Self>
+    + std::ops::Shr<u32, Output = Self>
+{
+    const BITS: u32;
+    /// Truncating conversion.
+    fn from_u64(value: u64) -> Self;
+    fn to_u64(self) -> u64;
+}
+
+impl Word for u32 {
+    const BITS: u32 = 32;
+    #[inline(always)]
+    fn from_u64(value: u64) -> Self {
+        value as u32
+    }
+    #[inline(always)]
+    fn to_u64(self) -> u64 {
+        self as u64
+    }
+}
+
+impl Word for u64 {
+    const BITS: u32 = 64;
+    #[inline(always)]
+    fn from_u64(value: u64) -> Self {
+        value
+    }
+    #[inline(always)]
+    fn to_u64(self) -> u64 {
+        self
+    }
+}
+
 // ---------------------------------------------------------------------------------------
 // Config and spec
 // ---------------------------------------------------------------------------------------
@@ -134,10 +181,20 @@ struct Packing {
 }
 
 impl Packing {
-    fn new(n: usize, r: u32) -> Self {
+    /// Bits one digit of `0..=r` takes.
+    fn digit_bits(r: u32) -> u32 {
+        (u32::BITS - r.leading_zeros()).max(1)
+    }
+
+    /// Whether a board packs into one `u32` word per env.
+    fn narrow(n: usize, r: u32) -> bool {
+        n as u32 * Self::digit_bits(r) <= 32
+    }
+
+    fn new(n: usize, r: u32, word_bits: u32) -> Self {
         let values = r as u64 + 1;
-        let bits = (u32::BITS - r.leading_zeros()).max(1);
-        let per_word = 64 / bits as usize;
+        let bits = Self::digit_bits(r);
+        let per_word = (word_bits / bits) as usize;
         let words = n.div_ceil(per_word);
         let mut locate = [0u16; MAX_DIGITS];
         for (position, slot) in locate.iter_mut().enumerate().take(n) {
@@ -175,18 +232,25 @@ impl Packing {
     }
 
     #[inline(always)]
-    fn set_digit(&self, row: &mut [u64], position: usize, value: u64) {
+    fn set_digit<W: Word>(&self, row: &mut [W], position: usize, value: u64) {
         let (word, shift) = self.locate::<0>(position as u32);
-        row[word] = (row[word] & !(self.mask << shift)) | (value << shift);
+        let mask = W::from_u64(self.mask);
+        row[word] = (row[word] & !(mask << shift)) | (W::from_u64(value) << shift);
+    }
+
+    /// Digit at `shift` of `word`.
+    #[inline(always)]
+    fn digit_at<W: Word>(&self, word: W, shift: u32) -> W {
+        (word >> shift) & W::from_u64(self.mask)
     }
 
     /// Writes the `n` digits of a packed row as bytes, word by word with running shifts.
     #[inline]
-    fn unpack(&self, row: &[u64], out: &mut [u8]) {
-        for (word, digits) in row.iter().zip(out.chunks_mut(self.per_word)) {
+    fn unpack<W: Word>(&self, row: &[W], out: &mut [u8]) {
+        for (&word, digits) in row.iter().zip(out.chunks_mut(self.per_word)) {
             let mut shift = 0;
             for slot in digits {
-                *slot = ((word >> shift) & self.mask) as u8;
+                *slot = self.digit_at(word, shift).to_u64() as u8;
                 shift += self.bits;
             }
         }
@@ -194,11 +258,15 @@ impl Packing {
 
     /// The word with digit at `shift` incremented modulo `r + 1`, branch-free.
     #[inline(always)]
-    fn flipped(&self, word: u64, shift: u32) -> u64 {
-        let digit = (word >> shift) & self.mask;
-        let next = digit + 1;
-        let next = if next == self.values { 0 } else { next };
-        (word & !(self.mask << shift)) | (next << shift)
+    fn flipped<W: Word>(&self, word: W, shift: u32) -> W {
+        let mask = W::from_u64(self.mask);
+        let next = self.digit_at(word, shift) + W::from_u64(1);
+        let next = if next == W::from_u64(self.values) {
+            W::default()
+        } else {
+            next
+        };
+        (word & !(mask << shift)) | (next << shift)
     }
 
     /// The cursor after a MOVE.
@@ -313,12 +381,8 @@ pub struct DigitFlip {
     packing: Packing,
     num_envs: usize,
     seed: u64,
-    /// Packed digits, `words` per env, env-major.
-    digits: Vec<u64>,
-    /// Packed goal digits.
-    goal: Vec<u64>,
-    /// Packed anti-goal digits (the competent or policy adversary's goal).
-    anti_goal: Vec<u64>,
+    /// Packed digits, goals and anti-goals, in `u32` or `u64` words.
+    words: Words,
     cursor: Vec<u32>,
     adversary_cursor: Vec<u32>,
     steps: Vec<u32>,
@@ -331,6 +395,42 @@ pub struct DigitFlip {
     final_states: Vec<u8>,
     /// Buffers of the policy adversary, allocated when one is installed.
     policy: Option<PolicySlot>,
+}
+
+/// The packed columns of one word type: `words` per env, env-major.
+struct PackedColumns<W> {
+    /// Digits of the current state.
+    digits: Vec<W>,
+    /// Goal digits.
+    goal: Vec<W>,
+    /// Anti-goal digits (the competent or policy adversary's goal).
+    anti_goal: Vec<W>,
+}
+
+impl<W: Word> PackedColumns<W> {
+    fn new(len: usize) -> Self {
+        PackedColumns {
+            digits: vec![W::default(); len],
+            goal: vec![W::default(); len],
+            anti_goal: vec![W::default(); len],
+        }
+    }
+}
+
+/// The packed columns in the narrowest word type that holds a board.
+enum Words {
+    Narrow(PackedColumns<u32>),
+    Wide(PackedColumns<u64>),
+}
+
+/// Runs `$body` with `$columns` bound to the packed columns, whatever their word type.
+macro_rules! with_words {
+    ($words:expr, $columns:ident => $body:expr) => {
+        match $words {
+            Words::Narrow($columns) => $body,
+            Words::Wide($columns) => $body,
+        }
+    };
 }
 
 struct PolicySlot {
@@ -368,12 +468,12 @@ struct KernelParams {
 }
 
 /// Mutable column slices of a contiguous range of envs, plus the actions they consume.
-struct Columns<'a> {
+struct Columns<'a, W> {
     words: usize,
     state_len: usize,
-    digits: &'a mut [u64],
-    goal: &'a mut [u64],
-    anti_goal: &'a mut [u64],
+    digits: &'a mut [W],
+    goal: &'a mut [W],
+    anti_goal: &'a mut [W],
     cursor: &'a mut [u32],
     adversary_cursor: &'a mut [u32],
     steps: &'a mut [u32],
@@ -387,7 +487,7 @@ struct Columns<'a> {
     adversary_actions: &'a [u32],
 }
 
-impl SplitColumns for Columns<'_> {
+impl<W: Word> SplitColumns for Columns<'_, W> {
     fn num_envs(&self) -> usize {
         self.cursor.len()
     }
@@ -449,12 +549,38 @@ impl SplitColumns for Columns<'_> {
     }
 }
 
+/// The kernel's view of `$env`'s columns, with `$packed` its packed columns (borrowed
+/// alongside the other fields).
+macro_rules! columns {
+    ($env:expr, $packed:expr, $actions:expr, $adversary_actions:expr) => {
+        Columns {
+            words: $env.packing.words,
+            state_len: $env.codec.state_len(),
+            digits: &mut $packed.digits,
+            goal: &mut $packed.goal,
+            anti_goal: &mut $packed.anti_goal,
+            cursor: &mut $env.cursor,
+            adversary_cursor: &mut $env.adversary_cursor,
+            steps: &mut $env.steps,
+            episode: &mut $env.episode,
+            stream: &mut $env.stream,
+            reward: &mut $env.reward,
+            terminated: &mut $env.terminated,
+            truncated: &mut $env.truncated,
+            final_states: &mut $env.final_states,
+            actions: $actions,
+            adversary_actions: $adversary_actions,
+        }
+    };
+}
+
 impl DigitFlip {
     /// Builds a batch of `num_envs` envs and resets it with seed 0.
     pub fn new(config: DigitFlipConfig, num_envs: usize) -> Result<Self> {
         config.validate()?;
         super::registry::check_num_envs(num_envs, 3 * 8 + 40 + config.n + 2)?;
-        let packing = Packing::new(config.n, config.r);
+        let narrow = Packing::narrow(config.n, config.r);
+        let packing = Packing::new(config.n, config.r, if narrow { 32 } else { 64 });
         let codec = DigitFlipCodec {
             n: config.n,
             r: config.r,
@@ -471,15 +597,18 @@ impl DigitFlip {
             raw: codec.encoded_len(Encoding::Raw),
             adversary: config.adversary,
         };
-        let words = packing.words * num_envs;
+        let word_count = packing.words * num_envs;
+        let words = if narrow {
+            Words::Narrow(PackedColumns::new(word_count))
+        } else {
+            Words::Wide(PackedColumns::new(word_count))
+        };
         let mut env = DigitFlip {
             spec,
             packing,
             num_envs,
             seed: 0,
-            digits: vec![0; words],
-            goal: vec![0; words],
-            anti_goal: vec![0; words],
+            words,
             cursor: vec![0; num_envs],
             adversary_cursor: vec![0; num_envs],
             steps: vec![0; num_envs],
@@ -522,27 +651,6 @@ impl DigitFlip {
         }
     }
 
-    fn columns<'a>(&'a mut self, actions: &'a [u32], adversary_actions: &'a [u32]) -> Columns<'a> {
-        Columns {
-            words: self.packing.words,
-            state_len: self.codec.state_len(),
-            digits: &mut self.digits,
-            goal: &mut self.goal,
-            anti_goal: &mut self.anti_goal,
-            cursor: &mut self.cursor,
-            adversary_cursor: &mut self.adversary_cursor,
-            steps: &mut self.steps,
-            episode: &mut self.episode,
-            stream: &mut self.stream,
-            reward: &mut self.reward,
-            terminated: &mut self.terminated,
-            truncated: &mut self.truncated,
-            final_states: &mut self.final_states,
-            actions,
-            adversary_actions,
-        }
-    }
-
     /// Overwrites env `env`'s state and goal from compact rows (tests, analysis, replays of
     /// recorded episodes). The step counter restarts at 0 and the episode stream is kept.
     pub fn load_state(&mut self, env: usize, state: &[u8], goal: &[u8]) -> Result<()> {
@@ -574,21 +682,21 @@ impl DigitFlip {
         let words = self.packing.words;
         let range = env * words..(env + 1) * words;
         let packing = self.packing;
-        let (digits, goal_words, anti) = (
-            &mut self.digits[range.clone()],
-            &mut self.goal[range.clone()],
-            &mut self.anti_goal[range],
-        );
-        digits.fill(0);
-        goal_words.fill(0);
-        anti.fill(0);
-        for position in 0..n {
-            packing.set_digit(digits, position, state[position] as u64);
-            packing.set_digit(goal_words, position, goal[position] as u64);
-            let anti_digit =
-                anti_goal_digit(goal[position] as u64, packing.values, self.config.anti_goal);
-            packing.set_digit(anti, position, anti_digit);
-        }
+        let anti_goal = self.config.anti_goal;
+        with_words!(&mut self.words, packed => {
+            let digits = &mut packed.digits[range.clone()];
+            let goal_words = &mut packed.goal[range.clone()];
+            let anti = &mut packed.anti_goal[range];
+            for row in [&mut *digits, &mut *goal_words, &mut *anti] {
+                row.fill(Default::default());
+            }
+            for position in 0..n {
+                packing.set_digit(digits, position, state[position] as u64);
+                packing.set_digit(goal_words, position, goal[position] as u64);
+                let anti_digit = anti_goal_digit(goal[position] as u64, packing.values, anti_goal);
+                packing.set_digit(anti, position, anti_digit);
+            }
+        });
         self.cursor[env] = state[n] as u32;
         if self.config.has_adversary_cursor() {
             self.adversary_cursor[env] = state[n + 1] as u32;
@@ -620,19 +728,21 @@ impl DigitFlip {
     fn run_pass(&mut self, pass: Pass, actions: &[u32], adversary_actions: &[u32]) {
         let params = self.params();
         let words = self.packing.words;
-        let columns = self.columns(actions, adversary_actions);
         let adversary = params.adversary;
-        for_each_chunk(columns, 0, &|chunk, first| match (words, pass, adversary) {
-            (1, Pass::AgentOnly, _) => step_chunk::<1>(&params, pass, chunk, first),
-            (1, Pass::GivenAdversary, _) => step_one_word::<ADVERSARY_GIVEN>(&params, chunk, first),
-            (1, Pass::Full, AdversaryKind::Random) => {
-                step_one_word::<ADVERSARY_RANDOM>(&params, chunk, first)
-            }
-            (1, Pass::Full, AdversaryKind::Competent) => {
-                step_one_word::<ADVERSARY_COMPETENT>(&params, chunk, first)
-            }
-            (1, Pass::Full, _) => step_one_word::<ADVERSARY_NONE>(&params, chunk, first),
-            _ => step_chunk::<0>(&params, pass, chunk, first),
+        with_words!(&mut self.words, packed => {
+            let columns = columns!(self, packed, actions, adversary_actions);
+            for_each_chunk(columns, 0, &|chunk, first| match (words, pass, adversary) {
+                (1, Pass::AgentOnly, _) => step_chunk::<_, 1>(&params, pass, chunk, first),
+                (1, Pass::GivenAdversary, _) => step_one_word::<_, ADVERSARY_GIVEN>(&params, chunk, first),
+                (1, Pass::Full, AdversaryKind::Random) => {
+                    step_one_word::<_, ADVERSARY_RANDOM>(&params, chunk, first)
+                }
+                (1, Pass::Full, AdversaryKind::Competent) => {
+                    step_one_word::<_, ADVERSARY_COMPETENT>(&params, chunk, first)
+                }
+                (1, Pass::Full, _) => step_one_word::<_, ADVERSARY_NONE>(&params, chunk, first),
+                _ => step_chunk::<_, 0>(&params, pass, chunk, first),
+            })
         });
     }
 
@@ -674,20 +784,22 @@ impl DigitFlip {
     fn write_mirrored(&self, slot: &mut PolicySlot) {
         let state_len = self.codec.state_len();
         let n = self.config.n;
-        self.write_packed_rows(&self.digits, &mut slot.states, state_len, |env, cursors| {
-            cursors[0] = self.adversary_cursor[env] as u8;
-            cursors[1] = self.cursor[env] as u8;
+        with_words!(&self.words, packed => {
+            self.write_packed_rows(&packed.digits, &mut slot.states, state_len, |env, cursors| {
+                cursors[0] = self.adversary_cursor[env] as u8;
+                cursors[1] = self.cursor[env] as u8;
+            });
+            self.write_packed_rows(&packed.anti_goal, &mut slot.goals, n, |_, _| {});
         });
-        self.write_packed_rows(&self.anti_goal, &mut slot.goals, n, |_, _| {});
         for (active, &won) in slot.active.iter_mut().zip(&self.terminated) {
             *active = !won;
         }
     }
 
     /// Writes one row per env: the `n` digits of `column`, then `tail(env, rest of row)`.
-    fn write_packed_rows(
+    fn write_packed_rows<W: Word>(
         &self,
-        column: &[u64],
+        column: &[W],
         out: &mut [u8],
         row_len: usize,
         tail: impl Fn(usize, &mut [u8]) + Sync,
@@ -729,13 +841,13 @@ fn anti_goal_digit(goal: u64, values: u64, anti_goal: AntiGoal) -> u64 {
 /// adversary cursor is drawn whatever the adversary kind, so the agent's start states are
 /// the same with and without an adversary for one seed.
 #[allow(clippy::too_many_arguments)]
-fn reset_env(
+fn reset_env<W: Word>(
     params: &KernelParams,
     env: usize,
     episode: u32,
-    digits: &mut [u64],
-    goal: &mut [u64],
-    anti_goal: &mut [u64],
+    digits: &mut [W],
+    goal: &mut [W],
+    anti_goal: &mut [W],
     cursor: &mut u32,
     adversary_cursor: &mut u32,
     steps: &mut u32,
@@ -775,16 +887,13 @@ fn reset_env(
 /// The anti-goal of one packed goal word, digit by digit (digits past `n` are zero and map
 /// to digits the env never reads).
 #[inline]
-fn anti_goal_word(packing: &Packing, goal_word: u64, anti_goal: AntiGoal) -> u64 {
-    let mut packed = 0u64;
+fn anti_goal_word<W: Word>(packing: &Packing, goal_word: W, anti_goal: AntiGoal) -> W {
+    let mut packed = W::default();
     let mut shift = 0;
-    while shift + packing.bits <= 64 {
-        let target = anti_goal_digit(
-            (goal_word >> shift) & packing.mask,
-            packing.values,
-            anti_goal,
-        );
-        packed |= target << shift;
+    while shift + packing.bits <= W::BITS {
+        let digit = packing.digit_at(goal_word, shift).to_u64();
+        let target = anti_goal_digit(digit, packing.values, anti_goal);
+        packed = packed | (W::from_u64(target) << shift);
         shift += packing.bits;
     }
     packed
@@ -792,7 +901,7 @@ fn anti_goal_word(packing: &Packing, goal_word: u64, anti_goal: AntiGoal) -> u64
 
 /// Fills a packed row with uniform digits, [`draws_per_value`] digits per 64-bit value.
 #[inline]
-fn draw_digits(packing: &Packing, key: StreamKey, counter: &mut u64, row: &mut [u64]) {
+fn draw_digits<W: Word>(packing: &Packing, key: StreamKey, counter: &mut u64, row: &mut [W]) {
     // Digits accumulate in a register per word: or-ing into `row` in memory would chain
     // every digit through a store and a reload.
     let (values, bits) = (packing.values, packing.bits);
@@ -814,20 +923,20 @@ fn draw_digits(packing: &Packing, key: StreamKey, counter: &mut u64, row: &mut [
             packed |= fraction.below(values) << shift;
             shift += bits;
         }
-        *word = packed;
+        *word = W::from_u64(packed);
     }
 }
 
 fn reset_all(env: &mut DigitFlip) {
     let params = env.params();
-    // Reset consumes no actions: empty action slices split into empty halves.
-    let columns = env.columns(&[], &[]);
-    for_each_chunk(columns, 0, &|chunk, first| {
-        reset_chunk(&params, chunk, first)
+    with_words!(&mut env.words, packed => {
+        // Reset consumes no actions: empty action slices split into empty halves.
+        let columns = columns!(env, packed, &[], &[]);
+        for_each_chunk(columns, 0, &|chunk, first| reset_chunk(&params, chunk, first));
     });
 }
 
-fn reset_chunk(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+fn reset_chunk<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env: usize) {
     let words = columns.words;
     for env in 0..columns.cursor.len() {
         let range = env * words..(env + 1) * words;
@@ -856,8 +965,13 @@ fn reset_chunk(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
 
 /// One agent or adversary action on one env's packed row: FLIP at `cursor` or MOVE it.
 #[inline(always)]
-fn act<const W: usize>(packing: &Packing, row: &mut [u64], cursor: &mut u32, flip: bool) {
-    let (word_index, shift) = packing.locate::<W>(*cursor);
+fn act<W: Word, const WORDS: usize>(
+    packing: &Packing,
+    row: &mut [W],
+    cursor: &mut u32,
+    flip: bool,
+) {
+    let (word_index, shift) = packing.locate::<WORDS>(*cursor);
     let word = row[word_index];
     let flipped = packing.flipped(word, shift);
     row[word_index] = if flip { flipped } else { word };
@@ -866,8 +980,8 @@ fn act<const W: usize>(packing: &Packing, row: &mut [u64], cursor: &mut u32, fli
 }
 
 #[inline(always)]
-fn rows_equal<const W: usize>(a: &[u64], b: &[u64]) -> bool {
-    if W == 1 {
+fn rows_equal<W: Word, const WORDS: usize>(a: &[W], b: &[W]) -> bool {
+    if WORDS == 1 {
         a[0] == b[0]
     } else {
         a.iter().zip(b).fold(true, |equal, (x, y)| equal & (x == y))
@@ -875,13 +989,13 @@ fn rows_equal<const W: usize>(a: &[u64], b: &[u64]) -> bool {
 }
 
 /// Steps the envs of one chunk; `first_env` is the batch index of its first env.
-fn step_chunk<const W: usize>(
+fn step_chunk<W: Word, const WORDS: usize>(
     params: &KernelParams,
     pass: Pass,
-    columns: Columns<'_>,
+    columns: Columns<'_, W>,
     first_env: usize,
 ) {
-    let words = if W == 1 { 1 } else { columns.words };
+    let words = if WORDS == 1 { 1 } else { columns.words };
     let packing = params.packing;
     let len = columns.cursor.len();
     let mut any_done = false;
@@ -894,13 +1008,13 @@ fn step_chunk<const W: usize>(
         if pass == Pass::GivenAdversary {
             success = columns.terminated[env];
         } else {
-            act::<W>(
+            act::<W, WORDS>(
                 &packing,
                 row,
                 &mut columns.cursor[env],
                 columns.actions[env] == 0,
             );
-            success = rows_equal::<W>(row, goal);
+            success = rows_equal::<W, WORDS>(row, goal);
             if pass == Pass::AgentOnly {
                 columns.terminated[env] = success;
                 continue;
@@ -915,19 +1029,19 @@ fn step_chunk<const W: usize>(
                 columns.steps[env],
             )),
             (_, AdversaryKind::Competent) => {
-                let (word_index, shift) = packing.locate::<W>(columns.adversary_cursor[env]);
-                let digit = (row[word_index] >> shift) & packing.mask;
-                let target = (columns.anti_goal[range.start + word_index] >> shift) & packing.mask;
+                let (word_index, shift) = packing.locate::<WORDS>(columns.adversary_cursor[env]);
+                let digit = packing.digit_at(row[word_index], shift);
+                let target = packing.digit_at(columns.anti_goal[range.start + word_index], shift);
                 Some(digit != target)
             }
             _ => None,
         };
         if let Some(flip) = adversary_flip {
-            let mut moved_row = [0u64; 8];
+            let mut moved_row = [W::default(); 8];
             let moved_row = &mut moved_row[..words];
             moved_row.copy_from_slice(row);
             let mut adversary_cursor = columns.adversary_cursor[env];
-            act::<W>(&packing, moved_row, &mut adversary_cursor, flip);
+            act::<W, WORDS>(&packing, moved_row, &mut adversary_cursor, flip);
             // Blend: keep the pre-adversary state where the agent won.
             for (word, &moved) in row.iter_mut().zip(moved_row.iter()) {
                 *word = if success { *word } else { moved };
@@ -938,7 +1052,7 @@ fn step_chunk<const W: usize>(
             } else {
                 adversary_cursor
             };
-            success |= rows_equal::<W>(row, goal);
+            success |= rows_equal::<W, WORDS>(row, goal);
         }
 
         let steps = columns.steps[env] + 1;
@@ -972,18 +1086,19 @@ const ADVERSARY_GIVEN: u8 = 3;
 /// slices with selects instead of branches so that LLVM vectorises it across envs (AVX2
 /// variable shifts and blends, four envs per instruction). Auto-reset runs afterwards,
 /// only for the chunks where some env finished.
-fn step_one_word<const ADVERSARY: u8>(
+fn step_one_word<W: Word, const ADVERSARY: u8>(
     params: &KernelParams,
-    columns: Columns<'_>,
+    columns: Columns<'_, W>,
     first_env: usize,
 ) {
     let packing = params.packing;
     let (bits, mask, values, n) = (
-        packing.bits as u64,
-        packing.mask,
-        packing.values,
+        packing.bits,
+        W::from_u64(packing.mask),
+        W::from_u64(packing.values),
         packing.n as u32,
     );
+    let (zero, one) = (W::default(), W::from_u64(1));
     let max_steps = params.max_steps;
     let len = columns.cursor.len();
     // Re-slicing every column to `len` lets LLVM drop the bounds checks.
@@ -1005,11 +1120,11 @@ fn step_one_word<const ADVERSARY: u8>(
     };
 
     // FLIP or MOVE at `position`, as selects.
-    let act = |word: u64, position: u32, flip: bool| {
-        let shift = position as u64 * bits;
+    let act = |word: W, position: u32, flip: bool| {
+        let shift = position * bits;
         let digit = (word >> shift) & mask;
-        let next = digit + 1;
-        let next = if next == values { 0 } else { next };
+        let next = digit + one;
+        let next = if next == values { zero } else { next };
         let flipped = (word & !(mask << shift)) | (next << shift);
         let moved = position + 1;
         let moved = if moved == n { 0 } else { moved };
@@ -1035,7 +1150,7 @@ fn step_one_word<const ADVERSARY: u8>(
             let flip = match ADVERSARY {
                 ADVERSARY_RANDOM => random_adversary_flips(stream[env], steps[env]),
                 ADVERSARY_COMPETENT => {
-                    let shift = position as u64 * bits;
+                    let shift = position * bits;
                     (word >> shift) & mask != (anti_goal[env] >> shift) & mask
                 }
                 _ => adversary_actions[env] == 0,
@@ -1062,12 +1177,22 @@ fn step_one_word<const ADVERSARY: u8>(
 
 /// [`reset_done`] for one-word rows: the same draws as [`reset_env`] (so both paths give
 /// identical episodes), with every row held in a register.
-fn reset_done_one_word(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env: usize) {
     let packing = params.packing;
     let (n, values, bits, state_len) = (packing.n, packing.values, packing.bits, params.state_len);
     let draw_word = |key: StreamKey, counter: &mut u64| {
         let mut packed = 0u64;
         let mut shift = 0;
+        if n <= packing.digits_per_draw {
+            // The usual case: every digit from one value, no refill test per digit.
+            let mut fraction = Fraction(key.draw(*counter));
+            *counter += 1;
+            for _ in 0..n {
+                packed |= fraction.below(values) << shift;
+                shift += bits;
+            }
+            return W::from_u64(packed);
+        }
         let mut fraction = Fraction(0);
         let mut left = 0;
         for _ in 0..n {
@@ -1081,15 +1206,12 @@ fn reset_done_one_word(params: &KernelParams, columns: Columns<'_>, first_env: u
             packed |= fraction.below(values) << shift;
             shift += bits;
         }
-        packed
+        W::from_u64(packed)
     };
     for_each_done(columns.terminated, columns.truncated, |env| {
         let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
         let (digits_out, cursors_out) = final_row.split_at_mut(n);
-        let word = columns.digits[env];
-        for (slot, shift) in digits_out.iter_mut().zip((0..).step_by(bits as usize)) {
-            *slot = ((word >> shift) & packing.mask) as u8;
-        }
+        packing.unpack(&columns.digits[env..env + 1], digits_out);
         cursors_out[0] = columns.cursor[env] as u8;
         if params.with_cursor_q {
             cursors_out[1] = columns.adversary_cursor[env] as u8;
@@ -1119,7 +1241,7 @@ fn reset_done_one_word(params: &KernelParams, columns: Columns<'_>, first_env: u
 }
 
 /// Saves the final state of every done env of the chunk and starts its next episode.
-fn reset_done(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
+fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env: usize) {
     let words = columns.words;
     let n = params.packing.n;
     let state_len = params.state_len;
@@ -1202,16 +1324,20 @@ impl BatchEnv for DigitFlip {
 
     fn write_states(&self, out: &mut [u8]) {
         let with_q = self.config.has_adversary_cursor();
-        self.write_packed_rows(&self.digits, out, self.codec.state_len(), |env, cursors| {
-            cursors[0] = self.cursor[env] as u8;
-            if with_q {
-                cursors[1] = self.adversary_cursor[env] as u8;
-            }
+        with_words!(&self.words, packed => {
+            self.write_packed_rows(&packed.digits, out, self.codec.state_len(), |env, cursors| {
+                cursors[0] = self.cursor[env] as u8;
+                if with_q {
+                    cursors[1] = self.adversary_cursor[env] as u8;
+                }
+            })
         });
     }
 
     fn write_goals(&self, out: &mut [u8]) {
-        self.write_packed_rows(&self.goal, out, self.config.n, |_, _| {});
+        with_words!(&self.words, packed => {
+            self.write_packed_rows(&packed.goal, out, self.config.n, |_, _| {})
+        });
     }
 
     fn final_states(&self) -> &[u8] {
@@ -1323,13 +1449,16 @@ mod tests {
 
     #[test]
     fn packing_fits_digits() {
-        let packing = Packing::new(9, 4);
+        assert!(Packing::narrow(9, 4) && Packing::narrow(8, 9) && !Packing::narrow(9, 9));
+        let packing = Packing::new(9, 4, 32);
         assert_eq!((packing.bits, packing.words), (3, 1));
-        let packing = Packing::new(64, 254);
+        let packing = Packing::new(64, 254, 64);
         assert_eq!((packing.bits, packing.words), (8, 8));
-        let packing = Packing::new(64, 1);
+        let packing = Packing::new(64, 1, 64);
         assert_eq!((packing.bits, packing.words), (1, 1));
-        let packing = Packing::new(9, 3);
+        let packing = Packing::new(64, 1, 32);
+        assert_eq!((packing.bits, packing.words), (1, 2));
+        let packing = Packing::new(9, 3, 64);
         assert_eq!(packing.bits, 2);
         let mut row = [0u64; 1];
         let (_, shift) = packing.locate::<1>(8);
@@ -1359,33 +1488,36 @@ mod tests {
             let params = env.params();
             // Mark every env done and let the one-word path start episode 1.
             env.terminated.fill(true);
-            let columns = env.columns(&[], &[]);
-            reset_done_one_word(&params, columns, 0);
-            for index in 0..16 {
-                let (mut digits, mut goal, mut anti) = ([0u64], [0u64], [0u64]);
-                let (mut cursor, mut adversary_cursor, mut steps, mut stream) = (0, 0, 7, 0);
-                reset_env(
-                    &params,
-                    index,
-                    1,
-                    &mut digits,
-                    &mut goal,
-                    &mut anti,
-                    &mut cursor,
-                    &mut adversary_cursor,
-                    &mut steps,
-                    &mut stream,
-                );
-                assert_eq!(env.digits[index], digits[0], "({n},{r}) env {index} digits");
-                assert_eq!(env.goal[index], goal[0]);
-                assert_eq!(env.cursor[index], cursor);
-                assert_eq!(env.adversary_cursor[index], adversary_cursor);
-                assert_eq!(env.stream[index], stream);
-                if params.needs_anti_goal {
-                    assert_eq!(env.anti_goal[index], anti[0]);
+            with_words!(&mut env.words, packed => {
+                let columns = columns!(env, packed, &[], &[]);
+                reset_done_one_word(&params, columns, 0);
+                for index in 0..16 {
+                    // Typed like the columns; reset_env overwrites all three.
+                    let (mut digits, mut goal, mut anti) = ([packed.digits[0]], [packed.goal[0]], [packed.anti_goal[0]]);
+                    let (mut cursor, mut adversary_cursor, mut steps, mut stream) = (0, 0, 7, 0);
+                    reset_env(
+                        &params,
+                        index,
+                        1,
+                        &mut digits,
+                        &mut goal,
+                        &mut anti,
+                        &mut cursor,
+                        &mut adversary_cursor,
+                        &mut steps,
+                        &mut stream,
+                    );
+                    assert_eq!(packed.digits[index], digits[0], "({n},{r}) env {index} digits");
+                    assert_eq!(packed.goal[index], goal[0]);
+                    assert_eq!(env.cursor[index], cursor);
+                    assert_eq!(env.adversary_cursor[index], adversary_cursor);
+                    assert_eq!(env.stream[index], stream);
+                    if params.needs_anti_goal {
+                        assert_eq!(packed.anti_goal[index], anti[0]);
+                    }
+                    assert_eq!((env.steps[index], steps), (0, 0));
                 }
-                assert_eq!((env.steps[index], steps), (0, 0));
-            }
+            });
         }
     }
 
