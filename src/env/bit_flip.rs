@@ -22,7 +22,7 @@ use super::encode::{Encoding, debug_check_rows, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
 use crate::error::{Error, Result};
 use crate::rng::StreamKey;
 
@@ -141,12 +141,8 @@ pub struct BitFlip {
     seed: u64,
     bits: Vec<u64>,
     goal: Vec<u64>,
-    steps: Vec<u32>,
-    episode: Vec<u32>,
-    reward: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    final_states: Vec<u8>,
+    /// Rewards, flags, counters and final states of the last step.
+    record: StepRecord<u8>,
 }
 
 #[derive(Clone, Copy)]
@@ -162,53 +158,31 @@ struct Columns<'a> {
     n: usize,
     bits: &'a mut [u64],
     goal: &'a mut [u64],
-    steps: &'a mut [u32],
-    episode: &'a mut [u32],
-    reward: &'a mut [f32],
-    terminated: &'a mut [bool],
-    truncated: &'a mut [bool],
-    final_states: &'a mut [u8],
+    record: StepSlices<'a, u8>,
     actions: &'a [u32],
 }
 
 impl SplitColumns for Columns<'_> {
     fn num_envs(&self) -> usize {
-        self.steps.len()
+        self.record.steps.len()
     }
 
     fn split_at(self, mid: usize) -> (Self, Self) {
         let (bits_l, bits_r) = split_column(self.bits, mid, self.words);
         let (goal_l, goal_r) = split_column(self.goal, mid, self.words);
-        let (steps_l, steps_r) = self.steps.split_at_mut(mid);
-        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
-        let (reward_l, reward_r) = self.reward.split_at_mut(mid);
-        let (term_l, term_r) = self.terminated.split_at_mut(mid);
-        let (trunc_l, trunc_r) = self.truncated.split_at_mut(mid);
-        let (final_l, final_r) = split_column(self.final_states, mid, self.n);
+        let (record_l, record_r) = self.record.split_at(mid);
         let (actions_l, actions_r) = split_inputs(self.actions, mid);
-        let half =
-            |bits, goal, steps, episode, reward, terminated, truncated, final_states, actions| {
-                Columns {
-                    words: self.words,
-                    n: self.n,
-                    bits,
-                    goal,
-                    steps,
-                    episode,
-                    reward,
-                    terminated,
-                    truncated,
-                    final_states,
-                    actions,
-                }
-            };
+        let half = |bits, goal, record, actions| Columns {
+            words: self.words,
+            n: self.n,
+            bits,
+            goal,
+            record,
+            actions,
+        };
         (
-            half(
-                bits_l, goal_l, steps_l, episode_l, reward_l, term_l, trunc_l, final_l, actions_l,
-            ),
-            half(
-                bits_r, goal_r, steps_r, episode_r, reward_r, term_r, trunc_r, final_r, actions_r,
-            ),
+            half(bits_l, goal_l, record_l, actions_l),
+            half(bits_r, goal_r, record_r, actions_r),
         )
     }
 }
@@ -238,12 +212,7 @@ impl BitFlip {
             seed: 0,
             bits: vec![0; words * num_envs],
             goal: vec![0; words * num_envs],
-            steps: vec![0; num_envs],
-            episode: vec![0; num_envs],
-            reward: vec![0.0; num_envs],
-            terminated: vec![false; num_envs],
-            truncated: vec![false; num_envs],
-            final_states: vec![0; num_envs * config.n],
+            record: StepRecord::new(num_envs, config.n),
             config,
         };
         env.reset(0);
@@ -269,12 +238,7 @@ impl BitFlip {
             n: self.config.n,
             bits: &mut self.bits,
             goal: &mut self.goal,
-            steps: &mut self.steps,
-            episode: &mut self.episode,
-            reward: &mut self.reward,
-            terminated: &mut self.terminated,
-            truncated: &mut self.truncated,
-            final_states: &mut self.final_states,
+            record: self.record.slices(),
             actions,
         }
     }
@@ -296,7 +260,7 @@ impl BitFlip {
         let range = env * self.words..(env + 1) * self.words;
         pack_bits(state, &mut self.bits[range.clone()]);
         pack_bits(goal, &mut self.goal[range]);
-        self.steps[env] = 0;
+        self.record.steps[env] = 0;
         Ok(())
     }
 }
@@ -357,21 +321,21 @@ fn reset_env(
 
 fn reset_chunk(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
     let words = params.words;
-    for env in 0..columns.steps.len() {
+    for env in 0..columns.record.steps.len() {
         let range = env * words..(env + 1) * words;
-        columns.episode[env] = 0;
+        columns.record.episode[env] = 0;
         reset_env(
             params,
             first_env + env,
             0,
             &mut columns.bits[range.clone()],
             &mut columns.goal[range],
-            &mut columns.steps[env],
+            &mut columns.record.steps[env],
         );
     }
-    columns.reward.fill(0.0);
-    columns.terminated.fill(false);
-    columns.truncated.fill(false);
+    columns.record.reward.fill(0.0);
+    columns.record.terminated.fill(false);
+    columns.record.truncated.fill(false);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -382,7 +346,7 @@ fn reset_chunk(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
 fn step_chunk<const W: usize>(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
     let words = if W == 1 { 1 } else { params.words };
     let mut any_done = false;
-    for env in 0..columns.steps.len() {
+    for env in 0..columns.record.steps.len() {
         let row = &mut columns.bits[env * words..(env + 1) * words];
         let goal = &columns.goal[env * words..(env + 1) * words];
         let action = columns.actions[env] as usize;
@@ -395,36 +359,36 @@ fn step_chunk<const W: usize>(params: &KernelParams, columns: Columns<'_>, first
                 .zip(goal)
                 .fold(true, |equal, (a, b)| equal & (a == b))
         };
-        let steps = columns.steps[env] + 1;
-        columns.steps[env] = steps;
+        let steps = columns.record.steps[env] + 1;
+        columns.record.steps[env] = steps;
         let truncated = !success & (steps >= params.max_steps);
-        columns.reward[env] = if success { 0.0 } else { -1.0 };
-        columns.terminated[env] = success;
-        columns.truncated[env] = truncated;
+        columns.record.reward[env] = if success { 0.0 } else { -1.0 };
+        columns.record.terminated[env] = success;
+        columns.record.truncated[env] = truncated;
         any_done |= success | truncated;
     }
     if !any_done {
         return;
     }
     let n = params.n;
-    for env in 0..columns.steps.len() {
-        if !(columns.terminated[env] | columns.truncated[env]) {
+    for env in 0..columns.record.steps.len() {
+        if !(columns.record.terminated[env] | columns.record.truncated[env]) {
             continue;
         }
         let range = env * words..(env + 1) * words;
         unpack_bits(
             &columns.bits[range.clone()],
-            &mut columns.final_states[env * n..(env + 1) * n],
+            &mut columns.record.final_states[env * n..(env + 1) * n],
         );
-        let episode = columns.episode[env] + 1;
-        columns.episode[env] = episode;
+        let episode = columns.record.episode[env] + 1;
+        columns.record.episode[env] = episode;
         reset_env(
             params,
             first_env + env,
             episode,
             &mut columns.bits[range.clone()],
             &mut columns.goal[range],
-            &mut columns.steps[env],
+            &mut columns.record.steps[env],
         );
     }
 }
@@ -480,24 +444,8 @@ impl BatchEnv for BitFlip {
         Ok(())
     }
 
-    fn rewards(&self) -> &[f32] {
-        &self.reward
-    }
-
-    fn terminated(&self) -> &[bool] {
-        &self.terminated
-    }
-
-    fn truncated(&self) -> &[bool] {
-        &self.truncated
-    }
-
-    fn episode_steps(&self) -> &[u32] {
-        &self.steps
-    }
-
-    fn episodes(&self) -> &[u32] {
-        &self.episode
+    fn record(&self) -> &StepRecord<u8> {
+        &self.record
     }
 
     fn write_states(&self, out: &mut [u8]) {
@@ -518,10 +466,6 @@ impl BatchEnv for BitFlip {
                 unpack_bits(&self.goal[env * words..(env + 1) * words], row);
             }
         });
-    }
-
-    fn final_states(&self) -> &[u8] {
-        &self.final_states
     }
 
     fn set_adversary_policy(&mut self, _policy: Box<dyn AdversaryPolicy<u8>>) -> Result<()> {

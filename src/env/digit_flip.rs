@@ -27,7 +27,7 @@ use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
 use crate::error::{Error, Result};
 use crate::rng::{Fraction, StreamKey, draws_per_value, episode_key};
 
@@ -385,14 +385,10 @@ pub struct DigitFlip {
     words: Words,
     cursor: Vec<u32>,
     adversary_cursor: Vec<u32>,
-    steps: Vec<u32>,
-    episode: Vec<u32>,
     /// Stream key of each env's current episode.
     stream: Vec<u64>,
-    reward: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    final_states: Vec<u8>,
+    /// Rewards, flags, counters and final states of the last step.
+    record: StepRecord<u8>,
     /// Buffers of the policy adversary, allocated when one is installed.
     policy: Option<PolicySlot>,
 }
@@ -476,13 +472,8 @@ struct Columns<'a, W> {
     anti_goal: &'a mut [W],
     cursor: &'a mut [u32],
     adversary_cursor: &'a mut [u32],
-    steps: &'a mut [u32],
-    episode: &'a mut [u32],
     stream: &'a mut [u64],
-    reward: &'a mut [f32],
-    terminated: &'a mut [bool],
-    truncated: &'a mut [bool],
-    final_states: &'a mut [u8],
+    record: StepSlices<'a, u8>,
     actions: &'a [u32],
     adversary_actions: &'a [u32],
 }
@@ -499,13 +490,8 @@ impl<W: Word> SplitColumns for Columns<'_, W> {
         let (anti_l, anti_r) = split_column(self.anti_goal, mid, w);
         let (cursor_l, cursor_r) = self.cursor.split_at_mut(mid);
         let (adv_l, adv_r) = self.adversary_cursor.split_at_mut(mid);
-        let (steps_l, steps_r) = self.steps.split_at_mut(mid);
-        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
         let (stream_l, stream_r) = self.stream.split_at_mut(mid);
-        let (reward_l, reward_r) = self.reward.split_at_mut(mid);
-        let (term_l, term_r) = self.terminated.split_at_mut(mid);
-        let (trunc_l, trunc_r) = self.truncated.split_at_mut(mid);
-        let (final_l, final_r) = split_column(self.final_states, mid, self.state_len);
+        let (record_l, record_r) = self.record.split_at(mid);
         let (actions_l, actions_r) = split_inputs(self.actions, mid);
         let (adv_actions_l, adv_actions_r) = split_inputs(self.adversary_actions, mid);
         (
@@ -517,13 +503,8 @@ impl<W: Word> SplitColumns for Columns<'_, W> {
                 anti_goal: anti_l,
                 cursor: cursor_l,
                 adversary_cursor: adv_l,
-                steps: steps_l,
-                episode: episode_l,
                 stream: stream_l,
-                reward: reward_l,
-                terminated: term_l,
-                truncated: trunc_l,
-                final_states: final_l,
+                record: record_l,
                 actions: actions_l,
                 adversary_actions: adv_actions_l,
             },
@@ -535,13 +516,8 @@ impl<W: Word> SplitColumns for Columns<'_, W> {
                 anti_goal: anti_r,
                 cursor: cursor_r,
                 adversary_cursor: adv_r,
-                steps: steps_r,
-                episode: episode_r,
                 stream: stream_r,
-                reward: reward_r,
-                terminated: term_r,
-                truncated: trunc_r,
-                final_states: final_r,
+                record: record_r,
                 actions: actions_r,
                 adversary_actions: adv_actions_r,
             },
@@ -561,13 +537,8 @@ macro_rules! columns {
             anti_goal: &mut $packed.anti_goal,
             cursor: &mut $env.cursor,
             adversary_cursor: &mut $env.adversary_cursor,
-            steps: &mut $env.steps,
-            episode: &mut $env.episode,
             stream: &mut $env.stream,
-            reward: &mut $env.reward,
-            terminated: &mut $env.terminated,
-            truncated: &mut $env.truncated,
-            final_states: &mut $env.final_states,
+            record: $env.record.slices(),
             actions: $actions,
             adversary_actions: $adversary_actions,
         }
@@ -611,13 +582,8 @@ impl DigitFlip {
             words,
             cursor: vec![0; num_envs],
             adversary_cursor: vec![0; num_envs],
-            steps: vec![0; num_envs],
-            episode: vec![0; num_envs],
             stream: vec![0; num_envs],
-            reward: vec![0.0; num_envs],
-            terminated: vec![false; num_envs],
-            truncated: vec![false; num_envs],
-            final_states: vec![0; num_envs * codec.state_len()],
+            record: StepRecord::new(num_envs, codec.state_len()),
             codec,
             config,
             policy: None,
@@ -701,7 +667,7 @@ impl DigitFlip {
         if self.config.has_adversary_cursor() {
             self.adversary_cursor[env] = state[n + 1] as u32;
         }
-        self.steps[env] = 0;
+        self.record.steps[env] = 0;
         Ok(())
     }
 
@@ -760,7 +726,7 @@ impl DigitFlip {
             states: &slot.states,
             goals: &slot.goals,
             active: &slot.active,
-            episodes: &self.episode,
+            episodes: &self.record.episode,
             codec: &self.codec,
         };
         let acted = slot.policy.act(&batch, &mut slot.actions);
@@ -791,7 +757,7 @@ impl DigitFlip {
             });
             self.write_packed_rows(&packed.anti_goal, &mut slot.goals, n, |_, _| {});
         });
-        for (active, &won) in slot.active.iter_mut().zip(&self.terminated) {
+        for (active, &won) in slot.active.iter_mut().zip(&self.record.terminated) {
             *active = !won;
         }
     }
@@ -940,7 +906,7 @@ fn reset_chunk<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_en
     let words = columns.words;
     for env in 0..columns.cursor.len() {
         let range = env * words..(env + 1) * words;
-        columns.episode[env] = 0;
+        columns.record.episode[env] = 0;
         reset_env(
             params,
             first_env + env,
@@ -950,13 +916,13 @@ fn reset_chunk<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_en
             &mut columns.anti_goal[range],
             &mut columns.cursor[env],
             &mut columns.adversary_cursor[env],
-            &mut columns.steps[env],
+            &mut columns.record.steps[env],
             &mut columns.stream[env],
         );
     }
-    columns.reward.fill(0.0);
-    columns.terminated.fill(false);
-    columns.truncated.fill(false);
+    columns.record.reward.fill(0.0);
+    columns.record.terminated.fill(false);
+    columns.record.truncated.fill(false);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -1006,7 +972,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
 
         let mut success;
         if pass == Pass::GivenAdversary {
-            success = columns.terminated[env];
+            success = columns.record.terminated[env];
         } else {
             act::<W, WORDS>(
                 &packing,
@@ -1016,7 +982,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
             );
             success = rows_equal::<W, WORDS>(row, goal);
             if pass == Pass::AgentOnly {
-                columns.terminated[env] = success;
+                columns.record.terminated[env] = success;
                 continue;
             }
         }
@@ -1026,7 +992,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
             (Pass::GivenAdversary, _) => Some(columns.adversary_actions[env] == 0),
             (_, AdversaryKind::Random) => Some(random_adversary_flips(
                 columns.stream[env],
-                columns.steps[env],
+                columns.record.steps[env],
             )),
             (_, AdversaryKind::Competent) => {
                 let (word_index, shift) = packing.locate::<WORDS>(columns.adversary_cursor[env]);
@@ -1055,12 +1021,12 @@ fn step_chunk<W: Word, const WORDS: usize>(
             success |= rows_equal::<W, WORDS>(row, goal);
         }
 
-        let steps = columns.steps[env] + 1;
-        columns.steps[env] = steps;
+        let steps = columns.record.steps[env] + 1;
+        columns.record.steps[env] = steps;
         let truncated = !success & (steps >= params.max_steps);
-        columns.reward[env] = if success { 0.0 } else { -1.0 };
-        columns.terminated[env] = success;
-        columns.truncated[env] = truncated;
+        columns.record.reward[env] = if success { 0.0 } else { -1.0 };
+        columns.record.terminated[env] = success;
+        columns.record.truncated[env] = truncated;
         any_done |= success | truncated;
     }
     if any_done && pass != Pass::AgentOnly {
@@ -1107,11 +1073,11 @@ fn step_one_word<W: Word, const ADVERSARY: u8>(
     let anti_goal = &columns.anti_goal[..len];
     let cursor = &mut columns.cursor[..len];
     let adversary_cursor = &mut columns.adversary_cursor[..len];
-    let steps = &mut columns.steps[..len];
+    let steps = &mut columns.record.steps[..len];
     let stream = &columns.stream[..len];
-    let reward = &mut columns.reward[..len];
-    let terminated = &mut columns.terminated[..len];
-    let truncated = &mut columns.truncated[..len];
+    let reward = &mut columns.record.reward[..len];
+    let terminated = &mut columns.record.terminated[..len];
+    let truncated = &mut columns.record.truncated[..len];
     let actions = &columns.actions[..len];
     let adversary_actions = if ADVERSARY == ADVERSARY_GIVEN {
         &columns.adversary_actions[..len]
@@ -1208,8 +1174,8 @@ fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, 
         }
         W::from_u64(packed)
     };
-    for_each_done(columns.terminated, columns.truncated, |env| {
-        let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
+    for_each_done(columns.record.terminated, columns.record.truncated, |env| {
+        let final_row = &mut columns.record.final_states[env * state_len..(env + 1) * state_len];
         let (digits_out, cursors_out) = final_row.split_at_mut(n);
         packing.unpack(&columns.digits[env..env + 1], digits_out);
         cursors_out[0] = columns.cursor[env] as u8;
@@ -1217,8 +1183,8 @@ fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, 
             cursors_out[1] = columns.adversary_cursor[env] as u8;
         }
 
-        let episode = columns.episode[env] + 1;
-        columns.episode[env] = episode;
+        let episode = columns.record.episode[env] + 1;
+        columns.record.episode[env] = episode;
         let key = episode_key(params.seed_key, (first_env + env) as u64, episode);
         let mut counter = 0;
         let digits = draw_word(key, &mut counter);
@@ -1235,7 +1201,7 @@ fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, 
         if params.needs_anti_goal {
             columns.anti_goal[env] = anti_goal_word(&packing, goal, params.anti_goal);
         }
-        columns.steps[env] = 0;
+        columns.record.steps[env] = 0;
         columns.stream[env] = key.0;
     });
 }
@@ -1245,9 +1211,9 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
     let words = columns.words;
     let n = params.packing.n;
     let state_len = params.state_len;
-    for_each_done(columns.terminated, columns.truncated, |env| {
+    for_each_done(columns.record.terminated, columns.record.truncated, |env| {
         let range = env * words..(env + 1) * words;
-        let final_row = &mut columns.final_states[env * state_len..(env + 1) * state_len];
+        let final_row = &mut columns.record.final_states[env * state_len..(env + 1) * state_len];
         params
             .packing
             .unpack(&columns.digits[range.clone()], &mut final_row[..n]);
@@ -1255,8 +1221,8 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
         if params.with_cursor_q {
             final_row[n + 1] = columns.adversary_cursor[env] as u8;
         }
-        let episode = columns.episode[env] + 1;
-        columns.episode[env] = episode;
+        let episode = columns.record.episode[env] + 1;
+        columns.record.episode[env] = episode;
         reset_env(
             params,
             first_env + env,
@@ -1266,7 +1232,7 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
             &mut columns.anti_goal[range],
             &mut columns.cursor[env],
             &mut columns.adversary_cursor[env],
-            &mut columns.steps[env],
+            &mut columns.record.steps[env],
             &mut columns.stream[env],
         );
     });
@@ -1302,24 +1268,8 @@ impl BatchEnv for DigitFlip {
         Ok(())
     }
 
-    fn rewards(&self) -> &[f32] {
-        &self.reward
-    }
-
-    fn terminated(&self) -> &[bool] {
-        &self.terminated
-    }
-
-    fn truncated(&self) -> &[bool] {
-        &self.truncated
-    }
-
-    fn episode_steps(&self) -> &[u32] {
-        &self.steps
-    }
-
-    fn episodes(&self) -> &[u32] {
-        &self.episode
+    fn record(&self) -> &StepRecord<u8> {
+        &self.record
     }
 
     fn write_states(&self, out: &mut [u8]) {
@@ -1338,10 +1288,6 @@ impl BatchEnv for DigitFlip {
         with_words!(&self.words, packed => {
             self.write_packed_rows(&packed.goal, out, self.config.n, |_, _| {})
         });
-    }
-
-    fn final_states(&self) -> &[u8] {
-        &self.final_states
     }
 
     fn set_adversary_policy(&mut self, policy: Box<dyn AdversaryPolicy<u8>>) -> Result<()> {
@@ -1487,7 +1433,7 @@ mod tests {
             env.reset(5);
             let params = env.params();
             // Mark every env done and let the one-word path start episode 1.
-            env.terminated.fill(true);
+            env.record.terminated.fill(true);
             with_words!(&mut env.words, packed => {
                 let columns = columns!(env, packed, &[], &[]);
                 reset_done_one_word(&params, columns, 0);
@@ -1515,7 +1461,7 @@ mod tests {
                     if params.needs_anti_goal {
                         assert_eq!(packed.anti_goal[index], anti[0]);
                     }
-                    assert_eq!((env.steps[index], steps), (0, 0));
+                    assert_eq!((env.record.steps[index], steps), (0, 0));
                 }
             });
         }

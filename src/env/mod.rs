@@ -126,6 +126,98 @@ pub trait RowCodec<E: RowElement>: Send + Sync {
     fn compute_reward(&self, achieved: &[E], desired: &[E], out: &mut [f32]);
 }
 
+/// What every env records per env and step, whatever its dynamics: the last step's
+/// rewards and flags, the episode's step counter, the episode number and the final states
+/// of the envs that just finished. Envs own one and expose it through
+/// [`BatchEnv::record`]; the accessors of the trait read it.
+#[derive(Clone, Debug)]
+pub struct StepRecord<E> {
+    pub reward: Vec<f32>,
+    pub terminated: Vec<bool>,
+    pub truncated: Vec<bool>,
+    /// Agent steps taken in the current episode.
+    pub steps: Vec<u32>,
+    /// Episodes started so far.
+    pub episode: Vec<u32>,
+    /// `state_len` elements per env.
+    pub final_states: Vec<E>,
+    state_len: usize,
+}
+
+impl<E: RowElement> StepRecord<E> {
+    pub fn new(num_envs: usize, state_len: usize) -> Self {
+        StepRecord {
+            reward: vec![0.0; num_envs],
+            terminated: vec![false; num_envs],
+            truncated: vec![false; num_envs],
+            steps: vec![0; num_envs],
+            episode: vec![0; num_envs],
+            final_states: vec![E::default(); num_envs * state_len],
+            state_len,
+        }
+    }
+
+    /// Mutable slices of every column, for a kernel.
+    pub fn slices(&mut self) -> StepSlices<'_, E> {
+        StepSlices {
+            reward: &mut self.reward,
+            terminated: &mut self.terminated,
+            truncated: &mut self.truncated,
+            steps: &mut self.steps,
+            episode: &mut self.episode,
+            final_states: &mut self.final_states,
+            state_len: self.state_len,
+        }
+    }
+}
+
+/// [`StepRecord`]'s columns over a range of envs; splits like the env's own columns.
+pub struct StepSlices<'a, E> {
+    pub reward: &'a mut [f32],
+    pub terminated: &'a mut [bool],
+    pub truncated: &'a mut [bool],
+    pub steps: &'a mut [u32],
+    pub episode: &'a mut [u32],
+    pub final_states: &'a mut [E],
+    pub state_len: usize,
+}
+
+impl<E: Send> parallel::SplitColumns for StepSlices<'_, E> {
+    fn num_envs(&self) -> usize {
+        self.reward.len()
+    }
+
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (reward_l, reward_r) = self.reward.split_at_mut(mid);
+        let (terminated_l, terminated_r) = self.terminated.split_at_mut(mid);
+        let (truncated_l, truncated_r) = self.truncated.split_at_mut(mid);
+        let (steps_l, steps_r) = self.steps.split_at_mut(mid);
+        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
+        let (final_l, final_r) = self.final_states.split_at_mut(mid * self.state_len);
+        let state_len = self.state_len;
+        (
+            StepSlices {
+                reward: reward_l,
+                terminated: terminated_l,
+                truncated: truncated_l,
+                steps: steps_l,
+                episode: episode_l,
+                final_states: final_l,
+                state_len,
+            },
+            StepSlices {
+                reward: reward_r,
+                terminated: terminated_r,
+                truncated: truncated_r,
+                steps: steps_r,
+                episode: episode_r,
+                final_states: final_r,
+                state_len,
+            },
+        )
+    }
+}
+
 /// A batch of envs of one kind.
 pub trait BatchEnv: Send {
     type Element: RowElement;
@@ -141,16 +233,29 @@ pub trait BatchEnv: Send {
     /// Steps every env once with one action each; done envs are reset before returning.
     fn step(&mut self, actions: &[u32]) -> Result<()>;
 
+    /// The per-env record of the last step.
+    fn record(&self) -> &StepRecord<Self::Element>;
+
     /// Rewards of the last step.
-    fn rewards(&self) -> &[f32];
+    fn rewards(&self) -> &[f32] {
+        &self.record().reward
+    }
     /// Whether the last step reached the goal.
-    fn terminated(&self) -> &[bool];
+    fn terminated(&self) -> &[bool] {
+        &self.record().terminated
+    }
     /// Whether the last step hit the step limit without reaching the goal.
-    fn truncated(&self) -> &[bool];
+    fn truncated(&self) -> &[bool] {
+        &self.record().truncated
+    }
     /// Agent steps taken in the current episode, per env (0 right after a reset).
-    fn episode_steps(&self) -> &[u32];
+    fn episode_steps(&self) -> &[u32] {
+        &self.record().steps
+    }
     /// Episodes started so far, per env (0 during the first).
-    fn episodes(&self) -> &[u32];
+    fn episodes(&self) -> &[u32] {
+        &self.record().episode
+    }
 
     /// Writes the compact state row of every env (after auto-reset).
     fn write_states(&self, out: &mut [Self::Element]);
@@ -158,7 +263,9 @@ pub trait BatchEnv: Send {
     fn write_goals(&self, out: &mut [Self::Element]);
     /// The state rows in which the envs that were done after the last step finished; rows of
     /// other envs are stale.
-    fn final_states(&self) -> &[Self::Element];
+    fn final_states(&self) -> &[Self::Element] {
+        &self.record().final_states
+    }
 
     /// Installs the policy through which a `policy` or `pool` adversary acts. Envs whose
     /// adversary kind is not `policy` refuse it.
