@@ -180,7 +180,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     if std::io::stderr().is_terminal() && !args.json {
         bar.set_style(
             indicatif::ProgressStyle::with_template(
-                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps ({per_sec}, eta {eta})",
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
             )
             .expect("valid template"),
         );

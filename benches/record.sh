@@ -1,0 +1,23 @@
+#!/usr/bin/env bash
+# Runs one criterion bench module and records the result with the machine, commit, load
+# and date in benches/runs/DATE-MODULE.txt, so that every published figure says where it
+# came from. Usage: benches/record.sh env_step
+set -euo pipefail
+cd "$(dirname "$0")/.."
+module="${1:?usage: benches/record.sh MODULE (e.g. env_step)}"
+out="benches/runs/$(date -u +%Y-%m-%d)-${module}.txt"
+{
+    echo "# cargo bench --bench benches -- ${module}"
+    echo "date: $(date -u +%Y-%m-%dT%H:%M:%SZ)"
+    echo "commit: $(git rev-parse --short HEAD)$(git diff --quiet || echo ' (dirty)')"
+    echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores, $(free -g | awk '/Mem:/{print $2}') GiB"
+    echo "rustc: $(rustc --version)"
+    echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
+    echo "threads: as in each benchmark's name (rayon pool per benchmark)"
+    echo "unit: env-steps (one env of the batch advanced by one agent action, auto-reset included)"
+    echo
+    cargo bench --bench benches -- "${module}" 2>&1 | grep -E '^(env_step|physics|[a-z_]+/)|time:|thrpt:' || true
+    echo
+    echo "load average after: $(cut -d' ' -f1-3 /proc/loadavg)"
+} | tee "$out"
+echo "recorded in $out"
