@@ -1,4 +1,4 @@
-//! igoal's criterion benchmarks: one binary, a module per subsystem. Throughput is counted
+//! igoal's criterion benchmarks: one binary, a module per subsystem (`env_step`, `learning`). Throughput is counted
 //! in elements: env-steps (one env of a batch advanced by one agent action, adversary move
 //! and auto-reset included). Published runs live in `benches/runs/` with machine, commit
 //! and threads.
@@ -48,11 +48,100 @@ mod env_step {
     }
 }
 
+mod learning {
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use igoal::algo::{DqnConfig, QAgent};
+    use igoal::env::registry::{self, EnvOptions};
+    use igoal::env::{BatchEnv, Encoding};
+    use igoal::nn::{InferenceWorkspace, Mlp};
+    use igoal::replay::{
+        HindsightSampler, LearnerBatch, RelabelConfig, ReplayBuffer, ReplayConfig, ReplayWriter,
+        UniformSelector,
+    };
+    use igoal::rng::{Stream, StreamKey};
+
+    /// The learner's kernels on DigitFlip(5,3) inputs (45 floats, 2 actions): acting forward
+    /// passes, HER batch sampling (elements: transitions) and whole Double DQN updates
+    /// (elements: gradient steps), MLP [64, 64] and [256, 256], batch 64.
+    pub fn bench(c: &mut Criterion) {
+        let mut group = c.benchmark_group("learning");
+        let mut env =
+            registry::make_digit_flip("digitflip:5,3", 64, &EnvOptions::default()).unwrap();
+        env.reset(1);
+        let spec = env.spec().clone();
+        let input = spec.one_hot.input();
+        for hidden in [vec![64usize, 64], vec![256, 256]] {
+            let label = format!("{hidden:?}").replace(' ', "");
+            let network = Mlp::new(&[input, hidden[0], hidden[1], 2], 0).unwrap();
+            for batch in [64usize, 4096] {
+                let inputs = vec![0.5f32; batch * input];
+                let mut workspace = InferenceWorkspace::new(&network, batch);
+                group.throughput(Throughput::Elements(batch as u64));
+                group.bench_function(BenchmarkId::new(format!("forward/{label}"), batch), |b| {
+                    b.iter(|| network.forward_inference(&inputs, batch, &mut workspace)[0])
+                });
+            }
+        }
+
+        // Fill a replay from random play, then time sampling and updates.
+        let mut buffer = ReplayBuffer::for_env(
+            &env,
+            &ReplayConfig {
+                capacity: 200_000,
+                ..ReplayConfig::default()
+            },
+        )
+        .unwrap();
+        let mut writer = ReplayWriter::for_env(&env);
+        let (mut states, mut goals) = (
+            vec![0u8; 64 * spec.state_len],
+            vec![0u8; 64 * spec.goal_len],
+        );
+        let mut stream = Stream::new(StreamKey::new(&[3]));
+        let mut actions = vec![0u32; 64];
+        for _ in 0..2000 {
+            env.write_states(&mut states);
+            env.write_goals(&mut goals);
+            actions.iter_mut().for_each(|a| *a = stream.below(2) as u32);
+            env.step(&actions).unwrap();
+            writer
+                .push_env_step(&mut buffer, &env, &states, &goals, &actions)
+                .unwrap();
+        }
+        let mut sampler = HindsightSampler::new(RelabelConfig::default(), 64).unwrap();
+        let mut batch = LearnerBatch::new(&buffer, Encoding::OneHot, 64).unwrap();
+        group.throughput(Throughput::Elements(64));
+        group.bench_function("her_sample/batch=64", |b| {
+            b.iter(|| {
+                sampler
+                    .sample(&buffer, &mut stream, &mut UniformSelector, &mut batch)
+                    .unwrap()
+            })
+        });
+        for hidden in [vec![64usize, 64], vec![256, 256]] {
+            let config = DqnConfig {
+                hidden: hidden.clone(),
+                ..DqnConfig::default()
+            };
+            let mut agent = QAgent::new(&config, input, 2, 64, 0).unwrap();
+            sampler
+                .sample(&buffer, &mut stream, &mut UniformSelector, &mut batch)
+                .unwrap();
+            group.throughput(Throughput::Elements(1));
+            let label = format!("{hidden:?}").replace(' ', "");
+            group.bench_function(format!("dqn_update/{label}/batch=64"), |b| {
+                b.iter(|| agent.update(&config, &batch, 0).unwrap())
+            });
+        }
+        group.finish();
+    }
+}
+
 criterion_group! {
     name = benches;
     config = criterion::Criterion::default()
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2));
-    targets = env_step::bench
+    targets = env_step::bench, learning::bench
 }
 criterion_main!(benches);
