@@ -42,12 +42,54 @@ pub enum Error {
         source: std::io::Error,
     },
 
+    /// The Python side of a physics env is not installed (no venv, or a package missing from
+    /// it). The message names what is missing; the fix is always the setup command.
+    #[error(
+        "{message}; run `igoal setup` (it runs kernels/setup_venv.sh, about 35 s) or set \
+         IGOAL_VENV to a venv made by kernels/setup_venv.sh"
+    )]
+    Setup { message: String },
+
+    /// A physics kernel failed or produced a non-finite state during a lockstep step.
+    #[error(
+        "physics kernel `{backend}` failed at lockstep step {step} (counted from 0 since the \
+         last reset){}: {message}",
+        format_env_ids(env_ids)
+    )]
+    Physics {
+        backend: String,
+        step: u64,
+        /// The envs whose state went bad, where the kernel or the check could tell.
+        env_ids: Vec<usize>,
+        message: String,
+    },
+
     /// Anything else with a message that already names the problem and the fix.
     #[error("{0}")]
     Message(String),
 }
 
+/// `" in env ids [2, 5]"`, at most 16 ids shown; empty when none are known.
+fn format_env_ids(env_ids: &[usize]) -> String {
+    if env_ids.is_empty() {
+        return String::new();
+    }
+    let shown: Vec<String> = env_ids.iter().take(16).map(|id| id.to_string()).collect();
+    let more = if env_ids.len() > 16 {
+        format!(", ... ({} envs)", env_ids.len())
+    } else {
+        String::new()
+    };
+    format!(" in env ids [{}{more}]", shown.join(", "))
+}
+
 impl Error {
+    pub fn setup(message: impl Into<String>) -> Self {
+        Error::Setup {
+            message: message.into(),
+        }
+    }
+
     pub fn parameter(what: impl Into<String>, reason: impl Into<String>) -> Self {
         Error::Parameter {
             what: what.into(),

@@ -2,6 +2,7 @@
 //!
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
 //!   adversary slot, registry and observation encoders.
+//! - [`physics`]: the pyo3 bridge to the CLEVR-Play physics kernels in `kernels/`.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
 //!   and safetensors snapshots with metadata.
@@ -15,6 +16,7 @@ pub mod bench;
 pub mod env;
 pub mod error;
 pub mod nn;
+pub mod physics;
 pub mod report;
 pub mod rng;
 

@@ -31,6 +31,16 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Create or update the Python venv CLEVR-Play's physics kernels run in (runs
+    /// kernels/setup_venv.sh; the venv is $IGOAL_VENV, else <repo>/.venv).
+    Setup {
+        /// Also install the GPU backend (MuJoCo Warp; requirements-gpu.txt).
+        #[arg(long)]
+        gpu: bool,
+        /// Reinstall even if the venv is up to date.
+        #[arg(long)]
+        force: bool,
+    },
 }
 
 #[derive(Subcommand)]
@@ -50,6 +60,9 @@ struct EnvOptionArgs {
     /// Step limit (default: the env's own).
     #[arg(long)]
     max_steps: Option<u32>,
+    /// Physics backend of clevr-play: mujoco (CPU default), mjx, warp (CUDA GPU).
+    #[arg(long)]
+    backend: Option<String>,
 }
 
 impl EnvOptionArgs {
@@ -58,13 +71,14 @@ impl EnvOptionArgs {
             adversary: self.adversary,
             anti_goal: self.anti_goal,
             max_steps: self.max_steps,
+            backend: self.backend.clone(),
         }
     }
 }
 
 #[derive(Args)]
 struct BenchEnvArgs {
-    /// Env id, e.g. digitflip:9,4 or bitflip:50.
+    /// Env id, e.g. digitflip:9,4, bitflip:50 or clevr-play.
     id: String,
     /// Envs stepped in lockstep.
     #[arg(long, default_value_t = 4096)]
@@ -112,13 +126,14 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 );
             }
             println!(
-                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256)"
+                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play (--backend mujoco|mjx|warp; `igoal setup` installs its physics)"
             );
             println!(
-                "adversaries (DigitFlip): none, random, competent (--anti-goal farthest|halfway), policy"
+                "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), policy"
             );
             Ok(())
         }
+        Command::Setup { gpu, force } => setup(gpu, force),
         Command::Bench {
             what: BenchCommand::Env(args),
         } => {
@@ -149,6 +164,46 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
     }
+}
+
+/// Runs kernels/setup_venv.sh with the venv location igoal looks in.
+fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
+    let repo = igoal::physics::python::repo_root();
+    let script = repo.join("kernels").join("setup_venv.sh");
+    if !script.is_file() {
+        return Err(igoal::Error::Message(format!(
+            "{} not found: `igoal setup` must run from a build of an igoal checkout that has \
+             kernels/",
+            script.display()
+        )));
+    }
+    let venv = igoal::physics::python::venv_path(None);
+    eprintln!(
+        "igoal setup: installing the CLEVR-Play physics kernels into {} (about 35 s on a \
+         fresh venv; a second run is a no-op)",
+        venv.display()
+    );
+    let mut command = std::process::Command::new("bash");
+    command
+        .arg(&script)
+        .env(igoal::physics::python::VENV_VARIABLE, &venv);
+    if gpu {
+        command.arg("--gpu");
+    }
+    if force {
+        command.arg("--force");
+    }
+    let status = command
+        .status()
+        .map_err(|error| igoal::Error::io(&script, error))?;
+    if !status.success() {
+        return Err(igoal::Error::Message(format!(
+            "{} failed ({status}); its output above says why",
+            script.display()
+        )));
+    }
+    eprintln!("igoal setup: done");
+    Ok(())
 }
 
 fn short_dtype(dtype: &str) -> &str {

@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv};
-use igoal::with_env;
+use igoal::with_discrete_env;
 
 struct Counting;
 
@@ -57,7 +57,7 @@ fn stepping_allocates_nothing() {
                 .collect();
             let mut states = vec![0u8; 5000 * env.spec().state_len];
             pool.install(|| {
-                with_env!(&mut env, env => {
+                with_discrete_env!(&mut env, env => {
                     // Warm the pool and every worker's thread-locals.
                     for step in 0..50 {
                         env.step(&actions[step % 4]).unwrap();
@@ -72,7 +72,7 @@ fn stepping_allocates_nothing() {
                     env.reset(3);
                     let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
                     assert_eq!(allocated, 0, "{id} ({threads} threads): {allocated} allocations while stepping");
-                })
+                }, _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests"))
             });
         }
     }

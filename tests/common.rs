@@ -3,7 +3,7 @@
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv};
 use igoal::rng::{StreamKey, uniform_below};
-use igoal::with_env;
+use igoal::with_discrete_env;
 
 /// Every env configuration the contract suite runs over: each registered family, both the
 /// one-word fast path and the multi-word general path of DigitFlip, every built-in
@@ -94,7 +94,7 @@ pub fn record_id(
         .build()
         .unwrap();
     let mut env = registry::make(id, num_envs, options).unwrap();
-    pool.install(|| with_env!(&mut env, env => record(env, seed, steps)))
+    pool.install(|| with_discrete_env!(&mut env, env => record(env, seed, steps), _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests")))
 }
 
 pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> AnyEnv {

@@ -2,7 +2,7 @@
 
 use igoal::env::registry::EnvOptions;
 use igoal::env::{BatchEnv, RowCodec};
-use igoal::with_env;
+use igoal::with_discrete_env;
 
 use crate::common::{contract_cases, make, random_actions, record_id};
 
@@ -42,7 +42,7 @@ fn one_and_two_threads_are_bit_identical() {
 fn values_stay_in_bounds_and_rewards_match_termination() {
     check(|id, options| {
         let mut any = make(id, 256, options);
-        with_env!(&mut any, env => {
+        with_discrete_env!(&mut any, env => {
             let spec = env.spec().clone();
             let n = env.num_envs();
             env.reset(3);
@@ -72,7 +72,7 @@ fn values_stay_in_bounds_and_rewards_match_termination() {
                 env.codec().compute_reward(&achieved, &goals, &mut rewards);
                 assert!(rewards.iter().all(|&r| r == -1.0), "{id}: a reset state already satisfies its goal");
             }
-        });
+        }, _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests"));
     });
 }
 
@@ -97,7 +97,7 @@ fn auto_reset_keeps_the_final_observation() {
             ..options.clone()
         };
         let mut any = make(id, 128, &options);
-        with_env!(&mut any, env => {
+        with_discrete_env!(&mut any, env => {
             let spec = env.spec().clone();
             let n = env.num_envs();
             env.reset(9);
@@ -131,7 +131,7 @@ fn auto_reset_keeps_the_final_observation() {
                 }
             }
             assert!(finished > 0, "{id}: no episode finished in 400 steps");
-        });
+        }, _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests"));
     });
 }
 
@@ -175,7 +175,7 @@ fn encoders_write_whole_rows() {
     use igoal::env::Encoding;
     check(|id, options| {
         let mut any = make(id, 32, options);
-        with_env!(&mut any, env => {
+        with_discrete_env!(&mut any, env => {
             let spec = env.spec().clone();
             env.reset(1);
             let mut states = vec![0u8; 32 * spec.state_len];
@@ -198,6 +198,6 @@ fn encoders_write_whole_rows() {
                     assert_eq!(ones as usize, blocks, "{id}: one-hot block count");
                 }
             }
-        });
+        }, _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests"));
     });
 }

@@ -6,12 +6,14 @@
 //! | `digitflip:N,R` | DigitFlip with N digits of R + 1 values |
 //! | `digitflip:easy`, `:medium`, `:hard` | the paper's presets (5,3), (9,3), (9,4) |
 //! | `bitflip:N` | BitFlip with N bits |
+//! | `clevr-play` | CLEVR-Play (low level: reach a point), physics through `kernels/` |
 //!
-//! Options that are not part of the id (adversary, anti-goal, step limit) come in
-//! [`EnvOptions`].
+//! Options that are not part of the id (adversary, anti-goal, step limit, physics backend)
+//! come in [`EnvOptions`].
 
 use super::adversary::{AdversaryKind, AntiGoal};
 use super::bit_flip::{BitFlip, BitFlipConfig};
+use super::clevr_play::{self, ClevrPlay, ClevrPlayConfig};
 use super::digit_flip::{DigitFlip, DigitFlipConfig};
 use super::{BatchEnv, EnvSpec};
 use crate::error::{Error, Result};
@@ -27,6 +29,9 @@ pub struct EnvOptions {
     pub anti_goal: AntiGoal,
     /// Step limit; the env's default when absent.
     pub max_steps: Option<u32>,
+    /// Physics backend of a physics env (`mujoco`, `mjx`, `warp`); `mujoco` when absent.
+    /// The discrete envs refuse it.
+    pub backend: Option<String>,
 }
 
 /// A parsed env id.
@@ -34,6 +39,7 @@ pub struct EnvOptions {
 pub enum EnvId {
     DigitFlip { n: usize, r: u32 },
     BitFlip { n: usize },
+    ClevrPlay,
 }
 
 /// Named DigitFlip difficulties from the paper.
@@ -48,10 +54,13 @@ fn parse_number<T: std::str::FromStr>(id: &str, text: &str, what: &str) -> Resul
 
 /// Parses an id without building anything.
 pub fn parse(id: &str) -> Result<EnvId> {
+    if id.trim().eq_ignore_ascii_case(clevr_play::ID) {
+        return Ok(EnvId::ClevrPlay);
+    }
     let Some((family, params)) = id.split_once(':') else {
         return Err(Error::env_id(
             id,
-            "expected FAMILY:PARAMS, e.g. digitflip:9,4 or bitflip:50",
+            "expected FAMILY:PARAMS, e.g. digitflip:9,4 or bitflip:50, or clevr-play",
         ));
     };
     match family.trim().to_ascii_lowercase().as_str() {
@@ -78,7 +87,7 @@ pub fn parse(id: &str) -> Result<EnvId> {
         }),
         other => Err(Error::env_id(
             id,
-            format!("unknown env family `{other}`; known: digitflip, bitflip"),
+            format!("unknown env family `{other}`; known: digitflip, bitflip, clevr-play"),
         )),
     }
 }
@@ -120,15 +129,32 @@ pub fn check_num_envs(num_envs: usize, bytes_per_env: usize) -> Result<()> {
 pub enum AnyEnv {
     DigitFlip(DigitFlip),
     BitFlip(BitFlip),
+    ClevrPlay(ClevrPlay),
 }
 
-/// Calls `$body` with `$env` bound to the concrete env inside an [`AnyEnv`].
+/// Calls `$body` with `$env` bound to the concrete env inside an [`AnyEnv`]. The body must
+/// be generic over the env's row element (`u8` for the discrete envs, `f32` for
+/// CLEVR-Play); for code written against `u8` rows use [`with_discrete_env!`].
 #[macro_export]
 macro_rules! with_env {
     ($any:expr, $env:ident => $body:expr) => {
         match $any {
             $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
             $crate::env::registry::AnyEnv::BitFlip($env) => $body,
+            $crate::env::registry::AnyEnv::ClevrPlay($env) => $body,
+        }
+    };
+}
+
+/// Like [`with_env!`] for the discrete envs (`u8` rows); a physics env evaluates
+/// `$otherwise` with `$other` bound to the [`AnyEnv`] variant's env.
+#[macro_export]
+macro_rules! with_discrete_env {
+    ($any:expr, $env:ident => $body:expr, $other:pat => $otherwise:expr) => {
+        match $any {
+            $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
+            $crate::env::registry::AnyEnv::BitFlip($env) => $body,
+            $crate::env::registry::AnyEnv::ClevrPlay($other) => $otherwise,
         }
     };
 }
@@ -139,10 +165,47 @@ impl AnyEnv {
     }
 }
 
+/// Refuses a physics backend for an env that has no physics.
+fn no_backend(id: &str, options: &EnvOptions) -> Result<()> {
+    match &options.backend {
+        Some(backend) => Err(Error::env_id(
+            id,
+            format!("only clevr-play has a physics backend (asked for `{backend}`)"),
+        )),
+        None => Ok(()),
+    }
+}
+
+/// The CLEVR-Play config for options (the id has no parameters).
+pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
+    clevr_play::check_anti_goal(options.anti_goal)?;
+    let mut config = ClevrPlayConfig {
+        max_steps: options.max_steps,
+        adversary: options.adversary,
+        ..ClevrPlayConfig::default()
+    };
+    if let Some(backend) = &options.backend {
+        config.kernel.backend = backend.parse()?;
+    }
+    config
+        .validate()
+        .map_err(|error| Error::env_id(clevr_play::ID, error.to_string()))?;
+    Ok(config)
+}
+
+/// Builds a CLEVR-Play batch (typed): starts the physics kernel in the embedded Python.
+pub fn make_clevr_play(id: &str, num_envs: usize, options: &EnvOptions) -> Result<ClevrPlay> {
+    match parse(id)? {
+        EnvId::ClevrPlay => ClevrPlay::new(clevr_play_config(options)?, num_envs),
+        _ => Err(Error::env_id(id, "not a CLEVR-Play id")),
+    }
+}
+
 /// The DigitFlip config for an id and options.
 pub fn digit_flip_config(id: &str, options: &EnvOptions) -> Result<DigitFlipConfig> {
     match parse(id)? {
         EnvId::DigitFlip { n, r } => {
+            no_backend(id, options)?;
             let config = DigitFlipConfig {
                 n,
                 r,
@@ -168,6 +231,7 @@ pub fn make_digit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Resul
 pub fn make_bit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<BitFlip> {
     match parse(id)? {
         EnvId::BitFlip { n } => {
+            no_backend(id, options)?;
             if options.adversary != AdversaryKind::None {
                 return Err(Error::env_id(
                     id,
@@ -195,6 +259,7 @@ pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
     match parse(id)? {
         EnvId::DigitFlip { .. } => make_digit_flip(id, num_envs, options).map(AnyEnv::DigitFlip),
         EnvId::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
+        EnvId::ClevrPlay => make_clevr_play(id, num_envs, options).map(AnyEnv::ClevrPlay),
     }
 }
 
@@ -225,7 +290,8 @@ pub fn entries() -> Vec<Entry> {
         ("bitflip:256".into(), "BitFlip, largest (n <= 256)"),
     ];
     ids.dedup();
-    ids.into_iter()
+    let mut entries: Vec<Entry> = ids
+        .into_iter()
         .map(|(id, summary)| {
             let env = make(&id, 1, &EnvOptions::default()).expect("registry entries are valid");
             Entry {
@@ -234,7 +300,14 @@ pub fn entries() -> Vec<Entry> {
                 summary,
             }
         })
-        .collect()
+        .collect();
+    // CLEVR-Play's spec comes from its config: listing it starts no physics.
+    entries.push(Entry {
+        id: clevr_play::ID.into(),
+        summary: "CLEVR-Play, reach a point (physics: --backend mujoco|mjx|warp)",
+        spec: ClevrPlayConfig::default().spec(),
+    });
+    entries
 }
 
 #[cfg(test)]
@@ -252,5 +325,6 @@ mod tests {
             EnvId::DigitFlip { n: 9, r: 4 }
         );
         assert_eq!(parse("bitflip:50").unwrap(), EnvId::BitFlip { n: 50 });
+        assert_eq!(parse("clevr-play").unwrap(), EnvId::ClevrPlay);
     }
 }

@@ -1,0 +1,129 @@
+//! The embedded Python: where the kernels' venv is and how its packages get imported.
+//!
+//! pyo3 embeds the CPython that `PYO3_PYTHON` named at build time (`.cargo/config.toml`:
+//! Python 3.11). An embedded interpreter does not activate any venv, so [`import_module`]
+//! adds the venv's `lib/pythonX.Y/site-packages` with `site.addsitedir` (which also runs
+//! the `.pth` files an editable install of `igoal_kernels` relies on) before importing.
+//!
+//! Every failure here is an [`Error::Setup`] that names what is missing and the fix
+//! (`igoal setup`), never a panic.
+
+use std::path::{Path, PathBuf};
+
+use pyo3::prelude::*;
+use pyo3::types::PyList;
+
+use crate::error::{Error, Result};
+
+/// The environment variable that overrides the venv location.
+pub const VENV_VARIABLE: &str = "IGOAL_VENV";
+
+/// The repository root this crate was built from: `kernels/` and the default `.venv` live
+/// there.
+pub fn repo_root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// The venv to use: `explicit` if given, else `$IGOAL_VENV`, else `<repo>/.venv`.
+pub fn venv_path(explicit: Option<&Path>) -> PathBuf {
+    if let Some(path) = explicit {
+        return path.to_path_buf();
+    }
+    match std::env::var_os(VENV_VARIABLE) {
+        Some(path) if !path.is_empty() => PathBuf::from(path),
+        _ => repo_root().join(".venv"),
+    }
+}
+
+/// The site-packages directory of `venv` for Python `major.minor`, or a setup error saying
+/// what is wrong with the venv.
+pub fn site_packages(venv: &Path, major: u32, minor: u32) -> Result<PathBuf> {
+    if !venv.is_dir() {
+        return Err(Error::setup(format!(
+            "the CLEVR-Play physics venv {} does not exist",
+            venv.display()
+        )));
+    }
+    if !venv.join("bin").join("python").exists() {
+        return Err(Error::setup(format!(
+            "{} is not a Python venv (it has no bin/python)",
+            venv.display()
+        )));
+    }
+    let site = venv
+        .join("lib")
+        .join(format!("python{major}.{minor}"))
+        .join("site-packages");
+    if !site.is_dir() {
+        let found: Vec<String> = std::fs::read_dir(venv.join("lib"))
+            .map(|entries| {
+                entries
+                    .filter_map(|entry| entry.ok())
+                    .map(|entry| entry.file_name().to_string_lossy().into_owned())
+                    .collect()
+            })
+            .unwrap_or_default();
+        return Err(Error::setup(format!(
+            "the venv {} has no site-packages for Python {major}.{minor}, the interpreter igoal \
+             embeds (its lib/ holds {found:?}); it was made with another Python",
+            venv.display()
+        )));
+    }
+    Ok(site)
+}
+
+/// Puts `venv`'s site-packages and `extra_paths` on `sys.path` (once each) and imports
+/// `module`. A missing package is a setup error.
+pub fn import_module<'py>(
+    py: Python<'py>,
+    venv: &Path,
+    extra_paths: &[PathBuf],
+    module: &str,
+) -> Result<Bound<'py, PyModule>> {
+    let setup_error = |what: &str, error: PyErr| {
+        Error::setup(format!(
+            "{what}: {}",
+            crate::physics::kernel::describe_python_error(py, &error)
+        ))
+    };
+    let sys = py
+        .import("sys")
+        .map_err(|e| setup_error("the embedded Python has no `sys`", e))?;
+    let (major, minor): (u32, u32) = sys
+        .getattr("version_info")
+        .and_then(|info| Ok((info.get_item(0)?.extract()?, info.get_item(1)?.extract()?)))
+        .map_err(|e| setup_error("could not read the embedded Python's version", e))?;
+    let site = site_packages(venv, major, minor)?;
+    let path = sys
+        .getattr("path")
+        .and_then(|path| Ok(path.cast_into::<PyList>()?))
+        .map_err(|e| setup_error("sys.path is not a list", e))?;
+    let on_path = |dir: &Path| -> bool {
+        let text = dir.to_string_lossy();
+        path.iter()
+            .any(|entry| entry.extract::<String>().is_ok_and(|e| e == text))
+    };
+    if !on_path(&site) {
+        let site_module = py
+            .import("site")
+            .map_err(|e| setup_error("the embedded Python has no `site` module", e))?;
+        site_module
+            .call_method1("addsitedir", (site.to_string_lossy().as_ref(),))
+            .map_err(|e| setup_error("could not add the venv's site-packages", e))?;
+    }
+    for dir in extra_paths {
+        if !on_path(dir) {
+            path.insert(0, dir.to_string_lossy().as_ref())
+                .map_err(|e| setup_error("could not extend sys.path", e))?;
+        }
+    }
+    py.import(module).map_err(|error| {
+        setup_error(
+            &format!(
+                "could not import the physics kernel module `{module}` from the venv {}",
+                venv.display()
+            ),
+            error,
+        )
+    })
+}
