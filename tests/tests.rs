@@ -7,6 +7,7 @@
 
 mod adversary;
 mod bad_input;
+mod clevr_play;
 mod common;
 mod env_contract;
 mod env_oracle;
