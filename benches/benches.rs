@@ -48,11 +48,57 @@ mod env_step {
     }
 }
 
+mod physics_bridge {
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use igoal::bench::{ACTION_BATCHES, RawKernelLoop, random_actions};
+    use igoal::env::BatchEnv;
+    use igoal::env::registry::{self, EnvOptions};
+    use igoal::physics::Backend;
+
+    /// CLEVR-Play on the `mujoco` backend at N in {1024, 4096}: `raw` is a Python loop
+    /// calling the kernel's `step` in place (timed by Python around the loop), `bridge` is
+    /// `ClevrPlay::step` with no adversary (the same one kernel call, plus actions in,
+    /// rewards, bookkeeping and auto-reset in Rust). The target is bridge >= 90% of raw.
+    /// Needs the kernels' venv (`igoal setup`); without it the module reports why and skips.
+    pub fn bench(c: &mut Criterion) {
+        let mut group = c.benchmark_group("physics_bridge");
+        group.sample_size(10);
+        for num_envs in [1024usize, 4096] {
+            let mut raw = match RawKernelLoop::new(Backend::Mujoco, num_envs) {
+                Ok(raw) => raw,
+                Err(error) => {
+                    eprintln!("physics_bridge: skipped ({error})");
+                    return;
+                }
+            };
+            let options = EnvOptions {
+                backend: Some("mujoco".into()),
+                ..EnvOptions::default()
+            };
+            let mut env = registry::make_clevr_play("clevr-play", num_envs, &options).unwrap();
+            let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
+            env.reset(1);
+            group.throughput(Throughput::Elements(num_envs as u64));
+            group.bench_function(BenchmarkId::new("mujoco/raw", num_envs), |b| {
+                b.iter_custom(|iterations| raw.run(iterations as usize).unwrap())
+            });
+            let mut step = 0;
+            group.bench_function(BenchmarkId::new("mujoco/bridge", num_envs), |b| {
+                b.iter(|| {
+                    env.step(&actions[step % ACTION_BATCHES]).unwrap();
+                    step += 1;
+                })
+            });
+        }
+        group.finish();
+    }
+}
+
 criterion_group! {
     name = benches;
     config = criterion::Criterion::default()
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2));
-    targets = env_step::bench
+    targets = env_step::bench, physics_bridge::bench
 }
 criterion_main!(benches);

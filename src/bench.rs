@@ -92,3 +92,154 @@ pub fn bench_env(
         })
     })
 }
+
+/// The same kernel driven from a plain Python loop, the baseline the bridge is measured
+/// against: `k.step(qpos, qvel, actions[i % 16], None, out_qpos=qpos, out_qvel=qvel)` with
+/// pre-generated int64 actions, and the reference layout copied back in every 50 steps (the
+/// env's episode length, so both see fresh layouts as often).
+pub struct RawKernelLoop {
+    globals: pyo3::Py<pyo3::types::PyDict>,
+}
+
+const RAW_KERNEL_LOOP: &str = r#"
+import time
+import numpy as np
+import igoal_kernels
+
+def setup(backend, n):
+    global k, qpos, qvel, start, actions, step
+    k = igoal_kernels.make_kernel(backend, n)
+    start, _ = igoal_kernels.random_layout(np.random.default_rng(0), n)
+    qpos = start.copy()
+    qvel = np.zeros_like(qpos)
+    rng = np.random.default_rng(1)
+    actions = [rng.integers(0, 9, n).astype(np.int64) for _ in range(16)]
+    step = 0
+
+def run(steps):
+    global step
+    t = time.perf_counter()
+    for _ in range(steps):
+        if step % 50 == 0:
+            qpos[...] = start
+            qvel[...] = 0.0
+        k.step(qpos, qvel, actions[step % 16], None, out_qpos=qpos, out_qvel=qvel)
+        step += 1
+    return time.perf_counter() - t
+"#;
+
+impl RawKernelLoop {
+    /// Builds the kernel for `num_envs` envs in the embedded Python (venv as the env finds it).
+    pub fn new(backend: crate::physics::Backend, num_envs: usize) -> Result<Self> {
+        use pyo3::prelude::*;
+        Python::attach(|py| {
+            let venv = crate::physics::python::venv_path(None);
+            crate::physics::python::import_module(py, &venv, &[], "igoal_kernels")?;
+            let fail = |error: PyErr| {
+                Error::Message(format!(
+                    "the raw kernel loop failed: {}",
+                    crate::physics::kernel::describe_python_error(py, &error)
+                ))
+            };
+            let globals = pyo3::types::PyDict::new(py);
+            let code = std::ffi::CString::new(RAW_KERNEL_LOOP).expect("no NUL in the script");
+            py.run(&code, Some(&globals), None).map_err(fail)?;
+            globals
+                .get_item("setup")
+                .and_then(|setup| {
+                    setup
+                        .expect("setup is defined")
+                        .call1((backend.name(), num_envs))
+                })
+                .map_err(fail)?;
+            Ok(RawKernelLoop {
+                globals: globals.unbind(),
+            })
+        })
+    }
+
+    /// Runs `steps` kernel steps; the wall time Python measured around the loop.
+    pub fn run(&mut self, steps: usize) -> Result<std::time::Duration> {
+        use pyo3::prelude::*;
+        Python::attach(|py| {
+            let seconds: f64 = self
+                .globals
+                .bind(py)
+                .get_item("run")
+                .and_then(|run| run.expect("run is defined").call1((steps,))?.extract())
+                .map_err(|error| {
+                    Error::Message(format!(
+                        "the raw kernel loop failed: {}",
+                        crate::physics::kernel::describe_python_error(py, &error)
+                    ))
+                })?;
+            Ok(std::time::Duration::from_secs_f64(seconds))
+        })
+    }
+}
+
+/// The bridge against the raw kernel loop, in alternating rounds (so that a drift in the
+/// machine's load hits both alike).
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct BridgeBenchReport {
+    pub backend: String,
+    pub num_envs: usize,
+    pub steps_per_round: usize,
+    pub rounds: usize,
+    /// env-steps/s of the Python loop calling `k.step` (best round).
+    pub raw_env_steps_per_second: f64,
+    /// env-steps/s of `ClevrPlay::step` with no adversary (best round): the same kernel call
+    /// plus actions in, rewards, bookkeeping and auto-reset.
+    pub bridge_env_steps_per_second: f64,
+    /// bridge / raw.
+    pub ratio: f64,
+}
+
+/// Measures [`RawKernelLoop`] against `ClevrPlay::step` on the same backend and batch size.
+pub fn bench_physics_bridge(
+    backend: crate::physics::Backend,
+    num_envs: usize,
+    steps: usize,
+    rounds: usize,
+) -> Result<BridgeBenchReport> {
+    if steps == 0 || rounds == 0 {
+        return Err(Error::parameter(
+            "steps and rounds",
+            "benchmark at least 1 step in at least 1 round",
+        ));
+    }
+    let mut raw = RawKernelLoop::new(backend, num_envs)?;
+    let options = EnvOptions {
+        backend: Some(backend.name().into()),
+        ..EnvOptions::default()
+    };
+    let mut env = registry::make_clevr_play("clevr-play", num_envs, &options)?;
+    let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
+    env.reset(1);
+    // Warm both (caches, thread pools, MJX compilation).
+    raw.run(4)?;
+    for batch in actions.iter().take(4) {
+        env.step(batch)?;
+    }
+    let (mut best_raw, mut best_bridge) = (f64::INFINITY, f64::INFINITY);
+    let mut step = 0;
+    for _ in 0..rounds {
+        best_raw = best_raw.min(raw.run(steps)?.as_secs_f64());
+        let start = Instant::now();
+        for _ in 0..steps {
+            env.step(&actions[step % ACTION_BATCHES])?;
+            step += 1;
+        }
+        best_bridge = best_bridge.min(start.elapsed().as_secs_f64());
+    }
+    let rate = |seconds: f64| (num_envs * steps) as f64 / seconds;
+    Ok(BridgeBenchReport {
+        backend: backend.name().into(),
+        num_envs,
+        steps_per_round: steps,
+        rounds,
+        raw_env_steps_per_second: rate(best_raw),
+        bridge_env_steps_per_second: rate(best_bridge),
+        ratio: best_raw / best_bridge,
+    })
+}

@@ -47,6 +47,27 @@ enum Command {
 enum BenchCommand {
     /// Env-steps/s of one env id with pre-generated random actions.
     Env(BenchEnvArgs),
+    /// CLEVR-Play's bridge against the same physics kernel driven from a Python loop.
+    Physics(BenchPhysicsArgs),
+}
+
+#[derive(Args)]
+struct BenchPhysicsArgs {
+    /// Physics backend: mujoco, mjx, warp.
+    #[arg(long, default_value = "mujoco")]
+    backend: igoal::physics::Backend,
+    /// Envs stepped in lockstep.
+    #[arg(long, default_value_t = 1024)]
+    envs: usize,
+    /// Lockstep steps per round.
+    #[arg(long, default_value_t = 100)]
+    steps: usize,
+    /// Alternating rounds (raw, bridge, raw, ...); the best of each is reported.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
 }
 
 #[derive(Args)]
@@ -134,6 +155,34 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
         Command::Setup { gpu, force } => setup(gpu, force),
+        Command::Bench {
+            what: BenchCommand::Physics(args),
+        } => {
+            let report = igoal::bench::bench_physics_bridge(
+                args.backend,
+                args.envs,
+                args.steps,
+                args.rounds,
+            )?;
+            if args.json {
+                println!(
+                    "{}",
+                    serde_json::to_string_pretty(&report).expect("report serialises")
+                );
+            } else {
+                println!(
+                    "clevr-play physics `{}`: {} envs, best of {} rounds x {} steps: raw Python loop {:.3e} env-steps/s, bridge {:.3e} env-steps/s ({:.1}% of raw)",
+                    report.backend,
+                    report.num_envs,
+                    report.rounds,
+                    report.steps_per_round,
+                    report.raw_env_steps_per_second,
+                    report.bridge_env_steps_per_second,
+                    100.0 * report.ratio
+                );
+            }
+            Ok(())
+        }
         Command::Bench {
             what: BenchCommand::Env(args),
         } => {
