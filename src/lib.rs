@@ -1,7 +1,7 @@
 //! igoal: batched goal-conditioned reinforcement learning in the presence of an adversary.
 //!
-//! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
-//!   adversary slot, registry and observation encoders.
+//! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
+//!   with its adversary slot, registry and observation encoders.
 //! - [`physics`]: the pyo3 bridge to the CLEVR-Play physics kernels in `kernels/`.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
