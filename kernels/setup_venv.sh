@@ -59,7 +59,7 @@ echo "setup_venv: installing the igoal_kernels package (editable) from $here"
 "$venv/bin/python" -m pip install --progress-bar off -q --no-deps -e "$here"
 echo "setup_venv: checking imports"
 cd /
-"$venv/bin/python" -c "import mujoco, jax, mujoco.mjx, igoal_kernels; print('setup_venv: mujoco', mujoco.__version__, 'jax', jax.__version__, 'igoal_kernels', igoal_kernels.__version__)"
+"$venv/bin/python" -c "import contextlib, io; contextlib.redirect_stdout(io.StringIO()).__enter__(); import mujoco, jax, mujoco.mjx; import sys; sys.stdout = sys.__stdout__; import igoal_kernels; print('setup_venv: mujoco', mujoco.__version__, 'jax', jax.__version__, 'igoal_kernels', igoal_kernels.__version__)"
 if [ "$gpu" = 1 ]; then
   "$venv/bin/python" -c "import warp, mujoco_warp; print('setup_venv: warp', warp.__version__)"
 fi

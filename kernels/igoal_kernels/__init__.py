@@ -16,6 +16,12 @@ from ._common import (ACTION_DIRECTIONS, ACTION_NAMES, DV, NO_ADVERSARY, NQ, NUM
 
 BACKENDS = ("mujoco", "mjx", "warp")
 
+# Put the XLA:CPU flag against MJX's N >= 256 hang into XLA_FLAGS now (no JAX import): it
+# only takes effect if set before JAX starts its backends.
+from ._mjx import _ensure_xla_flag as _ensure_xla_flag  # noqa: E402
+
+_ensure_xla_flag()
+
 
 def make_kernel(backend: str, num_envs: int, **options):
     """A step kernel for num_envs CLEVR-Play envs on backend 'mujoco' | 'mjx' | 'warp'.

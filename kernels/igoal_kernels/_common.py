@@ -116,7 +116,8 @@ def _check_actions(name: str, a, n: int, lo: int) -> np.ndarray:
 
 
 def validate_inputs(n: int, qpos, qvel, agent_action, adversary_action,
-                    out_qpos, out_qvel, check_finite: bool = True
+                    out_qpos, out_qvel, check_finite: bool = True,
+                    name: str = "adversary_action"
                     ) -> Tuple[np.ndarray, np.ndarray, np.ndarray, Optional[np.ndarray],
                                np.ndarray, np.ndarray]:
     """Checks the step() arguments; returns them with the adversary normalised
@@ -125,7 +126,7 @@ def validate_inputs(n: int, qpos, qvel, agent_action, adversary_action,
     qvel = _check_state("qvel", qvel, n, NV)
     agent_action = _check_actions("agent_action", agent_action, n, 0)
     if adversary_action is not None:
-        adversary_action = _check_actions("adversary_action", adversary_action, n, NO_ADVERSARY)
+        adversary_action = _check_actions(name, adversary_action, n, NO_ADVERSARY)
         if not (adversary_action >= 0).any():
             adversary_action = None
     if check_finite:
@@ -192,6 +193,23 @@ class KernelBase:
             self.num_envs, qpos, qvel, agent_action, adversary_action, out_qpos, out_qvel,
             self.check_finite)
         self._step_into(qpos, qvel, a, b, oq, ov)
+        if self.check_finite:
+            check_outputs(self.backend, oq, ov, *self._last_bad())
+        return oq, ov
+
+    def move(self, qpos, qvel, action, out_qpos=None, out_qvel=None):
+        """One move per env: action 0..8 = velocity change + K substeps; -1 = that env
+        does not move (its state is copied through). step(s, a, b) equals
+        move(move(s, a), b) exactly: use this to run an adversary that must see the
+        state after the agent's move (two calls per lockstep step)."""
+        qpos, qvel, _, act, oq, ov = validate_inputs(
+            self.num_envs, qpos, qvel, np.zeros(self.num_envs, np.int32), action,
+            out_qpos, out_qvel, self.check_finite, name="action")
+        if act is None:  # nobody moves
+            oq[...] = qpos
+            ov[...] = qvel
+            return oq, ov
+        self._move_into(qpos, qvel, act, oq, ov)
         if self.check_finite:
             check_outputs(self.backend, oq, ov, *self._last_bad())
         return oq, ov

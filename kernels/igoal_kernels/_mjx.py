@@ -49,7 +49,12 @@ class MjxKernel(KernelBase):
             jax.config.update("jax_enable_x64", True)
         import jax.numpy as jnp
         import mujoco
-        from mujoco import mjx
+        import contextlib
+        import io
+        # mujoco.mjx prints "Failed to import warp" when warp-lang is absent (CPU venv):
+        # harmless for impl="jax"; keep it off stdout.
+        with contextlib.redirect_stdout(io.StringIO()):
+            from mujoco import mjx
         if substep_mode not in ("fused", "loop"):
             raise ValueError(f"substep_mode must be 'fused' or 'loop', got {substep_mode!r}")
         self.substep_mode = substep_mode
@@ -127,6 +132,16 @@ class MjxKernel(KernelBase):
         bj = self._put(b.astype(np.int32))
         q2, v2 = move(q1, v1, bj)
         return self._select(bj, q2, v2, q1, v1)
+
+    def _move_into(self, qpos, qvel, act, out_qpos, out_qvel):
+        q = self._put(qpos).astype(self._fdt)
+        v = self._put(qvel).astype(self._fdt)
+        aj = self._put(act.astype(np.int32))
+        move = self._move if self.substep_mode == "fused" else self._move_loop
+        q2, v2 = move(q, v, aj)
+        q, v = self._select(aj, q2, v2, q, v)
+        out_qpos[...] = np.asarray(q)
+        out_qvel[...] = np.asarray(v)
 
     def _step_into(self, qpos, qvel, a, b, out_qpos, out_qvel):
         q, v = self._run(qpos, qvel, a, b)

@@ -50,11 +50,27 @@ class MujocoKernel(KernelBase):
         before = self._warn_counts() if self.check_finite else None
         self.batch.step(nstep=SUBSTEPS)
         if b is not None:
-            ids = np.nonzero(b >= 0)[0].astype(np.int32)
-            v[...] = self._qvel
-            apply_dv_numpy(v, b)          # rows with b == -1 are unchanged
-            self._qvel[...] = v
-            self.batch.step(ids=ids, nstep=SUBSTEPS)
+            ids = np.nonzero(b >= 0)[0]
+            vb = self._qvel[ids]          # only envs with an adversary move are touched
+            apply_dv_numpy(vb, b[ids])
+            self._qvel[ids] = vb
+            self.batch.step(ids=ids.astype(np.int32), nstep=SUBSTEPS)
+        out_qpos[...] = self._qpos
+        out_qvel[...] = self._qvel
+        if self.check_finite:
+            self._bad = self._warn_counts() > before
+
+    def _move_into(self, qpos, qvel, act, out_qpos, out_qvel):
+        self._qpos[...] = qpos
+        self._qvel[...] = qvel
+        self._time[...] = 0.0
+        self._warm[...] = 0.0
+        before = self._warn_counts() if self.check_finite else None
+        ids = np.nonzero(act >= 0)[0]
+        vb = self._qvel[ids]
+        apply_dv_numpy(vb, act[ids])
+        self._qvel[ids] = vb
+        self.batch.step(ids=ids.astype(np.int32), nstep=SUBSTEPS)
         out_qpos[...] = self._qpos
         out_qvel[...] = self._qvel
         if self.check_finite:

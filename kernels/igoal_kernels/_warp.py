@@ -165,6 +165,31 @@ class WarpKernel(KernelBase):
                 ls = int(self._mjw.OverflowType.LS_ITERATIONS)
                 self._bad = (ov & ~ls) != 0
 
+    def _move_into(self, qpos, qvel, act, out_qpos, out_qvel):
+        # the adversary-move graph: envs with act < 0 are restored to their input state
+        wp = self._wp
+        with wp.ScopedDevice(self.device):
+            self._hq_np[...] = qpos
+            self._hv_np[...] = qvel
+            self._hb_np[...] = act
+            wp.copy(self.d.qpos, self._hq)
+            wp.copy(self.d.qvel, self._hv)
+            wp.copy(self._b, self._hb)
+            self.d.overflow.zero_()
+            if self.use_graph:
+                wp.capture_launch(self._graph_b)
+            else:
+                self._move_adversary()
+            wp.copy(self._hq, self.d.qpos)
+            wp.copy(self._hv, self.d.qvel)
+            wp.synchronize_device(self.device)
+            out_qpos[...] = self._hq_np
+            out_qvel[...] = self._hv_np
+            if self.check_finite:
+                ov = self.d.overflow.numpy()
+                ls = int(self._mjw.OverflowType.LS_ITERATIONS)
+                self._bad = (ov & ~ls) != 0
+
     def _last_bad(self):
         return (getattr(self, "_bad", None),
                 "MuJoCo Warp buffer overflow (nconmax/njmax): raise them in make_kernel")

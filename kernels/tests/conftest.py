@@ -11,7 +11,8 @@ os.environ.setdefault("JAX_COMPILATION_CACHE_DIR",
                       str(Path(os.environ.get("XDG_CACHE_HOME", Path.home() / ".cache"))
                           / "igoal" / "jax"))
 os.environ.setdefault("JAX_PERSISTENT_CACHE_MIN_COMPILE_TIME_SECS", "0")
-os.environ.setdefault("JAX_PLATFORMS", "cpu") if os.environ.get("IGOAL_TEST_GPU") != "1" else None
+if os.environ.get("IGOAL_TEST_GPU") != "1":  # MJX tests run on XLA:CPU unless asked
+    os.environ.setdefault("JAX_PLATFORMS", "cpu")
 
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 import igoal_kernels as ik  # noqa: E402  (sets the XLA flag lazily in make_kernel)

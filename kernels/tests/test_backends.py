@@ -5,8 +5,12 @@ Tolerances (max abs difference over all envs and coordinates; m for qpos, m/s fo
 set with margin over what was measured (kernels/README.md has the numbers):
   FREE:    10 steps without contact (the demo layout, player moving in free space)
   PUSH:    10 steps of the player pushing a sphere into the north wall
-  RANDOM:  10 steps from random layouts with random agent and adversary actions
-           (sphere-sphere collisions amplify float32 rounding, hence the looser bound)
+  RANDOM:  10 steps from random layouts with random agent and adversary actions. A
+           contact that starts within float32 rounding of a substep boundary (a body
+           arriving at a wall or another sphere) starts one substep earlier or later, a
+           jump of up to v*dt ~ 6 mm that then decays: hence a loose bound on the worst
+           env and a tight one on the 99th percentile over envs.
+  X64:     mjx with float64 physics must match the C engine to rounding (same model).
 """
 
 import numpy as np
@@ -19,8 +23,9 @@ N = 16
 TOL = {
     "free": (1e-6, 1e-6),
     "push": (1e-5, 2e-5),
-    "random": (1e-3, 5e-3),
+    "random": (2e-2, 1e-1),
 }
+RANDOM_P99 = 1e-4   # m: 99th percentile over envs of the per-env max |dqpos|
 
 
 def _compare(k_ref, k, scenario, seed=0):
@@ -41,16 +46,20 @@ def _compare(k_ref, k, scenario, seed=0):
     for t in range(10):
         qa, va = k_ref.step(qa, va, acts[t], advs[t])
         qb, vb = k.step(qb, vb, acts[t], advs[t])
-    return float(np.abs(qa - qb).max()), float(np.abs(va - vb).max())
+    per_env = np.abs(qa - qb).max(axis=1)
+    return (float(per_env.max()), float(np.abs(va - vb).max()),
+            float(np.quantile(per_env, 0.99)))
 
 
-def _check(k_ref, k, scenario, seeds=(0,)):
-    tq, tv = TOL[scenario]
+def _check(k_ref, k, scenario, seeds=(0,), tol=None):
+    tq, tv = tol or TOL[scenario]
     for s in seeds:
-        dq, dv = _compare(k_ref, k, scenario, s)
+        dq, dv, p99 = _compare(k_ref, k, scenario, s)
         print(f"{k.backend} vs mujoco, {scenario} seed {s}: max |dqpos| {dq:.2e} m, "
-              f"max |dqvel| {dv:.2e} m/s (tolerance {tq:g}, {tv:g})")
+              f"max |dqvel| {dv:.2e} m/s, p99 env |dqpos| {p99:.2e} (tolerance {tq:g}, {tv:g})")
         assert dq <= tq and dv <= tv, (scenario, s, dq, dv)
+        if scenario == "random":
+            assert p99 <= RANDOM_P99, (scenario, s, p99)
 
 
 # --- mjx on CPU ------------------------------------------------------------------------
@@ -74,6 +83,19 @@ def test_mjx_agrees_with_mujoco(mujoco_kernel_16, mjx_kernel, scenario):
 
 def test_mjx_agrees_with_mujoco_random(mujoco_kernel_16, mjx_kernel):
     _check(mujoco_kernel_16, mjx_kernel, "random", seeds=(0, 1, 2, 3))
+
+
+def test_mjx_split_equivalence(mjx_kernel):
+    q, v = push_states(N)
+    a = np.zeros(N, np.int64)
+    b = np.where(np.arange(N) % 3 == 0, -1, np.arange(N) % 9)
+    qc, vc = mjx_kernel.step(q, v, a, b)
+    q1, v1 = mjx_kernel.move(q, v, a)
+    q2, v2 = mjx_kernel.move(q1, v1, b)
+    # float32 state is rounded to float64 between the two calls: equal to rounding
+    np.testing.assert_allclose(qc, q2, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(vc, v2, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(q2[b < 0], q1[b < 0])
 
 
 def test_mjx_deterministic_and_validates(mjx_kernel):
@@ -136,10 +158,20 @@ def test_warp_split_equivalence_and_no_hidden_state(warp_kernel):
     a = np.zeros(N, np.int64)
     b = np.where(np.arange(N) % 3 == 0, -1, np.arange(N) % 9)
     qc, vc = warp_kernel.step(q, v, a, b)
-    q1, v1 = warp_kernel.step(q, v, a)
-    q2, v2 = warp_kernel.step(q1, v1, np.where(b < 0, 8, b))
-    m = (b >= 0)[:, None]
-    np.testing.assert_allclose(qc, np.where(m, q2, q1), atol=1e-6)
+    q1, v1 = warp_kernel.move(q, v, a)
+    q2, v2 = warp_kernel.move(q1, v1, b)
+    np.testing.assert_allclose(qc, q2, rtol=0, atol=1e-6)
+    np.testing.assert_allclose(vc, v2, rtol=0, atol=1e-5)
+    np.testing.assert_array_equal(q2[b < 0], q1[b < 0])
     qd, vd = warp_kernel.step(q, v, a, b)
     np.testing.assert_array_equal(qc, qd)
     np.testing.assert_array_equal(vc, vd)
+
+
+# --- last: flips JAX's global jax_enable_x64 for the rest of this process ---------------
+
+def test_mjx_x64_matches_mujoco_to_rounding(mujoco_kernel_16):
+    pytest.importorskip("jax")
+    k = ik.make_kernel("mjx", N, device="cpu", x64=True)
+    assert k.physics_dtype == np.float64
+    _check(mujoco_kernel_16, k, "random", seeds=(0,), tol=(1e-11, 1e-10))

@@ -67,7 +67,8 @@ def test_adversary_and_output_validation(mujoco_kernel_16):
         mujoco_kernel_16.step(q, v, a)
 
 
-def test_unstable_state_names_env_ids(mujoco_kernel_16):
+def test_unstable_state_names_env_ids(mujoco_kernel_16, tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo writes MUJOCO_LOG.TXT into the cwd
     q, v, _ = _inputs()
     v[[2, 7], 4] = 1e12  # an object far over MuJoCo's 1e10 limit: flagged, sim reset
     with pytest.raises(ik.NonFiniteStateError, match=r"env ids \[2, 7\]") as ei:
@@ -118,21 +119,28 @@ def test_determinism_bit_identical():
 
 
 def test_adversary_order_split_equivalence(mujoco_kernel_16):
-    """step(s, a, b) == step(step(s, a, -1), b, -1) exactly; envs with b = -1 only
-    take the agent move."""
+    """step(s, a, b) == move(move(s, a), b) exactly; envs with b = -1 only take the agent
+    move; step(s, a, None) == move(s, a)."""
     k = mujoco_kernel_16
     q, v = push_states(N)
     a = np.zeros(N, np.int64)
     b = np.where(np.arange(N) % 3 == 0, -1, np.arange(N) % 9)
     qc, vc = k.step(q, v, a, b)
-    q1, v1 = k.step(q, v, a, None)
-    q2, v2 = k.step(q1, v1, np.where(b < 0, 8, b), None)
-    m = (b >= 0)[:, None]
-    np.testing.assert_array_equal(qc, np.where(m, q2, q1))
-    np.testing.assert_array_equal(vc, np.where(m, v2, v1))
-    # b all -1 is the same as no adversary
+    q1, v1 = k.move(q, v, a)
+    q2, v2 = k.move(q1, v1, b)
+    np.testing.assert_array_equal(qc, q2)
+    np.testing.assert_array_equal(vc, v2)
+    np.testing.assert_array_equal(q2[b < 0], q1[b < 0])  # no adversary: no move at all
+    qs, vs = k.step(q, v, a, None)
+    np.testing.assert_array_equal(qs, q1)
+    np.testing.assert_array_equal(vs, v1)
+    # b all -1 is the same as no adversary; move with all -1 copies the state
     qn, vn = k.step(q, v, a, np.full(N, -1))
     np.testing.assert_array_equal(qn, q1)
+    qm, vm = k.move(q, v, np.full(N, -1))
+    np.testing.assert_array_equal(qm, q)
+    with pytest.raises(ValueError, match="action must be in \\[-1, 8\\]"):
+        k.move(q, v, np.full(N, 9))
 
 
 def test_outputs_may_alias_inputs(mujoco_kernel_16):

@@ -19,7 +19,7 @@
 //! | anti-goal | the arena corner farthest from the goal (the competent and policy adversaries' goal) |
 //!
 //! Why 50 steps: a move lasts 0.1 s and the player's speed is clamped to 0.6 m/s, so it
-//! covers at most 0.06 m per move after 4 moves of acceleration; the arena's diagonal is
+//! covers at most about 0.06 m per move once it reaches the clamp (4 moves); the arena's diagonal is
 //! 1.56 m, about 30 moves, and 50 leaves room to go around a sphere or push it aside.
 //!
 //! Encodings: the state is continuous, so `one-hot` and `raw` both write the 24 + 2 floats
@@ -31,10 +31,10 @@
 //!
 //! Turn order and physics calls: without an adversary a lockstep step is one kernel call.
 //! With one it is two, as `kernels/README.md` prescribes for an adversary that observes the
-//! post-move state: the agent's move for every env, success checked, the adversary's actions
-//! computed from that state, then the adversary's move. Envs where the agent just won save
-//! their final state before the second call; the second call moves them too (the kernel
-//! steps whole batches) but they are reset right after, so nothing of it is observed.
+//! post-move state: `k.step` with the agent's actions for every env, success checked, the
+//! adversary's actions computed from that state, then `k.move` with them, where envs whose
+//! agent just won get -1 (no move). Those envs save their final state before the second
+//! call anyway, so that it is exact whatever a backend does with a -1 row.
 //!
 //! Allocation: nothing on the Rust side after construction; the kernel's Python code may
 //! allocate temporaries.
@@ -79,6 +79,8 @@ pub const PLAYER_BOUNDS_Y: (f64, f64) = (-0.38, 0.78);
 pub const NUM_OBJECTS: usize = 5;
 /// The zero action.
 pub const ZERO_ACTION: u32 = 8;
+/// The kernel's "this env does not move" action (`move`, `adversary_action`).
+const NO_MOVE: i64 = -1;
 
 /// Unit directions of the compass actions 0..8 (x = east, y = north); 8 is zero.
 pub const ACTION_DIRECTIONS: [(f64, f64); NUM_ACTIONS] = {
@@ -605,7 +607,7 @@ impl ClevrPlay {
             if self.config.adversary == AdversaryKind::Policy {
                 py.detach(|| self.policy_actions())?;
             }
-            self.kernel.step(py, step)?;
+            self.kernel.move_envs(py, step)?;
             self.check_finite(step)?;
             py.detach(|| self.run_pass(Pass::AfterAdversary, &[]));
         }
@@ -614,7 +616,7 @@ impl ClevrPlay {
     }
 
     /// Asks the installed policy for the adversary's actions from the mirrored rows and
-    /// writes them into the kernel's action vector (the zero action where the agent won).
+    /// writes them into the kernel's action vector (no move where the agent won).
     fn policy_actions(&mut self) -> Result<()> {
         let Some(mut slot) = self.policy.take() else {
             return Err(self.missing_policy());
@@ -647,11 +649,7 @@ impl ClevrPlay {
                 .zip(&slot.actions)
                 .zip(&slot.active)
             {
-                *slot_action = if active {
-                    action as i64
-                } else {
-                    ZERO_ACTION as i64
-                };
+                *slot_action = if active { action as i64 } else { NO_MOVE };
             }
         }
         self.policy = Some(slot);
@@ -853,7 +851,7 @@ fn finish_step(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
 }
 
 /// After the agent's move with an adversary: who won, their final states, and the
-/// built-in adversary's actions (the zero action where the agent won).
+/// built-in adversary's actions (no move where the agent won).
 fn after_agent(params: &KernelParams, columns: Columns<'_>, _first_env: usize) {
     let len = columns.steps.len();
     for index in 0..len {
@@ -885,7 +883,7 @@ fn after_agent(params: &KernelParams, columns: Columns<'_>, _first_env: usize) {
             // The policy's actions are written after this pass.
             _ => ZERO_ACTION,
         };
-        columns.actions[index] = if won { ZERO_ACTION } else { action } as i64;
+        columns.actions[index] = if won { NO_MOVE } else { action as i64 };
     }
 }
 

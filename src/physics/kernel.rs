@@ -54,8 +54,12 @@ pub struct PhysicsKernel {
     /// The kernel object (kept alive; `step` is its bound method).
     _kernel: Py<PyAny>,
     step_method: Py<PyAny>,
+    /// The kernel's `move` (one move per env, action -1 = stay), if it has one.
+    move_method: Option<Py<PyAny>>,
     /// `(qpos, qvel, actions, None)`, built once.
     args: Py<PyTuple>,
+    /// `(qpos, qvel, actions)`, built once.
+    move_args: Py<PyTuple>,
     /// `{out_qpos: qpos, out_qvel: qvel}`, built once.
     kwargs: Py<PyDict>,
     qpos: Py<PyArray2<f64>>,
@@ -80,7 +84,8 @@ pub struct StateArrays<'a> {
     pub qpos: &'a mut [f64],
     /// `N x 12` row-major.
     pub qvel: &'a mut [f64],
-    /// `N` actions in `0..9`: the move the next [`PhysicsKernel::step`] applies.
+    /// `N` actions: the move the next [`PhysicsKernel::step`] (`0..9`) or
+    /// [`PhysicsKernel::move_envs`] (`-1..9`, -1 = stay) applies.
     pub actions: &'a mut [i64],
 }
 
@@ -144,6 +149,16 @@ impl PhysicsKernel {
             ],
         )
         .map_err(start_error)?;
+        let move_method = kernel.getattr("move").ok();
+        let move_args = PyTuple::new(
+            py,
+            [
+                qpos.as_any().clone(),
+                qvel.as_any().clone(),
+                actions.as_any().clone(),
+            ],
+        )
+        .map_err(start_error)?;
         let kwargs = PyDict::new(py);
         kwargs.set_item("out_qpos", &qpos).map_err(start_error)?;
         kwargs.set_item("out_qvel", &qvel).map_err(start_error)?;
@@ -152,7 +167,9 @@ impl PhysicsKernel {
             num_envs,
             _kernel: kernel.unbind(),
             step_method: step_method.unbind(),
+            move_method: move_method.map(Bound::unbind),
             args: args.unbind(),
+            move_args: move_args.unbind(),
             kwargs: kwargs.unbind(),
             qpos: qpos.unbind(),
             qvel: qvel.unbind(),
@@ -209,6 +226,36 @@ impl PhysicsKernel {
             .bind(py)
             .call(self.args.bind(py), Some(self.kwargs.bind(py)))
             .map_err(|error| self.physics_error(py, lockstep_step, &error))?;
+        self.check_returned(py, result, lockstep_step)
+    }
+
+    /// One move per env with `actions` in `-1..9`, where -1 leaves that env as it is: the
+    /// kernel's `move(qpos, qvel, actions, out_qpos=qpos, out_qvel=qvel)`, the second call of
+    /// a lockstep step with an adversary (`kernels/README.md`, "one env step"). Errors as
+    /// in [`PhysicsKernel::step`].
+    pub fn move_envs(&mut self, py: Python<'_>, lockstep_step: u64) -> Result<()> {
+        let Some(method) = &self.move_method else {
+            return Err(self.error(
+                lockstep_step,
+                "the kernel has no move() (kernels/README.md: one move per env, -1 = stay); \
+                 update kernels/ and rerun `igoal setup`"
+                    .into(),
+            ));
+        };
+        let result = method
+            .bind(py)
+            .call(self.move_args.bind(py), Some(self.kwargs.bind(py)))
+            .map_err(|error| self.physics_error(py, lockstep_step, &error))?;
+        self.check_returned(py, result, lockstep_step)
+    }
+
+    /// Checks what `step`/`move` returned: the in-place outputs, or arrays to check and copy.
+    fn check_returned(
+        &mut self,
+        py: Python<'_>,
+        result: Bound<'_, PyAny>,
+        lockstep_step: u64,
+    ) -> Result<()> {
         let returned = result
             .cast_into::<PyTuple>()
             .ok()
