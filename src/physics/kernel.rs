@@ -132,11 +132,15 @@ impl PhysicsKernel {
         let qpos = PyArray2::<f64>::zeros(py, [num_envs, NQ], false);
         let qvel = PyArray2::<f64>::zeros(py, [num_envs, NV], false);
         let actions = PyArray1::<i64>::zeros(py, [num_envs], false);
-        let (qpos_data, qvel_data, actions_data) = (
-            NonNull::new(qpos.data()).expect("numpy allocated qpos"),
-            NonNull::new(qvel.data()).expect("numpy allocated qvel"),
-            NonNull::new(actions.data()).expect("numpy allocated the actions"),
-        );
+        let (Some(qpos_data), Some(qvel_data), Some(actions_data)) = (
+            NonNull::new(qpos.data()),
+            NonNull::new(qvel.data()),
+            NonNull::new(actions.data()),
+        ) else {
+            return Err(Error::Message(format!(
+                "numpy returned an empty buffer for {num_envs} envs' state arrays"
+            )));
+        };
         debug_assert!(qpos.is_c_contiguous() && qvel.is_c_contiguous());
         let step_method = kernel.getattr("step").map_err(start_error)?;
         let args = PyTuple::new(
