@@ -19,8 +19,9 @@
 //! | anti-goal | the arena corner farthest from the goal (the competent and policy adversaries' goal) |
 //!
 //! Why 50 steps: a move lasts 0.1 s and the player's speed is clamped to 0.6 m/s, so it
-//! covers at most about 0.06 m per move once it reaches the clamp (4 moves); the arena's diagonal is
-//! 1.56 m, about 30 moves, and 50 leaves room to go around a sphere or push it aside.
+//! covers at most about 0.06 m per move once it reaches the clamp (4 moves); the arena's
+//! diagonal is 1.56 m, about 30 moves, and 50 leaves room to go around a sphere or push it
+//! aside. `max_steps` changes it.
 //!
 //! Encodings: the state is continuous, so `one-hot` and `raw` both write the 24 + 2 floats
 //! as they are (a one-hot block has no meaning for a position).
