@@ -72,7 +72,7 @@ fn stepping_allocates_nothing() {
                     env.reset(3);
                     let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
                     assert_eq!(allocated, 0, "{id} ({threads} threads): {allocated} allocations while stepping");
-                }, _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests"))
+                }, _ => panic!("{id}: the discrete-env checks take u8 rows"))
             });
         }
     }

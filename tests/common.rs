@@ -94,7 +94,14 @@ pub fn record_id(
         .build()
         .unwrap();
     let mut env = registry::make(id, num_envs, options).unwrap();
-    pool.install(|| with_discrete_env!(&mut env, env => record(env, seed, steps), _ => panic!("the discrete-env checks take u8 rows; CLEVR-Play has its own tests")))
+    pool.install(
+        || with_discrete_env!(&mut env, env => record(env, seed, steps), _ => not_discrete(id)),
+    )
+}
+
+/// The discrete-env checks take `u8` rows; CLEVR-Play (f32 rows) has its own module.
+pub fn not_discrete(id: &str) -> ! {
+    panic!("{id}: the discrete-env checks take u8 rows; CLEVR-Play has its own tests")
 }
 
 pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> AnyEnv {
