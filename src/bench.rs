@@ -102,13 +102,14 @@ pub struct RawKernelLoop {
 }
 
 const RAW_KERNEL_LOOP: &str = r#"
+import importlib
 import time
 import numpy as np
 import igoal_kernels
 
-def setup(backend, n):
+def setup(module, backend, n):
     global k, qpos, qvel, start, actions, step
-    k = igoal_kernels.make_kernel(backend, n)
+    k = importlib.import_module(module).make_kernel(backend, n)
     start, _ = igoal_kernels.random_layout(np.random.default_rng(0), n)
     qpos = start.copy()
     qvel = np.zeros_like(qpos)
@@ -131,10 +132,23 @@ def run(steps):
 impl RawKernelLoop {
     /// Builds the kernel for `num_envs` envs in the embedded Python (venv as the env finds it).
     pub fn new(backend: crate::physics::Backend, num_envs: usize) -> Result<Self> {
+        Self::with_kernel(
+            &crate::physics::KernelConfig {
+                backend,
+                ..Default::default()
+            },
+            num_envs,
+        )
+    }
+
+    /// Like [`RawKernelLoop::new`] with the kernel module and `sys.path` of `config` (the
+    /// benchmark's no-physics kernel, say).
+    pub fn with_kernel(config: &crate::physics::KernelConfig, num_envs: usize) -> Result<Self> {
         use pyo3::prelude::*;
+        let backend = config.backend;
         Python::attach(|py| {
-            let venv = crate::physics::python::venv_path(None);
-            crate::physics::python::import_module(py, &venv, &[], "igoal_kernels")?;
+            let venv = crate::physics::python::venv_path(config.venv.as_deref());
+            crate::physics::python::import_module(py, &venv, &config.python_path, &config.module)?;
             let fail = |error: PyErr| {
                 Error::Message(format!(
                     "the raw kernel loop failed: {}",
@@ -147,9 +161,11 @@ impl RawKernelLoop {
             globals
                 .get_item("setup")
                 .and_then(|setup| {
-                    setup
-                        .expect("setup is defined")
-                        .call1((backend.name(), num_envs))
+                    setup.expect("setup is defined").call1((
+                        config.module.as_str(),
+                        backend.name(),
+                        num_envs,
+                    ))
                 })
                 .map_err(fail)?;
             Ok(RawKernelLoop {
