@@ -275,6 +275,7 @@ fn train_seed(config: &RunConfig, seed: u64, tick: &(dyn Fn(u64) + Sync)) -> Res
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => train_on!(registry::make_digit_flip),
         EnvId::BitFlip { .. } => train_on!(registry::make_bit_flip),
+        EnvId::ClevrPlay => train_on!(registry::make_clevr_play),
     }
 }
 

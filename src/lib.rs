@@ -1,10 +1,12 @@
 //! igoal: batched goal-conditioned reinforcement learning in the presence of an adversary.
 //!
-//! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip) with its
-//!   adversary slot, registry and observation encoders.
 //! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
 //! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
+//! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
+//!   with its adversary slot, registry and observation encoders.
+//! - [`physics`]: the pyo3 bridge to the CLEVR-Play physics kernels in `kernels/`.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
+//! - [`replay`]: the episode replay buffer and hindsight goal selection.
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
 //!   and safetensors snapshots with metadata.
 //! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
@@ -19,6 +21,7 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod nn;
+pub mod physics;
 pub mod replay;
 pub mod report;
 pub mod rng;

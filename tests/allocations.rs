@@ -6,7 +6,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv};
-use igoal::with_env;
+use igoal::with_discrete_env;
 
 struct Counting;
 
@@ -40,6 +40,10 @@ fn stepping_allocates_nothing() {
             .num_threads(threads)
             .build()
             .unwrap();
+        // Every worker's first steal registers it with crossbeam's epoch collector, an
+        // allocation of rayon's, not ours. Under load a worker may not steal during the
+        // warm-up steps, so make each one run a job (and steal it) before measuring.
+        pool.broadcast(|_| std::hint::black_box(()));
         for (id, adversary) in [
             ("digitflip:9,4", AdversaryKind::Random),
             ("digitflip:9,4", AdversaryKind::None),
@@ -57,7 +61,7 @@ fn stepping_allocates_nothing() {
                 .collect();
             let mut states = vec![0u8; 5000 * env.spec().state_len];
             pool.install(|| {
-                with_env!(&mut env, env => {
+                with_discrete_env!(&mut env, env => {
                     // Warm the pool and every worker's thread-locals.
                     for step in 0..50 {
                         env.step(&actions[step % 4]).unwrap();
@@ -72,7 +76,7 @@ fn stepping_allocates_nothing() {
                     env.reset(3);
                     let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
                     assert_eq!(allocated, 0, "{id} ({threads} threads): {allocated} allocations while stepping");
-                })
+                }, _ => panic!("{id}: the discrete-env checks take u8 rows"))
             });
         }
     }
