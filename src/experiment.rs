@@ -12,6 +12,7 @@
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
 
+use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
@@ -191,6 +192,18 @@ pub fn run(
     out: Option<&Path>,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<RunSummary> {
+    run_observed(config, out, progress, &|_, _| ControlFlow::Continue(()))
+}
+
+/// [`run`], calling `on_eval(seed, point)` after each evaluation of each seed, from the
+/// rayon worker training that seed (so it must not block on, or call into, anything that
+/// needs the calling thread). `ControlFlow::Break` stops that seed early.
+pub fn run_observed(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+) -> Result<RunSummary> {
     config.validate()?;
     if let Some(out) = out {
         prepare_out(out)?;
@@ -208,7 +221,7 @@ pub fn run(
         .collect();
     let runs: Vec<SeedRun> = seeds
         .par_iter()
-        .map(|&seed| train_seed(config, seed, &tick))
+        .map(|&seed| train_seed(config, seed, &tick, &|point| on_eval(seed, point)))
         .collect::<Result<_>>()?;
 
     let final_success: Vec<f64> = runs
@@ -252,14 +265,19 @@ pub fn run(
 }
 
 /// Trains one seed on the env family its id names.
-fn train_seed(config: &RunConfig, seed: u64, tick: &(dyn Fn(u64) + Sync)) -> Result<SeedRun> {
+fn train_seed(
+    config: &RunConfig,
+    seed: u64,
+    tick: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+) -> Result<SeedRun> {
     let eval_envs = config.eval.episodes.max(1);
     macro_rules! train_on {
         ($make:path) => {{
             let mut env = $make(&config.env, config.num_envs, &config.env_options)?;
             let mut eval_env = $make(&config.env, eval_envs, &config.eval_options())?;
             match config.algo {
-                Algo::Her => dqn::train(
+                Algo::Her => dqn::train_observed(
                     &config.dqn,
                     &config.eval,
                     &mut env,
@@ -268,6 +286,7 @@ fn train_seed(config: &RunConfig, seed: u64, tick: &(dyn Fn(u64) + Sync)) -> Res
                     config.steps,
                     &mut UniformSelector,
                     tick,
+                    on_eval,
                 ),
             }
         }};

@@ -10,6 +10,7 @@
 //! One seed's run reads top to bottom: [`DqnConfig`], then [`train`] (the loop over
 //! lockstep steps), then [`QAgent::update`] (one gradient step), then helpers.
 
+use std::ops::ControlFlow;
 use std::time::Instant;
 
 use super::eval::{EvalConfig, EvalPoint, Evaluator};
@@ -199,6 +200,34 @@ pub fn train<B: BatchEnv>(
     selector: &mut impl GoalSelector<B::Element>,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SeedRun> {
+    train_observed(
+        config,
+        eval,
+        env,
+        eval_env,
+        seed,
+        total_steps,
+        selector,
+        progress,
+        &|_| ControlFlow::Continue(()),
+    )
+}
+
+/// [`train`], calling `on_eval` with each evaluation as soon as it is made (the Python
+/// door reports them to Ray Tune this way). `ControlFlow::Break` stops the seed there: the
+/// returned run holds the evaluations so far and the network as it is.
+#[allow(clippy::too_many_arguments)]
+pub fn train_observed<B: BatchEnv>(
+    config: &DqnConfig,
+    eval: &EvalConfig,
+    env: &mut B,
+    eval_env: &mut B,
+    seed: u64,
+    total_steps: u64,
+    selector: &mut impl GoalSelector<B::Element>,
+    progress: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+) -> Result<SeedRun> {
     config.validate()?;
     let started = Instant::now();
     let spec = env.spec().clone();
@@ -298,6 +327,9 @@ pub fn train<B: BatchEnv>(
             td_sum = 0.0;
             td_count = 0;
             next_eval += eval.interval;
+            if on_eval(&point).is_break() {
+                break;
+            }
         }
     }
 
