@@ -1,0 +1,30 @@
+"""igoal: batched goal-conditioned RL in the presence of an adversary, over a Rust core.
+
+- ``IgoalVectorEnv`` (and ``DigitFlipVectorEnv``, ``BitFlipVectorEnv``): gymnasium 1.x
+  vector envs with same-step autoreset and zero-copy numpy outputs; ``IgoalEnv`` is one env
+  as a plain ``gymnasium.Env``.
+- ``train``: a whole multi-seed training run in Rust, with per-evaluation callbacks.
+- ``load_policy``: a trained snapshot as a greedy policy.
+- ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable.
+"""
+
+from igoal import _native
+from igoal._native import Policy, __version__
+from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
+from igoal.vector import BitFlipVectorEnv, DigitFlipVectorEnv, IgoalEnv, IgoalVectorEnv
+
+__all__ = [
+    "BitFlipVectorEnv",
+    "DigitFlipVectorEnv",
+    "IgoalEnv",
+    "IgoalVectorEnv",
+    "Policy",
+    "__version__",
+    "_native",
+    "config_toml",
+    "load_policy",
+    "preset",
+    "presets",
+    "resolve_config",
+    "train",
+]

@@ -1,0 +1,239 @@
+//! `Policy`: a Q-network snapshot loaded from a safetensors file, acting greedily on
+//! batches of observations.
+//!
+//! It reads compact rows (`uint8`, as the vector env returns without an encoding; they are
+//! encoded with the snapshot's env codec and encoding) or encoded network inputs
+//! (`float32`, `[rows, observation + goal]`).
+
+use std::path::PathBuf;
+
+use igoal::env::registry::{self, AnyEnv, EnvOptions};
+use igoal::env::{AdversaryKind, BatchEnv, Encoding, RowCodec};
+use igoal::nn::{Mlp, SnapshotMeta, argmax_rows, load};
+use igoal::with_env;
+use numpy::prelude::*;
+use numpy::{PyArray1, PyArray2, PyReadonlyArray2};
+use pyo3::exceptions::PyValueError;
+use pyo3::prelude::*;
+use pyo3::types::PyDict;
+
+use crate::error::nn_to_py;
+
+/// A codec with the row lengths it reads.
+struct Codec {
+    state_len: usize,
+    goal_len: usize,
+    codec: Box<dyn RowCodec<u8>>,
+}
+
+impl Codec {
+    fn of(env: &AnyEnv) -> Self {
+        Codec {
+            state_len: env.spec().state_len,
+            goal_len: env.spec().goal_len,
+            codec: with_env!(env, env => Box::new(env.codec().clone())),
+        }
+    }
+}
+
+/// A frozen greedy policy.
+#[pyclass(module = "igoal._native", name = "Policy", frozen)]
+pub struct Policy {
+    network: Mlp,
+    meta: SnapshotMeta,
+    path: PathBuf,
+    encoding: Encoding,
+    /// Codecs of the snapshot's env variants whose encoded input width matches the network
+    /// (with and without an adversary cursor), used to encode compact rows.
+    codecs: Vec<Codec>,
+}
+
+impl Policy {
+    fn width(&self) -> usize {
+        self.network.input_size()
+    }
+
+    fn forward(&self, py: Python<'_>, inputs: &[f32], rows: usize) -> Vec<f32> {
+        py.detach(|| self.network.predict(inputs, rows))
+    }
+
+    /// Encoded inputs for compact `(states, goals)` rows.
+    fn encode(&self, states: &[u8], goals: &[u8], state_len: usize) -> PyResult<Vec<f32>> {
+        let codec = self
+            .codecs
+            .iter()
+            .find(|codec| codec.state_len == state_len)
+            .ok_or_else(|| {
+                let widths: Vec<_> = self.codecs.iter().map(|codec| codec.state_len).collect();
+                PyValueError::new_err(format!(
+                    "observation rows have {state_len} elements; this {} snapshot reads rows of \
+                     {widths:?} (or encoded float32 inputs of width {})",
+                    self.meta.env_id,
+                    self.width()
+                ))
+            })?;
+        let rows = states.len() / state_len;
+        let mut inputs = vec![0f32; rows * self.width()];
+        if goals.len() != rows * codec.goal_len {
+            return Err(PyValueError::new_err(format!(
+                "desired_goal must have {} columns and as many rows as observation",
+                codec.goal_len
+            )));
+        }
+        codec
+            .codec
+            .encode(states, goals, self.encoding, &mut inputs);
+        Ok(inputs)
+    }
+
+    fn inputs_from(
+        &self,
+        observation: &Bound<'_, PyAny>,
+        desired_goal: Option<&Bound<'_, PyAny>>,
+    ) -> PyResult<(Vec<f32>, usize)> {
+        match desired_goal {
+            Some(goal) => {
+                let states: PyReadonlyArray2<'_, u8> = observation.extract()?;
+                let goals: PyReadonlyArray2<'_, u8> = goal.extract()?;
+                let state_len = states.shape()[1];
+                let rows = states.shape()[0];
+                if goals.shape()[0] != rows {
+                    return Err(PyValueError::new_err(
+                        "observation and desired_goal must have as many rows",
+                    ));
+                }
+                let inputs = self.encode(states.as_slice()?, goals.as_slice()?, state_len)?;
+                Ok((inputs, rows))
+            }
+            None => {
+                let inputs: PyReadonlyArray2<'_, f32> = observation.extract()?;
+                let [rows, width] = [inputs.shape()[0], inputs.shape()[1]];
+                if width != self.width() {
+                    return Err(PyValueError::new_err(format!(
+                        "network inputs have {width} columns; this snapshot reads {}",
+                        self.width()
+                    )));
+                }
+                Ok((inputs.as_slice()?.to_vec(), rows))
+            }
+        }
+    }
+}
+
+#[pymethods]
+impl Policy {
+    /// Q-values, `[rows, actions]` float32. Give compact `observation` and `desired_goal`
+    /// rows (uint8, 2-D), or one float32 array of encoded `[observation | goal]` rows.
+    #[pyo3(signature = (observation, desired_goal=None))]
+    fn q_values<'py>(
+        &self,
+        py: Python<'py>,
+        observation: &Bound<'py, PyAny>,
+        desired_goal: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray2<f32>>> {
+        let (inputs, rows) = self.inputs_from(observation, desired_goal)?;
+        let q = self.forward(py, &inputs, rows);
+        PyArray1::from_vec(py, q).reshape([rows, self.network.output_size()])
+    }
+
+    /// Greedy actions (int64, one per row; ties go to the lowest action), for the same
+    /// inputs as `q_values`.
+    #[pyo3(signature = (observation, desired_goal=None))]
+    fn act<'py>(
+        &self,
+        py: Python<'py>,
+        observation: &Bound<'py, PyAny>,
+        desired_goal: Option<&Bound<'py, PyAny>>,
+    ) -> PyResult<Bound<'py, PyArray1<i64>>> {
+        let (inputs, rows) = self.inputs_from(observation, desired_goal)?;
+        let q = self.forward(py, &inputs, rows);
+        let mut actions = vec![0u32; rows];
+        argmax_rows(&q, self.network.output_size(), &mut actions);
+        Ok(PyArray1::from_vec(
+            py,
+            actions.into_iter().map(i64::from).collect(),
+        ))
+    }
+
+    /// Snapshot metadata: env id, training step, layer sizes, config hash, encoding, extras.
+    #[getter]
+    fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
+        let meta = PyDict::new(py);
+        meta.set_item("env_id", &self.meta.env_id)?;
+        meta.set_item("training_step", self.meta.training_step)?;
+        meta.set_item("layer_sizes", self.meta.layer_sizes.clone())?;
+        meta.set_item("config_hash", &self.meta.config_hash)?;
+        meta.set_item("encoding", self.encoding.name())?;
+        meta.set_item("path", self.path.clone())?;
+        let extras = PyDict::new(py);
+        for (key, value) in &self.meta.extras {
+            extras.set_item(key, value)?;
+        }
+        meta.set_item("extras", extras)?;
+        Ok(meta)
+    }
+
+    #[getter]
+    fn num_actions(&self) -> usize {
+        self.network.output_size()
+    }
+
+    #[getter]
+    fn input_size(&self) -> usize {
+        self.width()
+    }
+
+    fn __repr__(&self) -> String {
+        format!(
+            "Policy({:?}, env={}, layers={:?}, step={})",
+            self.path.display().to_string(),
+            self.meta.env_id,
+            self.meta.layer_sizes,
+            self.meta.training_step
+        )
+    }
+}
+
+/// Loads a snapshot written by `igoal.train(..., out=...)` (or the CLI).
+#[pyfunction]
+pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
+    let (network, meta) = py.detach(|| load(&path)).map_err(nn_to_py)?;
+    let input = network.input_size();
+    let stated = meta
+        .extras
+        .get("encoding")
+        .map(|name| name.parse::<Encoding>())
+        .transpose()
+        .map_err(crate::error::to_py)?;
+    let mut codecs = Vec::new();
+    let mut encoding = stated.unwrap_or_default();
+    // The adversary changes the state row (DigitFlip adds the adversary cursor) and so the
+    // input width; keep the variants whose width fits the network.
+    for adversary in [AdversaryKind::None, AdversaryKind::Random] {
+        let options = EnvOptions {
+            adversary,
+            ..EnvOptions::default()
+        };
+        let Ok(env) = registry::make(&meta.env_id, 1, &options) else {
+            continue;
+        };
+        let candidates = match stated {
+            Some(encoding) => vec![encoding],
+            None => vec![Encoding::OneHot, Encoding::Raw],
+        };
+        if let Some(&fits) = candidates
+            .iter()
+            .find(|&&candidate| env.spec().encoded_len(candidate).input() == input)
+        {
+            encoding = fits;
+            codecs.push(Codec::of(&env));
+        }
+    }
+    Ok(Policy {
+        network,
+        meta,
+        path,
+        encoding,
+        codecs,
+    })
+}
