@@ -21,6 +21,7 @@ use numpy::ndarray::{ArrayView1, ArrayView2, ShapeBuilder};
 use numpy::prelude::*;
 use numpy::{Element, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
 use pyo3::exceptions::{PyRuntimeError, PyValueError};
+use pyo3::intern;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
@@ -50,6 +51,22 @@ struct Core {
     final_achieved_inputs: Vec<f32>,
     /// Addresses of the env columns that views borrow, checked after each step.
     env_columns: [usize; 4],
+    /// Whether the achieved goal of a state row is its first `goal_len` elements (DigitFlip's
+    /// digits, BitFlip's bits): then the compact `achieved_goal` is a view of the
+    /// observation rows and costs nothing per step.
+    achieved_is_prefix: bool,
+}
+
+/// Asks the codec, on a probe row of distinct values, whether achieved goals are state
+/// prefixes.
+fn achieved_is_prefix(env: &AnyEnv) -> bool {
+    with_env!(env, env => {
+        let spec = env.spec();
+        let state: Vec<u8> = (0..spec.state_len).map(|index| (index % 251 + 1) as u8).collect();
+        let mut achieved = vec![0u8; spec.goal_len];
+        env.codec().achieved_goals(&state, &mut achieved);
+        spec.goal_len <= spec.state_len && achieved == state[..spec.goal_len]
+    })
 }
 
 fn env_columns(env: &AnyEnv) -> [usize; 4] {
@@ -65,6 +82,7 @@ impl Core {
     /// Refreshes every output buffer from the env; `after_step` also fills the final rows of
     /// the envs that were done (their goals are still in `goals`, from before the step).
     fn refresh(&mut self, encoding: Option<Encoding>, spec: &EnvSpec, after_step: bool) -> usize {
+        let achieved_is_prefix = self.achieved_is_prefix;
         let (state_len, goal_len) = (spec.state_len, spec.goal_len);
         let input_len = encoding.map_or(0, |encoding| spec.encoded_len(encoding).input());
         let Core {
@@ -120,8 +138,14 @@ impl Core {
                 done.fill(false);
             }
             env.write_states(states);
-            env.write_goals(goals);
-            codec.achieved_goals(states, achieved);
+            // A goal changes only when its env resets, so a step that ended no episode
+            // left every goal row as it was.
+            if !after_step || done_count > 0 {
+                env.write_goals(goals);
+            }
+            if !(achieved_is_prefix && encoding.is_none()) {
+                codec.achieved_goals(states, achieved);
+            }
             if let Some(encoding) = encoding {
                 codec.encode(states, goals, encoding, inputs);
                 codec.encode(states, achieved, encoding, achieved_inputs);
@@ -252,6 +276,7 @@ impl VecEnvCore {
         let (state_len, goal_len) = (spec.state_len, spec.goal_len);
         let mut core = Core {
             env_columns: env_columns(&env),
+            achieved_is_prefix: achieved_is_prefix(&env),
             env,
             closed: false,
             actions: vec![0; num_envs],
@@ -329,13 +354,18 @@ impl VecEnvCore {
                     for (name, data, width) in [
                         ("observation", &core.states[..], state_len),
                         ("desired_goal", &core.goals[..], goal_len),
-                        ("achieved_goal", &core.achieved[..], goal_len),
                         ("final_observation", finals, state_len),
                         ("final_desired_goal", &core.final_goals[..], goal_len),
                         ("final_achieved_goal", &core.final_achieved[..], goal_len),
                     ] {
                         views.set_item(name, view2(slf, data, n, width, width)?)?;
                     }
+                    let achieved = if core.achieved_is_prefix {
+                        view2(slf, &core.states, n, goal_len, state_len)?
+                    } else {
+                        view2(slf, &core.achieved, n, goal_len, goal_len)?
+                    };
+                    views.set_item("achieved_goal", achieved)?;
                 }
                 Some(lens) => {
                     let (observation, input) = (lens.observation, lens.input());
@@ -488,6 +518,61 @@ impl VecEnvCore {
             .collect();
         let array = PyArray1::from_vec(py, decoded);
         array.reshape([shape[0], self.spec.goal_len])
+    }
+
+    /// gymnasium's `infos["final_obs"]`: an object array with, for each env that was done
+    /// at the last step, a dict of fresh copies of its final observation, and None for the
+    /// others. Built here because doing it per env in Python costs more than the step.
+    fn final_obs<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyArray1<Py<PyAny>>>> {
+        let core = self.lock();
+        let (state_len, goal_len) = (self.spec.state_len, self.spec.goal_len);
+        let none = py.None();
+        let mut entries: Vec<Py<PyAny>> = Vec::with_capacity(self.num_envs);
+        for (index, &done) in core.done.iter().enumerate() {
+            if !done {
+                entries.push(none.clone_ref(py));
+                continue;
+            }
+            let entry = PyDict::new(py);
+            let goal_rows = index * goal_len..(index + 1) * goal_len;
+            match self.encoded_len() {
+                None => {
+                    let finals: &[u8] = with_env!(&core.env, env => env.final_states());
+                    let state = &finals[index * state_len..(index + 1) * state_len];
+                    entry.set_item(intern!(py, "observation"), PyArray1::from_slice(py, state))?;
+                    let desired = &core.final_goals[goal_rows.clone()];
+                    entry.set_item(
+                        intern!(py, "desired_goal"),
+                        PyArray1::from_slice(py, desired),
+                    )?;
+                    let achieved = &core.final_achieved[goal_rows];
+                    entry.set_item(
+                        intern!(py, "achieved_goal"),
+                        PyArray1::from_slice(py, achieved),
+                    )?;
+                }
+                Some(lens) => {
+                    let row = index * lens.input()..(index + 1) * lens.input();
+                    let (observation, desired) =
+                        core.final_inputs[row.clone()].split_at(lens.observation);
+                    let achieved = &core.final_achieved_inputs[row][lens.observation..];
+                    entry.set_item(
+                        intern!(py, "observation"),
+                        PyArray1::from_slice(py, observation),
+                    )?;
+                    entry.set_item(
+                        intern!(py, "desired_goal"),
+                        PyArray1::from_slice(py, desired),
+                    )?;
+                    entry.set_item(
+                        intern!(py, "achieved_goal"),
+                        PyArray1::from_slice(py, achieved),
+                    )?;
+                }
+            }
+            entries.push(entry.into_any().unbind());
+        }
+        Ok(PyArray1::from_vec(py, entries))
     }
 
     /// Marks the env closed; the buffers stay until the last view is gone.

@@ -224,11 +224,8 @@ class IgoalVectorEnv(VectorEnv):
 
     def _final_infos(self) -> dict[str, Any]:
         mask = self._done.copy()
-        final_obs = np.full(self.num_envs, None, dtype=object)
-        for index in np.flatnonzero(mask):
-            final_obs[index] = {key: view[index].copy() for key, view in self._finals.items()}
         return {
-            "final_obs": final_obs,
+            "final_obs": self._core.final_obs(),
             "_final_obs": mask,
             "final_info": {"is_success": self._terminated & mask, "_is_success": mask},
             "_final_info": mask,
