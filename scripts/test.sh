@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # igoal's whole test suite, runnable on a fresh machine: sets up what the tests need (the
-# Python venv for kernels/ when it exists), then runs the Rust tests and the Python tests.
+# Python venv for kernels/ when it exists, the igoal wheel from py/), then runs the Rust
+# tests and the Python tests.
 # Heavy runs are opt-in: IGOAL_HEAVY_TESTS=1 adds the ignored Rust tests.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -8,6 +9,8 @@ cd "$(dirname "$0")/.."
 if [ -f kernels/setup_venv.sh ]; then
     bash kernels/setup_venv.sh
 fi
+# The Python package: builds the wheel into the same venv (IGOAL_TEST_RAY=1 adds Ray Tune).
+bash py/setup_venv.sh
 
 nextest_args=(--no-fail-fast)
 if [ "${IGOAL_HEAVY_TESTS:-0}" = "1" ]; then
@@ -26,3 +29,5 @@ venv="${IGOAL_VENV:-$PWD/.venv}"
 if [ -d kernels/tests ]; then
     "$venv/bin/python" -m pytest -q kernels/tests
 fi
+# -rs prints why a test was skipped (the Ray sweep is opt-in: IGOAL_TEST_RAY=1).
+"$venv/bin/python" -m pytest -q -rs py/tests
