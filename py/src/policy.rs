@@ -5,6 +5,7 @@
 //! encoded with the snapshot's env codec and encoding) or encoded network inputs
 //! (`float32`, `[rows, observation + goal]`).
 
+use std::borrow::Cow;
 use std::path::PathBuf;
 
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
@@ -91,6 +92,38 @@ impl Policy {
         observation: &Bound<'_, PyAny>,
         desired_goal: Option<&Bound<'_, PyAny>>,
     ) -> PyResult<(Vec<f32>, usize)> {
+        // An observation dict as the vector env returns it.
+        if let (Ok(dict), None) = (observation.cast::<PyDict>(), desired_goal) {
+            let item = |key: &str| {
+                dict.get_item(key)?.ok_or_else(|| {
+                    PyValueError::new_err(format!("the observation dict has no `{key}`"))
+                })
+            };
+            return self.inputs_from(&item("observation")?, Some(&item("desired_goal")?));
+        }
+        // Encoded observation and goal rows: the network input is their concatenation.
+        if let (Ok(states), Some(goal)) = (
+            observation.extract::<PyReadonlyArray2<'_, f32>>(),
+            desired_goal,
+        ) {
+            let goals: PyReadonlyArray2<'_, f32> = goal.extract()?;
+            let (rows, observation_width) = (states.shape()[0], states.shape()[1]);
+            if goals.shape()[0] != rows || observation_width + goals.shape()[1] != self.width() {
+                return Err(PyValueError::new_err(format!(
+                    "encoded observation {:?} and desired_goal {:?} must have as many rows and \
+                     {} columns together",
+                    states.shape(),
+                    goals.shape(),
+                    self.width()
+                )));
+            }
+            let (states, goals) = (states.as_array(), goals.as_array());
+            let mut inputs = Vec::with_capacity(rows * self.width());
+            for (state, goal) in states.outer_iter().zip(goals.outer_iter()) {
+                inputs.extend(state.iter().chain(goal.iter()));
+            }
+            return Ok((inputs, rows));
+        }
         match desired_goal {
             Some(goal) => {
                 let states: PyReadonlyArray2<'_, u8> = observation.extract()?;
@@ -102,7 +135,7 @@ impl Policy {
                         "observation and desired_goal must have as many rows",
                     ));
                 }
-                let inputs = self.encode(states.as_slice()?, goals.as_slice()?, state_len)?;
+                let inputs = self.encode(&contiguous(&states), &contiguous(&goals), state_len)?;
                 Ok((inputs, rows))
             }
             None => {
@@ -114,16 +147,26 @@ impl Policy {
                         self.width()
                     )));
                 }
-                Ok((inputs.as_slice()?.to_vec(), rows))
+                Ok((contiguous(&inputs).into_owned(), rows))
             }
         }
     }
 }
 
+/// The elements of a 2-D array in row-major order, borrowed when it is contiguous (any numpy
+/// view works, the vector env's strided `achieved_goal` included).
+fn contiguous<'a, T: numpy::Element + Copy>(array: &'a PyReadonlyArray2<'_, T>) -> Cow<'a, [T]> {
+    match array.as_slice() {
+        Ok(slice) => Cow::Borrowed(slice),
+        Err(_) => Cow::Owned(array.as_array().iter().copied().collect()),
+    }
+}
+
 #[pymethods]
 impl Policy {
-    /// Q-values, `[rows, actions]` float32. Give compact `observation` and `desired_goal`
-    /// rows (uint8, 2-D), or one float32 array of encoded `[observation | goal]` rows.
+    /// Q-values, `[rows, actions]` float32. Give an observation dict as the vector env
+    /// returns it, `observation` and `desired_goal` rows (compact uint8 or encoded float32,
+    /// 2-D), or one float32 array of encoded `[observation | goal]` rows.
     #[pyo3(signature = (observation, desired_goal=None))]
     fn q_values<'py>(
         &self,

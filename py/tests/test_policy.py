@@ -55,6 +55,16 @@ def test_snapshot_round_trip_through_python_safetensors(snapshot):
     assert from_encoded.shape == (64, 2) and from_encoded.dtype == np.float32
     np.testing.assert_allclose(from_encoded, expected, rtol=1e-5, atol=1e-6)
     np.testing.assert_array_equal(from_compact, from_encoded)
+    np.testing.assert_array_equal(policy.q_values(c), from_encoded)
+    # Strided views (achieved_goal is a view of the observation rows) are read as they are.
+    views, _ = igoal.IgoalVectorEnv(config["env"], 64).reset(seed=9)
+    assert not views["achieved_goal"].flags.c_contiguous
+    np.testing.assert_array_equal(
+        policy.q_values(views["observation"], views["achieved_goal"]),
+        policy.q_values(c["observation"], c["achieved_goal"]),
+    )
+    np.testing.assert_array_equal(policy.q_values(e), from_encoded)
+    np.testing.assert_array_equal(policy.q_values(e["observation"], e["desired_goal"]), from_encoded)
     actions = policy.act(c["observation"], c["desired_goal"])
     assert actions.dtype == np.int64
     # Ties (none expected with trained floats) would go to the lowest action, as argmax does.

@@ -107,10 +107,14 @@ class Policy:
     @property
     def input_size(self) -> int: ...
     def q_values(
-        self, observation: npt.NDArray[Any], desired_goal: npt.NDArray[np.uint8] | None = None
+        self,
+        observation: Observation | npt.NDArray[Any],
+        desired_goal: npt.NDArray[Any] | None = None,
     ) -> npt.NDArray[np.float32]: ...
     def act(
-        self, observation: npt.NDArray[Any], desired_goal: npt.NDArray[np.uint8] | None = None
+        self,
+        observation: Observation | npt.NDArray[Any],
+        desired_goal: npt.NDArray[Any] | None = None,
     ) -> npt.NDArray[np.int64]: ...
 
 def train(
