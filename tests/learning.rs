@@ -141,3 +141,37 @@ fn bad_configs_are_named_errors() {
         experiment::preset(name).unwrap().validate().unwrap();
     }
 }
+
+#[test]
+fn run_observed_reports_every_evaluation_and_can_stop_a_seed() {
+    use std::ops::ControlFlow;
+    use std::sync::Mutex;
+
+    let config = quick("digitflip:4,2", 2, 2000);
+    let seen = Mutex::new(Vec::new());
+    let summary = experiment::run_observed(&config, None, &|_, _| {}, &|seed, point| {
+        seen.lock().unwrap().push((seed, *point));
+        ControlFlow::Continue(())
+    })
+    .unwrap();
+    let mut seen = seen.into_inner().unwrap();
+    seen.sort_by_key(|(seed, point)| (*seed, point.step));
+    let reported: Vec<_> = summary
+        .runs
+        .iter()
+        .flat_map(|run| run.evals.iter().map(move |point| (run.seed, *point)))
+        .collect();
+    assert_eq!(
+        seen, reported,
+        "on_eval must see exactly the run's evaluations"
+    );
+
+    // Breaking at the first evaluation stops each seed there.
+    let stopped =
+        experiment::run_observed(&config, None, &|_, _| {}, &|_, _| ControlFlow::Break(()))
+            .unwrap();
+    for run in &stopped.runs {
+        assert_eq!(run.evals.len(), 1, "seed {} went on after Break", run.seed);
+        assert_eq!(run.env_steps, config.eval.interval);
+    }
+}
