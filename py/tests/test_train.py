@@ -96,3 +96,11 @@ def test_bad_configs_are_value_errors_naming_the_problem(tiny):
         igoal.train("no-such-preset")
     with pytest.raises(ValueError, match="invalid env id"):
         igoal.train({**tiny, "env": "digitflip:0,3"})
+
+
+def test_numpy_values_in_a_config_dict_are_accepted(tiny):
+    config = {**tiny, "steps": np.int64(2000), "dqn": {**tiny["dqn"], "hidden": np.array([8])}}
+    config["dqn"]["learning_rate"] = np.float32(1e-3)
+    resolved = igoal.resolve_config(config)
+    assert resolved["steps"] == 2000 and resolved["dqn"]["hidden"] == [8]
+    assert resolved["dqn"]["learning_rate"] == pytest.approx(1e-3)

@@ -19,10 +19,21 @@ from igoal import _native
 ConfigLike = Mapping[str, Any] | str | os.PathLike
 
 
+def _json_default(value: Any) -> Any:
+    # Search spaces (Ray Tune's randint, numpy grids) hand out numpy scalars and arrays.
+    if hasattr(value, "item") and getattr(value, "ndim", None) == 0:
+        return value.item()
+    if hasattr(value, "tolist"):
+        return value.tolist()
+    if isinstance(value, os.PathLike):
+        return os.fspath(value)
+    raise TypeError(f"config value {value!r} ({type(value).__name__}) is not JSON-like")
+
+
 def _to_native(config: ConfigLike) -> tuple[str, str]:
     """``(text, format)`` for the native side: json, toml or preset."""
     if isinstance(config, Mapping):
-        return json.dumps(dict(config)), "json"
+        return json.dumps(dict(config), default=_json_default), "json"
     if isinstance(config, os.PathLike) or (
         isinstance(config, str) and config.endswith(".toml") and "\n" not in config
     ):
