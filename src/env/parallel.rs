@@ -2,13 +2,13 @@
 //!
 //! An env kernel is a function over an index range of its columns. Each env type bundles the
 //! mutable slices of its columns in a struct that implements [`SplitColumns`]; this module
-//! splits such a bundle recursively with `rayon::join` down to chunks of [`CHUNK_ENVS`] envs
-//! and calls the kernel on each. Envs never interact, so the result is the same whatever the
+//! splits such a bundle with `rayon::join` into one task per thread (at least [`CHUNK_ENVS`]
+//! envs each) and calls the kernel on each. Envs never interact, so the result is the same whatever the
 //! thread count or split; with one thread the kernel runs once over the whole range, with no
 //! scheduling cost. Nothing here allocates.
 
-/// Envs per rayon task. Large enough that the join overhead (about a microsecond) is small
-/// against the kernel, small enough that two workers share a 4096-env batch evenly.
+/// The smallest rayon task, in envs: below it the join overhead (about a microsecond) is no
+/// longer small against the kernel.
 pub const CHUNK_ENVS: usize = 1024;
 
 /// A bundle of column slices covering a contiguous range of envs.
@@ -20,24 +20,35 @@ pub trait SplitColumns: Sized + Send {
 }
 
 /// Runs `kernel(columns, first_env)` over chunks of `columns`, in parallel when the current
-/// rayon pool has more than one thread.
+/// rayon pool has more than one thread: one task per thread, none smaller than
+/// [`CHUNK_ENVS`]. Every further split would cost a join and a steal (about a microsecond
+/// each), a large share of a 4096-env step of a few microseconds.
 pub fn for_each_chunk<C, F>(columns: C, first_env: usize, kernel: &F)
 where
     C: SplitColumns,
     F: Fn(C, usize) + Sync,
 {
+    let threads = rayon::current_num_threads();
+    let task = columns.num_envs().div_ceil(threads).max(CHUNK_ENVS);
+    split_into_tasks(columns, first_env, task, kernel);
+}
+
+fn split_into_tasks<C, F>(columns: C, first_env: usize, task: usize, kernel: &F)
+where
+    C: SplitColumns,
+    F: Fn(C, usize) + Sync,
+{
     let len = columns.num_envs();
-    if len <= CHUNK_ENVS || rayon::current_num_threads() == 1 {
+    if len <= task {
         kernel(columns, first_env);
         return;
     }
-    // Split on a chunk boundary so that tasks stay whole chunks.
-    let mid = (len / CHUNK_ENVS).div_ceil(2) * CHUNK_ENVS;
-    let mid = mid.min(len);
+    // Split on a task boundary so that tasks stay whole; `mid < len` since `len > task`.
+    let mid = (len / task).div_ceil(2) * task;
     let (left, right) = columns.split_at(mid);
     rayon::join(
-        || for_each_chunk(left, first_env, kernel),
-        || for_each_chunk(right, first_env + mid, kernel),
+        || split_into_tasks(left, first_env, task, kernel),
+        || split_into_tasks(right, first_env + mid, task, kernel),
     );
 }
 
