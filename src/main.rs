@@ -13,7 +13,7 @@ use igoal::experiment::{self, RunConfig};
 #[command(
     name = "igoal",
     version,
-    about = "Goal-conditioned RL in the presence of an adversary: batched envs, HER/EHER/CHER-RND/IGOAL"
+    about = "Goal-conditioned RL in the presence of an adversary: batched lockstep envs and Double DQN with hindsight relabelling (HER)"
 )]
 struct Cli {
     #[command(subcommand)]
