@@ -37,6 +37,7 @@ pub struct EnvBenchReport {
     pub threads: usize,
     pub seconds: f64,
     pub env_steps_per_second: f64,
+    /// Episodes finished by the batch, warm-up steps included (a checksum of the run).
     pub episodes_finished: u64,
 }
 
@@ -69,17 +70,13 @@ pub fn bench_env(
             for batch in actions.iter().take(4) {
                 env.step(batch)?;
             }
-            let mut finished = 0u64;
             let start = Instant::now();
             for step in 0..steps {
                 env.step(&actions[step % ACTION_BATCHES])?;
             }
             let seconds = start.elapsed().as_secs_f64();
-            for (&term, &trunc) in env.terminated().iter().zip(env.truncated()) {
-                finished += (term | trunc) as u64;
-            }
+            // Episodes started after the first, warm-up included: a checksum of the run.
             let episodes: u64 = env.episodes().iter().map(|&e| e as u64).sum();
-            let _ = finished;
             Ok(EnvBenchReport {
                 env: env.spec().id.clone(),
                 num_envs,
