@@ -4,7 +4,6 @@
 use std::path::{Path, PathBuf};
 
 use super::error::ReportError;
-use super::io::write_atomic;
 use super::line::{fmt_tick, nice_step, ticks};
 use super::scene::{Anchor, CAP_HEIGHT, Color, Prim, Scene, text_width};
 
@@ -127,33 +126,23 @@ impl Heatmap {
 
     /// PNG bytes, exactly `width × height` pixels.
     pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
-        self.scene()?.to_png().map_err(|msg| ReportError::Render {
-            path: PathBuf::new(),
-            msg,
-        })
+        self.scene()?.png_for(Path::new(""))
     }
 
     /// Writes the SVG atomically.
     pub fn write_svg(&self, path: &Path) -> Result<(), ReportError> {
-        write_atomic(path, self.to_svg()?.as_bytes())
+        self.scene()?.write_svg_file(path)
     }
 
     /// Writes the PNG atomically.
     pub fn write_png(&self, path: &Path) -> Result<(), ReportError> {
-        let png = self.scene()?.to_png().map_err(|msg| ReportError::Render {
-            path: path.to_path_buf(),
-            msg,
-        })?;
-        write_atomic(path, &png)
+        self.scene()?.write_png_file(path)
     }
 
-    /// Writes `<stem>.svg` and `<stem>.png` and returns both paths.
+    /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
+    /// replaced) from one built scene and returns both paths.
     pub fn write(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
-        let svg = stem.with_extension("svg");
-        let png = stem.with_extension("png");
-        self.write_svg(&svg)?;
-        self.write_png(&png)?;
-        Ok((svg, png))
+        self.scene()?.write_both(stem)
     }
 
     fn value_range(&self) -> (f64, f64) {

@@ -1,10 +1,9 @@
 //! Line figures: per series a median line and a translucent inter-quartile band.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 
 use super::curve::Curve;
 use super::error::ReportError;
-use super::io::write_atomic;
 use super::scene::{Anchor, CAP_HEIGHT, Color, PAPER_COLORS, Prim, Scene, text_width};
 
 /// One labelled curve of a [`LineFigure`].
@@ -165,37 +164,23 @@ impl LineFigure {
 
     /// PNG bytes, exactly `width × height` pixels.
     pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
-        self.scene()?.to_png().map_err(|msg| ReportError::Render {
-            path: Default::default(),
-            msg,
-        })
+        self.scene()?.png_for(Path::new(""))
     }
 
     /// Writes the SVG atomically.
     pub fn write_svg(&self, path: &Path) -> Result<(), ReportError> {
-        write_atomic(path, self.to_svg()?.as_bytes())
+        self.scene()?.write_svg_file(path)
     }
 
     /// Writes the PNG atomically.
     pub fn write_png(&self, path: &Path) -> Result<(), ReportError> {
-        let png = self.scene()?.to_png().map_err(|msg| ReportError::Render {
-            path: path.to_path_buf(),
-            msg,
-        })?;
-        write_atomic(path, &png)
+        self.scene()?.write_png_file(path)
     }
 
     /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
-    /// replaced) and returns both paths.
-    pub fn write(
-        &self,
-        stem: &Path,
-    ) -> Result<(std::path::PathBuf, std::path::PathBuf), ReportError> {
-        let svg = stem.with_extension("svg");
-        let png = stem.with_extension("png");
-        self.write_svg(&svg)?;
-        self.write_png(&png)?;
-        Ok((svg, png))
+    /// replaced) from one built scene and returns both paths.
+    pub fn write(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
+        self.scene()?.write_both(stem)
     }
 
     fn color_of(&self, i: usize) -> Color {

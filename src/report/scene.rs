@@ -5,9 +5,13 @@
 //! primitives, so the SVG and the PNG of a figure agree.
 
 use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use ttf_parser::{Face, GlyphId};
+
+use super::error::ReportError;
+use super::io::write_atomic;
 
 /// The embedded font (DejaVu Sans; licence in `DejaVuSans-LICENSE.txt`).
 static FONT_BYTES: &[u8] = include_bytes!("DejaVuSans.ttf");
@@ -625,6 +629,37 @@ pub(super) fn check_xml(doc: &str) -> Result<std::collections::BTreeMap<String, 
         return Err("expected exactly one <svg> root".into());
     }
     Ok(counts)
+}
+
+/// The file side of every figure type: PNG bytes and atomic writes from one built scene.
+impl Scene {
+    /// PNG bytes; a rendering error names `path` (empty when no file is involved).
+    pub(super) fn png_for(&self, path: &Path) -> Result<Vec<u8>, ReportError> {
+        self.to_png().map_err(|msg| ReportError::Render {
+            path: path.to_path_buf(),
+            msg,
+        })
+    }
+
+    /// Writes the SVG atomically.
+    pub(super) fn write_svg_file(&self, path: &Path) -> Result<(), ReportError> {
+        write_atomic(path, self.to_svg().as_bytes())
+    }
+
+    /// Writes the PNG atomically.
+    pub(super) fn write_png_file(&self, path: &Path) -> Result<(), ReportError> {
+        write_atomic(path, &self.png_for(path)?)
+    }
+
+    /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is replaced)
+    /// and returns both paths.
+    pub(super) fn write_both(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
+        let svg = stem.with_extension("svg");
+        let png = stem.with_extension("png");
+        self.write_svg_file(&svg)?;
+        self.write_png_file(&png)?;
+        Ok((svg, png))
+    }
 }
 
 #[cfg(test)]
