@@ -25,7 +25,7 @@ use igoal::env::{
 };
 use igoal::physics::{Backend, KernelConfig, python};
 
-use crate::common::random_actions;
+use crate::common::{Trajectory, random_actions, record};
 
 fn config(adversary: AdversaryKind) -> ClevrPlayConfig {
     ClevrPlayConfig {
@@ -38,56 +38,13 @@ fn make(adversary: AdversaryKind, num_envs: usize) -> ClevrPlay {
     ClevrPlay::new(config(adversary), num_envs).unwrap_or_else(|error| panic!("{error}"))
 }
 
-/// Everything observable about a run, step by step.
-#[derive(Debug, PartialEq)]
-struct Trajectory {
-    states: Vec<f32>,
-    goals: Vec<f32>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-    truncated: Vec<bool>,
-    final_states: Vec<f32>,
-}
-
-/// Resets with `seed` and steps with random actions (a pure function of seed and step).
-fn record(env: &mut ClevrPlay, seed: u64, steps: usize) -> Trajectory {
-    let n = env.num_envs();
-    env.reset(seed);
-    let mut trajectory = Trajectory {
-        states: vec![],
-        goals: vec![],
-        rewards: vec![],
-        terminated: vec![],
-        truncated: vec![],
-        final_states: vec![],
-    };
-    let mut states = vec![0f32; n * STATE_LEN];
-    let mut goals = vec![0f32; n * GOAL_LEN];
-    for step in 0..steps {
-        env.step(&random_actions(n, 9, seed, step)).unwrap();
-        env.write_states(&mut states);
-        env.write_goals(&mut goals);
-        trajectory.states.extend_from_slice(&states);
-        trajectory.goals.extend_from_slice(&goals);
-        trajectory.rewards.extend_from_slice(env.rewards());
-        trajectory.terminated.extend_from_slice(env.terminated());
-        trajectory.truncated.extend_from_slice(env.truncated());
-        for (index, row) in env.final_states().chunks_exact(STATE_LEN).enumerate() {
-            if env.terminated()[index] || env.truncated()[index] {
-                trajectory.final_states.extend_from_slice(row);
-            }
-        }
-    }
-    trajectory
-}
-
 fn record_on(
     threads: usize,
     adversary: AdversaryKind,
     num_envs: usize,
     seed: u64,
     steps: usize,
-) -> Trajectory {
+) -> Trajectory<f32> {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()

@@ -29,13 +29,13 @@ pub fn contract_cases() -> Vec<(&'static str, EnvOptions)> {
 
 /// Everything observable about a run, step by step.
 #[derive(Debug, PartialEq)]
-pub struct Trajectory {
-    pub states: Vec<u8>,
-    pub goals: Vec<u8>,
+pub struct Trajectory<E = u8> {
+    pub states: Vec<E>,
+    pub goals: Vec<E>,
     pub rewards: Vec<f32>,
     pub terminated: Vec<bool>,
     pub truncated: Vec<bool>,
-    pub final_states: Vec<u8>,
+    pub final_states: Vec<E>,
 }
 
 /// Uniform random actions for one lockstep step, a pure function of (seed, step).
@@ -47,7 +47,7 @@ pub fn random_actions(num_envs: usize, num_actions: usize, seed: u64, step: usiz
 }
 
 /// Resets with `seed`, steps `steps` times with random actions, and records everything.
-pub fn record<E: BatchEnv<Element = u8>>(env: &mut E, seed: u64, steps: usize) -> Trajectory {
+pub fn record<B: BatchEnv>(env: &mut B, seed: u64, steps: usize) -> Trajectory<B::Element> {
     let n = env.num_envs();
     let spec = env.spec().clone();
     env.reset(seed);
@@ -59,8 +59,8 @@ pub fn record<E: BatchEnv<Element = u8>>(env: &mut E, seed: u64, steps: usize) -
         truncated: vec![],
         final_states: vec![],
     };
-    let mut states = vec![0u8; n * spec.state_len];
-    let mut goals = vec![0u8; n * spec.goal_len];
+    let mut states = vec![B::Element::default(); n * spec.state_len];
+    let mut goals = vec![B::Element::default(); n * spec.goal_len];
     for step in 0..steps {
         let actions = random_actions(n, spec.num_actions, seed, step);
         env.step(&actions).expect("valid actions step");
