@@ -5,7 +5,7 @@ use std::path::{Path, PathBuf};
 
 use super::error::ReportError;
 use super::line::{fmt_tick, nice_step, ticks};
-use super::scene::{Anchor, CAP_HEIGHT, Color, Prim, Scene, text_width};
+use super::scene::{Anchor, CAP_HEIGHT, Color, Prim, Scene, push_axis_labels, text_width};
 
 /// Sequential colour map (ColorBrewer "Blues", 9 classes): light = low, dark = high, as
 /// in the paper ("darker colours represent higher numerical values").
@@ -349,28 +349,14 @@ impl Heatmap {
                 rotate: false,
             });
         }
-        if !self.x_label.is_empty() {
-            prims.push(Prim::Text {
-                x: px + pw / 2.0,
-                y: h - 12.0,
-                text: self.x_label.clone(),
-                size: FL,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
-        }
-        if !self.y_label.is_empty() {
-            prims.push(Prim::Text {
-                x: 12.0 + FL * CAP_HEIGHT + 2.0,
-                y: py + ph / 2.0,
-                text: self.y_label.clone(),
-                size: FL,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: true,
-            });
-        }
+        push_axis_labels(
+            &mut prims,
+            &self.x_label,
+            &self.y_label,
+            (px, py, pw, ph),
+            h,
+            FL,
+        );
         if !self.title.is_empty() {
             prims.push(Prim::Text {
                 x: w / 2.0,

@@ -4,7 +4,9 @@ use std::path::{Path, PathBuf};
 
 use super::curve::Curve;
 use super::error::ReportError;
-use super::scene::{Anchor, CAP_HEIGHT, Color, PAPER_COLORS, Prim, Scene, text_width};
+use super::scene::{
+    Anchor, CAP_HEIGHT, Color, PAPER_COLORS, Prim, Scene, push_axis_labels, text_width,
+};
 
 /// One labelled curve of a [`LineFigure`].
 #[derive(Debug, Clone)]
@@ -522,28 +524,14 @@ impl LineFigure {
             stroke: Some((FRAME, 1.0)),
         });
         // Labels and title.
-        if !self.x_label.is_empty() {
-            prims.push(Prim::Text {
-                x: px + pw / 2.0,
-                y: h - 12.0,
-                text: self.x_label.clone(),
-                size: FONT_LABEL,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
-        }
-        if !self.y_label.is_empty() {
-            prims.push(Prim::Text {
-                x: 12.0 + FONT_LABEL * CAP_HEIGHT + 2.0,
-                y: py + ph / 2.0,
-                text: self.y_label.clone(),
-                size: FONT_LABEL,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: true,
-            });
-        }
+        push_axis_labels(
+            &mut prims,
+            &self.x_label,
+            &self.y_label,
+            (px, py, pw, ph),
+            h,
+            FONT_LABEL,
+        );
         if !self.title.is_empty() {
             prims.push(Prim::Text {
                 x: px + pw / 2.0,

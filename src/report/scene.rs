@@ -631,6 +631,38 @@ pub(super) fn check_xml(doc: &str) -> Result<std::collections::BTreeMap<String, 
     Ok(counts)
 }
 
+/// The x label centred under the plot area `(x, y, width, height)` and the y label rotated
+/// along its left edge, in a figure `height` pixels tall; empty labels are left out.
+pub(super) fn push_axis_labels(
+    prims: &mut Vec<Prim>,
+    x_label: &str,
+    y_label: &str,
+    (px, py, pw, ph): (f32, f32, f32, f32),
+    height: f32,
+    size: f32,
+) {
+    let label = |x, y, text: &str, rotate| Prim::Text {
+        x,
+        y,
+        text: text.to_string(),
+        size,
+        color: Color::BLACK,
+        anchor: Anchor::Middle,
+        rotate,
+    };
+    if !x_label.is_empty() {
+        prims.push(label(px + pw / 2.0, height - 12.0, x_label, false));
+    }
+    if !y_label.is_empty() {
+        prims.push(label(
+            12.0 + size * CAP_HEIGHT + 2.0,
+            py + ph / 2.0,
+            y_label,
+            true,
+        ));
+    }
+}
+
 /// The file side of every figure type: PNG bytes and atomic writes from one built scene.
 impl Scene {
     /// PNG bytes; a rendering error names `path` (empty when no file is involved).
