@@ -233,10 +233,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     })?;
     bar.finish_and_clear();
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&summary).expect("summaries serialise")
-        );
+        print_json(&summary);
     } else {
         println!(
             "{} on {}: median final success {:.3} over {} seeds ({:.1} s; {:.0} env-steps/s per seed)",
@@ -286,10 +283,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
             let entries = registry::entries();
             if json {
                 let specs: Vec<_> = entries.iter().map(|entry| &entry.spec).collect();
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&specs).expect("specs serialise")
-                );
+                print_json(&specs);
                 return Ok(());
             }
             println!(
@@ -323,10 +317,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
         } => {
             let reports = igoal::bench::bench_train(steps, env.as_deref())?;
             if json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&reports).expect("reports serialise")
-                );
+                print_json(&reports);
             } else {
                 for report in reports {
                     println!(
@@ -354,10 +345,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 args.rounds,
             )?;
             if args.json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report).expect("report serialises")
-                );
+                print_json(&report);
             } else {
                 println!(
                     "clevr-play physics `{}`: {} envs, best of {} rounds x {} steps: raw Python loop {:.3e} env-steps/s, bridge {:.3e} env-steps/s ({:.1}% of raw)",
@@ -383,10 +371,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 args.threads,
             )?;
             if args.json {
-                println!(
-                    "{}",
-                    serde_json::to_string_pretty(&report).expect("report serialises")
-                );
+                print_json(&report);
             } else {
                 println!(
                     "{}: {} envs x {} steps, {} thread(s): {:.3e} env-steps/s ({:.3} s, {} episodes finished)",
@@ -442,6 +427,14 @@ fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     }
     eprintln!("igoal setup: done");
     Ok(())
+}
+
+/// Prints a report as pretty JSON (the `--json` flag of every command).
+fn print_json(value: &impl serde::Serialize) {
+    println!(
+        "{}",
+        serde_json::to_string_pretty(value).expect("igoal's reports serialise")
+    );
 }
 
 fn short_dtype(dtype: &str) -> &str {
