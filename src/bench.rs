@@ -316,3 +316,16 @@ pub fn bench_physics_bridge(
         ratio: best_raw / best_bridge,
     })
 }
+
+/// Runs `work` on a fresh rayon pool of `threads` threads (the env kernels split their
+/// columns over the current pool).
+pub fn on_threads<T: Send>(threads: usize, work: impl FnOnce() -> Result<T> + Send) -> Result<T> {
+    if threads == 0 {
+        return Err(Error::parameter("threads", "0 threads; use at least 1"));
+    }
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|error| Error::Message(format!("could not start {threads} threads: {error}")))?;
+    pool.install(work)
+}

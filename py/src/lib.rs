@@ -3,11 +3,13 @@
 //! - [`vector`]: `VecEnvCore`, a Rust batch env whose outputs are zero-copy numpy views
 //!   (the gymnasium `VectorEnv` in `python/igoal/vector.py` wraps it);
 //! - [`train`]: whole training runs with a per-evaluation callback;
-//! - [`policy`]: snapshots loaded as greedy policies.
+//! - [`policy`]: snapshots loaded as greedy policies;
+//! - [`bench`]: the env and physics-bridge throughput benchmarks.
 //!
 //! Invariant: Python is only ever called from the thread that called into this module;
 //! Rust compute (env steps, training, forward passes) runs detached from the interpreter,
-//! and rayon workers never see a Python object.
+//! and rayon workers never see a Python object (except [`bench`]'s CLEVR-Play kernel calls,
+//! made while the calling thread waits detached).
 
 /// `with_env!` over the discrete envs the Python door offers: CLEVR-Play's f32 rows are
 /// refused when a vector env or policy is built ([`clevr_play_not_offered`]), so its arm
@@ -28,6 +30,7 @@ pub(crate) fn clevr_play_not_offered() -> pyo3::PyErr {
     )
 }
 
+mod bench;
 mod error;
 mod policy;
 mod train;
@@ -42,6 +45,9 @@ mod _native {
 
     #[pymodule_export]
     use crate::policy::{Policy, load_policy};
+
+    #[pymodule_export]
+    use crate::bench::{bench_env, bench_physics};
 
     #[pymodule_export]
     use crate::train::{config_json, config_toml, presets, train};

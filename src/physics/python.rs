@@ -72,8 +72,10 @@ pub fn site_packages(venv: &Path, major: u32, minor: u32) -> Result<PathBuf> {
     Ok(site)
 }
 
-/// Puts `venv`'s site-packages and `extra_paths` on `sys.path` (once each) and imports
-/// `module`. A missing package is a setup error.
+/// Puts `extra_paths` and `venv`'s site-packages on `sys.path` (once each) and imports
+/// `module`. In the Python extension (built without `embed`), a `module` the host
+/// interpreter imports already is used as it is where `venv` does not exist. A missing
+/// package is a setup error.
 pub fn import_module<'py>(
     py: Python<'py>,
     venv: &Path,
@@ -93,7 +95,6 @@ pub fn import_module<'py>(
         .getattr("version_info")
         .and_then(|info| Ok((info.get_item(0)?.extract()?, info.get_item(1)?.extract()?)))
         .map_err(|e| setup_error("could not read the embedded Python's version", e))?;
-    let site = site_packages(venv, major, minor)?;
     let path = sys
         .getattr("path")
         .and_then(|path| Ok(path.cast_into::<PyList>()?))
@@ -103,6 +104,21 @@ pub fn import_module<'py>(
         path.iter()
             .any(|entry| entry.extract::<String>().is_ok_and(|e| e == text))
     };
+    for dir in extra_paths {
+        if !on_path(dir) {
+            path.insert(0, dir.to_string_lossy().as_ref())
+                .map_err(|e| setup_error("could not extend sys.path", e))?;
+        }
+    }
+    if !cfg!(feature = "embed") && !venv.exists() {
+        // Loaded as an extension module (no `embed`): a host Python that has the kernels
+        // already (say a GPU machine's own) needs no venv of igoal's. The embedded
+        // interpreter always takes them from its venv.
+        if let Ok(found) = py.import(module) {
+            return Ok(found);
+        }
+    }
+    let site = site_packages(venv, major, minor)?;
     if !on_path(&site) {
         let site_module = py
             .import("site")
@@ -110,12 +126,6 @@ pub fn import_module<'py>(
         site_module
             .call_method1("addsitedir", (site.to_string_lossy().as_ref(),))
             .map_err(|e| setup_error("could not add the venv's site-packages", e))?;
-    }
-    for dir in extra_paths {
-        if !on_path(dir) {
-            path.insert(0, dir.to_string_lossy().as_ref())
-                .map_err(|e| setup_error("could not extend sys.path", e))?;
-        }
     }
     py.import(module).map_err(|error| {
         setup_error(

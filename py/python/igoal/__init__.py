@@ -5,11 +5,14 @@
   as a plain ``gymnasium.Env``.
 - ``train``: a whole multi-seed training run in Rust, with per-evaluation callbacks.
 - ``load_policy``: a trained snapshot as a greedy policy.
+- ``bench_env``, ``bench_physics``: the ``igoal bench`` throughput benchmarks, run in this
+  interpreter (CLEVR-Play's kernels from its ``sys.path``).
 - ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable.
 """
 
 from igoal import _native
 from igoal._native import Policy, __version__
+from igoal.bench import bench_env, bench_physics
 from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
 from igoal.vector import BitFlipVectorEnv, DigitFlipVectorEnv, IgoalEnv, IgoalVectorEnv
 
@@ -21,6 +24,8 @@ __all__ = [
     "Policy",
     "__version__",
     "_native",
+    "bench_env",
+    "bench_physics",
     "config_toml",
     "load_policy",
     "preset",
