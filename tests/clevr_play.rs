@@ -171,6 +171,47 @@ fn auto_reset_and_goal_semantics() {
     }
 }
 
+/// An auto-reset starts exactly the episode `draw_episode` draws from the env's new stream,
+/// whether its start was drawn ahead during the kernel call (the usual case) or on the spot:
+/// also right after a reset with another seed, when every row drawn ahead is stale.
+#[test]
+fn auto_resets_start_the_episode_their_stream_draws() {
+    let n = 16;
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(2)
+        .build()
+        .unwrap();
+    let mut env = make(AdversaryKind::None, n);
+    let radius = env.config().success_radius;
+    let mut resets = 0;
+    pool.install(|| {
+        for (seed, steps) in [(1u64, 120usize), (2, 60)] {
+            env.reset(seed);
+            for step in 0..steps {
+                let before = env.episodes().to_vec();
+                env.step(&random_actions(n, 9, seed, step)).unwrap();
+                let mut goals = vec![0f32; n * GOAL_LEN];
+                env.write_goals(&mut goals);
+                for e in (0..n).filter(|&e| env.episodes()[e] != before[e]) {
+                    resets += 1;
+                    let (mut qpos, mut qvel, mut goal) = ([0.0; 12], [1.0; 12], [0f32; 2]);
+                    let key = igoal::rng::StreamKey(env.streams()[e]);
+                    clevr_play::draw_episode(key, radius, &mut qpos, &mut qvel, &mut goal);
+                    assert_eq!(
+                        &env.qpos()[e * 12..(e + 1) * 12],
+                        &qpos,
+                        "seed {seed} env {e}"
+                    );
+                    assert!(env.qvel()[e * 12..(e + 1) * 12].iter().all(|&v| v == 0.0));
+                    assert_eq!(&goals[e * GOAL_LEN..(e + 1) * GOAL_LEN], &goal);
+                }
+            }
+        }
+    });
+    // Every env truncates at step 50 at the latest: at least 3 resets each.
+    assert!(resets >= 3 * n, "{resets} resets");
+}
+
 #[test]
 fn the_player_never_leaves_the_walls() {
     let n = 128;

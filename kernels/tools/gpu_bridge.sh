@@ -5,7 +5,8 @@
 # Needs the wheel bundle pieces in /tmp/igoal-whl (see BENCHMARKS.md, "Reproducing") and
 # /tmp/igoal-whl/gpu-py.tar.xz: `py/igoal` (python/igoal plus _native built with
 # PYO3_CONFIG_FILE for CPython 3.12) and `whl/` (gymnasium, farama-notifications).
-# Usage, from the repo root: bash kernels/tools/gpu_bridge.sh
+# Usage, from the repo root: bash kernels/tools/gpu_bridge.sh [quick]; IGOAL_PKG=DIR picks
+# another build of the package under the tarball (a baseline, say).
 set -u
 OUT=${OUT:-/tmp/igoal-out}; mkdir -p "$OUT"
 W=/tmp/igoal-whl
@@ -16,7 +17,7 @@ if [ ! -f /tmp/igoal-py/.done ]; then
   $PY -m pip install -q --no-deps --no-index --target /tmp/igoal-py $W/x/*.whl $W/x/whl/*.whl \
     && touch /tmp/igoal-py/.done
 fi
-export PYTHONPATH=$W/x/py:/tmp/igoal-py:$PWD/kernels PYTHONUNBUFFERED=1
+export PYTHONPATH=$W/x/${IGOAL_PKG:-py}:/tmp/igoal-py:$PWD/kernels PYTHONUNBUFFERED=1
 { date -u; nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader; nproc
   $PY -c "import sys, igoal, warp; print(sys.version.split()[0], 'igoal', igoal.__version__, igoal._native.__file__, 'warp', warp.__version__)"
 } 2>&1 | grep -v "Failed to import" | tee "$OUT/env.txt"

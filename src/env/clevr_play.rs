@@ -40,12 +40,15 @@
 //! Allocation: nothing on the Rust side after construction; the kernel's Python code may
 //! allocate temporaries.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use pyo3::prelude::*;
 
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows};
 use super::parallel::{
-    SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
+    CHUNK_ENVS, SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column,
+    split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
 use crate::error::{Error, Result};
@@ -292,6 +295,96 @@ pub struct ClevrPlay {
     /// Lockstep steps since the last reset (labels physics errors).
     lockstep_step: u64,
     policy: Option<PolicySlot>,
+    /// Each env's next episode, drawn ahead while the kernel runs.
+    ahead: Ahead,
+}
+
+/// Each env's next episode start, drawn ahead of time: a layout is a function of (seed,
+/// env, episode) only, and drawing one (a few hundred rejected candidates) costs several
+/// microseconds. Drawn on the rayon pool while the main thread waits for the kernel (on a
+/// GPU, tens of milliseconds per step with idle CPU cores), an auto-reset is then a copy.
+struct Ahead {
+    /// Positions of the next episode's start, `N x NQ` (its velocities are zero).
+    qpos: Vec<f64>,
+    /// The next episode's goal, `N x 2`.
+    goal: Vec<f32>,
+    /// Which episode each row holds; [`Ahead::NONE`] where none.
+    episode: Vec<u32>,
+}
+
+impl Ahead {
+    const NONE: u32 = u32::MAX;
+
+    fn new(num_envs: usize) -> Self {
+        Ahead {
+            qpos: vec![0.0; num_envs * NQ],
+            goal: vec![0.0; num_envs * GOAL_LEN],
+            episode: vec![Self::NONE; num_envs],
+        }
+    }
+}
+
+/// The rows of [`Ahead`] for a contiguous range of envs, with their current episodes.
+struct AheadColumns<'a> {
+    qpos: &'a mut [f64],
+    goal: &'a mut [f32],
+    episode: &'a mut [u32],
+    current: &'a [u32],
+}
+
+impl SplitColumns for AheadColumns<'_> {
+    fn num_envs(&self) -> usize {
+        self.episode.len()
+    }
+
+    fn split_at(self, mid: usize) -> (Self, Self) {
+        let (qpos_l, qpos_r) = split_column(self.qpos, mid, NQ);
+        let (goal_l, goal_r) = split_column(self.goal, mid, GOAL_LEN);
+        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
+        let (current_l, current_r) = self.current.split_at(mid);
+        (
+            AheadColumns {
+                qpos: qpos_l,
+                goal: goal_l,
+                episode: episode_l,
+                current: current_l,
+            },
+            AheadColumns {
+                qpos: qpos_r,
+                goal: goal_r,
+                episode: episode_r,
+                current: current_r,
+            },
+        )
+    }
+}
+
+/// Draws the next episode of every env of the chunk whose row does not hold it yet, until
+/// `stop` is set.
+fn draw_ahead(
+    params: &KernelParams,
+    columns: AheadColumns<'_>,
+    first_env: usize,
+    stop: &AtomicBool,
+) {
+    let mut qvel = [0.0; NV];
+    for index in 0..columns.episode.len() {
+        if stop.load(Ordering::Relaxed) {
+            return;
+        }
+        let next = columns.current[index].wrapping_add(1);
+        if columns.episode[index] == next {
+            continue;
+        }
+        draw_episode(
+            episode_key(params.seed_key, (first_env + index) as u64, next),
+            params.success_radius,
+            &mut columns.qpos[index * NQ..(index + 1) * NQ],
+            &mut qvel,
+            &mut columns.goal[index * GOAL_LEN..(index + 1) * GOAL_LEN],
+        );
+        columns.episode[index] = next;
+    }
 }
 
 struct PolicySlot {
@@ -336,6 +429,10 @@ struct Columns<'a> {
     won: &'a mut [bool],
     /// Actions to copy into `actions` (agent actions before the first call); may be empty.
     given: &'a [u32],
+    /// [`Ahead`]'s rows, read by auto-resets.
+    ahead_qpos: &'a [f64],
+    ahead_goal: &'a [f32],
+    ahead_episode: &'a [u32],
 }
 
 impl SplitColumns for Columns<'_> {
@@ -353,6 +450,9 @@ impl SplitColumns for Columns<'_> {
         let (record_l, record_r) = self.record.split_at(mid);
         let (won_l, won_r) = self.won.split_at_mut(mid);
         let (given_l, given_r) = split_inputs(self.given, mid);
+        let (ahead_qpos_l, ahead_qpos_r) = self.ahead_qpos.split_at(mid * NQ);
+        let (ahead_goal_l, ahead_goal_r) = self.ahead_goal.split_at(mid * GOAL_LEN);
+        let (ahead_episode_l, ahead_episode_r) = self.ahead_episode.split_at(mid);
         (
             Columns {
                 qpos: qpos_l,
@@ -364,6 +464,9 @@ impl SplitColumns for Columns<'_> {
                 record: record_l,
                 won: won_l,
                 given: given_l,
+                ahead_qpos: ahead_qpos_l,
+                ahead_goal: ahead_goal_l,
+                ahead_episode: ahead_episode_l,
             },
             Columns {
                 qpos: qpos_r,
@@ -375,6 +478,9 @@ impl SplitColumns for Columns<'_> {
                 record: record_r,
                 won: won_r,
                 given: given_r,
+                ahead_qpos: ahead_qpos_r,
+                ahead_goal: ahead_goal_r,
+                ahead_episode: ahead_episode_r,
             },
         )
     }
@@ -384,7 +490,7 @@ impl ClevrPlay {
     /// Builds the kernel and a batch of `num_envs` envs, and resets it with seed 0.
     pub fn new(config: ClevrPlayConfig, num_envs: usize) -> Result<Self> {
         config.validate()?;
-        super::registry::check_num_envs(num_envs, 8 * (NQ + NV + 4) + 4 * STATE_LEN + 32)?;
+        super::registry::check_num_envs(num_envs, 8 * (2 * NQ + NV + 4) + 4 * STATE_LEN + 44)?;
         let kernel = PhysicsKernel::new(&config.kernel, num_envs)?;
         let mut env = ClevrPlay {
             spec: config.spec(),
@@ -401,6 +507,7 @@ impl ClevrPlay {
             won: vec![false; num_envs],
             lockstep_step: 0,
             policy: None,
+            ahead: Ahead::new(num_envs),
             config,
         };
         env.reset(0);
@@ -494,6 +601,9 @@ impl ClevrPlay {
             record: self.record.slices(),
             won: &mut self.won,
             given,
+            ahead_qpos: &self.ahead.qpos,
+            ahead_goal: &self.ahead.goal,
+            ahead_episode: &self.ahead.episode,
         }
     }
 
@@ -538,10 +648,15 @@ impl ClevrPlay {
     }
 
     /// Every env whose state holds NaN/inf after a kernel call, as a physics error.
-    fn check_finite(&self, step: u64) -> Result<()> {
+    fn check_finite(&self, py: Python<'_>, step: u64) -> Result<()> {
+        use rayon::prelude::*;
         let finite = |values: &[f64]| values.iter().fold(true, |ok, v| ok & v.is_finite());
         let (qpos, qvel) = (self.kernel.qpos(), self.kernel.qvel());
-        if finite(qpos) && finite(qvel) {
+        // Detached and over the pool like the passes: 1.5 M values at N = 65536 take a
+        // fraction of a millisecond on one core, a few percent of a GPU step.
+        let chunk = CHUNK_ENVS * NQ;
+        let all_finite = |values: &[f64]| values.par_chunks(chunk).all(finite);
+        if py.detach(|| all_finite(qpos) && all_finite(qvel)) {
             return Ok(());
         }
         let env_ids: Vec<usize> = (0..self.num_envs)
@@ -565,8 +680,8 @@ impl ClevrPlay {
     fn step_attached(&mut self, py: Python<'_>, actions: &[u32]) -> Result<()> {
         let step = self.lockstep_step;
         py.detach(|| self.load_actions(actions));
-        self.kernel.step(py, step)?;
-        self.check_finite(step)?;
+        self.step_drawing_ahead(py, step)?;
+        self.check_finite(py, step)?;
         if self.config.adversary == AdversaryKind::None {
             py.detach(|| self.run_pass(Pass::AgentAlone, &[]));
         } else {
@@ -575,11 +690,38 @@ impl ClevrPlay {
                 py.detach(|| self.policy_actions())?;
             }
             self.kernel.move_envs(py, step)?;
-            self.check_finite(step)?;
+            self.check_finite(py, step)?;
             py.detach(|| self.run_pass(Pass::AfterAdversary, &[]));
         }
         self.lockstep_step += 1;
         Ok(())
+    }
+
+    /// The kernel's step on this thread while the pool draws the next episodes of the envs
+    /// whose [`Ahead`] row is stale (those reset by the last step), until the kernel returns:
+    /// what is left is drawn in a later step's window or, if its env resets first, on the
+    /// spot (the same values either way). The pool's tasks never touch Python, so waiting
+    /// for them with the interpreter attached cannot deadlock.
+    fn step_drawing_ahead(&mut self, py: Python<'_>, step: u64) -> Result<()> {
+        let params = self.params();
+        let ahead = AheadColumns {
+            qpos: &mut self.ahead.qpos,
+            goal: &mut self.ahead.goal,
+            episode: &mut self.ahead.episode,
+            current: &self.record.episode,
+        };
+        let kernel = &mut self.kernel;
+        let stop = AtomicBool::new(false);
+        rayon::in_place_scope(|scope| {
+            scope.spawn(|_| {
+                for_each_chunk(ahead, 0, &|chunk, first| {
+                    draw_ahead(&params, chunk, first, &stop)
+                })
+            });
+            let stepped = kernel.step(py, step);
+            stop.store(true, Ordering::Relaxed);
+            stepped
+        })
     }
 
     /// Asks the installed policy for the adversary's actions from the mirrored rows and
@@ -731,13 +873,15 @@ fn start_episode(
 ) {
     let key = episode_key(params.seed_key, env as u64, episode);
     let goal = &mut columns.goal[index * GOAL_LEN..(index + 1) * GOAL_LEN];
-    draw_episode(
-        key,
-        params.success_radius,
-        &mut columns.qpos[index * NQ..(index + 1) * NQ],
-        &mut columns.qvel[index * NV..(index + 1) * NV],
-        goal,
-    );
+    let qpos = &mut columns.qpos[index * NQ..(index + 1) * NQ];
+    let qvel = &mut columns.qvel[index * NV..(index + 1) * NV];
+    if columns.ahead_episode[index] == episode {
+        qpos.copy_from_slice(&columns.ahead_qpos[index * NQ..(index + 1) * NQ]);
+        qvel.fill(0.0);
+        goal.copy_from_slice(&columns.ahead_goal[index * GOAL_LEN..(index + 1) * GOAL_LEN]);
+    } else {
+        draw_episode(key, params.success_radius, qpos, qvel, goal);
+    }
     let anti = anti_goal_of([goal[0], goal[1]]);
     columns.anti_goal[index * GOAL_LEN..(index + 1) * GOAL_LEN].copy_from_slice(&anti);
     columns.record.episode[index] = episode;
@@ -902,6 +1046,8 @@ impl BatchEnv for ClevrPlay {
 
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
+        // Rows drawn ahead belong to the old seed's streams.
+        self.ahead.episode.fill(Ahead::NONE);
         reset_all(self);
     }
 
