@@ -356,12 +356,10 @@ pub struct QAgent {
     online_workspace: Workspace,
     target_workspace: Workspace,
     act_workspace: InferenceWorkspace,
-    both_inputs: Vec<f32>,
     greedy_next: Vec<u32>,
     targets: Vec<f32>,
     q_gradient: Vec<f32>,
     num_actions: usize,
-    input_len: usize,
 }
 
 impl QAgent {
@@ -394,7 +392,6 @@ impl QAgent {
             online_workspace: Workspace::new(&online, 2 * batch),
             target_workspace: Workspace::new(&target, batch),
             act_workspace: InferenceWorkspace::new(&online, act_batch.max(1)),
-            both_inputs: vec![0.0; 2 * batch * input_len],
             greedy_next: vec![0; batch],
             targets: vec![0.0; batch],
             q_gradient: vec![0.0; batch * num_actions],
@@ -403,7 +400,6 @@ impl QAgent {
             adam,
             loss,
             num_actions,
-            input_len,
         })
     }
 
@@ -424,12 +420,11 @@ impl QAgent {
         step: u64,
     ) -> Result<f32> {
         let rows = batch.len();
-        let (actions_count, width) = (self.num_actions, self.input_len);
-        // One forward over [s; s'] serves both the loss and the next-action argmax.
-        self.both_inputs[..rows * width].copy_from_slice(batch.obs_goal());
-        self.both_inputs[rows * width..2 * rows * width].copy_from_slice(batch.next_obs_goal());
+        let actions_count = self.num_actions;
+        // One forward over [s; s'] (contiguous in the batch) serves both the loss and the
+        // next-action argmax.
         let q_both = self.online.forward_into(
-            &self.both_inputs[..2 * rows * width],
+            batch.obs_then_next_obs_goal(),
             2 * rows,
             &mut self.online_workspace,
         );

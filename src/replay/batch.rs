@@ -18,8 +18,10 @@ pub struct LearnerBatch<E: RowElement> {
     capacity: usize,
     pub(super) len: usize,
 
-    pub(super) obs_goal: Vec<f32>,
-    pub(super) next_obs_goal: Vec<f32>,
+    /// `[s_t | g]` rows then `[s_{t+1} | g]` rows, `len()` of each, one after the other:
+    /// `[s; s']` is one contiguous `2 len() x input_len` block, so Double DQN runs one
+    /// forward of the online network over both without copying them together.
+    pub(super) inputs: Vec<f32>,
     pub(super) actions: Vec<u32>,
     pub(super) rewards: Vec<f32>,
     pub(super) terminated: Vec<bool>,
@@ -56,8 +58,7 @@ impl<E: RowElement> LearnerBatch<E> {
             goal_len,
             capacity,
             len: 0,
-            obs_goal: vec![0.0; capacity * input_len],
-            next_obs_goal: vec![0.0; capacity * input_len],
+            inputs: vec![0.0; 2 * capacity * input_len],
             actions: vec![0; capacity],
             rewards: vec![0.0; capacity],
             terminated: vec![false; capacity],
@@ -116,12 +117,18 @@ impl<E: RowElement> LearnerBatch<E> {
 
     /// `len() x input_len()` floats: `[s_t | g]` per row, row-major.
     pub fn obs_goal(&self) -> &[f32] {
-        &self.obs_goal[..self.len * self.input_len]
+        &self.inputs[..self.len * self.input_len]
     }
 
     /// `len() x input_len()` floats: `[s_{t+1} | g]` per row.
     pub fn next_obs_goal(&self) -> &[f32] {
-        &self.next_obs_goal[..self.len * self.input_len]
+        &self.inputs[self.len * self.input_len..2 * self.len * self.input_len]
+    }
+
+    /// `2 len() x input_len()` floats: [`obs_goal`](Self::obs_goal) then
+    /// [`next_obs_goal`](Self::next_obs_goal), contiguous.
+    pub fn obs_then_next_obs_goal(&self) -> &[f32] {
+        &self.inputs[..2 * self.len * self.input_len]
     }
 
     pub fn actions(&self) -> &[u32] {

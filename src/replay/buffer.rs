@@ -661,19 +661,21 @@ impl<E: RowElement> ReplayBuffer<E> {
         for (terminated, &reward) in out.terminated[..rows].iter_mut().zip(&out.rewards) {
             *terminated = reward == 0.0;
         }
-        let input_len = out.input_len;
         let encoding: Encoding = out.encoding;
+        // `[s; s']`: the s' rows start right after the `rows` s rows (see LearnerBatch).
+        let width = rows * out.input_len;
+        let (obs_goal, next_obs_goal) = out.inputs[..2 * width].split_at_mut(width);
         self.codec.encode(
             &out.states[state_rows],
             &out.goals[goal_rows],
             encoding,
-            &mut out.obs_goal[..rows * input_len],
+            obs_goal,
         );
         self.codec.encode(
             &out.next_states[state_rows],
             &out.goals[goal_rows],
             encoding,
-            &mut out.next_obs_goal[..rows * input_len],
+            next_obs_goal,
         );
         Ok(())
     }
