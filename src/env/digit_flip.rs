@@ -23,7 +23,7 @@
 //! maintain at all. The kernel is branch-free except for the rare auto-reset.
 
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
-use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
+use super::encode::{Encoding, debug_check_rows, set_one_hot, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
@@ -326,6 +326,10 @@ impl RowCodec<u8> for DigitFlipCodec {
         debug_check_rows(states.len(), state_len, goals.len(), n);
         let lens = self.encoded_len(encoding);
         let values = self.r as usize + 1;
+        let row_count = goals.len() / n.max(1);
+        if encoding == Encoding::OneHot {
+            out[..row_count * lens.input()].fill(0.0);
+        }
         let rows = states
             .chunks_exact(state_len)
             .zip(goals.chunks_exact(n))
@@ -335,9 +339,9 @@ impl RowCodec<u8> for DigitFlipCodec {
             match encoding {
                 Encoding::OneHot => {
                     let (digits, cursors) = observation.split_at_mut(n * values);
-                    write_one_hot(&state[..n], values, digits);
-                    write_one_hot(&state[n..], n, cursors);
-                    write_one_hot(goal, values, goal_input);
+                    set_one_hot(&state[..n], values, digits);
+                    set_one_hot(&state[n..], n, cursors);
+                    set_one_hot(goal, values, goal_input);
                 }
                 Encoding::Raw => {
                     write_raw(state, observation);

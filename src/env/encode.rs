@@ -61,6 +61,17 @@ pub fn write_one_hot(values: &[u8], width: usize, out: &mut [f32]) {
     }
 }
 
+/// Sets the ones of [`write_one_hot`] in `out`, which must already be zero: a codec that
+/// encodes a whole batch zeroes it with one fill instead of one per block (three tiny
+/// `memset`s per row were a visible share of HER sampling).
+#[inline]
+pub fn set_one_hot(values: &[u8], width: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), values.len() * width);
+    for (block, &value) in out.chunks_exact_mut(width).zip(values) {
+        block[value as usize] = 1.0;
+    }
+}
+
 /// Writes each value as a float.
 #[inline]
 pub fn write_raw(values: &[u8], out: &mut [f32]) {
