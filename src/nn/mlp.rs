@@ -424,10 +424,11 @@ impl Mlp {
                 1.0,
                 Par::Seq,
             );
+            // A select, not a conditional store: LLVM turned `if activation <= 0.0 {
+            // *gradient = 0.0 }` into AVX masked stores (vmaskmovps), the slowest part of
+            // the backward pass outside the GEMMs.
             for (gradient, &activation) in input_gradient.iter_mut().zip(layer_input) {
-                if activation <= 0.0 {
-                    *gradient = 0.0;
-                }
+                *gradient = if activation <= 0.0 { 0.0 } else { *gradient };
             }
             core::mem::swap(&mut current, &mut next);
         }
@@ -653,10 +654,12 @@ impl Gradients {
     /// Euclidean norm over all parameters, accumulated in `f64` so that thousands of
     /// small squares do not lose precision.
     ///
-    /// Eight independent partial sums: one serial `f64` chain cost 9 us on the 7.2k
-    /// parameters of the DQN net (add latency bound), the lanes vectorize.
+    /// Sixteen independent partial sums: one serial `f64` chain cost 9 us on the 7.2k
+    /// parameters of the DQN net (add latency bound); the lanes vectorize, and sixteen
+    /// (four AVX2 registers of four `f64`) keep enough adds in flight to hide their
+    /// latency (eight took 1.1 us, still latency bound).
     pub fn global_norm(&self) -> f32 {
-        const SUM_LANES: usize = 8;
+        const SUM_LANES: usize = 16;
         let mut lanes = [0.0f64; SUM_LANES];
         let chunks = self.values.chunks_exact(SUM_LANES);
         let tail: f64 = chunks
