@@ -23,7 +23,7 @@
 //! maintain at all. The kernel is branch-free except for the rare auto-reset.
 
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
-use super::encode::{Encoding, debug_check_rows, set_one_hot, write_raw};
+use super::encode::{Encoding, copy_row, debug_check_rows, set_one_hot, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
@@ -357,7 +357,7 @@ impl RowCodec<u8> for DigitFlipCodec {
             .chunks_exact(self.state_len())
             .zip(out.chunks_exact_mut(n))
         {
-            goal.copy_from_slice(&state[..n]);
+            copy_row(goal, &state[..n]);
         }
     }
 

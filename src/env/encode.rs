@@ -81,6 +81,32 @@ pub fn write_raw(values: &[u8], out: &mut [f32]) {
     }
 }
 
+/// `dst.copy_from_slice(src)` for the short rows of compact states and goals, inline.
+///
+/// Why: `copy_from_slice` of a length known only at run time is a call to `memcpy`, and
+/// HER sampling copies five such rows (5 to 10 bytes each) per transition; the call cost
+/// more than the copy. Up to 16 elements go through a fixed-size array copy (a jump on
+/// the length, the same every call), longer rows through `copy_from_slice`.
+///
+/// # Panics
+/// If the lengths differ.
+#[inline(always)]
+pub fn copy_row<E: Copy>(dst: &mut [E], src: &[E]) {
+    macro_rules! fixed {
+        ($($len:literal)*) => {
+            match src.len() {
+                $($len => {
+                    let dst: &mut [E; $len] = dst.try_into().expect("rows of equal length");
+                    let src: &[E; $len] = src.try_into().expect("rows of equal length");
+                    *dst = *src;
+                })*
+                _ => dst.copy_from_slice(src),
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
+}
+
 /// Checks the lengths a codec's `encode` receives, in debug builds and tests.
 #[inline]
 pub fn debug_check_rows(states: usize, state_len: usize, goals: usize, goal_len: usize) {

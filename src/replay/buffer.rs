@@ -25,6 +25,7 @@
 use super::ReplayConfig;
 use super::batch::LearnerBatch;
 use super::relabel::{CandidateBatch, GoalChoice};
+use crate::env::encode::copy_row;
 use crate::env::{BatchEnv, Encoding, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::rng::Stream;
@@ -616,8 +617,14 @@ impl<E: RowElement> ReplayBuffer<E> {
                 ));
             }
             let rows_range = row * state_len..(row + 1) * state_len;
-            out.states[rows_range.clone()].copy_from_slice(self.state_at(slot, step));
-            out.next_states[rows_range.clone()].copy_from_slice(self.state_at(slot, step + 1));
+            copy_row(
+                &mut out.states[rows_range.clone()],
+                self.state_at(slot, step),
+            );
+            copy_row(
+                &mut out.next_states[rows_range.clone()],
+                self.state_at(slot, step + 1),
+            );
             out.actions[row] = self.actions[self.position(slot, step)];
             // Rows keeping their original goal get a placeholder source state here; their
             // goal row is copied over the achieved goal below.
@@ -637,7 +644,10 @@ impl<E: RowElement> ReplayBuffer<E> {
                     goal_step
                 }
             };
-            out.goal_states[rows_range].copy_from_slice(self.state_at(slot, goal_step));
+            copy_row(
+                &mut out.goal_states[rows_range],
+                self.state_at(slot, goal_step),
+            );
             out.original[row] = choice == GoalChoice::Original;
             out.slots[row] = slot;
         }
@@ -649,8 +659,10 @@ impl<E: RowElement> ReplayBuffer<E> {
             .achieved_goals(&out.goal_states[state_rows], &mut out.goals[goal_rows]);
         for row in 0..rows {
             if out.original[row] {
-                out.goals[row * goal_len..(row + 1) * goal_len]
-                    .copy_from_slice(self.goal_of(out.slots[row]));
+                copy_row(
+                    &mut out.goals[row * goal_len..(row + 1) * goal_len],
+                    self.goal_of(out.slots[row]),
+                );
             }
         }
         self.codec.compute_reward(
