@@ -424,11 +424,10 @@ impl Mlp {
                 1.0,
                 Par::Seq,
             );
-            // A select, not a conditional store: LLVM turned `if activation <= 0.0 {
-            // *gradient = 0.0 }` into AVX masked stores (vmaskmovps), the slowest part of
-            // the backward pass outside the GEMMs.
             for (gradient, &activation) in input_gradient.iter_mut().zip(layer_input) {
-                *gradient = if activation <= 0.0 { 0.0 } else { *gradient };
+                if activation <= 0.0 {
+                    *gradient = 0.0;
+                }
             }
             core::mem::swap(&mut current, &mut next);
         }
