@@ -61,6 +61,17 @@ pub fn write_one_hot(values: &[u8], width: usize, out: &mut [f32]) {
     }
 }
 
+/// Sets the ones of [`write_one_hot`] in `out`, which must already be zero: a codec that
+/// encodes a whole batch zeroes it with one fill instead of one per block (three tiny
+/// `memset`s per row were a visible share of HER sampling).
+#[inline]
+pub fn set_one_hot(values: &[u8], width: usize, out: &mut [f32]) {
+    debug_assert_eq!(out.len(), values.len() * width);
+    for (block, &value) in out.chunks_exact_mut(width).zip(values) {
+        block[value as usize] = 1.0;
+    }
+}
+
 /// Writes each value as a float.
 #[inline]
 pub fn write_raw(values: &[u8], out: &mut [f32]) {
@@ -68,6 +79,32 @@ pub fn write_raw(values: &[u8], out: &mut [f32]) {
     for (slot, &value) in out.iter_mut().zip(values) {
         *slot = value as f32;
     }
+}
+
+/// `dst.copy_from_slice(src)` for the short rows of compact states and goals, inline.
+///
+/// Why: `copy_from_slice` of a length known only at run time is a call to `memcpy`, and
+/// HER sampling copies five such rows (5 to 10 bytes each) per transition; the call cost
+/// more than the copy. Up to 16 elements go through a fixed-size array copy (a jump on
+/// the length, the same every call), longer rows through `copy_from_slice`.
+///
+/// # Panics
+/// If the lengths differ.
+#[inline(always)]
+pub fn copy_row<E: Copy>(dst: &mut [E], src: &[E]) {
+    macro_rules! fixed {
+        ($($len:literal)*) => {
+            match src.len() {
+                $($len => {
+                    let dst: &mut [E; $len] = dst.try_into().expect("rows of equal length");
+                    let src: &[E; $len] = src.try_into().expect("rows of equal length");
+                    *dst = *src;
+                })*
+                _ => dst.copy_from_slice(src),
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
 }
 
 /// Checks the lengths a codec's `encode` receives, in debug builds and tests.
