@@ -74,8 +74,10 @@ impl SnapshotMeta {
         }
     }
 
-    fn to_header(&self) -> HashMap<String, String> {
-        let mut header = HashMap::new();
+    /// The `__metadata__` entries, sorted by key (so a file's bytes do not depend on hash
+    /// order; see [`encode`]).
+    fn to_header(&self) -> BTreeMap<String, String> {
+        let mut header = BTreeMap::new();
         header.insert("format".into(), FORMAT.into());
         header.insert("format_version".into(), FORMAT_VERSION.into());
         header.insert("activation".into(), ACTIVATION.into());
@@ -189,9 +191,9 @@ pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Resul
             value: network.parameters()[index],
         });
     }
-    let bytes = encode(network, meta).map_err(|error| NnError::Corrupt {
+    let bytes = encode(network, meta).map_err(|reason| NnError::Corrupt {
         path: path.to_path_buf(),
-        reason: format!("could not serialize: {error}"),
+        reason: format!("could not serialize: {reason}"),
     })?;
     write_atomically(path, &bytes)
 }
@@ -267,7 +269,11 @@ fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
         .collect()
 }
 
-fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, SafeTensorError> {
+/// The file's bytes. The same network and meta always give the same bytes: safetensors
+/// takes the metadata as a `HashMap` and writes it in that map's (per-process random)
+/// order, so the `__metadata__` object is rewritten in place with its keys sorted. The
+/// entries are the same, so the rewrite has the same length and the header stays valid.
+fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, String> {
     let sizes = network.layer_sizes();
     let mut buffers = Vec::with_capacity(2 * network.layer_count());
     for layer in 0..network.layer_count() {
@@ -287,10 +293,36 @@ fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, SafeTensorError
     for (name, shape, bytes) in &buffers {
         views.push((
             name.clone(),
-            TensorView::new(Dtype::F32, shape.clone(), bytes)?,
+            TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(|error| error.to_string())?,
         ));
     }
-    safetensors::serialize(views, Some(meta.to_header()))
+    let header = meta.to_header();
+    let unordered: HashMap<String, String> = header.clone().into_iter().collect();
+    let mut bytes =
+        safetensors::serialize(views, Some(unordered)).map_err(|error| error.to_string())?;
+    sort_metadata(&mut bytes, &header)?;
+    Ok(bytes)
+}
+
+/// Overwrites the `__metadata__` object of serialized safetensors `bytes` with `header`
+/// in key order. safetensors writes the header as `{"__metadata__":{...},<tensors>}` after
+/// its 8-byte length; the object found there must hold exactly `header`'s entries.
+fn sort_metadata(bytes: &mut [u8], header: &BTreeMap<String, String>) -> Result<(), String> {
+    const PREFIX: &[u8] = b"{\"__metadata__\":";
+    let sorted = serde_json::to_string(header).map_err(|error| error.to_string())?;
+    let start = 8 + PREFIX.len();
+    let end = start + sorted.len();
+    let unexpected = || "safetensors wrote an unexpected metadata layout".to_string();
+    if bytes.len() < end || &bytes[8..start] != PREFIX {
+        return Err(unexpected());
+    }
+    let written: BTreeMap<String, String> =
+        serde_json::from_slice(&bytes[start..end]).map_err(|_| unexpected())?;
+    if &written != header {
+        return Err(unexpected());
+    }
+    bytes[start..end].copy_from_slice(sorted.as_bytes());
+    Ok(())
 }
 
 fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
@@ -547,7 +579,7 @@ mod tests {
     /// Re-encodes the sample with a custom tensor list and header.
     fn custom_file(
         tensors: Vec<(&str, Vec<usize>, Dtype, Vec<u8>)>,
-        header: Option<HashMap<String, String>>,
+        header: Option<BTreeMap<String, String>>,
     ) -> Vec<u8> {
         let views: Vec<(String, TensorView<'_>)> = tensors
             .iter()
@@ -558,7 +590,7 @@ mod tests {
                 )
             })
             .collect();
-        safetensors::serialize(views, header).unwrap()
+        safetensors::serialize(views, header.map(|header| header.into_iter().collect())).unwrap()
     }
 
     fn sample_tensors() -> Vec<(&'static str, Vec<usize>, Dtype, Vec<u8>)> {
@@ -629,6 +661,32 @@ mod tests {
         let (loaded, loaded_meta) = load(&path).unwrap();
         assert_eq!(loaded, newer);
         assert_eq!(loaded_meta.training_step, 8000);
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    /// Each `HashMap` gets its own random order, so two unsorted saves of the same network
+    /// almost surely differ; sorted, they never do.
+    #[test]
+    fn saving_the_same_network_twice_gives_identical_bytes() {
+        let directory = scratch_directory("same-bytes");
+        let (network, meta) = sample();
+        let first = directory.join("first.safetensors");
+        let second = directory.join("second.safetensors");
+        save(&first, &network, &meta).unwrap();
+        save(&second, &network, &meta).unwrap();
+        let bytes = std::fs::read(&first).unwrap();
+        assert_eq!(bytes, std::fs::read(&second).unwrap());
+        for _ in 0..8 {
+            assert_eq!(encode(&network, &meta).unwrap(), bytes);
+        }
+        let header_len = u64::from_le_bytes(bytes[..8].try_into().unwrap()) as usize;
+        let header = std::str::from_utf8(&bytes[8..8 + header_len]).unwrap();
+        let keys: Vec<usize> = ["activation", "config_hash", "env_id", "extra.algorithm"]
+            .iter()
+            .map(|key| header.find(&format!("\"{key}\"")).unwrap())
+            .collect();
+        assert!(keys.is_sorted(), "metadata keys in order: {header}");
+        assert_eq!(load(&first).unwrap(), (network, meta));
         std::fs::remove_dir_all(&directory).unwrap();
     }
 
