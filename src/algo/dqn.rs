@@ -354,7 +354,8 @@ pub struct QAgent {
     gradients: Gradients,
     /// Holds `[s; s']` for one forward of the online network over both.
     online_workspace: Workspace,
-    target_workspace: Workspace,
+    /// The target network only runs forward: no activations kept.
+    target_workspace: InferenceWorkspace,
     act_workspace: InferenceWorkspace,
     greedy_next: Vec<u32>,
     targets: Vec<f32>,
@@ -390,7 +391,7 @@ impl QAgent {
         Ok(QAgent {
             gradients: Gradients::new(&online),
             online_workspace: Workspace::new(&online, 2 * batch),
-            target_workspace: Workspace::new(&target, batch),
+            target_workspace: InferenceWorkspace::new(&target, batch),
             act_workspace: InferenceWorkspace::new(&online, act_batch.max(1)),
             greedy_next: vec![0; batch],
             targets: vec![0.0; batch],
@@ -435,7 +436,7 @@ impl QAgent {
         );
         let q_next =
             self.target
-                .forward_into(batch.next_obs_goal(), rows, &mut self.target_workspace);
+                .forward_inference(batch.next_obs_goal(), rows, &mut self.target_workspace);
         let mut td_sum = 0f32;
         for row in 0..rows {
             let bootstrap = q_next[row * actions_count + self.greedy_next[row] as usize];
@@ -457,6 +458,7 @@ impl QAgent {
             )));
         }
         self.online.backward(
+            batch.obs_then_next_obs_goal(),
             &mut self.online_workspace,
             &self.q_gradient[..rows * actions_count],
             &mut self.gradients,

@@ -221,7 +221,7 @@ mod tests {
             let output = network.forward_into(&input, batch, &mut workspace);
             last_loss = Loss::MeanSquared.evaluate(output, &target, &mut output_gradient);
             first_loss.get_or_insert(last_loss);
-            network.backward(&mut workspace, &output_gradient, &mut gradients);
+            network.backward(&input, &mut workspace, &output_gradient, &mut gradients);
             adam.step(&mut network, &gradients);
         }
         let first_loss = first_loss.unwrap();

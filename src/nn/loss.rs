@@ -203,7 +203,7 @@ mod tests {
             loss.evaluate(&output, &targets, &mut output_gradient);
         }
         let mut gradients = Gradients::new(&network);
-        network.backward(&mut workspace, &output_gradient, &mut gradients);
+        network.backward(&input, &mut workspace, &output_gradient, &mut gradients);
 
         let input64: Vec<f64> = input.iter().map(|&value| value.into()).collect();
         let mut parameters: Vec<f64> = network

@@ -248,7 +248,8 @@ impl Mlp {
     }
 
     /// Training forward pass: keeps every layer's activations in `workspace` for
-    /// [`Mlp::backward`] and returns the outputs, `[batch, output_size]` row-major.
+    /// [`Mlp::backward`] and returns the outputs, `[batch, output_size]` row-major. The
+    /// input is not copied: pass the same `input` to [`Mlp::backward`].
     ///
     /// `input` is `[batch, input_size]` row-major. Any batch works: a larger batch than
     /// the workspace has seen grows it once; after that nothing is allocated. DQN can stack
@@ -271,19 +272,23 @@ impl Mlp {
         );
         workspace.reserve(batch);
         workspace.batch = batch;
-        workspace.activations[0][..input.len()].copy_from_slice(input);
         for (index, layer) in self.layers.iter().enumerate() {
-            let (before, after) = workspace.activations.split_at_mut(index + 1);
+            let (before, after) = workspace.activations.split_at_mut(index);
+            let layer_input = if index == 0 {
+                input
+            } else {
+                &before[index - 1][..batch * layer.inputs]
+            };
             layer_forward(
                 self,
                 index,
-                &before[index][..batch * layer.inputs],
+                layer_input,
                 &mut after[0][..batch * layer.outputs],
                 &mut workspace.narrow_scratch,
                 batch,
             );
         }
-        &workspace.activations[self.layers.len()][..batch * self.output_size()]
+        &workspace.activations[self.layers.len() - 1][..batch * self.output_size()]
     }
 
     /// Inference forward pass: only two ping-pong buffers, no stored activations, so one
@@ -334,7 +339,8 @@ impl Mlp {
             .to_vec()
     }
 
-    /// Backward pass through the activations of the last [`Mlp::forward_into`].
+    /// Backward pass through the activations of the last [`Mlp::forward_into`], whose
+    /// `input` (all of its `batch` rows) is passed again here.
     ///
     /// `output_gradient` is d loss / d output for the first `rows` rows of that forward
     /// batch, `[rows, output_size]` row-major, `rows <= batch`. Rows after it count as
@@ -346,10 +352,12 @@ impl Mlp {
     /// [`Gradients::accumulate`].
     ///
     /// # Panics
-    /// If `output_gradient` is not a whole number of rows, has more rows than the forward
-    /// batch, or the workspace or gradients belong to another architecture.
+    /// If `input` is not `batch` input rows, `output_gradient` is not a whole number of
+    /// rows or has more rows than the forward batch, or the workspace or gradients belong
+    /// to another architecture.
     pub fn backward(
         &self,
+        input: &[f32],
         workspace: &mut Workspace,
         output_gradient: &[f32],
         gradients: &mut Gradients,
@@ -376,6 +384,7 @@ impl Mlp {
             self.parameters.len(),
             "gradients were built for another architecture"
         );
+        self.check_input(input, workspace.batch);
         let Workspace {
             activations,
             delta_current,
@@ -389,7 +398,11 @@ impl Mlp {
             } else {
                 &current[..rows * layer.outputs]
             };
-            let layer_input = &activations[index][..rows * layer.inputs];
+            let layer_input = if index == 0 {
+                &input[..rows * layer.inputs]
+            } else {
+                &activations[index - 1][..rows * layer.inputs]
+            };
             let (weight_gradient, bias_gradient) =
                 gradients.values[layer.weight_offset..].split_at_mut(layer.inputs * layer.outputs);
             // d weight [outputs, inputs] = deltaᵀ [outputs, rows] · input [rows, inputs].
@@ -402,10 +415,22 @@ impl Mlp {
                 Par::Seq,
             );
             let bias_gradient = &mut bias_gradient[..layer.outputs];
-            bias_gradient.fill(0.0);
-            for delta_row in delta.chunks_exact(layer.outputs) {
-                for (sum, &value) in bias_gradient.iter_mut().zip(delta_row) {
-                    *sum += value;
+            if layer.outputs <= NARROW_OUTPUTS {
+                // In registers: the row loop below keeps a narrow sum in memory and waits
+                // on a store-to-load round trip per row.
+                let mut sums = [0.0f32; NARROW_OUTPUTS];
+                for delta_row in delta.chunks_exact(layer.outputs) {
+                    for (sum, &value) in sums.iter_mut().zip(delta_row) {
+                        *sum += value;
+                    }
+                }
+                bias_gradient.copy_from_slice(&sums[..layer.outputs]);
+            } else {
+                bias_gradient.fill(0.0);
+                for delta_row in delta.chunks_exact(layer.outputs) {
+                    for (sum, &value) in bias_gradient.iter_mut().zip(delta_row) {
+                        *sum += value;
+                    }
                 }
             }
             if index == 0 {
@@ -495,9 +520,13 @@ fn layer_forward(
         Par::Seq,
     );
     if relu {
+        // `sum > 0 ? sum : 0` is one `maxps`; `f32::max` also compares for NaN and blends.
+        // Both give 0 for NaN; they differ only in the sign of a zero, which no later
+        // product, sum or ReLU mask can see.
         for row in output.chunks_exact_mut(layer.outputs) {
             for (value, &offset) in row.iter_mut().zip(bias) {
-                *value = (*value + offset).max(0.0);
+                let sum = *value + offset;
+                *value = if sum > 0.0 { sum } else { 0.0 };
             }
         }
     } else {
@@ -509,8 +538,8 @@ fn layer_forward(
     }
 }
 
-/// Scratch memory for training: every layer's activations (the input copied in as layer
-/// zero) and two buffers for back-propagated deltas.
+/// Scratch memory for training: every layer's outputs (the input is the caller's, passed
+/// to both passes) and two buffers for back-propagated deltas.
 ///
 /// Built for one architecture and a batch capacity; reuse it every step.
 #[derive(Clone, Debug)]
@@ -531,7 +560,7 @@ impl Workspace {
             layer_sizes: network.layer_sizes.clone(),
             capacity: 0,
             batch: 0,
-            activations: vec![Vec::new(); network.layer_sizes.len()],
+            activations: vec![Vec::new(); network.layers.len()],
             delta_current: Vec::new(),
             delta_next: Vec::new(),
             narrow_scratch: Vec::new(),
@@ -560,7 +589,7 @@ impl Workspace {
         if batch <= self.capacity {
             return;
         }
-        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes) {
+        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes[1..]) {
             buffer.resize(batch * size, 0.0);
         }
         let max_width = self.layer_sizes.iter().copied().max().unwrap_or(0);
@@ -936,12 +965,13 @@ mod tests {
         let mut workspace = Workspace::new(&network, 4);
         let mut whole = Gradients::new(&network);
         network.forward_into(&input, 4, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut whole);
+        network.backward(&input, &mut workspace, &output_gradient, &mut whole);
         let mut sum = Gradients::new(&network);
         let mut part = Gradients::new(&network);
         for half in 0..2 {
             network.forward_into(&input[half * 6..half * 6 + 6], 2, &mut workspace);
             network.backward(
+                &input[half * 6..half * 6 + 6],
                 &mut workspace,
                 &output_gradient[half * 4..half * 4 + 4],
                 &mut part,
@@ -968,10 +998,10 @@ mod tests {
         let mut workspace = Workspace::new(&network, 6);
         let mut stacked = Gradients::new(&network);
         network.forward_into(&input, 6, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut stacked);
+        network.backward(&input, &mut workspace, &output_gradient, &mut stacked);
         let mut alone = Gradients::new(&network);
         network.forward_into(&input[..15], 3, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut alone);
+        network.backward(&input[..15], &mut workspace, &output_gradient, &mut alone);
         assert_eq!(stacked, alone);
     }
 }

@@ -64,7 +64,7 @@
 //! let mut q_gradient = vec![0.0; batch * actions_count];
 //! let loss = Loss::default().evaluate_selected(&q_both[..batch * actions_count], &taken, &targets, &mut q_gradient);
 //! // Back-propagate the s rows only; the s' rows cost nothing.
-//! online.backward(&mut workspace, &q_gradient, &mut gradients);
+//! online.backward(&states_then_next, &mut workspace, &q_gradient, &mut gradients);
 //! let norm_before_clipping = gradients.clip_global_norm(10.0);
 //! adam.step(&mut online, &gradients);
 //! target.polyak(&online, 0.05)?;
