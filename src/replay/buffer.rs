@@ -104,15 +104,6 @@ impl SampledTransitions {
         self.slot.clear();
         self.episode_len.clear();
     }
-
-    /// Appends one transition; callers check the capacity first, so this never reallocates.
-    pub(super) fn push(&mut self, episode: EpisodeId, slot: u32, step: u32, episode_len: u32) {
-        debug_assert!(self.episode.len() < self.capacity);
-        self.episode.push(episode);
-        self.slot.push(slot);
-        self.step.push(step);
-        self.episode_len.push(episode_len);
-    }
 }
 
 /// The replay ring. See the module doc for its columns.
@@ -489,10 +480,22 @@ impl<E: RowElement> ReplayBuffer<E> {
             ));
         }
         out.clear();
-        let oldest_slot = self.slot(EpisodeId(self.oldest_episode));
+        // Two passes. The first draws every position (the stream is read in the same order
+        // as one pass would) and prefetches the rows this batch will read there; the second
+        // resolves episodes. The positions are random over the whole ring, so their loads
+        // miss cache, and issued together they overlap instead of waiting one by one. The
+        // positions wait in `out.step` (they fit: `episode_start` holds them as `u32`).
         for _ in 0..batch_size {
             let offset = stream.below(self.stored as u64) as usize;
             let position = wrap(self.oldest_position + offset, self.capacity);
+            prefetch(&self.transition_slot, position);
+            prefetch(&self.actions, position);
+            prefetch(&self.states, position * self.state_len);
+            out.step.push(position as u32);
+        }
+        let oldest_slot = self.slot(EpisodeId(self.oldest_episode));
+        for index in 0..batch_size {
+            let position = out.step[index] as usize;
             let slot = self.transition_slot[position];
             let start = self.episode_start[slot as usize] as usize;
             let step = wrap(position + self.capacity - start, self.capacity);
@@ -500,12 +503,11 @@ impl<E: RowElement> ReplayBuffer<E> {
                 slot as usize + self.episode_capacity - oldest_slot,
                 self.episode_capacity,
             );
-            out.push(
-                EpisodeId(self.oldest_episode + age as u64),
-                slot,
-                step as u32,
-                self.episode_len[slot as usize],
-            );
+            out.step[index] = step as u32;
+            out.episode
+                .push(EpisodeId(self.oldest_episode + age as u64));
+            out.slot.push(slot);
+            out.episode_len.push(self.episode_len[slot as usize]);
         }
         Ok(())
     }
@@ -691,6 +693,20 @@ impl<E: RowElement> ReplayBuffer<E> {
         );
         Ok(())
     }
+}
+
+/// A hint that `values[index]` will be read soon; nothing out of bounds. Only a hint: it
+/// changes no result.
+#[inline(always)]
+fn prefetch<T>(values: &[T], index: usize) {
+    #[cfg(target_arch = "x86_64")]
+    if let Some(value) = values.get(index) {
+        use core::arch::x86_64::{_MM_HINT_T0, _mm_prefetch};
+        // SAFETY: prefetching never faults and touches no value; the address is in bounds.
+        unsafe { _mm_prefetch::<_MM_HINT_T0>((value as *const T).cast()) };
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = (values, index);
 }
 
 /// `value mod bound` for `value < 2 bound`: one compare instead of a division on the
