@@ -464,7 +464,7 @@ impl QAgent {
             &mut self.gradients,
         );
         if let Some(max_norm) = config.max_grad_norm {
-            self.gradients.clip_global_norm(max_norm);
+            self.gradients.clip_to_global_norm(max_norm);
         }
         self.adam.step(&mut self.online, &self.gradients);
         Ok(td_sum / rows as f32)

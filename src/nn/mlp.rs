@@ -717,6 +717,40 @@ impl Gradients {
         }
         norm
     }
+
+    /// [`clip_global_norm`](Self::clip_global_norm) without the norm: the same result bit
+    /// for bit, cheaper when no clipping is due. A single-precision sum of squares (32
+    /// lanes, fused multiply-adds, in registers) bounds the norm first; only when it is not
+    /// clearly below `max_norm` is the exact `f64` norm computed and applied. Returns
+    /// whether it clipped.
+    ///
+    /// Why the bound is safe: every term is non-negative, so the single-precision sum is
+    /// within a relative `k x 2^-24` of the exact one, `k` the longest chain of additions
+    /// (terms per lane, plus the lanes and the tail): below 1e-3 up to 400k parameters,
+    /// and the norm's error is half that. Longer gradients always take the exact path, and
+    /// so does an infinite or NaN estimate (the comparison fails).
+    pub fn clip_to_global_norm(&mut self, max_norm: f32) -> bool {
+        const LANES: usize = 32;
+        if self.values.len() <= 400_000 {
+            let mut lanes = [0.0f32; LANES];
+            let chunks = self.values.chunks_exact(LANES);
+            let mut tail = 0.0f32;
+            for &value in chunks.remainder() {
+                tail = value.mul_add(value, tail);
+            }
+            for chunk in chunks {
+                for lane in 0..LANES {
+                    lanes[lane] = chunk[lane].mul_add(chunk[lane], lanes[lane]);
+                }
+            }
+            let estimate = (lanes.iter().sum::<f32>() + tail).sqrt();
+            if estimate * (1.0 + 1e-3) + 1e-6 < max_norm {
+                return false;
+            }
+        }
+        let norm = self.clip_global_norm(max_norm);
+        max_norm / (norm + 1e-6) < 1.0
+    }
 }
 
 /// Writes the index of each row's largest value into `actions` (greedy actions).
@@ -924,6 +958,40 @@ mod tests {
         ));
     }
 
+    /// The cheap bound never changes a result: below, at and above the bound, and for
+    /// gradients too long for the bound, both clips give the same bits.
+    #[test]
+    fn clip_to_global_norm_matches_clip_global_norm_bit_for_bit() {
+        let network = Mlp::new(&[45, 64, 64, 2], 3).unwrap();
+        let mut generator = SplitMix64::new(8);
+        let mut base = Gradients::new(&network);
+        for value in base.as_mut_slice() {
+            *value = generator.next_symmetric_f32(1.0);
+        }
+        let norm = base.global_norm();
+        for max_norm in [norm * 0.5, norm * 0.9995, norm, norm * 1.0005, norm * 2.0] {
+            let mut exact = base.clone();
+            exact.clip_global_norm(max_norm);
+            let mut cheap = base.clone();
+            let clipped = cheap.clip_to_global_norm(max_norm);
+            assert_eq!(clipped, exact != base, "max_norm {max_norm}");
+            let bits = |gradients: &Gradients| -> Vec<u32> {
+                gradients
+                    .as_slice()
+                    .iter()
+                    .map(|value| value.to_bits())
+                    .collect()
+            };
+            assert_eq!(bits(&cheap), bits(&exact), "max_norm {max_norm}");
+        }
+        let mut infinite = base.clone();
+        infinite.as_mut_slice()[5] = f32::MAX;
+        let mut exact = infinite.clone();
+        exact.clip_global_norm(10.0);
+        assert!(infinite.clip_to_global_norm(10.0));
+        assert_eq!(infinite, exact);
+    }
+
     #[test]
     fn clipping_scales_to_the_bound_and_returns_the_old_norm() {
         let network = Mlp::new(&[1, 1], 0).unwrap();
@@ -940,6 +1008,7 @@ mod tests {
         );
         let norm = gradients.clip_global_norm(10.0);
         assert!((norm - 1.0).abs() < 1e-5);
+        assert!(!gradients.clip_to_global_norm(10.0));
         assert!(
             (gradients.global_norm() - 1.0).abs() < 1e-5,
             "under the bound: untouched"
