@@ -248,7 +248,8 @@ impl Mlp {
     }
 
     /// Training forward pass: keeps every layer's activations in `workspace` for
-    /// [`Mlp::backward`] and returns the outputs, `[batch, output_size]` row-major.
+    /// [`Mlp::backward`] and returns the outputs, `[batch, output_size]` row-major. The
+    /// input is not copied: pass the same `input` to [`Mlp::backward`].
     ///
     /// `input` is `[batch, input_size]` row-major. Any batch works: a larger batch than
     /// the workspace has seen grows it once; after that nothing is allocated. DQN can stack
@@ -271,19 +272,23 @@ impl Mlp {
         );
         workspace.reserve(batch);
         workspace.batch = batch;
-        workspace.activations[0][..input.len()].copy_from_slice(input);
         for (index, layer) in self.layers.iter().enumerate() {
-            let (before, after) = workspace.activations.split_at_mut(index + 1);
+            let (before, after) = workspace.activations.split_at_mut(index);
+            let layer_input = if index == 0 {
+                input
+            } else {
+                &before[index - 1][..batch * layer.inputs]
+            };
             layer_forward(
                 self,
                 index,
-                &before[index][..batch * layer.inputs],
+                layer_input,
                 &mut after[0][..batch * layer.outputs],
                 &mut workspace.narrow_scratch,
                 batch,
             );
         }
-        &workspace.activations[self.layers.len()][..batch * self.output_size()]
+        &workspace.activations[self.layers.len() - 1][..batch * self.output_size()]
     }
 
     /// Inference forward pass: only two ping-pong buffers, no stored activations, so one
@@ -334,7 +339,8 @@ impl Mlp {
             .to_vec()
     }
 
-    /// Backward pass through the activations of the last [`Mlp::forward_into`].
+    /// Backward pass through the activations of the last [`Mlp::forward_into`], whose
+    /// `input` (all of its `batch` rows) is passed again here.
     ///
     /// `output_gradient` is d loss / d output for the first `rows` rows of that forward
     /// batch, `[rows, output_size]` row-major, `rows <= batch`. Rows after it count as
@@ -346,10 +352,12 @@ impl Mlp {
     /// [`Gradients::accumulate`].
     ///
     /// # Panics
-    /// If `output_gradient` is not a whole number of rows, has more rows than the forward
-    /// batch, or the workspace or gradients belong to another architecture.
+    /// If `input` is not `batch` input rows, `output_gradient` is not a whole number of
+    /// rows or has more rows than the forward batch, or the workspace or gradients belong
+    /// to another architecture.
     pub fn backward(
         &self,
+        input: &[f32],
         workspace: &mut Workspace,
         output_gradient: &[f32],
         gradients: &mut Gradients,
@@ -376,6 +384,7 @@ impl Mlp {
             self.parameters.len(),
             "gradients were built for another architecture"
         );
+        self.check_input(input, workspace.batch);
         let Workspace {
             activations,
             delta_current,
@@ -389,7 +398,11 @@ impl Mlp {
             } else {
                 &current[..rows * layer.outputs]
             };
-            let layer_input = &activations[index][..rows * layer.inputs];
+            let layer_input = if index == 0 {
+                &input[..rows * layer.inputs]
+            } else {
+                &activations[index - 1][..rows * layer.inputs]
+            };
             let (weight_gradient, bias_gradient) =
                 gradients.values[layer.weight_offset..].split_at_mut(layer.inputs * layer.outputs);
             // d weight [outputs, inputs] = deltaᵀ [outputs, rows] · input [rows, inputs].
@@ -402,10 +415,22 @@ impl Mlp {
                 Par::Seq,
             );
             let bias_gradient = &mut bias_gradient[..layer.outputs];
-            bias_gradient.fill(0.0);
-            for delta_row in delta.chunks_exact(layer.outputs) {
-                for (sum, &value) in bias_gradient.iter_mut().zip(delta_row) {
-                    *sum += value;
+            if layer.outputs <= NARROW_OUTPUTS {
+                // In registers: the row loop below keeps a narrow sum in memory and waits
+                // on a store-to-load round trip per row.
+                let mut sums = [0.0f32; NARROW_OUTPUTS];
+                for delta_row in delta.chunks_exact(layer.outputs) {
+                    for (sum, &value) in sums.iter_mut().zip(delta_row) {
+                        *sum += value;
+                    }
+                }
+                bias_gradient.copy_from_slice(&sums[..layer.outputs]);
+            } else {
+                bias_gradient.fill(0.0);
+                for delta_row in delta.chunks_exact(layer.outputs) {
+                    for (sum, &value) in bias_gradient.iter_mut().zip(delta_row) {
+                        *sum += value;
+                    }
                 }
             }
             if index == 0 {
@@ -495,9 +520,13 @@ fn layer_forward(
         Par::Seq,
     );
     if relu {
+        // `sum > 0 ? sum : 0` is one `maxps`; `f32::max` also compares for NaN and blends.
+        // Both give 0 for NaN; they differ only in the sign of a zero, which no later
+        // product, sum or ReLU mask can see.
         for row in output.chunks_exact_mut(layer.outputs) {
             for (value, &offset) in row.iter_mut().zip(bias) {
-                *value = (*value + offset).max(0.0);
+                let sum = *value + offset;
+                *value = if sum > 0.0 { sum } else { 0.0 };
             }
         }
     } else {
@@ -509,8 +538,8 @@ fn layer_forward(
     }
 }
 
-/// Scratch memory for training: every layer's activations (the input copied in as layer
-/// zero) and two buffers for back-propagated deltas.
+/// Scratch memory for training: every layer's outputs (the input is the caller's, passed
+/// to both passes) and two buffers for back-propagated deltas.
 ///
 /// Built for one architecture and a batch capacity; reuse it every step.
 #[derive(Clone, Debug)]
@@ -531,7 +560,7 @@ impl Workspace {
             layer_sizes: network.layer_sizes.clone(),
             capacity: 0,
             batch: 0,
-            activations: vec![Vec::new(); network.layer_sizes.len()],
+            activations: vec![Vec::new(); network.layers.len()],
             delta_current: Vec::new(),
             delta_next: Vec::new(),
             narrow_scratch: Vec::new(),
@@ -560,7 +589,7 @@ impl Workspace {
         if batch <= self.capacity {
             return;
         }
-        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes) {
+        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes[1..]) {
             buffer.resize(batch * size, 0.0);
         }
         let max_width = self.layer_sizes.iter().copied().max().unwrap_or(0);
@@ -687,6 +716,40 @@ impl Gradients {
             }
         }
         norm
+    }
+
+    /// [`clip_global_norm`](Self::clip_global_norm) without the norm: the same result bit
+    /// for bit, cheaper when no clipping is due. A single-precision sum of squares (32
+    /// lanes, fused multiply-adds, in registers) bounds the norm first; only when it is not
+    /// clearly below `max_norm` is the exact `f64` norm computed and applied. Returns
+    /// whether it clipped.
+    ///
+    /// Why the bound is safe: every term is non-negative, so the single-precision sum is
+    /// within a relative `k x 2^-24` of the exact one, `k` the longest chain of additions
+    /// (terms per lane, plus the lanes and the tail): below 1e-3 up to 400k parameters,
+    /// and the norm's error is half that. Longer gradients always take the exact path, and
+    /// so does an infinite or NaN estimate (the comparison fails).
+    pub fn clip_to_global_norm(&mut self, max_norm: f32) -> bool {
+        const LANES: usize = 32;
+        if self.values.len() <= 400_000 {
+            let mut lanes = [0.0f32; LANES];
+            let chunks = self.values.chunks_exact(LANES);
+            let mut tail = 0.0f32;
+            for &value in chunks.remainder() {
+                tail = value.mul_add(value, tail);
+            }
+            for chunk in chunks {
+                for lane in 0..LANES {
+                    lanes[lane] = chunk[lane].mul_add(chunk[lane], lanes[lane]);
+                }
+            }
+            let estimate = (lanes.iter().sum::<f32>() + tail).sqrt();
+            if estimate * (1.0 + 1e-3) + 1e-6 < max_norm {
+                return false;
+            }
+        }
+        let norm = self.clip_global_norm(max_norm);
+        max_norm / (norm + 1e-6) < 1.0
     }
 }
 
@@ -895,6 +958,40 @@ mod tests {
         ));
     }
 
+    /// The cheap bound never changes a result: below, at and above the bound, and for
+    /// gradients too long for the bound, both clips give the same bits.
+    #[test]
+    fn clip_to_global_norm_matches_clip_global_norm_bit_for_bit() {
+        let network = Mlp::new(&[45, 64, 64, 2], 3).unwrap();
+        let mut generator = SplitMix64::new(8);
+        let mut base = Gradients::new(&network);
+        for value in base.as_mut_slice() {
+            *value = generator.next_symmetric_f32(1.0);
+        }
+        let norm = base.global_norm();
+        for max_norm in [norm * 0.5, norm * 0.9995, norm, norm * 1.0005, norm * 2.0] {
+            let mut exact = base.clone();
+            exact.clip_global_norm(max_norm);
+            let mut cheap = base.clone();
+            let clipped = cheap.clip_to_global_norm(max_norm);
+            assert_eq!(clipped, exact != base, "max_norm {max_norm}");
+            let bits = |gradients: &Gradients| -> Vec<u32> {
+                gradients
+                    .as_slice()
+                    .iter()
+                    .map(|value| value.to_bits())
+                    .collect()
+            };
+            assert_eq!(bits(&cheap), bits(&exact), "max_norm {max_norm}");
+        }
+        let mut infinite = base.clone();
+        infinite.as_mut_slice()[5] = f32::MAX;
+        let mut exact = infinite.clone();
+        exact.clip_global_norm(10.0);
+        assert!(infinite.clip_to_global_norm(10.0));
+        assert_eq!(infinite, exact);
+    }
+
     #[test]
     fn clipping_scales_to_the_bound_and_returns_the_old_norm() {
         let network = Mlp::new(&[1, 1], 0).unwrap();
@@ -911,6 +1008,7 @@ mod tests {
         );
         let norm = gradients.clip_global_norm(10.0);
         assert!((norm - 1.0).abs() < 1e-5);
+        assert!(!gradients.clip_to_global_norm(10.0));
         assert!(
             (gradients.global_norm() - 1.0).abs() < 1e-5,
             "under the bound: untouched"
@@ -936,12 +1034,13 @@ mod tests {
         let mut workspace = Workspace::new(&network, 4);
         let mut whole = Gradients::new(&network);
         network.forward_into(&input, 4, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut whole);
+        network.backward(&input, &mut workspace, &output_gradient, &mut whole);
         let mut sum = Gradients::new(&network);
         let mut part = Gradients::new(&network);
         for half in 0..2 {
             network.forward_into(&input[half * 6..half * 6 + 6], 2, &mut workspace);
             network.backward(
+                &input[half * 6..half * 6 + 6],
                 &mut workspace,
                 &output_gradient[half * 4..half * 4 + 4],
                 &mut part,
@@ -968,10 +1067,10 @@ mod tests {
         let mut workspace = Workspace::new(&network, 6);
         let mut stacked = Gradients::new(&network);
         network.forward_into(&input, 6, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut stacked);
+        network.backward(&input, &mut workspace, &output_gradient, &mut stacked);
         let mut alone = Gradients::new(&network);
         network.forward_into(&input[..15], 3, &mut workspace);
-        network.backward(&mut workspace, &output_gradient, &mut alone);
+        network.backward(&input[..15], &mut workspace, &output_gradient, &mut alone);
         assert_eq!(stacked, alone);
     }
 }
