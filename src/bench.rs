@@ -3,6 +3,7 @@
 use std::time::Instant;
 
 use crate::env::BatchEnv;
+use crate::env::parallel::Team;
 use crate::env::registry::{self, EnvOptions};
 use crate::error::{Error, Result};
 use crate::rng::{StreamKey, uniform_below};
@@ -42,7 +43,7 @@ pub struct EnvBenchReport {
 }
 
 /// Steps `num_envs` envs of `id` for `steps` lockstep steps with pre-generated random actions
-/// on a rayon pool of `threads` threads and reports env-steps/s (one env-step = one env of the
+/// on a [`Team`] of `threads` threads and reports env-steps/s (one env-step = one env of the
 /// batch advanced by one agent action, adversary move and auto-reset included).
 pub fn bench_env(
     id: &str,
@@ -57,16 +58,13 @@ pub fn bench_env(
     if threads == 0 {
         return Err(Error::parameter("threads", "0 threads; use at least 1"));
     }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|error| Error::Message(format!("could not start {threads} threads: {error}")))?;
+    let team = Team::new(threads)?;
     let mut any = registry::make(id, num_envs, options)?;
-    pool.install(|| {
+    team.install(|| {
         with_env!(&mut any, env => {
             let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
             env.reset(1);
-            // Warm up caches and the pool.
+            // Warm up caches and the team.
             for batch in actions.iter().take(4) {
                 env.step(batch)?;
             }

@@ -25,7 +25,7 @@ use igoal::env::{
 };
 use igoal::physics::{Backend, KernelConfig, python};
 
-use crate::common::{Trajectory, random_actions, record};
+use crate::common::{Threads, Trajectory, random_actions, record, run_on};
 
 fn config(adversary: AdversaryKind) -> ClevrPlayConfig {
     ClevrPlayConfig {
@@ -39,18 +39,14 @@ fn make(adversary: AdversaryKind, num_envs: usize) -> ClevrPlay {
 }
 
 fn record_on(
-    threads: usize,
+    threads: Threads,
     adversary: AdversaryKind,
     num_envs: usize,
     seed: u64,
     steps: usize,
 ) -> Trajectory<f32> {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
     let mut env = make(adversary, num_envs);
-    pool.install(|| record(&mut env, seed, steps))
+    run_on(threads, || record(&mut env, seed, steps))
 }
 
 /// Objects at least 0.36 apart, inside the spawn box; the player clear of them; at rest.
@@ -229,10 +225,10 @@ fn same_seed_same_trajectory_other_seed_different() {
         AdversaryKind::Random,
         AdversaryKind::Competent,
     ] {
-        let a = record_on(1, adversary, 32, 11, 60);
-        let b = record_on(1, adversary, 32, 11, 60);
+        let a = record_on(Threads::Team(1), adversary, 32, 11, 60);
+        let b = record_on(Threads::Team(1), adversary, 32, 11, 60);
         assert!(a == b, "{adversary}: same seed gave different trajectories");
-        let c = record_on(1, adversary, 32, 12, 60);
+        let c = record_on(Threads::Team(1), adversary, 32, 12, 60);
         assert_ne!(
             a.states, c.states,
             "{adversary}: another seed gave the same states"
@@ -242,11 +238,13 @@ fn same_seed_same_trajectory_other_seed_different() {
 
 #[test]
 fn one_and_two_threads_are_bit_identical() {
-    // 2500 envs: three rayon chunks, so two threads really split the batch.
+    // 2500 envs: two chunks on two threads, so two threads really split the batch.
     for adversary in [AdversaryKind::None, AdversaryKind::Competent] {
-        let one = record_on(1, adversary, 2500, 5, 12);
-        let two = record_on(2, adversary, 2500, 5, 12);
-        assert!(one == two, "{adversary}: 1 and 2 threads differ");
+        let one = record_on(Threads::Team(1), adversary, 2500, 5, 12);
+        for threads in [Threads::Team(2), Threads::Rayon(2)] {
+            let other = record_on(threads, adversary, 2500, 5, 12);
+            assert!(one == other, "{adversary}: 1 thread and {threads:?} differ");
+        }
     }
 }
 
@@ -305,7 +303,7 @@ impl AdversaryPolicy<f32> for Recording {
 #[test]
 fn policy_adversary_sees_the_mirrored_rows_and_greedy_is_competent() {
     let n = 48;
-    let competent = record_on(1, AdversaryKind::Competent, n, 21, 40);
+    let competent = record_on(Threads::Team(1), AdversaryKind::Competent, n, 21, 40);
     let seen = Arc::new(Mutex::new(Vec::new()));
     let mut env = make(AdversaryKind::Policy, n);
     assert!(

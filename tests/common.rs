@@ -1,5 +1,6 @@
 //! Helpers shared by the test modules.
 
+use igoal::env::parallel::Team;
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv};
 use igoal::rng::{StreamKey, uniform_below};
@@ -80,21 +81,37 @@ pub fn record<B: BatchEnv>(env: &mut B, seed: u64, steps: usize) -> Trajectory<B
     trajectory
 }
 
-/// Builds a registered env and records a run on a rayon pool of `threads` threads.
+/// Who runs the parallel passes of a run: a team or a rayon pool of that many threads.
+#[derive(Clone, Copy, Debug)]
+pub enum Threads {
+    Team(usize),
+    Rayon(usize),
+}
+
+/// Runs `body` with `threads` running its parallel passes.
+pub fn run_on<R: Send>(threads: Threads, body: impl FnOnce() -> R + Send) -> R {
+    match threads {
+        Threads::Team(count) => Team::new(count).unwrap().install(body),
+        Threads::Rayon(count) => rayon::ThreadPoolBuilder::new()
+            .num_threads(count)
+            .build()
+            .unwrap()
+            .install(body),
+    }
+}
+
+/// Builds a registered env and records a run on `threads`.
 pub fn record_id(
     id: &str,
     options: &EnvOptions,
     num_envs: usize,
     seed: u64,
     steps: usize,
-    threads: usize,
+    threads: Threads,
 ) -> Trajectory {
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .unwrap();
     let mut env = registry::make(id, num_envs, options).unwrap();
-    pool.install(
+    run_on(
+        threads,
         || with_discrete_env!(&mut env, env => record(env, seed, steps), _ => not_discrete(id)),
     )
 }

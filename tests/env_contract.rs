@@ -4,7 +4,7 @@ use igoal::env::registry::EnvOptions;
 use igoal::env::{BatchEnv, RowCodec};
 use igoal::with_discrete_env;
 
-use crate::common::{contract_cases, make, not_discrete, random_actions, record_id};
+use crate::common::{Threads, contract_cases, make, not_discrete, random_actions, record_id};
 
 /// Runs `check(id, options)` over every contract case, naming the case on failure.
 fn check(check: impl Fn(&str, &EnvOptions)) {
@@ -17,10 +17,10 @@ fn check(check: impl Fn(&str, &EnvOptions)) {
 #[test]
 fn same_seed_same_trajectory_other_seed_different() {
     check(|id, options| {
-        let a = record_id(id, options, 64, 11, 150, 1);
-        let b = record_id(id, options, 64, 11, 150, 1);
+        let a = record_id(id, options, 64, 11, 150, Threads::Team(1));
+        let b = record_id(id, options, 64, 11, 150, Threads::Team(1));
         assert_eq!(a, b, "{id}: same seed gave different trajectories");
-        let c = record_id(id, options, 64, 12, 150, 1);
+        let c = record_id(id, options, 64, 12, 150, Threads::Team(1));
         assert_ne!(
             a.states, c.states,
             "{id}: another seed gave the same states"
@@ -30,11 +30,13 @@ fn same_seed_same_trajectory_other_seed_different() {
 
 #[test]
 fn one_and_two_threads_are_bit_identical() {
-    // 3000 envs: more than two rayon chunks, so two threads really split the batch.
+    // 3000 envs: two chunks on two threads, three on three; a team and rayon run them.
     check(|id, options| {
-        let one = record_id(id, options, 3000, 5, 60, 1);
-        let two = record_id(id, options, 3000, 5, 60, 2);
-        assert!(one == two, "{id}: 1 and 2 threads differ");
+        let one = record_id(id, options, 3000, 5, 60, Threads::Team(1));
+        for threads in [Threads::Team(2), Threads::Rayon(2), Threads::Team(3)] {
+            let other = record_id(id, options, 3000, 5, 60, threads);
+            assert!(one == other, "{id}: 1 thread and {threads:?} differ");
+        }
     });
 }
 
@@ -148,7 +150,7 @@ fn terminated_and_truncated_are_separate() {
             max_steps: Some(max_steps),
             ..EnvOptions::default()
         };
-        let trajectory = record_id(id, &options, 200, 4, 30, 1);
+        let trajectory = record_id(id, &options, 200, 4, 30, Threads::Team(1));
         let terminated = trajectory.terminated.iter().filter(|&&t| t).count();
         let truncated = trajectory.truncated.iter().filter(|&&t| t).count();
         assert!(

@@ -12,3 +12,4 @@ mod common;
 mod env_contract;
 mod env_oracle;
 mod learning;
+mod parallel;
