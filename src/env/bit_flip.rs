@@ -22,7 +22,7 @@ use super::encode::{Encoding, debug_check_rows, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
 use crate::rng::StreamKey;
 
@@ -420,16 +420,7 @@ impl BatchEnv for BitFlip {
 
     fn step(&mut self, actions: &[u32]) -> Result<()> {
         Error::check_len("agent actions", self.num_envs, actions.len())?;
-        let n = self.config.n as u32;
-        if actions.iter().fold(false, |bad, &a| bad | (a >= n)) {
-            let env = actions.iter().position(|&a| a >= n).unwrap_or(0);
-            return Err(Error::Action {
-                env,
-                action: actions[env],
-                env_id: self.spec.id.clone(),
-                num_actions: self.config.n,
-            });
-        }
+        check_actions(actions, self.config.n, None, || self.spec.id.clone())?;
         let params = self.params();
         let columns = self.columns(actions);
         if params.words == 1 {

@@ -47,7 +47,7 @@ use super::encode::{Encoding, debug_check_rows};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
 use crate::physics::{self, KernelConfig, NQ, NUM_ACTIONS, NV, PhysicsKernel};
 use crate::rng::{StreamKey, episode_key, uniform_below};
@@ -499,21 +499,8 @@ impl ClevrPlay {
 
     fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
         Error::check_len(what, self.num_envs, actions.len())?;
-        let limit = NUM_ACTIONS as u32;
-        let bad = actions.iter().zip(0..).fold(false, |bad, (&a, e)| {
-            bad | ((a >= limit) & active.is_none_or(|m: &[bool]| m[e]))
-        });
-        if !bad {
-            return Ok(());
-        }
-        let env = (0..actions.len())
-            .find(|&e| actions[e] >= limit && active.is_none_or(|m| m[e]))
-            .unwrap_or(0);
-        Err(Error::Action {
-            env,
-            action: actions[env],
-            env_id: format!("{} ({what})", self.spec.id),
-            num_actions: NUM_ACTIONS,
+        check_actions(actions, NUM_ACTIONS, active, || {
+            format!("{} ({what})", self.spec.id)
         })
     }
 

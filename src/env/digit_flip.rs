@@ -27,7 +27,7 @@ use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
 use crate::rng::{Fraction, StreamKey, draws_per_value, episode_key};
 
@@ -673,22 +673,7 @@ impl DigitFlip {
 
     fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
         Error::check_len(what, self.num_envs, actions.len())?;
-        // A branch-free scan first (vectorised); the slow search only on failure.
-        let bad = actions.iter().zip(0..).fold(false, |bad, (&a, e)| {
-            bad | ((a >= 2) & active.is_none_or(|m: &[bool]| m[e]))
-        });
-        if !bad {
-            return Ok(());
-        }
-        let env = (0..actions.len())
-            .find(|&e| actions[e] >= 2 && active.is_none_or(|m| m[e]))
-            .unwrap_or(0);
-        Err(Error::Action {
-            env,
-            action: actions[env],
-            env_id: format!("{} ({what})", self.spec.id),
-            num_actions: 2,
-        })
+        check_actions(actions, 2, active, || format!("{} ({what})", self.spec.id))
     }
 
     fn run_pass(&mut self, pass: Pass, actions: &[u32], adversary_actions: &[u32]) {
