@@ -45,7 +45,7 @@ use pyo3::prelude::*;
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows};
 use super::parallel::{
-    SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
+    SplitColumns, done_envs, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
@@ -760,7 +760,7 @@ fn write_state_row(qpos: &[f64], qvel: &[f64], row: &mut [f32]) {
 fn reset_done(params: &KernelParams, mut columns: Columns<'_>, first_env: usize) {
     let terminated = std::mem::take(&mut columns.record.terminated);
     let truncated = std::mem::take(&mut columns.record.truncated);
-    for_each_done(terminated, truncated, |index| {
+    for index in done_envs(terminated, truncated) {
         if !columns.won[index] {
             write_state_row(
                 &columns.qpos[index * NQ..(index + 1) * NQ],
@@ -770,7 +770,7 @@ fn reset_done(params: &KernelParams, mut columns: Columns<'_>, first_env: usize)
         }
         let episode = columns.record.episode[index] + 1;
         start_episode(params, &mut columns, index, first_env + index, episode);
-    });
+    }
 }
 
 // ---------------------------------------------------------------------------------------

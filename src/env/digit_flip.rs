@@ -25,7 +25,7 @@
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows, write_one_hot, write_raw};
 use super::parallel::{
-    SplitColumns, for_each_chunk, for_each_done, for_each_row_chunk, split_column, split_inputs,
+    SplitColumns, done_envs, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
@@ -176,6 +176,9 @@ struct Packing {
     words: usize,
     /// Digits drawn from one 64-bit random value at reset.
     digits_per_draw: usize,
+    /// How a one-value board's digits come out of its random value, several per
+    /// multiplication (see [`Packing::digits_of_one_value`]).
+    groups: DigitGroups,
     /// `(word index << 8) | shift` of each digit position.
     locate: [u16; MAX_DIGITS],
 }
@@ -215,8 +218,50 @@ impl Packing {
             per_word,
             words,
             digits_per_draw: draws_per_value(values),
+            groups: DigitGroups::new(n, values, bits),
             locate,
         }
+    }
+
+    /// Whether every digit of a board comes from one 64-bit random value.
+    fn one_value_per_board(&self) -> bool {
+        self.n <= self.digits_per_draw
+    }
+
+    /// The `n` digits that a [`Fraction`] chain over `value` draws (the first in the lowest
+    /// bits), when [`Packing::one_value_per_board`]. `k` draws of the chain are one
+    /// multiplication by `values^k`: its high word is the `k` digits as a base-`values`
+    /// number (first digit most significant) and its low word the fraction after them. So
+    /// the digits come `k` at a time, unpacked by a table; the same digits, a fraction of
+    /// the multiplications and shifts.
+    #[inline(always)]
+    fn digits_of_one_value(&self, value: u64) -> u64 {
+        let groups = &self.groups;
+        let mut packed = 0u64;
+        let mut shift = 0;
+        let Some(table) = groups.table else {
+            let mut fraction = Fraction(value);
+            for _ in 0..self.n {
+                packed |= fraction.below(self.values) << shift;
+                shift += self.bits;
+            }
+            return packed;
+        };
+        let mut fraction = value;
+        for _ in 0..groups.whole {
+            let product = fraction as u128 * groups.power as u128;
+            let high = (product >> 64) as usize;
+            packed |= (table[high % GROUP_TABLE_LEN] as u64) << shift;
+            fraction = product as u64;
+            shift += groups.bits;
+        }
+        if groups.tail_power > 1 {
+            // The last `tail < k` digits, as the leading digits of a `k`-digit number.
+            let high = ((fraction as u128 * groups.tail_power as u128) >> 64) as u64;
+            let index = (high * groups.tail_scale) as usize;
+            packed |= (table[index % GROUP_TABLE_LEN] as u64) << shift;
+        }
+        packed
     }
 
     /// Word index and bit shift of digit `position`. `W` is the word count when known at
@@ -256,6 +301,36 @@ impl Packing {
         }
     }
 
+    /// Writes the digits of a one-word board as bytes (`out.len()` of them, at most `n`).
+    /// With BMI2, one `pdep` spreads eight digits into the eight bytes of a word.
+    #[inline(always)]
+    fn unpack_word(&self, word: u64, out: &mut [u8]) {
+        #[cfg(all(target_arch = "x86_64", target_feature = "bmi2"))]
+        {
+            // Every byte holds one digit's bits (`bits <= 8`).
+            let spread = self.mask * 0x0101_0101_0101_0101;
+            let mut rest = word;
+            let mut chunks = out.chunks_exact_mut(8);
+            for chunk in &mut chunks {
+                chunk.copy_from_slice(&pdep(rest, spread).to_le_bytes());
+                rest = rest.checked_shr(8 * self.bits).unwrap_or(0);
+            }
+            let tail = chunks.into_remainder();
+            let bytes = pdep(rest, spread).to_le_bytes();
+            for (slot, byte) in tail.iter_mut().zip(bytes) {
+                *slot = byte;
+            }
+        }
+        #[cfg(not(all(target_arch = "x86_64", target_feature = "bmi2")))]
+        {
+            let mut shift = 0;
+            for slot in out {
+                *slot = ((word >> shift) & self.mask) as u8;
+                shift += self.bits;
+            }
+        }
+    }
+
     /// The word with digit at `shift` incremented modulo `r + 1`, branch-free.
     #[inline(always)]
     fn flipped<W: Word>(&self, word: W, shift: u32) -> W {
@@ -274,6 +349,93 @@ impl Packing {
     fn moved(&self, cursor: u32) -> u32 {
         let next = cursor + 1;
         if next == self.n as u32 { 0 } else { next }
+    }
+}
+
+/// BMI2's parallel bit deposit: the low bits of `value` into the set bits of `mask`.
+#[cfg(all(target_arch = "x86_64", target_feature = "bmi2"))]
+#[inline(always)]
+fn pdep(value: u64, mask: u64) -> u64 {
+    // SAFETY: compiled only when the whole build enables BMI2 (the cfg above), so every CPU
+    // this binary runs on has the instruction.
+    unsafe { std::arch::x86_64::_pdep_u64(value, mask) }
+}
+
+/// Entries of a [`DIGIT_GROUPS`] table.
+const GROUP_TABLE_LEN: usize = 256;
+/// Digit value counts `r + 1` with a [`DIGIT_GROUPS`] table; larger ones draw one digit
+/// per multiplication.
+const MAX_GROUPED_VALUES: u64 = 16;
+
+/// For `values` in `2..=16`, with `k` the most digits such that `values^k <= 256`: entry
+/// `h < values^k` packs the `k` base-`values` digits of `h`, the most significant in the
+/// lowest bits, `digit_bits(values - 1)` bits each. Built at compile time.
+static DIGIT_GROUPS: [[u32; GROUP_TABLE_LEN]; MAX_GROUPED_VALUES as usize + 1] = {
+    let mut tables = [[0u32; GROUP_TABLE_LEN]; MAX_GROUPED_VALUES as usize + 1];
+    let mut values = 2;
+    while values <= MAX_GROUPED_VALUES {
+        let bits = u64::BITS - (values - 1).leading_zeros();
+        let (per_group, count) = group_len(values);
+        let mut number = 0;
+        while number < count {
+            let (mut rest, mut position, mut packed) = (number, per_group, 0u64);
+            while position > 0 {
+                position -= 1;
+                packed |= (rest % values) << (position * bits);
+                rest /= values;
+            }
+            tables[values as usize][number as usize] = packed as u32;
+            number += 1;
+        }
+        values += 1;
+    }
+    tables
+};
+
+/// `(k, values^k)` for the largest `k` with `values^k <= GROUP_TABLE_LEN`.
+const fn group_len(values: u64) -> (u32, u64) {
+    let (mut per_group, mut count) = (0, 1);
+    while count * values <= GROUP_TABLE_LEN as u64 {
+        count *= values;
+        per_group += 1;
+    }
+    (per_group, count)
+}
+
+/// How [`Packing::digits_of_one_value`] splits a board of `n` digits: `whole` groups of
+/// `k` digits, then a tail of `n mod k`.
+#[derive(Clone, Copy, Debug)]
+struct DigitGroups {
+    /// `None` above [`MAX_GROUPED_VALUES`]: one digit per multiplication.
+    table: Option<&'static [u32; GROUP_TABLE_LEN]>,
+    /// `values^k`.
+    power: u64,
+    /// Bits of a group, `k * bits`.
+    bits: u32,
+    whole: u32,
+    /// `values^(n mod k)` (1 without a tail).
+    tail_power: u64,
+    /// `values^(k - n mod k)`: makes the tail the leading digits of a table entry.
+    tail_scale: u64,
+}
+
+impl DigitGroups {
+    fn new(n: usize, values: u64, bits: u32) -> Self {
+        let (per_group, power, table) = if values <= MAX_GROUPED_VALUES {
+            let (per_group, power) = group_len(values);
+            (per_group, power, Some(&DIGIT_GROUPS[values as usize]))
+        } else {
+            (1, values, None)
+        };
+        let tail = n as u32 % per_group;
+        DigitGroups {
+            table,
+            power,
+            bits: per_group * bits,
+            whole: n as u32 / per_group,
+            tail_power: values.pow(tail),
+            tail_scale: values.pow(per_group - tail),
+        }
     }
 }
 
@@ -1126,69 +1288,91 @@ fn step_one_word<W: Word, const ADVERSARY: u8>(
     }
 }
 
+/// A one-word board of uniform digits drawn from counters `first..` of `key`: the digits of
+/// [`draw_digits`], in a register.
+#[inline(always)]
+fn draw_board<W: Word>(packing: &Packing, key: StreamKey, first: u64) -> W {
+    if packing.one_value_per_board() {
+        return W::from_u64(packing.digits_of_one_value(key.draw(first)));
+    }
+    let (values, bits) = (packing.values, packing.bits);
+    let mut packed = 0u64;
+    let mut shift = 0;
+    let mut fraction = Fraction(0);
+    let mut counter = first;
+    let mut left = 0;
+    for _ in 0..packing.n {
+        // Same refill points as `draw_digits`: a fresh value every `digits_per_draw`.
+        if left == 0 {
+            fraction = Fraction(key.draw(counter));
+            counter += 1;
+            left = packing.digits_per_draw;
+        }
+        left -= 1;
+        packed |= fraction.below(values) << shift;
+        shift += bits;
+    }
+    W::from_u64(packed)
+}
+
 /// [`reset_done`] for one-word rows: the same draws as [`reset_env`] (so both paths give
 /// identical episodes), with every row held in a register.
 fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env: usize) {
     let packing = params.packing;
-    let (n, values, bits, state_len) = (packing.n, packing.values, packing.bits, params.state_len);
-    let draw_word = |key: StreamKey, counter: &mut u64| {
-        let mut packed = 0u64;
-        let mut shift = 0;
-        if n <= packing.digits_per_draw {
-            // The usual case: every digit from one value, no refill test per digit.
-            let mut fraction = Fraction(key.draw(*counter));
-            *counter += 1;
-            for _ in 0..n {
-                packed |= fraction.below(values) << shift;
-                shift += bits;
-            }
-            return W::from_u64(packed);
-        }
-        let mut fraction = Fraction(0);
-        let mut left = 0;
-        for _ in 0..n {
-            // Same refill points as `draw_digits`: a fresh value every `digits_per_draw`.
-            if left == 0 {
-                fraction = Fraction(key.draw(*counter));
-                *counter += 1;
-                left = packing.digits_per_draw;
-            }
-            left -= 1;
-            packed |= fraction.below(values) << shift;
-            shift += bits;
-        }
-        W::from_u64(packed)
-    };
-    for_each_done(columns.record.terminated, columns.record.truncated, |env| {
-        let final_row = &mut columns.record.final_states[env * state_len..(env + 1) * state_len];
+    let (n, state_len) = (packing.n, params.state_len);
+    // Values per board: digits from counters `0..draws`, cursors from `draws`, goals from
+    // `draws + 1` on, `draws` values per attempt.
+    let draws = n.div_ceil(packing.digits_per_draw) as u64;
+    let draw_word = |key: StreamKey, first: u64| draw_board::<W>(&packing, key, first);
+    let Columns {
+        digits,
+        goal,
+        anti_goal,
+        cursor,
+        adversary_cursor,
+        stream,
+        record,
+        ..
+    } = columns;
+    let StepSlices {
+        terminated,
+        truncated,
+        steps,
+        episode: episodes,
+        final_states,
+        ..
+    } = record;
+    for env in done_envs(terminated, truncated) {
+        let final_row = &mut final_states[env * state_len..(env + 1) * state_len];
         let (digits_out, cursors_out) = final_row.split_at_mut(n);
-        packing.unpack(&columns.digits[env..env + 1], digits_out);
-        cursors_out[0] = columns.cursor[env] as u8;
+        packing.unpack_word(digits[env].to_u64(), digits_out);
+        cursors_out[0] = cursor[env] as u8;
         if params.with_cursor_q {
-            cursors_out[1] = columns.adversary_cursor[env] as u8;
+            cursors_out[1] = adversary_cursor[env] as u8;
         }
 
-        let episode = columns.record.episode[env] + 1;
-        columns.record.episode[env] = episode;
+        let episode = episodes[env] + 1;
+        episodes[env] = episode;
         let key = episode_key(params.seed_key, (first_env + env) as u64, episode);
-        let mut counter = 0;
-        let digits = draw_word(key, &mut counter);
-        let mut cursors = Fraction(key.draw(counter));
-        counter += 1;
-        columns.cursor[env] = cursors.below(n as u64) as u32;
-        columns.adversary_cursor[env] = cursors.below(n as u64) as u32;
-        let mut goal = draw_word(key, &mut counter);
-        while goal == digits {
-            goal = draw_word(key, &mut counter);
+        // Digits, cursors and the first goal do not depend on each other.
+        let new_digits = draw_word(key, 0);
+        let mut cursors = Fraction(key.draw(draws));
+        let mut new_goal = draw_word(key, draws + 1);
+        cursor[env] = cursors.below(n as u64) as u32;
+        adversary_cursor[env] = cursors.below(n as u64) as u32;
+        let mut attempt = 1;
+        while new_goal == new_digits {
+            new_goal = draw_word(key, draws + 1 + attempt * draws);
+            attempt += 1;
         }
-        columns.digits[env] = digits;
-        columns.goal[env] = goal;
+        digits[env] = new_digits;
+        goal[env] = new_goal;
         if params.needs_anti_goal {
-            columns.anti_goal[env] = anti_goal_word(&packing, goal, params.anti_goal);
+            anti_goal[env] = anti_goal_word(&packing, new_goal, params.anti_goal);
         }
-        columns.record.steps[env] = 0;
-        columns.stream[env] = key.0;
-    });
+        steps[env] = 0;
+        stream[env] = key.0;
+    }
 }
 
 /// Saves the final state of every done env of the chunk and starts its next episode.
@@ -1196,7 +1380,8 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
     let words = columns.words;
     let n = params.packing.n;
     let state_len = params.state_len;
-    for_each_done(columns.record.terminated, columns.record.truncated, |env| {
+    let (terminated, truncated) = (&*columns.record.terminated, &*columns.record.truncated);
+    for env in done_envs(terminated, truncated) {
         let range = env * words..(env + 1) * words;
         let final_row = &mut columns.record.final_states[env * state_len..(env + 1) * state_len];
         params
@@ -1220,7 +1405,7 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
             &mut columns.record.steps[env],
             &mut columns.stream[env],
         );
-    });
+    }
 }
 
 impl BatchEnv for DigitFlip {
@@ -1449,6 +1634,34 @@ mod tests {
                     assert_eq!((env.record.steps[index], steps), (0, 0));
                 }
             });
+        }
+    }
+
+    /// Digits by groups are the digits of one multiplication per digit, for every digit
+    /// count, every tail length and every value count with and without a table.
+    #[test]
+    fn grouped_digits_match_the_fraction_chain() {
+        let key = StreamKey::new(&[17]);
+        for values in 2..=20u64 {
+            let r = values as u32 - 1;
+            let bits = Packing::digit_bits(r);
+            for n in 1..=(64 / bits as usize).min(draws_per_value(values)) {
+                let packing = Packing::new(n, r, 64);
+                assert!(packing.one_value_per_board());
+                for counter in 0..200 {
+                    let value = key.draw(counter);
+                    let mut fraction = Fraction(value);
+                    let mut expected = 0u64;
+                    for position in 0..n as u32 {
+                        expected |= fraction.below(values) << (position * bits);
+                    }
+                    assert_eq!(
+                        packing.digits_of_one_value(value),
+                        expected,
+                        "values {values}, n {n}, value {value:#x}"
+                    );
+                }
+            }
         }
     }
 

@@ -252,11 +252,12 @@ pub fn split_inputs<T>(input: &[T], mid: usize) -> (&[T], &[T]) {
     }
 }
 
-/// Calls `reset(env)` for every env of a chunk that is terminated or truncated, in
-/// increasing order. Done envs are rare (about one in fifty per step), so the flags are
-/// scanned eight at a time as one 64-bit word and only set bytes are visited.
+/// The envs of a chunk that are terminated or truncated, in increasing order. Done envs
+/// are rare (about one in fifty per step), so the flags are scanned eight at a time as one
+/// 64-bit word and only set bytes are visited. An iterator rather than a callback, so that
+/// a reset written as the body of a `for` loop inlines into the scan.
 #[inline]
-pub fn for_each_done(terminated: &[bool], truncated: &[bool], mut reset: impl FnMut(usize)) {
+pub fn done_envs<'a>(terminated: &'a [bool], truncated: &'a [bool]) -> DoneEnvs<'a> {
     debug_assert_eq!(terminated.len(), truncated.len());
     let len = terminated.len().min(truncated.len());
     // SAFETY: `bool` has size 1 and alignment 1 and its only values are the bytes 0 and 1,
@@ -267,20 +268,55 @@ pub fn for_each_done(terminated: &[bool], truncated: &[bool], mut reset: impl Fn
             std::slice::from_raw_parts(truncated.as_ptr().cast::<u8>(), len),
         )
     };
-    let blocks = terminated.chunks_exact(8).zip(truncated.chunks_exact(8));
-    for (block, (a, b)) in blocks.enumerate() {
-        let mut done = u64::from_le_bytes(a.try_into().expect("8 bytes"))
-            | u64::from_le_bytes(b.try_into().expect("8 bytes"));
-        while done != 0 {
-            let byte = done.trailing_zeros() / 8;
-            reset(block * 8 + byte as usize);
-            done &= !(0xFFu64 << (byte * 8));
-        }
+    DoneEnvs {
+        terminated,
+        truncated,
+        next_block: 0,
+        block_start: 0,
+        done: 0,
     }
-    for env in len / 8 * 8..len {
-        if terminated[env] | truncated[env] != 0 {
-            reset(env);
+}
+
+/// See [`done_envs`].
+pub struct DoneEnvs<'a> {
+    terminated: &'a [u8],
+    truncated: &'a [u8],
+    /// First env of the next block of eight to load.
+    next_block: usize,
+    /// First env of the block `done` holds.
+    block_start: usize,
+    /// One byte per env of the current block, non-zero where done and not yet visited.
+    done: u64,
+}
+
+impl Iterator for DoneEnvs<'_> {
+    type Item = usize;
+
+    #[inline]
+    fn next(&mut self) -> Option<usize> {
+        while self.done == 0 {
+            let start = self.next_block;
+            let (terminated, truncated) = (self.terminated.get(start..)?, &self.truncated[start..]);
+            if terminated.is_empty() {
+                return None;
+            }
+            self.done =
+                if let (Some(a), Some(b)) = (terminated.first_chunk(), truncated.first_chunk()) {
+                    u64::from_le_bytes(*a) | u64::from_le_bytes(*b)
+                } else {
+                    // The last, partial block: its bytes, zero-padded.
+                    let mut block = [0u8; 8];
+                    for (slot, (&a, &b)) in block.iter_mut().zip(terminated.iter().zip(truncated)) {
+                        *slot = a | b;
+                    }
+                    u64::from_le_bytes(block)
+                };
+            self.block_start = start;
+            self.next_block = start + 8;
         }
+        let byte = self.done.trailing_zeros() / 8;
+        self.done &= !(0xFFu64 << (byte * 8));
+        Some(self.block_start + byte as usize)
     }
 }
 
