@@ -9,20 +9,18 @@ mod env_step {
     use criterion::{BenchmarkId, Criterion, Throughput};
     use igoal::bench::{ACTION_BATCHES, random_actions};
     use igoal::env::BatchEnv;
+    use igoal::env::parallel::Team;
     use igoal::env::registry::{self, EnvOptions};
     use igoal::with_env;
 
-    /// DigitFlip(9,4) and BitFlip(50) at N in {1024, 4096, 65536} on 1 and 2 threads, with
-    /// actions generated before the clock starts.
+    /// DigitFlip(9,4) and BitFlip(50) at N in {1024, 4096, 65536} on a team of 1 and 2
+    /// threads, with actions generated before the clock starts.
     pub fn bench(c: &mut Criterion) {
         let mut group = c.benchmark_group("env_step");
         for id in ["digitflip:9,4", "bitflip:50"] {
             for num_envs in [1024usize, 4096, 65536] {
                 for threads in [1usize, 2] {
-                    let pool = rayon::ThreadPoolBuilder::new()
-                        .num_threads(threads)
-                        .build()
-                        .unwrap();
+                    let team = Team::new(threads).unwrap();
                     let mut any = registry::make(id, num_envs, &EnvOptions::default()).unwrap();
                     group.throughput(Throughput::Elements(num_envs as u64));
                     let name = format!("{id}/threads={threads}");
@@ -31,9 +29,9 @@ mod env_step {
                             let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
                             env.reset(1);
                             let mut step = 0;
-                            // One pool.install around the whole timing loop, as a learner
-                            // would run: the workers stay hot between lockstep steps.
-                            pool.install(|| {
+                            // One install around the whole timing loop, as a learner would
+                            // run: the workers stay hot between lockstep steps.
+                            team.install(|| {
                                 b.iter(|| {
                                     env.step(&actions[step % ACTION_BATCHES]).unwrap();
                                     step += 1;

@@ -13,7 +13,7 @@ out="benches/runs/$(date -u +%Y-%m-%d)-${module}.txt"
     echo "machine: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores, $(free -g | awk '/Mem:/{print $2}') GiB"
     echo "rustc: $(rustc --version)"
     echo "load average before: $(cut -d' ' -f1-3 /proc/loadavg)"
-    echo "threads: as in each benchmark's name (rayon pool per benchmark)"
+    echo "threads: as in each benchmark's name (env_step: a parallel::Team per benchmark)"
     echo "unit: env-steps (one env of the batch advanced by one agent action, auto-reset included)"
     echo
     cargo bench --bench benches -- "${module}" 2>&1 | grep -E '^(env_step|physics|[a-z_]+/)|time:|thrpt:' || true
