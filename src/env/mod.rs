@@ -3,7 +3,7 @@
 //!
 //! An env type owns one column per state variable (digits, cursors, step counters, ...) with
 //! one entry per env of the batch, and its `step` is a branch-free kernel over index ranges of
-//! those columns, split over rayon workers by [`parallel::for_each_chunk`]. Every env declares
+//! those columns, split over threads by [`parallel::for_each_chunk`]. Every env declares
 //! its [`EnvSpec`] (row sizes, dtypes, actions, step limit) at construction, before anything
 //! runs, and allocates all its buffers then: `step` allocates nothing.
 //!
