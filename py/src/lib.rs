@@ -8,8 +8,7 @@
 //!
 //! Invariant: Python is only ever called from the thread that called into this module;
 //! Rust compute (env steps, training, forward passes) runs detached from the interpreter,
-//! and rayon workers never see a Python object (except [`bench`]'s CLEVR-Play kernel calls,
-//! made while the calling thread waits detached).
+//! and rayon workers never see a Python object.
 
 /// `with_env!` over the discrete envs the Python door offers: CLEVR-Play's f32 rows are
 /// refused when a vector env or policy is built ([`clevr_play_not_offered`]), so its arm
