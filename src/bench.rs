@@ -311,12 +311,17 @@ pub fn bench_physics_bridge(
     })
 }
 
-/// Runs `work` on this thread with a fresh [`Team`] of `threads` threads installed: the env
-/// passes inside it run on the team. (CLEVR-Play's draw-ahead of episodes runs on rayon's
-/// current pool, which `RAYON_NUM_THREADS` sizes.)
-pub fn on_threads<T>(threads: usize, work: impl FnOnce() -> Result<T>) -> Result<T> {
+/// Runs `work` on a fresh rayon pool of `threads` threads, the caller one of its members,
+/// with a [`Team`] of as many installed: the env passes run on the team; other parallel work
+/// (CLEVR-Play's draw-ahead of episodes and finite check) runs on the pool, which the
+/// caller can help instead of blocking on it from outside.
+pub fn on_threads<T: Send>(threads: usize, work: impl FnOnce() -> Result<T> + Send) -> Result<T> {
     if threads == 0 {
         return Err(Error::parameter("threads", "0 threads; use at least 1"));
     }
-    Team::new(threads)?.install(work)
+    let pool = rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|error| Error::Message(format!("could not start {threads} threads: {error}")))?;
+    pool.install(|| Team::new(threads)?.install(work))
 }

@@ -81,6 +81,9 @@ struct BenchPhysicsArgs {
     /// Alternating rounds (raw, bridge, raw, ...); the best of each is reported.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
+    /// Threads for the env's own work; default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
     /// Print JSON.
     #[arg(long)]
     json: bool,
@@ -338,12 +341,12 @@ fn run(cli: Cli) -> igoal::Result<()> {
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
-            let report = igoal::bench::bench_physics_bridge(
-                args.backend,
-                args.envs,
-                args.steps,
-                args.rounds,
-            )?;
+            let threads = args
+                .threads
+                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let report = igoal::bench::on_threads(threads, || {
+                igoal::bench::bench_physics_bridge(args.backend, args.envs, args.steps, args.rounds)
+            })?;
             if args.json {
                 print_json(&report);
             } else {

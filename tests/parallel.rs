@@ -238,3 +238,43 @@ fn a_dropped_team_stops_its_workers() {
         drop(team);
     }
 }
+
+/// `for_each_chunk_upto` cuts for at most its thread count, never more than the runner has.
+#[test]
+fn chunks_upto_a_thread_count() {
+    use igoal::env::parallel::{SplitColumns, for_each_chunk_upto};
+    struct Ids<'a>(&'a mut [usize]);
+    impl SplitColumns for Ids<'_> {
+        fn num_envs(&self) -> usize {
+            self.0.len()
+        }
+        fn split_at(self, mid: usize) -> (Self, Self) {
+            let (left, right) = self.0.split_at_mut(mid);
+            (Ids(left), Ids(right))
+        }
+    }
+    let num_envs = 8 * CHUNK_ENVS;
+    for (threads, upto, chunks) in [
+        (Threads::Rayon(4), 3, 3),
+        (Threads::Rayon(4), usize::MAX, 4),
+        (Threads::Team(4), 2, 2),
+        (Threads::Team(2), 8, 2),
+        (Threads::Team(3), 1, 1),
+    ] {
+        let mut ids = vec![usize::MAX; num_envs];
+        let calls = AtomicUsize::new(0);
+        run_on(threads, || {
+            for_each_chunk_upto(Ids(&mut ids), 0, upto, &|chunk: Ids<'_>, first| {
+                calls.fetch_add(1, Ordering::Relaxed);
+                for (offset, id) in chunk.0.iter_mut().enumerate() {
+                    *id = first + offset;
+                }
+            })
+        });
+        assert_eq!(calls.into_inner(), chunks, "{threads:?} up to {upto}");
+        assert!(
+            ids.iter().enumerate().all(|(env, &id)| env == id),
+            "{threads:?}"
+        );
+    }
+}

@@ -5,9 +5,10 @@
 //! the `igoal` binary embeds (a GPU box with its own CUDA Python): the same Rust env and
 //! bridge, calling the physics kernels of the host interpreter's `sys.path`.
 //!
-//! Threads: the benchmark runs on the calling thread, detached from the interpreter, with a
-//! [`Team`](igoal::env::parallel::Team) of `threads` threads for the env's passes;
-//! CLEVR-Play's kernel calls re-attach on that same thread.
+//! Threads: the benchmark runs on a rayon pool of its own ([`igoal::bench::on_threads`])
+//! while the calling thread waits detached from the interpreter; CLEVR-Play's kernel calls
+//! re-attach from that pool's thread (the GIL is free then). This is the one place where
+//! Python is called from a thread other than the caller's.
 
 use igoal::env::registry::EnvOptions;
 use pyo3::prelude::*;

@@ -8,7 +8,8 @@
 //!
 //! Invariant: Python is only ever called from the thread that called into this module;
 //! Rust compute (env steps, training, forward passes) runs detached from the interpreter,
-//! and rayon workers never see a Python object.
+//! and rayon workers never see a Python object (except [`bench`]'s CLEVR-Play kernel calls,
+//! made from the benchmark's own thread while the caller waits detached).
 
 /// `with_env!` over the discrete envs the Python door offers: CLEVR-Play's f32 rows are
 /// refused when a vector env or policy is built ([`clevr_play_not_offered`]), so its arm

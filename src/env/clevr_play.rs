@@ -47,8 +47,8 @@ use pyo3::prelude::*;
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows};
 use super::parallel::{
-    CHUNK_ENVS, SplitColumns, done_envs, for_each_chunk, for_each_row_chunk, split_column,
-    split_inputs,
+    CHUNK_ENVS, SplitColumns, done_envs, for_each_chunk, for_each_chunk_upto, for_each_row_chunk,
+    split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
@@ -699,9 +699,12 @@ impl ClevrPlay {
         };
         let kernel = &mut self.kernel;
         let stop = AtomicBool::new(false);
+        // One core stays with this thread: the kernel's own host work (input checks, copies,
+        // launches) is the step's critical path.
+        let helpers = rayon::current_num_threads().saturating_sub(1).max(1);
         rayon::in_place_scope(|scope| {
             scope.spawn(|_| {
-                for_each_chunk(ahead, 0, &|chunk, first| {
+                for_each_chunk_upto(ahead, 0, helpers, &|chunk, first| {
                     draw_ahead(&params, chunk, first, &stop)
                 })
             });

@@ -108,9 +108,20 @@ where
     C: SplitColumns,
     F: Fn(C, usize) + Sync,
 {
+    for_each_chunk_upto(columns, first_env, usize::MAX, kernel);
+}
+
+/// [`for_each_chunk`] on at most `max_threads` threads (chunks for that many): for work
+/// whose results do not depend on the split and that should leave cores to other threads
+/// (CLEVR-Play's draw-ahead, running beside the thread in the physics kernel).
+pub fn for_each_chunk_upto<C, F>(columns: C, first_env: usize, max_threads: usize, kernel: &F)
+where
+    C: SplitColumns,
+    F: Fn(C, usize) + Sync,
+{
     let runner = RUNNER.get();
     let len = columns.num_envs();
-    let chunk = chunk_len(len, current_threads());
+    let chunk = chunk_len(len, current_threads().min(max_threads));
     if len <= chunk {
         kernel(columns, first_env);
         return;
