@@ -3,7 +3,7 @@
 use std::time::Instant;
 
 use crate::env::BatchEnv;
-use crate::env::parallel::Team;
+use crate::env::parallel::{Team, rayon_pool};
 use crate::env::registry::{self, EnvOptions};
 use crate::error::{Error, Result};
 use crate::rng::{StreamKey, uniform_below};
@@ -112,10 +112,7 @@ pub fn bench_train(steps: u64, env: Option<&str>) -> Result<Vec<TrainBenchReport
         ("[64,64], 1 update / step", 1, vec![64, 64]),
         ("[256,256], 1 update / 4 steps", 4, vec![256, 256]),
     ];
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(1)
-        .build()
-        .map_err(|error| Error::Message(format!("could not start a thread: {error}")))?;
+    let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
     for (label, train_freq, hidden) in variants {
         let mut config: RunConfig = base.clone();
@@ -316,12 +313,5 @@ pub fn bench_physics_bridge(
 /// (CLEVR-Play's draw-ahead of episodes and finite check) runs on the pool, which the
 /// caller can help instead of blocking on it from outside.
 pub fn on_threads<T: Send>(threads: usize, work: impl FnOnce() -> Result<T> + Send) -> Result<T> {
-    if threads == 0 {
-        return Err(Error::parameter("threads", "0 threads; use at least 1"));
-    }
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .build()
-        .map_err(|error| Error::Message(format!("could not start {threads} threads: {error}")))?;
-    pool.install(|| Team::new(threads)?.install(work))
+    rayon_pool(threads)?.install(|| Team::new(threads)?.install(work))
 }

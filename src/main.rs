@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 use igoal::algo::Algo;
+use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, AntiGoal};
 use igoal::experiment::{self, RunConfig};
@@ -205,15 +206,8 @@ impl TrainArgs {
 fn train(args: &TrainArgs) -> igoal::Result<()> {
     use std::io::IsTerminal;
     let config = args.resolve()?;
-    let threads = args
-        .threads
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
-    let pool = rayon::ThreadPoolBuilder::new()
-        .num_threads(threads.max(1))
-        .build()
-        .map_err(|error| {
-            igoal::Error::Message(format!("could not start {threads} threads: {error}"))
-        })?;
+    let threads = args.threads.unwrap_or_else(available_threads);
+    let pool = rayon_pool(threads.max(1))?;
     let bar = indicatif::ProgressBar::new(config.steps * config.seeds as u64);
     if std::io::stderr().is_terminal() && !args.json {
         bar.set_style(
@@ -341,9 +335,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
-            let threads = args
-                .threads
-                .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()));
+            let threads = args.threads.unwrap_or_else(available_threads);
             let report = igoal::bench::on_threads(threads, || {
                 igoal::bench::bench_physics_bridge(args.backend, args.envs, args.steps, args.rounds)
             })?;

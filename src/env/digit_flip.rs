@@ -1299,24 +1299,9 @@ fn draw_board<W: Word>(packing: &Packing, key: StreamKey, first: u64) -> W {
     if packing.one_value_per_board() {
         return W::from_u64(packing.digits_of_one_value(key.draw(first)));
     }
-    let (values, bits) = (packing.values, packing.bits);
-    let mut packed = 0u64;
-    let mut shift = 0;
-    let mut fraction = Fraction(0);
-    let mut counter = first;
-    let mut left = 0;
-    for _ in 0..packing.n {
-        // Same refill points as `draw_digits`: a fresh value every `digits_per_draw`.
-        if left == 0 {
-            fraction = Fraction(key.draw(counter));
-            counter += 1;
-            left = packing.digits_per_draw;
-        }
-        left -= 1;
-        packed |= fraction.below(values) << shift;
-        shift += bits;
-    }
-    W::from_u64(packed)
+    let (mut row, mut counter) = ([W::default()], first);
+    draw_digits(packing, key, &mut counter, &mut row);
+    row[0]
 }
 
 /// [`reset_done`] for one-word rows: the same draws as [`reset_env`] (so both paths give

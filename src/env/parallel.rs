@@ -91,6 +91,22 @@ pub fn current_threads() -> usize {
     }
 }
 
+/// The threads this machine offers (1 where unknown): the default thread count of the CLI.
+pub fn available_threads() -> usize {
+    thread::available_parallelism().map_or(1, |n| n.get())
+}
+
+/// A rayon pool of `threads` threads (at least 1), or an error saying why it could not start.
+pub fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool> {
+    if threads == 0 {
+        return Err(Error::parameter("threads", "0 threads; use at least 1"));
+    }
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .build()
+        .map_err(|error| Error::Message(format!("could not start {threads} threads: {error}")))
+}
+
 /// A bundle of column slices covering a contiguous range of envs.
 pub trait SplitColumns: Sized + Send {
     /// Number of envs covered.
