@@ -307,12 +307,12 @@ fn scripted_optimal_policy_takes_the_optimal_number_of_steps() {
         let mut env = DigitFlip::new(DigitFlipConfig::new(n, r), num_envs).unwrap();
         env.reset(n as u64);
         let policy = ScriptedOptimal::for_env(&env);
-        let mut states = vec![0u8; num_envs * (n + 1)];
+        let mut states = vec![0u8; num_envs * (n + 2)];
         let mut goals = vec![0u8; num_envs * n];
         env.write_states(&mut states);
         env.write_goals(&mut goals);
         let expected: Vec<u32> = states
-            .chunks_exact(n + 1)
+            .chunks_exact(n + 2)
             .zip(goals.chunks_exact(n))
             .map(|(s, g)| optimal_steps(r, &s[..n], s[n] as usize, g))
             .collect();

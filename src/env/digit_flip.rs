@@ -2,8 +2,8 @@
 //!
 //! | item | value |
 //! |---|---|
-//! | state | digits `v[0..n]` in `0..=r`, agent cursor `p` in `0..n`; with an adversary also its cursor `q` |
-//! | state row (`u8`) | `[v_0, ..., v_{n-1}, p]`, then `q` when an adversary is configured |
+//! | state | digits `v[0..n]` in `0..=r`, agent cursor `p` in `0..n`, adversary cursor `q` in `0..n` |
+//! | state row (`u8`) | `[v_0, ..., v_{n-1}, p, q]`, whatever the adversary kind |
 //! | goal row (`u8`) | `[g_0, ..., g_{n-1}]` |
 //! | actions | `0 = FLIP` (`v[p] = (v[p] + 1) mod (r + 1)`), `1 = MOVE` (`p = (p + 1) mod n`) |
 //! | reward | 0 if `v == g` after the step (agent move, then adversary move), else -1 |
@@ -159,9 +159,6 @@ impl DigitFlipConfig {
         Ok(())
     }
 
-    fn has_adversary_cursor(&self) -> bool {
-        self.adversary != AdversaryKind::None
-    }
 }
 
 /// How digits pack into words.
@@ -448,12 +445,15 @@ impl DigitGroups {
 pub struct DigitFlipCodec {
     n: usize,
     r: u32,
-    with_adversary: bool,
 }
 
 impl DigitFlipCodec {
+    /// `[v | p | q]`. The adversary cursor is in every row, with or without an adversary, so
+    /// that one network serves envs with any adversary kind (train against none, evaluate
+    /// against random; IGOAL's mirrored rows): the row layout never depends on the adversary.
+    /// Without an adversary `q` stays where the reset drew it.
     fn state_len(&self) -> usize {
-        self.n + 1 + self.with_adversary as usize
+        self.n + 2
     }
 }
 
@@ -468,7 +468,7 @@ impl RowCodec<u8> for DigitFlipCodec {
 
     fn encoded_len(&self, encoding: Encoding) -> EncodedLen {
         let n = self.n;
-        let cursors = 1 + self.with_adversary as usize;
+        let cursors = 2;
         let values = self.r as usize + 1;
         match encoding {
             Encoding::OneHot => EncodedLen {
@@ -626,7 +626,6 @@ struct KernelParams {
     adversary: AdversaryKind,
     anti_goal: AntiGoal,
     state_len: usize,
-    with_cursor_q: bool,
 }
 
 /// Mutable column slices of a contiguous range of envs, plus the actions they consume.
@@ -721,7 +720,6 @@ impl DigitFlip {
         let codec = DigitFlipCodec {
             n: config.n,
             r: config.r,
-            with_adversary: config.has_adversary_cursor(),
         };
         let spec = EnvSpec {
             id: config.id(),
@@ -779,7 +777,6 @@ impl DigitFlip {
             adversary: self.config.adversary,
             anti_goal: self.config.anti_goal,
             state_len: self.codec.state_len(),
-            with_cursor_q: self.config.has_adversary_cursor(),
         }
     }
 
@@ -830,9 +827,7 @@ impl DigitFlip {
             }
         });
         self.cursor[env] = state[n] as u32;
-        if self.config.has_adversary_cursor() {
-            self.adversary_cursor[env] = state[n + 1] as u32;
-        }
+        self.adversary_cursor[env] = state[n + 1] as u32;
         self.record.steps[env] = 0;
         Ok(())
     }
@@ -1336,9 +1331,7 @@ fn reset_done_one_word<W: Word>(params: &KernelParams, columns: Columns<'_, W>, 
         let (digits_out, cursors_out) = final_row.split_at_mut(n);
         packing.unpack_word(digits[env].to_u64(), digits_out);
         cursors_out[0] = cursor[env] as u8;
-        if params.with_cursor_q {
-            cursors_out[1] = adversary_cursor[env] as u8;
-        }
+        cursors_out[1] = adversary_cursor[env] as u8;
 
         let episode = episodes[env] + 1;
         episodes[env] = episode;
@@ -1377,9 +1370,7 @@ fn reset_done<W: Word>(params: &KernelParams, columns: Columns<'_, W>, first_env
             .packing
             .unpack(&columns.digits[range.clone()], &mut final_row[..n]);
         final_row[n] = columns.cursor[env] as u8;
-        if params.with_cursor_q {
-            final_row[n + 1] = columns.adversary_cursor[env] as u8;
-        }
+        final_row[n + 1] = columns.adversary_cursor[env] as u8;
         let episode = columns.record.episode[env] + 1;
         columns.record.episode[env] = episode;
         reset_env(
@@ -1432,13 +1423,10 @@ impl BatchEnv for DigitFlip {
     }
 
     fn write_states(&self, out: &mut [u8]) {
-        let with_q = self.config.has_adversary_cursor();
         with_words!(&self.words, packed => {
             self.write_packed_rows(&packed.digits, out, self.codec.state_len(), |env, cursors| {
                 cursors[0] = self.cursor[env] as u8;
-                if with_q {
-                    cursors[1] = self.adversary_cursor[env] as u8;
-                }
+                cursors[1] = self.adversary_cursor[env] as u8;
             })
         });
     }
