@@ -306,6 +306,30 @@ impl Mlp {
         workspace: &'workspace mut InferenceWorkspace,
     ) -> &'workspace [f32] {
         self.check_input(input, batch);
+        self.forward_inference_from(0, input, batch, workspace)
+    }
+
+    /// [`forward_inference`](Self::forward_inference) from layer `first_layer` on: `input`
+    /// is `[batch, layer_sizes()[first_layer]]`, the activations that layer reads (after the
+    /// previous layer's ReLU). EHER's ranking computes the first layer itself (it is linear
+    /// in `[s | g]`, so `W_s s` is shared by every candidate goal of a transition) and runs
+    /// the rest here.
+    ///
+    /// # Panics
+    /// If `first_layer` is not a layer or `input` is not `batch` rows of its width.
+    pub fn forward_inference_from<'workspace>(
+        &self,
+        first_layer: usize,
+        input: &[f32],
+        batch: usize,
+        workspace: &'workspace mut InferenceWorkspace,
+    ) -> &'workspace [f32] {
+        assert!(first_layer < self.layers.len(), "no layer {first_layer}");
+        assert_eq!(
+            input.len(),
+            batch * self.layers[first_layer].inputs,
+            "input is not {batch} rows of layer {first_layer}'s width"
+        );
         workspace.reserve(batch, self.max_width());
         let InferenceWorkspace {
             buffers: [first, second],
@@ -313,8 +337,8 @@ impl Mlp {
             ..
         } = workspace;
         let (mut source, mut destination) = (first, second);
-        for (index, layer) in self.layers.iter().enumerate() {
-            let layer_input: &[f32] = if index == 0 {
+        for (index, layer) in self.layers.iter().enumerate().skip(first_layer) {
+            let layer_input: &[f32] = if index == first_layer {
                 input
             } else {
                 &source[..batch * layer.inputs]
