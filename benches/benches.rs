@@ -121,7 +121,7 @@ mod learning {
                 hidden: hidden.clone(),
                 ..DqnConfig::default()
             };
-            let mut agent = QAgent::new(&config, input, 2, 64, 0).unwrap();
+            let mut agent = QAgent::new(&config, spec.one_hot, 2, 64, 0).unwrap();
             sampler
                 .sample(&buffer, &mut stream, &mut UniformSelector, &mut batch)
                 .unwrap();

@@ -5,7 +5,7 @@
 //! | file | contents |
 //! |---|---|
 //! | `config.toml` | the resolved config (rerun with `igoal train --config`) |
-//! | `seeds.csv` | `seed,step,success_rate,mean_success_length,mean_td_error` |
+//! | `seeds.csv` | `seed,step,` then [`SEED_METRICS`]: success rate, mean successful episode length, TD errors (training batches, probe's chosen goals, probe's candidates), fraction of ranked picks |
 //! | `success.csv` | the paper's columns `episode,median,lq,uq` (episode = training step) |
 //! | `success.svg`, `success.png` | median success rate with the inter-quartile band |
 //! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
@@ -19,14 +19,35 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::algo::{Algo, DqnConfig, EvalConfig, EvalPoint, SeedRun, dqn};
+use crate::algo::{
+    Algo, DqnConfig, EvalConfig, EvalPoint, RndConfig, SeedRun, TrainerConfig, trainer,
+};
+use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::error::{Error, Result};
 use crate::nn::{SnapshotMeta, save};
-use crate::replay::UniformSelector;
-use crate::report::{
-    Curve, LineFigure, LongTable, PAPER_METRICS, Series, write_atomic, write_curve_csv,
-};
+use crate::report::{Curve, LineFigure, LongTable, Series, write_atomic, write_curve_csv};
+
+/// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).
+pub const SEED_METRICS: [&str; 6] = [
+    "success_rate",
+    "mean_success_length",
+    "mean_td_error",
+    "chosen_td_error",
+    "candidate_td_error",
+    "ranked_fraction",
+];
+
+fn metric_values(point: &EvalPoint) -> Vec<f64> {
+    vec![
+        point.success_rate,
+        point.mean_success_length,
+        point.mean_td_error,
+        point.chosen_td_error,
+        point.candidate_td_error,
+        point.ranked_fraction,
+    ]
+}
 
 /// Everything that defines a run.
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -46,6 +67,8 @@ pub struct RunConfig {
     /// Envs stepped in lockstep per seed.
     pub num_envs: usize,
     pub dqn: DqnConfig,
+    /// CHER-RND's networks.
+    pub rnd: RndConfig,
     pub eval: EvalConfig,
 }
 
@@ -60,6 +83,7 @@ impl Default for RunConfig {
             steps: 40_000,
             num_envs: 16,
             dqn: DqnConfig::default(),
+            rnd: RndConfig::default(),
             eval: EvalConfig::default(),
         }
     }
@@ -88,8 +112,11 @@ impl RunConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
-        // Building one env checks the id and every env option.
-        registry::make(&self.env, 1, &self.env_options)?;
+        // Building one env of each checks the id and every env option; their specs must
+        // agree, or the trained network could not act in the test episodes.
+        let train = registry::spec(&self.env, &self.env_options)?;
+        let eval = registry::spec(&self.env, &self.eval_options())?;
+        crate::algo::trainer::check_specs_match(&train, &eval, &self.dqn)?;
         if self.seeds == 0 {
             return Err(Error::parameter("seeds", "0; train at least 1 seed"));
         }
@@ -105,7 +132,20 @@ impl RunConfig {
                 "0 with evaluation on; use >= 1 or eval.interval = 0",
             ));
         }
-        self.dqn.validate()
+        self.dqn.validate()?;
+        self.rnd.validate()
+    }
+
+    /// The trainer config of one seed.
+    pub fn trainer_config(&self, seed: u64) -> TrainerConfig {
+        TrainerConfig {
+            algo: self.algo,
+            dqn: self.dqn.clone(),
+            rnd: self.rnd.clone(),
+            eval: self.eval.clone(),
+            steps: self.steps,
+            seed,
+        }
     }
 
     fn eval_options(&self) -> EnvOptions {
@@ -167,18 +207,10 @@ impl RunSummary {
     }
 
     fn table(&self) -> Result<LongTable> {
-        let mut table = LongTable::new(&PAPER_METRICS)?;
+        let mut table = LongTable::new(&SEED_METRICS)?;
         for run in &self.runs {
             for point in &run.evals {
-                table.push(
-                    run.seed,
-                    point.step,
-                    vec![
-                        point.success_rate,
-                        point.mean_success_length,
-                        point.mean_td_error,
-                    ],
-                )?;
+                table.push(run.seed, point.step, metric_values(point))?;
             }
         }
         Ok(table)
@@ -264,37 +296,30 @@ pub fn run_observed(
     Ok(summary)
 }
 
-/// Trains one seed on the env family its id names.
+/// Trains one seed: builds its training and evaluation envs of the family the id names,
+/// then runs the one generic loop on them. Algorithms are the trainer's concern, not this
+/// dispatch's.
 fn train_seed(
     config: &RunConfig,
     seed: u64,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
-    let eval_envs = config.eval.episodes.max(1);
-    macro_rules! train_on {
-        ($make:path) => {{
-            let mut env = $make(&config.env, config.num_envs, &config.env_options)?;
-            let mut eval_env = $make(&config.env, eval_envs, &config.eval_options())?;
-            match config.algo {
-                Algo::Her => dqn::train_observed(
-                    &config.dqn,
-                    &config.eval,
-                    &mut env,
-                    &mut eval_env,
-                    seed,
-                    config.steps,
-                    &mut UniformSelector,
-                    tick,
-                    on_eval,
-                ),
-            }
-        }};
+    fn on<B: BatchEnv>(
+        make: fn(&str, usize, &EnvOptions) -> Result<B>,
+        config: &RunConfig,
+        seed: u64,
+        tick: &(dyn Fn(u64) + Sync),
+        on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+    ) -> Result<SeedRun> {
+        let env = make(&config.env, config.num_envs, &config.env_options)?;
+        let eval_env = make(&config.env, config.eval.episodes.max(1), &config.eval_options())?;
+        trainer::train_observed(config.trainer_config(seed), env, eval_env, tick, on_eval)
     }
     match registry::parse(&config.env)? {
-        EnvId::DigitFlip { .. } => train_on!(registry::make_digit_flip),
-        EnvId::BitFlip { .. } => train_on!(registry::make_bit_flip),
-        EnvId::ClevrPlay => train_on!(registry::make_clevr_play),
+        EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
+        EnvId::BitFlip { .. } => on(registry::make_bit_flip, config, seed, tick, on_eval),
+        EnvId::ClevrPlay => on(registry::make_clevr_play, config, seed, tick, on_eval),
     }
 }
 
@@ -312,12 +337,12 @@ fn prepare_out(out: &Path) -> Result<()> {
 fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result<()> {
     let table = summary.table()?;
     table.write_csv(&out.join("seeds.csv"))?;
-    let label = format!("{} on {}", config.algo.name().to_uppercase(), config.env);
+    let label = format!("{} on {}", config.algo.label(), config.env);
     if !table.rows().is_empty() {
         let success = table.curve("success_rate")?;
         write_curve_csv(&out.join("success.csv"), &success)?;
         LineFigure::success_rate(format!("{label}, {} seeds", config.seeds))
-            .with_series(Series::new(config.algo.name().to_uppercase(), success))
+            .with_series(Series::new(config.algo.label(), success))
             .write(&out.join("success"))?;
         // TD errors are undefined before learning starts; plot the points where every seed has one.
         let td_points: Vec<Vec<(u64, f64)>> = summary
@@ -339,7 +364,7 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
                 "Number of Training Steps",
                 "Mean |TD error|",
             )
-            .with_series(Series::new(config.algo.name().to_uppercase(), td))
+            .with_series(Series::new(config.algo.label(), td))
             .write(&out.join("td_error"))?;
         }
     }

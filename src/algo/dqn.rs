@@ -10,20 +10,16 @@
 //! One seed's run reads top to bottom: [`DqnConfig`], then [`train`] (the loop over
 //! lockstep steps), then [`QAgent::update`] (one gradient step), then helpers.
 
-use std::ops::ControlFlow;
-use std::time::Instant;
+use faer::linalg::matmul::matmul;
+use faer::{Accum, MatMut, MatRef, Par};
 
-use super::eval::{EvalConfig, EvalPoint, Evaluator};
-use crate::env::{BatchEnv, Encoding, RowCodec};
+use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::{
     Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
 };
-use crate::replay::{
-    GoalSelector, HindsightSampler, LearnerBatch, RelabelConfig, ReplayBuffer, ReplayConfig,
-    ReplayWriter,
-};
-use crate::rng::{Stream, StreamKey};
+use crate::replay::{CandidatePairs, LearnerBatch, PairScorer, RelabelConfig};
+use crate::rng::StreamKey;
 
 /// How the target network follows the online one.
 #[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
@@ -168,181 +164,8 @@ impl DqnConfig {
     }
 }
 
-/// What one seed's run produced.
-#[derive(Clone, Debug)]
-pub struct SeedRun {
-    pub seed: u64,
-    pub evals: Vec<EvalPoint>,
-    pub network: Mlp,
-    pub env_steps: u64,
-    pub episodes: u64,
-    pub gradient_steps: u64,
-    pub seconds: f64,
-}
-
-/// Stream tags: each consumer of randomness in a run has its own stream.
-const EXPLORE_TAG: u64 = 0xE9_1057;
-const REPLAY_TAG: u64 = 0x5E_91A7;
+/// Stream tag of the network initialisation.
 const NETWORK_TAG: u64 = 0x4E_7000;
-
-/// Trains one seed for `total_steps` env steps on `env` (stepped in lockstep), evaluating
-/// on `eval_env` every `eval.interval` steps. `selector` chooses relabelled goals (HER:
-/// `UniformSelector`). `progress(steps)` is called after every lockstep step with the env
-/// steps it took.
-#[allow(clippy::too_many_arguments)]
-pub fn train<B: BatchEnv>(
-    config: &DqnConfig,
-    eval: &EvalConfig,
-    env: &mut B,
-    eval_env: &mut B,
-    seed: u64,
-    total_steps: u64,
-    selector: &mut impl GoalSelector<B::Element>,
-    progress: &(dyn Fn(u64) + Sync),
-) -> Result<SeedRun> {
-    train_observed(
-        config,
-        eval,
-        env,
-        eval_env,
-        seed,
-        total_steps,
-        selector,
-        progress,
-        &|_| ControlFlow::Continue(()),
-    )
-}
-
-/// [`train`], calling `on_eval` with each evaluation as soon as it is made (the Python
-/// door reports them to Ray Tune this way). `ControlFlow::Break` stops the seed there: the
-/// returned run holds the evaluations so far and the network as it is.
-#[allow(clippy::too_many_arguments)]
-pub fn train_observed<B: BatchEnv>(
-    config: &DqnConfig,
-    eval: &EvalConfig,
-    env: &mut B,
-    eval_env: &mut B,
-    seed: u64,
-    total_steps: u64,
-    selector: &mut impl GoalSelector<B::Element>,
-    progress: &(dyn Fn(u64) + Sync),
-    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
-) -> Result<SeedRun> {
-    config.validate()?;
-    let started = Instant::now();
-    let spec = env.spec().clone();
-    let num_envs = env.num_envs();
-    let codec = env.codec().clone();
-    let input_len = spec.encoded_len(config.encoding).input();
-
-    let mut agent = QAgent::new(config, input_len, spec.num_actions, num_envs, seed)?;
-    let mut buffer = ReplayBuffer::for_env(
-        env,
-        &ReplayConfig {
-            capacity: config.buffer_size,
-            ..ReplayConfig::default()
-        },
-    )?;
-    let mut writer = ReplayWriter::for_env(env);
-    let mut sampler = HindsightSampler::new(config.relabel, config.batch_size)?;
-    let mut batch = LearnerBatch::new(&buffer, config.encoding, config.batch_size)?;
-    let mut evaluator = Evaluator::new(eval_env, config.encoding);
-
-    let mut explore = Stream::new(StreamKey::new(&[seed, EXPLORE_TAG]));
-    let mut replay_stream = Stream::new(StreamKey::new(&[seed, REPLAY_TAG]));
-    let mut states = vec![B::Element::default(); num_envs * spec.state_len];
-    let mut goals = vec![B::Element::default(); num_envs * spec.goal_len];
-    let mut inputs = vec![0f32; num_envs * input_len];
-    let mut actions = vec![0u32; num_envs];
-
-    env.reset(seed);
-    let (mut steps, mut episodes, mut updates) = (0u64, 0u64, 0u64);
-    let mut pending = 0u64;
-    let mut next_target_copy = config.target_update_interval;
-    let mut next_eval = eval.interval;
-    let mut td_sum = 0f64;
-    let mut td_count = 0u64;
-    let mut evals = Vec::new();
-
-    while steps < total_steps {
-        // Act: epsilon-greedy on the current rows.
-        env.write_states(&mut states);
-        env.write_goals(&mut goals);
-        codec.encode(&states, &goals, config.encoding, &mut inputs);
-        agent.act_greedy(&inputs, num_envs, &mut actions);
-        let epsilon = config.epsilon(episodes / num_envs as u64);
-        for action in actions.iter_mut() {
-            if explore.next_f32() < epsilon {
-                *action = explore.below(spec.num_actions as u64) as u32;
-            }
-        }
-        env.step(&actions)?;
-        writer.push_env_step(&mut buffer, env, &states, &goals, &actions)?;
-        episodes += env
-            .terminated()
-            .iter()
-            .zip(env.truncated())
-            .filter(|(term, trunc)| **term || **trunc)
-            .count() as u64;
-        steps += num_envs as u64;
-        progress(num_envs as u64);
-
-        // Learn: `gradient_steps` updates per `train_freq` env steps once learning starts.
-        if steps >= config.learning_starts && buffer.len() >= config.batch_size {
-            pending += num_envs as u64;
-            while pending >= config.train_freq {
-                pending -= config.train_freq;
-                for _ in 0..config.gradient_steps {
-                    sampler.sample(&buffer, &mut replay_stream, selector, &mut batch)?;
-                    let td = agent.update(config, &batch, steps)?;
-                    td_sum += td as f64;
-                    td_count += 1;
-                    updates += 1;
-                    if config.target_update == TargetUpdate::Polyak {
-                        agent.target.polyak(&agent.online, config.tau)?;
-                    }
-                }
-            }
-        }
-        if config.target_update == TargetUpdate::Hard && steps >= next_target_copy {
-            agent.target.copy_from(&agent.online)?;
-            next_target_copy += config.target_update_interval;
-        }
-
-        if eval.interval > 0 && steps >= next_eval {
-            let mean_td = if td_count > 0 {
-                td_sum / td_count as f64
-            } else {
-                f64::NAN
-            };
-            let point = evaluator.run(
-                eval_env,
-                &agent.online,
-                &mut agent.act_workspace,
-                eval.seed,
-                steps,
-                mean_td,
-            )?;
-            evals.push(point);
-            td_sum = 0.0;
-            td_count = 0;
-            next_eval += eval.interval;
-            if on_eval(&point).is_break() {
-                break;
-            }
-        }
-    }
-
-    Ok(SeedRun {
-        seed,
-        evals,
-        network: agent.online,
-        env_steps: steps,
-        episodes,
-        gradient_steps: updates,
-        seconds: started.elapsed().as_secs_f64(),
-    })
-}
 
 /// The online and target Q-networks with everything one gradient step needs, allocated
 /// once.
@@ -356,21 +179,29 @@ pub struct QAgent {
     online_workspace: Workspace,
     /// The target network only runs forward: no activations kept.
     target_workspace: InferenceWorkspace,
-    act_workspace: InferenceWorkspace,
+    /// Acting with the online network (the trainer's evaluation uses it too).
+    pub(crate) act_workspace: InferenceWorkspace,
     greedy_next: Vec<u32>,
     targets: Vec<f32>,
     q_gradient: Vec<f32>,
     num_actions: usize,
+    gamma: f32,
+    /// Widths of the observation and goal parts of an input row.
+    lens: EncodedLen,
+    pair_scratch: PairScratch,
 }
 
 impl QAgent {
+    /// The networks for inputs of `lens` (observation then goal), `num_actions` actions, and
+    /// acting on up to `act_batch` rows at once, initialised from `seed`.
     pub fn new(
         config: &DqnConfig,
-        input_len: usize,
+        lens: EncodedLen,
         num_actions: usize,
         act_batch: usize,
         seed: u64,
     ) -> Result<Self> {
+        let input_len = lens.input();
         let mut sizes = vec![input_len];
         sizes.extend_from_slice(&config.hidden);
         sizes.push(num_actions);
@@ -401,6 +232,9 @@ impl QAgent {
             adam,
             loss,
             num_actions,
+            gamma: config.gamma,
+            lens,
+            pair_scratch: PairScratch::default(),
         })
     }
 
@@ -414,7 +248,7 @@ impl QAgent {
 
     /// One Double DQN gradient step on `batch`: the online network picks the next action,
     /// the target network values it. Returns the batch's mean absolute TD error.
-    pub fn update<E: crate::env::RowElement>(
+    pub fn update<E: RowElement>(
         &mut self,
         config: &DqnConfig,
         batch: &LearnerBatch<E>,
@@ -468,5 +302,187 @@ impl QAgent {
         }
         self.adam.step(&mut self.online, &self.gradients);
         Ok(td_sum / rows as f32)
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// Batched TD errors: EHER's ranking
+// ---------------------------------------------------------------------------------------
+
+/// Buffers of [`QAgent::td_errors`], grown once (see [`QAgent::reserve_pair_scoring`]).
+#[derive(Default)]
+struct PairScratch {
+    /// Observation parts of `s` (rows `0..T`) then `s'` (rows `T..2T`) of the scored
+    /// transitions.
+    states: Vec<f32>,
+    /// `W_s s + b` then `W_s s' + b`, one row per scored transition.
+    state_hidden: Vec<f32>,
+    /// `W_g g`, one row per pair.
+    goal_hidden: Vec<f32>,
+    /// First-layer activations: `[s | g]` rows then `[s' | g]` rows, one per pair.
+    hidden: Vec<f32>,
+    workspace: InferenceWorkspace,
+}
+
+/// `vector.len() >= len`, growing it once.
+fn grow(vector: &mut Vec<f32>, len: usize) {
+    if vector.len() < len {
+        vector.resize(len, 0.0);
+    }
+}
+
+impl QAgent {
+    /// Sizes the buffers of [`td_errors`](Self::td_errors) for batches of up to
+    /// `transitions` transitions and `pairs` pairs, so that scoring allocates nothing.
+    pub fn reserve_pair_scoring(&mut self, transitions: usize, pairs: usize) {
+        let width = self.online.layer_sizes()[1];
+        let scratch = &mut self.pair_scratch;
+        grow(&mut scratch.states, 2 * transitions * self.lens.observation);
+        grow(&mut scratch.state_hidden, 2 * transitions * width);
+        grow(&mut scratch.goal_hidden, pairs * width);
+        grow(&mut scratch.hidden, 2 * pairs * width);
+        scratch.workspace = InferenceWorkspace::new(&self.online, 2 * pairs);
+    }
+
+    /// The TD error of every (transition, candidate goal) pair under the **online** network,
+    /// as the paper's Algorithm 1 writes it: `|R(s, a, s', g) + gamma max_a' Q(s', g, a') -
+    /// Q(s, g, a)|`, with no target network (Double DQN's learner uses one; the ranking does
+    /// not). Where `g` is achieved in `s'` (`R = 0`) the episode would end there, so the
+    /// bootstrap term is dropped, as in the learner's own target.
+    ///
+    /// One batch, a few GEMMs: the first layer is linear in `[s | g]`, so `W_s s` and `W_s s'`
+    /// are computed once per transition, `W_g g` once per pair, and their sums (plus the bias,
+    /// through the ReLU) are the first hidden activations of every `[s | g]` and `[s' | g]`
+    /// row; the remaining layers run as one forward over all `2 x pairs` rows. Equal to a
+    /// per-pair scalar forward up to float rounding (the sums are taken in another order).
+    pub fn td_errors<E: RowElement>(
+        &mut self,
+        pairs: CandidatePairs<'_, E>,
+        out: &mut [f32],
+    ) -> Result<()> {
+        let total = pairs.len();
+        Error::check_len("TD error scores", total, out.len())?;
+        let lens = self.lens;
+        let input_len = lens.input();
+        if pairs.rows.input_len() != input_len {
+            return Err(Error::Message(format!(
+                "candidate pairs are encoded {} floats wide, the Q-network reads {input_len}; \
+                 encode them with the learner's encoding",
+                pairs.rows.input_len()
+            )));
+        }
+        if total == 0 {
+            return Ok(());
+        }
+        let offsets = pairs.offsets;
+        let network = &self.online;
+        let width = network.layer_sizes()[1];
+        let single_layer = network.layer_count() == 1;
+        let weight = MatRef::from_row_major_slice(network.weight(0), width, input_len);
+        let bias = network.bias(0);
+        let scored = (0..pairs.transitions())
+            .filter(|&transition| offsets[transition + 1] > offsets[transition])
+            .count();
+        let scratch = &mut self.pair_scratch;
+        grow(&mut scratch.states, 2 * scored * lens.observation);
+        grow(&mut scratch.state_hidden, 2 * scored * width);
+        grow(&mut scratch.goal_hidden, total * width);
+        grow(&mut scratch.hidden, 2 * total * width);
+
+        // s and s' of each scored transition (every pair of it carries the same ones).
+        let obs_goal = pairs.rows.obs_goal();
+        let next_obs_goal = pairs.rows.next_obs_goal();
+        let mut row = 0;
+        for transition in 0..pairs.transitions() {
+            let first = offsets[transition];
+            if offsets[transition + 1] == first {
+                continue;
+            }
+            let source = first * input_len..first * input_len + lens.observation;
+            let (before, after) = (row * lens.observation, (row + 1) * lens.observation);
+            scratch.states[before..after].copy_from_slice(&obs_goal[source.clone()]);
+            let shifted = (scored + row) * lens.observation;
+            scratch.states[shifted..shifted + lens.observation]
+                .copy_from_slice(&next_obs_goal[source]);
+            row += 1;
+        }
+        // W_s [s; s'] and W_g g: two GEMMs over the two column blocks of the first layer.
+        matmul(
+            MatMut::from_row_major_slice_mut(
+                &mut scratch.state_hidden[..2 * scored * width],
+                2 * scored,
+                width,
+            ),
+            Accum::Replace,
+            MatRef::from_row_major_slice(
+                &scratch.states[..2 * scored * lens.observation],
+                2 * scored,
+                lens.observation,
+            ),
+            weight.subcols(0, lens.observation).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        matmul(
+            MatMut::from_row_major_slice_mut(
+                &mut scratch.goal_hidden[..total * width],
+                total,
+                width,
+            ),
+            Accum::Replace,
+            MatRef::from_row_major_slice(obs_goal, total, input_len)
+                .subcols(lens.observation, lens.goal),
+            weight.subcols(lens.observation, lens.goal).transpose(),
+            1.0,
+            Par::Seq,
+        );
+        // First-layer activations of [s | g] (rows 0..total) and [s' | g] (total..2 total).
+        let (hidden_s, hidden_next) = scratch.hidden[..2 * total * width].split_at_mut(total * width);
+        let mut row = 0;
+        for transition in 0..pairs.transitions() {
+            let range = offsets[transition]..offsets[transition + 1];
+            if range.is_empty() {
+                continue;
+            }
+            let state = &scratch.state_hidden[row * width..(row + 1) * width];
+            let next = &scratch.state_hidden[(scored + row) * width..(scored + row + 1) * width];
+            for pair in range {
+                let goal = &scratch.goal_hidden[pair * width..(pair + 1) * width];
+                let out_s = &mut hidden_s[pair * width..(pair + 1) * width];
+                let out_next = &mut hidden_next[pair * width..(pair + 1) * width];
+                for unit in 0..width {
+                    let shared = goal[unit] + bias[unit];
+                    let (sum_s, sum_next) = (state[unit] + shared, next[unit] + shared);
+                    // A one-layer network's first layer is its linear output layer.
+                    out_s[unit] = if single_layer || sum_s > 0.0 { sum_s } else { 0.0 };
+                    out_next[unit] = if single_layer || sum_next > 0.0 { sum_next } else { 0.0 };
+                }
+            }
+            row += 1;
+        }
+        let hidden = &scratch.hidden[..2 * total * width];
+        let q = if single_layer {
+            hidden
+        } else {
+            network.forward_inference_from(1, hidden, 2 * total, &mut scratch.workspace)
+        };
+        let actions_count = self.num_actions;
+        let (q_now, q_next) = q.split_at(total * actions_count);
+        let rows = pairs.rows;
+        for pair in 0..total {
+            let next = &q_next[pair * actions_count..(pair + 1) * actions_count];
+            let best_next = next.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+            let bootstrap = if rows.terminated()[pair] { 0.0 } else { self.gamma * best_next };
+            let taken = q_now[pair * actions_count + rows.actions()[pair] as usize];
+            out[pair] = (rows.rewards()[pair] + bootstrap - taken).abs();
+        }
+        Ok(())
+    }
+}
+
+/// EHER's score: the online network's TD error of each pair.
+impl<E: RowElement> PairScorer<E> for QAgent {
+    fn score(&mut self, pairs: CandidatePairs<'_, E>, scores: &mut [f32]) -> Result<()> {
+        self.td_errors(pairs, scores)
     }
 }

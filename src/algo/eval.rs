@@ -40,9 +40,19 @@ pub struct EvalPoint {
     pub success_rate: f64,
     /// Mean length of the successful test episodes (NaN when none succeeded).
     pub mean_success_length: f64,
-    /// Mean absolute TD error of the training batches since the previous evaluation (NaN
-    /// before learning starts).
+    /// Mean absolute TD error of the training batches since the previous evaluation: the
+    /// Double DQN loss's `|target - Q(s, g, a)|` under the goals the learner trained with
+    /// (NaN before learning starts).
     pub mean_td_error: f64,
+    /// Mean online TD error (Algorithm 1's `|R + gamma max_a' Q(s', g, a') - Q(s, g, a)|`)
+    /// of the goals the run's selector picks for a probe batch of relabelled transitions
+    /// drawn at this evaluation (NaN before learning starts).
+    pub chosen_td_error: f64,
+    /// The same over every candidate goal of those transitions: the paper's TD-error figures.
+    pub candidate_td_error: f64,
+    /// Fraction of the relabelled goals trained with since the previous evaluation that
+    /// were picked by ranking (EHER, CHER-RND) rather than uniformly; 0 for HER.
+    pub ranked_fraction: f64,
 }
 
 /// Preallocated buffers for evaluating on one eval batch.
@@ -117,6 +127,9 @@ impl<E: crate::env::RowElement> Evaluator<E> {
                 f64::NAN
             },
             mean_td_error,
+            chosen_td_error: f64::NAN,
+            candidate_td_error: f64::NAN,
+            ranked_fraction: f64::NAN,
         })
     }
 }

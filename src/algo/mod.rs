@@ -1,21 +1,27 @@
-//! Learning algorithms. Every algorithm here is Double DQN ([`dqn`]) with a different goal
-//! selector for hindsight relabelling:
+//! Learning algorithms. Every algorithm here is Double DQN ([`dqn`]) trained by one loop
+//! ([`trainer`]) with a different goal selector for hindsight relabelling:
 //!
-//! | algo | selector |
-//! |---|---|
-//! | `her` | uniform among the strategy's candidate goals ([`crate::replay::UniformSelector`]) |
+//! | algo | selector | score |
+//! |---|---|---|
+//! | `her` | uniform among the strategy's candidate goals ([`crate::replay::UniformSelector`]) | none |
+//! | `eher` | the paper's Algorithm 1 ([`crate::replay::RankedSelector`]) | online TD error ([`QAgent::td_errors`]) |
+//! | `cher-rnd` | Algorithm 1 | RND novelty of `[s \| g]` ([`rnd::Rnd`]) |
 //!
-//! EHER (TD-error ranking), CHER-RND (novelty ranking) and IGOAL (frozen snapshots as
-//! adversaries) plug in as selectors and adversary policies without touching the loop.
+//! IGOAL (frozen snapshots as adversaries) plugs in as adversary policies installed on a
+//! [`Trainer`]'s envs, without touching the loop.
 
 pub mod dqn;
 pub mod eval;
+pub mod rnd;
+pub mod trainer;
 
 use std::fmt;
 use std::str::FromStr;
 
-pub use dqn::{DqnConfig, LossKind, QAgent, SeedRun, TargetUpdate};
+pub use dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
+pub use rnd::{Rnd, RndConfig};
+pub use trainer::{SeedRun, Trainer, TrainerConfig, train, train_observed};
 
 use crate::error::{Error, Result};
 
@@ -26,12 +32,29 @@ pub enum Algo {
     /// Hindsight Experience Replay: uniform relabelling.
     #[default]
     Her,
+    /// Error-prioritised HER: Algorithm 1 ranked by the online TD error.
+    Eher,
+    /// Curiosity-prioritised HER with RND novelty as the score (the paper's CHER).
+    CherRnd,
 }
 
 impl Algo {
+    pub const ALL: [Algo; 3] = [Algo::Her, Algo::Eher, Algo::CherRnd];
+
     pub fn name(self) -> &'static str {
         match self {
             Algo::Her => "her",
+            Algo::Eher => "eher",
+            Algo::CherRnd => "cher-rnd",
+        }
+    }
+
+    /// The name in figures and legends.
+    pub fn label(self) -> &'static str {
+        match self {
+            Algo::Her => "HER",
+            Algo::Eher => "EHER",
+            Algo::CherRnd => "CHER-RND",
         }
     }
 }
@@ -45,15 +68,23 @@ impl fmt::Display for Algo {
 impl FromStr for Algo {
     type Err = Error;
     fn from_str(text: &str) -> Result<Self> {
+        if let Some(algo) = Algo::ALL.into_iter().find(|algo| algo.name() == text) {
+            return Ok(algo);
+        }
         match text {
-            "her" => Ok(Algo::Her),
-            "eher" | "cher" | "cher-rnd" | "igoal" => Err(Error::parameter(
+            "cher" => Err(Error::parameter(
                 "algo",
-                format!("`{text}` is not implemented yet (tracked in its own issue); use `her`"),
+                "`cher` is ambiguous (Fang et al.'s curriculum-guided HER is also CHER); the \
+                 paper's RND-scored variant is `cher-rnd`",
+            )),
+            "igoal" => Err(Error::parameter(
+                "algo",
+                "`igoal` is not implemented yet (tracked in its own issue); use her, eher or \
+                 cher-rnd",
             )),
             _ => Err(Error::parameter(
                 "algo",
-                format!("`{text}` is not one of her, eher, cher-rnd, igoal"),
+                format!("`{text}` is not one of her, eher, cher-rnd"),
             )),
         }
     }

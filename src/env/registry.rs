@@ -263,6 +263,15 @@ pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
     }
 }
 
+/// The spec a batch of `id` with `options` would have, with every option checked; starts no
+/// physics (CLEVR-Play's spec comes from its config).
+pub fn spec(id: &str, options: &EnvOptions) -> Result<EnvSpec> {
+    match parse(id)? {
+        EnvId::ClevrPlay => Ok(clevr_play_config(options)?.spec()),
+        _ => make(id, 1, options).map(|env| env.spec().clone()),
+    }
+}
+
 /// One row of `igoal envs`.
 pub struct Entry {
     pub id: String,

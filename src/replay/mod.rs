@@ -61,6 +61,7 @@
 
 mod batch;
 mod buffer;
+mod ranked;
 mod relabel;
 mod writer;
 
@@ -69,9 +70,10 @@ mod tests;
 
 pub use batch::LearnerBatch;
 pub use buffer::{EpisodeId, EpisodeRows, ReplayBuffer, SampledTransitions};
+pub use ranked::{CandidatePairs, MixIn, PairScorer, PickStats, Ramp, RankedSelector};
 pub use relabel::{
     CandidateBatch, GoalChoice, GoalSelector, GoalStrategy, HindsightSampler, RelabelConfig,
-    UniformSelector,
+    SelectContext, UniformSelector,
 };
 pub use writer::{ReplayWriter, StepOutcome};
 

@@ -18,6 +18,7 @@ use std::str::FromStr;
 
 use super::batch::LearnerBatch;
 use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
+use super::ranked::{MixIn, PairScorer};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
 use crate::rng::Stream;
@@ -84,13 +85,15 @@ impl FromStr for GoalStrategy {
 }
 
 /// How transitions are relabelled.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct RelabelConfig {
     pub strategy: GoalStrategy,
     /// Relabelled goals per original goal: a transition is relabelled with probability
-    /// `k / (k + 1)`. HER's default is 4.
+    /// `k / (k + 1)`. HER's default is 4. EHER and CHER-RND make up to `k` picks (Algorithm 1).
     pub k: u32,
+    /// EHER's and CHER-RND's mix-in probability `mu(t)` (see [`MixIn`]); HER ignores it.
+    pub mu: MixIn,
 }
 
 impl Default for RelabelConfig {
@@ -98,12 +101,14 @@ impl Default for RelabelConfig {
         RelabelConfig {
             strategy: GoalStrategy::Future,
             k: 4,
+            mu: MixIn::default(),
         }
     }
 }
 
 impl RelabelConfig {
     pub fn validate(&self) -> Result<()> {
+        self.mu.validate()?;
         if self.k == 0 && self.strategy != GoalStrategy::None {
             return Err(Error::parameter(
                 "relabelling k",
@@ -207,14 +212,14 @@ impl CandidateBatch {
         self.offsets[transition]..self.offsets[transition + 1]
     }
 
-    fn clear(&mut self) {
+    pub(super) fn clear(&mut self) {
         self.offsets.truncate(1);
         self.episode.clear();
         self.step_from.clear();
         self.step_to.clear();
     }
 
-    fn push(&mut self, episode: EpisodeId, steps: Range<u32>) {
+    pub(super) fn push(&mut self, episode: EpisodeId, steps: Range<u32>) {
         debug_assert!(self.episode.len() < self.capacity);
         let total = self.total() + steps.len();
         self.offsets.push(total);
@@ -267,13 +272,34 @@ impl<E: RowElement> ReplayBuffer<E> {
 }
 
 /// A uniform float in `[0, 1)` with 53 bits, so `k / (k + 1)` is met exactly enough for any k.
-fn stream_f64(stream: &mut Stream) -> f64 {
+pub(super) fn stream_f64(stream: &mut Stream) -> f64 {
     (stream.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+}
+
+/// What a selector may consult besides the batch: how far the run is (for schedules such as
+/// EHER's mix-in) and the learner's scorer of (transition, candidate) pairs.
+pub struct SelectContext<'a, E: RowElement> {
+    /// Env steps done over env steps planned, in `[0, 1]`.
+    pub progress: f64,
+    /// The current networks' scores (EHER: TD errors; CHER-RND: novelty); `None` for
+    /// selectors that need none.
+    pub scorer: Option<&'a mut dyn PairScorer<E>>,
+}
+
+impl<E: RowElement> SelectContext<'_, E> {
+    /// No schedule, no scorer: what HER needs.
+    pub fn unscored() -> Self {
+        SelectContext {
+            progress: 0.0,
+            scorer: None,
+        }
+    }
 }
 
 /// Picks the goal of every sampled transition from its candidates. HER, EHER and CHER-RND
 /// differ only here. A selector that scores candidates with a network encodes all pairs with
-/// [`ReplayBuffer::fill_candidate_pairs`] into its own [`LearnerBatch`] and runs one forward.
+/// [`ReplayBuffer::fill_candidate_pairs`] into its own [`LearnerBatch`] and hands them to the
+/// context's [`PairScorer`] (see [`RankedSelector`](super::RankedSelector)).
 pub trait GoalSelector<E: RowElement> {
     /// Writes one choice per transition; a transition with no candidates must keep
     /// [`GoalChoice::Original`], and a chosen step must lie in its candidate range.
@@ -283,6 +309,7 @@ pub trait GoalSelector<E: RowElement> {
         transitions: &SampledTransitions,
         candidates: &CandidateBatch,
         stream: &mut Stream,
+        context: &mut SelectContext<'_, E>,
         choices: &mut [GoalChoice],
     ) -> Result<()>;
 }
@@ -298,6 +325,7 @@ impl<E: RowElement> GoalSelector<E> for UniformSelector {
         _transitions: &SampledTransitions,
         candidates: &CandidateBatch,
         stream: &mut Stream,
+        _context: &mut SelectContext<'_, E>,
         choices: &mut [GoalChoice],
     ) -> Result<()> {
         for (transition, choice) in choices.iter_mut().enumerate() {
@@ -359,6 +387,25 @@ impl HindsightSampler {
         selector: &mut impl GoalSelector<E>,
         out: &mut LearnerBatch<E>,
     ) -> Result<()> {
+        self.sample_with(
+            buffer,
+            stream,
+            selector,
+            &mut SelectContext::unscored(),
+            out,
+        )
+    }
+
+    /// [`sample`](Self::sample) with a context for the selector (a schedule's progress, a
+    /// scorer).
+    pub fn sample_with<E: RowElement>(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        stream: &mut Stream,
+        selector: &mut impl GoalSelector<E>,
+        context: &mut SelectContext<'_, E>,
+        out: &mut LearnerBatch<E>,
+    ) -> Result<()> {
         buffer.sample_transitions(stream, self.batch_size, &mut self.transitions)?;
         buffer.candidates(
             &self.transitions,
@@ -372,6 +419,7 @@ impl HindsightSampler {
             &self.transitions,
             &self.candidates,
             stream,
+            context,
             &mut self.choices,
         )?;
         check_choices(&self.candidates, &self.choices)?;

@@ -182,6 +182,7 @@ fn original_goal_rewards_equal_the_env_rewards() {
     let relabel = RelabelConfig {
         strategy: GoalStrategy::None,
         k: 0,
+        ..RelabelConfig::default()
     };
     let (sampler, batch) = sample(&run, relabel, 512, 2);
     let transitions = sampler.transitions();
@@ -221,6 +222,7 @@ fn truncated_episodes_end_without_a_terminal_transition() {
     let relabel = RelabelConfig {
         strategy: GoalStrategy::None,
         k: 0,
+        ..RelabelConfig::default()
     };
     let (sampler, batch) = sample(&run, relabel, 2048, 6);
     let transitions = sampler.transitions();
@@ -294,6 +296,7 @@ fn candidate_ranges_follow_the_strategy() {
         let relabel = RelabelConfig {
             strategy,
             k: 1_000_000,
+            ..RelabelConfig::default()
         };
         let mut candidates = CandidateBatch::with_capacity(1000);
         run.buffer
@@ -346,6 +349,7 @@ impl GoalSelector<u8> for LastCandidate {
         transitions: &SampledTransitions,
         candidates: &CandidateBatch,
         _stream: &mut Stream,
+        _context: &mut SelectContext<'_, u8>,
         choices: &mut [GoalChoice],
     ) -> Result<()> {
         buffer.fill_candidate_pairs(transitions, candidates, &mut self.pairs)?;
@@ -438,6 +442,7 @@ fn a_choice_outside_the_candidates_is_an_error() {
             transitions: &SampledTransitions,
             _candidates: &CandidateBatch,
             _stream: &mut Stream,
+            _context: &mut SelectContext<'_, u8>,
             choices: &mut [GoalChoice],
         ) -> Result<()> {
             // Step t + 1 is not a `final` candidate unless t = T - 1: some choice must fail.
@@ -451,6 +456,7 @@ fn a_choice_outside_the_candidates_is_an_error() {
     let relabel = RelabelConfig {
         strategy: GoalStrategy::Final,
         k: 4,
+        ..RelabelConfig::default()
     };
     let mut sampler = HindsightSampler::new(relabel, 64).unwrap();
     let mut batch = LearnerBatch::new(&run.buffer, Encoding::OneHot, 64).unwrap();
@@ -488,6 +494,7 @@ fn bit_flip_rows_relabel_too() {
     let relabel = RelabelConfig {
         strategy: GoalStrategy::Episode,
         k: 4,
+        ..RelabelConfig::default()
     };
     let mut sampler = HindsightSampler::new(relabel, 512).unwrap();
     let mut batch = LearnerBatch::new(&buffer, Encoding::Raw, 512).unwrap();
@@ -716,6 +723,7 @@ fn bad_configurations_are_clear_errors() {
     let zero_k = RelabelConfig {
         strategy: GoalStrategy::Future,
         k: 0,
+        ..RelabelConfig::default()
     };
     let error = HindsightSampler::new(zero_k, 64).unwrap_err().to_string();
     assert!(error.contains("k = 0"), "{error}");

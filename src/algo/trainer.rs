@@ -1,0 +1,580 @@
+//! One seed's training state and its loop: [`Trainer`] (CleanRL's DQN loop, cut at the
+//! lockstep step so a driver can interleave trainers or swap the adversary between steps).
+//!
+//! A step of the trainer is one lockstep step of the `N` training envs (epsilon-greedy on the
+//! online network) followed by the gradient steps it is owed (`gradient_steps` per
+//! `train_freq` env steps once `learning_starts` is reached), then the target update.
+//! [`Trainer::evaluate`] runs the fixed test episodes. [`train`] is the loop over both.
+//!
+//! The algorithms differ in one place, how a relabelled goal is picked ([`Relabelling`]):
+//!
+//! | algo | selector | score |
+//! |---|---|---|
+//! | HER | uniform among the candidates | none |
+//! | EHER | Algorithm 1 ([`RankedSelector`]) | TD error of the online network ([`QAgent::td_errors`]) |
+//! | CHER-RND | Algorithm 1 ([`RankedSelector`]) | RND novelty of `[s \| g]` ([`Rnd`]), its predictor trained on each update's batch |
+//!
+//! Randomness: exploration, replay sampling (with the selector's draws) and network
+//! initialisation each have a stream keyed by the seed, so a run is a pure function of its
+//! config and seed whatever the thread count.
+
+use std::ops::ControlFlow;
+use std::time::Instant;
+
+use super::Algo;
+use super::dqn::{DqnConfig, QAgent, TargetUpdate};
+use super::eval::{EvalConfig, EvalPoint, Evaluator};
+use super::rnd::{Rnd, RndConfig};
+use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
+use crate::error::{Error, Result};
+use crate::nn::Mlp;
+use crate::replay::{
+    CandidatePairs, GoalChoice, HindsightSampler, LearnerBatch, PickStats, RankedSelector,
+    ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+};
+use crate::rng::{Stream, StreamKey};
+
+/// Everything one seed's training needs besides its envs.
+#[derive(Clone, Debug, PartialEq)]
+pub struct TrainerConfig {
+    pub algo: Algo,
+    pub dqn: DqnConfig,
+    /// CHER-RND's networks (other algorithms ignore it).
+    pub rnd: RndConfig,
+    pub eval: EvalConfig,
+    /// Env steps to train.
+    pub steps: u64,
+    pub seed: u64,
+}
+
+/// What one seed's run produced.
+#[derive(Clone, Debug)]
+pub struct SeedRun {
+    pub seed: u64,
+    pub evals: Vec<EvalPoint>,
+    pub network: Mlp,
+    pub env_steps: u64,
+    pub episodes: u64,
+    pub gradient_steps: u64,
+    pub seconds: f64,
+}
+
+/// Stream tags: each consumer of randomness in a run has its own stream.
+const EXPLORE_TAG: u64 = 0xE9_1057;
+const REPLAY_TAG: u64 = 0x5E_91A7;
+const PROBE_TAG: u64 = 0x9_20BE;
+
+/// Transitions in the TD-error probe of each evaluation.
+const PROBE_TRANSITIONS: usize = 64;
+
+/// How relabelled goals are picked: the one place the algorithms differ.
+enum Relabelling<E: RowElement> {
+    /// HER.
+    Uniform,
+    /// EHER: Algorithm 1 ranked by the agent's TD errors.
+    TdRanked(RankedSelector<E>),
+    /// CHER-RND: Algorithm 1 ranked by RND novelty.
+    NoveltyRanked(RankedSelector<E>, Box<Rnd>),
+}
+
+impl<E: RowElement> Relabelling<E> {
+    fn new(config: &TrainerConfig, buffer: &ReplayBuffer<E>, batch: usize) -> Result<Self> {
+        let dqn = &config.dqn;
+        let ranked = || {
+            RankedSelector::new(
+                buffer,
+                dqn.encoding,
+                batch,
+                dqn.relabel.k,
+                dqn.relabel.mu,
+            )
+        };
+        Ok(match config.algo {
+            Algo::Her => Relabelling::Uniform,
+            Algo::Eher => Relabelling::TdRanked(ranked()?),
+            Algo::CherRnd => {
+                let input_len = buffer.codec().encoded_len(dqn.encoding).input();
+                let rows = batch * buffer.max_episode_len();
+                Relabelling::NoveltyRanked(
+                    ranked()?,
+                    Box::new(Rnd::new(&config.rnd, input_len, rows, config.seed)?),
+                )
+            }
+        })
+    }
+
+    /// Samples one learner batch with this relabelling.
+    fn sample(
+        &mut self,
+        sampler: &mut HindsightSampler,
+        buffer: &ReplayBuffer<E>,
+        stream: &mut Stream,
+        agent: &mut QAgent,
+        progress: f64,
+        out: &mut LearnerBatch<E>,
+    ) -> Result<()> {
+        match self {
+            Relabelling::Uniform => sampler.sample(buffer, stream, &mut UniformSelector, out),
+            Relabelling::TdRanked(selector) => {
+                let mut context = SelectContext {
+                    progress,
+                    scorer: Some(agent),
+                };
+                sampler.sample_with(buffer, stream, selector, &mut context, out)
+            }
+            Relabelling::NoveltyRanked(selector, rnd) => {
+                let mut context = SelectContext {
+                    progress,
+                    scorer: Some(&mut **rnd),
+                };
+                sampler.sample_with(buffer, stream, selector, &mut context, out)
+            }
+        }
+    }
+
+    /// After a gradient step on `batch`: CHER-RND trains its predictor on it.
+    fn observe(&mut self, batch: &LearnerBatch<E>) -> Result<()> {
+        if let Relabelling::NoveltyRanked(_, rnd) = self {
+            rnd.observe_batch(batch)?;
+        }
+        Ok(())
+    }
+
+    fn take_stats(&mut self) -> Option<PickStats> {
+        match self {
+            Relabelling::Uniform => None,
+            Relabelling::TdRanked(selector) | Relabelling::NoveltyRanked(selector, _) => {
+                Some(selector.take_stats())
+            }
+        }
+    }
+}
+
+/// The TD errors of the paper's TD-error figures, measured at each evaluation on a probe
+/// batch drawn from the replay with a stream of its own (training never sees it): the mean
+/// online TD error ([`QAgent::td_errors`]) of the goals the run's selector chooses, and of
+/// every candidate goal of the same transitions.
+struct TdProbe<E: RowElement> {
+    sampler: HindsightSampler,
+    /// The run's kind of selector, with buffers of its own (its pick counts stay apart).
+    relabelling: Relabelling<E>,
+    batch: LearnerBatch<E>,
+    pairs: LearnerBatch<E>,
+    scores: Vec<f32>,
+}
+
+impl<E: RowElement> TdProbe<E> {
+    fn new(config: &TrainerConfig, buffer: &ReplayBuffer<E>) -> Result<Self> {
+        let rows = PROBE_TRANSITIONS * buffer.max_episode_len();
+        Ok(TdProbe {
+            sampler: HindsightSampler::new(config.dqn.relabel, PROBE_TRANSITIONS)?,
+            relabelling: match config.algo {
+                Algo::Her => Relabelling::Uniform,
+                _ => Relabelling::TdRanked(RankedSelector::new(
+                    buffer,
+                    config.dqn.encoding,
+                    PROBE_TRANSITIONS,
+                    config.dqn.relabel.k,
+                    config.dqn.relabel.mu,
+                )?),
+            },
+            batch: LearnerBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS)?,
+            pairs: LearnerBatch::new(buffer, config.dqn.encoding, rows)?,
+            scores: vec![0.0; rows],
+        })
+    }
+
+    /// `(chosen, candidates)` mean TD errors, NaN where there is nothing to measure.
+    fn measure(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        agent: &mut QAgent,
+        rnd: Option<&mut Rnd>,
+        key: StreamKey,
+        progress: f64,
+    ) -> Result<(f64, f64)> {
+        if buffer.len() < PROBE_TRANSITIONS {
+            return Ok((f64::NAN, f64::NAN));
+        }
+        let mut stream = Stream::new(key);
+        // CHER-RND's probe picks by novelty, as its training does.
+        match (&mut self.relabelling, rnd) {
+            (Relabelling::TdRanked(selector), Some(rnd)) => {
+                let mut context = SelectContext {
+                    progress,
+                    scorer: Some(rnd),
+                };
+                self.sampler
+                    .sample_with(buffer, &mut stream, selector, &mut context, &mut self.batch)?;
+            }
+            (relabelling, _) => relabelling.sample(
+                &mut self.sampler,
+                buffer,
+                &mut stream,
+                agent,
+                progress,
+                &mut self.batch,
+            )?,
+        }
+        let candidates = self.sampler.candidates();
+        buffer.fill_candidate_pairs(self.sampler.transitions(), candidates, &mut self.pairs)?;
+        let total = candidates.total();
+        if total == 0 {
+            return Ok((f64::NAN, f64::NAN));
+        }
+        let scores = &mut self.scores[..total];
+        agent.td_errors(
+            CandidatePairs {
+                rows: &self.pairs,
+                offsets: candidates.offsets(),
+            },
+            scores,
+        )?;
+        let candidate_mean = scores.iter().map(|&s| f64::from(s)).sum::<f64>() / total as f64;
+        let (mut chosen_sum, mut chosen_count) = (0f64, 0usize);
+        for (transition, choice) in self.sampler.choices().iter().enumerate() {
+            if let GoalChoice::AchievedAt(step) = *choice {
+                let pair = candidates.pairs(transition).start
+                    + (step - candidates.steps(transition).start) as usize;
+                chosen_sum += f64::from(scores[pair]);
+                chosen_count += 1;
+            }
+        }
+        Ok((chosen_sum / chosen_count as f64, candidate_mean))
+    }
+}
+
+/// One seed's training state: envs, agent, replay, relabelling, streams and counters. Build
+/// it with [`new`](Self::new), call [`step`](Self::step) until [`is_done`](Self::is_done),
+/// [`evaluate`](Self::evaluate) when [`eval_due`](Self::eval_due), then
+/// [`into_run`](Self::into_run).
+pub struct Trainer<B: BatchEnv> {
+    config: TrainerConfig,
+    env: B,
+    eval_env: B,
+    agent: QAgent,
+    buffer: ReplayBuffer<B::Element>,
+    writer: ReplayWriter<B::Element>,
+    sampler: HindsightSampler,
+    batch: LearnerBatch<B::Element>,
+    relabelling: Relabelling<B::Element>,
+    evaluator: Evaluator<B::Element>,
+    probe: TdProbe<B::Element>,
+    explore: Stream,
+    replay_stream: Stream,
+    /// Compact rows, network inputs and actions of the current lockstep step.
+    states: Vec<B::Element>,
+    goals: Vec<B::Element>,
+    inputs: Vec<f32>,
+    actions: Vec<u32>,
+    steps: u64,
+    episodes: u64,
+    updates: u64,
+    /// Env steps not yet paid for with gradient steps.
+    pending: u64,
+    next_target_copy: u64,
+    next_eval: u64,
+    td_sum: f64,
+    td_count: u64,
+    evals: Vec<EvalPoint>,
+    started: Instant,
+}
+
+/// Checks that a network trained on `train` can act on `eval`: same rows, actions and inputs.
+pub fn check_specs_match(train: &EnvSpec, eval: &EnvSpec, config: &DqnConfig) -> Result<()> {
+    let lens = |spec: &EnvSpec| spec.encoded_len(config.encoding);
+    let differences: Vec<String> = [
+        ("state row", train.state_len, eval.state_len),
+        ("goal row", train.goal_len, eval.goal_len),
+        ("actions", train.num_actions, eval.num_actions),
+        ("input width", lens(train).input(), lens(eval).input()),
+    ]
+    .into_iter()
+    .filter(|(_, a, b)| a != b)
+    .map(|(what, a, b)| format!("{what} {a} vs {b}"))
+    .chain((train.dtype != eval.dtype).then(|| format!("dtype {} vs {}", train.dtype, eval.dtype)))
+    .collect();
+    if differences.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Message(format!(
+        "the evaluation env `{}` (adversary {}) does not fit the training env `{}` (adversary \
+         {}): {}; a network trained on one cannot act on the other",
+        eval.id,
+        eval.adversary,
+        train.id,
+        train.adversary,
+        differences.join(", ")
+    )))
+}
+
+impl<B: BatchEnv> Trainer<B> {
+    /// Builds every buffer for training on `env` and evaluating on `eval_env`, and resets
+    /// `env` with the seed. Refuses an evaluation env whose rows differ from the training
+    /// env's.
+    pub fn new(config: TrainerConfig, mut env: B, eval_env: B) -> Result<Self> {
+        let dqn = &config.dqn;
+        dqn.validate()?;
+        config.rnd.validate()?;
+        let spec = env.spec().clone();
+        check_specs_match(&spec, eval_env.spec(), dqn)?;
+        let num_envs = env.num_envs();
+        let lens = spec.encoded_len(dqn.encoding);
+        let mut agent = QAgent::new(dqn, lens, spec.num_actions, num_envs, config.seed)?;
+        let buffer = ReplayBuffer::for_env(
+            &env,
+            &ReplayConfig {
+                capacity: dqn.buffer_size,
+                ..ReplayConfig::default()
+            },
+        )?;
+        let max_pairs = dqn.batch_size.max(PROBE_TRANSITIONS) * buffer.max_episode_len();
+        agent.reserve_pair_scoring(dqn.batch_size.max(PROBE_TRANSITIONS), max_pairs);
+        let seed = config.seed;
+        env.reset(seed);
+        Ok(Trainer {
+            writer: ReplayWriter::for_env(&env),
+            sampler: HindsightSampler::new(dqn.relabel, dqn.batch_size)?,
+            batch: LearnerBatch::new(&buffer, dqn.encoding, dqn.batch_size)?,
+            relabelling: Relabelling::new(&config, &buffer, dqn.batch_size)?,
+            probe: TdProbe::new(&config, &buffer)?,
+            evaluator: Evaluator::new(&eval_env, dqn.encoding),
+            explore: Stream::new(StreamKey::new(&[seed, EXPLORE_TAG])),
+            replay_stream: Stream::new(StreamKey::new(&[seed, REPLAY_TAG])),
+            states: vec![B::Element::default(); num_envs * spec.state_len],
+            goals: vec![B::Element::default(); num_envs * spec.goal_len],
+            inputs: vec![0f32; num_envs * lens.input()],
+            actions: vec![0u32; num_envs],
+            steps: 0,
+            episodes: 0,
+            updates: 0,
+            pending: 0,
+            next_target_copy: dqn.target_update_interval,
+            next_eval: config.eval.interval,
+            td_sum: 0.0,
+            td_count: 0,
+            evals: Vec::new(),
+            started: Instant::now(),
+            agent,
+            buffer,
+            env,
+            eval_env,
+            config,
+        })
+    }
+
+    /// One lockstep step of every training env, then the gradient steps it is owed and the
+    /// target update. Returns the env steps taken (the batch size).
+    pub fn step(&mut self) -> Result<u64> {
+        let config = &self.config.dqn;
+        let env = &mut self.env;
+        let spec = env.spec();
+        let num_envs = env.num_envs();
+        let num_actions = spec.num_actions;
+        // Act: epsilon-greedy on the current rows.
+        env.write_states(&mut self.states);
+        env.write_goals(&mut self.goals);
+        env.codec()
+            .encode(&self.states, &self.goals, config.encoding, &mut self.inputs);
+        self.agent
+            .act_greedy(&self.inputs, num_envs, &mut self.actions);
+        let epsilon = config.epsilon(self.episodes / num_envs as u64);
+        for action in self.actions.iter_mut() {
+            if self.explore.next_f32() < epsilon {
+                *action = self.explore.below(num_actions as u64) as u32;
+            }
+        }
+        env.step(&self.actions)?;
+        self.writer
+            .push_env_step(&mut self.buffer, env, &self.states, &self.goals, &self.actions)?;
+        self.episodes += env
+            .terminated()
+            .iter()
+            .zip(env.truncated())
+            .filter(|(term, trunc)| **term || **trunc)
+            .count() as u64;
+        self.steps += num_envs as u64;
+
+        // Learn: `gradient_steps` updates per `train_freq` env steps once learning starts.
+        let (train_freq, gradient_steps) = (config.train_freq, config.gradient_steps);
+        if self.steps >= config.learning_starts && self.buffer.len() >= config.batch_size {
+            self.pending += num_envs as u64;
+            while self.pending >= train_freq {
+                self.pending -= train_freq;
+                for _ in 0..gradient_steps {
+                    self.update()?;
+                }
+            }
+        }
+        let config = &self.config.dqn;
+        if config.target_update == TargetUpdate::Hard && self.steps >= self.next_target_copy {
+            self.agent.target.copy_from(&self.agent.online)?;
+            self.next_target_copy += config.target_update_interval;
+        }
+        Ok(num_envs as u64)
+    }
+
+    /// One gradient step: sample with the run's relabelling, update, follow with the target.
+    fn update(&mut self) -> Result<()> {
+        let progress = self.progress();
+        self.relabelling.sample(
+            &mut self.sampler,
+            &self.buffer,
+            &mut self.replay_stream,
+            &mut self.agent,
+            progress,
+            &mut self.batch,
+        )?;
+        let td = self.agent.update(&self.config.dqn, &self.batch, self.steps)?;
+        self.relabelling.observe(&self.batch)?;
+        self.td_sum += td as f64;
+        self.td_count += 1;
+        self.updates += 1;
+        if self.config.dqn.target_update == TargetUpdate::Polyak {
+            self.agent
+                .target
+                .polyak(&self.agent.online, self.config.dqn.tau)?;
+        }
+        Ok(())
+    }
+
+    /// Env steps done over env steps planned.
+    pub fn progress(&self) -> f64 {
+        self.steps as f64 / self.config.steps.max(1) as f64
+    }
+
+    /// Whether the planned env steps are done.
+    pub fn is_done(&self) -> bool {
+        self.steps >= self.config.steps
+    }
+
+    /// Whether an evaluation is due (every `eval.interval` env steps).
+    pub fn eval_due(&self) -> bool {
+        self.config.eval.interval > 0 && self.steps >= self.next_eval
+    }
+
+    /// Plays the fixed test episodes greedily and measures the TD errors (see
+    /// [`EvalPoint`]); the point is kept in [`evals`](Self::evals) and returned.
+    pub fn evaluate(&mut self) -> Result<EvalPoint> {
+        let mean_td = if self.td_count > 0 {
+            self.td_sum / self.td_count as f64
+        } else {
+            f64::NAN
+        };
+        let mut point = self.evaluator.run(
+            &mut self.eval_env,
+            &self.agent.online,
+            &mut self.agent.act_workspace,
+            self.config.eval.seed,
+            self.steps,
+            mean_td,
+        )?;
+        let key = StreamKey::new(&[self.config.seed, PROBE_TAG, self.evals.len() as u64]);
+        let progress = self.progress();
+        let rnd = match &mut self.relabelling {
+            Relabelling::NoveltyRanked(_, rnd) => Some(&mut **rnd),
+            _ => None,
+        };
+        let learning = self.updates > 0;
+        if learning {
+            let (chosen, candidates) =
+                self.probe
+                    .measure(&self.buffer, &mut self.agent, rnd, key, progress)?;
+            point.chosen_td_error = chosen;
+            point.candidate_td_error = candidates;
+        }
+        point.ranked_fraction = match self.relabelling.take_stats() {
+            Some(stats) => {
+                if std::env::var_os("IGOAL_DEBUG_PAIRS").is_some() {
+                    eprintln!("{} picks {} ranked {} pairs", stats.picks, stats.ranked, stats.scored_pairs);
+                }
+                stats.ranked_fraction()
+            }
+            None => 0.0,
+        };
+        self.td_sum = 0.0;
+        self.td_count = 0;
+        self.next_eval += self.config.eval.interval;
+        self.evals.push(point);
+        Ok(point)
+    }
+
+    pub fn config(&self) -> &TrainerConfig {
+        &self.config
+    }
+
+    /// Env steps trained so far.
+    pub fn env_steps(&self) -> u64 {
+        self.steps
+    }
+
+    pub fn gradient_steps(&self) -> u64 {
+        self.updates
+    }
+
+    pub fn evals(&self) -> &[EvalPoint] {
+        &self.evals
+    }
+
+    pub fn agent(&self) -> &QAgent {
+        &self.agent
+    }
+
+    /// The training envs (to install an adversary policy between steps, as IGOAL does).
+    pub fn env_mut(&mut self) -> &mut B {
+        &mut self.env
+    }
+
+    /// The evaluation envs.
+    pub fn eval_env_mut(&mut self) -> &mut B {
+        &mut self.eval_env
+    }
+
+    pub fn replay(&self) -> &ReplayBuffer<B::Element> {
+        &self.buffer
+    }
+
+    /// The run so far: evaluations, the online network, counters and time.
+    pub fn into_run(self) -> SeedRun {
+        SeedRun {
+            seed: self.config.seed,
+            evals: self.evals,
+            network: self.agent.online,
+            env_steps: self.steps,
+            episodes: self.episodes,
+            gradient_steps: self.updates,
+            seconds: self.started.elapsed().as_secs_f64(),
+        }
+    }
+}
+
+/// Trains one seed on `env` (stepped in lockstep), evaluating on `eval_env` every
+/// `eval.interval` env steps. `progress(steps)` gets the env steps of every lockstep step.
+pub fn train<B: BatchEnv>(
+    config: TrainerConfig,
+    env: B,
+    eval_env: B,
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<SeedRun> {
+    train_observed(config, env, eval_env, progress, &|_| ControlFlow::Continue(()))
+}
+
+/// [`train`], calling `on_eval` with each evaluation as soon as it is made (the Python
+/// door reports them to Ray Tune this way). `ControlFlow::Break` stops the seed there: the
+/// returned run holds the evaluations so far and the network as it is.
+pub fn train_observed<B: BatchEnv>(
+    config: TrainerConfig,
+    env: B,
+    eval_env: B,
+    progress: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+) -> Result<SeedRun> {
+    let mut trainer = Trainer::new(config, env, eval_env)?;
+    while !trainer.is_done() {
+        progress(trainer.step()?);
+        if trainer.eval_due() && on_eval(&trainer.evaluate()?).is_break() {
+            break;
+        }
+    }
+    Ok(trainer.into_run())
+}

@@ -1,0 +1,367 @@
+//! Ranked relabelling: the paper's Algorithm 1 (EHER), and CHER-RND with another score.
+//!
+//! For a transition `s_t -> s_{t+1}` of an episode of `T` transitions, the candidates are the
+//! goals achieved after each of the steps `t ..= T-1` (the states `s_{t+1} ..= s_T`: the
+//! `future` strategy's steps). Algorithm 1 makes `k` picks without replacement; each pick is,
+//! with probability `1 - mu(t)`, the remaining candidate of largest score (EHER: the TD error
+//! `|R + gamma max_a' Q(s', g, a') - Q(s, g, a)|` of the online network; CHER-RND: the RND
+//! novelty of `(s, g)`), else a uniform one among those left. Fewer than `k` candidates means
+//! fewer picks.
+//!
+//! The batched sampler trains every relabelled transition with one goal, so it draws `j`
+//! uniform in `0..min(k, m)` (`m` candidates) and takes Algorithm 1's `(j+1)`-th pick: the
+//! goals it trains with follow Algorithm 1's output list exactly. The picks are decided before
+//! anything is scored, from the stream, in a fixed order per relabelled transition:
+//!
+//! 1. `j = below(min(k, m))`;
+//! 2. for each pick `p` in `0..=j`: one uniform `u` in `[0, 1)`; the pick is *ranked* when
+//!    `u >= mu` (Algorithm 1's `rand > mu`, with `mu = 0` always ranked and `mu = 1` never),
+//!    else *uniform*, and then one more draw `below(m - p)` names it among the candidates
+//!    left, in step order.
+//!
+//! So the stream is consumed identically whatever the scores are, and a transition whose
+//! `j + 1` picks are all uniform is not scored at all (with `mu = 0.5` and `k = 4` that skips
+//! about a third of the relabelled transitions; with `mu = 1`, which is HER's distribution,
+//! every one). The scored transitions' candidates go to the [`PairScorer`] as one batch
+//! ([`ReplayBuffer::fill_candidate_pairs`]); each transition's candidates are then ranked once
+//! (largest score first, ties to the earlier step) and the picks replayed.
+
+use std::fmt;
+
+use super::batch::LearnerBatch;
+use super::buffer::{ReplayBuffer, SampledTransitions};
+use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
+use crate::env::{Encoding, RowElement};
+use crate::error::{Error, Result};
+use crate::rng::Stream;
+
+/// The mix-in probability `mu(t)` of Algorithm 1: how often a pick is uniform instead of
+/// ranked. In TOML, `mu = 0.5` (constant), `mu = "increasing"` (linear 0 -> 1 over the run's
+/// steps) or `mu = "decreasing"` (1 -> 0). `mu = 1` is HER; `mu = 0` ranks every pick.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(untagged)]
+pub enum MixIn {
+    Constant(f64),
+    Linear(Ramp),
+}
+
+/// A linear mix-in schedule over the run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Ramp {
+    /// `mu(t) = t / steps`.
+    Increasing,
+    /// `mu(t) = 1 - t / steps`.
+    Decreasing,
+}
+
+impl Default for MixIn {
+    /// The paper's "combined" strategy, used in all its EHER figures.
+    fn default() -> Self {
+        MixIn::Constant(0.5)
+    }
+}
+
+impl MixIn {
+    /// `mu` at `progress = t / steps` of the run, in `[0, 1]`.
+    pub fn at(self, progress: f64) -> f64 {
+        let progress = progress.clamp(0.0, 1.0);
+        match self {
+            MixIn::Constant(mu) => mu,
+            MixIn::Linear(Ramp::Increasing) => progress,
+            MixIn::Linear(Ramp::Decreasing) => 1.0 - progress,
+        }
+    }
+
+    pub fn validate(self) -> Result<()> {
+        match self {
+            MixIn::Constant(mu) if !(0.0..=1.0).contains(&mu) => Err(Error::parameter(
+                "relabel.mu",
+                format!(
+                    "{mu} is not a probability; use a number in [0, 1] (the paper: 0.5), \
+                     \"increasing\" or \"decreasing\""
+                ),
+            )),
+            _ => Ok(()),
+        }
+    }
+}
+
+impl fmt::Display for MixIn {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            MixIn::Constant(mu) => write!(f, "{mu}"),
+            MixIn::Linear(Ramp::Increasing) => f.write_str("increasing"),
+            MixIn::Linear(Ramp::Decreasing) => f.write_str("decreasing"),
+        }
+    }
+}
+
+/// The (transition, candidate goal) pairs a [`PairScorer`] scores: one row of `rows` per pair
+/// (`[s_t | g]` in `obs_goal()`, `[s_{t+1} | g]` in `next_obs_goal()`, the transition's action,
+/// the reward and terminal flag under `g`), grouped by transition: the pairs of transition `i`
+/// are rows `offsets[i]..offsets[i + 1]` and share `s_t`, `a_t` and `s_{t+1}`.
+#[derive(Clone, Copy)]
+pub struct CandidatePairs<'a, E: RowElement> {
+    pub rows: &'a LearnerBatch<E>,
+    pub offsets: &'a [usize],
+}
+
+impl<E: RowElement> CandidatePairs<'_, E> {
+    /// Transitions (some may have no pairs).
+    pub fn transitions(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// Pairs in all.
+    pub fn len(&self) -> usize {
+        self.rows.len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.rows.is_empty()
+    }
+}
+
+/// Scores every (transition, candidate goal) pair with the learner's current networks: EHER's
+/// TD errors ([`crate::algo::QAgent`]), CHER-RND's novelty ([`crate::algo::rnd::Rnd`]).
+pub trait PairScorer<E: RowElement> {
+    /// Writes one finite score per pair (`scores.len() == pairs.len()`); larger ranks first.
+    fn score(&mut self, pairs: CandidatePairs<'_, E>, scores: &mut [f32]) -> Result<()>;
+}
+
+/// Counts of a ranked selector's picks since the last [`RankedSelector::take_stats`].
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct PickStats {
+    /// Relabelled transitions (one trained pick each).
+    pub picks: u64,
+    /// Of those, picks made by ranking rather than uniformly.
+    pub ranked: u64,
+    /// (transition, candidate) pairs scored.
+    pub scored_pairs: u64,
+}
+
+impl PickStats {
+    /// Fraction of picks made by ranking (NaN before any pick).
+    pub fn ranked_fraction(&self) -> f64 {
+        if self.picks == 0 {
+            f64::NAN
+        } else {
+            self.ranked as f64 / self.picks as f64
+        }
+    }
+}
+
+/// One pick of Algorithm 1, decided from the stream before anything is scored.
+#[derive(Clone, Copy, Debug, Default)]
+struct Pick {
+    ranked: bool,
+    /// For a uniform pick: its index among the candidates left, in step order.
+    among_left: u32,
+}
+
+/// Algorithm 1 over a batch, for any [`PairScorer`]. Every buffer is sized at construction
+/// for `batch_size` transitions of at most the env's step limit candidates each, so a batch
+/// allocates nothing.
+pub struct RankedSelector<E: RowElement> {
+    mu: MixIn,
+    k: u32,
+    /// Per transition: `j` (the pick it trains with), and its picks `0..=j` at
+    /// `picks[transition * k ..]`.
+    trained_pick: Vec<u32>,
+    picks: Vec<Pick>,
+    /// The candidates of the transitions that need scores (others empty).
+    scored: CandidateBatch,
+    pairs: LearnerBatch<E>,
+    scores: Vec<f32>,
+    /// Per-transition scratch: candidate indices by decreasing score, and which are taken.
+    order: Vec<u32>,
+    taken: Vec<bool>,
+    stats: PickStats,
+}
+
+impl<E: RowElement> RankedSelector<E> {
+    /// A selector for batches of up to `batch_size` transitions of `buffer`'s env, encoding
+    /// candidate pairs with `encoding` (the scorer's networks' input).
+    pub fn new(
+        buffer: &ReplayBuffer<E>,
+        encoding: Encoding,
+        batch_size: usize,
+        k: u32,
+        mu: MixIn,
+    ) -> Result<Self> {
+        mu.validate()?;
+        if k == 0 {
+            return Err(Error::parameter(
+                "relabelling k",
+                "0 picks per transition; use k >= 1 (the paper: 4)",
+            ));
+        }
+        let max_candidates = buffer.max_episode_len();
+        Ok(RankedSelector {
+            mu,
+            k,
+            trained_pick: vec![0; batch_size],
+            picks: vec![Pick::default(); batch_size * k as usize],
+            scored: CandidateBatch::with_capacity(batch_size),
+            pairs: LearnerBatch::new(buffer, encoding, batch_size * max_candidates)?,
+            scores: vec![0.0; batch_size * max_candidates],
+            order: Vec::with_capacity(max_candidates),
+            taken: Vec::with_capacity(max_candidates),
+            stats: PickStats::default(),
+        })
+    }
+
+    pub fn mu(&self) -> MixIn {
+        self.mu
+    }
+
+    /// The counts since the last call, then zero.
+    pub fn take_stats(&mut self) -> PickStats {
+        std::mem::take(&mut self.stats)
+    }
+
+    /// The scores of the last batch's scored pairs, in the flat order of the candidate pairs
+    /// of the transitions that were scored.
+    pub fn last_scores(&self) -> &[f32] {
+        &self.scores[..self.pairs.len()]
+    }
+}
+
+impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
+    fn select(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        context: &mut SelectContext<'_, E>,
+        choices: &mut [GoalChoice],
+    ) -> Result<()> {
+        let count = candidates.len();
+        if count > self.trained_pick.len() {
+            return Err(Error::parameter(
+                "ranked selector batch",
+                format!(
+                    "{count} transitions exceed the {} it was built for",
+                    self.trained_pick.len()
+                ),
+            ));
+        }
+        let mu = self.mu.at(context.progress);
+        let k = self.k as usize;
+
+        // 1. Decide every pick from the stream; note which transitions need scores.
+        self.scored.clear();
+        for transition in 0..count {
+            let steps = candidates.steps(transition);
+            let m = steps.len();
+            if m == 0 {
+                self.scored.push(candidates.episodes()[transition], 0..0);
+                continue;
+            }
+            let trained = stream.below(m.min(k) as u64) as usize;
+            self.trained_pick[transition] = trained as u32;
+            let mut any_ranked = false;
+            for pick in 0..=trained {
+                let ranked = stream_f64(stream) >= mu;
+                let among_left = if ranked {
+                    0
+                } else {
+                    stream.below((m - pick) as u64) as u32
+                };
+                any_ranked |= ranked;
+                self.picks[transition * k + pick] = Pick { ranked, among_left };
+            }
+            let scored_steps = if any_ranked { steps } else { 0..0 };
+            self.scored
+                .push(candidates.episodes()[transition], scored_steps);
+        }
+
+        // 2. Score the candidates of the transitions with a ranked pick, in one batch.
+        let total = self.scored.total();
+        if total > 0 {
+            let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
+                Error::Message(
+                    "a ranked goal selector (EHER, CHER-RND) was called without a scorer"
+                        .into(),
+                )
+            })?;
+            buffer.fill_candidate_pairs(transitions, &self.scored, &mut self.pairs)?;
+            let scores = &mut self.scores[..total];
+            scorer.score(
+                CandidatePairs {
+                    rows: &self.pairs,
+                    offsets: self.scored.offsets(),
+                },
+                scores,
+            )?;
+            if let Some(bad) = scores.iter().position(|score| !score.is_finite()) {
+                return Err(Error::Message(format!(
+                    "the relabelling scorer returned {} for candidate pair {bad}; the \
+                     networks have diverged (lower learning_rate, keep max_grad_norm set)",
+                    scores[bad]
+                )));
+            }
+        } else {
+            self.pairs.len = 0;
+        }
+
+        // 3. Replay the picks: rank each scored transition's candidates once.
+        for (transition, choice) in choices.iter_mut().enumerate().take(count) {
+            let steps = candidates.steps(transition);
+            let m = steps.len();
+            if m == 0 {
+                *choice = GoalChoice::Original;
+                continue;
+            }
+            let pairs = self.scored.pairs(transition);
+            self.taken.clear();
+            self.taken.resize(m, false);
+            self.order.clear();
+            if !pairs.is_empty() {
+                let scores = &self.scores[pairs];
+                self.order.extend(0..m as u32);
+                // Equal scores go to the earlier step: a total order, so the unstable
+                // (allocation-free) sort gives one answer.
+                self.order.sort_unstable_by(|&a, &b| {
+                    scores[b as usize]
+                        .total_cmp(&scores[a as usize])
+                        .then(a.cmp(&b))
+                });
+            }
+            let trained = self.trained_pick[transition] as usize;
+            let mut best = 0usize;
+            let mut chosen = 0usize;
+            for pick in 0..=trained {
+                let Pick { ranked, among_left } = self.picks[transition * k + pick];
+                chosen = if ranked {
+                    while self.taken[self.order[best] as usize] {
+                        best += 1;
+                    }
+                    self.order[best] as usize
+                } else {
+                    nth_left(&self.taken, among_left as usize)
+                };
+                self.taken[chosen] = true;
+            }
+            let trained_ranked = self.picks[transition * k + trained].ranked;
+            self.stats.picks += 1;
+            self.stats.ranked += trained_ranked as u64;
+            *choice = GoalChoice::AchievedAt(steps.start + chosen as u32);
+        }
+        self.stats.scored_pairs += total as u64;
+        Ok(())
+    }
+}
+
+/// Index of the `n`-th (from 0) candidate not yet taken.
+fn nth_left(taken: &[bool], n: usize) -> usize {
+    taken
+        .iter()
+        .enumerate()
+        .filter(|(_, taken)| !**taken)
+        .nth(n)
+        .map(|(index, _)| index)
+        .expect("the stream drew below the number of candidates left")
+}
