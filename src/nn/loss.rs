@@ -124,7 +124,7 @@ impl Loss {
 #[cfg(test)]
 mod tests {
     use super::super::reference::reference_forward;
-    use super::super::{Gradients, Mlp, Workspace};
+    use super::super::{Gradients, Head, Mlp, Workspace};
     use super::*;
 
     fn reference_loss(loss: Loss, prediction: &[f64], target: &[f64]) -> f64 {
@@ -177,13 +177,13 @@ mod tests {
         // Two nets so that both backward paths are covered: [6, 10, 12, 3] sends the
         // hidden input gradient through faer, [6, 10, 8, 3] through the narrow kernel.
         for sizes in [[6, 10, 12, 3], [6, 10, 8, 3]] {
-            check_gradients_of(&sizes, loss, selected);
+            check_gradients_of(&sizes, loss, selected, Head::Plain);
         }
     }
 
-    fn check_gradients_of(sizes: &[usize], loss: Loss, selected: bool) {
+    fn check_gradients_of(sizes: &[usize], loss: Loss, selected: bool, head: Head) {
         let batch = 7;
-        let network = Mlp::new(sizes, 21).unwrap();
+        let network = Mlp::with_head(sizes, 21, head).unwrap();
         let mut generator = super::super::rng::SplitMix64::new(5);
         let input: Vec<f32> = (0..batch * sizes[0])
             .map(|_| generator.next_symmetric_f32(2.0))
@@ -246,7 +246,7 @@ mod tests {
         }
         assert!(
             worst < 1e-3,
-            "{sizes:?} {loss:?} selected={selected}: worst relative error {worst}"
+            "{sizes:?} {head:?} {loss:?} selected={selected}: worst relative error {worst}"
         );
         assert!(
             nonzero > parameters.len() / 2,
@@ -259,6 +259,17 @@ mod tests {
         check_gradients(Loss::default(), false);
         check_gradients(Loss::default(), true);
         check_gradients(Loss::Huber { delta: 0.5 }, false);
+    }
+
+    /// The dueling head's backward (`dV = sum dQ`, `dA = dQ - mean dQ`) on the same nets;
+    /// the `n + 1 = 4` wide head layer goes through the narrow kernel.
+    #[test]
+    fn dueling_gradients_match_finite_differences() {
+        for sizes in [[6, 10, 12, 3], [6, 10, 8, 3]] {
+            check_gradients_of(&sizes, Loss::default(), false, Head::Dueling);
+            check_gradients_of(&sizes, Loss::default(), true, Head::Dueling);
+            check_gradients_of(&sizes, Loss::MeanSquared, true, Head::Dueling);
+        }
     }
 
     #[test]

@@ -9,6 +9,14 @@
 //! `output = input · weightᵀ + bias` with one faer GEMM (`Par::Seq`), then adds the bias
 //! and applies ReLU in a single pass over the output (hidden layers only; the last layer
 //! is linear).
+//!
+//! Dueling head ([`Head::Dueling`], Wang et al. 2016): a network of layer sizes
+//! `[in, h1, .., hk, n]` stores the parameters of a plain `[in, h1, .., hk, n + 1]`
+//! network. Its last layer outputs `[V, A_0, .., A_{n-1}]` (weight row 0 and bias 0 are
+//! the state value `V`, rows `1..=n` the advantages), and the forward pass returns
+//! `Q_a = V + A_a - mean_a' A_a'`, `[batch, n]`. [`Mlp::layer_sizes`] and
+//! [`Mlp::output_size`] describe that logical network (ending in `n`);
+//! [`Mlp::weight`], [`Mlp::bias`], [`Mlp::parameters`] and [`Gradients`] the stored one.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -25,6 +33,62 @@ pub enum Initialization {
     PyTorchDefault,
     /// Kaiming/He uniform for ReLU: weights uniform on `±sqrt(6/fan_in)`, biases zero.
     HeUniform,
+}
+
+/// What the outputs of the last layer mean.
+///
+/// Both heads return `[batch, num_actions]` Q-values and share the whole API; they differ
+/// in the last layer's width and in how its outputs become Q-values.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub enum Head {
+    /// The last layer's `num_actions` outputs are the Q-values.
+    #[default]
+    Plain,
+    /// Dueling head (Wang et al. 2016): the last layer has `num_actions + 1` outputs
+    /// `[V, A_0, .., A_{n-1}]`, combined per row into `Q_a = V + A_a - mean_a' A_a'`.
+    /// The mean subtraction makes `V` identifiable: `mean_a Q_a = V`.
+    Dueling,
+}
+
+impl Head {
+    /// The name snapshots store: `plain` or `dueling`.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Head::Plain => "plain",
+            Head::Dueling => "dueling",
+        }
+    }
+
+    /// Outputs the last layer stores for `actions` Q-values, `None` on overflow.
+    fn stored_outputs(self, actions: usize) -> Option<usize> {
+        match self {
+            Head::Plain => Some(actions),
+            Head::Dueling => actions.checked_add(1),
+        }
+    }
+}
+
+impl core::fmt::Display for Head {
+    fn fmt(&self, formatter: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        formatter.write_str(self.as_str())
+    }
+}
+
+/// Widths of every layer's stored outputs (the dueling head's `n + 1` for the last).
+/// Only for sizes that already made a network, so the addition cannot overflow.
+fn stored_widths(layer_sizes: &[usize], head: Head) -> impl Iterator<Item = usize> + '_ {
+    let last = layer_sizes.len() - 1;
+    layer_sizes[1..]
+        .iter()
+        .enumerate()
+        .map(move |(index, &size)| {
+            if index + 1 == last {
+                head.stored_outputs(size)
+                    .expect("checked when the network was built")
+            } else {
+                size
+            }
+        })
 }
 
 /// Where one layer's parameters sit in the flat parameter vector.
@@ -46,13 +110,17 @@ impl LayerShape {
     }
 }
 
-/// A fully connected network: ReLU after every hidden layer, linear output.
+/// A fully connected network: ReLU after every hidden layer, linear output, and a
+/// [`Head`] (plain, or dueling).
 ///
 /// `layer_sizes` lists the widths from input to output, e.g. `[45, 64, 64, 2]` has three
 /// layers. Cloning gives an independent copy (a target network, a frozen adversary).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
+    /// Logical sizes: the last is the number of Q-values, whatever the head.
     layer_sizes: Vec<usize>,
+    head: Head,
+    /// Stored shapes: a dueling head's last layer has one more output.
     layers: Vec<LayerShape>,
     parameters: Vec<f32>,
 }
@@ -71,7 +139,27 @@ impl Mlp {
         seed: u64,
         initialization: Initialization,
     ) -> Result<Self, NnError> {
-        let mut network = Self::zeros(layer_sizes)?;
+        Self::build(layer_sizes, seed, initialization, Head::Plain)
+    }
+
+    /// Builds a network with the chosen head and PyTorch's default initialization drawn
+    /// from `seed`; `layer_sizes` ends in the number of Q-values either way.
+    ///
+    /// `Head::Plain` gives exactly [`Mlp::new`]. `Head::Dueling` with sizes
+    /// `[.., n]` draws the same parameters as `Mlp::new(&[.., n + 1], seed)` (the V row
+    /// and the advantage rows share the bound `1/sqrt(fan_in)`, as separate PyTorch
+    /// `nn.Linear` value and advantage layers would).
+    pub fn with_head(layer_sizes: &[usize], seed: u64, head: Head) -> Result<Self, NnError> {
+        Self::build(layer_sizes, seed, Initialization::PyTorchDefault, head)
+    }
+
+    fn build(
+        layer_sizes: &[usize],
+        seed: u64,
+        initialization: Initialization,
+        head: Head,
+    ) -> Result<Self, NnError> {
+        let mut network = Self::zeros(layer_sizes, head)?;
         let mut generator = SplitMix64::new(seed);
         for layer in network.layers.clone() {
             let fan_in = layer.inputs as f32;
@@ -94,7 +182,7 @@ impl Mlp {
     }
 
     /// Builds a network whose parameters are all zero (the loader fills them in).
-    pub(super) fn zeros(layer_sizes: &[usize]) -> Result<Self, NnError> {
+    pub(super) fn zeros(layer_sizes: &[usize], head: Head) -> Result<Self, NnError> {
         if layer_sizes.len() < 2 {
             return Err(NnError::InvalidArchitecture {
                 layer_sizes: layer_sizes.to_vec(),
@@ -107,17 +195,21 @@ impl Mlp {
                 reason: format!("size at position {position} is zero"),
             });
         }
+        let overflow = || NnError::InvalidArchitecture {
+            layer_sizes: layer_sizes.to_vec(),
+            reason: "parameter count overflows usize".into(),
+        };
         let mut layers = Vec::with_capacity(layer_sizes.len() - 1);
         let mut offset = 0usize;
-        for pair in layer_sizes.windows(2) {
-            let (inputs, outputs) = (pair[0], pair[1]);
-            let weight_count =
-                inputs
-                    .checked_mul(outputs)
-                    .ok_or_else(|| NnError::InvalidArchitecture {
-                        layer_sizes: layer_sizes.to_vec(),
-                        reason: "parameter count overflows usize".into(),
-                    })?;
+        let last = layer_sizes.len() - 2;
+        for (index, pair) in layer_sizes.windows(2).enumerate() {
+            let inputs = pair[0];
+            let outputs = if index == last {
+                head.stored_outputs(pair[1]).ok_or_else(overflow)?
+            } else {
+                pair[1]
+            };
+            let weight_count = inputs.checked_mul(outputs).ok_or_else(overflow)?;
             layers.push(LayerShape {
                 inputs,
                 outputs,
@@ -127,13 +219,11 @@ impl Mlp {
             offset = offset
                 .checked_add(weight_count)
                 .and_then(|offset| offset.checked_add(outputs))
-                .ok_or_else(|| NnError::InvalidArchitecture {
-                    layer_sizes: layer_sizes.to_vec(),
-                    reason: "parameter count overflows usize".into(),
-                })?;
+                .ok_or_else(overflow)?;
         }
         Ok(Self {
             layer_sizes: layer_sizes.to_vec(),
+            head,
             layers,
             parameters: vec![0.0; offset],
         })
@@ -142,17 +232,38 @@ impl Mlp {
     /// Number of parameters (weights and biases) a network of these sizes has, or `None`
     /// if it overflows. Lets the loader check a file's claim before allocating.
     pub fn parameter_count_of(layer_sizes: &[usize]) -> Option<usize> {
-        layer_sizes.windows(2).try_fold(0usize, |total, pair| {
-            pair[0]
-                .checked_mul(pair[1])?
-                .checked_add(pair[1])?
-                .checked_add(total)
-        })
+        Self::parameter_count_of_head(layer_sizes, Head::Plain)
     }
 
-    /// Widths from input to output.
+    /// [`Mlp::parameter_count_of`] for a network with `head` (a dueling head's last layer
+    /// has one more output than `layer_sizes` ends in).
+    pub fn parameter_count_of_head(layer_sizes: &[usize], head: Head) -> Option<usize> {
+        let last = layer_sizes.len().checked_sub(2)?;
+        layer_sizes
+            .windows(2)
+            .enumerate()
+            .try_fold(0usize, |total, (index, pair)| {
+                let outputs = if index == last {
+                    head.stored_outputs(pair[1])?
+                } else {
+                    pair[1]
+                };
+                pair[0]
+                    .checked_mul(outputs)?
+                    .checked_add(outputs)?
+                    .checked_add(total)
+            })
+    }
+
+    /// Widths from input to output, the last being the number of Q-values whatever the
+    /// head (a dueling network's last layer stores one more output, see the module doc).
     pub fn layer_sizes(&self) -> &[usize] {
         &self.layer_sizes
+    }
+
+    /// How the last layer's outputs become Q-values.
+    pub fn head(&self) -> Head {
+        self.head
     }
 
     /// Number of input features per row.
@@ -160,7 +271,7 @@ impl Mlp {
         self.layer_sizes[0]
     }
 
-    /// Number of outputs per row (Q-values: one per action).
+    /// Number of outputs per row (Q-values: one per action), whatever the head.
     pub fn output_size(&self) -> usize {
         self.layer_sizes[self.layer_sizes.len() - 1]
     }
@@ -170,9 +281,13 @@ impl Mlp {
         self.layers.len()
     }
 
-    /// Widest layer, input included: the size of one row of a scratch buffer.
+    /// Widest layer, input included and as stored (a dueling head's `n + 1` outputs): the
+    /// size of one row of a scratch buffer.
     pub fn max_width(&self) -> usize {
-        self.layer_sizes.iter().copied().max().unwrap_or(0)
+        self.layers
+            .iter()
+            .map(|layer| layer.outputs)
+            .fold(self.layer_sizes[0], usize::max)
     }
 
     /// All parameters, flat, in the layout the module doc describes.
@@ -185,14 +300,21 @@ impl Mlp {
         &mut self.parameters
     }
 
-    /// Weight matrix of `layer`, `[outputs, inputs]` row-major.
+    /// Weight matrix of `layer`, `[outputs, inputs]` row-major. A dueling network's last
+    /// layer has `output_size + 1` rows, the state value's first.
     pub fn weight(&self, layer: usize) -> &[f32] {
         &self.parameters[self.layers[layer].weight_range()]
     }
 
-    /// Bias of `layer`, `[outputs]`.
+    /// Bias of `layer`, `[outputs]` (`output_size + 1` for a dueling last layer).
     pub fn bias(&self, layer: usize) -> &[f32] {
         &self.parameters[self.layers[layer].bias_range()]
+    }
+
+    /// `(inputs, outputs)` of `layer` as stored.
+    pub(super) fn layer_shape(&self, layer: usize) -> (usize, usize) {
+        let shape = &self.layers[layer];
+        (shape.inputs, shape.outputs)
     }
 
     pub(super) fn weight_mut(&mut self, layer: usize) -> &mut [f32] {
@@ -232,12 +354,14 @@ impl Mlp {
     }
 
     fn check_same_architecture(&self, other: &Mlp) -> Result<(), NnError> {
-        if self.layer_sizes == other.layer_sizes {
+        if self.layer_sizes == other.layer_sizes && self.head == other.head {
             Ok(())
         } else {
             Err(NnError::ArchitectureMismatch {
                 expected: self.layer_sizes.clone(),
+                expected_head: self.head,
                 found: other.layer_sizes.clone(),
+                found_head: other.head,
             })
         }
     }
@@ -266,10 +390,7 @@ impl Mlp {
         workspace: &'workspace mut Workspace,
     ) -> &'workspace [f32] {
         self.check_input(input, batch);
-        assert_eq!(
-            workspace.layer_sizes, self.layer_sizes,
-            "workspace was built for another architecture"
-        );
+        self.check_workspace(workspace);
         workspace.reserve(batch);
         workspace.batch = batch;
         for (index, layer) in self.layers.iter().enumerate() {
@@ -288,7 +409,21 @@ impl Mlp {
                 batch,
             );
         }
-        &workspace.activations[self.layers.len() - 1][..batch * self.output_size()]
+        let Workspace {
+            activations,
+            combined,
+            ..
+        } = workspace;
+        let stored = &activations[self.layers.len() - 1];
+        let output_size = self.output_size();
+        match self.head {
+            Head::Plain => &stored[..batch * output_size],
+            Head::Dueling => {
+                let q = &mut combined[..batch * output_size];
+                combine_dueling(&stored[..batch * (output_size + 1)], q, output_size);
+                q
+            }
+        }
     }
 
     /// Inference forward pass: only two ping-pong buffers, no stored activations, so one
@@ -329,7 +464,15 @@ impl Mlp {
             );
             core::mem::swap(&mut source, &mut destination);
         }
-        &source[..batch * self.output_size()]
+        let output_size = self.output_size();
+        match self.head {
+            Head::Plain => &source[..batch * output_size],
+            Head::Dueling => {
+                let q = &mut destination[..batch * output_size];
+                combine_dueling(&source[..batch * (output_size + 1)], q, output_size);
+                q
+            }
+        }
     }
 
     /// Allocating convenience forward for tests and one-off evaluation.
@@ -345,7 +488,9 @@ impl Mlp {
     /// `output_gradient` is d loss / d output for the first `rows` rows of that forward
     /// batch, `[rows, output_size]` row-major, `rows <= batch`. Rows after it count as
     /// having zero gradient: this is how DQN back-propagates only the `s` half of a stacked
-    /// `[s; s']` forward without paying for the `s'` rows.
+    /// `[s; s']` forward without paying for the `s'` rows. For a dueling head it is
+    /// d loss / d Q, turned into d loss / d `[V, A]` as `dV = sum_a dQ_a` and
+    /// `dA_a = dQ_a - mean_a' dQ_a'` before the last layer.
     ///
     /// **Overwrites** `gradients` (no accumulation, no need to zero them first). To sum
     /// over several batches, backward into a second [`Gradients`] and call
@@ -375,10 +520,7 @@ impl Mlp {
             "output gradient has {rows} rows but the last forward had {}",
             workspace.batch
         );
-        assert_eq!(
-            workspace.layer_sizes, self.layer_sizes,
-            "workspace was built for another architecture"
-        );
+        self.check_workspace(workspace);
         assert_eq!(
             gradients.values.len(),
             self.parameters.len(),
@@ -392,8 +534,15 @@ impl Mlp {
             ..
         } = workspace;
         let (mut current, mut next) = (delta_current, delta_next);
+        if self.head == Head::Dueling {
+            dueling_gradient(
+                output_gradient,
+                &mut current[..rows * (output_size + 1)],
+                output_size,
+            );
+        }
         for (index, layer) in self.layers.iter().enumerate().rev() {
-            let delta: &[f32] = if index == self.layers.len() - 1 {
+            let delta: &[f32] = if index == self.layers.len() - 1 && self.head == Head::Plain {
                 output_gradient
             } else {
                 &current[..rows * layer.outputs]
@@ -458,6 +607,13 @@ impl Mlp {
         }
     }
 
+    fn check_workspace(&self, workspace: &Workspace) {
+        assert!(
+            workspace.layer_sizes == self.layer_sizes && workspace.head == self.head,
+            "workspace was built for another architecture"
+        );
+    }
+
     fn check_input(&self, input: &[f32], batch: usize) {
         assert_eq!(
             input.len(),
@@ -466,6 +622,40 @@ impl Mlp {
             input.len(),
             self.input_size()
         );
+    }
+}
+
+/// The dueling combination, row by row: stored rows `[v, a_0, .., a_{n-1}]` become
+/// `q_a = a_a + (v - mean(a))`, `n = actions`.
+fn combine_dueling(stored: &[f32], q: &mut [f32], actions: usize) {
+    let count = actions as f32;
+    for (row, q_row) in stored
+        .chunks_exact(actions + 1)
+        .zip(q.chunks_exact_mut(actions))
+    {
+        let (&value, advantages) = row.split_first().expect("rows have n + 1 values");
+        let offset = value - advantages.iter().sum::<f32>() / count;
+        for (q, &advantage) in q_row.iter_mut().zip(advantages) {
+            *q = advantage + offset;
+        }
+    }
+}
+
+/// The dueling combination's backward, row by row: d loss / d Q `[rows, n]` becomes
+/// d loss / d `[V, A]` `[rows, n + 1]`: `dV = sum_a dQ_a`, `dA_a = dQ_a - mean_a' dQ_a'`.
+fn dueling_gradient(q_gradient: &[f32], stored_gradient: &mut [f32], actions: usize) {
+    let count = actions as f32;
+    for (row, stored_row) in q_gradient
+        .chunks_exact(actions)
+        .zip(stored_gradient.chunks_exact_mut(actions + 1))
+    {
+        let sum = row.iter().sum::<f32>();
+        let mean = sum / count;
+        let (value, advantages) = stored_row.split_first_mut().expect("n + 1 values");
+        *value = sum;
+        for (advantage, &gradient) in advantages.iter_mut().zip(row) {
+            *advantage = gradient - mean;
+        }
     }
 }
 
@@ -539,15 +729,19 @@ fn layer_forward(
 }
 
 /// Scratch memory for training: every layer's outputs (the input is the caller's, passed
-/// to both passes) and two buffers for back-propagated deltas.
+/// to both passes) and two buffers for back-propagated deltas; for a dueling head also
+/// the combined Q-values (the last layer's buffer holds its `n + 1` stored outputs).
 ///
-/// Built for one architecture and a batch capacity; reuse it every step.
+/// Built for one architecture (sizes and head) and a batch capacity; reuse it every step.
 #[derive(Clone, Debug)]
 pub struct Workspace {
     layer_sizes: Vec<usize>,
+    head: Head,
     capacity: usize,
     batch: usize,
     activations: Vec<Vec<f32>>,
+    /// Dueling only: `[batch, n]` Q-values; empty for a plain head.
+    combined: Vec<f32>,
     delta_current: Vec<f32>,
     delta_next: Vec<f32>,
     narrow_scratch: Vec<f32>,
@@ -558,9 +752,11 @@ impl Workspace {
     pub fn new(network: &Mlp, max_batch: usize) -> Self {
         let mut workspace = Self {
             layer_sizes: network.layer_sizes.clone(),
+            head: network.head,
             capacity: 0,
             batch: 0,
             activations: vec![Vec::new(); network.layers.len()],
+            combined: Vec::new(),
             delta_current: Vec::new(),
             delta_next: Vec::new(),
             narrow_scratch: Vec::new(),
@@ -582,17 +778,30 @@ impl Workspace {
     /// Outputs of the last forward pass, `[batch, output_size]`.
     pub fn output(&self) -> &[f32] {
         let output_size = self.layer_sizes[self.layer_sizes.len() - 1];
-        &self.activations[self.activations.len() - 1][..self.batch * output_size]
+        let output = match self.head {
+            Head::Plain => &self.activations[self.activations.len() - 1],
+            Head::Dueling => &self.combined,
+        };
+        &output[..self.batch * output_size]
     }
 
     fn reserve(&mut self, batch: usize) {
         if batch <= self.capacity {
             return;
         }
-        for (buffer, &size) in self.activations.iter_mut().zip(&self.layer_sizes[1..]) {
+        let mut max_width = self.layer_sizes[0];
+        for (buffer, size) in self
+            .activations
+            .iter_mut()
+            .zip(stored_widths(&self.layer_sizes, self.head))
+        {
             buffer.resize(batch * size, 0.0);
+            max_width = max_width.max(size);
         }
-        let max_width = self.layer_sizes.iter().copied().max().unwrap_or(0);
+        if self.head == Head::Dueling {
+            self.combined
+                .resize(batch * self.layer_sizes[self.layer_sizes.len() - 1], 0.0);
+        }
         self.delta_current.resize(batch * max_width, 0.0);
         self.delta_next.resize(batch * max_width, 0.0);
         self.narrow_scratch.resize(batch * NARROW_OUTPUTS, 0.0);
@@ -1057,6 +1266,248 @@ mod tests {
         let mut actions = [9u32; 3];
         argmax_rows(&[1.0, 2.0, 2.0, 0.0, 5.0, 5.0], 2, &mut actions);
         assert_eq!(actions, [1, 0, 0]);
+    }
+
+    /// Sizes whose dueling last layer (`n + 1` outputs) goes through the narrow kernel
+    /// (3 + 1, and 7 + 1 at the bound) or straight through faer (8 + 1).
+    const DUELING_SIZES: [&[usize]; 3] = [&[7, 16, 9, 3], &[6, 12, 7], &[5, 10, 8]];
+
+    /// The plain `[.., n + 1]` network holding a dueling network's parameters.
+    fn as_plain(network: &Mlp) -> Mlp {
+        let mut sizes = network.layer_sizes().to_vec();
+        *sizes.last_mut().unwrap() += 1;
+        let mut plain = Mlp::new(&sizes, 0).unwrap();
+        plain.parameters_mut().copy_from_slice(network.parameters());
+        plain
+    }
+
+    #[test]
+    fn dueling_layout_and_sizes_follow_the_convention() {
+        let network = Mlp::with_head(&[3, 5, 2], 1, Head::Dueling).unwrap();
+        assert_eq!(network.head(), Head::Dueling);
+        assert_eq!(network.layer_sizes(), &[3, 5, 2]);
+        assert_eq!(network.output_size(), 2);
+        assert_eq!(network.max_width(), 5);
+        assert_eq!(network.parameters().len(), 3 * 5 + 5 + 5 * 3 + 3);
+        assert_eq!(
+            Mlp::parameter_count_of_head(&[3, 5, 2], Head::Dueling),
+            Some(network.parameters().len())
+        );
+        assert_eq!(
+            Mlp::parameter_count_of_head(&[3, 5, 2], Head::Plain),
+            Mlp::parameter_count_of(&[3, 5, 2])
+        );
+        assert_eq!(
+            Mlp::parameter_count_of_head(&[2, usize::MAX], Head::Dueling),
+            None
+        );
+        assert_eq!(Mlp::parameter_count_of_head(&[2], Head::Dueling), None);
+        assert_eq!((network.weight(1).len(), network.bias(1).len()), (15, 3));
+        assert_eq!(
+            Mlp::with_head(&[4, 1], 0, Head::Dueling)
+                .unwrap()
+                .max_width(),
+            4
+        );
+        assert_eq!(
+            Mlp::with_head(&[2, 3], 0, Head::Dueling)
+                .unwrap()
+                .max_width(),
+            4
+        );
+        assert!(matches!(
+            Mlp::with_head(&[4, 0], 0, Head::Dueling),
+            Err(NnError::InvalidArchitecture { .. })
+        ));
+        assert!(matches!(
+            Mlp::with_head(&[1, usize::MAX], 0, Head::Dueling),
+            Err(NnError::InvalidArchitecture { .. })
+        ));
+        assert_eq!(Head::default(), Head::Plain);
+        assert_eq!(Mlp::new(&[3, 5, 2], 1).unwrap().head(), Head::Plain);
+    }
+
+    /// `with_head` draws what `new` draws: Plain is `new` itself, Dueling is `new` of the
+    /// stored sizes.
+    #[test]
+    fn with_head_initializes_like_new() {
+        let plain = Mlp::with_head(&[45, 64, 64, 2], 42, Head::Plain).unwrap();
+        assert_eq!(plain, Mlp::new(&[45, 64, 64, 2], 42).unwrap());
+        let dueling = Mlp::with_head(&[45, 64, 64, 2], 42, Head::Dueling).unwrap();
+        let stored = Mlp::new(&[45, 64, 64, 3], 42).unwrap();
+        assert_eq!(dueling.parameters(), stored.parameters());
+        assert_ne!(dueling, stored, "same parameters, other architecture");
+    }
+
+    /// The dueling forward is the plain forward of the stored `[.., n + 1]` network,
+    /// combined by hand in `f64`.
+    #[test]
+    fn dueling_forward_is_the_plain_forward_combined() {
+        for sizes in DUELING_SIZES {
+            let network = Mlp::with_head(sizes, 11, Head::Dueling).unwrap();
+            let plain = as_plain(&network);
+            let actions = network.output_size();
+            let mut workspace = Workspace::new(&network, 2);
+            let mut inference = InferenceWorkspace::new(&network, 2);
+            for batch in [1, 2, 5, 64, 130] {
+                let input = sample_input(batch, sizes[0], batch as u64);
+                let stored = plain.predict(&input, batch);
+                let expected: Vec<f64> = stored
+                    .chunks_exact(actions + 1)
+                    .flat_map(|row| {
+                        let value = f64::from(row[0]);
+                        let mean =
+                            row[1..].iter().map(|&a| f64::from(a)).sum::<f64>() / actions as f64;
+                        row[1..].iter().map(move |&a| value + f64::from(a) - mean)
+                    })
+                    .collect();
+                let training = network.forward_into(&input, batch, &mut workspace).to_vec();
+                assert_eq!(training.len(), batch * actions);
+                assert_eq!(workspace.output(), training);
+                let inferred = network.forward_inference(&input, batch, &mut inference);
+                assert_eq!(training, inferred, "both forward paths agree bit for bit");
+                assert_eq!(network.predict(&input, batch), training);
+                for (got, want) in training.iter().zip(&expected) {
+                    assert!(
+                        (f64::from(*got) - want).abs() < 1e-6,
+                        "{sizes:?}: {got} vs {want}"
+                    );
+                }
+            }
+            assert_eq!(workspace.capacity(), 130);
+        }
+    }
+
+    /// The mean subtraction makes V identifiable: the mean over actions of Q is V.
+    #[test]
+    fn dueling_mean_over_actions_is_the_state_value() {
+        for sizes in DUELING_SIZES {
+            let network = Mlp::with_head(sizes, 3, Head::Dueling).unwrap();
+            let actions = network.output_size();
+            let input = sample_input(50, sizes[0], 7);
+            let stored = as_plain(&network).predict(&input, 50);
+            let q = network.predict(&input, 50);
+            for (q_row, stored_row) in q
+                .chunks_exact(actions)
+                .zip(stored.chunks_exact(actions + 1))
+            {
+                let mean = q_row.iter().sum::<f32>() / actions as f32;
+                let value = stored_row[0];
+                assert!(
+                    (mean - value).abs() <= 1e-6 * (1.0 + value.abs()),
+                    "{sizes:?}: mean Q {mean} vs V {value}"
+                );
+            }
+        }
+    }
+
+    /// After warm-up the dueling forward writes into the same buffers every time.
+    #[test]
+    fn dueling_forward_reuses_its_buffers() {
+        let network = Mlp::with_head(&[7, 16, 9, 3], 1, Head::Dueling).unwrap();
+        let input = sample_input(64, 7, 1);
+        let mut workspace = Workspace::new(&network, 64);
+        let mut inference = InferenceWorkspace::new(&network, 64);
+        let training = network.forward_into(&input, 64, &mut workspace).as_ptr();
+        let inferred = network
+            .forward_inference(&input, 64, &mut inference)
+            .as_ptr();
+        for batch in [64, 3, 64] {
+            let input = &input[..batch * 7];
+            assert_eq!(
+                network.forward_into(input, batch, &mut workspace).as_ptr(),
+                training
+            );
+            assert_eq!(
+                network
+                    .forward_inference(input, batch, &mut inference)
+                    .as_ptr(),
+                inferred
+            );
+        }
+        assert_eq!(workspace.capacity(), 64);
+    }
+
+    #[test]
+    #[should_panic(expected = "workspace was built for another architecture")]
+    fn a_plain_workspace_refuses_a_dueling_network() {
+        let network = Mlp::with_head(&[3, 4, 2], 0, Head::Dueling).unwrap();
+        let plain = Mlp::new(&[3, 4, 2], 0).unwrap();
+        let mut workspace = Workspace::new(&plain, 1);
+        network.forward_into(&[0.0; 3], 1, &mut workspace);
+    }
+
+    #[test]
+    fn copy_polyak_and_equality_respect_the_head() {
+        let online = Mlp::with_head(&[4, 8, 2], 1, Head::Dueling).unwrap();
+        let mut target = Mlp::with_head(&[4, 8, 2], 2, Head::Dueling).unwrap();
+        let clone = online.clone();
+        assert_eq!(clone, online);
+        target.polyak(&online, 1.0).unwrap();
+        assert_eq!(target, online);
+        let mut copy = Mlp::with_head(&[4, 8, 2], 9, Head::Dueling).unwrap();
+        copy.copy_from(&online).unwrap();
+        assert_eq!(copy, online);
+        let mut plain = Mlp::new(&[4, 8, 2], 1).unwrap();
+        assert_ne!(plain, online);
+        let error = plain.copy_from(&online).unwrap_err();
+        assert!(
+            matches!(
+                error,
+                NnError::ArchitectureMismatch {
+                    expected_head: Head::Plain,
+                    found_head: Head::Dueling,
+                    ..
+                }
+            ),
+            "{error}"
+        );
+        assert!(error.to_string().contains("dueling head"), "{error}");
+        assert!(matches!(
+            copy.polyak(&plain, 0.5),
+            Err(NnError::ArchitectureMismatch { .. })
+        ));
+    }
+
+    #[test]
+    fn dueling_backward_of_a_row_prefix_equals_backward_of_that_batch_alone() {
+        let network = Mlp::with_head(&[5, 8, 3], 4, Head::Dueling).unwrap();
+        let input = sample_input(6, 5, 1);
+        let output_gradient = sample_input(3, 3, 2);
+        let mut workspace = Workspace::new(&network, 6);
+        let mut stacked = Gradients::new(&network);
+        network.forward_into(&input, 6, &mut workspace);
+        network.backward(&input, &mut workspace, &output_gradient, &mut stacked);
+        let mut alone = Gradients::new(&network);
+        network.forward_into(&input[..15], 3, &mut workspace);
+        network.backward(&input[..15], &mut workspace, &output_gradient, &mut alone);
+        assert_eq!(stacked, alone);
+        assert!(stacked.as_slice().iter().all(|value| value.is_finite()));
+    }
+
+    /// A gradient that is the same for every action moves only V: the advantages' share
+    /// cancels in the mean.
+    #[test]
+    fn a_uniform_q_gradient_reaches_only_the_state_value() {
+        let network = Mlp::with_head(&[3, 4, 2], 5, Head::Dueling).unwrap();
+        let input = sample_input(2, 3, 3);
+        let mut workspace = Workspace::new(&network, 2);
+        let mut gradients = Gradients::new(&network);
+        network.forward_into(&input, 2, &mut workspace);
+        network.backward(
+            &input,
+            &mut workspace,
+            &[0.5, 0.5, -1.0, -1.0],
+            &mut gradients,
+        );
+        let bias_start = gradients.as_slice().len() - 3;
+        assert_eq!(&gradients.as_slice()[bias_start..], &[1.0 - 2.0, 0.0, 0.0]);
+        let weight_start = bias_start - 3 * 4;
+        assert!(
+            gradients.as_slice()[weight_start + 4..bias_start]
+                .iter()
+                .all(|&g| g == 0.0)
+        );
     }
 
     #[test]

@@ -7,6 +7,13 @@
 //!   vector (PyTorch `nn.Linear` layout), deterministic initialization from a `u64` seed.
 //!   Every matrix product is a faer GEMM run with `Par::Seq`: parallelism belongs to the
 //!   caller (rayon over environments or seeds), never inside a layer.
+//! - [`Head`]: [`Head::Plain`] (the default) or [`Head::Dueling`] (Wang et al. 2016), built
+//!   with [`Mlp::with_head`]. A dueling network of sizes `[in, .., h, n]` stores the
+//!   parameters of a plain `[in, .., h, n + 1]` one, its last layer giving `[V, A_0, ..,
+//!   A_{n-1}]` (row 0 of the last weight and bias is `V`), and returns the `n` Q-values
+//!   `Q_a = V + A_a - mean_a' A_a'`. `layer_sizes` and `output_size` stay logical (ending
+//!   in `n`); everything else (forward, backward, optimizers, target updates, snapshots)
+//!   works unchanged for both heads.
 //! - [`Workspace`] keeps the activations that [`Mlp::backward`] needs;
 //!   [`InferenceWorkspace`] keeps only two ping-pong buffers for acting and ranking. Both
 //!   are allocated once; the hot path allocates nothing.
@@ -84,7 +91,7 @@ use std::path::PathBuf;
 
 pub use adam::{Adam, AdamConfig, Sgd};
 pub use loss::Loss;
-pub use mlp::{Gradients, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows};
+pub use mlp::{Gradients, Head, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows};
 pub use snapshot::{SnapshotExpectation, SnapshotMeta, load, load_expect, save};
 
 /// Everything that can go wrong building, updating, saving or loading a network.
@@ -100,13 +107,20 @@ pub enum NnError {
         /// What is wrong with them.
         reason: String,
     },
-    /// Two networks that must match (online and target) do not.
-    #[error("network architectures differ: expected {expected:?}, found {found:?}")]
+    /// Two networks that must match (online and target) do not: other sizes or heads.
+    #[error(
+        "network architectures differ: expected {expected:?} with a {expected_head} head, \
+         found {found:?} with a {found_head} head"
+    )]
     ArchitectureMismatch {
         /// Sizes of the network being updated.
         expected: Vec<usize>,
+        /// Head of the network being updated.
+        expected_head: Head,
         /// Sizes of the network it was given.
         found: Vec<usize>,
+        /// Head of the network it was given.
+        found_head: Head,
     },
     /// An argument outside its valid range.
     #[error("invalid {name}: {reason}")]

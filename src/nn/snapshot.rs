@@ -8,7 +8,11 @@
 //! | `layers.{i}.bias`  | F32   | `[outputs]`         |
 //!
 //! Values are little-endian, so a PyTorch `nn.Sequential` of `nn.Linear` layers loads them
-//! with a key rename. The `__metadata__` header (string to string, as safetensors
+//! with a key rename. `layer_sizes` ends in the number of Q-values `n` for both heads; a
+//! dueling network's last tensors are `[n + 1, inputs]` and `[n + 1]`, row 0 the state
+//! value `V` and rows `1..=n` the advantages, combined as `Q_a = V + A_a - mean A` (see
+//! [`Head`]). A reader that predates the `head` key refuses such a file with a shape
+//! mismatch rather than misreading it. The `__metadata__` header (string to string, as safetensors
 //! requires) holds:
 //!
 //! | key              | value                                          |
@@ -17,6 +21,7 @@
 //! | `format_version` | `1`                                            |
 //! | `activation`     | `relu` (hidden layers; the output is linear)   |
 //! | `layer_sizes`    | JSON array, e.g. `[45,64,64,2]`                |
+//! | `head`           | `plain` or `dueling`; absent reads as `plain`  |
 //! | `env_id`         | environment registry id                        |
 //! | `training_step`  | decimal `u64`                                  |
 //! | `config_hash`    | free string                                    |
@@ -33,7 +38,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 
-use super::{Mlp, NnError};
+use super::{Head, Mlp, NnError};
 
 const FORMAT: &str = "igoal.nn.mlp";
 const FORMAT_VERSION: &str = "1";
@@ -47,6 +52,9 @@ const MAX_HEADER_BYTES: u64 = 100_000_000;
 pub struct SnapshotMeta {
     /// Widths from input to output; must equal the saved network's.
     pub layer_sizes: Vec<usize>,
+    /// The network's head; must equal the saved network's. Files without the `head` key
+    /// (older snapshots) read as [`Head::Plain`].
+    pub head: Head,
     /// Registry id of the environment the network was trained on.
     pub env_id: String,
     /// Training step at which the snapshot was taken.
@@ -58,7 +66,7 @@ pub struct SnapshotMeta {
 }
 
 impl SnapshotMeta {
-    /// Metadata for `network`, with its layer sizes filled in and no extras.
+    /// Metadata for `network`, with its layer sizes and head filled in and no extras.
     pub fn for_network(
         network: &Mlp,
         env_id: impl Into<String>,
@@ -67,6 +75,7 @@ impl SnapshotMeta {
     ) -> Self {
         Self {
             layer_sizes: network.layer_sizes().to_vec(),
+            head: network.head(),
             env_id: env_id.into(),
             training_step,
             config_hash: config_hash.into(),
@@ -85,6 +94,7 @@ impl SnapshotMeta {
             "layer_sizes".into(),
             serde_json::to_string(&self.layer_sizes).expect("a list of integers serializes"),
         );
+        header.insert("head".into(), self.head.as_str().into());
         header.insert("env_id".into(), self.env_id.clone());
         header.insert("training_step".into(), self.training_step.to_string());
         header.insert("config_hash".into(), self.config_hash.clone());
@@ -133,6 +143,16 @@ impl SnapshotMeta {
                     format!("is not a JSON list of sizes: {error}"),
                 )
             })?;
+        let head = match header.get("head").map(String::as_str) {
+            None | Some("plain") => Head::Plain,
+            Some("dueling") => Head::Dueling,
+            Some(other) => {
+                return Err(invalid(
+                    "head",
+                    format!("is {other:?}; expected \"plain\" or \"dueling\""),
+                ));
+            }
+        };
         let training_step = get("training_step")?.parse::<u64>().map_err(|error| {
             invalid(
                 "training_step",
@@ -148,6 +168,7 @@ impl SnapshotMeta {
             .collect();
         Ok(Self {
             layer_sizes,
+            head,
             env_id: get("env_id")?.clone(),
             training_step,
             config_hash: get("config_hash")?.clone(),
@@ -179,6 +200,17 @@ pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Resul
                 "meta says {:?} but the network is {:?}; build the meta with SnapshotMeta::for_network",
                 meta.layer_sizes,
                 network.layer_sizes()
+            ),
+        });
+    }
+    if meta.head != network.head() {
+        return Err(NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "head".into(),
+            reason: format!(
+                "meta says {} but the network's head is {}; build the meta with SnapshotMeta::for_network",
+                meta.head,
+                network.head()
             ),
         });
     }
@@ -274,10 +306,9 @@ fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
 /// order, so the `__metadata__` object is rewritten in place with its keys sorted. The
 /// entries are the same, so the rewrite has the same length and the header stays valid.
 fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, String> {
-    let sizes = network.layer_sizes();
     let mut buffers = Vec::with_capacity(2 * network.layer_count());
     for layer in 0..network.layer_count() {
-        let (inputs, outputs) = (sizes[layer], sizes[layer + 1]);
+        let (inputs, outputs) = network.layer_shape(layer);
         buffers.push((
             weight_name(layer),
             vec![outputs, inputs],
@@ -351,7 +382,7 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
     // Check the declared architecture against the bytes present before allocating for it:
     // a damaged header claiming [1e12, 1e12] must be an error, not an allocation abort.
     let file_bytes = bytes.len();
-    let fits = Mlp::parameter_count_of(&meta.layer_sizes)
+    let fits = Mlp::parameter_count_of_head(&meta.layer_sizes, meta.head)
         .and_then(|count| count.checked_mul(size_of::<f32>()))
         .is_some_and(|needed| needed <= file_bytes);
     if !fits {
@@ -365,15 +396,16 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
             ),
         });
     }
-    let mut network = Mlp::zeros(&meta.layer_sizes).map_err(|error| NnError::InvalidMetadata {
-        path: path.to_path_buf(),
-        key: "layer_sizes".into(),
-        reason: error.to_string(),
-    })?;
+    let mut network =
+        Mlp::zeros(&meta.layer_sizes, meta.head).map_err(|error| NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "layer_sizes".into(),
+            reason: error.to_string(),
+        })?;
     let sizes = meta.layer_sizes.clone();
     let mut expected_names = Vec::with_capacity(2 * network.layer_count());
     for layer in 0..network.layer_count() {
-        let (inputs, outputs) = (sizes[layer], sizes[layer + 1]);
+        let (inputs, outputs) = network.layer_shape(layer);
         let name = weight_name(layer);
         read_tensor(
             path,
@@ -910,6 +942,121 @@ mod tests {
         )
         .unwrap_err();
         assert!(matches!(error, NnError::EnvMismatch { .. }), "{error}");
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    fn dueling_sample() -> (Mlp, SnapshotMeta) {
+        let network = Mlp::with_head(&[5, 8, 3], 17, Head::Dueling).unwrap();
+        let meta = SnapshotMeta::for_network(&network, "DigitFlip-5-3", 4000, "abc123");
+        (network, meta)
+    }
+
+    #[test]
+    fn dueling_round_trip_gives_bit_identical_q_values() {
+        let directory = scratch_directory("dueling-round-trip");
+        let path = directory.join("dueling.safetensors");
+        let (network, meta) = dueling_sample();
+        assert_eq!(meta.head, Head::Dueling);
+        save(&path, &network, &meta).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let header = header.metadata().as_ref().unwrap();
+        assert_eq!(header["head"], "dueling");
+        assert_eq!(header["layer_sizes"], "[5,8,3]");
+        let tensors = SafeTensors::deserialize(&bytes).unwrap();
+        assert_eq!(tensors.tensor("layers.1.weight").unwrap().shape(), &[4, 8]);
+        assert_eq!(tensors.tensor("layers.1.bias").unwrap().shape(), &[4]);
+        let (loaded, loaded_meta) = load(&path).unwrap();
+        assert_eq!(loaded_meta, meta);
+        assert_eq!(loaded, network);
+        assert_eq!(loaded.head(), Head::Dueling);
+        let input: Vec<f32> = (0..40).map(|index| (index as f32 * 0.37).sin()).collect();
+        let bits = |values: &[f32]| -> Vec<u32> { values.iter().map(|v| v.to_bits()).collect() };
+        assert_eq!(
+            bits(&loaded.predict(&input, 8)),
+            bits(&network.predict(&input, 8))
+        );
+        let expectation = SnapshotExpectation {
+            layer_sizes: Some(&[5, 8, 3]),
+            env_id: Some("DigitFlip-5-3"),
+        };
+        assert_eq!(load_expect(&path, expectation).unwrap().0, network);
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn plain_snapshots_record_their_head_and_files_without_it_load_as_plain() {
+        let (network, meta) = sample();
+        assert_eq!(meta.head, Head::Plain);
+        assert_eq!(meta.to_header()["head"], "plain");
+        let mut header = meta.to_header();
+        header.remove("head");
+        let directory = scratch_directory("no-head");
+        let path = directory.join("old.safetensors");
+        std::fs::write(&path, custom_file(sample_tensors(), Some(header))).unwrap();
+        let (loaded, loaded_meta) = load(&path).unwrap();
+        assert_eq!(loaded_meta, meta);
+        assert_eq!(loaded, network);
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    #[test]
+    fn unknown_or_mismatched_head_is_a_named_error() {
+        let (_, meta) = sample();
+        let mut header = meta.to_header();
+        header.insert("head".into(), "triple".into());
+        let error = load_damaged("bad-head", |_| custom_file(sample_tensors(), Some(header)));
+        match &error {
+            NnError::InvalidMetadata { key, reason, .. } => {
+                assert_eq!(key, "head");
+                assert!(reason.contains("triple"), "{error}");
+            }
+            other => panic!("expected InvalidMetadata, got {other}"),
+        }
+        // A plain file declared dueling: its last layer is one output short.
+        let mut header = meta.to_header();
+        header.insert("head".into(), "dueling".into());
+        let error = load_damaged("plain-as-dueling", |_| {
+            custom_file(sample_tensors(), Some(header))
+        });
+        match error {
+            NnError::ShapeMismatch {
+                tensor, expected, ..
+            } => {
+                assert_eq!(tensor, "layers.1.weight");
+                assert_eq!(expected, vec![4, 8]);
+            }
+            other => panic!("expected ShapeMismatch, got {other}"),
+        }
+        // A dueling file read without its head (as a reader predating the key would).
+        let (network, meta) = dueling_sample();
+        let mut header = meta.to_header();
+        header.remove("head");
+        let bytes = encode(&network, &meta).unwrap();
+        let tensors = SafeTensors::deserialize(&bytes).unwrap();
+        let owned: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
+            .tensors()
+            .into_iter()
+            .map(|(name, view)| (name, view.shape().to_vec(), view.data().to_vec()))
+            .collect();
+        let stripped = custom_file(
+            owned
+                .iter()
+                .map(|(name, shape, data)| (name.as_str(), shape.clone(), Dtype::F32, data.clone()))
+                .collect(),
+            Some(header),
+        );
+        let error = decode(Path::new("stripped.safetensors"), &stripped).unwrap_err();
+        assert!(matches!(error, NnError::ShapeMismatch { .. }), "{error}");
+        // Saving with meta of the other head.
+        let directory = scratch_directory("head-mismatch");
+        let (network, mut meta) = dueling_sample();
+        meta.head = Head::Plain;
+        let error = save(directory.join("agent.safetensors"), &network, &meta).unwrap_err();
+        assert!(
+            matches!(&error, NnError::InvalidMetadata { key, .. } if key == "head"),
+            "{error}"
+        );
         std::fs::remove_dir_all(&directory).unwrap();
     }
 
