@@ -18,7 +18,7 @@ use crate::error::{Error, Result};
 use crate::nn::{
     Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
 };
-use crate::replay::{CandidatePairs, LearnerBatch, PairScorer, RelabelConfig};
+use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
 
 /// How the target network follows the online one.
@@ -324,6 +324,29 @@ struct PairScratch {
     workspace: InferenceWorkspace,
 }
 
+/// One pair's first-layer outputs: `state + goal + bias` and `next + goal + bias`, each
+/// through the ReLU when `RELU`. Zipped slices, so the loop vectorises without alias checks.
+#[inline(always)]
+fn first_layer_sums<const RELU: bool>(
+    state: &[f32],
+    next: &[f32],
+    goal: &[f32],
+    bias: &[f32],
+    out_s: &mut [f32],
+    out_next: &mut [f32],
+) {
+    let inputs = state.iter().zip(next).zip(goal.iter().zip(bias));
+    for (((&state, &next), (&goal, &bias)), (out_s, out_next)) in
+        inputs.zip(out_s.iter_mut().zip(out_next.iter_mut()))
+    {
+        let shared = goal + bias;
+        let (sum_s, sum_next) = (state + shared, next + shared);
+        // `sum > 0 ? sum : 0`: one `maxps`, as the network's own ReLU.
+        *out_s = if RELU && sum_s <= 0.0 { 0.0 } else { sum_s };
+        *out_next = if RELU && sum_next <= 0.0 { 0.0 } else { sum_next };
+    }
+}
+
 /// `vector.len() >= len`, growing it once.
 fn grow(vector: &mut Vec<f32>, len: usize) {
     if vector.len() < len {
@@ -355,55 +378,48 @@ impl QAgent {
     /// through the ReLU) are the first hidden activations of every `[s | g]` and `[s' | g]`
     /// row; the remaining layers run as one forward over all `2 x pairs` rows. Equal to a
     /// per-pair scalar forward up to float rounding (the sums are taken in another order).
-    pub fn td_errors<E: RowElement>(
-        &mut self,
-        pairs: CandidatePairs<'_, E>,
-        out: &mut [f32],
-    ) -> Result<()> {
+    pub fn td_errors<E: RowElement>(&mut self, pairs: &PairBatch<E>, out: &mut [f32]) -> Result<()> {
         let total = pairs.len();
         Error::check_len("TD error scores", total, out.len())?;
         let lens = self.lens;
         let input_len = lens.input();
-        if pairs.rows.input_len() != input_len {
+        if pairs.input_len() != input_len || pairs.observation_len() != lens.observation {
             return Err(Error::Message(format!(
                 "candidate pairs are encoded {} floats wide, the Q-network reads {input_len}; \
                  encode them with the learner's encoding",
-                pairs.rows.input_len()
+                pairs.input_len()
             )));
         }
         if total == 0 {
             return Ok(());
         }
-        let offsets = pairs.offsets;
         let network = &self.online;
         let width = network.layer_sizes()[1];
-        let single_layer = network.layer_count() == 1;
         let weight = MatRef::from_row_major_slice(network.weight(0), width, input_len);
         let bias = network.bias(0);
-        let scored = (0..pairs.transitions())
-            .filter(|&transition| offsets[transition + 1] > offsets[transition])
-            .count();
+        let scored = pairs.transitions_with_pairs();
+        let observation = lens.observation;
         let scratch = &mut self.pair_scratch;
-        grow(&mut scratch.states, 2 * scored * lens.observation);
+        grow(&mut scratch.states, 2 * scored * observation);
         grow(&mut scratch.state_hidden, 2 * scored * width);
         grow(&mut scratch.goal_hidden, total * width);
         grow(&mut scratch.hidden, 2 * total * width);
 
-        // s and s' of each scored transition (every pair of it carries the same ones).
-        let obs_goal = pairs.rows.obs_goal();
-        let next_obs_goal = pairs.rows.next_obs_goal();
+        // The observation parts of s (the first pair row of each transition) and s'.
+        let inputs = pairs.inputs();
+        let next_inputs = pairs.next_inputs();
+        let (states, next_states) = scratch.states[..2 * scored * observation].split_at_mut(scored * observation);
         let mut row = 0;
         for transition in 0..pairs.transitions() {
-            let first = offsets[transition];
-            if offsets[transition + 1] == first {
+            let range = pairs.pairs(transition);
+            if range.is_empty() {
                 continue;
             }
-            let source = first * input_len..first * input_len + lens.observation;
-            let (before, after) = (row * lens.observation, (row + 1) * lens.observation);
-            scratch.states[before..after].copy_from_slice(&obs_goal[source.clone()]);
-            let shifted = (scored + row) * lens.observation;
-            scratch.states[shifted..shifted + lens.observation]
-                .copy_from_slice(&next_obs_goal[source]);
+            let first = range.start * input_len;
+            states[row * observation..(row + 1) * observation]
+                .copy_from_slice(&inputs[first..first + observation]);
+            next_states[row * observation..(row + 1) * observation]
+                .copy_from_slice(&next_inputs[row * input_len..row * input_len + observation]);
             row += 1;
         }
         // W_s [s; s'] and W_g g: two GEMMs over the two column blocks of the first layer.
@@ -414,67 +430,63 @@ impl QAgent {
                 width,
             ),
             Accum::Replace,
-            MatRef::from_row_major_slice(
-                &scratch.states[..2 * scored * lens.observation],
-                2 * scored,
-                lens.observation,
-            ),
-            weight.subcols(0, lens.observation).transpose(),
+            MatRef::from_row_major_slice(&scratch.states[..2 * scored * observation], 2 * scored, observation),
+            weight.subcols(0, observation).transpose(),
             1.0,
             Par::Seq,
         );
         matmul(
-            MatMut::from_row_major_slice_mut(
-                &mut scratch.goal_hidden[..total * width],
-                total,
-                width,
-            ),
+            MatMut::from_row_major_slice_mut(&mut scratch.goal_hidden[..total * width], total, width),
             Accum::Replace,
-            MatRef::from_row_major_slice(obs_goal, total, input_len)
-                .subcols(lens.observation, lens.goal),
-            weight.subcols(lens.observation, lens.goal).transpose(),
+            MatRef::from_row_major_slice(inputs, total, input_len).subcols(observation, lens.goal),
+            weight.subcols(observation, lens.goal).transpose(),
             1.0,
             Par::Seq,
         );
-        // First-layer activations of [s | g] (rows 0..total) and [s' | g] (total..2 total).
+        // First-layer activations of [s | g] (rows 0..total) and [s' | g] (total..2 total),
+        // through the ReLU unless the first layer is a one-layer network's linear output.
+        let relu = network.layer_count() > 1;
         let (hidden_s, hidden_next) = scratch.hidden[..2 * total * width].split_at_mut(total * width);
         let mut row = 0;
         for transition in 0..pairs.transitions() {
-            let range = offsets[transition]..offsets[transition + 1];
+            let range = pairs.pairs(transition);
             if range.is_empty() {
                 continue;
             }
             let state = &scratch.state_hidden[row * width..(row + 1) * width];
             let next = &scratch.state_hidden[(scored + row) * width..(scored + row + 1) * width];
-            for pair in range {
-                let goal = &scratch.goal_hidden[pair * width..(pair + 1) * width];
-                let out_s = &mut hidden_s[pair * width..(pair + 1) * width];
-                let out_next = &mut hidden_next[pair * width..(pair + 1) * width];
-                for unit in 0..width {
-                    let shared = goal[unit] + bias[unit];
-                    let (sum_s, sum_next) = (state[unit] + shared, next[unit] + shared);
-                    // A one-layer network's first layer is its linear output layer.
-                    out_s[unit] = if single_layer || sum_s > 0.0 { sum_s } else { 0.0 };
-                    out_next[unit] = if single_layer || sum_next > 0.0 { sum_next } else { 0.0 };
+            let rows = range.start * width..range.end * width;
+            let goals = scratch.goal_hidden[rows.clone()].chunks_exact(width);
+            let outputs = hidden_s[rows.clone()]
+                .chunks_exact_mut(width)
+                .zip(hidden_next[rows].chunks_exact_mut(width));
+            for (goal, (out_s, out_next)) in goals.zip(outputs) {
+                if relu {
+                    first_layer_sums::<true>(state, next, goal, bias, out_s, out_next);
+                } else {
+                    first_layer_sums::<false>(state, next, goal, bias, out_s, out_next);
                 }
             }
             row += 1;
         }
         let hidden = &scratch.hidden[..2 * total * width];
-        let q = if single_layer {
-            hidden
-        } else {
+        let q = if relu {
             network.forward_inference_from(1, hidden, 2 * total, &mut scratch.workspace)
+        } else {
+            hidden
         };
         let actions_count = self.num_actions;
         let (q_now, q_next) = q.split_at(total * actions_count);
-        let rows = pairs.rows;
-        for pair in 0..total {
-            let next = &q_next[pair * actions_count..(pair + 1) * actions_count];
-            let best_next = next.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-            let bootstrap = if rows.terminated()[pair] { 0.0 } else { self.gamma * best_next };
-            let taken = q_now[pair * actions_count + rows.actions()[pair] as usize];
-            out[pair] = (rows.rewards()[pair] + bootstrap - taken).abs();
+        let (rewards, terminated) = (pairs.rewards(), pairs.terminated());
+        for transition in 0..pairs.transitions() {
+            let action = pairs.actions()[transition] as usize;
+            for pair in pairs.pairs(transition) {
+                let next = &q_next[pair * actions_count..(pair + 1) * actions_count];
+                let best_next = next.iter().copied().fold(f32::NEG_INFINITY, f32::max);
+                let bootstrap = if terminated[pair] { 0.0 } else { self.gamma * best_next };
+                let taken = q_now[pair * actions_count + action];
+                out[pair] = (rewards[pair] + bootstrap - taken).abs();
+            }
         }
         Ok(())
     }
@@ -482,7 +494,7 @@ impl QAgent {
 
 /// EHER's score: the online network's TD error of each pair.
 impl<E: RowElement> PairScorer<E> for QAgent {
-    fn score(&mut self, pairs: CandidatePairs<'_, E>, scores: &mut [f32]) -> Result<()> {
+    fn score(&mut self, pairs: &PairBatch<E>, scores: &mut [f32]) -> Result<()> {
         self.td_errors(pairs, scores)
     }
 }

@@ -13,7 +13,7 @@
 
 use crate::error::{Error, Result};
 use crate::nn::{Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace};
-use crate::replay::{CandidatePairs, LearnerBatch, PairScorer};
+use crate::replay::{LearnerBatch, PairBatch, PairScorer};
 use crate::env::RowElement;
 use crate::rng::StreamKey;
 
@@ -258,7 +258,7 @@ impl Rnd {
 
 /// CHER-RND's score: the novelty of each pair's `[s | g]`.
 impl<E: RowElement> PairScorer<E> for Rnd {
-    fn score(&mut self, pairs: CandidatePairs<'_, E>, scores: &mut [f32]) -> Result<()> {
-        self.novelty(pairs.rows.obs_goal(), pairs.len(), scores)
+    fn score(&mut self, pairs: &PairBatch<E>, scores: &mut [f32]) -> Result<()> {
+        self.novelty(pairs.inputs(), pairs.len(), scores)
     }
 }

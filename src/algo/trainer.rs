@@ -29,7 +29,7 @@ use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
 use crate::replay::{
-    CandidatePairs, GoalChoice, HindsightSampler, LearnerBatch, PickStats, RankedSelector,
+    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PickStats, RankedSelector,
     ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
 };
 use crate::rng::{Stream, StreamKey};
@@ -159,7 +159,7 @@ struct TdProbe<E: RowElement> {
     /// The run's kind of selector, with buffers of its own (its pick counts stay apart).
     relabelling: Relabelling<E>,
     batch: LearnerBatch<E>,
-    pairs: LearnerBatch<E>,
+    pairs: PairBatch<E>,
     scores: Vec<f32>,
 }
 
@@ -179,7 +179,7 @@ impl<E: RowElement> TdProbe<E> {
                 )?),
             },
             batch: LearnerBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS)?,
-            pairs: LearnerBatch::new(buffer, config.dqn.encoding, rows)?,
+            pairs: PairBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS, rows)?,
             scores: vec![0.0; rows],
         })
     }
@@ -217,26 +217,22 @@ impl<E: RowElement> TdProbe<E> {
             )?,
         }
         let candidates = self.sampler.candidates();
-        buffer.fill_candidate_pairs(self.sampler.transitions(), candidates, &mut self.pairs)?;
-        let total = candidates.total();
-        if total == 0 {
+        if candidates.total() == 0 {
             return Ok((f64::NAN, f64::NAN));
         }
-        let scores = &mut self.scores[..total];
-        agent.td_errors(
-            CandidatePairs {
-                rows: &self.pairs,
-                offsets: candidates.offsets(),
-            },
-            scores,
-        )?;
-        let candidate_mean = scores.iter().map(|&s| f64::from(s)).sum::<f64>() / total as f64;
+        buffer.fill_pairs(self.sampler.transitions(), candidates, &mut self.pairs)?;
+        let scores = &mut self.scores[..self.pairs.len()];
+        agent.td_errors(&self.pairs, scores)?;
+        // Every candidate counts, also those sharing a row with the previous one.
+        let score_of = |flat: usize| f64::from(scores[self.pairs.candidate_rows()[flat] as usize]);
+        let total = candidates.total();
+        let candidate_mean = (0..total).map(score_of).sum::<f64>() / total as f64;
         let (mut chosen_sum, mut chosen_count) = (0f64, 0usize);
         for (transition, choice) in self.sampler.choices().iter().enumerate() {
             if let GoalChoice::AchievedAt(step) = *choice {
-                let pair = candidates.pairs(transition).start
+                let flat = candidates.pairs(transition).start
                     + (step - candidates.steps(transition).start) as usize;
-                chosen_sum += f64::from(scores[pair]);
+                chosen_sum += score_of(flat);
                 chosen_count += 1;
             }
         }
@@ -484,12 +480,7 @@ impl<B: BatchEnv> Trainer<B> {
             point.candidate_td_error = candidates;
         }
         point.ranked_fraction = match self.relabelling.take_stats() {
-            Some(stats) => {
-                if std::env::var_os("IGOAL_DEBUG_PAIRS").is_some() {
-                    eprintln!("{} picks {} ranked {} pairs", stats.picks, stats.ranked, stats.scored_pairs);
-                }
-                stats.ranked_fraction()
-            }
+            Some(stats) => stats.ranked_fraction(),
             None => 0.0,
         };
         self.td_sum = 0.0;

@@ -107,6 +107,32 @@ pub fn copy_row<E: Copy>(dst: &mut [E], src: &[E]) {
     fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
 }
 
+/// `a == b` for short compact rows, inline: as with [`copy_row`], a slice comparison of a
+/// run-time length is a call to `memcmp`, which cost more than the compare on EHER's
+/// candidate goals (5 to 10 bytes each).
+///
+/// # Panics
+/// If the lengths differ.
+#[inline(always)]
+pub fn rows_equal<E: Copy + PartialEq>(a: &[E], b: &[E]) -> bool {
+    macro_rules! fixed {
+        ($($len:literal)*) => {
+            match a.len() {
+                $($len => {
+                    let a: &[E; $len] = a.try_into().expect("rows of equal length");
+                    let b: &[E; $len] = b.try_into().expect("rows of equal length");
+                    a == b
+                })*
+                _ => {
+                    assert_eq!(a.len(), b.len(), "rows of equal length");
+                    a == b
+                }
+            }
+        };
+    }
+    fixed!(1 2 3 4 5 6 7 8 9 10 11 12 13 14 15 16)
+}
+
 /// Checks the lengths a codec's `encode` receives, in debug builds and tests.
 #[inline]
 pub fn debug_check_rows(states: usize, state_len: usize, goals: usize, goal_len: usize) {

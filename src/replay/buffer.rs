@@ -23,9 +23,9 @@
 //! flag per episode, [`ReplayBuffer::terminated`].
 
 use super::ReplayConfig;
-use super::batch::LearnerBatch;
+use super::batch::{LearnerBatch, PairBatch};
 use super::relabel::{CandidateBatch, GoalChoice};
-use crate::env::encode::copy_row;
+use crate::env::encode::{copy_row, rows_equal};
 use crate::env::{BatchEnv, Encoding, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::rng::Stream;
@@ -592,6 +592,126 @@ impl<E: RowElement> ReplayBuffer<E> {
             },
             out,
         )
+    }
+
+    /// Fills `out` with the (transition, candidate goal) pairs of `candidates` for a
+    /// [`PairScorer`](super::PairScorer): see [`PairBatch`]. Leaner than
+    /// [`fill_candidate_pairs`](Self::fill_candidate_pairs): `s_{t+1}` is encoded once per
+    /// transition, not once per pair.
+    pub fn fill_pairs(
+        &self,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        out: &mut PairBatch<E>,
+    ) -> Result<()> {
+        Error::check_len(
+            "candidate batch transitions",
+            transitions.len(),
+            candidates.len(),
+        )?;
+        self.check_live(transitions)?;
+        if out.state_len != self.state_len || out.goal_len != self.goal_len {
+            return Err(Error::Message(format!(
+                "pair batch was built for state rows of {} and goal rows of {}, the buffer \
+                 has {} and {}; build it from the same buffer",
+                out.state_len, out.goal_len, self.state_len, self.goal_len
+            )));
+        }
+        let candidate_total = candidates.total();
+        out.check_fits(transitions.len(), candidate_total)?;
+        let (state_len, goal_len) = (self.state_len, self.goal_len);
+        let codec = &self.codec;
+        out.offsets.truncate(1);
+        out.candidates = candidate_total;
+        let (mut rows, mut with_pairs) = (0usize, 0usize);
+        for transition in 0..transitions.len() {
+            let (slot, step) = (transitions.slot[transition], transitions.step[transition]);
+            let len = self.episode_len[slot as usize];
+            let steps = candidates.steps(transition);
+            if step >= len || (!steps.is_empty() && (steps.start == 0 || steps.end > len + 1)) {
+                return Err(Error::parameter(
+                    "candidate steps",
+                    format!(
+                        "{steps:?} for step {step} of episode {} of {len} transitions; \
+                         achieved goals come from steps 1..={len}",
+                        self.id_of_live_slot(slot).0
+                    ),
+                ));
+            }
+            out.actions[transition] = self.actions[self.position(slot, step)];
+            if !steps.is_empty() {
+                let state = self.state_at(slot, step);
+                let next_row = with_pairs * state_len..(with_pairs + 1) * state_len;
+                copy_row(&mut out.next_states[next_row], self.state_at(slot, step + 1));
+                let first_row = rows;
+                for (flat, goal_step) in candidates.pairs(transition).zip(steps) {
+                    let goal = rows * goal_len..(rows + 1) * goal_len;
+                    codec.achieved_goals(self.state_at(slot, goal_step), &mut out.goals[goal.clone()]);
+                    // The same goal as the previous candidate: the same score, so its row.
+                    if rows > first_row
+                        && rows_equal(
+                            &out.goals[goal.clone()],
+                            &out.goals[goal.start - goal_len..goal.start],
+                        )
+                    {
+                        out.candidate_rows[flat] = (rows - 1) as u32;
+                        continue;
+                    }
+                    copy_row(&mut out.pair_states[rows * state_len..(rows + 1) * state_len], state);
+                    out.candidate_rows[flat] = rows as u32;
+                    rows += 1;
+                }
+                with_pairs += 1;
+            }
+            out.offsets.push(rows);
+        }
+        out.len = rows;
+        out.with_pairs = with_pairs;
+        let total = rows;
+        codec.achieved_goals(
+            &out.next_states[..with_pairs * state_len],
+            &mut out.next_achieved[..with_pairs * goal_len],
+        );
+        // Each pair's achieved goal is its transition's; the first goal of each transition
+        // goes with its s' row.
+        let mut ordinal = 0;
+        for transition in 0..transitions.len() {
+            let pairs = out.offsets[transition]..out.offsets[transition + 1];
+            if pairs.is_empty() {
+                continue;
+            }
+            let achieved = ordinal * goal_len..(ordinal + 1) * goal_len;
+            for pair in pairs.clone() {
+                out.achieved[pair * goal_len..(pair + 1) * goal_len]
+                    .copy_from_slice(&out.next_achieved[achieved.clone()]);
+            }
+            let first = pairs.start;
+            out.next_goals[achieved]
+                .copy_from_slice(&out.goals[first * goal_len..(first + 1) * goal_len]);
+            ordinal += 1;
+        }
+        codec.compute_reward(
+            &out.achieved[..total * goal_len],
+            &out.goals[..total * goal_len],
+            &mut out.rewards[..total],
+        );
+        for (terminated, &reward) in out.terminated[..total].iter_mut().zip(&out.rewards) {
+            *terminated = reward == 0.0;
+        }
+        let input_len = out.input_len;
+        codec.encode(
+            &out.pair_states[..total * state_len],
+            &out.goals[..total * goal_len],
+            out.encoding,
+            &mut out.inputs[..total * input_len],
+        );
+        codec.encode(
+            &out.next_states[..with_pairs * state_len],
+            &out.next_goals[..with_pairs * goal_len],
+            out.encoding,
+            &mut out.next_inputs[..with_pairs * input_len],
+        );
+        Ok(())
     }
 
     /// The shared body of the fills: `source(row)` names the row's transition (episode slot

@@ -68,9 +68,9 @@ mod writer;
 #[cfg(test)]
 mod tests;
 
-pub use batch::LearnerBatch;
+pub use batch::{LearnerBatch, PairBatch};
 pub use buffer::{EpisodeId, EpisodeRows, ReplayBuffer, SampledTransitions};
-pub use ranked::{CandidatePairs, MixIn, PairScorer, PickStats, Ramp, RankedSelector};
+pub use ranked::{MixIn, PairScorer, PickStats, Ramp, RankedSelector};
 pub use relabel::{
     CandidateBatch, GoalChoice, GoalSelector, GoalStrategy, HindsightSampler, RelabelConfig,
     SelectContext, UniformSelector,

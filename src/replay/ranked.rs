@@ -23,12 +23,13 @@
 //! `j + 1` picks are all uniform is not scored at all (with `mu = 0.5` and `k = 4` that skips
 //! about a third of the relabelled transitions; with `mu = 1`, which is HER's distribution,
 //! every one). The scored transitions' candidates go to the [`PairScorer`] as one batch
-//! ([`ReplayBuffer::fill_candidate_pairs`]); each transition's candidates are then ranked once
-//! (largest score first, ties to the earlier step) and the picks replayed.
+//! ([`ReplayBuffer::fill_pairs`]); then each transition's picks are replayed: a ranked pick
+//! takes the largest score among the candidates left (ties to the earlier step), a uniform
+//! one the drawn index among them.
 
 use std::fmt;
 
-use super::batch::LearnerBatch;
+use super::batch::PairBatch;
 use super::buffer::{ReplayBuffer, SampledTransitions};
 use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
 use crate::env::{Encoding, RowElement};
@@ -97,37 +98,11 @@ impl fmt::Display for MixIn {
     }
 }
 
-/// The (transition, candidate goal) pairs a [`PairScorer`] scores: one row of `rows` per pair
-/// (`[s_t | g]` in `obs_goal()`, `[s_{t+1} | g]` in `next_obs_goal()`, the transition's action,
-/// the reward and terminal flag under `g`), grouped by transition: the pairs of transition `i`
-/// are rows `offsets[i]..offsets[i + 1]` and share `s_t`, `a_t` and `s_{t+1}`.
-#[derive(Clone, Copy)]
-pub struct CandidatePairs<'a, E: RowElement> {
-    pub rows: &'a LearnerBatch<E>,
-    pub offsets: &'a [usize],
-}
-
-impl<E: RowElement> CandidatePairs<'_, E> {
-    /// Transitions (some may have no pairs).
-    pub fn transitions(&self) -> usize {
-        self.offsets.len() - 1
-    }
-
-    /// Pairs in all.
-    pub fn len(&self) -> usize {
-        self.rows.len()
-    }
-
-    pub fn is_empty(&self) -> bool {
-        self.rows.is_empty()
-    }
-}
-
 /// Scores every (transition, candidate goal) pair with the learner's current networks: EHER's
 /// TD errors ([`crate::algo::QAgent`]), CHER-RND's novelty ([`crate::algo::rnd::Rnd`]).
 pub trait PairScorer<E: RowElement> {
     /// Writes one finite score per pair (`scores.len() == pairs.len()`); larger ranks first.
-    fn score(&mut self, pairs: CandidatePairs<'_, E>, scores: &mut [f32]) -> Result<()>;
+    fn score(&mut self, pairs: &PairBatch<E>, scores: &mut [f32]) -> Result<()>;
 }
 
 /// Counts of a ranked selector's picks since the last [`RankedSelector::take_stats`].
@@ -137,7 +112,8 @@ pub struct PickStats {
     pub picks: u64,
     /// Of those, picks made by ranking rather than uniformly.
     pub ranked: u64,
-    /// (transition, candidate) pairs scored.
+    /// (transition, candidate goal) pairs scored (candidates with the previous candidate's
+    /// goal share its score and are not counted).
     pub scored_pairs: u64,
 }
 
@@ -172,10 +148,10 @@ pub struct RankedSelector<E: RowElement> {
     picks: Vec<Pick>,
     /// The candidates of the transitions that need scores (others empty).
     scored: CandidateBatch,
-    pairs: LearnerBatch<E>,
+    pairs: PairBatch<E>,
     scores: Vec<f32>,
-    /// Per-transition scratch: candidate indices by decreasing score, and which are taken.
-    order: Vec<u32>,
+    /// Per-transition scratch: each candidate's score, and which are taken.
+    local_scores: Vec<f32>,
     taken: Vec<bool>,
     stats: PickStats,
 }
@@ -204,9 +180,9 @@ impl<E: RowElement> RankedSelector<E> {
             trained_pick: vec![0; batch_size],
             picks: vec![Pick::default(); batch_size * k as usize],
             scored: CandidateBatch::with_capacity(batch_size),
-            pairs: LearnerBatch::new(buffer, encoding, batch_size * max_candidates)?,
+            pairs: PairBatch::new(buffer, encoding, batch_size, batch_size * max_candidates)?,
             scores: vec![0.0; batch_size * max_candidates],
-            order: Vec::with_capacity(max_candidates),
+            local_scores: Vec::with_capacity(max_candidates),
             taken: Vec::with_capacity(max_candidates),
             stats: PickStats::default(),
         })
@@ -221,10 +197,10 @@ impl<E: RowElement> RankedSelector<E> {
         std::mem::take(&mut self.stats)
     }
 
-    /// The scores of the last batch's scored pairs, in the flat order of the candidate pairs
-    /// of the transitions that were scored.
-    pub fn last_scores(&self) -> &[f32] {
-        &self.scores[..self.pairs.len()]
+    /// The pairs of the last batch's scored transitions and their scores (empty when no
+    /// pick was ranked).
+    pub fn last_scored(&self) -> (&PairBatch<E>, &[f32]) {
+        (&self.pairs, &self.scores[..self.pairs.len()])
     }
 }
 
@@ -279,23 +255,18 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
         }
 
         // 2. Score the candidates of the transitions with a ranked pick, in one batch.
-        let total = self.scored.total();
-        if total > 0 {
+        let mut total = 0;
+        if self.scored.total() > 0 {
             let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
                 Error::Message(
                     "a ranked goal selector (EHER, CHER-RND) was called without a scorer"
                         .into(),
                 )
             })?;
-            buffer.fill_candidate_pairs(transitions, &self.scored, &mut self.pairs)?;
+            buffer.fill_pairs(transitions, &self.scored, &mut self.pairs)?;
+            total = self.pairs.len();
             let scores = &mut self.scores[..total];
-            scorer.score(
-                CandidatePairs {
-                    rows: &self.pairs,
-                    offsets: self.scored.offsets(),
-                },
-                scores,
-            )?;
+            scorer.score(&self.pairs, scores)?;
             if let Some(bad) = scores.iter().position(|score| !score.is_finite()) {
                 return Err(Error::Message(format!(
                     "the relabelling scorer returned {} for candidate pair {bad}; the \
@@ -303,8 +274,6 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
                     scores[bad]
                 )));
             }
-        } else {
-            self.pairs.len = 0;
         }
 
         // 3. Replay the picks: rank each scored transition's candidates once.
@@ -315,31 +284,20 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
                 *choice = GoalChoice::Original;
                 continue;
             }
-            let pairs = self.scored.pairs(transition);
+            // This transition's candidates' scores (candidates sharing a row share a score).
+            self.local_scores.clear();
+            let rows = &self.pairs.candidate_rows()[self.scored.pairs(transition)];
+            self.local_scores
+                .extend(rows.iter().map(|&row| self.scores[row as usize]));
+            let scores = &self.local_scores;
             self.taken.clear();
             self.taken.resize(m, false);
-            self.order.clear();
-            if !pairs.is_empty() {
-                let scores = &self.scores[pairs];
-                self.order.extend(0..m as u32);
-                // Equal scores go to the earlier step: a total order, so the unstable
-                // (allocation-free) sort gives one answer.
-                self.order.sort_unstable_by(|&a, &b| {
-                    scores[b as usize]
-                        .total_cmp(&scores[a as usize])
-                        .then(a.cmp(&b))
-                });
-            }
             let trained = self.trained_pick[transition] as usize;
-            let mut best = 0usize;
             let mut chosen = 0usize;
             for pick in 0..=trained {
                 let Pick { ranked, among_left } = self.picks[transition * k + pick];
                 chosen = if ranked {
-                    while self.taken[self.order[best] as usize] {
-                        best += 1;
-                    }
-                    self.order[best] as usize
+                    best_left(scores, &self.taken)
                 } else {
                     nth_left(&self.taken, among_left as usize)
                 };
@@ -353,6 +311,19 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
         self.stats.scored_pairs += total as u64;
         Ok(())
     }
+}
+
+/// Index of the candidate not yet taken with the largest score; ties go to the earlier step.
+/// At most `k` such scans per transition cost less than sorting its candidates.
+fn best_left(scores: &[f32], taken: &[bool]) -> usize {
+    let mut best = usize::MAX;
+    for (index, (&score, &taken)) in scores.iter().zip(taken).enumerate() {
+        if !taken && (best == usize::MAX || score > scores[best]) {
+            best = index;
+        }
+    }
+    assert!(best != usize::MAX, "a ranked pick with every candidate taken");
+    best
 }
 
 /// Index of the `n`-th (from 0) candidate not yet taken.
