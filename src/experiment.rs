@@ -313,7 +313,11 @@ fn train_seed(
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
         let env = make(&config.env, config.num_envs, &config.env_options)?;
-        let eval_env = make(&config.env, config.eval.episodes.max(1), &config.eval_options())?;
+        let eval_env = make(
+            &config.env,
+            config.eval.episodes.max(1),
+            &config.eval_options(),
+        )?;
         trainer::train_observed(config.trainer_config(seed), env, eval_env, tick, on_eval)
     }
     match registry::parse(&config.env)? {

@@ -104,20 +104,29 @@ fn policy_adversary_needs_a_policy() {
 fn load_state_checks_rows() {
     let mut env = DigitFlip::new(DigitFlipConfig::new(4, 2), 2).unwrap();
     assert!(
-        env.load_state(0, &[0, 1, 2, 3, 0], &[0, 0, 0, 0]).is_err(),
+        env.load_state(0, &[0, 1, 2, 3, 0, 0], &[0, 0, 0, 0])
+            .is_err(),
         "digit 3 > r"
     );
     assert!(
-        env.load_state(0, &[0, 1, 2, 2, 4], &[0, 0, 0, 0]).is_err(),
+        env.load_state(0, &[0, 1, 2, 2, 4, 0], &[0, 0, 0, 0])
+            .is_err(),
         "cursor 4 >= n"
     );
     assert!(
-        env.load_state(2, &[0, 1, 2, 2, 0], &[0, 0, 0, 0]).is_err(),
+        env.load_state(2, &[0, 1, 2, 2, 0, 0], &[0, 0, 0, 0])
+            .is_err(),
         "env index"
     );
     assert!(
         env.load_state(0, &[0, 1, 2], &[0, 0, 0, 0]).is_err(),
         "short row"
     );
-    env.load_state(1, &[0, 1, 2, 2, 3], &[0, 0, 0, 1]).unwrap();
+    assert!(
+        env.load_state(0, &[0, 1, 2, 2, 0, 4], &[0, 0, 0, 0])
+            .is_err(),
+        "adversary cursor 4 >= n"
+    );
+    env.load_state(1, &[0, 1, 2, 2, 3, 1], &[0, 0, 0, 1])
+        .unwrap();
 }

@@ -59,12 +59,11 @@ impl Reference {
         (if success { 0.0 } else { -1.0 }, success, truncated)
     }
 
-    fn state_row(&self, with_q: bool) -> Vec<u8> {
+    /// `[v | p | q]`: the adversary cursor is in the row whatever the adversary kind.
+    fn state_row(&self) -> Vec<u8> {
         let mut row = self.digits.clone();
         row.push(self.cursor as u8);
-        if with_q {
-            row.push(self.adversary_cursor as u8);
-        }
+        row.push(self.adversary_cursor as u8);
         row
     }
 }
@@ -91,11 +90,7 @@ fn load_reference(env: &DigitFlip, index: usize, r: u8) -> Reference {
         r,
         digits: row[..n].to_vec(),
         cursor: row[n] as usize,
-        adversary_cursor: if spec.state_len > n + 1 {
-            row[n + 1] as usize
-        } else {
-            0
-        },
+        adversary_cursor: row[n + 1] as usize,
         goal: goals[index * n..(index + 1) * n].to_vec(),
         steps: env.episode_steps()[index],
     }
@@ -122,7 +117,6 @@ fn check_digit_flip(
     let max = config.max_steps();
     let mut env = DigitFlip::new(config, ENVS).unwrap();
     env.reset(seed);
-    let with_q = adversary != AdversaryKind::None;
     let mut references: Vec<Reference> = (0..ENVS)
         .map(|i| load_reference(&env, i, r as u8))
         .collect();
@@ -168,7 +162,7 @@ fn check_digit_flip(
                 let final_row = &env.final_states()[index * state_len..(index + 1) * state_len];
                 assert_eq!(
                     final_row,
-                    reference.state_row(with_q).as_slice(),
+                    reference.state_row().as_slice(),
                     "step {step} env {index}: final state"
                 );
                 *reference = load_reference(&env, index, r as u8);
@@ -181,7 +175,7 @@ fn check_digit_flip(
                 let row = &states[index * state_len..(index + 1) * state_len];
                 assert_eq!(
                     row,
-                    reference.state_row(with_q).as_slice(),
+                    reference.state_row().as_slice(),
                     "step {step} env {index}: state"
                 );
             }

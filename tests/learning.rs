@@ -129,7 +129,10 @@ fn bad_configs_are_named_errors() {
     check("[dqn]\ngamma = 1.5", "gamma");
     check("[dqn]\nlearning_rate = -1.0", "learning_rate");
     check("stepz = 10", "unknown field `stepz`");
-    check("algo = \"eher\"", "unknown variant");
+    check("algo = \"igoal\"", "unknown variant");
+    check("[dqn.relabel]\nmu = 1.5", "relabel.mu");
+    check("[dqn.relabel]\nmu = \"sideways\"", "mu");
+    check("[rnd]\noutput = 0", "rnd");
     check("[dqn.relabel]\nk = 0", "k = 0");
     assert!(
         experiment::preset("nope")

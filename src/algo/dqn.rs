@@ -343,7 +343,11 @@ fn first_layer_sums<const RELU: bool>(
         let (sum_s, sum_next) = (state + shared, next + shared);
         // `sum > 0 ? sum : 0`: one `maxps`, as the network's own ReLU.
         *out_s = if RELU && sum_s <= 0.0 { 0.0 } else { sum_s };
-        *out_next = if RELU && sum_next <= 0.0 { 0.0 } else { sum_next };
+        *out_next = if RELU && sum_next <= 0.0 {
+            0.0
+        } else {
+            sum_next
+        };
     }
 }
 
@@ -378,7 +382,11 @@ impl QAgent {
     /// through the ReLU) are the first hidden activations of every `[s | g]` and `[s' | g]`
     /// row; the remaining layers run as one forward over all `2 x pairs` rows. Equal to a
     /// per-pair scalar forward up to float rounding (the sums are taken in another order).
-    pub fn td_errors<E: RowElement>(&mut self, pairs: &PairBatch<E>, out: &mut [f32]) -> Result<()> {
+    pub fn td_errors<E: RowElement>(
+        &mut self,
+        pairs: &PairBatch<E>,
+        out: &mut [f32],
+    ) -> Result<()> {
         let total = pairs.len();
         Error::check_len("TD error scores", total, out.len())?;
         let lens = self.lens;
@@ -408,7 +416,8 @@ impl QAgent {
         // The observation parts of s (the first pair row of each transition) and s'.
         let inputs = pairs.inputs();
         let next_inputs = pairs.next_inputs();
-        let (states, next_states) = scratch.states[..2 * scored * observation].split_at_mut(scored * observation);
+        let (states, next_states) =
+            scratch.states[..2 * scored * observation].split_at_mut(scored * observation);
         let mut row = 0;
         for transition in 0..pairs.transitions() {
             let range = pairs.pairs(transition);
@@ -430,13 +439,21 @@ impl QAgent {
                 width,
             ),
             Accum::Replace,
-            MatRef::from_row_major_slice(&scratch.states[..2 * scored * observation], 2 * scored, observation),
+            MatRef::from_row_major_slice(
+                &scratch.states[..2 * scored * observation],
+                2 * scored,
+                observation,
+            ),
             weight.subcols(0, observation).transpose(),
             1.0,
             Par::Seq,
         );
         matmul(
-            MatMut::from_row_major_slice_mut(&mut scratch.goal_hidden[..total * width], total, width),
+            MatMut::from_row_major_slice_mut(
+                &mut scratch.goal_hidden[..total * width],
+                total,
+                width,
+            ),
             Accum::Replace,
             MatRef::from_row_major_slice(inputs, total, input_len).subcols(observation, lens.goal),
             weight.subcols(observation, lens.goal).transpose(),
@@ -446,7 +463,8 @@ impl QAgent {
         // First-layer activations of [s | g] (rows 0..total) and [s' | g] (total..2 total),
         // through the ReLU unless the first layer is a one-layer network's linear output.
         let relu = network.layer_count() > 1;
-        let (hidden_s, hidden_next) = scratch.hidden[..2 * total * width].split_at_mut(total * width);
+        let (hidden_s, hidden_next) =
+            scratch.hidden[..2 * total * width].split_at_mut(total * width);
         let mut row = 0;
         for transition in 0..pairs.transitions() {
             let range = pairs.pairs(transition);
@@ -483,7 +501,11 @@ impl QAgent {
             for pair in pairs.pairs(transition) {
                 let next = &q_next[pair * actions_count..(pair + 1) * actions_count];
                 let best_next = next.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-                let bootstrap = if terminated[pair] { 0.0 } else { self.gamma * best_next };
+                let bootstrap = if terminated[pair] {
+                    0.0
+                } else {
+                    self.gamma * best_next
+                };
                 let taken = q_now[pair * actions_count + action];
                 out[pair] = (rewards[pair] + bootstrap - taken).abs();
             }

@@ -11,10 +11,10 @@
 //! The paper calls this CHER; the name CHER also denotes Fang et al.'s curriculum-guided HER,
 //! a different algorithm, so igoal calls it CHER-RND.
 
+use crate::env::RowElement;
 use crate::error::{Error, Result};
 use crate::nn::{Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace};
 use crate::replay::{LearnerBatch, PairBatch, PairScorer};
-use crate::env::RowElement;
 use crate::rng::StreamKey;
 
 /// Sizes and learning rate of the RND networks.
@@ -61,7 +61,7 @@ impl RndConfig {
                 format!("{} must be positive", self.learning_rate),
             ));
         }
-        if !(self.clip > 0.0) {
+        if self.clip.is_nan() || self.clip <= 0.0 {
             return Err(Error::parameter(
                 "rnd.clip",
                 format!("{} must be positive", self.clip),
@@ -72,8 +72,8 @@ impl RndConfig {
 }
 
 /// Stream tags of the two networks' initialisations.
-const TARGET_TAG: u64 = 0x52_4E44_7A;
-const PREDICTOR_TAG: u64 = 0x52_4E44_70;
+const TARGET_TAG: u64 = 0x524E_447A;
+const PREDICTOR_TAG: u64 = 0x524E_4470;
 
 /// The target, the predictor, the running input statistics, and every buffer, sized once.
 pub struct Rnd {
@@ -156,11 +156,9 @@ impl Rnd {
     /// The target's embedding of the normalised rows, into `self.targets`.
     fn embed_targets(&mut self, rows: usize) {
         let width = self.input_len() * rows;
-        let embedding = self.target.forward_inference(
-            &self.normalised[..width],
-            rows,
-            &mut self.inference,
-        );
+        let embedding =
+            self.target
+                .forward_inference(&self.normalised[..width], rows, &mut self.inference);
         if self.targets.len() < embedding.len() {
             self.targets.resize(embedding.len(), 0.0);
         }
@@ -207,11 +205,12 @@ impl Rnd {
         // Welford's update per feature, in f64.
         for input in inputs.chunks_exact(width) {
             self.count += 1.0;
-            for feature in 0..width {
-                let value = f64::from(input[feature]);
-                let delta = value - self.sum_mean[feature];
-                self.sum_mean[feature] += delta / self.count;
-                self.sum_squares[feature] += delta * (value - self.sum_mean[feature]);
+            let columns = self.sum_mean.iter_mut().zip(self.sum_squares.iter_mut());
+            for (&value, (mean, squares)) in input.iter().zip(columns) {
+                let value = f64::from(value);
+                let delta = value - *mean;
+                *mean += delta / self.count;
+                *squares += delta * (value - *mean);
             }
         }
         for feature in 0..width {

@@ -29,8 +29,8 @@ use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
 use crate::replay::{
-    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PickStats, RankedSelector,
-    ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PickStats, RankedSelector, ReplayBuffer,
+    ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
 };
 use crate::rng::{Stream, StreamKey};
 
@@ -80,15 +80,8 @@ enum Relabelling<E: RowElement> {
 impl<E: RowElement> Relabelling<E> {
     fn new(config: &TrainerConfig, buffer: &ReplayBuffer<E>, batch: usize) -> Result<Self> {
         let dqn = &config.dqn;
-        let ranked = || {
-            RankedSelector::new(
-                buffer,
-                dqn.encoding,
-                batch,
-                dqn.relabel.k,
-                dqn.relabel.mu,
-            )
-        };
+        let ranked =
+            || RankedSelector::new(buffer, dqn.encoding, batch, dqn.relabel.k, dqn.relabel.mu);
         Ok(match config.algo {
             Algo::Her => Relabelling::Uniform,
             Algo::Eher => Relabelling::TdRanked(ranked()?),
@@ -204,8 +197,13 @@ impl<E: RowElement> TdProbe<E> {
                     progress,
                     scorer: Some(rnd),
                 };
-                self.sampler
-                    .sample_with(buffer, &mut stream, selector, &mut context, &mut self.batch)?;
+                self.sampler.sample_with(
+                    buffer,
+                    &mut stream,
+                    selector,
+                    &mut context,
+                    &mut self.batch,
+                )?;
             }
             (relabelling, _) => relabelling.sample(
                 &mut self.sampler,
@@ -381,8 +379,13 @@ impl<B: BatchEnv> Trainer<B> {
             }
         }
         env.step(&self.actions)?;
-        self.writer
-            .push_env_step(&mut self.buffer, env, &self.states, &self.goals, &self.actions)?;
+        self.writer.push_env_step(
+            &mut self.buffer,
+            env,
+            &self.states,
+            &self.goals,
+            &self.actions,
+        )?;
         self.episodes += env
             .terminated()
             .iter()
@@ -421,7 +424,9 @@ impl<B: BatchEnv> Trainer<B> {
             progress,
             &mut self.batch,
         )?;
-        let td = self.agent.update(&self.config.dqn, &self.batch, self.steps)?;
+        let td = self
+            .agent
+            .update(&self.config.dqn, &self.batch, self.steps)?;
         self.relabelling.observe(&self.batch)?;
         self.td_sum += td as f64;
         self.td_count += 1;
@@ -547,7 +552,9 @@ pub fn train<B: BatchEnv>(
     eval_env: B,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SeedRun> {
-    train_observed(config, env, eval_env, progress, &|_| ControlFlow::Continue(()))
+    train_observed(config, env, eval_env, progress, &|_| {
+        ControlFlow::Continue(())
+    })
 }
 
 /// [`train`], calling `on_eval` with each evaluation as soon as it is made (the Python

@@ -158,7 +158,6 @@ impl DigitFlipConfig {
         }
         Ok(())
     }
-
 }
 
 /// How digits pack into words.

@@ -642,11 +642,17 @@ impl<E: RowElement> ReplayBuffer<E> {
             if !steps.is_empty() {
                 let state = self.state_at(slot, step);
                 let next_row = with_pairs * state_len..(with_pairs + 1) * state_len;
-                copy_row(&mut out.next_states[next_row], self.state_at(slot, step + 1));
+                copy_row(
+                    &mut out.next_states[next_row],
+                    self.state_at(slot, step + 1),
+                );
                 let first_row = rows;
                 for (flat, goal_step) in candidates.pairs(transition).zip(steps) {
                     let goal = rows * goal_len..(rows + 1) * goal_len;
-                    codec.achieved_goals(self.state_at(slot, goal_step), &mut out.goals[goal.clone()]);
+                    codec.achieved_goals(
+                        self.state_at(slot, goal_step),
+                        &mut out.goals[goal.clone()],
+                    );
                     // The same goal as the previous candidate: the same score, so its row.
                     if rows > first_row
                         && rows_equal(
@@ -657,7 +663,10 @@ impl<E: RowElement> ReplayBuffer<E> {
                         out.candidate_rows[flat] = (rows - 1) as u32;
                         continue;
                     }
-                    copy_row(&mut out.pair_states[rows * state_len..(rows + 1) * state_len], state);
+                    copy_row(
+                        &mut out.pair_states[rows * state_len..(rows + 1) * state_len],
+                        state,
+                    );
                     out.candidate_rows[flat] = rows as u32;
                     rows += 1;
                 }

@@ -259,8 +259,7 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
         if self.scored.total() > 0 {
             let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
                 Error::Message(
-                    "a ranked goal selector (EHER, CHER-RND) was called without a scorer"
-                        .into(),
+                    "a ranked goal selector (EHER, CHER-RND) was called without a scorer".into(),
                 )
             })?;
             buffer.fill_pairs(transitions, &self.scored, &mut self.pairs)?;
@@ -322,7 +321,10 @@ fn best_left(scores: &[f32], taken: &[bool]) -> usize {
             best = index;
         }
     }
-    assert!(best != usize::MAX, "a ranked pick with every candidate taken");
+    assert!(
+        best != usize::MAX,
+        "a ranked pick with every candidate taken"
+    );
     best
 }
 

@@ -541,7 +541,7 @@ fn tiny_buffer(capacity: usize, max_episodes: Option<usize>) -> ReplayBuffer<u8>
 /// digit 1 (mod 4), so that a misplaced row is visible.
 fn tagged_episode(len: usize, tag: u8) -> (Vec<u8>, Vec<u32>, Vec<u8>) {
     let states = (0..=len)
-        .flat_map(|step| [tag, (step % 4) as u8, 0])
+        .flat_map(|step| [tag, (step % 4) as u8, 0, 1])
         .collect();
     let actions = (0..len).map(|step| (step % 2) as u32).collect();
     (states, actions, vec![tag, 3])
@@ -571,8 +571,11 @@ fn eviction_drops_whole_oldest_episodes_and_wraps() {
     assert_eq!((buffer.len(), buffer.num_episodes()), (8, 2));
     for step in 0..=4u32 {
         let row = buffer.state_row(c, step).unwrap();
-        assert_eq!(row, [2, (step % 4) as u8, 0]);
-        assert_eq!(buffer.state_row(b, step).unwrap(), [1, (step % 4) as u8, 0]);
+        assert_eq!(row, [2, (step % 4) as u8, 0, 1]);
+        assert_eq!(
+            buffer.state_row(b, step).unwrap(),
+            [1, (step % 4) as u8, 0, 1]
+        );
     }
     assert_eq!(buffer.action(c, 3), Some(1));
     assert_eq!(buffer.goal_row(c), Some(&[2u8, 3][..]));
@@ -612,7 +615,7 @@ fn the_episode_slot_limit_evicts_too() {
     assert_eq!((buffer.len(), buffer.num_episodes()), (6, 3));
     assert_eq!(buffer.oldest_episode(), Some(ids[2]));
     for (tag, &id) in ids.iter().enumerate().skip(2) {
-        assert_eq!(buffer.state_row(id, 2).unwrap(), [tag as u8, 2, 0]);
+        assert_eq!(buffer.state_row(id, 2).unwrap(), [tag as u8, 2, 0, 1]);
     }
 }
 
@@ -772,17 +775,17 @@ fn bad_configurations_are_clear_errors() {
     assert!(add(&mut buffer, &[], &[]).contains("0 transitions"));
     assert!(buffer.is_empty());
 
-    let mut writer = ReplayWriter::<u8>::new(4, 3, 2, 4);
+    let mut writer = ReplayWriter::<u8>::new(4, 4, 2, 4);
     let error = writer
         .push_step(
             &mut buffer,
-            &[0; 12],
+            &[0; 16],
             &[0; 8],
             &[0; 3],
             StepOutcome {
                 terminated: &[false; 4],
                 truncated: &[false; 4],
-                final_states: &[0; 12],
+                final_states: &[0; 16],
             },
         )
         .unwrap_err()
@@ -791,13 +794,13 @@ fn bad_configurations_are_clear_errors() {
     let error = writer
         .push_step(
             &mut buffer,
-            &[0; 12],
+            &[0; 16],
             &[0; 8],
             &[0, 1, 2, 0],
             StepOutcome {
                 terminated: &[true; 4],
                 truncated: &[false; 4],
-                final_states: &[0; 12],
+                final_states: &[0; 16],
             },
         )
         .unwrap_err()
@@ -810,20 +813,20 @@ fn bad_configurations_are_clear_errors() {
 #[test]
 fn a_writer_refuses_episodes_past_its_step_limit() {
     let mut buffer = tiny_buffer(10, None);
-    let mut writer = ReplayWriter::<u8>::new(1, 3, 2, 2);
+    let mut writer = ReplayWriter::<u8>::new(1, 4, 2, 2);
     let outcome = StepOutcome {
         terminated: &[false],
         truncated: &[false],
-        final_states: &[0; 3],
+        final_states: &[0; 4],
     };
     for _ in 0..2 {
         writer
-            .push_step(&mut buffer, &[0; 3], &[0; 2], &[0], outcome)
+            .push_step(&mut buffer, &[0; 4], &[0; 2], &[0], outcome)
             .unwrap();
     }
     assert_eq!(writer.staged_lengths(), [2]);
     let error = writer
-        .push_step(&mut buffer, &[0; 3], &[0; 2], &[0], outcome)
+        .push_step(&mut buffer, &[0; 4], &[0; 2], &[0], outcome)
         .unwrap_err()
         .to_string();
     assert!(error.contains("without ending"), "{error}");
