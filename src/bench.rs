@@ -88,6 +88,7 @@ pub fn bench_env(
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct TrainBenchReport {
     pub label: String,
+    pub algo: crate::algo::Algo,
     pub env: String,
     pub hidden: Vec<usize>,
     pub batch_size: usize,
@@ -95,23 +96,46 @@ pub struct TrainBenchReport {
     pub num_envs: usize,
     pub env_steps: u64,
     pub gradient_steps: u64,
+    /// The median run's time (of `rounds` runs).
     pub seconds: f64,
     pub env_steps_per_second: f64,
     pub gradient_steps_per_second: f64,
+    pub rounds: usize,
+    /// This algorithm's env-steps/s over HER's on the same config, medians of runs
+    /// alternated with HER's in the same process (absent for HER itself).
+    pub ratio_to_her: Option<f64>,
 }
 
 /// Training throughput of one seed on one thread (the figure): the `throughput`
 /// preset (DigitFlip(5,3), HER, [64, 64], batch 64, one gradient step per 4 env steps),
 /// then one gradient step per env step, then [256, 256]. Evaluation is off; learning starts
 /// after the usual 1000 steps, which the timing includes.
-pub fn bench_train(steps: u64, env: Option<&str>) -> Result<Vec<TrainBenchReport>> {
+///
+/// With `algo` other than HER, each config is trained `rounds` times with HER and with
+/// `algo`, alternating (so a shared machine's load falls on both alike), and the medians and
+/// their ratio are reported.
+pub fn bench_train(
+    steps: u64,
+    env: Option<&str>,
+    algo: crate::algo::Algo,
+    rounds: usize,
+) -> Result<Vec<TrainBenchReport>> {
+    use crate::algo::Algo;
     use crate::experiment::{self, RunConfig};
+    if rounds == 0 {
+        return Err(Error::parameter("rounds", "0; time at least 1 run"));
+    }
     let base = experiment::preset("throughput")?;
     let variants: [(&str, u64, Vec<usize>); 3] = [
         ("[64,64], 1 update / 4 steps", 4, vec![64, 64]),
         ("[64,64], 1 update / step", 1, vec![64, 64]),
         ("[256,256], 1 update / 4 steps", 4, vec![256, 256]),
     ];
+    let algos: Vec<Algo> = if algo == Algo::Her {
+        vec![Algo::Her]
+    } else {
+        vec![Algo::Her, algo]
+    };
     let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
     for (label, train_freq, hidden) in variants {
@@ -122,21 +146,43 @@ pub fn bench_train(steps: u64, env: Option<&str>) -> Result<Vec<TrainBenchReport
         config.steps = steps;
         config.dqn.train_freq = train_freq;
         config.dqn.hidden = hidden.clone();
-        let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
-        let run = &summary.runs[0];
-        reports.push(TrainBenchReport {
-            label: label.to_string(),
-            env: config.env.clone(),
-            hidden,
-            batch_size: config.dqn.batch_size,
-            train_freq,
-            num_envs: config.num_envs,
-            env_steps: run.env_steps,
-            gradient_steps: run.gradient_steps,
-            seconds: run.seconds,
-            env_steps_per_second: run.env_steps as f64 / run.seconds,
-            gradient_steps_per_second: run.gradient_steps as f64 / run.seconds,
-        });
+        // runs[a][round] = (seconds, env steps, gradient steps) of algos[a].
+        let mut runs = vec![Vec::new(); algos.len()];
+        for _ in 0..rounds {
+            for (index, &algo) in algos.iter().enumerate() {
+                config.algo = algo;
+                let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
+                let run = &summary.runs[0];
+                runs[index].push((run.seconds, run.env_steps, run.gradient_steps));
+            }
+        }
+        let medians: Vec<(f64, u64, u64)> = runs
+            .into_iter()
+            .map(|mut times| {
+                times.sort_by(|a, b| a.0.total_cmp(&b.0));
+                times[times.len() / 2]
+            })
+            .collect();
+        let her_rate = medians[0].1 as f64 / medians[0].0;
+        for (&algo, &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians) {
+            let rate = env_steps as f64 / seconds;
+            reports.push(TrainBenchReport {
+                label: label.to_string(),
+                algo,
+                env: config.env.clone(),
+                hidden: hidden.clone(),
+                batch_size: config.dqn.batch_size,
+                train_freq,
+                num_envs: config.num_envs,
+                env_steps,
+                gradient_steps,
+                seconds,
+                env_steps_per_second: rate,
+                gradient_steps_per_second: gradient_steps as f64 / seconds,
+                rounds,
+                ratio_to_her: (algo != Algo::Her).then_some(rate / her_rate),
+            });
+        }
     }
     Ok(reports)
 }

@@ -52,7 +52,8 @@ enum Command {
 enum BenchCommand {
     /// Env-steps/s of one env id with pre-generated random actions.
     Env(BenchEnvArgs),
-    /// Training env-steps/s of one seed on one thread (HER on DigitFlip(5,3) by default).
+    /// Training env-steps/s of one seed on one thread (HER on DigitFlip(5,3) by default;
+    /// with --algo eher|cher-rnd, that algorithm beside HER's in the same run).
     Train {
         /// Env steps per variant.
         #[arg(long, default_value_t = 40_000)]
@@ -60,6 +61,12 @@ enum BenchCommand {
         /// Env id (default: the throughput preset's digitflip:5,3).
         #[arg(long)]
         env: Option<String>,
+        /// Algorithm to time beside HER: her, eher, cher-rnd.
+        #[arg(long, default_value = "her")]
+        algo: Algo,
+        /// Runs per algorithm and config, alternated; medians are reported.
+        #[arg(long, default_value_t = 3)]
+        rounds: usize,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -310,19 +317,32 @@ fn run(cli: Cli) -> igoal::Result<()> {
         }
         Command::Train(args) => train(&args),
         Command::Bench {
-            what: BenchCommand::Train { steps, env, json },
+            what:
+                BenchCommand::Train {
+                    steps,
+                    env,
+                    algo,
+                    rounds,
+                    json,
+                },
         } => {
-            let reports = igoal::bench::bench_train(steps, env.as_deref())?;
+            let reports = igoal::bench::bench_train(steps, env.as_deref(), algo, rounds)?;
             if json {
                 print_json(&reports);
             } else {
                 for report in reports {
+                    let ratio = report
+                        .ratio_to_her
+                        .map(|ratio| format!(", {ratio:.2}x HER"))
+                        .unwrap_or_default();
                     println!(
-                        "{}: HER {:>32}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s ({} steps in {:.2} s, {} envs)",
+                        "{}: {:<8} {:>30}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s (median of {}: {} steps in {:.2} s, {} envs){ratio}",
                         report.env,
+                        report.algo.label(),
                         report.label,
                         report.env_steps_per_second,
                         report.gradient_steps_per_second,
+                        report.rounds,
                         report.env_steps,
                         report.seconds,
                         report.num_envs

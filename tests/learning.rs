@@ -1,7 +1,8 @@
 //! The learning core at its boundary: runs learn, are reproducible whatever the thread
 //! count, write their folder, and refuse bad configs.
 
-use igoal::algo::DqnConfig;
+use igoal::algo::{Algo, DqnConfig};
+use igoal::env::AdversaryKind;
 use igoal::experiment::{self, RunConfig};
 use igoal::nn;
 
@@ -47,22 +48,34 @@ fn her_learns_bitflip_8() {
 
 #[test]
 fn same_seed_same_curve_with_one_and_two_threads() {
+    for algo in Algo::ALL {
+        let mut config = quick("digitflip:4,2", 2, 2000);
+        config.algo = algo;
+        let (one, two) = (run_on(1, &config), run_on(2, &config));
+        for (a, b) in one.runs.iter().zip(&two.runs) {
+            // NaN != NaN: compare the bits of every metric.
+            let bits = |run: &igoal::algo::SeedRun| -> Vec<[u64; 6]> {
+                run.evals
+                    .iter()
+                    .map(|p| {
+                        [
+                            p.success_rate,
+                            p.mean_success_length,
+                            p.mean_td_error,
+                            p.chosen_td_error,
+                            p.candidate_td_error,
+                            p.ranked_fraction,
+                        ]
+                        .map(f64::to_bits)
+                    })
+                    .collect()
+            };
+            assert_eq!(bits(a), bits(b), "{algo} seed {}: curves differ", a.seed);
+            assert_eq!(a.network.parameters(), b.network.parameters());
+        }
+    }
     let config = quick("digitflip:4,2", 2, 2000);
     let one = run_on(1, &config);
-    let two = run_on(2, &config);
-    for (a, b) in one.runs.iter().zip(&two.runs) {
-        assert_eq!(
-            a.evals, b.evals,
-            "seed {}: curves differ between 1 and 2 threads",
-            a.seed
-        );
-        assert_eq!(
-            a.network.parameters(),
-            b.network.parameters(),
-            "seed {}: weights differ",
-            a.seed
-        );
-    }
     let mut other = config.clone();
     other.first_seed = 10;
     let three = run_on(2, &other);
@@ -177,4 +190,52 @@ fn run_observed_reports_every_evaluation_and_can_stop_a_seed() {
         assert_eq!(run.evals.len(), 1, "seed {} went on after Break", run.seed);
         assert_eq!(run.env_steps, config.eval.interval);
     }
+}
+
+#[test]
+fn eher_and_cher_rnd_learn_bitflip_8() {
+    // Measured (seed 0, 6000 steps): HER 0.96, EHER 0.87, CHER-RND 0.89; untrained ~0.
+    for algo in [Algo::Eher, Algo::CherRnd] {
+        let mut config = quick("bitflip:8", 1, 6000);
+        config.algo = algo;
+        config.dqn.epsilon_decay = 0.95;
+        let summary = run_on(1, &config);
+        let success = summary.final_success[0];
+        assert!(
+            success >= 0.75,
+            "{algo} on BitFlip(8): final success {success} < 0.75"
+        );
+        let last = summary.runs[0].evals.last().unwrap();
+        // mu = 0.5: the trained pick is ranked with probability 1/2.
+        assert!(
+            (0.4..=0.6).contains(&last.ranked_fraction),
+            "{algo}: ranked fraction {} with mu = 0.5",
+            last.ranked_fraction
+        );
+        assert!(last.candidate_td_error.is_finite() && last.chosen_td_error.is_finite());
+    }
+}
+
+#[test]
+fn training_against_a_random_adversary_evaluates_against_none() {
+    // The user's first try: `igoal train --env digitflip:5,3 --adversary random`.
+    let mut config = quick("digitflip:4,2", 1, 2000);
+    config.env_options.adversary = AdversaryKind::Random;
+    assert_eq!(config.eval.adversary, AdversaryKind::None);
+    config.validate().unwrap();
+    let summary = run_on(1, &config);
+    let evals = &summary.runs[0].evals;
+    assert_eq!(evals.len(), 4, "one evaluation every 500 steps");
+    assert!(
+        evals
+            .iter()
+            .all(|point| (0.0..=1.0).contains(&point.success_rate))
+    );
+    // The same network evaluates against every other kind too.
+    for adversary in [AdversaryKind::Random, AdversaryKind::Competent] {
+        config.eval.adversary = adversary;
+        assert_eq!(run_on(1, &config).runs[0].evals.len(), 4);
+    }
+    // HER picks uniformly: nothing ranked.
+    assert_eq!(evals.last().unwrap().ranked_fraction, 0.0);
 }

@@ -16,7 +16,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::{
-    Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
+    Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
 };
 use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
@@ -49,6 +49,9 @@ pub enum LossKind {
 pub struct DqnConfig {
     /// Hidden layer widths of the Q-network.
     pub hidden: Vec<usize>,
+    /// A dueling head, `Q = V + A - mean A` (Wang et al. 2016), on the last hidden layer:
+    /// stable-baselines' DQN policy has one by default.
+    pub dueling: bool,
     /// How compact rows become network inputs.
     pub encoding: Encoding,
     pub learning_rate: f32,
@@ -83,6 +86,7 @@ impl Default for DqnConfig {
     fn default() -> Self {
         DqnConfig {
             hidden: vec![64, 64],
+            dueling: false,
             encoding: Encoding::OneHot,
             learning_rate: 5e-4,
             batch_size: 64,
@@ -141,6 +145,12 @@ impl DqnConfig {
             return bad(
                 "epsilon_decay",
                 format!("{} must be in [0, 1]", self.epsilon_decay),
+            );
+        }
+        if self.dueling && self.hidden.is_empty() {
+            return bad(
+                "dueling",
+                "a dueling head needs at least one hidden layer to share; set hidden".into(),
             );
         }
         if self.hidden.contains(&0) {
@@ -205,7 +215,12 @@ impl QAgent {
         let mut sizes = vec![input_len];
         sizes.extend_from_slice(&config.hidden);
         sizes.push(num_actions);
-        let online = Mlp::new(&sizes, StreamKey::new(&[seed, NETWORK_TAG]).0)?;
+        let head = if config.dueling {
+            Head::Dueling
+        } else {
+            Head::Plain
+        };
+        let online = Mlp::with_head(&sizes, StreamKey::new(&[seed, NETWORK_TAG]).0, head)?;
         let target = online.clone();
         let batch = config.batch_size;
         let adam = Adam::new(
