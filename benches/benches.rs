@@ -1,4 +1,5 @@
-//! igoal's criterion benchmarks: one binary, a module per subsystem (`env_step`, `learning`). Throughput is counted
+//! igoal's criterion benchmarks: one binary, a module per subsystem (`env_step`, `learning`,
+//! `relabel_rank`, `physics_bridge`). Throughput is counted
 //! in elements: env-steps (one env of a batch advanced by one agent action, adversary move
 //! and auto-reset included). Published runs live in `benches/runs/` with machine, commit
 //! and threads.
@@ -135,6 +136,118 @@ mod learning {
     }
 }
 
+mod relabel_rank {
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use faer::linalg::matmul::matmul;
+    use faer::{Accum, Mat, Par};
+    use igoal::algo::{DqnConfig, QAgent};
+    use igoal::env::registry::{self, EnvOptions};
+    use igoal::env::{BatchEnv, Encoding};
+    use igoal::replay::{
+        CandidateBatch, GoalStrategy, PairBatch, RelabelConfig, ReplayBuffer, ReplayConfig,
+        ReplayWriter, SampledTransitions,
+    };
+    use igoal::rng::{Stream, StreamKey};
+
+    /// EHER's ranking on DigitFlip(9,4) (T = 54: up to 54 candidates a transition): 64
+    /// sampled transitions, every one relabelled with all its `future` candidates, scored by
+    /// `QAgent::td_errors` (elements: scored (transition, candidate) pairs; candidates with
+    /// the previous candidate's goal share a pair and are not counted). The replay holds
+    /// random play. Hidden [64, 64] and [256, 256]. `gemm_peak` is faer's f32 GEMM at
+    /// 512 x 512 x 512 on one core (elements: multiply-adds), the peak the ranking's GEMMs
+    /// are compared with: a pair costs `goal_len h1 + 2 (h1 h2 + h2 A)` multiply-adds
+    /// (`W_g g`, then layers 2 and 3 for `s` and `s'`), plus `2 obs_len h1` per transition.
+    pub fn bench(c: &mut Criterion) {
+        let mut group = c.benchmark_group("relabel_rank");
+        let mut env =
+            registry::make_digit_flip("digitflip:9,4", 64, &EnvOptions::default()).unwrap();
+        env.reset(5);
+        let spec = env.spec().clone();
+        let mut buffer = ReplayBuffer::for_env(
+            &env,
+            &ReplayConfig {
+                capacity: 200_000,
+                ..ReplayConfig::default()
+            },
+        )
+        .unwrap();
+        let mut writer = ReplayWriter::for_env(&env);
+        let (mut states, mut goals) = (
+            vec![0u8; 64 * spec.state_len],
+            vec![0u8; 64 * spec.goal_len],
+        );
+        let mut stream = Stream::new(StreamKey::new(&[9]));
+        let mut actions = vec![0u32; 64];
+        for _ in 0..2000 {
+            env.write_states(&mut states);
+            env.write_goals(&mut goals);
+            actions.iter_mut().for_each(|a| *a = stream.below(2) as u32);
+            env.step(&actions).unwrap();
+            writer
+                .push_env_step(&mut buffer, &env, &states, &goals, &actions)
+                .unwrap();
+        }
+        // k large: every transition is relabelled (k / (k + 1) ~ 1).
+        let relabel = RelabelConfig {
+            strategy: GoalStrategy::Future,
+            k: 1_000_000,
+            ..RelabelConfig::default()
+        };
+        let mut transitions = SampledTransitions::with_capacity(64);
+        let mut candidates = CandidateBatch::with_capacity(64);
+        buffer
+            .sample_transitions(&mut stream, 64, &mut transitions)
+            .unwrap();
+        buffer
+            .candidates(&transitions, &relabel, &mut stream, &mut candidates)
+            .unwrap();
+        let max_pairs = 64 * buffer.max_episode_len();
+        let mut pairs = PairBatch::new(&buffer, Encoding::OneHot, 64, max_pairs).unwrap();
+        buffer
+            .fill_pairs(&transitions, &candidates, &mut pairs)
+            .unwrap();
+        let mut scores = vec![0f32; pairs.len()];
+        eprintln!(
+            "relabel_rank: {} candidates of 64 transitions, {} scored pairs",
+            candidates.total(),
+            pairs.len()
+        );
+        for hidden in [vec![64usize, 64], vec![256, 256]] {
+            let config = DqnConfig {
+                hidden: hidden.clone(),
+                ..DqnConfig::default()
+            };
+            let mut agent = QAgent::new(&config, spec.one_hot, 2, 64, 0).unwrap();
+            agent.reserve_pair_scoring(64, max_pairs);
+            group.throughput(Throughput::Elements(pairs.len() as u64));
+            let label = format!("{hidden:?}").replace(' ', "");
+            group.bench_function(BenchmarkId::new("td_errors", label), |b| {
+                b.iter(|| agent.td_errors(&pairs, &mut scores).unwrap())
+            });
+        }
+        let size = 512;
+        let (a, b_matrix) = (
+            Mat::<f32>::full(size, size, 0.5),
+            Mat::<f32>::full(size, size, 0.25),
+        );
+        let mut out = Mat::<f32>::zeros(size, size);
+        group.throughput(Throughput::Elements((size * size * size) as u64));
+        group.bench_function("gemm_peak/512", |b| {
+            b.iter(|| {
+                matmul(
+                    out.as_mut(),
+                    Accum::Replace,
+                    a.as_ref(),
+                    b_matrix.as_ref(),
+                    1.0,
+                    Par::Seq,
+                )
+            })
+        });
+        group.finish();
+    }
+}
+
 mod physics_bridge {
     use criterion::{BenchmarkId, Criterion, Throughput};
     use igoal::bench::{ACTION_BATCHES, RawKernelLoop, random_actions};
@@ -227,6 +340,6 @@ criterion_group! {
     config = criterion::Criterion::default()
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2));
-    targets = env_step::bench, learning::bench, physics_bridge::bench
+    targets = env_step::bench, learning::bench, relabel_rank::bench, physics_bridge::bench
 }
 criterion_main!(benches);
