@@ -4,11 +4,15 @@
 //! every 4000 steps on DigitFlip (Polyak averaging on CLEVR-Play), Huber loss, gradient
 //! norm clipping at 10.
 //!
-//! HER is not a subclass: it is the replay's goal selector ([`UniformSelector`]). EHER and
-//! CHER-RND differ only in the selector they pass to [`train`].
+//! HER is not a subclass: it is the replay's goal selector
+//! ([`UniformSelector`](crate::replay::UniformSelector)). EHER and CHER-RND differ only in
+//! the selector and score the [`Trainer`](super::Trainer) samples with; EHER's score is
+//! [`QAgent::td_errors`], here.
 //!
-//! One seed's run reads top to bottom: [`DqnConfig`], then [`train`] (the loop over
-//! lockstep steps), then [`QAgent::update`] (one gradient step), then helpers.
+//! This file reads top to bottom: [`DqnConfig`] (the paper's defaults), [`QAgent`] (the
+//! online and target networks), [`QAgent::update`] (one Double DQN gradient step), then the
+//! batched TD errors of EHER's ranking. The loop over lockstep steps is
+//! [`super::trainer`].
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};

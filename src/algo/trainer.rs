@@ -6,7 +6,7 @@
 //! `train_freq` env steps once `learning_starts` is reached), then the target update.
 //! [`Trainer::evaluate`] runs the fixed test episodes. [`train`] is the loop over both.
 //!
-//! The algorithms differ in one place, how a relabelled goal is picked ([`Relabelling`]):
+//! The algorithms differ in one place, how a relabelled goal is picked (`Relabelling`):
 //!
 //! | algo | selector | score |
 //! |---|---|---|
