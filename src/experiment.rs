@@ -11,6 +11,25 @@
 //! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
+//!
+//! An [`Experiment`] compares variants of a base config in one figure (the paper's HER vs
+//! EHER vs CHER-RND, EHER's mix-in schedules). Its file is a run config (the base) plus
+//! `[[variants]]` tables, each a `name` (the legend label) and any run config keys as
+//! overrides, merged deeply over the base (`dqn.relabel.mu = 0.0` keeps the base's
+//! `dqn.target_update_interval`). [`run_experiment`] trains the variants one after
+//! another, each into a complete run folder `<out>/<slug of name>/` as above, then writes
+//! in `<out>`:
+//!
+//! | file | contents |
+//! |---|---|
+//! | `experiment.toml` | the resolved base, then each variant's name and keys (rerun with `igoal train --config`) |
+//! | `success.svg`, `success.png` | one median line and inter-quartile band per variant, the names in the legend |
+//! | `success.csv` | `variant,episode,median,lq,uq` (variant = the folder's slug) |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidates' TD error (`candidate_td_error`, the paper's TD-error figure); variants without one are left out |
+//! | `summary.json` | per variant: name, algo, median and quartiles of the final success, steps until the median curve first reaches 0.9, folder |
+//!
+//! A file without `[[variants]]` is one variant named after its algo and runs exactly as
+//! [`run`] does: the run folder is `<out>` itself.
 
 use std::ops::ControlFlow;
 use std::path::{Path, PathBuf};
@@ -26,7 +45,9 @@ use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::error::{Error, Result};
 use crate::nn::{SnapshotMeta, save};
-use crate::report::{Curve, LineFigure, LongTable, Series, write_atomic, write_curve_csv};
+use crate::report::{
+    Curve, LineFigure, LongTable, Series, percentile_linear, write_atomic, write_curve_csv,
+};
 
 /// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).
 pub const SEED_METRICS: [&str; 6] = [
@@ -156,7 +177,8 @@ impl RunConfig {
     }
 }
 
-/// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere.
+/// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
+/// run configs, and experiments (with `[[variants]]`).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -168,18 +190,34 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("throughput", include_str!("../presets/throughput.toml")),
 ];
 
-pub fn preset(name: &str) -> Result<RunConfig> {
-    let (_, text) = PRESETS
+fn preset_text(name: &str) -> Result<&'static str> {
+    PRESETS
         .iter()
         .find(|(preset, _)| *preset == name)
+        .map(|(_, text)| *text)
         .ok_or_else(|| {
             let names: Vec<_> = PRESETS.iter().map(|(name, _)| *name).collect();
             Error::parameter(
                 "preset",
                 format!("`{name}` is not one of {}", names.join(", ")),
             )
-        })?;
-    RunConfig::from_toml(text, &format!("preset {name}"))
+        })
+}
+
+/// The run config of a one-run preset. An experiment preset (one with `[[variants]]`) is
+/// an error naming its variants; [`Experiment::preset`] reads every preset.
+pub fn preset(name: &str) -> Result<RunConfig> {
+    let experiment = Experiment::preset(name)?;
+    if experiment.multi {
+        let names: Vec<_> = experiment.variant_names().collect();
+        return Err(Error::Message(format!(
+            "preset `{name}` is an experiment of {} variants ({}), not one run config; run it \
+             with `igoal train --preset {name}`",
+            names.len(),
+            names.join(", ")
+        )));
+    }
+    Ok(experiment.base)
 }
 
 /// The result of a run.
@@ -273,7 +311,7 @@ pub fn run_observed(
     let median_final_success = if sorted.is_empty() {
         f64::NAN
     } else {
-        crate::report::percentile_linear(&sorted, 0.5)
+        percentile_linear(&sorted, 0.5)
     };
     let summary = RunSummary {
         env: config.env.clone(),
@@ -329,13 +367,24 @@ fn train_seed(
 
 /// Refuses to write into a folder that already holds a run: nothing written is lost.
 fn prepare_out(out: &Path) -> Result<()> {
-    if out.join("config.toml").exists() {
-        return Err(Error::Message(format!(
-            "{} already holds a run (config.toml exists); choose another --out or remove it",
-            out.display()
-        )));
-    }
+    refuse_existing(out)?;
     std::fs::create_dir_all(out.join("snapshots")).map_err(|error| Error::io(out, error))
+}
+
+/// An error if `out` already holds a run (`config.toml`) or an experiment (`experiment.toml`).
+fn refuse_existing(out: &Path) -> Result<()> {
+    for (file, what) in [
+        ("config.toml", "a run"),
+        ("experiment.toml", "an experiment"),
+    ] {
+        if out.join(file).exists() {
+            return Err(Error::Message(format!(
+                "{} already holds {what} ({file} exists); choose another --out or remove it",
+                out.display()
+            )));
+        }
+    }
+    Ok(())
 }
 
 fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result<()> {
@@ -398,4 +447,590 @@ pub fn final_points(summary: &RunSummary) -> Vec<Option<EvalPoint>> {
         .iter()
         .map(|run| run.evals.last().copied())
         .collect()
+}
+
+// Experiments: variants of a base config, trained one after another, drawn in one figure.
+
+/// The success rate that [`VariantSummary::steps_to_0_9`] waits for.
+pub const SUCCESS_THRESHOLD: f64 = 0.9;
+
+/// One variant of an [`Experiment`]: a legend label and the run config it trains.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Variant {
+    /// Legend label, e.g. `EHER (mu = 0.5)`; its [`slug`] names the variant's run folder.
+    pub name: String,
+    pub config: RunConfig,
+}
+
+/// Variants of a base run config (see the module docs for the file format and layout).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Experiment {
+    /// The name in figure titles: the preset's name, the file's stem or the origin given
+    /// to [`Experiment::from_toml`].
+    pub name: String,
+    /// The file's run config outside its `[[variants]]`.
+    pub base: RunConfig,
+    /// At least one; each is the base with the variant's keys merged over it.
+    pub variants: Vec<Variant>,
+    /// Whether the file has `[[variants]]`. Without, the one variant is the base, named
+    /// after its algo, and it runs into the output folder itself, exactly as [`run`].
+    pub multi: bool,
+    /// The keys each variant's table gave (without `name`), by name, so that
+    /// [`Experiment::to_toml`] writes the variants in the file's words.
+    given: std::collections::BTreeMap<String, toml::Table>,
+}
+
+impl Experiment {
+    /// One run config as a one-variant experiment without `[[variants]]`.
+    pub fn single(name: impl Into<String>, config: RunConfig) -> Self {
+        Experiment {
+            name: name.into(),
+            variants: vec![Variant {
+                name: config.algo.label().into(),
+                config: config.clone(),
+            }],
+            base: config,
+            multi: false,
+            given: Default::default(),
+        }
+    }
+
+    /// Parses an experiment file: a run config plus optional `[[variants]]` tables, each
+    /// with a `name` and run config keys that are merged deeply over the base. Unknown
+    /// keys are errors naming the key (and the variant). A file without `variants` parses
+    /// as [`RunConfig::from_toml`] does. The experiment is named `origin`.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        let bad = |what: String| Error::Message(format!("{origin}: {what}"));
+        let mut base: toml::Table = text.parse().map_err(|error| bad(format!("{error}")))?;
+        let Some(entries) = base.remove("variants") else {
+            return Ok(Experiment::single(
+                origin,
+                RunConfig::from_toml(text, origin)?,
+            ));
+        };
+        let toml::Value::Array(entries) = entries else {
+            return Err(bad(format!(
+                "`variants` is not an array of tables (found {}); write each variant as a \
+                 `[[variants]]` table with a `name`",
+                entries.type_str()
+            )));
+        };
+        if entries.is_empty() {
+            return Err(bad(
+                "`variants` is empty; add `[[variants]]` tables, or remove it for a single run"
+                    .into(),
+            ));
+        }
+        let config = toml::Value::Table(base.clone())
+            .try_into::<RunConfig>()
+            .map_err(|error| bad(format!("the base config: {}", one_line(&error))))?;
+        let mut variants = Vec::with_capacity(entries.len());
+        let mut given = std::collections::BTreeMap::new();
+        for (index, entry) in entries.into_iter().enumerate() {
+            let toml::Value::Table(mut overrides) = entry else {
+                return Err(bad(format!(
+                    "variants[{index}] is not a table (found {}); write it as `[[variants]]` \
+                     with a `name`",
+                    entry.type_str()
+                )));
+            };
+            let name = match overrides.remove("name") {
+                Some(toml::Value::String(name)) => name,
+                Some(other) => {
+                    return Err(bad(format!(
+                        "variants[{index}]: `name` must be a string, the legend label (found \
+                         {})",
+                        other.type_str()
+                    )));
+                }
+                None => {
+                    return Err(bad(format!(
+                        "[[variants]] table {} has no `name`; give every variant a legend \
+                         label, e.g. name = \"EHER (mu = 0.5)\"",
+                        index + 1
+                    )));
+                }
+            };
+            let mut merged = base.clone();
+            deep_merge(&mut merged, overrides.clone());
+            given.insert(name.clone(), overrides);
+            let config = toml::Value::Table(merged)
+                .try_into::<RunConfig>()
+                .map_err(|error| bad(format!("variant `{name}`: {}", one_line(&error))))?;
+            variants.push(Variant { name, config });
+        }
+        Ok(Experiment {
+            name: origin.into(),
+            base: config,
+            variants,
+            multi: true,
+            given,
+        })
+    }
+
+    /// Reads an experiment file, named after its stem, or for an experiment folder's
+    /// `experiment.toml` after the folder.
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|error| Error::io(path, error))?;
+        let mut experiment = Self::from_toml(&text, &path.display().to_string())?;
+        let folder = path
+            .parent()
+            .and_then(Path::file_name)
+            .filter(|_| path.file_name() == Some("experiment.toml".as_ref()));
+        if let Some(name) = folder.or(path.file_stem()) {
+            experiment.name = name.to_string_lossy().into_owned();
+        }
+        Ok(experiment)
+    }
+
+    /// A named preset of [`PRESETS`], one run or several variants.
+    pub fn preset(name: &str) -> Result<Self> {
+        let mut experiment = Self::from_toml(preset_text(name)?, &format!("preset {name}"))?;
+        experiment.name = name.into();
+        Ok(experiment)
+    }
+
+    /// Validates every variant's config (errors name the variant) and refuses duplicate
+    /// names, and names whose folders would coincide.
+    pub fn validate(&self) -> Result<()> {
+        if self.variants.is_empty() {
+            return Err(Error::parameter(
+                "experiment",
+                format!("`{}` has no variants; add at least one", self.name),
+            ));
+        }
+        if !self.multi {
+            return self.variants[0].config.validate();
+        }
+        for (index, variant) in self.variants.iter().enumerate() {
+            let name = &variant.name;
+            let folder = slug(name);
+            if folder.is_empty() {
+                return Err(Error::parameter(
+                    "variant name",
+                    format!(
+                        "`{name}` has no ASCII letter or digit to name its run folder; use e.g. \
+                         `EHER (mu = 0.5)`"
+                    ),
+                ));
+            }
+            if let Some(other) = self.variants[..index]
+                .iter()
+                .find(|other| slug(&other.name) == folder)
+            {
+                let reason = if other.name == *name {
+                    format!("`{name}` is used twice; give every variant its own legend label")
+                } else {
+                    format!(
+                        "`{name}` and `{}` would share the run folder `{folder}`; rename one",
+                        other.name
+                    )
+                };
+                return Err(Error::parameter("variant name", reason));
+            }
+            variant
+                .config
+                .validate()
+                .map_err(|error| Error::Message(format!("variant `{name}`: {error}")))?;
+        }
+        Ok(())
+    }
+
+    /// Applies `edit` to the base and to every variant (the CLI's flag overrides, after
+    /// merging). Without `[[variants]]` the one variant is renamed after its algo again.
+    pub fn edit(&mut self, edit: impl Fn(&mut RunConfig)) {
+        edit(&mut self.base);
+        for variant in &mut self.variants {
+            edit(&mut variant.config);
+            if !self.multi {
+                variant.name = variant.config.algo.label().into();
+            }
+        }
+    }
+
+    pub fn variant_names(&self) -> impl Iterator<Item = &str> {
+        self.variants.iter().map(|variant| variant.name.as_str())
+    }
+
+    /// Env steps over every seed of every variant (what the progress callback counts).
+    pub fn total_steps(&self) -> u64 {
+        self.variants
+            .iter()
+            .map(|variant| variant.config.steps * variant.config.seeds as u64)
+            .sum()
+    }
+
+    /// The file that reloads to this experiment: without `[[variants]]` the run config,
+    /// else the base followed by each variant's name and, as dotted keys, the keys its
+    /// table gave that still hold plus whatever else differs from the base (a flag
+    /// override that changed a variant's own key, or an edit in code).
+    pub fn to_toml(&self) -> String {
+        use std::fmt::Write as _;
+        if !self.multi {
+            return self.variants[0].config.to_toml();
+        }
+        let base = config_table(&self.base);
+        let mut text = String::from(
+            "# An igoal experiment as run: the resolved base config, then each variant's \
+             differences\n# from it. `igoal train --config experiment.toml` runs it again.\n",
+        );
+        text.push_str(&self.base.to_toml());
+        for variant in &self.variants {
+            let _ = writeln!(
+                text,
+                "\n[[variants]]\nname = {}",
+                toml::Value::String(variant.name.clone())
+            );
+            let config = config_table(&variant.config);
+            let mut keys = match self.given.get(&variant.name) {
+                Some(given) => still_held(given, &config),
+                None => toml::Table::new(),
+            };
+            deep_merge(&mut keys, table_difference(&base, &config));
+            write_dotted(&mut text, "", &keys);
+        }
+        text
+    }
+}
+
+/// The folder name of a variant: its ASCII letters and digits, lower-cased, each run of
+/// other characters one `-` (`EHER (mu = 0.5)` -> `eher-mu-0-5`).
+pub fn slug(name: &str) -> String {
+    let mut out = String::new();
+    let mut gap = false;
+    for c in name.chars() {
+        if c.is_ascii_alphanumeric() {
+            if gap && !out.is_empty() {
+                out.push('-');
+            }
+            out.push(c.to_ascii_lowercase());
+            gap = false;
+        } else {
+            gap = true;
+        }
+    }
+    out
+}
+
+/// A toml error on one line: `unknown field `x`, expected ... in `dqn.relabel``.
+fn one_line(error: &toml::de::Error) -> String {
+    error
+        .to_string()
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+/// Merges `over` into `base`: tables key by key, recursively; anything else replaces.
+fn deep_merge(base: &mut toml::Table, over: toml::Table) {
+    for (key, value) in over {
+        match (base.get_mut(&key), value) {
+            (Some(toml::Value::Table(inner)), toml::Value::Table(value)) => {
+                deep_merge(inner, value)
+            }
+            (_, value) => {
+                base.insert(key, value);
+            }
+        }
+    }
+}
+
+fn config_table(config: &RunConfig) -> toml::Table {
+    toml::Table::try_from(config).expect("run configs serialise")
+}
+
+/// The keys of `variant` whose values differ from `base`'s, tables compared key by key.
+fn table_difference(base: &toml::Table, variant: &toml::Table) -> toml::Table {
+    let mut out = toml::Table::new();
+    for (key, value) in variant {
+        match (base.get(key), value) {
+            (Some(old), value) if old == value => {}
+            (Some(toml::Value::Table(old)), toml::Value::Table(value)) => {
+                out.insert(
+                    key.clone(),
+                    toml::Value::Table(table_difference(old, value)),
+                );
+            }
+            (_, value) => {
+                out.insert(key.clone(), value.clone());
+            }
+        }
+    }
+    out
+}
+
+/// The keys of `given` whose values `config` still has.
+fn still_held(given: &toml::Table, config: &toml::Table) -> toml::Table {
+    let mut out = toml::Table::new();
+    for (key, value) in given {
+        match (value, config.get(key)) {
+            (toml::Value::Table(given), Some(toml::Value::Table(config))) => {
+                let inner = still_held(given, config);
+                if !inner.is_empty() {
+                    out.insert(key.clone(), toml::Value::Table(inner));
+                }
+            }
+            (value, Some(now)) if value == now => {
+                out.insert(key.clone(), value.clone());
+            }
+            _ => {}
+        }
+    }
+    out
+}
+
+/// Writes `table` as `a.b.c = value` lines.
+fn write_dotted(text: &mut String, prefix: &str, table: &toml::Table) {
+    use std::fmt::Write as _;
+    for (key, value) in table {
+        let key = if !key.is_empty()
+            && key
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            format!("{prefix}{key}")
+        } else {
+            format!("{prefix}{}", toml::Value::String(key.clone()))
+        };
+        match value {
+            toml::Value::Table(inner) => write_dotted(text, &format!("{key}."), inner),
+            value => {
+                let _ = writeln!(text, "{key} = {value}");
+            }
+        }
+    }
+}
+
+/// The result of one variant of an experiment.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct VariantSummary {
+    pub name: String,
+    pub algo: Algo,
+    pub env: String,
+    pub seeds: usize,
+    /// Env steps per seed.
+    pub steps: u64,
+    /// Final success rate of each seed.
+    pub final_success: Vec<f64>,
+    /// Median and quartiles of the final success over seeds (numpy's linear method).
+    pub median_final_success: f64,
+    pub final_success_lq: f64,
+    pub final_success_uq: f64,
+    /// The first evaluation step at which the median success curve reaches
+    /// [`SUCCESS_THRESHOLD`]; `None` (JSON `null`) if it never does.
+    pub steps_to_0_9: Option<u64>,
+    /// The variant's run folder.
+    pub folder: Option<PathBuf>,
+    pub seconds: f64,
+    /// The whole run (per-seed curves and networks).
+    #[serde(skip)]
+    pub run: RunSummary,
+}
+
+impl VariantSummary {
+    fn new(variant: &Variant, run: RunSummary) -> Result<Self> {
+        let mut finals: Vec<f64> = run
+            .final_success
+            .iter()
+            .copied()
+            .filter(|x| x.is_finite())
+            .collect();
+        finals.sort_by(f64::total_cmp);
+        let success = metric_curve(&run, "success_rate")?;
+        Ok(VariantSummary {
+            name: variant.name.clone(),
+            algo: variant.config.algo,
+            env: variant.config.env.clone(),
+            seeds: variant.config.seeds,
+            steps: variant.config.steps,
+            final_success: run.final_success.clone(),
+            median_final_success: percentile_linear(&finals, 0.5),
+            final_success_lq: percentile_linear(&finals, 0.25),
+            final_success_uq: percentile_linear(&finals, 0.75),
+            steps_to_0_9: success.and_then(|curve| {
+                curve
+                    .points
+                    .iter()
+                    .find(|point| point.median >= SUCCESS_THRESHOLD)
+                    .map(|point| point.step)
+            }),
+            folder: run.out.clone(),
+            seconds: run.seconds,
+            run,
+        })
+    }
+}
+
+/// The result of an experiment.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct ExperimentSummary {
+    pub name: String,
+    pub variants: Vec<VariantSummary>,
+    pub seconds: f64,
+    pub out: Option<PathBuf>,
+    /// Whether it had `[[variants]]` (see [`Experiment::multi`]).
+    #[serde(skip)]
+    pub multi: bool,
+}
+
+impl ExperimentSummary {
+    /// What `summary.json` holds: this summary, or without `[[variants]]` the one run's
+    /// [`RunSummary`], as before experiments.
+    pub fn to_json(&self) -> String {
+        let json = if self.multi {
+            serde_json::to_string_pretty(self)
+        } else {
+            serde_json::to_string_pretty(&self.variants[0].run)
+        };
+        json.expect("summaries serialise")
+    }
+}
+
+/// Trains the variants of `experiment` one after another (each one's seeds in parallel, as
+/// [`run`]) and, with `out`, writes each into `out/<slug of its name>/` and the combined
+/// figures, CSVs, `experiment.toml` and `summary.json` into `out` (see the module docs).
+/// Without `[[variants]]` this is [`run`] into `out` itself. `progress(done, total)`
+/// receives env steps over every seed of every variant. A folder that already holds a run
+/// or an experiment, or a variant folder that holds a run, is refused before anything
+/// trains.
+pub fn run_experiment(
+    experiment: &Experiment,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<ExperimentSummary> {
+    experiment.validate()?;
+    let started = Instant::now();
+    if !experiment.multi {
+        let variant = &experiment.variants[0];
+        let run = run(&variant.config, out, progress)?;
+        return Ok(ExperimentSummary {
+            name: experiment.name.clone(),
+            variants: vec![VariantSummary::new(variant, run)?],
+            seconds: started.elapsed().as_secs_f64(),
+            out: out.map(Path::to_path_buf),
+            multi: false,
+        });
+    }
+    let folders: Option<Vec<PathBuf>> = out.map(|out| {
+        experiment
+            .variants
+            .iter()
+            .map(|variant| out.join(slug(&variant.name)))
+            .collect()
+    });
+    if let (Some(out), Some(folders)) = (out, &folders) {
+        refuse_existing(out)?;
+        for folder in folders {
+            refuse_existing(folder)?;
+        }
+        write_atomic(
+            &out.join("experiment.toml"),
+            experiment.to_toml().as_bytes(),
+        )?;
+    }
+    let total = experiment.total_steps();
+    let mut offset = 0;
+    let mut variants = Vec::with_capacity(experiment.variants.len());
+    for (index, variant) in experiment.variants.iter().enumerate() {
+        let folder = folders.as_ref().map(|folders| folders[index].as_path());
+        let run = run(&variant.config, folder, &|done, _| {
+            progress((offset + done).min(total), total)
+        })
+        .map_err(|error| Error::Message(format!("variant `{}`: {error}", variant.name)))?;
+        offset += variant.config.steps * variant.config.seeds as u64;
+        variants.push(VariantSummary::new(variant, run)?);
+    }
+    let summary = ExperimentSummary {
+        name: experiment.name.clone(),
+        variants,
+        seconds: started.elapsed().as_secs_f64(),
+        out: out.map(Path::to_path_buf),
+        multi: true,
+    };
+    if let Some(out) = out {
+        write_experiment_outputs(experiment, &summary, out)?;
+    }
+    Ok(summary)
+}
+
+/// The median curve of one of [`SEED_METRICS`] over a run's seeds, at the evaluations
+/// where every seed has a finite value (TD errors are NaN before learning starts); `None`
+/// when there is no such evaluation.
+fn metric_curve(run: &RunSummary, metric: &str) -> Result<Option<Curve>> {
+    let series = run.table()?.series(metric)?;
+    let len = series
+        .iter()
+        .map(|(_, points)| points.len())
+        .min()
+        .unwrap_or(0);
+    let keep: Vec<usize> = (0..len)
+        .filter(|&i| series.iter().all(|(_, points)| points[i].1.is_finite()))
+        .collect();
+    if keep.is_empty() {
+        return Ok(None);
+    }
+    let kept: Vec<Vec<(u64, f64)>> = series
+        .iter()
+        .map(|(_, points)| keep.iter().map(|&i| points[i]).collect())
+        .collect();
+    Ok(Some(Curve::aggregate(&kept)?))
+}
+
+fn write_experiment_outputs(
+    experiment: &Experiment,
+    summary: &ExperimentSummary,
+    out: &Path,
+) -> Result<()> {
+    use std::fmt::Write as _;
+    let first = &experiment.variants[0].config;
+    let mut title = experiment.name.clone();
+    if experiment
+        .variants
+        .iter()
+        .all(|v| v.config.env == first.env)
+    {
+        let _ = write!(title, " on {}", first.env);
+    }
+    if experiment
+        .variants
+        .iter()
+        .all(|v| v.config.seeds == first.seeds)
+    {
+        let _ = write!(title, ", {} seeds", first.seeds);
+    }
+    let figures = [
+        (
+            "success",
+            "success_rate",
+            LineFigure::success_rate(title.clone()),
+        ),
+        (
+            "td_error",
+            "candidate_td_error",
+            LineFigure::new(
+                format!("{title}: TD error of the candidate goals"),
+                "Number of Training Steps",
+                "Mean |TD error|",
+            ),
+        ),
+    ];
+    for (stem, metric, mut figure) in figures {
+        let mut csv = String::from("variant,episode,median,lq,uq\n");
+        for (variant, result) in experiment.variants.iter().zip(&summary.variants) {
+            let Some(curve) = metric_curve(&result.run, metric)? else {
+                continue;
+            };
+            let folder = slug(&variant.name);
+            for p in &curve.points {
+                let _ = writeln!(csv, "{folder},{},{},{},{}", p.step, p.median, p.lq, p.uq);
+            }
+            figure.push(variant.name.clone(), curve);
+        }
+        if !figure.series.is_empty() {
+            write_atomic(&out.join(format!("{stem}.csv")), csv.as_bytes())?;
+            figure.write(&out.join(stem))?;
+        }
+    }
+    write_atomic(&out.join("summary.json"), summary.to_json().as_bytes())?;
+    Ok(())
 }

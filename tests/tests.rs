@@ -11,5 +11,6 @@ mod clevr_play;
 mod common;
 mod env_contract;
 mod env_oracle;
+mod experiments;
 mod learning;
 mod parallel;
