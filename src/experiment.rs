@@ -178,7 +178,8 @@ impl RunConfig {
 }
 
 /// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
-/// run configs, and experiments (with `[[variants]]`).
+/// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
+/// `mixin-medium`).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -188,6 +189,9 @@ pub const PRESETS: &[(&str, &str)] = &[
         include_str!("../presets/her-bitflip-50.toml"),
     ),
     ("throughput", include_str!("../presets/throughput.toml")),
+    ("eher-easy", include_str!("../presets/eher-easy.toml")),
+    ("eher-hard", include_str!("../presets/eher-hard.toml")),
+    ("mixin-medium", include_str!("../presets/mixin-medium.toml")),
 ];
 
 fn preset_text(name: &str) -> Result<&'static str> {

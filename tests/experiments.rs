@@ -336,4 +336,77 @@ fn bad_experiments_are_named_errors() {
     assert!(error_of("stepz = 1\n[[variants]]\nname = \"A\"\n").contains("base config"));
     // Without variants, the run config's own messages.
     assert!(error_of("stepz = 1\n").contains("unknown field `stepz`"));
+    // A one-run reader refuses an experiment preset by name.
+    let error = experiment::preset("mixin-medium").unwrap_err().to_string();
+    assert!(
+        error.contains("6 variants") && error.contains("mu = 1 (HER)"),
+        "{error}"
+    );
+}
+
+#[test]
+fn presets_hold_the_papers_variants() {
+    let mixin = Experiment::preset("mixin-medium").unwrap();
+    assert_eq!(mixin.name, "mixin-medium");
+    let expected = [
+        ("HER", Algo::Her, None),
+        ("mu = 0.5", Algo::Eher, Some(MixIn::Constant(0.5))),
+        (
+            "mu increasing",
+            Algo::Eher,
+            Some(MixIn::Linear(Ramp::Increasing)),
+        ),
+        (
+            "mu decreasing",
+            Algo::Eher,
+            Some(MixIn::Linear(Ramp::Decreasing)),
+        ),
+        ("mu = 0", Algo::Eher, Some(MixIn::Constant(0.0))),
+        ("mu = 1 (HER)", Algo::Eher, Some(MixIn::Constant(1.0))),
+    ];
+    assert_eq!(mixin.variants.len(), expected.len());
+    for (variant, (name, algo, mu)) in mixin.variants.iter().zip(expected) {
+        assert_eq!(variant.name, name);
+        assert_eq!(variant.config.algo, algo);
+        if let Some(mu) = mu {
+            assert_eq!(variant.config.dqn.relabel.mu, mu, "{name}");
+        }
+    }
+    let algos = |name: &str| -> Vec<(String, Algo)> {
+        Experiment::preset(name)
+            .unwrap()
+            .variants
+            .into_iter()
+            .map(|v| (v.config.env.clone(), v.config.algo))
+            .collect()
+    };
+    let on = |env: &str, list: &[Algo]| -> Vec<(String, Algo)> {
+        list.iter().map(|&algo| (env.to_string(), algo)).collect()
+    };
+    assert_eq!(
+        algos("eher-easy"),
+        on("digitflip:5,3", &[Algo::Her, Algo::Eher, Algo::CherRnd])
+    );
+    assert_eq!(
+        algos("eher-hard"),
+        on("digitflip:9,4", &[Algo::Her, Algo::Eher])
+    );
+    for (name, env, steps) in [
+        ("mixin-medium", "digitflip:9,3", 80_000),
+        ("eher-easy", "digitflip:5,3", 40_000),
+        ("eher-hard", "digitflip:9,4", 80_000),
+    ] {
+        let preset = Experiment::preset(name).unwrap();
+        assert!(preset.multi, "{name}");
+        for variant in &preset.variants {
+            let config = &variant.config;
+            assert_eq!(
+                (config.env.as_str(), config.seeds, config.steps),
+                (env, 6, steps),
+                "{name}: {}",
+                variant.name
+            );
+            assert_eq!(config.dqn.target_update_interval, 1000, "{name}");
+        }
+    }
 }

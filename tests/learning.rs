@@ -153,8 +153,16 @@ fn bad_configs_are_named_errors() {
             .to_string()
             .contains("her-easy")
     );
+    // Every preset parses and validates, as a run or as an experiment.
     for (name, _) in experiment::PRESETS {
-        experiment::preset(name).unwrap().validate().unwrap();
+        let preset = experiment::Experiment::preset(name)
+            .unwrap_or_else(|error| panic!("preset {name}: {error}"));
+        preset
+            .validate()
+            .unwrap_or_else(|error| panic!("preset {name}: {error}"));
+        if !preset.multi {
+            experiment::preset(name).unwrap().validate().unwrap();
+        }
     }
 }
 
