@@ -8,7 +8,7 @@ use igoal::algo::Algo;
 use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, AntiGoal};
-use igoal::experiment::{self, RunConfig};
+use igoal::experiment::{self, Experiment, RunConfig};
 
 #[derive(Parser)]
 #[command(
@@ -126,16 +126,18 @@ impl EnvOptionArgs {
 
 #[derive(Args)]
 struct TrainArgs {
-    /// A TOML run config (see presets/); flags below override it.
+    /// A TOML run config or experiment (a base config plus [[variants]]; see presets/);
+    /// flags below override every variant.
     #[arg(long)]
     config: Option<std::path::PathBuf>,
-    /// A named preset (her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput).
+    /// A named preset: runs her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput;
+    /// experiments eher-easy, eher-hard, mixin-medium.
     #[arg(long, conflicts_with = "config")]
     preset: Option<String>,
     /// Env id, e.g. digitflip:5,3.
     #[arg(long)]
     env: Option<String>,
-    /// Relabelling algorithm: her.
+    /// Relabelling algorithm: her, eher, cher-rnd.
     #[arg(long)]
     algo: Option<Algo>,
     /// Number of seeds (trained in parallel).
@@ -171,7 +173,8 @@ struct TrainArgs {
     /// Rayon threads (seeds run in parallel); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run folder; refused if it already holds a run.
+    /// Run folder (an experiment's: a run folder per variant inside); refused if it
+    /// already holds a run or an experiment.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
     /// Print the summary as JSON.
@@ -180,42 +183,71 @@ struct TrainArgs {
 }
 
 impl TrainArgs {
-    fn resolve(&self) -> igoal::Result<RunConfig> {
-        let mut config = match (&self.config, &self.preset) {
-            (Some(path), _) => RunConfig::load(path)?,
-            (None, Some(name)) => experiment::preset(name)?,
-            (None, None) => RunConfig::default(),
+    /// The experiment of --config or --preset (a plain run config is one variant), with
+    /// the flags applied to every variant after merging.
+    fn resolve(&self) -> igoal::Result<Experiment> {
+        let mut experiment = match (&self.config, &self.preset) {
+            (Some(path), _) => Experiment::load(path)?,
+            (None, Some(name)) => Experiment::preset(name)?,
+            (None, None) => Experiment::single("train", RunConfig::default()),
         };
-        macro_rules! set {
-            ($field:expr, $value:expr) => {
-                if let Some(value) = $value.clone() {
-                    $field = value;
-                }
-            };
-        }
-        set!(config.env, self.env);
-        set!(config.algo, self.algo);
-        set!(config.seeds, self.seeds);
-        set!(config.first_seed, self.first_seed);
-        set!(config.steps, self.steps);
-        set!(config.num_envs, self.num_envs);
-        set!(config.dqn.train_freq, self.train_freq);
-        set!(config.dqn.hidden, self.hidden);
-        set!(config.env_options.adversary, self.adversary);
-        set!(config.eval.adversary, self.eval_adversary);
-        set!(config.eval.interval, self.eval_interval);
-        set!(config.eval.episodes, self.eval_episodes);
-        config.validate()?;
-        Ok(config)
+        experiment.edit(|config| {
+            macro_rules! set {
+                ($field:expr, $value:expr) => {
+                    if let Some(value) = $value.clone() {
+                        $field = value;
+                    }
+                };
+            }
+            set!(config.env, self.env);
+            set!(config.algo, self.algo);
+            set!(config.seeds, self.seeds);
+            set!(config.first_seed, self.first_seed);
+            set!(config.steps, self.steps);
+            set!(config.num_envs, self.num_envs);
+            set!(config.dqn.train_freq, self.train_freq);
+            set!(config.dqn.hidden, self.hidden);
+            set!(config.env_options.adversary, self.adversary);
+            set!(config.eval.adversary, self.eval_adversary);
+            set!(config.eval.interval, self.eval_interval);
+            set!(config.eval.episodes, self.eval_episodes);
+        });
+        experiment.validate()?;
+        Ok(experiment)
     }
 }
 
 fn train(args: &TrainArgs) -> igoal::Result<()> {
     use std::io::IsTerminal;
-    let config = args.resolve()?;
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let experiment = args.resolve()?;
     let threads = args.threads.unwrap_or_else(available_threads);
     let pool = rayon_pool(threads.max(1))?;
-    let bar = indicatif::ProgressBar::new(config.steps * config.seeds as u64);
+    let bar = indicatif::ProgressBar::new(experiment.total_steps());
+    // Where each variant's env steps end, to name the variant in training.
+    let ends: Vec<u64> = experiment
+        .variants
+        .iter()
+        .scan(0, |end, variant| {
+            *end += variant.config.steps * variant.config.seeds as u64;
+            Some(*end)
+        })
+        .collect();
+    let message = |index: usize| {
+        let config = &experiment.variants[index].config;
+        let what = format!("{} {} x{} seeds", config.algo, config.env, config.seeds);
+        if experiment.multi {
+            format!(
+                "{} [{}/{}] {}: {what}",
+                experiment.name,
+                index + 1,
+                ends.len(),
+                experiment.variants[index].name
+            )
+        } else {
+            what
+        }
+    };
     if std::io::stderr().is_terminal() && !args.json {
         bar.set_style(
             indicatif::ProgressStyle::with_template(
@@ -223,22 +255,28 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             )
             .expect("valid template"),
         );
-        bar.set_message(format!(
-            "{} {} x{} seeds",
-            config.algo, config.env, config.seeds
-        ));
+        bar.set_message(message(0));
     } else {
         bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
     }
+    let shown = AtomicUsize::new(0);
     let summary = pool.install(|| {
-        experiment::run(&config, args.out.as_deref(), &|done, _| {
+        experiment::run_experiment(&experiment, args.out.as_deref(), &|done, _| {
+            let index = ends
+                .iter()
+                .position(|&end| done < end)
+                .unwrap_or(ends.len() - 1);
+            if shown.swap(index, Ordering::Relaxed) != index {
+                bar.set_message(message(index));
+            }
             bar.set_position(done)
         })
     })?;
     bar.finish_and_clear();
     if args.json {
-        print_json(&summary);
-    } else {
+        println!("{}", summary.to_json());
+    } else if !summary.multi {
+        let summary = &summary.variants[0].run;
         println!(
             "{} on {}: median final success {:.3} over {} seeds ({:.1} s; {:.0} env-steps/s per seed)",
             summary.algo,
@@ -255,6 +293,46 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             println!(
                 "run folder: {} (success.png, success.csv, seeds.csv, snapshots/)",
                 out.display()
+            );
+        }
+    } else {
+        println!(
+            "{}: {} variants ({:.1} s)",
+            summary.name,
+            summary.variants.len(),
+            summary.seconds
+        );
+        let width = summary
+            .variants
+            .iter()
+            .map(|variant| variant.name.chars().count())
+            .max()
+            .unwrap_or(0);
+        for variant in &summary.variants {
+            let threshold = experiment::SUCCESS_THRESHOLD;
+            let reached = match variant.steps_to_0_9 {
+                Some(step) => format!("median success reaches {threshold} at step {step}"),
+                None => format!("median success never reaches {threshold}"),
+            };
+            println!(
+                "  {:<width$}  median final success {:.3} (IQR {:.3}-{:.3}) over {} seeds; {reached}",
+                variant.name,
+                variant.median_final_success,
+                variant.final_success_lq,
+                variant.final_success_uq,
+                variant.seeds,
+            );
+        }
+        if let Some(out) = &summary.out {
+            let folders: Vec<String> = summary
+                .variants
+                .iter()
+                .map(|variant| experiment::slug(&variant.name))
+                .collect();
+            println!(
+                "experiment folder: {} (success.png, success.csv, td_error.png, summary.json, experiment.toml; a run folder per variant: {})",
+                out.display(),
+                folders.join(", ")
             );
         }
     }
