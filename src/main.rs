@@ -158,6 +158,12 @@ struct TrainArgs {
     /// Hidden layer widths, e.g. 64,64.
     #[arg(long, value_delimiter = ',')]
     hidden: Option<Vec<usize>>,
+    /// A dueling head on the Q-network (Q = V + A - mean A).
+    #[arg(long)]
+    dueling: bool,
+    /// EHER / CHER-RND mix-in probability: a number in [0, 1], increasing or decreasing.
+    #[arg(long)]
+    mu: Option<igoal::replay::MixIn>,
     /// Adversary of the training env.
     #[arg(long)]
     adversary: Option<AdversaryKind>,
@@ -207,6 +213,10 @@ impl TrainArgs {
             set!(config.num_envs, self.num_envs);
             set!(config.dqn.train_freq, self.train_freq);
             set!(config.dqn.hidden, self.hidden);
+            set!(config.dqn.relabel.mu, self.mu);
+            if self.dueling {
+                config.dqn.dueling = true;
+            }
             set!(config.env_options.adversary, self.adversary);
             set!(config.eval.adversary, self.eval_adversary);
             set!(config.eval.interval, self.eval_interval);

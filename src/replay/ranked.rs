@@ -88,6 +88,25 @@ impl MixIn {
     }
 }
 
+impl std::str::FromStr for MixIn {
+    type Err = Error;
+    /// `0.5`, `increasing` or `decreasing` (the CLI's `--mu`).
+    fn from_str(text: &str) -> Result<Self> {
+        let mu = match text.trim() {
+            "increasing" => MixIn::Linear(Ramp::Increasing),
+            "decreasing" => MixIn::Linear(Ramp::Decreasing),
+            number => MixIn::Constant(number.parse().map_err(|_| {
+                Error::parameter(
+                    "relabel.mu",
+                    format!("`{text}` is not a number in [0, 1], increasing or decreasing"),
+                )
+            })?),
+        };
+        mu.validate()?;
+        Ok(mu)
+    }
+}
+
 impl fmt::Display for MixIn {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
