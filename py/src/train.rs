@@ -68,6 +68,9 @@ fn point_dict<'py>(py: Python<'py>, seed: u64, point: &EvalPoint) -> PyResult<Bo
     dict.set_item("success_rate", point.success_rate)?;
     dict.set_item("mean_success_length", point.mean_success_length)?;
     dict.set_item("mean_td_error", point.mean_td_error)?;
+    dict.set_item("chosen_td_error", point.chosen_td_error)?;
+    dict.set_item("candidate_td_error", point.candidate_td_error)?;
+    dict.set_item("ranked_fraction", point.ranked_fraction)?;
     Ok(dict)
 }
 
@@ -169,6 +172,9 @@ fn result_dict<'py>(
             ),
             ("mean_success_length", |p| p.mean_success_length),
             ("mean_td_error", |p| p.mean_td_error),
+            ("chosen_td_error", |p| p.chosen_td_error),
+            ("candidate_td_error", |p| p.candidate_td_error),
+            ("ranked_fraction", |p| p.ranked_fraction),
         ] {
             seed.set_item(name, PyArray1::from_vec(py, column(pick)))?;
         }

@@ -25,6 +25,9 @@ class EvalPointDict(TypedDict):
     success_rate: float
     mean_success_length: float
     mean_td_error: float
+    chosen_td_error: float
+    candidate_td_error: float
+    ranked_fraction: float
 
 class SeedResult(TypedDict):
     seed: int
@@ -32,6 +35,9 @@ class SeedResult(TypedDict):
     success_rate: npt.NDArray[np.float64]
     mean_success_length: npt.NDArray[np.float64]
     mean_td_error: npt.NDArray[np.float64]
+    chosen_td_error: npt.NDArray[np.float64]
+    candidate_td_error: npt.NDArray[np.float64]
+    ranked_fraction: npt.NDArray[np.float64]
     env_steps: int
     episodes: int
     gradient_steps: int

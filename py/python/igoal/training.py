@@ -82,14 +82,16 @@ def train(
         out: a run folder to write (CSV, figures, ``snapshots/seed-K.safetensors``,
             ``summary.json``); refused if it already holds a run.
         on_eval: called with ``{"seed", "step", "success_rate", "mean_success_length",
-            "mean_td_error"}`` after each evaluation of each seed, in the calling thread,
+            "mean_td_error", "chosen_td_error", "candidate_td_error", "ranked_fraction"}``
+            after each evaluation of each seed, in the calling thread,
             while training goes on. If it raises (or on Ctrl-C), every seed stops at its
             next evaluation and the exception propagates.
 
     Returns:
         ``{"config": dict, "summary": dict, "seeds": [per-seed dict], "out": Path | None}``;
         a per-seed dict holds numpy curves ``steps``, ``success_rate``,
-        ``mean_success_length``, ``mean_td_error`` (NaN where undefined) and ``env_steps``,
+        ``mean_success_length``, ``mean_td_error``, ``chosen_td_error``,
+        ``candidate_td_error``, ``ranked_fraction`` (NaN where undefined) and ``env_steps``,
         ``episodes``, ``gradient_steps``, ``seconds``, ``snapshot`` (path or None).
     """
     text, form = _to_native(config)
