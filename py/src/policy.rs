@@ -43,8 +43,8 @@ pub struct Policy {
     meta: SnapshotMeta,
     path: PathBuf,
     encoding: Encoding,
-    /// Codecs of the snapshot's env variants whose encoded input width matches the network
-    /// (with and without an adversary cursor), used to encode compact rows.
+    /// Codecs of the snapshot's env variants whose encoded input width matches the network,
+    /// used to encode compact rows.
     codecs: Vec<Codec>,
 }
 
@@ -249,8 +249,9 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
         .map_err(crate::error::to_py)?;
     let mut codecs = Vec::new();
     let mut encoding = stated.unwrap_or_default();
-    // The adversary changes the state row (DigitFlip adds the adversary cursor) and so the
-    // input width; keep the variants whose width fits the network.
+    // Keep the env variants whose input width fits the network. DigitFlip's rows carry the
+    // adversary cursor whatever the adversary kind, so both variants give one width today;
+    // a snapshot from before that (rows without the cursor) fits neither and is refused.
     for adversary in [AdversaryKind::None, AdversaryKind::Random] {
         let options = EnvOptions {
             adversary,
