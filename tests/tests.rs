@@ -13,3 +13,4 @@ mod env_contract;
 mod env_oracle;
 mod learning;
 mod parallel;
+mod relabel;
