@@ -1,13 +1,20 @@
 //! Stepping allocates nothing after construction, with one thread or two, on a team or
-//! on rayon. A counting
-//! global allocator in its own test binary (so no other test allocates concurrently).
+//! on rayon; nor does learning (sampling with HER, EHER or CHER-RND relabelling, then a
+//! gradient step). A counting global allocator in its own test binary (so no other test
+//! allocates concurrently).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 
+use igoal::algo::{DqnConfig, QAgent, Rnd, RndConfig};
 use igoal::env::parallel::Team;
 use igoal::env::registry::{self, EnvOptions};
-use igoal::env::{AdversaryKind, BatchEnv};
+use igoal::env::{AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig, Encoding};
+use igoal::replay::{
+    HindsightSampler, LearnerBatch, MixIn, RankedSelector, RelabelConfig, ReplayBuffer,
+    ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+};
+use igoal::rng::{Stream, StreamKey};
 use igoal::with_discrete_env;
 
 struct Counting;
@@ -107,5 +114,135 @@ fn check_steps(threads: Threads, install: &dyn Fn(&mut (dyn FnMut() + Send))) {
                 assert_eq!(allocated, 0, "{id} ({threads:?}): {allocated} allocations while stepping");
             }, _ => panic!("{id}: the discrete-env checks take u8 rows"))
         });
+    }
+}
+
+/// The relabelling of a learner: the three algorithms' selectors and scorers.
+#[derive(Clone, Copy, Debug)]
+enum Algo {
+    Her,
+    Eher,
+    CherRnd,
+}
+
+#[test]
+fn sampling_and_updating_allocate_nothing() {
+    // DigitFlip(9, 4): 49-step episodes, so a batch has up to 64 x 49 candidate pairs.
+    let num_envs = 32;
+    let mut env = DigitFlip::new(DigitFlipConfig::new(9, 4), num_envs).unwrap();
+    env.reset(1);
+    let spec = env.spec().clone();
+    let replay = ReplayConfig {
+        capacity: 50_000,
+        ..ReplayConfig::default()
+    };
+    let mut buffer = ReplayBuffer::for_env(&env, &replay).unwrap();
+    let mut writer = ReplayWriter::for_env(&env);
+    let mut states = vec![0u8; num_envs * spec.state_len];
+    let mut goals = vec![0u8; num_envs * spec.goal_len];
+    let mut actions = vec![0u32; num_envs];
+    let mut stream = Stream::new(StreamKey::new(&[2]));
+    for _ in 0..500 {
+        env.write_states(&mut states);
+        env.write_goals(&mut goals);
+        actions
+            .iter_mut()
+            .for_each(|action| *action = stream.below(2) as u32);
+        env.step(&actions).unwrap();
+        writer
+            .push_env_step(&mut buffer, &env, &states, &goals, &actions)
+            .unwrap();
+    }
+    let encoding = Encoding::OneHot;
+    let config = DqnConfig {
+        encoding,
+        relabel: RelabelConfig {
+            mu: MixIn::Constant(0.5),
+            ..RelabelConfig::default()
+        },
+        ..DqnConfig::default()
+    };
+    let batch_size = config.batch_size;
+    let max_pairs = batch_size * buffer.max_episode_len();
+    for algo in [Algo::Her, Algo::Eher, Algo::CherRnd] {
+        // As the Trainer builds them.
+        let mut agent = QAgent::new(&config, spec.one_hot, spec.num_actions, num_envs, 3).unwrap();
+        agent.reserve_pair_scoring(batch_size, max_pairs);
+        let mut sampler = HindsightSampler::new(config.relabel, batch_size).unwrap();
+        let mut batch = LearnerBatch::new(&buffer, encoding, batch_size).unwrap();
+        let (k, mu) = (config.relabel.k, config.relabel.mu);
+        let mut selector = RankedSelector::new(&buffer, encoding, batch_size, k, mu).unwrap();
+        let mut rnd = Rnd::new(&RndConfig::default(), spec.one_hot.input(), max_pairs, 3).unwrap();
+        let mut replay_stream = Stream::new(StreamKey::new(&[4]));
+        let mut learn = |step: u64| {
+            match algo {
+                Algo::Her => {
+                    let mut context = SelectContext::unscored();
+                    sampler
+                        .sample_with(
+                            &buffer,
+                            &mut replay_stream,
+                            &mut UniformSelector,
+                            &mut context,
+                            &mut batch,
+                        )
+                        .unwrap();
+                }
+                Algo::Eher => {
+                    let mut context = SelectContext {
+                        progress: 0.5,
+                        scorer: Some(&mut agent),
+                    };
+                    sampler
+                        .sample_with(
+                            &buffer,
+                            &mut replay_stream,
+                            &mut selector,
+                            &mut context,
+                            &mut batch,
+                        )
+                        .unwrap();
+                }
+                Algo::CherRnd => {
+                    let mut context = SelectContext {
+                        progress: 0.5,
+                        scorer: Some(&mut rnd),
+                    };
+                    sampler
+                        .sample_with(
+                            &buffer,
+                            &mut replay_stream,
+                            &mut selector,
+                            &mut context,
+                            &mut batch,
+                        )
+                        .unwrap();
+                }
+            }
+            let td = agent.update(&config, &batch, step).unwrap();
+            assert!(td.is_finite());
+            if let Algo::CherRnd = algo {
+                rnd.observe_batch(&batch).unwrap();
+            }
+        };
+        for step in 0..50 {
+            learn(step);
+        }
+        let before = ALLOCATIONS.load(Ordering::SeqCst);
+        for step in 50..250 {
+            learn(step);
+        }
+        let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
+        assert_eq!(
+            allocated, 0,
+            "{algo:?}: {allocated} allocations in 200 learner steps"
+        );
+        if let Algo::Eher | Algo::CherRnd = algo {
+            let stats = selector.take_stats();
+            assert!(
+                stats.ranked > 0 && stats.scored_pairs > 0,
+                "{algo:?}: {stats:?}"
+            );
+        }
     }
 }
