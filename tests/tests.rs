@@ -14,3 +14,4 @@ mod env_oracle;
 mod experiments;
 mod learning;
 mod parallel;
+mod relabel;
