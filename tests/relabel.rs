@@ -660,8 +660,6 @@ fn batched_algorithm_1_at_mu_1_is_hers_uniform_distribution() {
 }
 
 #[test]
-#[ignore = "fails: RankedSelector::last_scored (src/replay/ranked.rs:202) returns the previous \
-            batch's pairs after a batch with no ranked pick; its doc says they are empty"]
 fn a_batch_without_ranked_picks_reports_nothing_scored() {
     // `last_scored` documents "empty when no pick was ranked": a ramp from mu = 0 (every
     // pick ranked) to mu = 1 (none) on one selector.
@@ -748,10 +746,6 @@ fn batched_td_errors_follow_a_dueling_head() {
 }
 
 #[test]
-#[ignore = "fails: QAgent::td_errors (src/algo/dqn.rs:405-406) sizes the first layer by \
-            layer_sizes()[1], the Q count, not the dueling head's stored n + 1 rows (faer's \
-            size assert panics), and a one-layer net's outputs are taken as Q (line 491) \
-            without the dueling combine"]
 fn batched_td_errors_follow_a_dueling_head_without_hidden_layers() {
     let (buffer, spec) = rollout(5, 3, 16, 400, 25);
     let (mut agent, config) = dueling_agent(&spec, vec![]);

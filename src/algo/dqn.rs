@@ -21,6 +21,7 @@ use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
+    combine_dueling,
 };
 use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
@@ -215,6 +216,7 @@ impl QAgent {
         act_batch: usize,
         seed: u64,
     ) -> Result<Self> {
+        config.validate()?;
         let input_len = lens.input();
         let mut sizes = vec![input_len];
         sizes.extend_from_slice(&config.hidden);
@@ -340,6 +342,8 @@ struct PairScratch {
     goal_hidden: Vec<f32>,
     /// First-layer activations: `[s | g]` rows then `[s' | g]` rows, one per pair.
     hidden: Vec<f32>,
+    /// Q-values of a one-layer dueling network (combined from `hidden`).
+    q: Vec<f32>,
     workspace: InferenceWorkspace,
 }
 
@@ -381,7 +385,7 @@ impl QAgent {
     /// Sizes the buffers of [`td_errors`](Self::td_errors) for batches of up to
     /// `transitions` transitions and `pairs` pairs, so that scoring allocates nothing.
     pub fn reserve_pair_scoring(&mut self, transitions: usize, pairs: usize) {
-        let width = self.online.layer_sizes()[1];
+        let width = self.online.bias(0).len();
         let scratch = &mut self.pair_scratch;
         grow(&mut scratch.states, 2 * transitions * self.lens.observation);
         grow(&mut scratch.state_hidden, 2 * transitions * width);
@@ -421,7 +425,8 @@ impl QAgent {
             return Ok(());
         }
         let network = &self.online;
-        let width = network.layer_sizes()[1];
+        // The first layer's stored outputs: a one-layer dueling network's are [V, A].
+        let width = network.bias(0).len();
         let weight = MatRef::from_row_major_slice(network.weight(0), width, input_len);
         let bias = network.bias(0);
         let scored = pairs.transitions_with_pairs();
@@ -509,6 +514,11 @@ impl QAgent {
         let hidden = &scratch.hidden[..2 * total * width];
         let q = if relu {
             network.forward_inference_from(1, hidden, 2 * total, &mut scratch.workspace)
+        } else if network.head() == Head::Dueling {
+            grow(&mut scratch.q, 2 * total * self.num_actions);
+            let q = &mut scratch.q[..2 * total * self.num_actions];
+            combine_dueling(hidden, q, self.num_actions);
+            q
         } else {
             hidden
         };

@@ -650,8 +650,9 @@ impl Mlp {
 }
 
 /// The dueling combination, row by row: stored rows `[v, a_0, .., a_{n-1}]` become
-/// `q_a = a_a + (v - mean(a))`, `n = actions`.
-fn combine_dueling(stored: &[f32], q: &mut [f32], actions: usize) {
+/// `q_a = a_a + (v - mean(a))`, `n = actions`. Public for code that computes a dueling
+/// network's last layer itself (EHER's ranking of a one-layer network).
+pub fn combine_dueling(stored: &[f32], q: &mut [f32], actions: usize) {
     let count = actions as f32;
     for (row, q_row) in stored
         .chunks_exact(actions + 1)

@@ -91,7 +91,10 @@ use std::path::PathBuf;
 
 pub use adam::{Adam, AdamConfig, Sgd};
 pub use loss::Loss;
-pub use mlp::{Gradients, Head, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows};
+pub use mlp::{
+    Gradients, Head, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows,
+    combine_dueling,
+};
 pub use snapshot::{SnapshotExpectation, SnapshotMeta, load, load_expect, save};
 
 /// Everything that can go wrong building, updating, saving or loading a network.

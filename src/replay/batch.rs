@@ -260,6 +260,14 @@ impl<E: RowElement> PairBatch<E> {
         })
     }
 
+    /// No pairs, no transitions (a batch with nothing to score).
+    pub(super) fn clear(&mut self) {
+        self.len = 0;
+        self.with_pairs = 0;
+        self.candidates = 0;
+        self.offsets.truncate(1);
+    }
+
     pub(super) fn check_fits(&self, transitions: usize, pairs: usize) -> Result<()> {
         if transitions > self.transition_capacity || pairs > self.pair_capacity {
             return Err(Error::parameter(

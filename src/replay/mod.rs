@@ -43,7 +43,7 @@
 //! let config = ReplayConfig { capacity: 10_000, ..Default::default() };
 //! let mut buffer = ReplayBuffer::for_env(&env, &config).unwrap();
 //! let mut writer = ReplayWriter::for_env(&env);
-//! let (mut states, mut goals) = (vec![0u8; 8 * 5], vec![0u8; 8 * 4]);
+//! let (mut states, mut goals) = (vec![0u8; 8 * 6], vec![0u8; 8 * 4]);
 //! let mut actions = vec![0u32; 8];
 //! let mut stream = Stream::new(StreamKey::new(&[7]));
 //! for _ in 0..200 {

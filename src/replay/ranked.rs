@@ -275,6 +275,7 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
 
         // 2. Score the candidates of the transitions with a ranked pick, in one batch.
         let mut total = 0;
+        self.pairs.clear();
         if self.scored.total() > 0 {
             let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
                 Error::Message(
