@@ -5,6 +5,39 @@
 //! and threads.
 
 use criterion::{criterion_group, criterion_main};
+use igoal::env::BatchEnv;
+use igoal::replay::{ReplayBuffer, ReplayConfig, ReplayWriter};
+use igoal::rng::{Stream, StreamKey};
+
+/// A replay of 2000 lockstep steps of uniform random play on `env` (64 envs of it, say),
+/// actions drawn from a stream of `seed`.
+fn random_play_replay<B: BatchEnv<Element = u8>>(env: &mut B, seed: u64) -> ReplayBuffer<u8> {
+    let spec = env.spec().clone();
+    let num_envs = env.num_envs();
+    let config = ReplayConfig {
+        capacity: 200_000,
+        ..ReplayConfig::default()
+    };
+    let mut buffer = ReplayBuffer::for_env(env, &config).unwrap();
+    let mut writer = ReplayWriter::for_env(env);
+    let mut states = vec![0u8; num_envs * spec.state_len];
+    let mut goals = vec![0u8; num_envs * spec.goal_len];
+    let mut stream = Stream::new(StreamKey::new(&[seed, 0xAC7]));
+    let mut actions = vec![0u32; num_envs];
+    for _ in 0..2000 {
+        env.write_states(&mut states);
+        env.write_goals(&mut goals);
+        let num_actions = spec.num_actions as u64;
+        actions
+            .iter_mut()
+            .for_each(|a| *a = stream.below(num_actions) as u32);
+        env.step(&actions).unwrap();
+        writer
+            .push_env_step(&mut buffer, env, &states, &goals, &actions)
+            .unwrap();
+    }
+    buffer
+}
 
 mod env_step {
     use criterion::{BenchmarkId, Criterion, Throughput};
@@ -53,10 +86,7 @@ mod learning {
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, Encoding};
     use igoal::nn::{InferenceWorkspace, Mlp};
-    use igoal::replay::{
-        HindsightSampler, LearnerBatch, RelabelConfig, ReplayBuffer, ReplayConfig, ReplayWriter,
-        UniformSelector,
-    };
+    use igoal::replay::{HindsightSampler, LearnerBatch, RelabelConfig, UniformSelector};
     use igoal::rng::{Stream, StreamKey};
 
     /// The learner's kernels on DigitFlip(5,3) inputs (45 floats, 2 actions): acting forward
@@ -83,30 +113,8 @@ mod learning {
         }
 
         // Fill a replay from random play, then time sampling and updates.
-        let mut buffer = ReplayBuffer::for_env(
-            &env,
-            &ReplayConfig {
-                capacity: 200_000,
-                ..ReplayConfig::default()
-            },
-        )
-        .unwrap();
-        let mut writer = ReplayWriter::for_env(&env);
-        let (mut states, mut goals) = (
-            vec![0u8; 64 * spec.state_len],
-            vec![0u8; 64 * spec.goal_len],
-        );
+        let buffer = super::random_play_replay(&mut env, 3);
         let mut stream = Stream::new(StreamKey::new(&[3]));
-        let mut actions = vec![0u32; 64];
-        for _ in 0..2000 {
-            env.write_states(&mut states);
-            env.write_goals(&mut goals);
-            actions.iter_mut().for_each(|a| *a = stream.below(2) as u32);
-            env.step(&actions).unwrap();
-            writer
-                .push_env_step(&mut buffer, &env, &states, &goals, &actions)
-                .unwrap();
-        }
         let mut sampler = HindsightSampler::new(RelabelConfig::default(), 64).unwrap();
         let mut batch = LearnerBatch::new(&buffer, Encoding::OneHot, 64).unwrap();
         group.throughput(Throughput::Elements(64));
@@ -144,8 +152,7 @@ mod relabel_rank {
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, Encoding};
     use igoal::replay::{
-        CandidateBatch, GoalStrategy, PairBatch, RelabelConfig, ReplayBuffer, ReplayConfig,
-        ReplayWriter, SampledTransitions,
+        CandidateBatch, GoalStrategy, PairBatch, RelabelConfig, SampledTransitions,
     };
     use igoal::rng::{Stream, StreamKey};
 
@@ -163,30 +170,8 @@ mod relabel_rank {
             registry::make_digit_flip("digitflip:9,4", 64, &EnvOptions::default()).unwrap();
         env.reset(5);
         let spec = env.spec().clone();
-        let mut buffer = ReplayBuffer::for_env(
-            &env,
-            &ReplayConfig {
-                capacity: 200_000,
-                ..ReplayConfig::default()
-            },
-        )
-        .unwrap();
-        let mut writer = ReplayWriter::for_env(&env);
-        let (mut states, mut goals) = (
-            vec![0u8; 64 * spec.state_len],
-            vec![0u8; 64 * spec.goal_len],
-        );
+        let buffer = super::random_play_replay(&mut env, 9);
         let mut stream = Stream::new(StreamKey::new(&[9]));
-        let mut actions = vec![0u32; 64];
-        for _ in 0..2000 {
-            env.write_states(&mut states);
-            env.write_goals(&mut goals);
-            actions.iter_mut().for_each(|a| *a = stream.below(2) as u32);
-            env.step(&actions).unwrap();
-            writer
-                .push_env_step(&mut buffer, &env, &states, &goals, &actions)
-                .unwrap();
-        }
         // k large: every transition is relabelled (k / (k + 1) ~ 1).
         let relabel = RelabelConfig {
             strategy: GoalStrategy::Future,
