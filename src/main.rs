@@ -14,7 +14,7 @@ use igoal::experiment::{self, Experiment, RunConfig};
 #[command(
     name = "igoal",
     version,
-    about = "Goal-conditioned RL in the presence of an adversary: batched lockstep envs and Double DQN with hindsight relabelling (HER)"
+    about = "Goal-conditioned RL in the presence of an adversary: batched lockstep envs and Double DQN with hindsight relabelling (HER, EHER, CHER-RND)"
 )]
 struct Cli {
     #[command(subcommand)]
