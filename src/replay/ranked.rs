@@ -295,7 +295,7 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
             }
         }
 
-        // 3. Replay the picks: rank each scored transition's candidates once.
+        // 3. Replay each transition's picks: a ranked one takes the best score left.
         for (transition, choice) in choices.iter_mut().enumerate().take(count) {
             let steps = candidates.steps(transition);
             let m = steps.len();
