@@ -77,10 +77,10 @@ def test_policy_metadata_and_acting_in_the_env(snapshot):
     meta = policy.metadata
     assert meta["env_id"] == config["env"]
     assert meta["training_step"] == config["steps"]
-    assert meta["layer_sizes"] == [28, 32, 16, 2]
+    assert meta["layer_sizes"] == [32, 32, 16, 2]
     assert meta["encoding"] == "one-hot"
     assert meta["extras"]["seed"] == "0"
-    assert policy.num_actions == 2 and policy.input_size == 28
+    assert policy.num_actions == 2 and policy.input_size == 32
     env = igoal.IgoalVectorEnv(config["env"], 16)
     obs, _ = env.reset(seed=0)
     for _ in range(20):

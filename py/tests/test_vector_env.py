@@ -62,13 +62,15 @@ def test_vector_api_shapes_dtypes_and_spaces(env_id, encoding):
 
 
 def _digit_flip_step(state, action, n, r):
-    """The oracle: DigitFlip without an adversary, on one compact state row."""
-    digits, cursor = list(state[:n]), int(state[n])
+    """The oracle: DigitFlip without an adversary, on one compact state row `[v | p | q]`
+    (the adversary cursor `q` is in the row whatever the adversary kind; without one it
+    stays put)."""
+    digits, cursor, adversary_cursor = list(state[:n]), int(state[n]), int(state[n + 1])
     if action == 0:
         digits[cursor] = (digits[cursor] + 1) % (r + 1)
     else:
         cursor = (cursor + 1) % n
-    return np.array(digits + [cursor], dtype=np.uint8)
+    return np.array(digits + [cursor, adversary_cursor], dtype=np.uint8)
 
 
 @pytest.mark.parametrize("n,r", [(3, 1), (4, 2)])
@@ -154,10 +156,12 @@ def test_encoded_observations_and_network_input():
     encoded = igoal.DigitFlipVectorEnv(4, 2, 5, encoding="one-hot")
     c, _ = compact.reset(seed=5)
     e, _ = encoded.reset(seed=5)
-    # One-hot: digits (4 x 3) then the cursor (4); goals 4 x 3.
-    assert e["observation"].shape == (5, 16) and e["desired_goal"].shape == (5, 12)
+    # One-hot: digits (4 x 3), then the agent's and the adversary's cursors (4 each);
+    # goals 4 x 3.
+    assert e["observation"].shape == (5, 20) and e["desired_goal"].shape == (5, 12)
     np.testing.assert_array_equal(e["observation"][:, :12].reshape(5, 4, 3).argmax(-1), c["observation"][:, :4])
-    np.testing.assert_array_equal(e["observation"][:, 12:].argmax(-1), c["observation"][:, 4])
+    np.testing.assert_array_equal(e["observation"][:, 12:16].argmax(-1), c["observation"][:, 4])
+    np.testing.assert_array_equal(e["observation"][:, 16:].argmax(-1), c["observation"][:, 5])
     np.testing.assert_array_equal(e["desired_goal"].reshape(5, 4, 3).argmax(-1), c["desired_goal"])
     np.testing.assert_array_equal(
         encoded.network_input, np.concatenate([e["observation"], e["desired_goal"]], axis=1)
