@@ -17,6 +17,33 @@
 //! Randomness: exploration, replay sampling (with the selector's draws) and network
 //! initialisation each have a stream keyed by the seed, so a run is a pure function of its
 //! config and seed whatever the thread count.
+//!
+//! ```
+//! use igoal::algo::{Algo, DqnConfig, EvalConfig, RndConfig, Trainer, TrainerConfig};
+//! use igoal::env::registry;
+//!
+//! let options = Default::default();
+//! let env = registry::make_digit_flip("digitflip:4,2", 8, &options)?;
+//! let eval_env = registry::make_digit_flip("digitflip:4,2", 20, &options)?;
+//! let config = TrainerConfig {
+//!     algo: Algo::Eher,
+//!     dqn: DqnConfig { buffer_size: 10_000, learning_starts: 200, ..DqnConfig::default() },
+//!     rnd: RndConfig::default(),
+//!     eval: EvalConfig { interval: 400, episodes: 20, ..EvalConfig::default() },
+//!     steps: 800,
+//!     seed: 0,
+//! };
+//! let mut trainer = Trainer::new(config, env, eval_env)?;
+//! while !trainer.is_done() {
+//!     trainer.step()?; // a driver may swap the adversary here (trainer.env_mut())
+//!     if trainer.eval_due() {
+//!         let point = trainer.evaluate()?;
+//!         assert!((0.0..=1.0).contains(&point.success_rate));
+//!     }
+//! }
+//! assert_eq!(trainer.evals().len(), 2);
+//! # Ok::<(), igoal::Error>(())
+//! ```
 
 use std::ops::ControlFlow;
 use std::time::Instant;
