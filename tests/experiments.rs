@@ -392,7 +392,7 @@ fn presets_hold_the_papers_variants() {
         on("digitflip:9,4", &[Algo::Her, Algo::Eher])
     );
     for (name, env, steps) in [
-        ("mixin-medium", "digitflip:9,3", 80_000),
+        ("mixin-medium", "digitflip:9,3", 200_000),
         ("eher-easy", "digitflip:5,3", 40_000),
         ("eher-hard", "digitflip:9,4", 80_000),
     ] {
