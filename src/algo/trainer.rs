@@ -56,8 +56,8 @@ use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
 use crate::replay::{
-    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PickStats, RankedSelector, ReplayBuffer,
-    ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PairScorer, PickStats, RankedSelector,
+    ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
 };
 use crate::rng::{Stream, StreamKey};
 
@@ -176,8 +176,9 @@ impl<E: RowElement> Relabelling<E> {
 /// every candidate goal of the same transitions.
 struct TdProbe<E: RowElement> {
     sampler: HindsightSampler,
-    /// The run's kind of selector, with buffers of its own (its pick counts stay apart).
-    relabelling: Relabelling<E>,
+    /// The run's kind of selector with buffers of its own (its pick counts stay apart):
+    /// `None` for HER's uniform one.
+    selector: Option<RankedSelector<E>>,
     batch: LearnerBatch<E>,
     pairs: PairBatch<E>,
     scores: Vec<f32>,
@@ -188,9 +189,9 @@ impl<E: RowElement> TdProbe<E> {
         let rows = PROBE_TRANSITIONS * buffer.max_episode_len();
         Ok(TdProbe {
             sampler: HindsightSampler::new(config.dqn.relabel, PROBE_TRANSITIONS)?,
-            relabelling: match config.algo {
-                Algo::Her => Relabelling::Uniform,
-                _ => Relabelling::TdRanked(RankedSelector::new(
+            selector: match config.algo {
+                Algo::Her => None,
+                Algo::Eher | Algo::CherRnd => Some(RankedSelector::new(
                     buffer,
                     config.dqn.encoding,
                     PROBE_TRANSITIONS,
@@ -217,12 +218,20 @@ impl<E: RowElement> TdProbe<E> {
             return Ok((f64::NAN, f64::NAN));
         }
         let mut stream = Stream::new(key);
-        // CHER-RND's probe picks by novelty, as its training does.
-        match (&mut self.relabelling, rnd) {
-            (Relabelling::TdRanked(selector), Some(rnd)) => {
+        match &mut self.selector {
+            None => {
+                self.sampler
+                    .sample(buffer, &mut stream, &mut UniformSelector, &mut self.batch)?
+            }
+            Some(selector) => {
+                // The probe picks as training does: CHER-RND by novelty, EHER by TD error.
+                let scorer: &mut dyn PairScorer<E> = match rnd {
+                    Some(rnd) => rnd,
+                    None => agent,
+                };
                 let mut context = SelectContext {
                     progress,
-                    scorer: Some(rnd),
+                    scorer: Some(scorer),
                 };
                 self.sampler.sample_with(
                     buffer,
@@ -232,14 +241,6 @@ impl<E: RowElement> TdProbe<E> {
                     &mut self.batch,
                 )?;
             }
-            (relabelling, _) => relabelling.sample(
-                &mut self.sampler,
-                buffer,
-                &mut stream,
-                agent,
-                progress,
-                &mut self.batch,
-            )?,
         }
         let candidates = self.sampler.candidates();
         if candidates.total() == 0 {
