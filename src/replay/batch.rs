@@ -6,7 +6,7 @@ use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
 
 /// What one gradient step reads, `len()` rows of each column, written by
-/// [`ReplayBuffer::fill_batch`] (or, for a selector's forward over candidate goals, by
+/// [`ReplayBuffer::fill_batch`] (or, one whole row per candidate goal, by
 /// [`ReplayBuffer::fill_candidate_pairs`]). All buffers are sized for `capacity` rows at
 /// construction; a fill of more rows is an error, so filling never allocates.
 #[derive(Clone, Debug)]

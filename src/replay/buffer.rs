@@ -512,6 +512,20 @@ impl<E: RowElement> ReplayBuffer<E> {
         Ok(())
     }
 
+    /// Checks that `candidates` covers `transitions` and that they are still stored.
+    fn check_candidates(
+        &self,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+    ) -> Result<()> {
+        Error::check_len(
+            "candidate batch transitions",
+            transitions.len(),
+            candidates.len(),
+        )?;
+        self.check_live(transitions)
+    }
+
     /// Checks that sampled transitions still refer to stored episodes (the buffer may have
     /// evicted them since they were drawn).
     fn check_live(&self, transitions: &SampledTransitions) -> Result<()> {
@@ -558,21 +572,17 @@ impl<E: RowElement> ReplayBuffer<E> {
     }
 
     /// Fills `out` with one row per (transition, candidate goal) pair of `candidates`, in
-    /// the flat order of [`CandidateBatch::offsets`]: the input of a selector's one batched
-    /// forward (EHER's TD errors, CHER-RND's novelty). Rows carry the candidate's reward and
-    /// terminal flag, as [`fill_batch`](Self::fill_batch) would give them.
+    /// the flat order of [`CandidateBatch::offsets`], as whole learner rows (`[s | g]` and
+    /// `[s' | g]` per pair, the candidate's reward and terminal flag, as
+    /// [`fill_batch`](Self::fill_batch) would give them). The ranked selectors use the
+    /// leaner [`fill_pairs`](Self::fill_pairs).
     pub fn fill_candidate_pairs(
         &self,
         transitions: &SampledTransitions,
         candidates: &CandidateBatch,
         out: &mut LearnerBatch<E>,
     ) -> Result<()> {
-        Error::check_len(
-            "candidate batch transitions",
-            transitions.len(),
-            candidates.len(),
-        )?;
-        self.check_live(transitions)?;
+        self.check_candidates(transitions, candidates)?;
         let pairs = candidates.total();
         // Rows are written in pair order; `transition` walks the transitions alongside.
         let mut transition = 0usize;
@@ -604,12 +614,7 @@ impl<E: RowElement> ReplayBuffer<E> {
         candidates: &CandidateBatch,
         out: &mut PairBatch<E>,
     ) -> Result<()> {
-        Error::check_len(
-            "candidate batch transitions",
-            transitions.len(),
-            candidates.len(),
-        )?;
-        self.check_live(transitions)?;
+        self.check_candidates(transitions, candidates)?;
         if out.state_len != self.state_len || out.goal_len != self.goal_len {
             return Err(Error::Message(format!(
                 "pair batch was built for state rows of {} and goal rows of {}, the buffer \

@@ -17,8 +17,10 @@
 //!    relabelling and gets its strategy's candidate steps (`future`: `t+1..=T`, `final`: `T`,
 //!    `episode`: `1..=T`), as flat arrays ([`CandidateBatch`]); the others get none.
 //! 3. A [`GoalSelector`] picks one candidate per relabelled transition (or keeps the original
-//!    goal). HER is [`UniformSelector`]; EHER and CHER-RND score every candidate of the batch
-//!    in one network forward over [`ReplayBuffer::fill_candidate_pairs`].
+//!    goal). HER is [`UniformSelector`]; EHER and CHER-RND are [`RankedSelector`] (the
+//!    paper's Algorithm 1), which scores the candidates of the batch's transitions that have
+//!    a ranked pick in one batch ([`ReplayBuffer::fill_pairs`] into a [`PairBatch`], scored
+//!    by a [`PairScorer`]).
 //! 4. [`ReplayBuffer::fill_batch`]: encodes `[s_t | g]` and `[s_{t+1} | g]`, and recomputes
 //!    the rewards under the chosen goals in one batched `compute_reward` call; `terminated`
 //!    is `reward == 0`. Truncation is never terminal: learners bootstrap through it.

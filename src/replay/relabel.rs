@@ -144,8 +144,8 @@ pub enum GoalChoice {
 /// The candidate goals of a batch of sampled transitions, as flat arrays: transition `i` of
 /// episode `episodes()[i]` has candidates at steps `step_from[i]..step_to[i]`, which are
 /// pairs `offsets[i]..offsets[i + 1]` of the batch's flat (transition, candidate) list. That
-/// list is what [`ReplayBuffer::fill_candidate_pairs`] encodes for a selector's one batched
-/// forward; an empty range means "keep the original goal".
+/// list is what [`ReplayBuffer::fill_pairs`] encodes for a scorer's one batch; an empty
+/// range means "keep the original goal".
 #[derive(Clone, Debug)]
 pub struct CandidateBatch {
     capacity: usize,
@@ -297,9 +297,9 @@ impl<E: RowElement> SelectContext<'_, E> {
 }
 
 /// Picks the goal of every sampled transition from its candidates. HER, EHER and CHER-RND
-/// differ only here. A selector that scores candidates with a network encodes all pairs with
-/// [`ReplayBuffer::fill_candidate_pairs`] into its own [`LearnerBatch`] and hands them to the
-/// context's [`PairScorer`] (see [`RankedSelector`](super::RankedSelector)).
+/// differ only here. A selector that scores candidates with a network encodes the pairs with
+/// [`ReplayBuffer::fill_pairs`] into its own [`PairBatch`](super::PairBatch) and hands them
+/// to the context's [`PairScorer`] (see [`RankedSelector`](super::RankedSelector)).
 pub trait GoalSelector<E: RowElement> {
     /// Writes one choice per transition; a transition with no candidates must keep
     /// [`GoalChoice::Original`], and a chosen step must lie in its candidate range.
