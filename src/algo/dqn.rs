@@ -336,7 +336,7 @@ struct PairScratch {
     /// Observation parts of `s` (rows `0..T`) then `s'` (rows `T..2T`) of the scored
     /// transitions.
     states: Vec<f32>,
-    /// `W_s s + b` then `W_s s' + b`, one row per scored transition.
+    /// `W_s s` then `W_s s'` (the bias is added with `W_g g`), one row per scored transition.
     state_hidden: Vec<f32>,
     /// `W_g g`, one row per pair.
     goal_hidden: Vec<f32>,

@@ -106,17 +106,14 @@ enum Relabelling<E: RowElement> {
 
 impl<E: RowElement> Relabelling<E> {
     fn new(config: &TrainerConfig, buffer: &ReplayBuffer<E>, batch: usize) -> Result<Self> {
-        let dqn = &config.dqn;
-        let ranked =
-            || RankedSelector::new(buffer, dqn.encoding, batch, dqn.relabel.k, dqn.relabel.mu);
         Ok(match config.algo {
             Algo::Her => Relabelling::Uniform,
-            Algo::Eher => Relabelling::TdRanked(ranked()?),
+            Algo::Eher => Relabelling::TdRanked(ranked_selector(config, buffer, batch)?),
             Algo::CherRnd => {
-                let input_len = buffer.codec().encoded_len(dqn.encoding).input();
+                let input_len = buffer.codec().encoded_len(config.dqn.encoding).input();
                 let rows = batch * buffer.max_episode_len();
                 Relabelling::NoveltyRanked(
-                    ranked()?,
+                    ranked_selector(config, buffer, batch)?,
                     Box::new(Rnd::new(&config.rnd, input_len, rows, config.seed)?),
                 )
             }
@@ -136,18 +133,10 @@ impl<E: RowElement> Relabelling<E> {
         match self {
             Relabelling::Uniform => sampler.sample(buffer, stream, &mut UniformSelector, out),
             Relabelling::TdRanked(selector) => {
-                let mut context = SelectContext {
-                    progress,
-                    scorer: Some(agent),
-                };
-                sampler.sample_with(buffer, stream, selector, &mut context, out)
+                sample_ranked(sampler, buffer, stream, selector, agent, progress, out)
             }
             Relabelling::NoveltyRanked(selector, rnd) => {
-                let mut context = SelectContext {
-                    progress,
-                    scorer: Some(&mut **rnd),
-                };
-                sampler.sample_with(buffer, stream, selector, &mut context, out)
+                sample_ranked(sampler, buffer, stream, selector, &mut **rnd, progress, out)
             }
         }
     }
@@ -168,6 +157,33 @@ impl<E: RowElement> Relabelling<E> {
             }
         }
     }
+}
+
+/// Algorithm 1's selector for batches of `batch` transitions under the run's relabelling.
+fn ranked_selector<E: RowElement>(
+    config: &TrainerConfig,
+    buffer: &ReplayBuffer<E>,
+    batch: usize,
+) -> Result<RankedSelector<E>> {
+    let dqn = &config.dqn;
+    RankedSelector::new(buffer, dqn.encoding, batch, dqn.relabel.k, dqn.relabel.mu)
+}
+
+/// One batch sampled by a ranked selector that scores with `scorer` at `progress`.
+fn sample_ranked<E: RowElement>(
+    sampler: &mut HindsightSampler,
+    buffer: &ReplayBuffer<E>,
+    stream: &mut Stream,
+    selector: &mut RankedSelector<E>,
+    scorer: &mut dyn PairScorer<E>,
+    progress: f64,
+    out: &mut LearnerBatch<E>,
+) -> Result<()> {
+    let mut context = SelectContext {
+        progress,
+        scorer: Some(scorer),
+    };
+    sampler.sample_with(buffer, stream, selector, &mut context, out)
 }
 
 /// The TD errors of the paper's TD-error figures, measured at each evaluation on a probe
@@ -191,13 +207,9 @@ impl<E: RowElement> TdProbe<E> {
             sampler: HindsightSampler::new(config.dqn.relabel, PROBE_TRANSITIONS)?,
             selector: match config.algo {
                 Algo::Her => None,
-                Algo::Eher | Algo::CherRnd => Some(RankedSelector::new(
-                    buffer,
-                    config.dqn.encoding,
-                    PROBE_TRANSITIONS,
-                    config.dqn.relabel.k,
-                    config.dqn.relabel.mu,
-                )?),
+                Algo::Eher | Algo::CherRnd => {
+                    Some(ranked_selector(config, buffer, PROBE_TRANSITIONS)?)
+                }
             },
             batch: LearnerBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS)?,
             pairs: PairBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS, rows)?,
@@ -229,15 +241,13 @@ impl<E: RowElement> TdProbe<E> {
                     Some(rnd) => rnd,
                     None => agent,
                 };
-                let mut context = SelectContext {
-                    progress,
-                    scorer: Some(scorer),
-                };
-                self.sampler.sample_with(
+                sample_ranked(
+                    &mut self.sampler,
                     buffer,
                     &mut stream,
                     selector,
-                    &mut context,
+                    scorer,
+                    progress,
                     &mut self.batch,
                 )?;
             }
