@@ -104,6 +104,8 @@ pub struct TrainBenchReport {
     /// This algorithm's env-steps/s over HER's on the same config, medians of runs
     /// alternated with HER's in the same process (absent for HER itself).
     pub ratio_to_her: Option<f64>,
+    /// IGOAL's env-steps/s over EHER's in the same run (IGOAL only).
+    pub ratio_to_eher: Option<f64>,
 }
 
 /// Training throughput of one seed on one thread (the figure): the `throughput`
@@ -131,10 +133,11 @@ pub fn bench_train(
         ("[64,64], 1 update / step", 1, vec![64, 64]),
         ("[256,256], 1 update / 4 steps", 4, vec![256, 256]),
     ];
-    let algos: Vec<Algo> = if algo == Algo::Her {
-        vec![Algo::Her]
-    } else {
-        vec![Algo::Her, algo]
+    // IGOAL (on EHER) is timed beside EHER too: its extra cost is the adversary's moves.
+    let algos: Vec<Algo> = match algo {
+        Algo::Her => vec![Algo::Her],
+        Algo::Igoal => vec![Algo::Her, Algo::Eher, Algo::Igoal],
+        algo => vec![Algo::Her, algo],
     };
     let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
@@ -163,7 +166,9 @@ pub fn bench_train(
                 times[times.len() / 2]
             })
             .collect();
-        let her_rate = medians[0].1 as f64 / medians[0].0;
+        let rate_of = |index: usize| medians[index].1 as f64 / medians[index].0;
+        let her_rate = rate_of(0);
+        let eher_rate = algos.iter().position(|&algo| algo == Algo::Eher).map(rate_of);
         for (&algo, &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians) {
             let rate = env_steps as f64 / seconds;
             reports.push(TrainBenchReport {
@@ -181,6 +186,7 @@ pub fn bench_train(
                 gradient_steps_per_second: gradient_steps as f64 / seconds,
                 rounds,
                 ratio_to_her: (algo != Algo::Her).then_some(rate / her_rate),
+                ratio_to_eher: eher_rate.filter(|_| algo == Algo::Igoal).map(|eher| rate / eher),
             });
         }
     }

@@ -38,13 +38,14 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::algo::policy::{self, PolicyMeta};
 use crate::algo::{
-    Algo, DqnConfig, EvalConfig, EvalPoint, RndConfig, SeedRun, TrainerConfig, trainer,
+    Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig,
+    trainer,
 };
-use crate::env::BatchEnv;
+use crate::env::{Adversary, BatchEnv};
 use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::error::{Error, Result};
-use crate::nn::{SnapshotMeta, save};
 use crate::report::{
     Curve, LineFigure, LongTable, Series, percentile_linear, write_atomic, write_curve_csv,
 };
@@ -90,6 +91,8 @@ pub struct RunConfig {
     pub dqn: DqnConfig,
     /// CHER-RND's networks.
     pub rnd: RndConfig,
+    /// IGOAL's mode, snapshot interval h and base algo.
+    pub igoal: IgoalConfig,
     pub eval: EvalConfig,
 }
 
@@ -105,6 +108,7 @@ impl Default for RunConfig {
             num_envs: 16,
             dqn: DqnConfig::default(),
             rnd: RndConfig::default(),
+            igoal: IgoalConfig::default(),
             eval: EvalConfig::default(),
         }
     }
@@ -133,11 +137,39 @@ impl RunConfig {
     }
 
     pub fn validate(&self) -> Result<()> {
+        self.validate_in(false)
+    }
+
+    /// [`validate`](Self::validate); `held_out` says whether an experiment's held-out pool
+    /// will exist (then `pool:@held-out` is not checked on disk yet).
+    fn validate_in(&self, held_out: bool) -> Result<()> {
+        for (key, adversary) in [
+            ("env_options.adversary", &self.env_options.adversary),
+            ("eval.adversary", &self.eval.adversary),
+        ] {
+            if is_held_out(adversary) && !held_out {
+                return Err(Error::parameter(
+                    key,
+                    format!(
+                        "`{adversary}` names an experiment's held-out pool, and this config has \
+                         none: add a [held_out] table to the experiment, or name a folder"
+                    ),
+                ));
+            }
+        }
+        self.check_adversaries()?;
         // Building one env of each checks the id and every env option; their specs must
         // agree, or the trained network could not act in the test episodes.
-        let train = registry::spec(&self.env, &self.env_options)?;
+        let train = registry::spec(&self.env, &self.train_options())?;
         let eval = registry::spec(&self.env, &self.eval_options())?;
         crate::algo::trainer::check_specs_match(&train, &eval, &self.dqn)?;
+        // Snapshots and pools must exist and fit the env's rows (a held-out pool is
+        // checked when it has been trained).
+        for (adversary, spec) in [(&self.env_options.adversary, &train), (&self.eval.adversary, &eval)] {
+            if !is_held_out(adversary) {
+                policy::check_adversary(adversary, spec)?;
+            }
+        }
         if self.seeds == 0 {
             return Err(Error::parameter("seeds", "0; train at least 1 seed"));
         }
@@ -154,7 +186,55 @@ impl RunConfig {
             ));
         }
         self.dqn.validate()?;
-        self.rnd.validate()
+        self.rnd.validate()?;
+        self.igoal.validate()
+    }
+
+    /// Refuses adversaries a run cannot build: a bare `policy` (no network named), and a
+    /// training adversary beside IGOAL's own.
+    fn check_adversaries(&self) -> Result<()> {
+        for (key, adversary) in [
+            ("env_options.adversary", &self.env_options.adversary),
+            ("eval.adversary", &self.eval.adversary),
+        ] {
+            if *adversary == Adversary::Policy {
+                return Err(Error::parameter(
+                    key,
+                    "`policy` names no network; use snapshot:FILE or pool:DIR",
+                ));
+            }
+        }
+        if self.algo == Algo::Igoal && self.env_options.adversary != Adversary::None {
+            return Err(Error::parameter(
+                "env_options.adversary",
+                format!(
+                    "`{}` with algo igoal, which trains against its own snapshots (random for \
+                     the first igoal.interval steps); leave it unset and choose the test \
+                     adversary with eval.adversary",
+                    self.env_options.adversary
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// The training env's options: IGOAL's envs take a policy adversary (its snapshots).
+    fn train_options(&self) -> EnvOptions {
+        match self.algo {
+            Algo::Igoal => EnvOptions {
+                adversary: Adversary::Policy,
+                ..self.env_options.clone()
+            },
+            _ => self.env_options.clone(),
+        }
+    }
+
+    /// The training adversary as snapshot metadata records it.
+    fn adversary_label(&self) -> String {
+        match self.algo {
+            Algo::Igoal => self.igoal.adversary_label(),
+            _ => self.env_options.adversary.to_string(),
+        }
     }
 
     /// The trainer config of one seed.
@@ -164,6 +244,7 @@ impl RunConfig {
             dqn: self.dqn.clone(),
             rnd: self.rnd.clone(),
             eval: self.eval.clone(),
+            igoal: self.igoal.clone(),
             steps: self.steps,
             seed,
         }
@@ -171,9 +252,35 @@ impl RunConfig {
 
     fn eval_options(&self) -> EnvOptions {
         EnvOptions {
-            adversary: self.eval.adversary,
+            adversary: self.eval.adversary.clone(),
             ..self.env_options.clone()
         }
+    }
+}
+
+/// The pool folder an experiment's variants name to face its held-out agents:
+/// `pool:@held-out`, resolved to `<out>/held-out/snapshots` when those have been trained.
+pub const HELD_OUT: &str = "@held-out";
+
+fn is_held_out(adversary: &Adversary) -> bool {
+    matches!(adversary, Adversary::Pool(dir) if dir.as_os_str() == HELD_OUT)
+}
+
+impl RunConfig {
+    /// Every `pool:@held-out` replaced by `pool:DIR`.
+    fn with_held_out(&self, dir: &Path) -> RunConfig {
+        let mut config = self.clone();
+        for adversary in [&mut config.env_options.adversary, &mut config.eval.adversary] {
+            if is_held_out(adversary) {
+                *adversary = Adversary::Pool(dir.to_path_buf());
+            }
+        }
+        config
+    }
+
+    /// The seeds this config trains.
+    fn seed_range(&self) -> std::ops::Range<u64> {
+        self.first_seed..self.first_seed + self.seeds as u64
     }
 }
 
@@ -238,6 +345,9 @@ pub struct RunSummary {
     pub gradient_steps: Vec<u64>,
     pub seconds: f64,
     pub out: Option<PathBuf>,
+    /// The snapshot files of the run folder, relative to it: each seed's final network,
+    /// then IGOAL's snapshots taken during training (`snapshots/seed-K/step-T.safetensors`).
+    pub snapshots: Vec<PathBuf>,
     #[serde(skip)]
     pub runs: Vec<SeedRun>,
 }
@@ -330,6 +440,19 @@ pub fn run_observed(
         seconds: started.elapsed().as_secs_f64(),
         seeds,
         out: out.map(Path::to_path_buf),
+        snapshots: match out {
+            Some(_) => runs
+                .iter()
+                .flat_map(|run| {
+                    std::iter::once(final_snapshot(run.seed)).chain(
+                        run.snapshots
+                            .iter()
+                            .map(|taken| taken_snapshot(run.seed, taken.step)),
+                    )
+                })
+                .collect(),
+            None => Vec::new(),
+        },
         runs,
     };
     if let Some(out) = out {
@@ -354,13 +477,22 @@ fn train_seed(
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
-        let env = make(&config.env, config.num_envs, &config.env_options)?;
-        let eval_env = make(
+        let train_options = config.train_options();
+        let make_env = || {
+            let mut env = make(&config.env, config.num_envs, &train_options)?;
+            if config.algo != Algo::Igoal {
+                policy::install_adversary(&mut env, &config.env_options.adversary, seed)?;
+            }
+            Ok(env)
+        };
+        let mut eval_env = make(
             &config.env,
             config.eval.episodes.max(1),
             &config.eval_options(),
         )?;
-        trainer::train_observed(config.trainer_config(seed), env, eval_env, tick, on_eval)
+        // The test adversary's draws are the test episodes': the same for every evaluation.
+        policy::install_adversary(&mut eval_env, &config.eval.adversary, config.eval.seed)?;
+        trainer::train_observed(config.trainer_config(seed), &make_env, eval_env, tick, on_eval)
     }
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
@@ -425,23 +557,37 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             .write(&out.join("td_error"))?;
         }
     }
+    let meta = |seed: u64, training_step: u64| PolicyMeta {
+        env_id: config.env.clone(),
+        adversary: config.adversary_label(),
+        encoding: config.dqn.encoding,
+        algo: config.algo,
+        training_step,
+        seed,
+        config_hash: config.hash(),
+        parent_run: Some(out.display().to_string()),
+    };
     for run in &summary.runs {
-        let mut meta =
-            SnapshotMeta::for_network(&run.network, &config.env, run.env_steps, config.hash());
-        meta.extras.insert("seed".into(), run.seed.to_string());
-        meta.extras.insert("algo".into(), config.algo.name().into());
-        meta.extras
-            .insert("encoding".into(), config.dqn.encoding.name().into());
-        save(
-            out.join("snapshots")
-                .join(format!("seed-{}.safetensors", run.seed)),
-            &run.network,
-            &meta,
-        )?;
+        let path = out.join(final_snapshot(run.seed));
+        policy::save_policy(&path, &run.network, &meta(run.seed, run.env_steps))?;
+        for taken in &run.snapshots {
+            let path = out.join(taken_snapshot(run.seed, taken.step));
+            policy::save_policy(&path, &taken.network, &meta(run.seed, taken.step))?;
+        }
     }
     let json = serde_json::to_string_pretty(summary).expect("summaries serialise");
     write_atomic(&out.join("summary.json"), json.as_bytes())?;
     Ok(())
+}
+
+/// Where a run folder keeps seed `seed`'s final network.
+fn final_snapshot(seed: u64) -> PathBuf {
+    PathBuf::from(format!("snapshots/seed-{seed}.safetensors"))
+}
+
+/// Where a run folder keeps the snapshot IGOAL took of seed `seed` at `step`.
+fn taken_snapshot(seed: u64, step: u64) -> PathBuf {
+    PathBuf::from(format!("snapshots/seed-{seed}/step-{step}.safetensors"))
 }
 
 /// The last evaluation of each seed.
@@ -479,6 +625,12 @@ pub struct Experiment {
     /// Whether the file has `[[variants]]`. Without, the one variant is the base, named
     /// after its algo, and it runs into the output folder itself, exactly as [`run`].
     pub multi: bool,
+    /// The `[held_out]` table merged over the base: agents trained first, into
+    /// `<out>/held-out/`, whose final snapshots the variants face as `pool:@held-out`
+    /// (the paper's held-out competent adversaries). Their seeds must differ from every
+    /// variant's.
+    pub held_out: Option<RunConfig>,
+    held_out_given: Option<toml::Table>,
     /// The keys each variant's table gave (without `name`), by name, so that
     /// [`Experiment::to_toml`] writes the variants in the file's words.
     given: std::collections::BTreeMap<String, toml::Table>,
@@ -496,6 +648,8 @@ impl Experiment {
             base: config,
             multi: false,
             given: Default::default(),
+            held_out: None,
+            held_out_given: None,
         }
     }
 
@@ -506,6 +660,22 @@ impl Experiment {
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
         let bad = |what: String| Error::Message(format!("{origin}: {what}"));
         let mut base: toml::Table = text.parse().map_err(|error| bad(format!("{error}")))?;
+        let held_out_given = match base.remove("held_out") {
+            None => None,
+            Some(toml::Value::Table(table)) => Some(table),
+            Some(other) => {
+                return Err(bad(format!(
+                    "`held_out` is not a table (found {}); write it as [held_out] with run \
+                     config keys",
+                    other.type_str()
+                )));
+            }
+        };
+        if held_out_given.is_some() && !base.contains_key("variants") {
+            return Err(bad(
+                "[held_out] needs [[variants]] to test against its agents".into(),
+            ));
+        }
         let Some(entries) = base.remove("variants") else {
             return Ok(Experiment::single(
                 origin,
@@ -563,12 +733,26 @@ impl Experiment {
                 .map_err(|error| bad(format!("variant `{name}`: {}", one_line(&error))))?;
             variants.push(Variant { name, config });
         }
+        let held_out = match &held_out_given {
+            None => None,
+            Some(overrides) => {
+                let mut merged = base.clone();
+                deep_merge(&mut merged, overrides.clone());
+                Some(
+                    toml::Value::Table(merged)
+                        .try_into::<RunConfig>()
+                        .map_err(|error| bad(format!("[held_out]: {}", one_line(&error))))?,
+                )
+            }
+        };
         Ok(Experiment {
             name: origin.into(),
             base: config,
             variants,
             multi: true,
             given,
+            held_out,
+            held_out_given,
         })
     }
 
@@ -606,6 +790,26 @@ impl Experiment {
         if !self.multi {
             return self.variants[0].config.validate();
         }
+        let held_out = self.held_out.is_some();
+        if let Some(config) = &self.held_out {
+            config
+                .validate()
+                .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
+            for variant in &self.variants {
+                let shared = config.seed_range().find(|seed| variant.config.seed_range().contains(seed));
+                if let Some(seed) = shared {
+                    return Err(Error::parameter(
+                        "held_out.first_seed",
+                        format!(
+                            "the held-out agents train seed {seed}, which variant `{}` trains \
+                             too; held-out adversaries must be unseen: give held_out seeds no \
+                             variant uses",
+                            variant.name
+                        ),
+                    ));
+                }
+            }
+        }
         for (index, variant) in self.variants.iter().enumerate() {
             let name = &variant.name;
             let folder = slug(name);
@@ -634,7 +838,7 @@ impl Experiment {
             }
             variant
                 .config
-                .validate()
+                .validate_in(held_out)
                 .map_err(|error| Error::Message(format!("variant `{name}`: {error}")))?;
         }
         Ok(())
@@ -644,6 +848,9 @@ impl Experiment {
     /// merging). Without `[[variants]]` the one variant is renamed after its algo again.
     pub fn edit(&mut self, edit: impl Fn(&mut RunConfig)) {
         edit(&mut self.base);
+        if let Some(held_out) = &mut self.held_out {
+            edit(held_out);
+        }
         for variant in &mut self.variants {
             edit(&mut variant.config);
             if !self.multi {
@@ -658,9 +865,10 @@ impl Experiment {
 
     /// Env steps over every seed of every variant (what the progress callback counts).
     pub fn total_steps(&self) -> u64 {
-        self.variants
+        self.held_out
             .iter()
-            .map(|variant| variant.config.steps * variant.config.seeds as u64)
+            .chain(self.variants.iter().map(|variant| &variant.config))
+            .map(|config| config.steps * config.seeds as u64)
             .sum()
     }
 
@@ -679,6 +887,12 @@ impl Experiment {
              differences\n# from it. `igoal train --config experiment.toml` runs it again.\n",
         );
         text.push_str(&self.base.to_toml());
+        if let (Some(held_out), Some(given)) = (&self.held_out, &self.held_out_given) {
+            let mut keys = still_held(given, &config_table(held_out));
+            deep_merge(&mut keys, table_difference(&base, &config_table(held_out)));
+            text.push_str("\n[held_out]\n");
+            write_dotted(&mut text, "", &keys);
+        }
         for variant in &self.variants {
             let _ = writeln!(
                 text,
@@ -870,6 +1084,8 @@ impl VariantSummary {
 pub struct ExperimentSummary {
     pub name: String,
     pub variants: Vec<VariantSummary>,
+    /// The held-out agents (`[held_out]`), evaluated against their own test adversary.
+    pub held_out: Option<VariantSummary>,
     pub seconds: f64,
     pub out: Option<PathBuf>,
     /// Whether it had `[[variants]]` (see [`Experiment::multi`]).
@@ -910,6 +1126,7 @@ pub fn run_experiment(
         return Ok(ExperimentSummary {
             name: experiment.name.clone(),
             variants: vec![VariantSummary::new(variant, run)?],
+            held_out: None,
             seconds: started.elapsed().as_secs_f64(),
             out: out.map(Path::to_path_buf),
             multi: false,
@@ -934,17 +1151,45 @@ pub fn run_experiment(
     }
     let total = experiment.total_steps();
     let mut offset = 0;
+    // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
+    let mut held_out = None;
+    let mut pool_dir = None;
+    if let Some(config) = &experiment.held_out {
+        let Some(out) = out else {
+            return Err(Error::Message(format!(
+                "`{}` trains held-out agents that its variants face; give it an output folder \
+                 (--out DIR) to keep their snapshots in",
+                experiment.name
+            )));
+        };
+        let folder = out.join("held-out");
+        refuse_existing(&folder)?;
+        let run = run(config, Some(&folder), &|done, _| progress(done.min(total), total))
+            .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
+        offset += config.steps * config.seeds as u64;
+        let variant = Variant {
+            name: "held-out".into(),
+            config: config.clone(),
+        };
+        held_out = Some(VariantSummary::new(&variant, run)?);
+        pool_dir = Some(folder.join("snapshots"));
+    }
     let mut variants = Vec::with_capacity(experiment.variants.len());
     for (index, variant) in experiment.variants.iter().enumerate() {
         let folder = folders.as_ref().map(|folders| folders[index].as_path());
-        let run = run(&variant.config, folder, &|done, _| {
+        let config = match &pool_dir {
+            Some(dir) => variant.config.with_held_out(dir),
+            None => variant.config.clone(),
+        };
+        let run = run(&config, folder, &|done, _| {
             progress((offset + done).min(total), total)
         })
         .map_err(|error| Error::Message(format!("variant `{}`: {error}", variant.name)))?;
-        offset += variant.config.steps * variant.config.seeds as u64;
+        offset += config.steps * config.seeds as u64;
         variants.push(VariantSummary::new(variant, run)?);
     }
     let summary = ExperimentSummary {
+        held_out,
         name: experiment.name.clone(),
         variants,
         seconds: started.elapsed().as_secs_f64(),

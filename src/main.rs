@@ -7,7 +7,7 @@ use clap::{Args, Parser, Subcommand};
 use igoal::algo::Algo;
 use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
-use igoal::env::{AdversaryKind, AntiGoal};
+use igoal::env::{Adversary, AdversaryKind, AntiGoal};
 use igoal::experiment::{self, Experiment, RunConfig};
 
 #[derive(Parser)]
@@ -31,6 +31,11 @@ enum Command {
     },
     /// Train agents over several seeds and write a run folder (CSV, figures, snapshots).
     Train(TrainArgs),
+    /// Inspect policy snapshots (*.safetensors).
+    Snapshot {
+        #[command(subcommand)]
+        what: SnapshotCommand,
+    },
     /// Throughput benchmarks.
     Bench {
         #[command(subcommand)]
@@ -49,6 +54,18 @@ enum Command {
 }
 
 #[derive(Subcommand)]
+enum SnapshotCommand {
+    /// Print a snapshot's metadata: env, adversary, encoding, layers, algo, step, seed,
+    /// config hash, parent run.
+    Inspect {
+        file: std::path::PathBuf,
+        /// Print JSON.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+#[derive(Subcommand)]
 enum BenchCommand {
     /// Env-steps/s of one env id with pre-generated random actions.
     Env(BenchEnvArgs),
@@ -61,7 +78,7 @@ enum BenchCommand {
         /// Env id (default: the throughput preset's digitflip:5,3).
         #[arg(long)]
         env: Option<String>,
-        /// Algorithm to time beside HER: her, eher, cher-rnd.
+        /// Algorithm to time beside HER: her, eher, cher-rnd, igoal (beside EHER too).
         #[arg(long, default_value = "her")]
         algo: Algo,
         /// Runs per algorithm and config, alternated; medians are reported.
@@ -116,7 +133,7 @@ struct EnvOptionArgs {
 impl EnvOptionArgs {
     fn options(&self) -> EnvOptions {
         EnvOptions {
-            adversary: self.adversary,
+            adversary: self.adversary.into(),
             anti_goal: self.anti_goal,
             max_steps: self.max_steps,
             backend: self.backend.clone(),
@@ -137,7 +154,7 @@ struct TrainArgs {
     /// Env id, e.g. digitflip:5,3.
     #[arg(long)]
     env: Option<String>,
-    /// Relabelling algorithm: her, eher, cher-rnd.
+    /// Algorithm: her, eher, cher-rnd, igoal.
     #[arg(long)]
     algo: Option<Algo>,
     /// Number of seeds (trained in parallel).
@@ -164,12 +181,22 @@ struct TrainArgs {
     /// EHER / CHER-RND mix-in probability: a number in [0, 1], increasing or decreasing.
     #[arg(long)]
     mu: Option<igoal::replay::MixIn>,
-    /// Adversary of the training env.
+    /// Adversary of the training env: none, random, competent, snapshot:FILE (a frozen
+    /// network), pool:DIR (every *.safetensors in DIR, one drawn per env per episode).
     #[arg(long)]
-    adversary: Option<AdversaryKind>,
-    /// Adversary of the test episodes.
+    adversary: Option<Adversary>,
+    /// Adversary of the test episodes (the same choices).
     #[arg(long)]
-    eval_adversary: Option<AdversaryKind>,
+    eval_adversary: Option<Adversary>,
+    /// IGOAL (--algo igoal): latest (the paper), pool or control.
+    #[arg(long)]
+    igoal_mode: Option<igoal::algo::IgoalMode>,
+    /// IGOAL: env steps h between snapshots of the agent (default 4000).
+    #[arg(long)]
+    igoal_interval: Option<u64>,
+    /// IGOAL: relabelling of the IGOAL agent: eher (default), her, cher-rnd.
+    #[arg(long)]
+    igoal_base: Option<Algo>,
     /// Env steps between evaluations (0: none).
     #[arg(long)]
     eval_interval: Option<u64>,
@@ -219,6 +246,9 @@ impl TrainArgs {
             }
             set!(config.env_options.adversary, self.adversary);
             set!(config.eval.adversary, self.eval_adversary);
+            set!(config.igoal.mode, self.igoal_mode);
+            set!(config.igoal.interval, self.igoal_interval);
+            set!(config.igoal.base, self.igoal_base);
             set!(config.eval.interval, self.eval_interval);
             set!(config.eval.episodes, self.eval_episodes);
         });
@@ -404,6 +434,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
         Command::Train(args) => train(&args),
+        Command::Snapshot {
+            what: SnapshotCommand::Inspect { file, json },
+        } => inspect_snapshot(&file, json),
         Command::Bench {
             what:
                 BenchCommand::Train {
@@ -419,10 +452,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 print_json(&reports);
             } else {
                 for report in reports {
-                    let ratio = report
+                    let mut ratio = report
                         .ratio_to_her
                         .map(|ratio| format!(", {ratio:.2}x HER"))
                         .unwrap_or_default();
+                    if let Some(eher) = report.ratio_to_eher {
+                        ratio += &format!(", {eher:.2}x EHER");
+                    }
                     println!(
                         "{}: {:<8} {:>30}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s (median of {}: {} steps in {:.2} s, {} envs){ratio}",
                         report.env,
@@ -490,6 +526,39 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
     }
+}
+
+fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
+    let (network, meta) = igoal::algo::policy::load_policy(file)?;
+    let layers = network.layer_sizes().to_vec();
+    let head = network.head().as_str();
+    let parameters = network.parameters().len();
+    if json {
+        print_json(&serde_json::json!({
+            "file": file,
+            "meta": meta,
+            "layer_sizes": layers,
+            "head": head,
+            "parameters": parameters,
+        }));
+        return Ok(());
+    }
+    println!("{}", file.display());
+    let rows = [
+        ("env", meta.env_id.clone()),
+        ("adversary", meta.adversary.clone()),
+        ("encoding", meta.encoding.name().to_string()),
+        ("layer sizes", format!("{layers:?} ({head} head, {parameters} parameters)")),
+        ("algo", meta.algo.name().to_string()),
+        ("training step", meta.training_step.to_string()),
+        ("seed", meta.seed.to_string()),
+        ("config hash", meta.config_hash.clone()),
+        ("parent run", meta.parent_run.clone().unwrap_or_else(|| "-".into())),
+    ];
+    for (key, value) in rows {
+        println!("  {key:<14} {value}");
+    }
+    Ok(())
 }
 
 /// Runs kernels/setup_venv.sh with the venv location igoal looks in.

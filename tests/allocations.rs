@@ -88,7 +88,7 @@ fn check_steps(threads: Threads, install: &dyn Fn(&mut (dyn FnMut() + Send))) {
         ("bitflip:200", AdversaryKind::None),
     ] {
         let options = EnvOptions {
-            adversary,
+            adversary: adversary.into(),
             ..EnvOptions::default()
         };
         let mut env = registry::make(id, 5000, &options).unwrap();

@@ -1,7 +1,7 @@
 //! Bad input gets a clear error naming the problem, never a panic or a changed state.
 
 use igoal::env::registry::{self, EnvOptions};
-use igoal::env::{AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig};
+use igoal::env::{Adversary, AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig};
 
 /// `(id, options, words the error must contain)`.
 fn check_id(id: &str, options: &EnvOptions, expected: &[&str]) {
@@ -31,7 +31,7 @@ fn invalid_ids_and_parameters() {
     check_id("chess:8", &none, &["unknown env family", "igoal envs"]);
     check_id("digitflip", &none, &["FAMILY:PARAMS"]);
     let random = EnvOptions {
-        adversary: AdversaryKind::Random,
+        adversary: Adversary::Random,
         ..EnvOptions::default()
     };
     check_id("bitflip:8", &random, &["no adversary"]);

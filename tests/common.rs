@@ -10,8 +10,8 @@ use igoal::with_discrete_env;
 /// one-word fast path and the multi-word general path of DigitFlip, every built-in
 /// adversary.
 pub fn contract_cases() -> Vec<(&'static str, EnvOptions)> {
-    let with = |adversary| EnvOptions {
-        adversary,
+    let with = |adversary: AdversaryKind| EnvOptions {
+        adversary: adversary.into(),
         ..EnvOptions::default()
     };
     vec![

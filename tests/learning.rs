@@ -2,7 +2,7 @@
 //! count, write their folder, and refuse bad configs.
 
 use igoal::algo::{Algo, DqnConfig};
-use igoal::env::AdversaryKind;
+use igoal::env::Adversary;
 use igoal::experiment::{self, RunConfig};
 use igoal::nn;
 
@@ -16,6 +16,8 @@ fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
     };
     config.eval.interval = steps / 4;
     config.eval.episodes = 100;
+    // IGOAL snapshots its agent twice within the budget.
+    config.igoal.interval = steps / 2;
     config.dqn = DqnConfig {
         buffer_size: 50_000,
         learning_starts: 500,
@@ -228,8 +230,8 @@ fn eher_and_cher_rnd_learn_bitflip_8() {
 fn training_against_a_random_adversary_evaluates_against_none() {
     // The user's first try: `igoal train --env digitflip:5,3 --adversary random`.
     let mut config = quick("digitflip:4,2", 1, 2000);
-    config.env_options.adversary = AdversaryKind::Random;
-    assert_eq!(config.eval.adversary, AdversaryKind::None);
+    config.env_options.adversary = Adversary::Random;
+    assert_eq!(config.eval.adversary, Adversary::None);
     config.validate().unwrap();
     let summary = run_on(1, &config);
     let evals = &summary.runs[0].evals;
@@ -240,7 +242,7 @@ fn training_against_a_random_adversary_evaluates_against_none() {
             .all(|point| (0.0..=1.0).contains(&point.success_rate))
     );
     // The same network evaluates against every other kind too.
-    for adversary in [AdversaryKind::Random, AdversaryKind::Competent] {
+    for adversary in [Adversary::Random, Adversary::Competent] {
         config.eval.adversary = adversary;
         assert_eq!(run_on(1, &config).runs[0].evals.len(), 4);
     }

@@ -15,3 +15,4 @@ mod experiments;
 mod learning;
 mod parallel;
 mod relabel;
+mod igoal;

@@ -2,7 +2,7 @@
 //! from a fixed seed, so every evaluation of every seed sees the same start states and
 //! goals) against the configured test adversary.
 
-use crate::env::{AdversaryKind, BatchEnv, Encoding, RowCodec};
+use crate::env::{Adversary, BatchEnv, Encoding, RowCodec};
 use crate::error::Result;
 use crate::nn::{InferenceWorkspace, Mlp, argmax_rows};
 
@@ -14,8 +14,8 @@ pub struct EvalConfig {
     pub interval: u64,
     /// Test episodes per evaluation (the paper: 200).
     pub episodes: usize,
-    /// The adversary the test episodes face.
-    pub adversary: AdversaryKind,
+    /// The adversary the test episodes face (a snapshot or a pool too).
+    pub adversary: Adversary,
     /// Seed of the test episodes; the same for every evaluation and every training seed.
     pub seed: u64,
 }
@@ -25,7 +25,7 @@ impl Default for EvalConfig {
         EvalConfig {
             interval: 4000,
             episodes: 200,
-            adversary: AdversaryKind::None,
+            adversary: Adversary::None,
             seed: 0x7E57_5EED,
         }
     }

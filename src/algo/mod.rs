@@ -7,11 +7,16 @@
 //! | `eher` | the paper's Algorithm 1 ([`crate::replay::RankedSelector`]) | online TD error ([`QAgent::td_errors`]) |
 //! | `cher-rnd` | Algorithm 1 | RND novelty of `[s \| g]` ([`rnd::Rnd`]) |
 //!
-//! IGOAL (frozen snapshots as adversaries) plugs in as adversary policies installed on a
-//! [`Trainer`]'s envs, without touching the loop.
+//! | `igoal` | the base algo's (`[igoal] base`: EHER by default, or HER) | the base's |
+//!
+//! IGOAL ([`igoal`]) differs in who moves as the adversary, not in relabelling: frozen
+//! copies of the agent ([`policy`]) installed on a [`Trainer`]'s envs, without touching the
+//! loop.
 
 pub mod dqn;
 pub mod eval;
+pub mod igoal;
+pub mod policy;
 pub mod rnd;
 pub mod trainer;
 
@@ -21,6 +26,8 @@ use std::str::FromStr;
 pub use dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
 pub use rnd::{Rnd, RndConfig};
+pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
+pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};
 pub use trainer::{SeedRun, Trainer, TrainerConfig, train, train_observed};
 
 use crate::error::{Error, Result};
@@ -36,16 +43,20 @@ pub enum Algo {
     Eher,
     /// Curiosity-prioritised HER with RND novelty as the score (the paper's CHER).
     CherRnd,
+    /// Iterative Goal-Oriented Adversary Learning: the base algo (`[igoal] base`) trained
+    /// against frozen copies of the agent.
+    Igoal,
 }
 
 impl Algo {
-    pub const ALL: [Algo; 3] = [Algo::Her, Algo::Eher, Algo::CherRnd];
+    pub const ALL: [Algo; 4] = [Algo::Her, Algo::Eher, Algo::CherRnd, Algo::Igoal];
 
     pub fn name(self) -> &'static str {
         match self {
             Algo::Her => "her",
             Algo::Eher => "eher",
             Algo::CherRnd => "cher-rnd",
+            Algo::Igoal => "igoal",
         }
     }
 
@@ -55,6 +66,7 @@ impl Algo {
             Algo::Her => "HER",
             Algo::Eher => "EHER",
             Algo::CherRnd => "CHER-RND",
+            Algo::Igoal => "IGOAL",
         }
     }
 }
@@ -77,14 +89,9 @@ impl FromStr for Algo {
                 "`cher` is ambiguous (Fang et al.'s curriculum-guided HER is also CHER); the \
                  paper's RND-scored variant is `cher-rnd`",
             )),
-            "igoal" => Err(Error::parameter(
-                "algo",
-                "`igoal` is not implemented yet (tracked in its own issue); use her, eher or \
-                 cher-rnd",
-            )),
             _ => Err(Error::parameter(
                 "algo",
-                format!("`{text}` is not one of her, eher, cher-rnd"),
+                format!("`{text}` is not one of her, eher, cher-rnd, igoal"),
             )),
         }
     }

@@ -30,6 +30,7 @@
 //!     dqn: DqnConfig { buffer_size: 10_000, learning_starts: 200, ..DqnConfig::default() },
 //!     rnd: RndConfig::default(),
 //!     eval: EvalConfig { interval: 400, episodes: 20, ..EvalConfig::default() },
+//!     igoal: Default::default(),
 //!     steps: 800,
 //!     seed: 0,
 //! };
@@ -49,6 +50,7 @@ use std::ops::ControlFlow;
 use std::time::Instant;
 
 use super::Algo;
+use super::igoal::{IgoalConfig, IgoalTrainer, TakenSnapshot};
 use super::dqn::{DqnConfig, QAgent, TargetUpdate};
 use super::eval::{EvalConfig, EvalPoint, Evaluator};
 use super::rnd::{Rnd, RndConfig};
@@ -69,9 +71,21 @@ pub struct TrainerConfig {
     /// CHER-RND's networks (other algorithms ignore it).
     pub rnd: RndConfig,
     pub eval: EvalConfig,
+    /// IGOAL's mode, snapshot interval and base algo (other algorithms ignore it).
+    pub igoal: IgoalConfig,
     /// Env steps to train.
     pub steps: u64,
     pub seed: u64,
+}
+
+impl TrainerConfig {
+    /// The algorithm that picks relabelled goals: IGOAL's base for IGOAL, else the algo.
+    pub fn relabelling(&self) -> Algo {
+        match self.algo {
+            Algo::Igoal => self.igoal.base,
+            algo => algo,
+        }
+    }
 }
 
 /// What one seed's run produced.
@@ -84,6 +98,8 @@ pub struct SeedRun {
     pub episodes: u64,
     pub gradient_steps: u64,
     pub seconds: f64,
+    /// IGOAL's snapshots taken during training (empty for the other algorithms).
+    pub snapshots: Vec<TakenSnapshot>,
 }
 
 /// Stream tags: each consumer of randomness in a run has its own stream.
@@ -106,7 +122,7 @@ enum Relabelling<E: RowElement> {
 
 impl<E: RowElement> Relabelling<E> {
     fn new(config: &TrainerConfig, buffer: &ReplayBuffer<E>, batch: usize) -> Result<Self> {
-        Ok(match config.algo {
+        Ok(match config.relabelling() {
             Algo::Her => Relabelling::Uniform,
             Algo::Eher => Relabelling::TdRanked(ranked_selector(config, buffer, batch)?),
             Algo::CherRnd => {
@@ -117,6 +133,7 @@ impl<E: RowElement> Relabelling<E> {
                     Box::new(Rnd::new(&config.rnd, input_len, rows, config.seed)?),
                 )
             }
+            Algo::Igoal => return Err(igoal_base_error()),
         })
     }
 
@@ -157,6 +174,10 @@ impl<E: RowElement> Relabelling<E> {
             }
         }
     }
+}
+
+fn igoal_base_error() -> Error {
+    Error::parameter("igoal.base", "`igoal`; use her, eher or cher-rnd")
 }
 
 /// Algorithm 1's selector for batches of `batch` transitions under the run's relabelling.
@@ -205,11 +226,12 @@ impl<E: RowElement> TdProbe<E> {
         let rows = PROBE_TRANSITIONS * buffer.max_episode_len();
         Ok(TdProbe {
             sampler: HindsightSampler::new(config.dqn.relabel, PROBE_TRANSITIONS)?,
-            selector: match config.algo {
+            selector: match config.relabelling() {
                 Algo::Her => None,
                 Algo::Eher | Algo::CherRnd => {
                     Some(ranked_selector(config, buffer, PROBE_TRANSITIONS)?)
                 }
+                Algo::Igoal => return Err(igoal_base_error()),
             },
             batch: LearnerBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS)?,
             pairs: PairBatch::new(buffer, config.dqn.encoding, PROBE_TRANSITIONS, rows)?,
@@ -348,6 +370,7 @@ impl<B: BatchEnv> Trainer<B> {
         let dqn = &config.dqn;
         dqn.validate()?;
         config.rnd.validate()?;
+        config.igoal.validate()?;
         let spec = env.spec().clone();
         check_specs_match(&spec, eval_env.spec(), dqn)?;
         let num_envs = env.num_envs();
@@ -578,19 +601,22 @@ impl<B: BatchEnv> Trainer<B> {
             episodes: self.episodes,
             gradient_steps: self.updates,
             seconds: self.started.elapsed().as_secs_f64(),
+            snapshots: Vec::new(),
         }
     }
 }
 
-/// Trains one seed on `env` (stepped in lockstep), evaluating on `eval_env` every
-/// `eval.interval` env steps. `progress(steps)` gets the env steps of every lockstep step.
+/// Trains one seed on envs from `make_env` (stepped in lockstep; IGOAL's control mode
+/// builds a second batch), evaluating on `eval_env` every `eval.interval` env steps.
+/// `progress(steps)` gets the env steps of every lockstep step. For IGOAL, `make_env` must
+/// build envs with adversary kind `policy` (the driver installs the snapshots).
 pub fn train<B: BatchEnv>(
     config: TrainerConfig,
-    env: B,
+    make_env: &dyn Fn() -> Result<B>,
     eval_env: B,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<SeedRun> {
-    train_observed(config, env, eval_env, progress, &|_| {
+    train_observed(config, make_env, eval_env, progress, &|_| {
         ControlFlow::Continue(())
     })
 }
@@ -600,12 +626,46 @@ pub fn train<B: BatchEnv>(
 /// returned run holds the evaluations so far and the network as it is.
 pub fn train_observed<B: BatchEnv>(
     config: TrainerConfig,
-    env: B,
+    make_env: &dyn Fn() -> Result<B>,
     eval_env: B,
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
-    let mut trainer = Trainer::new(config, env, eval_env)?;
+    if config.algo == Algo::Igoal {
+        drive(IgoalTrainer::new(config, make_env, eval_env)?, progress, on_eval)
+    } else {
+        drive(Trainer::new(config, make_env()?, eval_env)?, progress, on_eval)
+    }
+}
+
+/// What [`drive`] needs of a trainer.
+trait Drive {
+    fn step(&mut self) -> Result<u64>;
+    fn is_done(&self) -> bool;
+    fn eval_due(&self) -> bool;
+    fn evaluate(&mut self) -> Result<EvalPoint>;
+    fn into_run(self) -> SeedRun;
+}
+
+macro_rules! impl_drive {
+    ($($trainer:ident),*) => {$(
+        impl<B: BatchEnv> Drive for $trainer<B> {
+            fn step(&mut self) -> Result<u64> { $trainer::step(self) }
+            fn is_done(&self) -> bool { $trainer::is_done(self) }
+            fn eval_due(&self) -> bool { $trainer::eval_due(self) }
+            fn evaluate(&mut self) -> Result<EvalPoint> { $trainer::evaluate(self) }
+            fn into_run(self) -> SeedRun { $trainer::into_run(self) }
+        }
+    )*};
+}
+impl_drive!(Trainer, IgoalTrainer);
+
+/// The loop: step until done, evaluating when due.
+fn drive(
+    mut trainer: impl Drive,
+    progress: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+) -> Result<SeedRun> {
     while !trainer.is_done() {
         progress(trainer.step()?);
         if trainer.eval_due() && on_eval(&trainer.evaluate()?).is_break() {

@@ -9,6 +9,7 @@
 //! valid adversary: that is IGOAL.
 
 use std::fmt;
+use std::path::PathBuf;
 use std::str::FromStr;
 
 use super::{RowCodec, RowElement};
@@ -65,6 +66,111 @@ impl FromStr for AdversaryKind {
                     format!("`{text}` is not one of none, random, competent, policy"),
                 )
             })
+    }
+}
+
+/// The adversary a run asks for: a built-in kind, or frozen networks from disk. This is
+/// what configs and the CLI take (`none`, `random`, `competent`, `snapshot:FILE`,
+/// `pool:DIR`); an env is built with its [`kind`](Self::kind), and the runner installs
+/// the snapshot or pool as the env's [`AdversaryPolicy`]
+/// (`crate::algo::policy::install_adversary`).
+#[derive(Clone, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize)]
+#[serde(try_from = "String", into = "String")]
+pub enum Adversary {
+    /// No adversary.
+    #[default]
+    None,
+    /// Uniform random actions.
+    Random,
+    /// Greedy toward the anti-goal.
+    Competent,
+    /// A policy installed by the caller with `set_adversary_policy` (the library's and the
+    /// Python door's hook; a run config names a snapshot or a pool instead).
+    Policy,
+    /// One frozen network: a `*.safetensors` snapshot.
+    Snapshot(PathBuf),
+    /// Every `*.safetensors` snapshot in a folder, one drawn per env per episode.
+    Pool(PathBuf),
+}
+
+impl Adversary {
+    /// The env-level kind: snapshots and pools act as a `policy` adversary.
+    pub fn kind(&self) -> AdversaryKind {
+        match self {
+            Adversary::None => AdversaryKind::None,
+            Adversary::Random => AdversaryKind::Random,
+            Adversary::Competent => AdversaryKind::Competent,
+            Adversary::Policy | Adversary::Snapshot(_) | Adversary::Pool(_) => {
+                AdversaryKind::Policy
+            }
+        }
+    }
+}
+
+impl From<AdversaryKind> for Adversary {
+    fn from(kind: AdversaryKind) -> Self {
+        match kind {
+            AdversaryKind::None => Adversary::None,
+            AdversaryKind::Random => Adversary::Random,
+            AdversaryKind::Competent => Adversary::Competent,
+            AdversaryKind::Policy => Adversary::Policy,
+        }
+    }
+}
+
+impl fmt::Display for Adversary {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        match self {
+            Adversary::Snapshot(path) => write!(f, "snapshot:{}", path.display()),
+            Adversary::Pool(path) => write!(f, "pool:{}", path.display()),
+            other => f.write_str(other.kind().name()),
+        }
+    }
+}
+
+impl FromStr for Adversary {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        let source = |prefix: &str, what: &str| -> Result<Option<PathBuf>> {
+            match text.strip_prefix(prefix) {
+                Some("") => Err(Error::parameter(
+                    "adversary",
+                    format!("`{text}` names no {what}; write {prefix}{what}"),
+                )),
+                Some(path) => Ok(Some(PathBuf::from(path))),
+                None => Ok(None),
+            }
+        };
+        if let Some(path) = source("snapshot:", "FILE")? {
+            return Ok(Adversary::Snapshot(path));
+        }
+        if let Some(path) = source("pool:", "DIR")? {
+            return Ok(Adversary::Pool(path));
+        }
+        text.parse::<AdversaryKind>()
+            .map(Adversary::from)
+            .map_err(|_| {
+                Error::parameter(
+                    "adversary",
+                    format!(
+                        "`{text}` is not one of none, random, competent, policy, \
+                         snapshot:FILE, pool:DIR"
+                    ),
+                )
+            })
+    }
+}
+
+impl TryFrom<String> for Adversary {
+    type Error = Error;
+    fn try_from(text: String) -> Result<Self> {
+        text.parse()
+    }
+}
+
+impl From<Adversary> for String {
+    fn from(adversary: Adversary) -> String {
+        adversary.to_string()
     }
 }
 

@@ -39,7 +39,7 @@ pub mod registry;
 
 use std::fmt::Debug;
 
-pub use adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
+pub use adversary::{Adversary, AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 pub use bit_flip::{BitFlip, BitFlipConfig};
 pub use clevr_play::{ClevrPlay, ClevrPlayConfig};
 pub use digit_flip::{DigitFlip, DigitFlipConfig};

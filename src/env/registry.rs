@@ -11,7 +11,7 @@
 //! Options that are not part of the id (adversary, anti-goal, step limit, physics backend)
 //! come in [`EnvOptions`].
 
-use super::adversary::{AdversaryKind, AntiGoal};
+use super::adversary::{Adversary, AdversaryKind, AntiGoal};
 use super::bit_flip::{BitFlip, BitFlipConfig};
 use super::clevr_play::{self, ClevrPlay, ClevrPlayConfig};
 use super::digit_flip::{DigitFlip, DigitFlipConfig};
@@ -25,7 +25,9 @@ pub const MAX_ENVS: usize = 1 << 28;
 #[derive(Clone, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct EnvOptions {
-    pub adversary: AdversaryKind,
+    /// The adversary; snapshots and pools build the env with kind `policy` (installed by
+    /// the runner).
+    pub adversary: Adversary,
     pub anti_goal: AntiGoal,
     /// Step limit; the env's default when absent.
     pub max_steps: Option<u32>,
@@ -181,7 +183,7 @@ pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
     clevr_play::check_anti_goal(options.anti_goal)?;
     let mut config = ClevrPlayConfig {
         max_steps: options.max_steps,
-        adversary: options.adversary,
+        adversary: options.adversary.kind(),
         ..ClevrPlayConfig::default()
     };
     if let Some(backend) = &options.backend {
@@ -210,7 +212,7 @@ pub fn digit_flip_config(id: &str, options: &EnvOptions) -> Result<DigitFlipConf
                 n,
                 r,
                 max_steps: options.max_steps,
-                adversary: options.adversary,
+                adversary: options.adversary.kind(),
                 anti_goal: options.anti_goal,
             };
             config
@@ -232,7 +234,7 @@ pub fn make_bit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<
     match parse(id)? {
         EnvId::BitFlip { n } => {
             no_backend(id, options)?;
-            if options.adversary != AdversaryKind::None {
+            if options.adversary.kind() != AdversaryKind::None {
                 return Err(Error::env_id(
                     id,
                     format!(

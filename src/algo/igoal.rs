@@ -1,0 +1,270 @@
+//! IGOAL, Iterative Goal-Oriented Adversary Learning: the agent trains against frozen copies
+//! of itself. [`IgoalTrainer`] is a small driver around one [`Trainer`] (`latest`, `pool`)
+//! or two (`control`); the loop, the relabelling and the envs are the plain trainer's.
+//!
+//! Every `interval` (h) env steps the driver freezes the online network of the agent that
+//! makes snapshots ([`FrozenPolicy::freeze`]: one weight copy) and appends it to a
+//! [`PolicyPool`] that the training envs' adversaries ([`PoolAdversary`]) act from. Snapshot
+//! `k` is taken after the lockstep step that reaches `k * h` env steps, so the adversary
+//! moving in a step that starts at `t` env steps is snapshot `floor(t / h)` (the one of step
+//! `floor(t / h) * h` when h is a multiple of the batch), and random before the first.
+//!
+//! | mode | agent reported | its adversary | snapshots of |
+//! |---|---|---|---|
+//! | `latest` (the paper) | the IGOAL agent | the newest snapshot | the agent |
+//! | `pool` | the IGOAL agent | a snapshot drawn per env per episode among all so far | the agent |
+//! | `control` | B: the base algo | A's newest snapshot | A, an IGOAL `latest` agent trained beside B |
+//!
+//! In `control` both trainers step in turn (A, then B) in one thread, A with a seed derived
+//! from B's; the run's curve is B's ("IGOAL using control agent" in the paper).
+
+use std::sync::Arc;
+
+use super::policy::{Draw, FrozenPolicy, PolicyPool, PoolAdversary};
+use super::trainer::{SeedRun, Trainer, TrainerConfig};
+use super::{Algo, EvalPoint};
+use crate::env::BatchEnv;
+use crate::error::{Error, Result};
+use crate::nn::Mlp;
+use crate::rng::StreamKey;
+
+/// Derives the control agent A's seed from the run's seed.
+const CONTROL_TAG: u64 = 0xC0_7201;
+
+/// Who the IGOAL agent trains against.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum IgoalMode {
+    /// The newest snapshot of the agent (the paper).
+    #[default]
+    Latest,
+    /// A snapshot per env per episode, uniform over every one taken so far.
+    Pool,
+    /// The paper's last experiment: the reported agent trains with the base algo against
+    /// the newest snapshot of a second agent trained with IGOAL `latest` beside it.
+    Control,
+}
+
+impl IgoalMode {
+    pub const ALL: [IgoalMode; 3] = [IgoalMode::Latest, IgoalMode::Pool, IgoalMode::Control];
+
+    pub fn name(self) -> &'static str {
+        match self {
+            IgoalMode::Latest => "latest",
+            IgoalMode::Pool => "pool",
+            IgoalMode::Control => "control",
+        }
+    }
+}
+
+impl std::fmt::Display for IgoalMode {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(self.name())
+    }
+}
+
+impl std::str::FromStr for IgoalMode {
+    type Err = Error;
+    fn from_str(text: &str) -> Result<Self> {
+        IgoalMode::ALL
+            .into_iter()
+            .find(|mode| mode.name() == text)
+            .ok_or_else(|| {
+                Error::parameter(
+                    "igoal.mode",
+                    format!("`{text}` is not one of latest, pool, control"),
+                )
+            })
+    }
+}
+
+/// The `[igoal]` table of a run config.
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct IgoalConfig {
+    pub mode: IgoalMode,
+    /// h: env steps between snapshots. The paper gives no value; the default, 4000, is its
+    /// evaluation interval (and its DigitFlip target-network period), so each evaluation
+    /// after the first faces a new adversary in training.
+    pub interval: u64,
+    /// The relabelling algorithm of the trained agent(s): `eher` (the paper), `her` or
+    /// `cher-rnd`.
+    pub base: Algo,
+}
+
+impl Default for IgoalConfig {
+    fn default() -> Self {
+        IgoalConfig {
+            mode: IgoalMode::Latest,
+            interval: 4000,
+            base: Algo::Eher,
+        }
+    }
+}
+
+impl IgoalConfig {
+    pub fn validate(&self) -> Result<()> {
+        if self.interval == 0 {
+            return Err(Error::parameter(
+                "igoal.interval",
+                "0; snapshot the agent every h >= 1 env steps (default 4000)",
+            ));
+        }
+        if self.base == Algo::Igoal {
+            return Err(Error::parameter(
+                "igoal.base",
+                "`igoal`; the base is the relabelling of the IGOAL agent: her, eher or cher-rnd",
+            ));
+        }
+        Ok(())
+    }
+
+    /// The training adversary as snapshot metadata records it, e.g. `igoal:latest`.
+    pub fn adversary_label(&self) -> String {
+        format!("igoal:{}", self.mode)
+    }
+}
+
+/// A snapshot taken during training.
+#[derive(Clone, Debug)]
+pub struct TakenSnapshot {
+    /// Env steps of the snapshotting agent when it was taken.
+    pub step: u64,
+    pub network: Arc<Mlp>,
+}
+
+/// One seed of IGOAL training; see the module docs. Built like a [`Trainer`] but from an env
+/// factory (control mode needs a second batch of training envs); steps, evaluations and
+/// [`into_run`](Self::into_run) are the reported agent's.
+pub struct IgoalTrainer<B: BatchEnv> {
+    config: IgoalConfig,
+    agent: Trainer<B>,
+    /// Control mode's agent A, whose snapshots both agents face.
+    control: Option<Trainer<B>>,
+    pool: PolicyPool,
+    snapshots: Vec<TakenSnapshot>,
+    next_snapshot: u64,
+}
+
+impl<B: BatchEnv> IgoalTrainer<B> {
+    /// `make_env` builds a batch of training envs with adversary kind `policy` (once, or
+    /// twice in control mode); `eval_env` carries the test adversary.
+    pub fn new(
+        config: TrainerConfig,
+        make_env: &dyn Fn() -> Result<B>,
+        eval_env: B,
+    ) -> Result<Self> {
+        if config.algo != Algo::Igoal {
+            return Err(Error::Message(format!(
+                "IgoalTrainer trains algo igoal, not {}",
+                config.algo
+            )));
+        }
+        let igoal = config.igoal.clone();
+        igoal.validate()?;
+        let pool = PolicyPool::default();
+        let draw = match igoal.mode {
+            IgoalMode::Pool => Draw::PerEpisode,
+            IgoalMode::Latest | IgoalMode::Control => Draw::Latest,
+        };
+        let with_adversary = |seed: u64| -> Result<B> {
+            let mut env = make_env()?;
+            let num_actions = env.spec().num_actions;
+            env.set_adversary_policy(Box::new(PoolAdversary::<B::Element>::new(
+                pool.clone(),
+                draw,
+                seed,
+                num_actions,
+            )))?;
+            Ok(env)
+        };
+        let control = match igoal.mode {
+            IgoalMode::Control => {
+                let seed = StreamKey::new(&[config.seed, CONTROL_TAG]).0;
+                let control_config = TrainerConfig {
+                    seed,
+                    ..config.clone()
+                };
+                // A is never evaluated; its evaluation batch only has to exist.
+                Some(Trainer::new(
+                    control_config,
+                    with_adversary(seed)?,
+                    make_env()?,
+                )?)
+            }
+            _ => None,
+        };
+        let agent = Trainer::new(config.clone(), with_adversary(config.seed)?, eval_env)?;
+        Ok(IgoalTrainer {
+            next_snapshot: igoal.interval,
+            config: igoal,
+            agent,
+            control,
+            pool,
+            snapshots: Vec::new(),
+        })
+    }
+
+    /// One lockstep step of each trainer (A first in control mode), then a snapshot if one
+    /// is due. Returns the reported agent's env steps.
+    pub fn step(&mut self) -> Result<u64> {
+        if let Some(control) = &mut self.control {
+            control.step()?;
+        }
+        let steps = self.agent.step()?;
+        let source = self.control.as_ref().unwrap_or(&self.agent);
+        if source.env_steps() >= self.next_snapshot {
+            let step = source.env_steps();
+            let network = &source.agent().online;
+            let policy =
+                FrozenPolicy::freeze(network, source.config().dqn.encoding, format!("step {step}"));
+            self.snapshots.push(TakenSnapshot {
+                step,
+                network: Arc::clone(policy.network()),
+            });
+            self.pool.push(policy);
+            while self.next_snapshot <= step {
+                self.next_snapshot += self.config.interval;
+            }
+        }
+        Ok(steps)
+    }
+
+    pub fn is_done(&self) -> bool {
+        self.agent.is_done()
+    }
+
+    pub fn eval_due(&self) -> bool {
+        self.agent.eval_due()
+    }
+
+    pub fn evaluate(&mut self) -> Result<EvalPoint> {
+        self.agent.evaluate()
+    }
+
+    /// The snapshots taken so far, oldest first.
+    pub fn snapshots(&self) -> &[TakenSnapshot] {
+        &self.snapshots
+    }
+
+    /// The pool the training adversaries draw from.
+    pub fn pool(&self) -> &PolicyPool {
+        &self.pool
+    }
+
+    /// The reported agent's trainer.
+    pub fn trainer(&self) -> &Trainer<B> {
+        &self.agent
+    }
+
+    pub fn trainer_mut(&mut self) -> &mut Trainer<B> {
+        &mut self.agent
+    }
+
+    /// The reported agent's run, with every snapshot taken.
+    pub fn into_run(self) -> SeedRun {
+        let mut run = self.agent.into_run();
+        run.snapshots = self.snapshots;
+        run
+    }
+}

@@ -1,0 +1,489 @@
+//! Frozen networks as adversaries: [`FrozenPolicy`] (a greedy policy over an immutable,
+//! `Arc`-shared network), [`PolicyPool`] (a growing list of them that a trainer and any
+//! number of adversaries share), and [`PoolAdversary`], the [`AdversaryPolicy`] that acts
+//! from a pool on the mirrored rows an env builds.
+//!
+//! Freezing copies the weights once ([`FrozenPolicy::freeze`]); acting copies nothing but
+//! the compact rows of the envs one member acts for. An adversary draws its member in one
+//! of two ways ([`Draw`]):
+//!
+//! - [`Draw::Latest`]: every env faces the newest member, so a member pushed between two
+//!   lockstep steps acts from the next one on (IGOAL's `latest`, a `snapshot:FILE`);
+//! - [`Draw::PerEpisode`]: each env draws a member uniformly at its episode's first
+//!   adversary move, from a stream keyed by (seed, env, episode), and keeps it until the
+//!   episode ends (IGOAL's `pool`, a `pool:DIR`).
+//!
+//! While the pool is empty the adversary moves uniformly at random (IGOAL's first `h`
+//! steps), from a stream keyed by (seed, call). Every draw is a function of the seed and of
+//! counters the env keeps, so 1 and 2 threads give the same episodes.
+//!
+//! Snapshots on disk are the [`crate::nn::snapshot`] files plus typed [`PolicyMeta`]:
+//! [`save_policy`], [`load_policy`]. [`install_adversary`] turns a run config's
+//! [`Adversary`] (`snapshot:FILE`, `pool:DIR`) into an installed policy.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use super::Algo;
+use crate::env::registry;
+use crate::env::{
+    Adversary, AdversaryPolicy, BatchEnv, Encoding, EnvSpec, MirroredBatch, RowElement,
+};
+use crate::error::{Error, Result};
+use crate::nn::{InferenceWorkspace, Mlp, SnapshotMeta, argmax_rows};
+use crate::rng::{StreamKey, uniform_below};
+
+/// Stream tags of the adversary's draws.
+const RANDOM_TAG: u64 = 0xAD_5EED;
+const MEMBER_TAG: u64 = 0xAD_9001;
+
+/// A greedy policy over a network that no longer learns. Cloning shares the network.
+#[derive(Clone, Debug)]
+pub struct FrozenPolicy {
+    network: Arc<Mlp>,
+    encoding: Encoding,
+    /// Where it came from, for errors and records (a file, or `step T`).
+    origin: String,
+}
+
+impl FrozenPolicy {
+    /// Copies `network`'s weights once; acting never copies them again.
+    pub fn freeze(network: &Mlp, encoding: Encoding, origin: impl Into<String>) -> Self {
+        FrozenPolicy {
+            network: Arc::new(network.clone()),
+            encoding,
+            origin: origin.into(),
+        }
+    }
+
+    /// Loads a snapshot and checks that it can act on `spec`'s rows (see
+    /// [`check_fits`](Self::check_fits)).
+    pub fn load(path: &Path, spec: &EnvSpec) -> Result<Self> {
+        let (network, meta) = load_policy(path)?;
+        let policy = FrozenPolicy {
+            network: Arc::new(network),
+            encoding: meta.encoding,
+            origin: path.display().to_string(),
+        };
+        let same_env = match (registry::parse(&meta.env_id), registry::parse(&spec.id)) {
+            (Ok(saved), Ok(used)) => saved == used,
+            _ => meta.env_id == spec.id,
+        };
+        if !same_env {
+            return Err(Error::Message(format!(
+                "snapshot {} was trained on `{}` and cannot act on `{}`; use a snapshot of \
+                 that env",
+                path.display(),
+                meta.env_id,
+                spec.id
+            )));
+        }
+        policy.check_fits(spec)?;
+        Ok(policy)
+    }
+
+    pub fn network(&self) -> &Arc<Mlp> {
+        &self.network
+    }
+
+    pub fn encoding(&self) -> Encoding {
+        self.encoding
+    }
+
+    pub fn origin(&self) -> &str {
+        &self.origin
+    }
+
+    /// An error naming both sides unless the network reads `spec`'s rows under its
+    /// encoding and has one Q-value per action.
+    pub fn check_fits(&self, spec: &EnvSpec) -> Result<()> {
+        let input = spec.encoded_len(self.encoding).input();
+        let (network_input, network_output) =
+            (self.network.input_size(), self.network.output_size());
+        if network_input == input && network_output == spec.num_actions {
+            return Ok(());
+        }
+        Err(Error::Message(format!(
+            "the policy from {} reads {network_input} inputs and gives {network_output} \
+             Q-values, but `{}` ({} encoding) has {input} inputs and {} actions; it was \
+             trained on other rows",
+            self.origin,
+            spec.id,
+            self.encoding.name(),
+            spec.num_actions
+        )))
+    }
+
+    /// Greedy actions for encoded `inputs` (`rows` rows).
+    pub fn act(
+        &self,
+        inputs: &[f32],
+        rows: usize,
+        workspace: &mut InferenceWorkspace,
+        actions: &mut [u32],
+    ) {
+        let q = self.network.forward_inference(inputs, rows, workspace);
+        argmax_rows(q, self.network.output_size(), actions);
+    }
+}
+
+/// A list of frozen policies shared between whoever grows it (an IGOAL driver) and the
+/// adversaries drawing from it. Members are only ever appended.
+#[derive(Clone, Debug, Default)]
+pub struct PolicyPool {
+    members: Arc<Mutex<Vec<FrozenPolicy>>>,
+}
+
+impl PolicyPool {
+    pub fn new(members: Vec<FrozenPolicy>) -> Self {
+        PolicyPool {
+            members: Arc::new(Mutex::new(members)),
+        }
+    }
+
+    pub fn push(&self, policy: FrozenPolicy) {
+        self.lock().push(policy);
+    }
+
+    pub fn len(&self) -> usize {
+        self.lock().len()
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The members as they are now (shared networks, no weight copies).
+    pub fn members(&self) -> Vec<FrozenPolicy> {
+        self.lock().clone()
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Vec<FrozenPolicy>> {
+        // Members are appended whole, so a panic elsewhere cannot leave the list half-written.
+        self.members
+            .lock()
+            .unwrap_or_else(|poisoned| poisoned.into_inner())
+    }
+}
+
+/// How an adversary picks the member that acts for an env.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Draw {
+    /// The newest member, for every env.
+    Latest,
+    /// A uniform member per env per episode.
+    PerEpisode,
+}
+
+/// No member: the env's adversary moves at random.
+const RANDOM: u32 = u32::MAX;
+
+/// An adversary acting from a [`PolicyPool`]; see the module docs.
+pub struct PoolAdversary<E: RowElement> {
+    pool: PolicyPool,
+    draw: Draw,
+    seed: u64,
+    num_actions: u32,
+    calls: u64,
+    /// Per env: the member acting this step, and for `PerEpisode` the episode it was drawn for.
+    member: Vec<u32>,
+    drawn_for: Vec<Option<u32>>,
+    /// Envs ordered by member, and where each member's run of envs starts.
+    order: Vec<u32>,
+    starts: Vec<usize>,
+    states: Vec<E>,
+    goals: Vec<E>,
+    inputs: Vec<f32>,
+    actions: Vec<u32>,
+    workspace: InferenceWorkspace,
+}
+
+impl<E: RowElement> PoolAdversary<E> {
+    pub fn new(pool: PolicyPool, draw: Draw, seed: u64, num_actions: usize) -> Self {
+        PoolAdversary {
+            pool,
+            draw,
+            seed,
+            num_actions: num_actions as u32,
+            calls: 0,
+            member: Vec::new(),
+            drawn_for: Vec::new(),
+            order: Vec::new(),
+            starts: Vec::new(),
+            states: Vec::new(),
+            goals: Vec::new(),
+            inputs: Vec::new(),
+            actions: Vec::new(),
+            workspace: InferenceWorkspace::default(),
+        }
+    }
+
+    /// The member each env faced at the last step (`None`: random), for tests and records.
+    pub fn last_members(&self) -> impl Iterator<Item = Option<u32>> + '_ {
+        self.member
+            .iter()
+            .map(|&member| (member != RANDOM).then_some(member))
+    }
+
+    fn assign(&mut self, episodes: &[u32], members: usize) {
+        let num_envs = episodes.len();
+        self.member.resize(num_envs, RANDOM);
+        self.drawn_for.resize(num_envs, None);
+        match self.draw {
+            Draw::Latest => {
+                let newest = members.checked_sub(1).map_or(RANDOM, |last| last as u32);
+                self.member.fill(newest);
+            }
+            Draw::PerEpisode => {
+                for (env, &episode) in episodes.iter().enumerate() {
+                    if self.drawn_for[env] == Some(episode) {
+                        continue;
+                    }
+                    self.drawn_for[env] = Some(episode);
+                    self.member[env] = if members == 0 {
+                        RANDOM
+                    } else {
+                        let key = StreamKey::new(&[self.seed, MEMBER_TAG, env as u64]);
+                        uniform_below(key.draw(u64::from(episode)), members as u64) as u32
+                    };
+                }
+            }
+        }
+    }
+
+    /// Counting sort of the envs by member (random envs last).
+    fn group(&mut self, members: usize) {
+        let slot = |member: u32| {
+            if member == RANDOM {
+                members
+            } else {
+                member as usize
+            }
+        };
+        self.starts.clear();
+        self.starts.resize(members + 2, 0);
+        for &member in &self.member {
+            self.starts[slot(member) + 1] += 1;
+        }
+        for index in 1..self.starts.len() {
+            self.starts[index] += self.starts[index - 1];
+        }
+        self.order.resize(self.member.len(), 0);
+        let mut next = self.starts.clone();
+        for (env, &member) in self.member.iter().enumerate() {
+            let slot = slot(member);
+            self.order[next[slot]] = env as u32;
+            next[slot] += 1;
+        }
+    }
+}
+
+impl<E: RowElement> AdversaryPolicy<E> for PoolAdversary<E> {
+    fn act(&mut self, batch: &MirroredBatch<'_, E>, actions: &mut [u32]) -> Result<()> {
+        let pool = self.pool.clone();
+        let members = pool.lock();
+        let num_envs = batch.num_envs();
+        self.assign(batch.episodes, members.len());
+        self.group(members.len());
+        let (state_len, goal_len) = (batch.codec.state_len(), batch.codec.goal_len());
+        for (index, policy) in members.iter().enumerate() {
+            let envs = &self.order[self.starts[index]..self.starts[index + 1]];
+            if envs.is_empty() {
+                continue;
+            }
+            let rows = envs.len();
+            let width = batch.codec.encoded_len(policy.encoding).input();
+            self.inputs.resize(rows * width, 0.0);
+            if rows == num_envs {
+                // Every env faces this member (always so for `Latest`): encode in place.
+                batch
+                    .codec
+                    .encode(batch.states, batch.goals, policy.encoding, &mut self.inputs);
+                policy.act(&self.inputs, rows, &mut self.workspace, actions);
+                continue;
+            }
+            self.states.clear();
+            self.goals.clear();
+            for &env in envs {
+                let env = env as usize;
+                self.states
+                    .extend_from_slice(&batch.states[env * state_len..(env + 1) * state_len]);
+                self.goals
+                    .extend_from_slice(&batch.goals[env * goal_len..(env + 1) * goal_len]);
+            }
+            batch
+                .codec
+                .encode(&self.states, &self.goals, policy.encoding, &mut self.inputs);
+            self.actions.resize(rows, 0);
+            policy.act(&self.inputs, rows, &mut self.workspace, &mut self.actions);
+            for (&env, &action) in envs.iter().zip(&self.actions) {
+                actions[env as usize] = action;
+            }
+        }
+        let random = &self.order[self.starts[members.len()]..];
+        if !random.is_empty() {
+            let key = StreamKey::new(&[self.seed, RANDOM_TAG, self.calls]);
+            for &env in random {
+                actions[env as usize] =
+                    uniform_below(key.draw(u64::from(env)), u64::from(self.num_actions)) as u32;
+            }
+        }
+        self.calls += 1;
+        Ok(())
+    }
+}
+
+/// Installs the frozen networks `adversary` names on `env` (built with kind `policy`):
+/// `snapshot:FILE` as one member everyone faces, `pool:DIR` as every `*.safetensors` in
+/// DIR (by file name), one drawn per env per episode from `seed`'s stream. Built-in kinds
+/// need nothing; a bare `policy` is an error (nothing says which network).
+pub fn install_adversary<B: BatchEnv>(env: &mut B, adversary: &Adversary, seed: u64) -> Result<()> {
+    let (members, draw) = match adversary {
+        Adversary::None | Adversary::Random | Adversary::Competent => return Ok(()),
+        Adversary::Policy => {
+            return Err(Error::parameter(
+                "adversary",
+                "`policy` names no network; use snapshot:FILE or pool:DIR (or install one \
+                 with set_adversary_policy from code)",
+            ));
+        }
+        Adversary::Snapshot(path) => (vec![FrozenPolicy::load(path, env.spec())?], Draw::Latest),
+        Adversary::Pool(dir) => {
+            let members = pool_files(dir)?
+                .iter()
+                .map(|path| FrozenPolicy::load(path, env.spec()))
+                .collect::<Result<Vec<_>>>()?;
+            (members, Draw::PerEpisode)
+        }
+    };
+    let num_actions = env.spec().num_actions;
+    env.set_adversary_policy(Box::new(PoolAdversary::new(
+        PolicyPool::new(members),
+        draw,
+        seed,
+        num_actions,
+    )))
+}
+
+/// Checks that `adversary`'s snapshots exist and fit `spec`, without installing anything.
+pub fn check_adversary(adversary: &Adversary, spec: &EnvSpec) -> Result<()> {
+    match adversary {
+        Adversary::Snapshot(path) => FrozenPolicy::load(path, spec).map(drop),
+        Adversary::Pool(dir) => pool_files(dir)?
+            .iter()
+            .try_for_each(|path| FrozenPolicy::load(path, spec).map(drop)),
+        _ => Ok(()),
+    }
+}
+
+/// The `*.safetensors` files directly in `dir`, sorted by name; an error if there are none.
+pub fn pool_files(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|error| {
+        Error::Message(format!(
+            "pool:{}: cannot list the folder ({error}); name a folder of *.safetensors \
+             snapshots",
+            dir.display()
+        ))
+    })?;
+    let mut files = Vec::new();
+    for entry in entries {
+        let path = entry.map_err(|error| Error::io(dir, error))?.path();
+        if path.is_file() && path.extension().is_some_and(|ext| ext == "safetensors") {
+            files.push(path);
+        }
+    }
+    files.sort();
+    if files.is_empty() {
+        return Err(Error::Message(format!(
+            "pool:{} holds no *.safetensors snapshot; a run folder keeps its final ones in \
+             snapshots/",
+            dir.display()
+        )));
+    }
+    Ok(files)
+}
+
+/// What a policy snapshot records besides its network (whose layer sizes and head the
+/// network file itself holds).
+#[derive(Clone, Debug, PartialEq, Eq, serde::Serialize)]
+pub struct PolicyMeta {
+    /// Registry id of the env the network was trained on.
+    pub env_id: String,
+    /// The training env's adversary as the run config names it (`none`, `random`,
+    /// `igoal:latest`, `pool:DIR`, ...).
+    pub adversary: String,
+    /// How rows were encoded for the network.
+    pub encoding: Encoding,
+    pub algo: Algo,
+    /// Env steps trained when the snapshot was taken.
+    pub training_step: u64,
+    pub seed: u64,
+    /// Hash of the run's resolved config.
+    pub config_hash: String,
+    /// The run folder that produced it, when it was written by a run.
+    pub parent_run: Option<String>,
+}
+
+/// Writes `network` with `meta` (atomically; see [`crate::nn::save`]), making the folder. The typed keys go
+/// into the network file's `extra.*` entries: `adversary`, `encoding`, `algo`, `seed`,
+/// `parent_run`.
+pub fn save_policy(path: &Path, network: &Mlp, meta: &PolicyMeta) -> Result<()> {
+    let mut file_meta = SnapshotMeta::for_network(
+        network,
+        &meta.env_id,
+        meta.training_step,
+        &meta.config_hash,
+    );
+    let extras = &mut file_meta.extras;
+    extras.insert("adversary".into(), meta.adversary.clone());
+    extras.insert("encoding".into(), meta.encoding.name().into());
+    extras.insert("algo".into(), meta.algo.name().into());
+    extras.insert("seed".into(), meta.seed.to_string());
+    if let Some(parent) = &meta.parent_run {
+        extras.insert("parent_run".into(), parent.clone());
+    }
+    if let Some(parent) = path.parent().filter(|parent| !parent.as_os_str().is_empty()) {
+        std::fs::create_dir_all(parent).map_err(|error| Error::io(parent, error))?;
+    }
+    crate::nn::save(path, network, &file_meta)?;
+    Ok(())
+}
+
+/// Reads a snapshot written by [`save_policy`]: the exact network and its typed metadata.
+/// A file without one of the typed keys is an error naming the key.
+pub fn load_policy(path: &Path) -> Result<(Mlp, PolicyMeta)> {
+    let (network, file_meta) = crate::nn::load(path)?;
+    let get = |key: &str| -> Result<&str> {
+        file_meta
+            .extras
+            .get(key)
+            .map(String::as_str)
+            .ok_or_else(|| {
+                Error::Message(format!(
+                    "snapshot {} has no `{key}` entry: it was not written by an igoal run of \
+                     this version; retrain, or save it with algo::policy::save_policy",
+                    path.display()
+                ))
+            })
+    };
+    let invalid = |key: &str, reason: String| {
+        Error::Message(format!("snapshot {}: `{key}` {reason}", path.display()))
+    };
+    let meta = PolicyMeta {
+        env_id: file_meta.env_id.clone(),
+        adversary: get("adversary")?.to_string(),
+        encoding: get("encoding")?
+            .parse()
+            .map_err(|error: Error| invalid("encoding", error.to_string()))?,
+        algo: get("algo")?
+            .parse()
+            .map_err(|error: Error| invalid("algo", error.to_string()))?,
+        training_step: file_meta.training_step,
+        seed: get("seed")?
+            .parse()
+            .map_err(|error| invalid("seed", format!("is not an unsigned integer: {error}")))?,
+        config_hash: file_meta.config_hash.clone(),
+        parent_run: file_meta.extras.get("parent_run").cloned(),
+    };
+    Ok((network, meta))
+}
