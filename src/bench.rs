@@ -168,7 +168,10 @@ pub fn bench_train(
             .collect();
         let rate_of = |index: usize| medians[index].1 as f64 / medians[index].0;
         let her_rate = rate_of(0);
-        let eher_rate = algos.iter().position(|&algo| algo == Algo::Eher).map(rate_of);
+        let eher_rate = algos
+            .iter()
+            .position(|&algo| algo == Algo::Eher)
+            .map(rate_of);
         for (&algo, &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians) {
             let rate = env_steps as f64 / seconds;
             reports.push(TrainBenchReport {
@@ -186,7 +189,9 @@ pub fn bench_train(
                 gradient_steps_per_second: gradient_steps as f64 / seconds,
                 rounds,
                 ratio_to_her: (algo != Algo::Her).then_some(rate / her_rate),
-                ratio_to_eher: eher_rate.filter(|_| algo == Algo::Igoal).map(|eher| rate / eher),
+                ratio_to_eher: eher_rate
+                    .filter(|_| algo == Algo::Igoal)
+                    .map(|eher| rate / eher),
             });
         }
     }

@@ -40,11 +40,10 @@ use rayon::prelude::*;
 
 use crate::algo::policy::{self, PolicyMeta};
 use crate::algo::{
-    Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig,
-    trainer,
+    Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig, trainer,
 };
-use crate::env::{Adversary, BatchEnv};
 use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::env::{Adversary, BatchEnv};
 use crate::error::{Error, Result};
 use crate::report::{
     Curve, LineFigure, LongTable, Series, percentile_linear, write_atomic, write_curve_csv,
@@ -165,7 +164,10 @@ impl RunConfig {
         crate::algo::trainer::check_specs_match(&train, &eval, &self.dqn)?;
         // Snapshots and pools must exist and fit the env's rows (a held-out pool is
         // checked when it has been trained).
-        for (adversary, spec) in [(&self.env_options.adversary, &train), (&self.eval.adversary, &eval)] {
+        for (adversary, spec) in [
+            (&self.env_options.adversary, &train),
+            (&self.eval.adversary, &eval),
+        ] {
             if !is_held_out(adversary) {
                 policy::check_adversary(adversary, spec)?;
             }
@@ -270,7 +272,10 @@ impl RunConfig {
     /// Every `pool:@held-out` replaced by `pool:DIR`.
     fn with_held_out(&self, dir: &Path) -> RunConfig {
         let mut config = self.clone();
-        for adversary in [&mut config.env_options.adversary, &mut config.eval.adversary] {
+        for adversary in [
+            &mut config.env_options.adversary,
+            &mut config.eval.adversary,
+        ] {
             if is_held_out(adversary) {
                 *adversary = Adversary::Pool(dir.to_path_buf());
             }
@@ -286,7 +291,8 @@ impl RunConfig {
 
 /// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
 /// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
-/// `mixin-medium`).
+/// `mixin-medium`, `igoal-easy`, `igoal-competent` (with `[held_out]` agents),
+/// `igoal-control`).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -299,6 +305,15 @@ pub const PRESETS: &[(&str, &str)] = &[
     ("eher-easy", include_str!("../presets/eher-easy.toml")),
     ("eher-hard", include_str!("../presets/eher-hard.toml")),
     ("mixin-medium", include_str!("../presets/mixin-medium.toml")),
+    ("igoal-easy", include_str!("../presets/igoal-easy.toml")),
+    (
+        "igoal-competent",
+        include_str!("../presets/igoal-competent.toml"),
+    ),
+    (
+        "igoal-control",
+        include_str!("../presets/igoal-control.toml"),
+    ),
 ];
 
 fn preset_text(name: &str) -> Result<&'static str> {
@@ -492,7 +507,13 @@ fn train_seed(
         )?;
         // The test adversary's draws are the test episodes': the same for every evaluation.
         policy::install_adversary(&mut eval_env, &config.eval.adversary, config.eval.seed)?;
-        trainer::train_observed(config.trainer_config(seed), &make_env, eval_env, tick, on_eval)
+        trainer::train_observed(
+            config.trainer_config(seed),
+            &make_env,
+            eval_env,
+            tick,
+            on_eval,
+        )
     }
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
@@ -796,7 +817,9 @@ impl Experiment {
                 .validate()
                 .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
             for variant in &self.variants {
-                let shared = config.seed_range().find(|seed| variant.config.seed_range().contains(seed));
+                let shared = config
+                    .seed_range()
+                    .find(|seed| variant.config.seed_range().contains(seed));
                 if let Some(seed) = shared {
                     return Err(Error::parameter(
                         "held_out.first_seed",
@@ -849,7 +872,11 @@ impl Experiment {
     pub fn edit(&mut self, edit: impl Fn(&mut RunConfig)) {
         edit(&mut self.base);
         if let Some(held_out) = &mut self.held_out {
+            // The held-out agents keep their own seeds (a --first-seed for the tested
+            // agents must not move them onto the same ones).
+            let first_seed = held_out.first_seed;
             edit(held_out);
+            held_out.first_seed = first_seed;
         }
         for variant in &mut self.variants {
             edit(&mut variant.config);
@@ -865,11 +892,23 @@ impl Experiment {
 
     /// Env steps over every seed of every variant (what the progress callback counts).
     pub fn total_steps(&self) -> u64 {
-        self.held_out
-            .iter()
-            .chain(self.variants.iter().map(|variant| &variant.config))
-            .map(|config| config.steps * config.seeds as u64)
+        self.stages()
+            .map(|(_, config)| config.steps * config.seeds as u64)
             .sum()
+    }
+
+    /// What trains, in order, with a name for progress messages: the held-out agents (if
+    /// any), then each variant.
+    pub fn stages(&self) -> impl Iterator<Item = (&str, &RunConfig)> {
+        let held_out = self
+            .held_out
+            .iter()
+            .map(|config| ("held-out agents", config));
+        let variants = self
+            .variants
+            .iter()
+            .map(|variant| (variant.name.as_str(), &variant.config));
+        held_out.chain(variants)
     }
 
     /// The file that reloads to this experiment: without `[[variants]]` the run config,
@@ -1164,8 +1203,10 @@ pub fn run_experiment(
         };
         let folder = out.join("held-out");
         refuse_existing(&folder)?;
-        let run = run(config, Some(&folder), &|done, _| progress(done.min(total), total))
-            .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
+        let run = run(config, Some(&folder), &|done, _| {
+            progress(done.min(total), total)
+        })
+        .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
         offset += config.steps * config.seeds as u64;
         let variant = Variant {
             name: "held-out".into(),

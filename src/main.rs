@@ -14,7 +14,7 @@ use igoal::experiment::{self, Experiment, RunConfig};
 #[command(
     name = "igoal",
     version,
-    about = "Goal-conditioned RL in the presence of an adversary: batched lockstep envs and Double DQN with hindsight relabelling (HER, EHER, CHER-RND)"
+    about = "Goal-conditioned RL in the presence of an adversary: batched lockstep envs and Double DQN with hindsight relabelling (HER, EHER, CHER-RND) and adversarial training (IGOAL)"
 )]
 struct Cli {
     #[command(subcommand)]
@@ -30,7 +30,7 @@ enum Command {
         json: bool,
     },
     /// Train agents over several seeds and write a run folder (CSV, figures, snapshots).
-    Train(TrainArgs),
+    Train(Box<TrainArgs>),
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -148,7 +148,8 @@ struct TrainArgs {
     #[arg(long)]
     config: Option<std::path::PathBuf>,
     /// A named preset: runs her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput;
-    /// experiments eher-easy, eher-hard, mixin-medium.
+    /// experiments eher-easy, eher-hard, mixin-medium, igoal-easy, igoal-competent,
+    /// igoal-control.
     #[arg(long, conflicts_with = "config")]
     preset: Option<String>,
     /// Env id, e.g. digitflip:5,3.
@@ -264,25 +265,24 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     let threads = args.threads.unwrap_or_else(available_threads);
     let pool = rayon_pool(threads.max(1))?;
     let bar = indicatif::ProgressBar::new(experiment.total_steps());
-    // Where each variant's env steps end, to name the variant in training.
-    let ends: Vec<u64> = experiment
-        .variants
+    // Where each stage's env steps end, to name the stage in training.
+    let stages: Vec<(&str, &RunConfig)> = experiment.stages().collect();
+    let ends: Vec<u64> = stages
         .iter()
-        .scan(0, |end, variant| {
-            *end += variant.config.steps * variant.config.seeds as u64;
+        .scan(0, |end, (_, config)| {
+            *end += config.steps * config.seeds as u64;
             Some(*end)
         })
         .collect();
     let message = |index: usize| {
-        let config = &experiment.variants[index].config;
+        let (name, config) = stages[index];
         let what = format!("{} {} x{} seeds", config.algo, config.env, config.seeds);
         if experiment.multi {
             format!(
-                "{} [{}/{}] {}: {what}",
+                "{} [{}/{}] {name}: {what}",
                 experiment.name,
                 index + 1,
                 ends.len(),
-                experiment.variants[index].name
             )
         } else {
             what
@@ -348,7 +348,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             .map(|variant| variant.name.chars().count())
             .max()
             .unwrap_or(0);
-        for variant in &summary.variants {
+        for variant in summary.held_out.iter().chain(&summary.variants) {
             let threshold = experiment::SUCCESS_THRESHOLD;
             let reached = match variant.steps_to_0_9 {
                 Some(step) => format!("median success reaches {threshold} at step {step}"),
@@ -429,7 +429,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play (--backend mujoco|mjx|warp; `igoal setup` installs its physics)"
             );
             println!(
-                "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), policy"
+                "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), snapshot:FILE, pool:DIR"
             );
             Ok(())
         }
@@ -548,12 +548,18 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
         ("env", meta.env_id.clone()),
         ("adversary", meta.adversary.clone()),
         ("encoding", meta.encoding.name().to_string()),
-        ("layer sizes", format!("{layers:?} ({head} head, {parameters} parameters)")),
+        (
+            "layer sizes",
+            format!("{layers:?} ({head} head, {parameters} parameters)"),
+        ),
         ("algo", meta.algo.name().to_string()),
         ("training step", meta.training_step.to_string()),
         ("seed", meta.seed.to_string()),
         ("config hash", meta.config_hash.clone()),
-        ("parent run", meta.parent_run.clone().unwrap_or_else(|| "-".into())),
+        (
+            "parent run",
+            meta.parent_run.clone().unwrap_or_else(|| "-".into()),
+        ),
     ];
     for (key, value) in rows {
         println!("  {key:<14} {value}");

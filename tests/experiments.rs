@@ -299,8 +299,8 @@ fn bad_experiments_are_named_errors() {
         &["unknown field `muu`", "variant `EHER`", "dqn.relabel"],
     );
     check(
-        "[[variants]]\nname = \"A\"\nalgo = \"igoal\"\n",
-        &["variant `A`", "unknown variant `igoal`"],
+        "[[variants]]\nname = \"A\"\nalgo = \"igoal\"\nigoal.mode = \"all\"\n",
+        &["variant `A`", "unknown variant `all`"],
     );
     check(
         "[[variants]]\nname = \"A\"\ndqn.gamma = 1.5\n",

@@ -106,7 +106,10 @@ fn scripted_policy_adversary_reaches_the_anti_goal_in_the_optimal_number_of_step
             checked += 1;
         }
     }
-    assert!(checked > envs / 2, "only {checked} envs stayed in their episode");
+    assert!(
+        checked > envs / 2,
+        "only {checked} envs stayed in their episode"
+    );
 }
 
 /// A network whose greedy action is always `action`, on `inputs` inputs.
@@ -164,13 +167,20 @@ fn latest_faces_the_newest_snapshot_and_random_before_the_first() {
     assert!(random.iter().any(|&action| action != random[0]));
     for (step, row) in actions.iter().enumerate().skip(10) {
         let newest = grow_at.iter().filter(|&&at| at <= step).count() as u32 - 1;
-        assert!(row.iter().all(|&action| action == newest), "step {step}: {row:?}");
+        assert!(
+            row.iter().all(|&action| action == newest),
+            "step {step}: {row:?}"
+        );
     }
 }
 
 #[test]
 fn pool_draws_every_snapshot_and_keeps_one_per_episode() {
-    let pool = PolicyPool::new((0..5).map(|member| constant_policy(16, 8, member)).collect());
+    let pool = PolicyPool::new(
+        (0..5)
+            .map(|member| constant_policy(16, 8, member))
+            .collect(),
+    );
     let mut adversary = PoolAdversary::new(pool.clone(), Draw::PerEpisode, 11, 8);
     // Episodes last 4 steps.
     let actions = actions_of(&mut adversary, &pool, 200, &[], |step, _| (step / 4) as u32);
@@ -293,7 +303,9 @@ fn snapshot_round_trip_is_bit_exact_and_bad_files_are_named() {
     policy::save_policy(&path, &network, &meta).unwrap();
     let (loaded, loaded_meta) = policy::load_policy(&path).unwrap();
     assert_eq!(loaded_meta, meta);
-    let inputs: Vec<f32> = (0..20 * 37).map(|i| ((i * 7919) % 13) as f32 / 13.0).collect();
+    let inputs: Vec<f32> = (0..20 * 37)
+        .map(|i| ((i * 7919) % 13) as f32 / 13.0)
+        .collect();
     let (mut a, mut b) = (InferenceWorkspace::default(), InferenceWorkspace::default());
     let expected = network.forward_inference(&inputs, 37, &mut a).to_vec();
     let got = loaded.forward_inference(&inputs, 37, &mut b);
@@ -343,10 +355,7 @@ fn pool_adversary_gives_the_same_episodes_with_one_and_two_threads() {
     let (one, two) = (run_on(1, &config, None), run_on(2, &config, None));
     for (a, b) in one.runs.iter().zip(&two.runs) {
         let successes = |run: &igoal::algo::SeedRun| -> Vec<u64> {
-            run.evals
-                .iter()
-                .map(|p| p.success_rate.to_bits())
-                .collect()
+            run.evals.iter().map(|p| p.success_rate.to_bits()).collect()
         };
         assert_eq!(successes(a), successes(b));
         assert_eq!(a.network.parameters(), b.network.parameters());
@@ -382,7 +391,10 @@ fn held_out_pool_shares_no_seed_with_the_agents_it_tests() {
     "#;
     let experiment = Experiment::from_toml(text, "test").unwrap();
     let error = experiment.validate().unwrap_err().to_string();
-    assert!(error.contains("held_out") && error.contains("seed 1"), "{error}");
+    assert!(
+        error.contains("held_out") && error.contains("seed 1"),
+        "{error}"
+    );
     let disjoint = text.replace("first_seed = 1", "first_seed = 100");
     let experiment = Experiment::from_toml(&disjoint, "test").unwrap();
     experiment.validate().unwrap();
@@ -391,7 +403,11 @@ fn held_out_pool_shares_no_seed_with_the_agents_it_tests() {
     assert_eq!(summary.variants.len(), 1);
     let held_out = dir.join("held-out");
     let files = policy::pool_files(&held_out.join("snapshots")).unwrap();
-    assert_eq!(files.len(), 2, "the held-out agents' final snapshots: {files:?}");
+    assert_eq!(
+        files.len(),
+        2,
+        "the held-out agents' final snapshots: {files:?}"
+    );
     for file in &files {
         let (_, meta) = policy::load_policy(file).unwrap();
         assert!(meta.seed >= 100, "held-out seed {}", meta.seed);

@@ -144,7 +144,22 @@ fn bad_configs_are_named_errors() {
     check("[dqn]\ngamma = 1.5", "gamma");
     check("[dqn]\nlearning_rate = -1.0", "learning_rate");
     check("stepz = 10", "unknown field `stepz`");
-    check("algo = \"igoal\"", "unknown variant");
+    check("algo = \"igoal\"\n[igoal]\ninterval = 0", "igoal.interval");
+    check("algo = \"igoal\"\n[igoal]\nbase = \"igoal\"", "igoal.base");
+    check(
+        "algo = \"igoal\"\n[igoal]\nmode = \"newest\"",
+        "unknown variant `newest`",
+    );
+    check(
+        "algo = \"igoal\"\n[env_options]\nadversary = \"random\"",
+        "trains against its own snapshots",
+    );
+    check(
+        "[eval]\nadversary = \"policy\"",
+        "snapshot:FILE or pool:DIR",
+    );
+    check("[eval]\nadversary = \"pool:@held-out\"", "[held_out] table");
+    check("[eval]\nadversary = \"snapshot:\"", "names no FILE");
     check("[dqn.relabel]\nmu = 1.5", "relabel.mu");
     check("[dqn.relabel]\nmu = \"sideways\"", "mu");
     check("[rnd]\noutput = 0", "rnd");

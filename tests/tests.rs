@@ -12,7 +12,7 @@ mod common;
 mod env_contract;
 mod env_oracle;
 mod experiments;
+mod igoal;
 mod learning;
 mod parallel;
 mod relabel;
-mod igoal;

@@ -13,7 +13,3 @@ pub fn to_py(error: igoal::Error) -> PyErr {
         _ => PyValueError::new_err(error.to_string()),
     }
 }
-
-pub fn nn_to_py(error: igoal::nn::NnError) -> PyErr {
-    to_py(igoal::Error::Nn(error))
-}

@@ -8,16 +8,16 @@
 use std::borrow::Cow;
 use std::path::PathBuf;
 
+use igoal::algo::FrozenPolicy;
+use igoal::algo::policy::{PolicyMeta, load_policy as load_snapshot};
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
-use igoal::env::{AdversaryKind, BatchEnv, Encoding, RowCodec};
-use igoal::nn::{Mlp, SnapshotMeta, argmax_rows, load};
+use igoal::env::{BatchEnv, Encoding, RowCodec};
+use igoal::nn::{Mlp, argmax_rows};
 use numpy::prelude::*;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2};
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
-
-use crate::error::nn_to_py;
 
 /// A codec with the row lengths it reads.
 struct Codec {
@@ -40,12 +40,11 @@ impl Codec {
 #[pyclass(module = "igoal._native", name = "Policy", frozen)]
 pub struct Policy {
     network: Mlp,
-    meta: SnapshotMeta,
+    meta: PolicyMeta,
     path: PathBuf,
     encoding: Encoding,
-    /// Codecs of the snapshot's env variants whose encoded input width matches the network,
-    /// used to encode compact rows.
-    codecs: Vec<Codec>,
+    /// The snapshot's env codec, to encode compact rows.
+    codec: Codec,
 }
 
 impl Policy {
@@ -59,19 +58,16 @@ impl Policy {
 
     /// Encoded inputs for compact `(states, goals)` rows.
     fn encode(&self, states: &[u8], goals: &[u8], state_len: usize) -> PyResult<Vec<f32>> {
-        let codec = self
-            .codecs
-            .iter()
-            .find(|codec| codec.state_len == state_len)
-            .ok_or_else(|| {
-                let widths: Vec<_> = self.codecs.iter().map(|codec| codec.state_len).collect();
-                PyValueError::new_err(format!(
-                    "observation rows have {state_len} elements; this {} snapshot reads rows of \
-                     {widths:?} (or encoded float32 inputs of width {})",
-                    self.meta.env_id,
-                    self.width()
-                ))
-            })?;
+        let codec = &self.codec;
+        if codec.state_len != state_len {
+            return Err(PyValueError::new_err(format!(
+                "observation rows have {state_len} elements; this {} snapshot reads rows of {} \
+                 (or encoded float32 inputs of width {})",
+                self.meta.env_id,
+                codec.state_len,
+                self.width()
+            )));
+        }
         let rows = states.len() / state_len;
         let mut inputs = vec![0f32; rows * self.width()];
         if goals.len() != rows * codec.goal_len {
@@ -197,21 +193,23 @@ impl Policy {
         ))
     }
 
-    /// Snapshot metadata: env id, training step, layer sizes, config hash, encoding, extras.
+    /// Snapshot metadata: env id, the training env's adversary, encoding, layer sizes, algo,
+    /// training step, seed, config hash, parent run folder (None if not written by a run),
+    /// path.
     #[getter]
     fn metadata<'py>(&self, py: Python<'py>) -> PyResult<Bound<'py, PyDict>> {
         let meta = PyDict::new(py);
-        meta.set_item("env_id", &self.meta.env_id)?;
-        meta.set_item("training_step", self.meta.training_step)?;
-        meta.set_item("layer_sizes", self.meta.layer_sizes.clone())?;
-        meta.set_item("config_hash", &self.meta.config_hash)?;
-        meta.set_item("encoding", self.encoding.name())?;
+        let typed = &self.meta;
+        meta.set_item("env_id", &typed.env_id)?;
+        meta.set_item("adversary", &typed.adversary)?;
+        meta.set_item("encoding", typed.encoding.name())?;
+        meta.set_item("layer_sizes", self.network.layer_sizes().to_vec())?;
+        meta.set_item("algo", typed.algo.name())?;
+        meta.set_item("training_step", typed.training_step)?;
+        meta.set_item("seed", typed.seed)?;
+        meta.set_item("config_hash", &typed.config_hash)?;
+        meta.set_item("parent_run", typed.parent_run.clone())?;
         meta.set_item("path", self.path.clone())?;
-        let extras = PyDict::new(py);
-        for (key, value) in &self.meta.extras {
-            extras.set_item(key, value)?;
-        }
-        meta.set_item("extras", extras)?;
         Ok(meta)
     }
 
@@ -230,7 +228,7 @@ impl Policy {
             "Policy({:?}, env={}, layers={:?}, step={})",
             self.path.display().to_string(),
             self.meta.env_id,
-            self.meta.layer_sizes,
+            self.network.layer_sizes(),
             self.meta.training_step
         )
     }
@@ -239,47 +237,24 @@ impl Policy {
 /// Loads a snapshot written by `igoal.train(..., out=...)` (or the CLI).
 #[pyfunction]
 pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
-    let (network, meta) = py.detach(|| load(&path)).map_err(nn_to_py)?;
-    let input = network.input_size();
-    let stated = meta
-        .extras
-        .get("encoding")
-        .map(|name| name.parse::<Encoding>())
-        .transpose()
+    let (network, meta) = py
+        .detach(|| load_snapshot(&path))
         .map_err(crate::error::to_py)?;
-    let mut codecs = Vec::new();
-    let mut encoding = stated.unwrap_or_default();
-    // Keep the env variants whose input width fits the network. DigitFlip's rows carry the
-    // adversary cursor whatever the adversary kind, so both variants give one width today;
-    // a snapshot from before that (rows without the cursor) fits neither and is refused.
-    for adversary in [AdversaryKind::None, AdversaryKind::Random] {
-        let options = EnvOptions {
-            adversary,
-            ..EnvOptions::default()
-        };
-        let Ok(env) = registry::make(&meta.env_id, 1, &options) else {
-            continue;
-        };
-        if matches!(env, AnyEnv::ClevrPlay(_)) {
-            return Err(crate::clevr_play_not_offered());
-        }
-        let candidates = match stated {
-            Some(encoding) => vec![encoding],
-            None => vec![Encoding::OneHot, Encoding::Raw],
-        };
-        if let Some(&fits) = candidates
-            .iter()
-            .find(|&&candidate| env.spec().encoded_len(candidate).input() == input)
-        {
-            encoding = fits;
-            codecs.push(Codec::of(&env));
-        }
+    let env =
+        registry::make(&meta.env_id, 1, &EnvOptions::default()).map_err(crate::error::to_py)?;
+    if matches!(env, AnyEnv::ClevrPlay(_)) {
+        return Err(crate::clevr_play_not_offered());
     }
+    // The rows the network reads must be the env's rows today (a DigitFlip snapshot from
+    // before the rows carried the adversary cursor does not fit, and is refused here).
+    FrozenPolicy::freeze(&network, meta.encoding, path.display().to_string())
+        .check_fits(env.spec())
+        .map_err(crate::error::to_py)?;
     Ok(Policy {
+        encoding: meta.encoding,
+        codec: Codec::of(&env),
         network,
         meta,
         path,
-        encoding,
-        codecs,
     })
 }

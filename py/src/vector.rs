@@ -15,8 +15,9 @@
 use std::sync::Mutex;
 
 use crate::clevr_play_not_offered;
+use igoal::algo::policy::install_adversary;
 use igoal::env::registry::{self, AnyEnv, EnvId, EnvOptions};
-use igoal::env::{AdversaryKind, AntiGoal, BatchEnv, EncodedLen, Encoding, EnvSpec, RowCodec};
+use igoal::env::{Adversary, AntiGoal, BatchEnv, EncodedLen, Encoding, EnvSpec, RowCodec};
 use numpy::ndarray::{ArrayView1, ArrayView2, ShapeBuilder};
 use numpy::prelude::*;
 use numpy::{Element, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
@@ -255,11 +256,12 @@ impl VecEnvCore {
         max_steps: Option<u32>,
         encoding: Option<&str>,
     ) -> PyResult<Self> {
-        let adversary: AdversaryKind = parse_option(adversary)?;
-        if adversary == AdversaryKind::Policy {
+        let adversary: Adversary = parse_option(adversary)?;
+        if adversary == Adversary::Policy {
             return Err(PyValueError::new_err(
-                "adversary `policy` needs a snapshot installed, which the Python door does not \
-                 offer yet; use none, random or competent",
+                "adversary `policy` names no network; use snapshot:FILE (a frozen network) or \
+                 pool:DIR (every *.safetensors in DIR, one per env per episode), or none, \
+                 random, competent",
             ));
         }
         let options = EnvOptions {
@@ -273,7 +275,12 @@ impl VecEnvCore {
         }
         let encoding = encoding.map(parse_option::<Encoding>).transpose()?;
         let env = py
-            .detach(|| registry::make(env_id, num_envs, &options))
+            .detach(|| {
+                let mut env = registry::make(env_id, num_envs, &options)?;
+                // Pool draws are keyed by (seed 0, env, episode): the same on every run.
+                igoal::with_env!(&mut env, env => install_adversary(env, &options.adversary, 0))?;
+                Ok::<_, igoal::Error>(env)
+            })
             .map_err(to_py)?;
         let spec = env.spec().clone();
         let (state_high, goal_high) = row_highs(env_id, &spec)?;

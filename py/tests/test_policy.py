@@ -79,7 +79,8 @@ def test_policy_metadata_and_acting_in_the_env(snapshot):
     assert meta["training_step"] == config["steps"]
     assert meta["layer_sizes"] == [32, 32, 16, 2]
     assert meta["encoding"] == "one-hot"
-    assert meta["extras"]["seed"] == "0"
+    assert meta["seed"] == 0 and meta["algo"] == config.get("algo", "her")
+    assert meta["adversary"] == "none" and meta["parent_run"] == str(path.parent.parent)
     assert policy.num_actions == 2 and policy.input_size == 32
     env = igoal.IgoalVectorEnv(config["env"], 16)
     obs, _ = env.reset(seed=0)
@@ -100,3 +101,24 @@ def test_policy_errors(snapshot, tmp_path):
     broken.write_bytes(path.read_bytes()[:100])
     with pytest.raises(ValueError, match="broken.safetensors"):
         igoal.load_policy(broken)
+
+
+def test_a_snapshot_or_a_pool_as_the_vector_envs_adversary(snapshot, tmp_path):
+    path, config = snapshot
+    moves = {}
+    for adversary in ["none", f"snapshot:{path}", f"pool:{path.parent}"]:
+        env = igoal.IgoalVectorEnv(config["env"], 16, adversary=adversary, copy=True)
+        obs, _ = env.reset(seed=3)
+        rows = []
+        for _ in range(12):
+            # The agent only moves its cursor: the digits change only by the adversary's flips.
+            obs, *_ = env.step(np.ones(16, dtype=np.int64))
+            rows.append(obs["observation"])
+        moves[adversary] = np.stack(rows)
+    assert not np.array_equal(moves["none"], moves[f"snapshot:{path}"])
+    # A pool of one snapshot is that snapshot.
+    np.testing.assert_array_equal(moves[f"snapshot:{path}"], moves[f"pool:{path.parent}"])
+    with pytest.raises(ValueError, match="holds no"):
+        igoal.IgoalVectorEnv(config["env"], 4, adversary=f"pool:{tmp_path}")
+    with pytest.raises(ValueError, match="names no network"):
+        igoal.IgoalVectorEnv(config["env"], 4, adversary="policy")

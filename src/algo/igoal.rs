@@ -216,8 +216,11 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         if source.env_steps() >= self.next_snapshot {
             let step = source.env_steps();
             let network = &source.agent().online;
-            let policy =
-                FrozenPolicy::freeze(network, source.config().dqn.encoding, format!("step {step}"));
+            let policy = FrozenPolicy::freeze(
+                network,
+                source.config().dqn.encoding,
+                format!("step {step}"),
+            );
             self.snapshots.push(TakenSnapshot {
                 step,
                 network: Arc::clone(policy.network()),

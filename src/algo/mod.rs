@@ -25,9 +25,9 @@ use std::str::FromStr;
 
 pub use dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
-pub use rnd::{Rnd, RndConfig};
 pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
 pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};
+pub use rnd::{Rnd, RndConfig};
 pub use trainer::{SeedRun, Trainer, TrainerConfig, train, train_observed};
 
 use crate::error::{Error, Result};

@@ -428,12 +428,8 @@ pub struct PolicyMeta {
 /// into the network file's `extra.*` entries: `adversary`, `encoding`, `algo`, `seed`,
 /// `parent_run`.
 pub fn save_policy(path: &Path, network: &Mlp, meta: &PolicyMeta) -> Result<()> {
-    let mut file_meta = SnapshotMeta::for_network(
-        network,
-        &meta.env_id,
-        meta.training_step,
-        &meta.config_hash,
-    );
+    let mut file_meta =
+        SnapshotMeta::for_network(network, &meta.env_id, meta.training_step, &meta.config_hash);
     let extras = &mut file_meta.extras;
     extras.insert("adversary".into(), meta.adversary.clone());
     extras.insert("encoding".into(), meta.encoding.name().into());
@@ -442,7 +438,10 @@ pub fn save_policy(path: &Path, network: &Mlp, meta: &PolicyMeta) -> Result<()> 
     if let Some(parent) = &meta.parent_run {
         extras.insert("parent_run".into(), parent.clone());
     }
-    if let Some(parent) = path.parent().filter(|parent| !parent.as_os_str().is_empty()) {
+    if let Some(parent) = path
+        .parent()
+        .filter(|parent| !parent.as_os_str().is_empty())
+    {
         std::fs::create_dir_all(parent).map_err(|error| Error::io(parent, error))?;
     }
     crate::nn::save(path, network, &file_meta)?;

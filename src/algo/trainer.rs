@@ -50,9 +50,9 @@ use std::ops::ControlFlow;
 use std::time::Instant;
 
 use super::Algo;
-use super::igoal::{IgoalConfig, IgoalTrainer, TakenSnapshot};
 use super::dqn::{DqnConfig, QAgent, TargetUpdate};
 use super::eval::{EvalConfig, EvalPoint, Evaluator};
+use super::igoal::{IgoalConfig, IgoalTrainer, TakenSnapshot};
 use super::rnd::{Rnd, RndConfig};
 use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
@@ -632,9 +632,17 @@ pub fn train_observed<B: BatchEnv>(
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
     if config.algo == Algo::Igoal {
-        drive(IgoalTrainer::new(config, make_env, eval_env)?, progress, on_eval)
+        drive(
+            IgoalTrainer::new(config, make_env, eval_env)?,
+            progress,
+            on_eval,
+        )
     } else {
-        drive(Trainer::new(config, make_env()?, eval_env)?, progress, on_eval)
+        drive(
+            Trainer::new(config, make_env()?, eval_env)?,
+            progress,
+            on_eval,
+        )
     }
 }
 

@@ -115,7 +115,9 @@ class IgoalVectorEnv(VectorEnv):
     Args:
         env_id: registry id, e.g. ``"digitflip:9,4"``, ``"digitflip:easy"``, ``"bitflip:50"``.
         num_envs: batch size.
-        adversary: ``"none"``, ``"random"`` or ``"competent"`` (DigitFlip only).
+        adversary: ``"none"``, ``"random"``, ``"competent"``, ``"snapshot:FILE"`` (a frozen
+            network acting on mirrored observations) or ``"pool:DIR"`` (every
+            ``*.safetensors`` in DIR, one drawn per env per episode); DigitFlip only.
         anti_goal: the competent adversary's target, ``"farthest"`` or ``"halfway"``.
         max_steps: step limit (truncation); the env's default when None.
         encoding: None for compact uint8 rows, ``"one-hot"`` or ``"raw"`` for float32 network
