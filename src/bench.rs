@@ -89,6 +89,8 @@ pub fn bench_env(
 pub struct TrainBenchReport {
     pub label: String,
     pub algo: crate::algo::Algo,
+    /// The training env's adversary (`none`, `random`; IGOAL's own snapshots: `igoal`).
+    pub adversary: String,
     pub env: String,
     pub hidden: Vec<usize>,
     pub batch_size: usize,
@@ -104,7 +106,10 @@ pub struct TrainBenchReport {
     /// This algorithm's env-steps/s over HER's on the same config, medians of runs
     /// alternated with HER's in the same process (absent for HER itself).
     pub ratio_to_her: Option<f64>,
-    /// IGOAL's env-steps/s over EHER's in the same run (IGOAL only).
+    /// IGOAL's env-steps/s over EHER's in the same run (IGOAL only): EHER against a random
+    /// adversary, whose episodes run as long as IGOAL's (an adversary's moves lengthen
+    /// episodes, and EHER ranks every goal achieved to an episode's end), so the ratio is
+    /// the cost of IGOAL's own machinery (snapshots, frozen forwards, the policy pass).
     pub ratio_to_eher: Option<f64>,
 }
 
@@ -123,6 +128,7 @@ pub fn bench_train(
     rounds: usize,
 ) -> Result<Vec<TrainBenchReport>> {
     use crate::algo::Algo;
+    use crate::env::Adversary;
     use crate::experiment::{self, RunConfig};
     if rounds == 0 {
         return Err(Error::parameter("rounds", "0; time at least 1 run"));
@@ -133,11 +139,16 @@ pub fn bench_train(
         ("[64,64], 1 update / step", 1, vec![64, 64]),
         ("[256,256], 1 update / 4 steps", 4, vec![256, 256]),
     ];
-    // IGOAL (on EHER) is timed beside EHER too: its extra cost is the adversary's moves.
-    let algos: Vec<Algo> = match algo {
-        Algo::Her => vec![Algo::Her],
-        Algo::Igoal => vec![Algo::Her, Algo::Eher, Algo::Igoal],
-        algo => vec![Algo::Her, algo],
+    // IGOAL (on EHER) is timed beside EHER without and with a random adversary too.
+    let algos: Vec<(Algo, Adversary)> = match algo {
+        Algo::Her => vec![(Algo::Her, Adversary::None)],
+        Algo::Igoal => vec![
+            (Algo::Her, Adversary::None),
+            (Algo::Eher, Adversary::None),
+            (Algo::Eher, Adversary::Random),
+            (Algo::Igoal, Adversary::None),
+        ],
+        algo => vec![(Algo::Her, Adversary::None), (algo, Adversary::None)],
     };
     let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
@@ -152,8 +163,9 @@ pub fn bench_train(
         // runs[a][round] = (seconds, env steps, gradient steps) of algos[a].
         let mut runs = vec![Vec::new(); algos.len()];
         for _ in 0..rounds {
-            for (index, &algo) in algos.iter().enumerate() {
-                config.algo = algo;
+            for (index, (algo, adversary)) in algos.iter().enumerate() {
+                config.algo = *algo;
+                config.env_options.adversary = adversary.clone();
                 let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
                 let run = &summary.runs[0];
                 runs[index].push((run.seconds, run.env_steps, run.gradient_steps));
@@ -170,13 +182,19 @@ pub fn bench_train(
         let her_rate = rate_of(0);
         let eher_rate = algos
             .iter()
-            .position(|&algo| algo == Algo::Eher)
+            .position(|entry| *entry == (Algo::Eher, Adversary::Random))
             .map(rate_of);
-        for (&algo, &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians) {
+        for ((algo, adversary), &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians)
+        {
+            let algo = *algo;
             let rate = env_steps as f64 / seconds;
             reports.push(TrainBenchReport {
                 label: label.to_string(),
                 algo,
+                adversary: match algo {
+                    Algo::Igoal => "igoal".into(),
+                    _ => adversary.to_string(),
+                },
                 env: config.env.clone(),
                 hidden: hidden.clone(),
                 batch_size: config.dqn.batch_size,

@@ -457,12 +457,16 @@ fn run(cli: Cli) -> igoal::Result<()> {
                         .map(|ratio| format!(", {ratio:.2}x HER"))
                         .unwrap_or_default();
                     if let Some(eher) = report.ratio_to_eher {
-                        ratio += &format!(", {eher:.2}x EHER");
+                        ratio += &format!(", {eher:.2}x EHER vs random");
                     }
+                    let algo = match report.adversary.as_str() {
+                        "none" | "igoal" => report.algo.label().to_string(),
+                        adversary => format!("{} vs {adversary}", report.algo.label()),
+                    };
                     println!(
-                        "{}: {:<8} {:>30}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s (median of {}: {} steps in {:.2} s, {} envs){ratio}",
+                        "{}: {:<15} {:>30}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s (median of {}: {} steps in {:.2} s, {} envs){ratio}",
                         report.env,
-                        report.algo.label(),
+                        algo,
                         report.label,
                         report.env_steps_per_second,
                         report.gradient_steps_per_second,
