@@ -119,7 +119,10 @@ fn two_variants_write_their_folders_and_one_figure() {
     );
     let svg = std::fs::read_to_string(dir.join("success.svg")).unwrap();
     for name in ["HER", "EHER (mu = 0.5)"] {
-        assert!(svg.contains(&format!(">{name}<")), "legend lacks {name}");
+        let legend = svg
+            .split("</text>")
+            .any(|t| t.rsplit('>').next().map(str::trim) == Some(name));
+        assert!(legend, "legend lacks {name}");
     }
 
     let json: serde_json::Value =

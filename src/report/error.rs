@@ -82,3 +82,14 @@ pub enum ReportError {
         msg: String,
     },
 }
+
+impl<E: std::error::Error + Send + Sync> From<plotters::drawing::DrawingAreaErrorKind<E>>
+    for ReportError
+{
+    fn from(e: plotters::drawing::DrawingAreaErrorKind<E>) -> Self {
+        ReportError::Render {
+            path: PathBuf::new(),
+            msg: e.to_string(),
+        }
+    }
+}

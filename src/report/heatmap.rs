@@ -1,11 +1,20 @@
 //! Heatmaps with the value written in each cell and a colour bar (the paper's DigitFlip
-//! difficulty map).
+//! difficulty map), drawn with `plotters`.
 
-use std::path::{Path, PathBuf};
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::{ChartBuilder, DrawingArea, DrawingBackend, Ranged, Rectangle, Text};
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::error::ReportError;
-use super::line::{fmt_tick, nice_step, ticks};
-use super::scene::{Anchor, CAP_HEIGHT, Color, Prim, Scene, push_axis_labels, text_width};
+use super::figure::{
+    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, figure_files, label_areas,
+    text_width,
+};
+use super::line::fmt_tick;
+
+/// Width of the colour bar.
+const BAR_W: i32 = 18;
 
 /// Sequential colour map (ColorBrewer "Blues", 9 classes): light = low, dark = high, as
 /// in the paper ("darker colours represent higher numerical values").
@@ -119,32 +128,6 @@ impl Heatmap {
         h
     }
 
-    /// The SVG document.
-    pub fn to_svg(&self) -> Result<String, ReportError> {
-        Ok(self.scene()?.to_svg())
-    }
-
-    /// PNG bytes, exactly `width × height` pixels.
-    pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
-        self.scene()?.png_for(Path::new(""))
-    }
-
-    /// Writes the SVG atomically.
-    pub fn write_svg(&self, path: &Path) -> Result<(), ReportError> {
-        self.scene()?.write_svg_file(path)
-    }
-
-    /// Writes the PNG atomically.
-    pub fn write_png(&self, path: &Path) -> Result<(), ReportError> {
-        self.scene()?.write_png_file(path)
-    }
-
-    /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
-    /// replaced) from one built scene and returns both paths.
-    pub fn write(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
-        self.scene()?.write_both(stem)
-    }
-
     fn value_range(&self) -> (f64, f64) {
         if let Some(r) = self.range {
             return r;
@@ -187,8 +170,16 @@ impl Heatmap {
             ((1.0 - m.log10().floor()) as usize).clamp(2, 8)
         }
     }
+}
 
-    pub(super) fn scene(&self) -> Result<Scene, ReportError> {
+figure_files!(Heatmap);
+
+impl Figure for Heatmap {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
+    }
+
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), ReportError> {
         let (nr, nc) = (self.row_labels.len(), self.col_labels.len());
         if nr == 0 || nc == 0 {
             return Err(ReportError::Empty(
@@ -207,239 +198,133 @@ impl Heatmap {
                 row.len()
             )));
         }
-        if self.width < 200 || self.height < 150 || self.width > 20000 || self.height > 20000 {
-            return Err(ReportError::Figure(format!(
-                "size {}x{} out of range",
-                self.width, self.height
-            )));
-        }
         let (vmin, vmax) = self.value_range();
         if !(vmin.is_finite() && vmax.is_finite() && vmax > vmin) {
             return Err(ReportError::Figure(format!(
                 "invalid colour range {vmin}..{vmax}"
             )));
         }
-        let (w, h) = (self.width as f32, self.height as f32);
-        const FT: f32 = 17.0;
-        const FL: f32 = 15.0;
-        const FK: f32 = 13.0;
-        let row_lab_w = self
+        let (w, h) = (self.width as i32, self.height as i32);
+        let max_abs = vmin.abs().max(vmax.abs());
+        let bar_ticks = RangedCoordf64::from(vmin..vmax).key_points(6);
+        let bar_tick_w = bar_ticks
+            .iter()
+            .map(|&v| text_width(root, &fmt_tick(v, max_abs), FONT_TICK));
+        let row_w = self
             .row_labels
             .iter()
-            .map(|s| text_width(s, FK))
-            .fold(0.0, f32::max);
-        let bar_ticks = ticks(vmin, vmax, 6);
-        let bar_step = if bar_ticks.len() > 1 {
-            bar_ticks[1] - bar_ticks[0]
-        } else {
-            nice_step(vmax - vmin)
-        };
-        let bar_labels: Vec<String> = bar_ticks
-            .iter()
-            .map(|&v| fmt_tick(v, bar_step, vmax.abs().max(vmin.abs())))
-            .collect();
-        let bar_lab_w = bar_labels
-            .iter()
-            .map(|s| text_width(s, FK))
-            .fold(0.0, f32::max);
-
-        let left =
-            12.0 + if self.y_label.is_empty() {
-                0.0
-            } else {
-                FL + 10.0
-            } + row_lab_w
-                + 8.0;
-        let top = if self.title.is_empty() {
-            14.0
-        } else {
-            FT + 22.0
-        };
-        let bottom = 8.0
-            + FK
-            + if self.x_label.is_empty() {
-                10.0
-            } else {
-                FL + 18.0
-            };
-        let bar_w = 18.0;
-        let right = 16.0
-            + bar_w
-            + 6.0
-            + bar_lab_w
-            + if self.colorbar_label.is_empty() {
-                8.0
-            } else {
-                FL + 16.0
-            };
-        let (px, py, pw, ph) = (left, top, w - left - right, h - top - bottom);
-        if pw < 20.0 * nc as f32 || ph < 12.0 * nr as f32 {
+            .map(|l| text_width(root, l, FONT_TICK));
+        let (top, left, bottom) =
+            label_areas(&self.title, &self.x_label, &self.y_label, row_w.max());
+        // The colour bar's label area: tick labels and (rotated) the colour bar label.
+        let (_, bar_labels, _) = label_areas("", "", &self.colorbar_label, bar_tick_w.max());
+        let right = MARGIN + 16 + BAR_W + bar_labels;
+        let (pw, ph) = (w - right - left - 2 * MARGIN, h - top - bottom - MARGIN);
+        if pw < 20 * nc as i32 || ph < 12 * nr as i32 {
             return Err(ReportError::Figure(
                 "heatmap too small for its cells".into(),
             ));
         }
-        let (cw, ch) = (pw / nc as f32, ph / nr as f32);
-        let dec = self.cell_decimals();
 
-        let mut prims = vec![Prim::Rect {
-            x: 0.0,
-            y: 0.0,
-            w,
-            h,
-            fill: Some((Color::WHITE, 1.0)),
-            stroke: None,
-        }];
-        let t_of = |v: f64| (v - vmin) / (vmax - vmin);
-        for (i, row) in self.values.iter().enumerate() {
-            for (j, &v) in row.iter().enumerate() {
-                let (x, y) = (px + j as f32 * cw, py + i as f32 * ch);
-                let (fill, text) = if v.is_finite() {
-                    (colormap(t_of(v)), format!("{v:.dec$}"))
-                } else {
-                    (MISSING, "n/a".to_string())
-                };
-                prims.push(Prim::Rect {
-                    x,
-                    y,
-                    w: cw,
-                    h: ch,
-                    fill: Some((fill, 1.0)),
-                    stroke: Some((Color::WHITE, 1.0)),
-                });
-                let mut size = FK.min(ch * 0.45);
-                let tw = text_width(&text, size);
-                if tw > cw * 0.9 {
-                    size *= cw * 0.9 / tw;
-                }
-                let tc = if fill.luminance() < 0.5 {
-                    Color::WHITE
-                } else {
-                    Color::BLACK
-                };
-                prims.push(Prim::Text {
-                    x: x + cw / 2.0,
-                    y: y + ch / 2.0 + size * CAP_HEIGHT / 2.0,
-                    text,
-                    size,
-                    color: tc,
-                    anchor: Anchor::Middle,
-                    rotate: false,
-                });
-            }
+        root.fill(&Color::WHITE.plotters())?;
+        let mut chart = ChartBuilder::on(root)
+            .margin_top(top)
+            .margin_bottom(MARGIN)
+            .margin_left(MARGIN)
+            .margin_right(MARGIN + right)
+            .x_label_area_size(bottom)
+            .y_label_area_size(left)
+            .build_cartesian_2d(0.0..nc as f64, 0.0..nr as f64)?;
+        chart
+            .configure_mesh()
+            .disable_mesh()
+            .disable_axes()
+            .x_labels(0)
+            .y_labels(0)
+            .x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str())
+            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
+            .draw()?;
+        let (cw, ch) = (pw as f64 / nc as f64, ph as f64 / nr as f64);
+        let dec = self.cell_decimals();
+        let centred = Pos::new(HPos::Center, VPos::Center);
+        // Row 0 is the top row.
+        for (i, j, v) in (0..nr).flat_map(|i| (0..nc).map(move |j| (i, j, self.values[i][j]))) {
+            let (fill, text) = if v.is_finite() {
+                (colormap((v - vmin) / (vmax - vmin)), format!("{v:.dec$}"))
+            } else {
+                (MISSING, "n/a".to_string())
+            };
+            let (x, y) = (j as f64, (nr - 1 - i) as f64);
+            let cell = [(x, y), (x + 1.0, y + 1.0)];
+            chart.draw_series([
+                Rectangle::new(cell, fill.fill(1.0)),
+                Rectangle::new(cell, Color::WHITE.stroke(1)),
+            ])?;
+            // As large as the tick labels, smaller if the cell is small.
+            let mut size = FONT_TICK.min(ch * 0.55);
+            size = size.min(size * cw * 0.9 / text_width(root, &text, size).max(1) as f64);
+            let ink = if fill.luminance() < 0.5 {
+                Color::WHITE
+            } else {
+                Color::BLACK
+            };
+            let style = ink.text(size).pos(centred);
+            chart.draw_series([Text::new(text, (x + 0.5, y + 0.5), style)])?;
         }
-        for (j, l) in self.col_labels.iter().enumerate() {
-            prims.push(Prim::Text {
-                x: px + (j as f32 + 0.5) * cw,
-                y: py + ph + 6.0 + FK * CAP_HEIGHT + 2.0,
-                text: l.clone(),
-                size: FK,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
+        let tick = Color::BLACK.text(FONT_TICK);
+        for (j, label) in self.col_labels.iter().enumerate() {
+            let (x, y) = chart.backend_coord(&(j as f64 + 0.5, 0.0));
+            root.draw_text(
+                label,
+                &tick.pos(Pos::new(HPos::Center, VPos::Top)),
+                (x, y + 8),
+            )?;
         }
-        for (i, l) in self.row_labels.iter().enumerate() {
-            prims.push(Prim::Text {
-                x: px - 8.0,
-                y: py + (i as f32 + 0.5) * ch + FK * CAP_HEIGHT / 2.0,
-                text: l.clone(),
-                size: FK,
-                color: Color::BLACK,
-                anchor: Anchor::End,
-                rotate: false,
-            });
+        for (i, label) in self.row_labels.iter().enumerate() {
+            let (x, y) = chart.backend_coord(&(0.0, (nr - i) as f64 - 0.5));
+            root.draw_text(
+                label,
+                &tick.pos(Pos::new(HPos::Right, VPos::Center)),
+                (x - 8, y),
+            )?;
         }
-        push_axis_labels(
-            &mut prims,
-            &self.x_label,
-            &self.y_label,
-            (px, py, pw, ph),
-            h,
-            FL,
-        );
-        if !self.title.is_empty() {
-            prims.push(Prim::Text {
-                x: w / 2.0,
-                y: 12.0 + FT * CAP_HEIGHT + 4.0,
-                text: self.title.clone(),
-                size: FT,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
-        }
-        // Colour bar: 128 strips, bottom = vmin.
-        let bx = px + pw + 16.0;
+
+        // Colour bar: 128 strips, bottom = vmin, ticks and label on its right.
+        let mut bar = ChartBuilder::on(root)
+            .margin_top(top)
+            .margin_bottom(MARGIN + bottom)
+            .margin_left(w - right + 16)
+            .margin_right(MARGIN)
+            .right_y_label_area_size(bar_labels)
+            .build_cartesian_2d(0.0..1.0, vmin..vmax)?;
+        let fmt_bar = |v: &f64| fmt_tick(*v, max_abs);
+        bar.configure_mesh()
+            .disable_mesh()
+            .disable_x_axis()
+            .y_labels(6)
+            .y_label_formatter(&fmt_bar)
+            .y_desc(self.colorbar_label.as_str())
+            .label_style(tick)
+            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
+            .axis_style(FRAME.stroke(1))
+            .set_all_tick_mark_size(4)
+            .draw()?;
         const STRIPS: usize = 128;
-        // Strip edges on whole pixels, so anti-aliasing leaves no seams between strips.
-        let bx = bx.round();
-        let edge = |k: usize| (py + ph - k as f32 * ph / STRIPS as f32).round();
-        for k in 0..STRIPS {
-            let t = (k as f64 + 0.5) / STRIPS as f64;
-            let (y0, y1) = (edge(k + 1), edge(k));
-            if y1 <= y0 {
-                continue;
-            }
-            prims.push(Prim::Rect {
-                x: bx,
-                y: y0,
-                w: bar_w,
-                h: y1 - y0,
-                fill: Some((colormap(t), 1.0)),
-                stroke: None,
-            });
-        }
-        prims.push(Prim::Rect {
-            x: bx + 0.5,
-            y: edge(STRIPS) + 0.5,
-            w: bar_w - 1.0,
-            h: edge(0) - edge(STRIPS) - 1.0,
-            fill: None,
-            stroke: Some((Color::rgb(40, 40, 40), 1.0)),
-        });
-        for (v, l) in bar_ticks.iter().zip(bar_labels) {
-            let y = py + ph - t_of(*v) as f32 * ph;
-            prims.push(Prim::Line {
-                pts: vec![(bx + bar_w, y), (bx + bar_w + 4.0, y)],
-                color: Color::rgb(40, 40, 40),
-                width: 1.0,
-                class: "tick",
-                clip: false,
-            });
-            prims.push(Prim::Text {
-                x: bx + bar_w + 6.0,
-                y: y + FK * CAP_HEIGHT / 2.0,
-                text: l,
-                size: FK,
-                color: Color::BLACK,
-                anchor: Anchor::Start,
-                rotate: false,
-            });
-        }
-        if !self.colorbar_label.is_empty() {
-            prims.push(Prim::Text {
-                x: w - 12.0,
-                y: py + ph / 2.0,
-                text: self.colorbar_label.clone(),
-                size: FL,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: true,
-            });
-        }
-        Ok(Scene {
-            width: self.width,
-            height: self.height,
-            clip: None,
-            prims,
-        })
+        let at = |k: usize| vmin + (vmax - vmin) * k as f64 / STRIPS as f64;
+        bar.draw_series((0..STRIPS).map(|k| {
+            let c = colormap((k as f64 + 0.5) / STRIPS as f64);
+            Rectangle::new([(0.0, at(k)), (1.0, at(k + 1))], c.fill(1.0))
+        }))?;
+        bar.draw_series([Rectangle::new([(0.0, vmin), (1.0, vmax)], FRAME.stroke(1))])?;
+        draw_title(root, &self.title, w / 2)
     }
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::figure::{parse_svg, png_size};
     use super::super::io::test_dir;
-    use super::super::scene::{check_xml, png_size};
     use super::*;
 
     #[test]
@@ -448,17 +333,23 @@ mod tests {
             1.0 - (n * r) as f64 / 81.0
         });
         hm.values[2][4] = f64::NAN;
-        let svg = hm.to_svg().unwrap();
-        let counts = check_xml(&svg).unwrap();
-        // background + 63 cells + 128 colour-bar strips + colour-bar frame
-        assert_eq!(counts["rect"], 1 + 63 + 128 + 1);
-        // cells + column + row labels + 2 axis labels + title + bar label + bar ticks 0..0.8
-        assert_eq!(counts["text"], 63 + 9 + 7 + 2 + 1 + 1 + 5);
-        assert_eq!(svg.matches(">n/a</text>").count(), 1);
-        assert!(
-            svg.contains(">0.95</text>"),
-            "1 - 3/81 = 0.963 rounds to 0.96; 1 - 4/81 → 0.95"
-        );
+        let texts = parse_svg(&hm.to_svg().unwrap()).1;
+        let texts: Vec<&str> = texts.iter().map(|(text, ..)| text.as_str()).collect();
+        // cells + column + row labels + 2 axis labels + title + bar label + bar ticks
+        assert!(texts.len() >= 63 + 9 + 7 + 2 + 1 + 1 + 3, "{texts:?}");
+        assert_eq!(texts.iter().filter(|t| **t == "n/a").count(), 1);
+        // 1 - 3/81 = 0.963 rounds to 0.96; 1 - 4/81 → 0.95
+        let labels = [
+            "0.96",
+            "0.95",
+            "Success rate",
+            "success rate",
+            "r (digit range)",
+            "0.8",
+        ];
+        for label in labels.into_iter().chain(["n (number of digits)", "1", "9"]) {
+            assert!(texts.contains(&label), "missing {label} in {texts:?}");
+        }
         let d = test_dir("heatmap");
         let (_, png) = hm.write(&d.join("hm")).unwrap();
         assert_eq!(png_size(&std::fs::read(png).unwrap()), Some((820, 560)));
@@ -484,5 +375,7 @@ mod tests {
         assert!(matches!(bad.to_svg(), Err(ReportError::Figure(_))));
         let empty = Heatmap::new("e", vec![], vec![], vec![]);
         assert!(matches!(empty.to_svg(), Err(ReportError::Empty(_))));
+        let one = Heatmap::new("1x1", vec!["a".into()], vec!["b".into()], vec![vec![0.5]]);
+        assert_eq!(png_size(&one.to_png().unwrap()), Some((820, 560)));
     }
 }

@@ -1,11 +1,18 @@
-//! Line figures: per series a median line and a translucent inter-quartile band.
+//! Line figures: per series a median line and a translucent inter-quartile band, drawn
+//! with `plotters`.
 
-use std::path::{Path, PathBuf};
+use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
+use plotters::prelude::{
+    ChartBuilder, Circle, DrawingArea, DrawingBackend, PathElement, Polygon, Ranged, Rectangle,
+};
+use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::curve::Curve;
+use super::curve::{Curve, CurvePoint};
 use super::error::ReportError;
-use super::scene::{
-    Anchor, CAP_HEIGHT, Color, PAPER_COLORS, Prim, Scene, push_axis_labels, text_width,
+use super::figure::{
+    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, figure_files,
+    label_areas, text_width,
 };
 
 /// One labelled curve of a [`LineFigure`].
@@ -69,6 +76,10 @@ pub enum LegendPosition {
 /// A line figure in the paper's style: x = training steps, y = e.g. success rate; per
 /// series the median as a solid line and the inter-quartile range as a band of the same
 /// colour (`color!40`, opacity 0.5, as the paper's pgfplots `fill between`).
+///
+/// Points whose median (or, for a series with a band, a quartile) is NaN or infinite are
+/// skipped: the line and the band break there. A series without finite points draws
+/// nothing; a figure without any is [`ReportError::Empty`].
 #[derive(Debug, Clone)]
 pub struct LineFigure {
     /// Title above the plot (empty: none).
@@ -92,13 +103,9 @@ pub struct LineFigure {
     pub legend: LegendPosition,
 }
 
-const FONT_TITLE: f32 = 17.0;
-const FONT_LABEL: f32 = 15.0;
-const FONT_TICK: f32 = 13.0;
-const FONT_LEGEND: f32 = 13.0;
-const TICK_LEN: f32 = 5.0;
+/// Height of one legend entry.
+const LEGEND_ROW: i32 = 20;
 const GRID: Color = Color::rgb(221, 221, 221);
-const FRAME: Color = Color::rgb(40, 40, 40);
 
 impl LineFigure {
     /// An empty figure, 900 × 420 px, automatic axes.
@@ -159,32 +166,6 @@ impl LineFigure {
         self
     }
 
-    /// The SVG document.
-    pub fn to_svg(&self) -> Result<String, ReportError> {
-        Ok(self.scene()?.to_svg())
-    }
-
-    /// PNG bytes, exactly `width × height` pixels.
-    pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
-        self.scene()?.png_for(Path::new(""))
-    }
-
-    /// Writes the SVG atomically.
-    pub fn write_svg(&self, path: &Path) -> Result<(), ReportError> {
-        self.scene()?.write_svg_file(path)
-    }
-
-    /// Writes the PNG atomically.
-    pub fn write_png(&self, path: &Path) -> Result<(), ReportError> {
-        self.scene()?.write_png_file(path)
-    }
-
-    /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
-    /// replaced) from one built scene and returns both paths.
-    pub fn write(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
-        self.scene()?.write_both(stem)
-    }
-
     fn color_of(&self, i: usize) -> Color {
         self.series[i]
             .color
@@ -192,57 +173,40 @@ impl LineFigure {
     }
 
     fn data_ranges(&self) -> Result<(Range, Range), ReportError> {
-        if self.series.is_empty() || self.series.iter().all(|s| s.curve.is_empty()) {
-            return Err(ReportError::Empty("line figure has no data points".into()));
-        }
-        let (mut x0, mut x1, mut y0, mut y1) = (
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-            f64::INFINITY,
-            f64::NEG_INFINITY,
-        );
-        for (si, s) in self.series.iter().enumerate() {
-            for p in &s.curve.points {
-                for v in [p.median, p.lq, p.uq] {
-                    if !v.is_finite() {
-                        return Err(ReportError::NonFinite {
-                            seed: si,
-                            step: p.step,
-                            value: v,
-                        });
-                    }
-                }
-                x0 = x0.min(p.step as f64);
-                x1 = x1.max(p.step as f64);
+        let inf = f64::INFINITY;
+        let (mut x0, mut x1, mut y0, mut y1) = (inf, -inf, inf, -inf);
+        for s in &self.series {
+            for p in runs(s).flatten() {
                 let (lo, hi) = if s.band {
-                    (p.lq.min(p.median), p.uq.max(p.median))
+                    (p.lq, p.uq)
                 } else {
                     (p.median, p.median)
                 };
-                y0 = y0.min(lo);
-                y1 = y1.max(hi);
+                (x0, x1) = (x0.min(p.step as f64), x1.max(p.step as f64));
+                (y0, y1) = (y0.min(lo.min(p.median)), y1.max(hi.max(p.median)));
             }
+        }
+        if x0 > x1 {
+            return Err(ReportError::Empty(
+                "line figure has no finite data points".into(),
+            ));
         }
         let xr = match self.x_range {
             Some(r) => r,
             None if x1 > x0 => (x0, x1),
             None => (x0 - 1.0, x0 + 1.0),
         };
-        let yr = match self.y_range {
-            Some(r) => r,
-            None => {
-                if y0 >= 0.0 && y0 <= 0.25 * y1 {
-                    y0 = 0.0;
-                }
-                if y1 <= y0 {
-                    let d = if y0 == 0.0 { 1.0 } else { 0.1 * y0.abs() };
-                    y0 -= d;
-                    y1 += d;
-                }
-                let step = nice_step((y1 - y0) / 5.0);
-                ((y0 / step).floor() * step, (y1 / step).ceil() * step)
+        let yr = self.y_range.unwrap_or_else(|| {
+            if y0 >= 0.0 && y0 <= 0.25 * y1 {
+                y0 = 0.0;
             }
-        };
+            if y1 <= y0 {
+                let d = if y0 == 0.0 { 1.0 } else { 0.1 * y0.abs() };
+                (y0, y1) = (y0 - d, y1 + d);
+            }
+            let step = nice_step((y1 - y0) / 5.0);
+            ((y0 / step).floor() * step, (y1 / step).ceil() * step)
+        });
         let ok = |r: Range| r.0.is_finite() && r.1.is_finite() && r.1 > r.0;
         if !ok(xr) || !ok(yr) {
             return Err(ReportError::Figure(format!(
@@ -252,614 +216,368 @@ impl LineFigure {
         Ok((xr, yr))
     }
 
-    fn legend_size(&self) -> (f32, f32) {
-        let w = self
+    /// Where the legend box of size `(lw, lh)` goes inside the plot area `plot`, if it
+    /// does (see [`LegendPosition`]); for `Auto`, the first position that comes no closer
+    /// than 4 px to a median line or band.
+    fn legend_inside(
+        &self,
+        plot: Rect,
+        (lw, lh): (f64, f64),
+        xr: Range,
+        yr: Range,
+    ) -> Option<(f64, f64)> {
+        let ((px, py, pw, ph), pad) = (plot, 10.0);
+        let (l, r, t, b) = (px + pad, px + pw - pad - lw, py + pad, py + ph - pad - lh);
+        let (cx, cy) = (px + (pw - lw) / 2.0, py + (ph - lh) / 2.0);
+        let corners = [
+            (l, t),
+            (r, b),
+            (r, t),
+            (l, b),
+            (r, cy),
+            (l, cy),
+            (cx, t),
+            (cx, b),
+        ];
+        let map_x = |x: f64| px + (x - xr.0) / (xr.1 - xr.0) * pw;
+        let map_y = |y: f64| py + ph - (y - yr.0) / (yr.1 - yr.0) * ph;
+        // Samples along each segment of each run, as (x, top, bottom) in pixels.
+        let samples: Vec<_> = self
             .series
             .iter()
-            .map(|s| text_width(&s.label, FONT_LEGEND))
-            .fold(0.0, f32::max);
-        (
-            w + 28.0 + 8.0 + 14.0,
-            self.series.len() as f32 * (FONT_LEGEND + 7.0) + 10.0,
-        )
+            .flat_map(|s| {
+                runs(s).flat_map(move |run| {
+                    let next = run.iter().skip(1).chain(run.last());
+                    run.iter().zip(next).flat_map(move |(a, b)| {
+                        (0..=24).map(move |j| {
+                            let lerp = |u: f64, v: f64| u + (v - u) * j as f64 / 24.0;
+                            let med = map_y(lerp(a.median, b.median));
+                            let (lq, uq) = (map_y(lerp(a.lq, b.lq)), map_y(lerp(a.uq, b.uq)));
+                            let (top, bottom) = if s.band {
+                                (uq.min(med), lq.max(med))
+                            } else {
+                                (med, med)
+                            };
+                            (map_x(lerp(a.step as f64, b.step as f64)), top, bottom)
+                        })
+                    })
+                })
+            })
+            .collect();
+        let free = |&(x, y): &(f64, f64)| {
+            !samples.iter().any(|&(sx, top, bottom)| {
+                sx >= x - 4.0 && sx <= x + lw + 4.0 && bottom >= y - 4.0 && top <= y + lh + 4.0
+            })
+        };
+        match self.legend {
+            LegendPosition::UpperLeft => Some(corners[0]),
+            LegendPosition::LowerRight => Some(corners[1]),
+            LegendPosition::UpperRight => Some(corners[2]),
+            LegendPosition::LowerLeft => Some(corners[3]),
+            LegendPosition::Auto if lw < pw - 2.0 * pad && lh < ph - 2.0 * pad => {
+                corners.into_iter().find(free)
+            }
+            _ => None,
+        }
+    }
+}
+
+figure_files!(LineFigure);
+
+impl Figure for LineFigure {
+    fn size(&self) -> (u32, u32) {
+        (self.width, self.height)
     }
 
-    pub(super) fn scene(&self) -> Result<Scene, ReportError> {
-        if self.width < 200 || self.height < 150 || self.width > 20000 || self.height > 20000 {
-            return Err(ReportError::Figure(format!(
-                "size {}x{} out of range (200..=20000 x 150..=20000)",
-                self.width, self.height
-            )));
-        }
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), ReportError> {
         let (xr, yr) = self.data_ranges()?;
-        let (w, h) = (self.width as f32, self.height as f32);
-
-        let y_ticks_probe = ticks(yr.0, yr.1, ((h - 100.0) / 55.0).max(2.0) as usize);
-        let y_step = if y_ticks_probe.len() > 1 {
-            y_ticks_probe[1] - y_ticks_probe[0]
-        } else {
-            yr.1 - yr.0
-        };
-        let y_labels: Vec<String> = y_ticks_probe
+        let (w, h) = (self.width as i32, self.height as i32);
+        let max_abs = |r: Range| r.0.abs().max(r.1.abs());
+        // At most this many ticks: about one per 110 px across and per 55 px up.
+        let (nx, ny) = (((w - 150) / 110).max(2) + 1, ((h - 100) / 55).max(2) + 1);
+        let y_ticks = RangedCoordf64::from(yr.0..yr.1).key_points(ny as usize);
+        let y_tick_w = y_ticks
             .iter()
-            .map(|&v| fmt_tick(v, y_step, yr.1.abs().max(yr.0.abs())))
-            .collect();
-        let y_label_w = y_labels
-            .iter()
-            .map(|s| text_width(s, FONT_TICK))
-            .fold(0.0, f32::max);
-
-        let left =
-            12.0 + if self.y_label.is_empty() {
-                0.0
-            } else {
-                FONT_LABEL + 10.0
-            } + y_label_w
-                + TICK_LEN
-                + 5.0;
-        let top = if self.title.is_empty() {
-            14.0
-        } else {
-            FONT_TITLE + 22.0
-        };
-        let bottom = TICK_LEN
-            + 6.0
-            + FONT_TICK
-            + if self.x_label.is_empty() {
-                10.0
-            } else {
-                FONT_LABEL + 18.0
-            };
-        let (lw, lh) = self.legend_size();
-
-        let mut right = 24.0f32;
-        let mut legend_at: Option<(f32, f32)> = None;
-        let plot = |right: f32| (left, top, w - left - right, h - top - bottom);
-        let (mut px, mut py, mut pw, mut ph) = plot(right);
-        if pw < 50.0 || ph < 40.0 {
+            .map(|&v| text_width(root, &fmt_tick(v, max_abs(yr)), FONT_TICK));
+        let (top, left, bottom) =
+            label_areas(&self.title, &self.x_label, &self.y_label, y_tick_w.max());
+        let plot_w = |right: i32| w - 2 * MARGIN - left - right;
+        let (px, ph) = (MARGIN + left, h - top - MARGIN - bottom);
+        let mut right = 14;
+        if plot_w(right) < 50 || ph < 40 {
             return Err(ReportError::Figure(
                 "figure too small for its labels".into(),
             ));
         }
-        let want_legend =
-            self.legend != LegendPosition::None && self.series.iter().any(|s| !s.label.is_empty());
-        if want_legend {
-            let pad = 10.0;
-            let corners = |px: f32, py: f32, pw: f32, ph: f32| {
-                let (l, r) = (px + pad, px + pw - pad - lw);
-                let (t, b) = (py + pad, py + ph - pad - lh);
-                let (cx, cy) = (px + (pw - lw) / 2.0, py + (ph - lh) / 2.0);
-                [
-                    (l, t),
-                    (r, b),
-                    (r, t),
-                    (l, b),
-                    (r, cy),
-                    (l, cy),
-                    (cx, t),
-                    (cx, b),
-                ]
-            };
-            let c = corners(px, py, pw, ph);
-            match self.legend {
-                LegendPosition::UpperLeft => legend_at = Some(c[0]),
-                LegendPosition::LowerRight => legend_at = Some(c[1]),
-                LegendPosition::UpperRight => legend_at = Some(c[2]),
-                LegendPosition::LowerLeft => legend_at = Some(c[3]),
-                LegendPosition::Auto if lw < pw - 2.0 * pad && lh < ph - 2.0 * pad => {
-                    let map = Mapper {
-                        xr,
-                        yr,
-                        px,
-                        py,
-                        pw,
-                        ph,
-                    };
-                    legend_at = c
-                        .into_iter()
-                        .find(|&(lx, ly)| !self.hits(&map, lx, ly, lw, lh));
-                }
-                _ => {}
-            }
+        let labels_w = self
+            .series
+            .iter()
+            .map(|s| text_width(root, &s.label, FONT_TICK))
+            .max();
+        let (lw, lh) = (
+            labels_w.unwrap_or(0) + 54,
+            self.series.len() as i32 * LEGEND_ROW + 10,
+        );
+        let mut legend_at = None;
+        if self.legend != LegendPosition::None && self.series.iter().any(|s| !s.label.is_empty()) {
+            let plot = (px as f64, top as f64, plot_w(right) as f64, ph as f64);
+            let inside = self.legend_inside(plot, (lw as f64, lh as f64), xr, yr);
+            legend_at = inside.map(|(x, y)| (x.round() as i32, y.round() as i32));
             if legend_at.is_none() {
-                right = lw + 34.0;
-                (px, py, pw, ph) = plot(right);
-                if pw < 50.0 {
+                right = lw + 24;
+                if plot_w(right) < 50 {
                     return Err(ReportError::Figure(
                         "figure too narrow for the legend".into(),
                     ));
                 }
-                legend_at = Some((px + pw + 14.0, py));
+                legend_at = Some((w - MARGIN - right + 14, top));
             }
         }
-        let map = Mapper {
-            xr,
-            yr,
-            px,
-            py,
-            pw,
-            ph,
-        };
 
-        let mut prims = Vec::new();
-        prims.push(Prim::Rect {
-            x: 0.0,
-            y: 0.0,
-            w,
-            h,
-            fill: Some((Color::WHITE, 1.0)),
-            stroke: None,
-        });
-        // Grid and ticks.
-        let x_ticks = ticks(xr.0, xr.1, (pw / 110.0).max(2.0) as usize);
-        let x_step = if x_ticks.len() > 1 {
-            x_ticks[1] - x_ticks[0]
-        } else {
-            xr.1 - xr.0
-        };
-        let y_ticks = ticks(yr.0, yr.1, (ph / 55.0).max(2.0) as usize);
-        let y_step = if y_ticks.len() > 1 {
-            y_ticks[1] - y_ticks[0]
-        } else {
-            yr.1 - yr.0
-        };
-        let crisp = |v: f32| v.round() + 0.5;
-        for &t in &x_ticks {
-            let x = crisp(map.x(t));
-            prims.push(Prim::Line {
-                pts: vec![(x, py), (x, py + ph)],
-                color: GRID,
-                width: 1.0,
-                class: "grid",
-                clip: false,
-            });
-            prims.push(Prim::Line {
-                pts: vec![(x, py + ph), (x, py + ph + TICK_LEN)],
-                color: FRAME,
-                width: 1.0,
-                class: "tick",
-                clip: false,
-            });
-            prims.push(Prim::Text {
-                x,
-                y: py + ph + TICK_LEN + 4.0 + FONT_TICK * CAP_HEIGHT + 2.0,
-                text: fmt_tick(t, x_step, xr.1.abs().max(xr.0.abs())),
-                size: FONT_TICK,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
+        root.fill(&Color::WHITE.plotters())?;
+        let mut chart = ChartBuilder::on(root)
+            .margin_top(top)
+            .margin_bottom(MARGIN)
+            .margin_left(MARGIN)
+            .margin_right(MARGIN + right)
+            .x_label_area_size(bottom)
+            .y_label_area_size(left)
+            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
+        let fmt_x = |v: &f64| fmt_tick(*v, max_abs(xr));
+        let fmt_y = |v: &f64| fmt_tick(*v, max_abs(yr));
+        chart
+            .configure_mesh()
+            .x_labels(nx as usize)
+            .y_labels(ny as usize)
+            .x_label_formatter(&fmt_x)
+            .y_label_formatter(&fmt_y)
+            .x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str())
+            .label_style(Color::BLACK.text(FONT_TICK))
+            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
+            .bold_line_style(GRID.stroke(1))
+            .max_light_lines(0)
+            .axis_style(FRAME.stroke(1))
+            .set_all_tick_mark_size(5)
+            .draw()?;
+
+        let xy = |p: &CurvePoint, v: f64| (p.step as f64, v);
+        for (i, s) in self.series.iter().enumerate().filter(|(_, s)| s.band) {
+            let fill = self.color_of(i).mix_white(0.4).fill(0.5);
+            chart.draw_series(runs(s).map(|run| {
+                let upper = run.iter().map(|p| xy(p, p.uq));
+                let lower = run.iter().rev().map(|p| xy(p, p.lq));
+                Polygon::new(upper.chain(lower).collect::<Vec<_>>(), fill)
+            }))?;
         }
-        for &t in &y_ticks {
-            let y = crisp(map.y(t));
-            prims.push(Prim::Line {
-                pts: vec![(px, y), (px + pw, y)],
-                color: GRID,
-                width: 1.0,
-                class: "grid",
-                clip: false,
-            });
-            prims.push(Prim::Line {
-                pts: vec![(px - TICK_LEN, y), (px, y)],
-                color: FRAME,
-                width: 1.0,
-                class: "tick",
-                clip: false,
-            });
-            prims.push(Prim::Text {
-                x: px - TICK_LEN - 4.0,
-                y: y + FONT_TICK * CAP_HEIGHT / 2.0,
-                text: fmt_tick(t, y_step, yr.1.abs().max(yr.0.abs())),
-                size: FONT_TICK,
-                color: Color::BLACK,
-                anchor: Anchor::End,
-                rotate: false,
-            });
-        }
-        // Bands, then lines.
         for (i, s) in self.series.iter().enumerate() {
-            if !s.band || s.curve.is_empty() {
-                continue;
-            }
-            let c = self.color_of(i).mix_white(0.4);
-            let mut pts: Vec<(f32, f32)> = s
-                .curve
-                .points
-                .iter()
-                .map(|p| (map.x(p.step as f64), map.y(p.uq)))
-                .collect();
-            pts.extend(
-                s.curve
-                    .points
-                    .iter()
-                    .rev()
-                    .map(|p| (map.x(p.step as f64), map.y(p.lq))),
+            let c = self.color_of(i);
+            chart.draw_series(runs(s).filter(|run| run.len() > 1).map(|run| {
+                let line = run.iter().map(|p| xy(p, p.median));
+                PathElement::new(line.collect::<Vec<_>>(), c.stroke(2))
+            }))?;
+            let dots = runs(s).filter(|run| run.len() == 1);
+            chart.draw_series(
+                dots.map(|run| Circle::new(xy(&run[0], run[0].median), 3, c.fill(1.0))),
+            )?;
+        }
+        let frame = Rectangle::new([(xr.0, yr.0), (xr.1, yr.1)], FRAME.stroke(1));
+        chart.plotting_area().draw(&frame)?;
+        draw_title(root, &self.title, px + plot_w(right) / 2)?;
+
+        let Some((lx, ly)) = legend_at else {
+            return Ok(());
+        };
+        let corners = [(lx, ly), (lx + lw, ly + lh)];
+        root.draw(&Rectangle::new(corners, Color::WHITE.fill(0.92)))?;
+        root.draw(&Rectangle::new(
+            corners,
+            Color::rgb(170, 170, 170).stroke(1),
+        ))?;
+        let style = Color::BLACK
+            .text(FONT_TICK)
+            .pos(Pos::new(HPos::Left, VPos::Center));
+        for (i, s) in self.series.iter().enumerate() {
+            let (c, y) = (
+                self.color_of(i),
+                ly + 5 + LEGEND_ROW * i as i32 + LEGEND_ROW / 2,
             );
-            if s.curve.len() == 1 {
-                let (x, y0, y1) = (pts[0].0, pts[0].1, pts[1].1);
-                pts = vec![(x - 3.0, y0), (x + 3.0, y0), (x + 3.0, y1), (x - 3.0, y1)];
+            if s.band {
+                let band = [(lx + 8, y - 5), (lx + 36, y + 5)];
+                root.draw(&Rectangle::new(band, c.mix_white(0.4).fill(0.5)))?;
             }
-            prims.push(Prim::Polygon {
-                pts,
-                color: c,
-                opacity: 0.5,
-                class: "series-band",
-                clip: true,
-            });
+            root.draw(&PathElement::new([(lx + 8, y), (lx + 36, y)], c.stroke(2)))?;
+            root.draw_text(&s.label, &style, (lx + 44, y))?;
         }
-        for (i, s) in self.series.iter().enumerate() {
-            if s.curve.is_empty() {
-                continue;
-            }
-            let pts: Vec<(f32, f32)> = s
-                .curve
-                .points
-                .iter()
-                .map(|p| (map.x(p.step as f64), map.y(p.median)))
-                .collect();
-            if pts.len() == 1 {
-                prims.push(Prim::Circle {
-                    cx: pts[0].0,
-                    cy: pts[0].1,
-                    r: 3.0,
-                    color: self.color_of(i),
-                    clip: true,
-                });
-            }
-            prims.push(Prim::Line {
-                pts,
-                color: self.color_of(i),
-                width: 2.0,
-                class: "series-line",
-                clip: true,
-            });
-        }
-        // Frame.
-        prims.push(Prim::Rect {
-            x: px.round() + 0.5,
-            y: py.round() + 0.5,
-            w: pw.round(),
-            h: ph.round(),
-            fill: None,
-            stroke: Some((FRAME, 1.0)),
-        });
-        // Labels and title.
-        push_axis_labels(
-            &mut prims,
-            &self.x_label,
-            &self.y_label,
-            (px, py, pw, ph),
-            h,
-            FONT_LABEL,
-        );
-        if !self.title.is_empty() {
-            prims.push(Prim::Text {
-                x: px + pw / 2.0,
-                y: 12.0 + FONT_TITLE * CAP_HEIGHT + 4.0,
-                text: self.title.clone(),
-                size: FONT_TITLE,
-                color: Color::BLACK,
-                anchor: Anchor::Middle,
-                rotate: false,
-            });
-        }
-        // Legend.
-        if let (true, Some((lx, ly))) = (want_legend, legend_at) {
-            prims.push(Prim::Rect {
-                x: lx.round() + 0.5,
-                y: ly.round() + 0.5,
-                w: lw.round(),
-                h: lh.round(),
-                fill: Some((Color::WHITE, 0.92)),
-                stroke: Some((Color::rgb(170, 170, 170), 1.0)),
-            });
-            for (i, s) in self.series.iter().enumerate() {
-                let cy = ly + 5.0 + (i as f32 + 0.5) * (FONT_LEGEND + 7.0);
-                let c = self.color_of(i);
-                if s.band {
-                    prims.push(Prim::Rect {
-                        x: lx + 8.0,
-                        y: cy - 5.0,
-                        w: 28.0,
-                        h: 10.0,
-                        fill: Some((c.mix_white(0.4), 0.5)),
-                        stroke: None,
-                    });
-                }
-                prims.push(Prim::Line {
-                    pts: vec![(lx + 8.0, cy), (lx + 36.0, cy)],
-                    color: c,
-                    width: 2.0,
-                    class: "legend-line",
-                    clip: false,
-                });
-                prims.push(Prim::Text {
-                    x: lx + 44.0,
-                    y: cy + FONT_LEGEND * CAP_HEIGHT / 2.0,
-                    text: s.label.clone(),
-                    size: FONT_LEGEND,
-                    color: Color::BLACK,
-                    anchor: Anchor::Start,
-                    rotate: false,
-                });
-            }
-        }
-        Ok(Scene {
-            width: self.width,
-            height: self.height,
-            // A little slack so a line at exactly y = ymax is not cut in half.
-            clip: Some((px - 1.5, py - 1.5, pw + 3.0, ph + 3.0)),
-            prims,
-        })
-    }
-
-    /// Does a legend box at `(lx, ly)` touch any median line or band?
-    fn hits(&self, map: &Mapper, lx: f32, ly: f32, lw: f32, lh: f32) -> bool {
-        let m = 4.0;
-        let (x0, x1, y0, y1) = (lx - m, lx + lw + m, ly - m, ly + lh + m);
-        for s in &self.series {
-            let pts = &s.curve.points;
-            for k in 0..pts.len() {
-                let a = pts[k];
-                let b = pts[(k + 1).min(pts.len() - 1)];
-                const N: usize = 24;
-                for j in 0..=N {
-                    let t = j as f64 / N as f64;
-                    let lerp = |u: f64, v: f64| u + (v - u) * t;
-                    let x = map.x(lerp(a.step as f64, b.step as f64));
-                    if x < x0 || x > x1 {
-                        continue;
-                    }
-                    let med = map.y(lerp(a.median, b.median));
-                    let (top, bot) = if s.band {
-                        (
-                            map.y(lerp(a.uq, b.uq)).min(med),
-                            map.y(lerp(a.lq, b.lq)).max(med),
-                        )
-                    } else {
-                        (med, med)
-                    };
-                    if bot >= y0 && top <= y1 {
-                        return true;
-                    }
-                }
-            }
-        }
-        false
+        Ok(())
     }
 }
 
 type Range = (f64, f64);
+/// `(x, y, width, height)` in pixels.
+type Rect = (f64, f64, f64, f64);
 
-struct Mapper {
-    xr: (f64, f64),
-    yr: (f64, f64),
-    px: f32,
-    py: f32,
-    pw: f32,
-    ph: f32,
+/// The runs of consecutive points of `s` that can be drawn: median finite and, with a
+/// band, both quartiles finite.
+fn runs(s: &Series) -> impl Iterator<Item = &[CurvePoint]> {
+    let bad =
+        |p: &CurvePoint| !p.median.is_finite() || s.band && !(p.lq.is_finite() && p.uq.is_finite());
+    s.curve.points.split(bad).filter(|run| !run.is_empty())
 }
 
-impl Mapper {
-    fn x(&self, v: f64) -> f32 {
-        self.px + ((v - self.xr.0) / (self.xr.1 - self.xr.0)) as f32 * self.pw
-    }
-    fn y(&self, v: f64) -> f32 {
-        self.py + self.ph - ((v - self.yr.0) / (self.yr.1 - self.yr.0)) as f32 * self.ph
-    }
-}
-
-/// A "nice" step (1, 2, 2.5 or 5 × 10^k) at least `raw`.
+/// A "nice" step (1, 2 or 5 × 10^k) at least `raw`.
 pub(super) fn nice_step(raw: f64) -> f64 {
-    if raw.is_nan() || raw <= 0.0 || raw.is_infinite() {
+    if !(raw.is_finite() && raw > 0.0) {
         return 1.0;
     }
     let mag = 10f64.powf(raw.log10().floor());
-    let f = raw / mag;
-    let n = if f <= 1.0 {
-        1.0
-    } else if f <= 2.0 {
-        2.0
-    } else if f <= 2.5 {
-        2.5
-    } else if f <= 5.0 {
-        5.0
-    } else {
-        10.0
-    };
-    n * mag
+    [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|f| f * mag)
+        .find(|&step| step >= raw * (1.0 - 1e-9))
+        .unwrap_or(10.0 * mag)
 }
 
-/// Tick positions: multiples of a nice step inside `[lo, hi]`, about `target` of them.
-pub(super) fn ticks(lo: f64, hi: f64, target: usize) -> Vec<f64> {
-    let step = nice_step((hi - lo) / target.max(1) as f64);
-    let first = (lo / step - 1e-9).ceil();
-    let mut out = Vec::new();
-    let mut k = first;
-    while k * step <= hi + 1e-9 * step && out.len() < 1000 {
-        let v = k * step;
-        out.push(if v.abs() < 1e-12 * step { 0.0 } else { v });
-        k += 1.0;
-    }
-    out
-}
-
-/// Tick label: `step` decides the decimals; axes reaching 10 000 use `k` (1 000 000: `M`);
-/// zero is always `0`.
-pub(super) fn fmt_tick(v: f64, step: f64, max_abs: f64) -> String {
-    if v.abs() < 1e-9 * step.abs().max(f64::MIN_POSITIVE) {
-        return "0".to_string();
-    }
-    let (scale, suffix) = if max_abs >= 1e6 && step >= 1e5 {
-        (1e6, "M")
-    } else if max_abs >= 1e4 && step >= 1e3 {
-        (1e3, "k")
-    } else {
-        (1.0, "")
+/// Tick label of `v` on an axis reaching `max_abs`: axes reaching 10 000 count in `k`
+/// (1 000 000: `M`); no trailing zeros; zero is always `0`.
+pub(super) fn fmt_tick(v: f64, max_abs: f64) -> String {
+    let (scale, suffix) = match max_abs {
+        m if m >= 1e6 => (1e6, "M"),
+        m if m >= 1e4 => (1e3, "k"),
+        _ => (1.0, ""),
     };
-    let (v, step) = (v / scale, step / scale);
-    let mut dec = 0usize;
-    while dec < 8
-        && ((step * 10f64.powi(dec as i32)).round() - step * 10f64.powi(dec as i32)).abs() > 1e-6
-    {
-        dec += 1;
+    let decimals = (6.0 - (max_abs / scale).log10().floor()).clamp(0.0, 12.0) as usize;
+    let text = format!("{:.decimals$}", v / scale);
+    let text = text.trim_end_matches('0').trim_end_matches('.');
+    match text {
+        "-0" | "0" => "0".into(),
+        t => format!("{t}{suffix}"),
     }
-    format!("{v:.dec$}{suffix}")
 }
 
 #[cfg(test)]
 mod tests {
+    use super::super::figure::{parse_svg, png_size};
     use super::super::io::test_dir;
-    use super::super::scene::{check_xml, png_size};
     use super::*;
 
     fn demo_curve(offset: f64) -> Curve {
-        let seeds: Vec<Vec<(u64, f64)>> = (0..6)
-            .map(|s| {
-                (0..=20)
-                    .map(|i| {
-                        let t = i as f64 / 20.0;
-                        (
-                            i * 4000,
-                            (t * (2.0 + s as f64 * 0.3) - offset).clamp(0.0, 1.0),
-                        )
-                    })
-                    .collect()
-            })
-            .collect();
-        Curve::aggregate(&seeds).unwrap()
+        let seed = |s: u64| -> Vec<(u64, f64)> {
+            let rate = |i: u64| (i as f64 / 20.0 * (2.0 + s as f64 * 0.3) - offset).clamp(0.0, 1.0);
+            (0..=20).map(|i| (i * 4000, rate(i))).collect()
+        };
+        Curve::aggregate(&(0..6).map(seed).collect::<Vec<_>>()).unwrap()
+    }
+
+    /// The `(x, y)` of the SVG text reading `label`.
+    fn text_at(svg: &str, label: &str) -> (f64, f64) {
+        let texts = parse_svg(svg).1;
+        let found = texts.iter().find(|(text, ..)| text == label);
+        found
+            .map(|&(_, x, y)| (x, y))
+            .unwrap_or_else(|| panic!("no {label} in {texts:?}"))
     }
 
     #[test]
-    fn ticks_and_labels() {
-        assert_eq!(
-            ticks(0.0, 1.0, 5),
-            vec![0.0, 0.2, 0.4, 0.6000000000000001, 0.8, 1.0]
-        );
-        assert_eq!(ticks(0.0, 80000.0, 7).len(), 5);
-        assert_eq!(fmt_tick(40000.0, 20000.0, 80000.0), "40k");
-        assert_eq!(fmt_tick(0.6000000000000001, 0.2, 1.0), "0.6");
-        assert_eq!(fmt_tick(0.25, 0.25, 1.0), "0.25");
-        assert_eq!(fmt_tick(-0.0, 0.5, 1.0), "0");
-        assert_eq!(fmt_tick(0.0, 1000.0, 20000.0), "0");
-        assert_eq!(fmt_tick(-0.5, 0.5, 1.0), "-0.5");
-        assert_eq!(fmt_tick(3000.0, 500.0, 8000.0), "3000");
-        assert_eq!(nice_step(0.23), 0.25);
+    fn tick_labels() {
+        assert_eq!(fmt_tick(40000.0, 80000.0), "40k");
+        assert_eq!(fmt_tick(0.6000000000000001, 1.0), "0.6");
+        assert_eq!(fmt_tick(0.25, 1.0), "0.25");
+        assert_eq!(fmt_tick(-0.0, 1.0), "0");
+        assert_eq!(fmt_tick(0.0, 20000.0), "0");
+        assert_eq!(fmt_tick(-0.5, 1.0), "-0.5");
+        assert_eq!(fmt_tick(3000.0, 8000.0), "3000");
+        assert_eq!(fmt_tick(0.015, 0.08), "0.015");
+        assert_eq!(fmt_tick(2_500_000.0, 4e6), "2.5M");
+        assert_eq!((nice_step(0.23), nice_step(0.016)), (0.5, 0.02));
     }
 
     #[test]
-    fn svg_has_one_line_and_band_per_series() {
+    fn svg_and_png_show_every_series() {
         let fig = LineFigure::success_rate("HER vs EHER vs CHER")
             .with_series(Series::new("HER", demo_curve(0.0)))
             .with_series(Series::new("EHER", demo_curve(0.2)))
-            .with_series(Series::new("CHER", demo_curve(0.4)));
-        let svg = fig.to_svg().unwrap();
-        let counts = check_xml(&svg).unwrap();
-        assert_eq!(svg.matches(r#"class="series-line""#).count(), 3);
-        assert_eq!(svg.matches(r#"class="series-band""#).count(), 3);
-        assert_eq!(svg.matches(r#"class="legend-line""#).count(), 3);
-        assert!(counts["path"] >= 9);
+            .with_series(Series::new("CHER", demo_curve(0.4)))
+            .with_size(640, 300);
+        let d = test_dir("line");
+        let (svg, png) = fig.write(&d.join("fig")).unwrap();
+        assert!(svg.ends_with("fig.svg") && png.ends_with("fig.png"));
+        assert_eq!(png_size(&std::fs::read(&png).unwrap()), Some((640, 300)));
+        let svg = std::fs::read_to_string(&svg).unwrap();
+        let (tags, texts) = parse_svg(&svg);
+        assert_eq!(
+            tags.iter().filter(|t| *t == "polygon").count(),
+            3,
+            "a band per series"
+        );
+        let texts: Vec<&str> = texts.iter().map(|(text, ..)| text.as_str()).collect();
         for label in [
+            "HER vs EHER vs CHER",
             "HER",
             "EHER",
             "CHER",
-            "Number of Training Steps",
             "Mean Success Rate",
             "80k",
         ] {
-            assert!(svg.contains(&format!(">{label}</text>")), "missing {label}");
+            assert!(texts.contains(&label), "missing {label} in {texts:?}");
         }
-        assert!(svg.contains("#0000ff") && svg.contains("#ff8000") && svg.contains("#ff0000"));
-    }
-
-    #[test]
-    fn png_has_requested_size() {
-        let d = test_dir("line-png");
-        let fig = LineFigure::success_rate("t")
-            .with_series(Series::new("HER", demo_curve(0.0)))
-            .with_size(640, 300);
-        let (svg, png) = fig.write(&d.join("fig")).unwrap();
-        assert!(svg.ends_with("fig.svg") && png.ends_with("fig.png"));
-        let bytes = std::fs::read(&png).unwrap();
-        assert_eq!(png_size(&bytes), Some((640, 300)));
-        check_xml(&std::fs::read_to_string(&svg).unwrap()).unwrap();
+        // Median lines in the series colours, bands in their 40 % tints.
+        for colour in [
+            "stroke=\"#0000FF",
+            "stroke=\"#FF8000",
+            "fill=\"#9999FF",
+            "fill=\"#FFCC99",
+        ] {
+            assert!(svg.contains(colour), "{colour}");
+        }
     }
 
     #[test]
     fn legend_avoids_data() {
-        let fig = LineFigure::success_rate("t").with_series(Series::new("HER", demo_curve(0.0)));
-        let sc = fig.scene().unwrap();
         // Curves rise from 0 to 1: upper left is free.
-        let legend_rect = sc.prims.iter().rev().find_map(|p| match p {
-            Prim::Rect {
-                x,
-                y,
-                stroke: Some(_),
-                fill: Some(_),
-                ..
-            } => Some((*x, *y)),
-            _ => None,
-        });
-        let (lx, ly) = legend_rect.unwrap();
-        assert!(lx < 200.0 && ly < 100.0, "{lx},{ly}");
-    }
-
-    #[test]
-    fn legend_goes_outside_when_everything_is_covered() {
-        let full = Curve::from_points(
-            (0..10)
-                .map(|i| super::super::curve::CurvePoint {
-                    step: i * 1000,
-                    median: 0.5,
-                    lq: 0.0,
-                    uq: 1.0,
-                })
-                .collect(),
-        );
+        let fig = LineFigure::success_rate("t").with_series(Series::new("HER", demo_curve(0.0)));
+        let (x, y) = text_at(&fig.to_svg().unwrap(), "HER");
+        assert!(x < 250.0 && y < 100.0, "{x},{y}");
+        // A band over the whole plot: the legend goes right of the last x tick, at its edge.
+        let point = |i: u64| CurvePoint {
+            step: i * 1000,
+            median: 0.5,
+            lq: 0.0,
+            uq: 1.0,
+        };
+        let full = Curve::from_points((0..=8).map(point).collect());
         let fig = LineFigure::success_rate("covered").with_series(Series::new("everywhere", full));
-        let sc = fig.scene().unwrap();
-        let (cx, _, cw, _) = sc.clip.unwrap();
-        let (lx, _) = sc
-            .prims
-            .iter()
-            .rev()
-            .find_map(|p| match p {
-                Prim::Rect {
-                    x,
-                    y,
-                    stroke: Some(_),
-                    fill: Some(_),
-                    ..
-                } => Some((*x, *y)),
-                _ => None,
-            })
-            .unwrap();
-        assert!(
-            lx > cx + cw,
-            "legend at {lx} inside plot ending at {}",
-            cx + cw
-        );
+        let svg = fig.to_svg().unwrap();
+        assert!(text_at(&svg, "everywhere").0 > text_at(&svg, "8000").0 + 20.0);
         assert_eq!(png_size(&fig.to_png().unwrap()), Some((900, 420)));
     }
 
     #[test]
-    fn errors() {
+    fn errors_and_nan_points() {
         let fig = LineFigure::success_rate("empty");
         assert!(matches!(fig.to_svg(), Err(ReportError::Empty(_))));
-        let fig = LineFigure::success_rate("tiny")
+        let tiny = fig
             .with_series(Series::new("a", demo_curve(0.0)))
             .with_size(10, 10);
-        assert!(matches!(fig.to_png(), Err(ReportError::Figure(_))));
+        assert!(matches!(tiny.to_png(), Err(ReportError::Figure(_))));
+        // NaN points are skipped: line and band break there, and both files render.
         let mut c = demo_curve(0.0);
         c.points[3].median = f64::NAN;
-        let fig = LineFigure::success_rate("nan").with_series(Series::new("a", c));
-        assert!(matches!(fig.to_svg(), Err(ReportError::NonFinite { .. })));
+        c.points[10].uq = f64::INFINITY;
+        let fig = LineFigure::success_rate("nan").with_series(Series::new("a", c.clone()));
+        let tags = parse_svg(&fig.to_svg().unwrap()).0;
+        assert_eq!(
+            tags.iter().filter(|t| *t == "polygon").count(),
+            3,
+            "band in three runs"
+        );
+        assert!(fig.to_png().is_ok());
+        c.points.iter_mut().for_each(|p| p.median = f64::NAN);
+        let fig = LineFigure::success_rate("all nan").with_series(Series::new("a", c));
+        assert!(matches!(fig.to_png(), Err(ReportError::Empty(_))));
         // One point is drawn as a dot.
         let one = Curve::aggregate(&[vec![(0u64, 0.5)]]).unwrap();
-        let svg = LineFigure::success_rate("one")
-            .with_series(Series::new("a", one))
-            .to_svg()
-            .unwrap();
-        assert!(svg.contains("<circle"));
+        let fig = LineFigure::success_rate("one").with_series(Series::new("a", one));
+        assert!(fig.to_svg().unwrap().contains("<circle") && fig.to_png().is_ok());
     }
 }

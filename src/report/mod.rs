@@ -1,7 +1,7 @@
 //! Learning-curve aggregation, CSV output and paper-style figures.
 //!
 //! This module is self-contained (it only uses `self::`/`super::` paths and the external
-//! crates `thiserror`, `tiny-skia` and `ttf-parser`).
+//! crates `thiserror`, `plotters` (with `plotters-backend`), `ab_glyph` and `png`).
 //!
 //! * [`Curve`]: per-seed series of `(training_step, value)` → rows
 //!   `(step, median, lq, uq)`. Quartiles use linear interpolation between order
@@ -12,9 +12,9 @@
 //!   Every file is written to a temporary file in the same directory and then renamed
 //!   over the target, so an error never leaves a half-written or truncated file behind.
 //! * [`LineFigure`]: median line + translucent inter-quartile band per series, legend,
-//!   axis labels, title, ticks and grid, as SVG (hand-written text) and PNG (rasterised
-//!   with `tiny-skia`, text drawn from the embedded DejaVu Sans via `ttf-parser`, so the
-//!   PNG looks the same on every machine).
+//!   axis labels, title, ticks and grid, drawn with `plotters` as SVG (its SVG back end)
+//!   and PNG (its bitmap back end, text from the embedded DejaVu Sans, so the PNG looks
+//!   the same on every machine; encoded with `png`). NaN points are skipped.
 //! * [`Heatmap`]: a value per cell, numbers written in the cells, colour bar; e.g. the
 //!   paper's DigitFlip difficulty map ([`Heatmap::digitflip`], rows n = 3..=9,
 //!   columns r = 1..=9).
@@ -41,10 +41,10 @@
 mod csv;
 mod curve;
 mod error;
+mod figure;
 mod heatmap;
 mod io;
 mod line;
-mod scene;
 
 pub use self::csv::{
     LongRow, LongTable, PAPER_METRICS, SeedSeries, curve_csv_string, read_curve_csv,
@@ -52,7 +52,7 @@ pub use self::csv::{
 };
 pub use self::curve::{Curve, CurvePoint, percentile_linear, quartiles};
 pub use self::error::ReportError;
+pub use self::figure::{Color, PAPER_COLORS};
 pub use self::heatmap::{Heatmap, digitflip_log10_state_space};
 pub use self::io::write_atomic;
 pub use self::line::{LegendPosition, LineFigure, Series};
-pub use self::scene::{Color, PAPER_COLORS};

@@ -1,0 +1,444 @@
+//! What every figure shares: colours, the embedded font, and the two `plotters` back ends
+//! (SVG text; PNG from the bitmap back end, encoded with `png`).
+//!
+//! The font is DejaVu Sans, embedded and registered with `plotters`' `ab_glyph` font
+//! table, so text is measured the same for both back ends and the PNG looks the same on
+//! every machine, with or without system fonts.
+
+use std::path::{Path, PathBuf};
+use std::sync::Once;
+
+use ab_glyph::{Font, FontRef, ScaleFont, point};
+use plotters::coord::Shift;
+use plotters::prelude::{
+    BitMapBackend, DrawingArea, DrawingBackend, FontStyle, IntoDrawingArea, RGBColor, SVGBackend,
+    ShapeStyle, TextStyle,
+};
+use plotters::style::Color as _;
+use plotters::style::text_anchor::{HPos, Pos, VPos};
+use plotters_backend::{BackendColor, BackendCoord, BackendTextStyle, DrawingErrorKind};
+
+use super::error::ReportError;
+use super::io::write_atomic;
+
+/// The embedded font (DejaVu Sans; licence in `DejaVuSans-LICENSE.txt`).
+static FONT_BYTES: &[u8] = include_bytes!("DejaVuSans.ttf");
+/// The name the font is registered under; SVG files carry it as their font list.
+const FAMILY: &str = "DejaVu Sans, Verdana, Bitstream Vera Sans, sans-serif";
+
+/// An sRGB colour.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Color {
+    /// Red.
+    pub r: u8,
+    /// Green.
+    pub g: u8,
+    /// Blue.
+    pub b: u8,
+}
+
+impl Color {
+    /// A colour from its components.
+    pub const fn rgb(r: u8, g: u8, b: u8) -> Self {
+        Color { r, g, b }
+    }
+    /// Black.
+    pub const BLACK: Color = Color::rgb(0, 0, 0);
+    /// White.
+    pub const WHITE: Color = Color::rgb(255, 255, 255);
+
+    /// `#rrggbb`.
+    pub fn hex(self) -> String {
+        format!("#{:02x}{:02x}{:02x}", self.r, self.g, self.b)
+    }
+
+    /// `t` of this colour mixed with `1 - t` of white (pgf/xcolor's `color!40` is
+    /// `mix_white(0.4)`).
+    pub fn mix_white(self, t: f32) -> Color {
+        self.lerp(Color::WHITE, 1.0 - t)
+    }
+
+    /// Linear interpolation between two colours.
+    pub fn lerp(self, other: Color, t: f32) -> Color {
+        let m = |a: u8, b: u8| {
+            (a as f32 + (b as f32 - a as f32) * t)
+                .round()
+                .clamp(0.0, 255.0) as u8
+        };
+        Color::rgb(m(self.r, other.r), m(self.g, other.g), m(self.b, other.b))
+    }
+
+    /// Relative luminance in `[0, 1]` (Rec. 709 weights on sRGB values; good enough to
+    /// pick black or white text).
+    pub fn luminance(self) -> f32 {
+        (0.2126 * self.r as f32 + 0.7152 * self.g as f32 + 0.0722 * self.b as f32) / 255.0
+    }
+
+    pub(super) fn plotters(self) -> RGBColor {
+        RGBColor(self.r, self.g, self.b)
+    }
+
+    /// A fill of this colour at opacity `alpha`.
+    pub(super) fn fill(self, alpha: f64) -> ShapeStyle {
+        self.plotters().mix(alpha).filled()
+    }
+
+    /// A `width` pixels wide stroke of this colour.
+    pub(super) fn stroke(self, width: u32) -> ShapeStyle {
+        self.plotters().stroke_width(width)
+    }
+
+    /// Text of this colour in the embedded font; `size` is `plotters`' font size (the SVG
+    /// font size is `size / 1.24`).
+    pub(super) fn text(self, size: f64) -> TextStyle<'static> {
+        static REGISTER: Once = Once::new();
+        // A font that fails to register shows up as a rendering error when text is drawn.
+        REGISTER.call_once(|| {
+            let _ = plotters::style::register_font(FAMILY, FontStyle::Normal, FONT_BYTES);
+        });
+        let mut style = TextStyle::from((FAMILY, size));
+        style.color = self.plotters().to_backend_color();
+        style
+    }
+}
+
+/// The paper's series colours, in the order its figures use them (pgfplots/xcolor
+/// `blue`, `orange`, `red`, then `green!60!black`, `violet`, `brown`, `cyan!70!black`,
+/// `magenta`, `gray`, `black`).
+pub const PAPER_COLORS: [Color; 10] = [
+    Color::rgb(0, 0, 255),
+    Color::rgb(255, 128, 0),
+    Color::rgb(255, 0, 0),
+    Color::rgb(0, 153, 0),
+    Color::rgb(128, 0, 128),
+    Color::rgb(191, 128, 64),
+    Color::rgb(0, 179, 179),
+    Color::rgb(255, 0, 255),
+    Color::rgb(128, 128, 128),
+    Color::rgb(0, 0, 0),
+];
+
+/// `plotters` font sizes: the SVG em is `size / 1.24` (17, 15 and 13 px).
+pub(super) const FONT_TITLE: f64 = 21.0;
+pub(super) const FONT_LABEL: f64 = 18.5;
+pub(super) const FONT_TICK: f64 = 16.0;
+/// Axes, ticks and frames.
+pub(super) const FRAME: Color = Color::rgb(40, 40, 40);
+/// Space between the figure's edge and its labels.
+pub(super) const MARGIN: i32 = 10;
+
+/// The width of `text` at font size `size`, in pixels.
+pub(super) fn text_width<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    text: &str,
+    size: f64,
+) -> i32 {
+    let style = Color::BLACK.text(size);
+    root.estimate_text_size(text, &style)
+        .map_or(0, |(w, _)| w as i32)
+}
+
+/// The top margin and the left and bottom label areas of a plot with `title`, y tick
+/// labels up to `tick_w` wide and the axis descriptions `x_label` and `y_label`.
+pub(super) fn label_areas(
+    title: &str,
+    x_label: &str,
+    y_label: &str,
+    tick_w: Option<i32>,
+) -> (i32, i32, i32) {
+    let desc = |s: &str| {
+        if s.is_empty() {
+            0
+        } else {
+            FONT_LABEL as i32 + 4
+        }
+    };
+    let top = if title.is_empty() {
+        14
+    } else {
+        FONT_TITLE as i32 + 20
+    };
+    (
+        top,
+        tick_w.unwrap_or(0) + 12 + desc(y_label),
+        FONT_TICK as i32 + 12 + desc(x_label),
+    )
+}
+
+/// Draws `title` (if any) at the top, centred on `x`.
+pub(super) fn draw_title<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    title: &str,
+    x: i32,
+) -> Result<(), ReportError> {
+    if !title.is_empty() {
+        let style = Color::BLACK
+            .text(FONT_TITLE)
+            .pos(Pos::new(HPos::Center, VPos::Top));
+        root.draw_text(title, &style, (x, 12))?;
+    }
+    Ok(())
+}
+
+/// A figure that draws itself on either back end.
+pub(super) trait Figure {
+    /// Width and height in pixels.
+    fn size(&self) -> (u32, u32);
+    /// Checks the figure and draws it on `root`, which has [`Figure::size`].
+    fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), ReportError>;
+}
+
+fn checked_size(fig: &impl Figure) -> Result<(u32, u32), ReportError> {
+    let (w, h) = fig.size();
+    if !(200..=20000).contains(&w) || !(150..=20000).contains(&h) {
+        return Err(ReportError::Figure(format!(
+            "size {w}x{h} out of range (200..=20000 x 150..=20000)"
+        )));
+    }
+    Ok((w, h))
+}
+
+/// The SVG document of `fig`.
+pub(super) fn svg(fig: &impl Figure) -> Result<String, ReportError> {
+    let size = checked_size(fig)?;
+    let mut out = String::new();
+    {
+        let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
+        fig.draw(&root)?;
+        root.present()?;
+    }
+    Ok(out)
+}
+
+/// PNG bytes of `fig`; a rendering error names `path` (empty when no file is involved).
+pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError> {
+    let (w, h) = checked_size(fig)?;
+    let fail = |msg| ReportError::Render {
+        path: path.to_path_buf(),
+        msg,
+    };
+    let mut rgb = vec![0u8; 3 * w as usize * h as usize];
+    let root = Bitmap(BitMapBackend::with_buffer(&mut rgb, (w, h))).into_drawing_area();
+    let drawn = fig.draw(&root).and_then(|()| Ok(root.present()?));
+    drawn.map_err(|e| match e {
+        ReportError::Render { msg, .. } => fail(msg),
+        e => e,
+    })?;
+    drop(root);
+    let mut out = Vec::new();
+    let mut encoder = png::Encoder::new(&mut out, w, h);
+    encoder.set_color(png::ColorType::Rgb);
+    encoder.set_depth(png::BitDepth::Eight);
+    encoder
+        .write_header()
+        .and_then(|mut writer| writer.write_image_data(&rgb))
+        .map_err(|e| fail(format!("PNG encoding: {e}")))?;
+    Ok(out)
+}
+
+/// `plotters`' bitmap back end with its own text drawing: `plotters`' `ab_glyph` text
+/// puts every glyph on a whole pixel and drops its left side bearing (so "Tr" overlaps);
+/// here glyphs sit at their sub-pixel pen positions, sized and anchored as in the SVG.
+struct Bitmap<'a>(BitMapBackend<'a>);
+
+type BitmapError = <BitMapBackend<'static> as DrawingBackend>::ErrorType;
+type DrawResult = Result<(), DrawingErrorKind<BitmapError>>;
+
+impl DrawingBackend for Bitmap<'_> {
+    type ErrorType = BitmapError;
+    fn get_size(&self) -> (u32, u32) {
+        self.0.get_size()
+    }
+    fn ensure_prepared(&mut self) -> DrawResult {
+        self.0.ensure_prepared()
+    }
+    fn present(&mut self) -> DrawResult {
+        self.0.present()
+    }
+    fn draw_pixel(&mut self, point: BackendCoord, color: BackendColor) -> DrawResult {
+        self.0.draw_pixel(point, color)
+    }
+    fn draw_text<S: BackendTextStyle>(
+        &mut self,
+        text: &str,
+        style: &S,
+        pos: BackendCoord,
+    ) -> DrawResult {
+        let font = FontRef::try_from_slice(FONT_BYTES)
+            .map_err(|e| DrawingErrorKind::FontError(Box::new(e)))?;
+        // The SVG's font size is `size / 1.24` (an em); ab_glyph scales by line height.
+        let em = style.size() as f32 / 1.24;
+        let font =
+            font.as_scaled(em * font.height_unscaled() / font.units_per_em().unwrap_or(2048.0));
+        let (mut pen, mut prev, mut glyphs) = (0.0, None, Vec::new());
+        for c in text.chars() {
+            let id = font.glyph_id(c);
+            pen += prev.map_or(0.0, |p| font.kern(p, id));
+            glyphs.push((id, pen));
+            pen += font.h_advance(id);
+            prev = Some(id);
+        }
+        let dx = match style.anchor().h_pos {
+            HPos::Left => 0.0,
+            HPos::Center => -pen / 2.0,
+            HPos::Right => -pen,
+        };
+        // Baseline offsets of the SVG back end's `dy` (0.76 em, ±0.5 ex).
+        let dy = match style.anchor().v_pos {
+            VPos::Top => 0.76 * em,
+            VPos::Center => 0.27 * em,
+            VPos::Bottom => -0.27 * em,
+        };
+        let (color, turn) = (style.color(), style.transform());
+        for (id, x) in glyphs {
+            let glyph = id.with_scale_and_position(font.scale(), point(dx + x, dy));
+            let Some(outline) = font.outline_glyph(glyph) else {
+                continue;
+            };
+            let min = outline.px_bounds().min;
+            let mut result = Ok(());
+            outline.draw(|x, y, coverage| {
+                let (x, y) = turn.transform(min.x as i32 + x as i32, min.y as i32 + y as i32);
+                if result.is_ok() {
+                    result = self
+                        .0
+                        .draw_pixel((pos.0 + x, pos.1 + y), color.mix(coverage.into()));
+                }
+            });
+            result?;
+        }
+        Ok(())
+    }
+}
+
+/// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is replaced)
+/// and returns both paths.
+pub(super) fn write_both(
+    fig: &impl Figure,
+    stem: &Path,
+) -> Result<(PathBuf, PathBuf), ReportError> {
+    let (svg_path, png_path) = (stem.with_extension("svg"), stem.with_extension("png"));
+    write_atomic(&svg_path, svg(fig)?.as_bytes())?;
+    write_atomic(&png_path, &png(fig, &png_path)?)?;
+    Ok((svg_path, png_path))
+}
+
+/// The public file methods of a [`Figure`] type.
+macro_rules! figure_files {
+    ($t:ty) => {
+        impl $t {
+            /// The SVG document.
+            pub fn to_svg(&self) -> Result<String, ReportError> {
+                super::figure::svg(self)
+            }
+            /// PNG bytes, exactly `width × height` pixels.
+            pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
+                super::figure::png(self, std::path::Path::new(""))
+            }
+            /// Writes the SVG atomically.
+            pub fn write_svg(&self, path: &std::path::Path) -> Result<(), ReportError> {
+                super::io::write_atomic(path, self.to_svg()?.as_bytes())
+            }
+            /// Writes the PNG atomically.
+            pub fn write_png(&self, path: &std::path::Path) -> Result<(), ReportError> {
+                super::io::write_atomic(path, &super::figure::png(self, path)?)
+            }
+            /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
+            /// replaced) and returns both paths.
+            pub fn write(
+                &self,
+                stem: &std::path::Path,
+            ) -> Result<(std::path::PathBuf, std::path::PathBuf), ReportError> {
+                super::figure::write_both(self, stem)
+            }
+        }
+    };
+}
+pub(super) use figure_files;
+
+/// Decodes a PNG completely and returns its width and height.
+#[cfg(test)]
+pub(super) fn png_size(bytes: &[u8]) -> Option<(u32, u32)> {
+    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
+        .read_info()
+        .ok()?;
+    let mut buf = vec![0; reader.output_buffer_size()];
+    let info = reader.next_frame(&mut buf).ok()?;
+    Some((info.width, info.height))
+}
+
+/// Parses an SVG document (panics unless it is well-formed XML with an `<svg>` root):
+/// the tag names of its elements, and the trimmed text, `x` and `y` of each `<text>`.
+#[cfg(test)]
+pub(super) fn parse_svg(doc: &str) -> (Vec<String>, Vec<(String, f64, f64)>) {
+    let doc = roxmltree::Document::parse(doc).expect("well-formed SVG");
+    assert_eq!(doc.root_element().tag_name().name(), "svg");
+    let elements = doc.descendants().filter(|n| n.is_element());
+    let tags = elements
+        .clone()
+        .map(|n| n.tag_name().name().to_string())
+        .collect();
+    let number = |n: roxmltree::Node, a| {
+        n.attribute(a)
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(f64::NAN)
+    };
+    let texts = elements
+        .filter(|n| n.has_tag_name("text"))
+        .map(|n| {
+            (
+                n.text().unwrap_or("").trim().to_string(),
+                number(n, "x"),
+                number(n, "y"),
+            )
+        })
+        .collect();
+    (tags, texts)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn png_text_sits_where_the_svg_puts_it() {
+        let (mut svg, mut rgb) = (String::new(), vec![255u8; 3 * 200 * 100]);
+        let root = SVGBackend::with_string(&mut svg, (200, 100)).into_drawing_area();
+        let style = Color::BLACK.text(40.0).pos(Pos::new(HPos::Left, VPos::Top));
+        let measured = root.estimate_text_size("HET", &style).unwrap().0 as usize;
+        // DejaVu Sans advances H + E + T = 1.99 em; plotters measures at an em of 40 / 1.164.
+        assert!((64..=72).contains(&measured), "{measured}");
+        let png = Bitmap(BitMapBackend::with_buffer(&mut rgb, (200, 100))).into_drawing_area();
+        png.draw_text("HET", &style, (10, 10)).unwrap();
+        drop(png);
+        let ink: Vec<(usize, usize)> = (0..200 * 100)
+            .filter(|i| rgb[3 * i] < 128)
+            .map(|i| (i % 200, i / 200))
+            .collect();
+        let (x0, x1) = (
+            ink.iter().map(|p| p.0).min().unwrap(),
+            ink.iter().map(|p| p.0).max().unwrap(),
+        );
+        let (y0, y1) = (
+            ink.iter().map(|p| p.1).min().unwrap(),
+            ink.iter().map(|p| p.1).max().unwrap(),
+        );
+        // The em is 40 / 1.24 = 32.3 px: "H" starts 0.1 em right of the pen, the caps are
+        // 0.73 em tall and stand on the baseline 0.76 em below the anchor, as in the SVG.
+        assert!(
+            (12..=15).contains(&x0) && (68..=77).contains(&x1),
+            "{x0}..{x1}"
+        );
+        assert!(
+            (9..=13).contains(&y0) && (33..=35).contains(&y1),
+            "{y0}..{y1}"
+        );
+    }
+
+    #[test]
+    fn colours_mix() {
+        assert_eq!(PAPER_COLORS[0].mix_white(0.4), Color::rgb(153, 153, 255));
+        assert_eq!(Color::rgb(255, 128, 0).hex(), "#ff8000");
+        assert!(Color::BLACK.luminance() < 0.5 && Color::WHITE.luminance() > 0.5);
+    }
+}
