@@ -10,9 +10,10 @@ use std::sync::Once;
 
 use ab_glyph::{Font, FontRef, ScaleFont, point};
 use plotters::coord::Shift;
+use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::{
-    BitMapBackend, DrawingArea, DrawingBackend, FontStyle, IntoDrawingArea, RGBColor, SVGBackend,
-    ShapeStyle, TextStyle,
+    BitMapBackend, Cartesian2d, ChartBuilder, ChartContext, DrawingArea, DrawingBackend, FontStyle,
+    IntoDrawingArea, RGBColor, SVGBackend, ShapeStyle, TextStyle,
 };
 use plotters::style::Color as _;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -163,6 +164,25 @@ pub(super) fn label_areas(
         tick_w.unwrap_or(0) + 12 + desc(y_label),
         FONT_TICK as i32 + 12 + desc(x_label),
     )
+}
+
+/// The chart of a figure's plot area over `x` × `y`, on `root` cleared to white: the
+/// label areas `left` and `bottom`, and `top` and `right` (each plus [`MARGIN`]) around it.
+pub(super) fn plot_area<'a, DB: DrawingBackend>(
+    root: &'a DrawingArea<DB, Shift>,
+    (top, left, bottom, right): (i32, i32, i32, i32),
+    x: std::ops::Range<f64>,
+    y: std::ops::Range<f64>,
+) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, ReportError> {
+    root.fill(&Color::WHITE.plotters())?;
+    Ok(ChartBuilder::on(root)
+        .margin_top(top)
+        .margin_bottom(MARGIN)
+        .margin_left(MARGIN)
+        .margin_right(MARGIN + right)
+        .x_label_area_size(bottom)
+        .y_label_area_size(left)
+        .build_cartesian_2d(x, y)?)
 }
 
 /// Draws `title` (if any) at the top, centred on `x`.

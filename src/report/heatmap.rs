@@ -9,7 +9,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, figure_files, label_areas,
-    text_width,
+    plot_area, text_width,
 };
 use super::line::fmt_tick;
 
@@ -226,15 +226,12 @@ impl Figure for Heatmap {
             ));
         }
 
-        root.fill(&Color::WHITE.plotters())?;
-        let mut chart = ChartBuilder::on(root)
-            .margin_top(top)
-            .margin_bottom(MARGIN)
-            .margin_left(MARGIN)
-            .margin_right(MARGIN + right)
-            .x_label_area_size(bottom)
-            .y_label_area_size(left)
-            .build_cartesian_2d(0.0..nc as f64, 0.0..nr as f64)?;
+        let mut chart = plot_area(
+            root,
+            (top, left, bottom, right),
+            0.0..nc as f64,
+            0.0..nr as f64,
+        )?;
         chart
             .configure_mesh()
             .disable_mesh()

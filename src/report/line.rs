@@ -4,7 +4,7 @@
 use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::{
-    ChartBuilder, Circle, DrawingArea, DrawingBackend, PathElement, Polygon, Ranged, Rectangle,
+    Circle, DrawingArea, DrawingBackend, PathElement, Polygon, Ranged, Rectangle,
 };
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
@@ -12,7 +12,7 @@ use super::curve::{Curve, CurvePoint};
 use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, figure_files,
-    label_areas, text_width,
+    label_areas, plot_area, text_width,
 };
 
 /// One labelled curve of a [`LineFigure`].
@@ -334,15 +334,7 @@ impl Figure for LineFigure {
             }
         }
 
-        root.fill(&Color::WHITE.plotters())?;
-        let mut chart = ChartBuilder::on(root)
-            .margin_top(top)
-            .margin_bottom(MARGIN)
-            .margin_left(MARGIN)
-            .margin_right(MARGIN + right)
-            .x_label_area_size(bottom)
-            .y_label_area_size(left)
-            .build_cartesian_2d(xr.0..xr.1, yr.0..yr.1)?;
+        let mut chart = plot_area(root, (top, left, bottom, right), xr.0..xr.1, yr.0..yr.1)?;
         let fmt_x = |v: &f64| fmt_tick(*v, max_abs(xr));
         let fmt_y = |v: &f64| fmt_tick(*v, max_abs(yr));
         chart
