@@ -114,6 +114,25 @@ impl Default for RunConfig {
 }
 
 impl RunConfig {
+    /// The defaults for training on `env`: [`RunConfig::default`] with `env` set, and for
+    /// CLEVR-Play the paper's CLEVR-Play settings: Polyak averaging of the target network
+    /// after every update with tau = 0.05, and 50 cycles per epoch of the epsilon schedule.
+    /// Observations are the raw f32 physics state (CLEVR-Play has no one-hot form), not
+    /// normalised: the paper's stable-baselines DQN does not normalise them.
+    pub fn for_env(env: &str) -> RunConfig {
+        let mut config = RunConfig {
+            env: env.to_string(),
+            ..RunConfig::default()
+        };
+        if registry::parse(env).is_ok_and(|id| id == EnvId::ClevrPlay) {
+            config.dqn.target_update = crate::algo::TargetUpdate::Polyak;
+            config.dqn.tau = 0.05;
+            config.dqn.cycles_per_epoch = 50;
+            config.dqn.encoding = crate::env::Encoding::Raw;
+        }
+        config
+    }
+
     /// Parses a TOML config; unknown keys are errors naming the key.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
         toml::from_str(text).map_err(|error| Error::Message(format!("{origin}: {error}")))
@@ -292,7 +311,7 @@ impl RunConfig {
 /// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
 /// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
 /// `mixin-medium`, `igoal-easy`, `igoal-competent` (with `[held_out]` agents),
-/// `igoal-control`).
+/// `igoal-control`, and on CLEVR-Play `clevr-her`, `clevr-igoal`).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -314,6 +333,8 @@ pub const PRESETS: &[(&str, &str)] = &[
         "igoal-control",
         include_str!("../presets/igoal-control.toml"),
     ),
+    ("clevr-her", include_str!("../presets/clevr-her.toml")),
+    ("clevr-igoal", include_str!("../presets/clevr-igoal.toml")),
 ];
 
 fn preset_text(name: &str) -> Result<&'static str> {

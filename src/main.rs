@@ -149,7 +149,7 @@ struct TrainArgs {
     config: Option<std::path::PathBuf>,
     /// A named preset: runs her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput;
     /// experiments eher-easy, eher-hard, mixin-medium, igoal-easy, igoal-competent,
-    /// igoal-control.
+    /// igoal-control; on CLEVR-Play clevr-her, clevr-igoal.
     #[arg(long, conflicts_with = "config")]
     preset: Option<String>,
     /// Env id, e.g. digitflip:5,3.
@@ -223,7 +223,11 @@ impl TrainArgs {
         let mut experiment = match (&self.config, &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,
-            (None, None) => Experiment::single("train", RunConfig::default()),
+            // Without a file, the env's own defaults (CLEVR-Play: the paper's settings there).
+            (None, None) => Experiment::single(
+                "train",
+                RunConfig::for_env(self.env.as_deref().unwrap_or(&RunConfig::default().env)),
+            ),
         };
         experiment.edit(|config| {
             macro_rules! set {

@@ -77,8 +77,12 @@ pub struct DqnConfig {
     /// Polyak coefficient.
     pub tau: f32,
     pub epsilon_start: f32,
-    /// Factor applied once per epoch (one completed episode per env of the batch).
+    /// Factor applied once per epoch (`cycles_per_epoch` cycles).
     pub epsilon_decay: f32,
+    /// Cycles per epoch of the epsilon schedule, a cycle being one completed episode per
+    /// env of the batch (the lockstep counterpart of the baselines' rollout cycle): 1 on
+    /// DigitFlip, the paper's 50 on CLEVR-Play.
+    pub cycles_per_epoch: u64,
     pub epsilon_min: f32,
     pub loss: LossKind,
     /// Global gradient norm bound; `None` disables clipping.
@@ -106,6 +110,7 @@ impl Default for DqnConfig {
             epsilon_start: 1.0,
             epsilon_decay: 0.993,
             epsilon_min: 0.1,
+            cycles_per_epoch: 1,
             loss: LossKind::Huber,
             max_grad_norm: Some(10.0),
             relabel: RelabelConfig::default(),
@@ -152,6 +157,12 @@ impl DqnConfig {
                 format!("{} must be in [0, 1]", self.epsilon_decay),
             );
         }
+        if self.cycles_per_epoch == 0 {
+            return bad(
+                "cycles_per_epoch",
+                "0; an epoch of the epsilon schedule is at least 1 cycle".into(),
+            );
+        }
         if self.dueling && self.hidden.is_empty() {
             return bad(
                 "dueling",
@@ -170,6 +181,11 @@ impl DqnConfig {
             return bad("max_grad_norm", format!("{norm} must be positive"));
         }
         self.relabel.validate()
+    }
+
+    /// Epsilon after `episodes` completed episodes over a batch of `num_envs` envs.
+    pub fn epsilon_after(&self, episodes: u64, num_envs: usize) -> f32 {
+        self.epsilon(episodes / (num_envs as u64 * self.cycles_per_epoch))
     }
 
     /// Epsilon after `epoch` completed epochs.
