@@ -751,3 +751,47 @@ fn mjx_agrees_with_mujoco_step_by_step() {
         assert!(worst < 1e-3, "step {step}: mjx differs by {worst}");
     }
 }
+
+/// A CLEVR-Play run config on the paper's CLEVR-Play settings, 16 envs, one seed.
+fn learning_config(algo: igoal::algo::Algo, steps: u64) -> igoal::experiment::RunConfig {
+    let mut config = igoal::experiment::RunConfig::for_env("clevr-play");
+    config.algo = algo;
+    config.seeds = 1;
+    config.steps = steps;
+    config.eval.interval = steps;
+    config.eval.episodes = 100;
+    config.igoal.interval = steps / 2;
+    config.dqn.buffer_size = 50_000;
+    config
+}
+
+#[test]
+fn the_low_level_learns_on_a_tiny_budget() {
+    // Measured: seed 0 reaches about 0.95 after 6000 env steps on 16 envs (the presets'
+    // median passes 0.9 near 5000); the threshold leaves room for nothing but a real bug.
+    let config = learning_config(igoal::algo::Algo::Her, 6000);
+    let summary = igoal::experiment::run(&config, None, &|_, _| {}).unwrap();
+    let success = summary.final_success[0];
+    assert!(success >= 0.8, "HER on CLEVR-Play after 6000 steps: {success}");
+}
+
+#[test]
+fn eher_cher_rnd_and_igoal_train_on_clevr_play() {
+    use igoal::algo::Algo;
+    for algo in [Algo::Eher, Algo::CherRnd, Algo::Igoal] {
+        let mut config = learning_config(algo, 800);
+        config.dqn.learning_starts = 200;
+        if algo == Algo::Igoal {
+            config.eval.adversary = igoal::env::Adversary::Random;
+        }
+        let summary = igoal::experiment::run(&config, None, &|_, _| {}).unwrap();
+        let run = &summary.runs[0];
+        assert_eq!(run.evals.len(), 1, "{algo}");
+        assert!(run.gradient_steps > 0, "{algo}");
+        let expected_snapshots = if algo == Algo::Igoal { 2 } else { 0 };
+        assert_eq!(run.snapshots.len(), expected_snapshots, "{algo}");
+        if algo != Algo::Igoal {
+            assert!(run.evals[0].ranked_fraction > 0.0, "{algo} ranked nothing");
+        }
+    }
+}

@@ -184,6 +184,31 @@ fn bad_configs_are_named_errors() {
 }
 
 #[test]
+fn every_preset_runs_one_evaluation_on_a_tiny_budget() {
+    let dir = std::env::temp_dir().join(format!("igoal-presets-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for (name, _) in experiment::PRESETS {
+        let mut preset = experiment::Experiment::preset(name).unwrap();
+        preset.edit(|config| {
+            config.seeds = 1;
+            config.steps = 64;
+            config.num_envs = config.num_envs.min(16);
+            config.dqn.learning_starts = 32;
+            config.dqn.buffer_size = 10_000;
+            config.eval.interval = 64;
+            config.eval.episodes = 8;
+            config.igoal.interval = 32;
+        });
+        let summary = experiment::run_experiment(&preset, Some(&dir.join(name)), &|_, _| {})
+            .unwrap_or_else(|error| panic!("preset {name}: {error}"));
+        for variant in &summary.variants {
+            assert_eq!(variant.run.runs[0].evals.len(), 1, "{name}: {}", variant.name);
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
 fn run_observed_reports_every_evaluation_and_can_stop_a_seed() {
     use std::ops::ControlFlow;
     use std::sync::Mutex;
