@@ -235,10 +235,10 @@ mod relabel_rank {
 
 mod physics_bridge {
     use criterion::{BenchmarkId, Criterion, Throughput};
-    use igoal::bench::{ACTION_BATCHES, RawKernelLoop, random_actions};
+    use igoal::bench::{ACTION_BATCHES, random_actions};
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, ClevrPlay, ClevrPlayConfig};
-    use igoal::physics::{Backend, KernelConfig};
+    use igoal::physics::{Backend, KernelConfig, RawKernelLoop};
 
     /// CLEVR-Play on the `mujoco` backend at N in {1024, 4096}: `raw` is a Python loop
     /// calling the kernel's `step` in place (timed by Python around the loop), `bridge` is

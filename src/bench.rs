@@ -187,107 +187,6 @@ pub fn bench_train(
     Ok(reports)
 }
 
-/// The same kernel driven from a plain Python loop, the baseline the bridge is measured
-/// against: `k.step(qpos, qvel, actions[i % 16], None, out_qpos=qpos, out_qvel=qvel)` with
-/// pre-generated int64 actions, and the reference layout copied back in every 50 steps (the
-/// env's episode length, so both see fresh layouts as often).
-pub struct RawKernelLoop {
-    globals: pyo3::Py<pyo3::types::PyDict>,
-}
-
-const RAW_KERNEL_LOOP: &str = r#"
-import importlib
-import time
-import numpy as np
-import igoal_kernels
-
-def setup(module, backend, n):
-    global k, qpos, qvel, start, actions, step
-    k = importlib.import_module(module).make_kernel(backend, n)
-    start, _ = igoal_kernels.random_layout(np.random.default_rng(0), n)
-    qpos = start.copy()
-    qvel = np.zeros_like(qpos)
-    rng = np.random.default_rng(1)
-    actions = [rng.integers(0, 9, n).astype(np.int64) for _ in range(16)]
-    step = 0
-
-def run(steps):
-    global step
-    t = time.perf_counter()
-    for _ in range(steps):
-        if step % 50 == 0:
-            qpos[...] = start
-            qvel[...] = 0.0
-        k.step(qpos, qvel, actions[step % 16], None, out_qpos=qpos, out_qvel=qvel)
-        step += 1
-    return time.perf_counter() - t
-"#;
-
-impl RawKernelLoop {
-    /// Builds the kernel for `num_envs` envs in the embedded Python (venv as the env finds it).
-    pub fn new(backend: crate::physics::Backend, num_envs: usize) -> Result<Self> {
-        Self::with_kernel(
-            &crate::physics::KernelConfig {
-                backend,
-                ..Default::default()
-            },
-            num_envs,
-        )
-    }
-
-    /// Like [`RawKernelLoop::new`] with the kernel module and `sys.path` of `config` (the
-    /// benchmark's no-physics kernel, say).
-    pub fn with_kernel(config: &crate::physics::KernelConfig, num_envs: usize) -> Result<Self> {
-        use pyo3::prelude::*;
-        let backend = config.backend;
-        Python::attach(|py| {
-            let venv = crate::physics::python::venv_path(config.venv.as_deref());
-            crate::physics::python::import_module(py, &venv, &config.python_path, &config.module)?;
-            let fail = |error: PyErr| {
-                Error::Message(format!(
-                    "the raw kernel loop failed: {}",
-                    crate::physics::kernel::describe_python_error(py, &error)
-                ))
-            };
-            let globals = pyo3::types::PyDict::new(py);
-            let code = std::ffi::CString::new(RAW_KERNEL_LOOP).expect("no NUL in the script");
-            py.run(&code, Some(&globals), None).map_err(fail)?;
-            globals
-                .get_item("setup")
-                .and_then(|setup| {
-                    setup.expect("setup is defined").call1((
-                        config.module.as_str(),
-                        backend.name(),
-                        num_envs,
-                    ))
-                })
-                .map_err(fail)?;
-            Ok(RawKernelLoop {
-                globals: globals.unbind(),
-            })
-        })
-    }
-
-    /// Runs `steps` kernel steps; the wall time Python measured around the loop.
-    pub fn run(&mut self, steps: usize) -> Result<std::time::Duration> {
-        use pyo3::prelude::*;
-        Python::attach(|py| {
-            let seconds: f64 = self
-                .globals
-                .bind(py)
-                .get_item("run")
-                .and_then(|run| run.expect("run is defined").call1((steps,))?.extract())
-                .map_err(|error| {
-                    Error::Message(format!(
-                        "the raw kernel loop failed: {}",
-                        crate::physics::kernel::describe_python_error(py, &error)
-                    ))
-                })?;
-            Ok(std::time::Duration::from_secs_f64(seconds))
-        })
-    }
-}
-
 /// The bridge against the raw kernel loop, in alternating rounds (so that a drift in the
 /// machine's load hits both alike).
 #[derive(Clone, Debug, serde::Serialize)]
@@ -305,7 +204,8 @@ pub struct BridgeBenchReport {
     pub ratio: f64,
 }
 
-/// Measures [`RawKernelLoop`] against `ClevrPlay::step` on the same backend and batch size.
+/// Measures [`RawKernelLoop`](crate::physics::RawKernelLoop) against `ClevrPlay::step` on the
+/// same backend and batch size.
 pub fn bench_physics_bridge(
     backend: crate::physics::Backend,
     num_envs: usize,
@@ -318,7 +218,7 @@ pub fn bench_physics_bridge(
             "benchmark at least 1 step in at least 1 round",
         ));
     }
-    let mut raw = RawKernelLoop::new(backend, num_envs)?;
+    let mut raw = crate::physics::RawKernelLoop::new(backend, num_envs)?;
     let options = EnvOptions {
         backend: Some(backend.name().into()),
         ..EnvOptions::default()

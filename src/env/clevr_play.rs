@@ -42,17 +42,14 @@
 
 use std::sync::atomic::{AtomicBool, Ordering};
 
-use pyo3::prelude::*;
-
 use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 use super::encode::{Encoding, debug_check_rows};
 use super::parallel::{
-    CHUNK_ENVS, SplitColumns, done_envs, for_each_chunk, for_each_chunk_upto, for_each_row_chunk,
-    split_column, split_inputs,
+    SplitColumns, done_envs, for_each_chunk, for_each_chunk_upto, for_each_row_chunk, split_column,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
 use crate::error::{Error, Result};
-use crate::physics::{self, KernelConfig, NQ, NUM_ACTIONS, NV, PhysicsKernel};
+use crate::physics::{self, KernelConfig, NQ, NUM_ACTIONS, NV, PhysicsKernel, StateArrays};
 use crate::rng::{StreamKey, episode_key, uniform_below};
 
 /// The registry id.
@@ -273,14 +270,22 @@ impl RowCodec<f32> for ClevrPlayCodec {
 // ---------------------------------------------------------------------------------------
 
 /// A batch of CLEVR-Play envs. `qpos`, `qvel` (and the action vector) are columns owned by
-/// the physics kernel's numpy arrays; the rest are Rust columns.
+/// the physics kernel's numpy arrays; the rest are Rust columns ([`Batch`]), kept apart from
+/// the kernel so that a step's Rust work can borrow them while the kernel is attached.
 pub struct ClevrPlay {
     config: ClevrPlayConfig,
     spec: EnvSpec,
     codec: ClevrPlayCodec,
     num_envs: usize,
     seed: u64,
+    /// Lockstep steps since the last reset (labels physics errors).
+    lockstep_step: u64,
     kernel: PhysicsKernel,
+    batch: Batch,
+}
+
+/// The Rust columns of a [`ClevrPlay`] batch: everything but the kernel's arrays.
+struct Batch {
     /// Goal point per env, `(x, y)`.
     goal: Vec<f32>,
     /// The arena corner farthest from the goal.
@@ -292,8 +297,6 @@ pub struct ClevrPlay {
     /// Whether the agent's move of the current step reached the goal (adversary steps only;
     /// such envs saved their final state before the adversary's move).
     won: Vec<bool>,
-    /// Lockstep steps since the last reset (labels physics errors).
-    lockstep_step: u64,
     policy: Option<PolicySlot>,
     /// Each env's next episode, drawn ahead while the kernel runs.
     ahead: Ahead,
@@ -301,8 +304,8 @@ pub struct ClevrPlay {
 
 /// Each env's next episode start, drawn ahead of time: a layout is a function of (seed,
 /// env, episode) only, and drawing one (a few hundred rejected candidates) costs several
-/// microseconds. Drawn on the rayon pool while the main thread waits for the kernel (on a
-/// GPU, tens of milliseconds per step with idle CPU cores), an auto-reset is then a copy.
+/// microseconds. Drawn on the rayon pool while the stepping thread waits for the kernel (on
+/// a GPU, tens of milliseconds per step with idle CPU cores), an auto-reset is then a copy.
 struct Ahead {
     /// Positions of the next episode's start, `N x NQ` (its velocities are zero).
     qpos: Vec<f64>,
@@ -427,8 +430,6 @@ struct Columns<'a> {
     stream: &'a mut [u64],
     record: StepSlices<'a, f32>,
     won: &'a mut [bool],
-    /// Actions to copy into `actions` (agent actions before the first call); may be empty.
-    given: &'a [u32],
     /// [`Ahead`]'s rows, read by auto-resets.
     ahead_qpos: &'a [f64],
     ahead_goal: &'a [f32],
@@ -449,7 +450,6 @@ impl SplitColumns for Columns<'_> {
         let (stream_l, stream_r) = self.stream.split_at_mut(mid);
         let (record_l, record_r) = self.record.split_at(mid);
         let (won_l, won_r) = self.won.split_at_mut(mid);
-        let (given_l, given_r) = split_inputs(self.given, mid);
         let (ahead_qpos_l, ahead_qpos_r) = self.ahead_qpos.split_at(mid * NQ);
         let (ahead_goal_l, ahead_goal_r) = self.ahead_goal.split_at(mid * GOAL_LEN);
         let (ahead_episode_l, ahead_episode_r) = self.ahead_episode.split_at(mid);
@@ -463,7 +463,6 @@ impl SplitColumns for Columns<'_> {
                 stream: stream_l,
                 record: record_l,
                 won: won_l,
-                given: given_l,
                 ahead_qpos: ahead_qpos_l,
                 ahead_goal: ahead_goal_l,
                 ahead_episode: ahead_episode_l,
@@ -477,7 +476,6 @@ impl SplitColumns for Columns<'_> {
                 stream: stream_r,
                 record: record_r,
                 won: won_r,
-                given: given_r,
                 ahead_qpos: ahead_qpos_r,
                 ahead_goal: ahead_goal_r,
                 ahead_episode: ahead_episode_r,
@@ -499,15 +497,17 @@ impl ClevrPlay {
             },
             num_envs,
             seed: 0,
-            kernel,
-            goal: vec![0.0; num_envs * GOAL_LEN],
-            anti_goal: vec![0.0; num_envs * GOAL_LEN],
-            stream: vec![0; num_envs],
-            record: StepRecord::new(num_envs, STATE_LEN),
-            won: vec![false; num_envs],
             lockstep_step: 0,
-            policy: None,
-            ahead: Ahead::new(num_envs),
+            kernel,
+            batch: Batch {
+                goal: vec![0.0; num_envs * GOAL_LEN],
+                anti_goal: vec![0.0; num_envs * GOAL_LEN],
+                stream: vec![0; num_envs],
+                record: StepRecord::new(num_envs, STATE_LEN),
+                won: vec![false; num_envs],
+                policy: None,
+                ahead: Ahead::new(num_envs),
+            },
             config,
         };
         env.reset(0);
@@ -530,12 +530,12 @@ impl ClevrPlay {
 
     /// The anti-goal (farthest arena corner) of every env, `N x 2`.
     pub fn anti_goals(&self) -> &[f32] {
-        &self.anti_goal
+        &self.batch.anti_goal
     }
 
     /// The stream key of each env's current episode.
     pub fn streams(&self) -> &[u64] {
-        &self.stream
+        &self.batch.stream
     }
 
     /// Overwrites env `env`'s physics state and goal (tests, analysis, replays). The step
@@ -573,10 +573,11 @@ impl ClevrPlay {
         let arrays = self.kernel.arrays_mut();
         arrays.qpos[env * NQ..(env + 1) * NQ].copy_from_slice(qpos);
         arrays.qvel[env * NV..(env + 1) * NV].copy_from_slice(qvel);
-        self.goal[env * 2..env * 2 + 2].copy_from_slice(&goal);
+        let batch = &mut self.batch;
+        batch.goal[env * 2..env * 2 + 2].copy_from_slice(&goal);
         let anti = anti_goal_of(goal);
-        self.anti_goal[env * 2..env * 2 + 2].copy_from_slice(&anti);
-        self.record.steps[env] = 0;
+        batch.anti_goal[env * 2..env * 2 + 2].copy_from_slice(&anti);
+        batch.record.steps[env] = 0;
         Ok(())
     }
 
@@ -589,8 +590,50 @@ impl ClevrPlay {
         }
     }
 
-    fn columns<'a>(&'a mut self, given: &'a [u32]) -> Columns<'a> {
-        let arrays = self.kernel.arrays_mut();
+    fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
+        validate_actions(&self.spec.id, self.num_envs, actions, what, active)
+    }
+
+    /// One lockstep step. The interpreter is attached once ([`PhysicsKernel::attached`]):
+    /// the kernel calls run attached, the Rust passes between them detached (other Python
+    /// threads, e.g. JAX's, run meanwhile), and the next episodes are drawn ahead on the
+    /// pool while the agent's kernel call runs.
+    fn step_batch(&mut self, actions: &[u32]) -> Result<()> {
+        let params = self.params();
+        let step = self.lockstep_step;
+        let (batch, codec, id) = (&mut self.batch, &self.codec, self.spec.id.as_str());
+        // One core stays with the stepping thread: the kernel's own host work (input checks,
+        // copies, launches) is the step's critical path.
+        let helpers = rayon::current_num_threads().saturating_sub(1).max(1);
+        self.kernel.attached(|kernel| -> Result<()> {
+            kernel.detached(|arrays| load_actions(arrays.actions, actions));
+            // What the draw-ahead leaves undone is drawn in a later step's window or, if its
+            // env resets first, on the spot (the same values either way).
+            let ahead = batch.ahead_columns();
+            kernel.step(step, |stop| {
+                for_each_chunk_upto(ahead, 0, helpers, &|chunk, first| {
+                    draw_ahead(&params, chunk, first, stop)
+                })
+            })?;
+            if params.adversary == AdversaryKind::None {
+                kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AgentAlone));
+            } else {
+                kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AfterAgent));
+                if params.adversary == AdversaryKind::Policy {
+                    kernel.detached(|arrays| batch.policy_actions(arrays, codec, id))?;
+                }
+                kernel.move_envs(step)?;
+                kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AfterAdversary));
+            }
+            Ok(())
+        })?;
+        self.lockstep_step += 1;
+        Ok(())
+    }
+}
+
+impl Batch {
+    fn columns<'a>(&'a mut self, arrays: StateArrays<'a>) -> Columns<'a> {
         Columns {
             qpos: arrays.qpos,
             qvel: arrays.qvel,
@@ -600,127 +643,42 @@ impl ClevrPlay {
             stream: &mut self.stream,
             record: self.record.slices(),
             won: &mut self.won,
-            given,
             ahead_qpos: &self.ahead.qpos,
             ahead_goal: &self.ahead.goal,
             ahead_episode: &self.ahead.episode,
         }
     }
 
-    fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
-        Error::check_len(what, self.num_envs, actions.len())?;
-        check_actions(actions, NUM_ACTIONS, active, || {
-            format!("{} ({what})", self.spec.id)
-        })
-    }
-
-    /// Runs `pass` over the columns, split over rayon workers.
-    fn run_pass(&mut self, pass: Pass, given: &[u32]) {
-        let params = self.params();
-        let columns = self.columns(given);
-        for_each_chunk(columns, 0, &|chunk, first| match pass {
-            Pass::AgentAlone | Pass::AfterAdversary => finish_step(&params, chunk, first),
-            Pass::AfterAgent => after_agent(&params, chunk, first),
-        });
-    }
-
-    /// Copies `actions` into the kernel's action vector (in parallel for large batches).
-    fn load_actions(&mut self, actions: &[u32]) {
-        let arrays = self.kernel.arrays_mut();
-        for_each_row_chunk(arrays.actions, 1, &|rows, first| {
-            for (slot, &action) in rows.iter_mut().zip(&actions[first..]) {
-                *slot = action as i64;
-            }
-        });
-    }
-
-    /// Every env whose state holds NaN/inf after a kernel call, as a physics error.
-    fn check_finite(&self, py: Python<'_>, step: u64) -> Result<()> {
-        use rayon::prelude::*;
-        let finite = |values: &[f64]| values.iter().fold(true, |ok, v| ok & v.is_finite());
-        let (qpos, qvel) = (self.kernel.qpos(), self.kernel.qvel());
-        // Detached and over the pool like the passes: 1.5 M values at N = 65536 take a
-        // fraction of a millisecond on one core, a few percent of a GPU step.
-        let chunk = CHUNK_ENVS * NQ;
-        let all_finite = |values: &[f64]| values.par_chunks(chunk).all(finite);
-        if py.detach(|| all_finite(qpos) && all_finite(qvel)) {
-            return Ok(());
-        }
-        let env_ids: Vec<usize> = (0..self.num_envs)
-            .filter(|&env| {
-                !(finite(&qpos[env * NQ..(env + 1) * NQ])
-                    && finite(&qvel[env * NV..(env + 1) * NV]))
-            })
-            .collect();
-        Err(Error::Physics {
-            backend: self.kernel.backend().name().into(),
-            step,
-            env_ids,
-            message: "the kernel returned a non-finite qpos/qvel; reset the batch before \
-                      stepping it again"
-                .into(),
-        })
-    }
-
-    /// One lockstep step with the interpreter attached: kernel calls attached, Rust passes
-    /// detached (other Python threads, e.g. JAX's, run meanwhile).
-    fn step_attached(&mut self, py: Python<'_>, actions: &[u32]) -> Result<()> {
-        let step = self.lockstep_step;
-        py.detach(|| self.load_actions(actions));
-        self.step_drawing_ahead(py, step)?;
-        self.check_finite(py, step)?;
-        if self.config.adversary == AdversaryKind::None {
-            py.detach(|| self.run_pass(Pass::AgentAlone, &[]));
-        } else {
-            py.detach(|| self.run_pass(Pass::AfterAgent, &[]));
-            if self.config.adversary == AdversaryKind::Policy {
-                py.detach(|| self.policy_actions())?;
-            }
-            self.kernel.move_envs(py, step)?;
-            self.check_finite(py, step)?;
-            py.detach(|| self.run_pass(Pass::AfterAdversary, &[]));
-        }
-        self.lockstep_step += 1;
-        Ok(())
-    }
-
-    /// The kernel's step on this thread while the pool draws the next episodes of the envs
-    /// whose [`Ahead`] row is stale (those reset by the last step), until the kernel returns:
-    /// what is left is drawn in a later step's window or, if its env resets first, on the
-    /// spot (the same values either way). The pool's tasks never touch Python, so waiting
-    /// for them with the interpreter attached cannot deadlock.
-    fn step_drawing_ahead(&mut self, py: Python<'_>, step: u64) -> Result<()> {
-        let params = self.params();
-        let ahead = AheadColumns {
+    /// [`Ahead`]'s rows with every env's current episode.
+    fn ahead_columns(&mut self) -> AheadColumns<'_> {
+        AheadColumns {
             qpos: &mut self.ahead.qpos,
             goal: &mut self.ahead.goal,
             episode: &mut self.ahead.episode,
             current: &self.record.episode,
-        };
-        let kernel = &mut self.kernel;
-        let stop = AtomicBool::new(false);
-        // One core stays with this thread: the kernel's own host work (input checks, copies,
-        // launches) is the step's critical path.
-        let helpers = rayon::current_num_threads().saturating_sub(1).max(1);
-        rayon::in_place_scope(|scope| {
-            scope.spawn(|_| {
-                for_each_chunk_upto(ahead, 0, helpers, &|chunk, first| {
-                    draw_ahead(&params, chunk, first, &stop)
-                })
-            });
-            let stepped = kernel.step(py, step);
-            stop.store(true, Ordering::Relaxed);
-            stepped
-        })
+        }
+    }
+
+    /// Runs `pass` over the columns, split over rayon workers.
+    fn run_pass(&mut self, arrays: StateArrays<'_>, params: &KernelParams, pass: Pass) {
+        for_each_chunk(self.columns(arrays), 0, &|chunk, first| match pass {
+            Pass::AgentAlone | Pass::AfterAdversary => finish_step(params, chunk, first),
+            Pass::AfterAgent => after_agent(params, chunk, first),
+        });
     }
 
     /// Asks the installed policy for the adversary's actions from the mirrored rows and
     /// writes them into the kernel's action vector (no move where the agent won).
-    fn policy_actions(&mut self) -> Result<()> {
+    fn policy_actions(
+        &mut self,
+        arrays: StateArrays<'_>,
+        codec: &ClevrPlayCodec,
+        id: &str,
+    ) -> Result<()> {
         let Some(mut slot) = self.policy.take() else {
-            return Err(self.missing_policy());
+            return Err(missing_policy(id));
         };
-        self.write_states(&mut slot.states);
+        write_states(arrays.qpos, arrays.qvel, &mut slot.states);
         slot.goals.copy_from_slice(&self.anti_goal);
         for (active, &won) in slot.active.iter_mut().zip(&self.won) {
             *active = !won;
@@ -730,18 +688,19 @@ impl ClevrPlay {
             goals: &slot.goals,
             active: &slot.active,
             episodes: &self.record.episode,
-            codec: &self.codec,
+            codec,
         };
         let acted = slot.policy.act(&batch, &mut slot.actions);
         let checked = acted.and_then(|()| {
-            self.validate_actions(
+            validate_actions(
+                id,
+                arrays.actions.len(),
                 &slot.actions,
                 "adversary policy actions",
                 Some(&slot.active),
             )
         });
         if checked.is_ok() {
-            let arrays = self.kernel.arrays_mut();
             for ((slot_action, &action), &active) in arrays
                 .actions
                 .iter_mut()
@@ -754,14 +713,48 @@ impl ClevrPlay {
         self.policy = Some(slot);
         checked
     }
+}
 
-    fn missing_policy(&self) -> Error {
-        Error::Message(format!(
-            "{}: adversary kind `policy` needs a policy installed with set_adversary_policy \
-             before stepping",
-            self.spec.id
-        ))
-    }
+/// Checks `num_envs` actions of batch `id` (only the `active` ones, when given).
+fn validate_actions(
+    id: &str,
+    num_envs: usize,
+    actions: &[u32],
+    what: &str,
+    active: Option<&[bool]>,
+) -> Result<()> {
+    Error::check_len(what, num_envs, actions.len())?;
+    check_actions(actions, NUM_ACTIONS, active, || format!("{id} ({what})"))
+}
+
+/// Copies `actions` into the kernel's action vector (in parallel for large batches).
+fn load_actions(slots: &mut [i64], actions: &[u32]) {
+    for_each_row_chunk(slots, 1, &|rows, first| {
+        for (slot, &action) in rows.iter_mut().zip(&actions[first..]) {
+            *slot = action as i64;
+        }
+    });
+}
+
+/// Every env's state row (`qpos` then `qvel`, as `f32`) into `out`, over the pool.
+fn write_states(qpos: &[f64], qvel: &[f64], out: &mut [f32]) {
+    for_each_row_chunk(out, STATE_LEN, &|rows, first| {
+        for (offset, row) in rows.chunks_exact_mut(STATE_LEN).enumerate() {
+            let env = first + offset;
+            write_state_row(
+                &qpos[env * NQ..(env + 1) * NQ],
+                &qvel[env * NV..(env + 1) * NV],
+                row,
+            );
+        }
+    });
+}
+
+fn missing_policy(id: &str) -> Error {
+    Error::Message(format!(
+        "{id}: adversary kind `policy` needs a policy installed with set_adversary_policy \
+         before stepping"
+    ))
 }
 
 // ---------------------------------------------------------------------------------------
@@ -883,7 +876,7 @@ fn start_episode(
 fn reset_all(env: &mut ClevrPlay) {
     let params = env.params();
     env.lockstep_step = 0;
-    let columns = env.columns(&[]);
+    let columns = env.batch.columns(env.kernel.arrays_mut());
     for_each_chunk(columns, 0, &|mut chunk, first| {
         for index in 0..chunk.record.steps.len() {
             start_episode(&params, &mut chunk, index, first + index, 0);
@@ -1037,38 +1030,28 @@ impl BatchEnv for ClevrPlay {
     fn reset(&mut self, seed: u64) {
         self.seed = seed;
         // Rows drawn ahead belong to the old seed's streams.
-        self.ahead.episode.fill(Ahead::NONE);
+        self.batch.ahead.episode.fill(Ahead::NONE);
         reset_all(self);
     }
 
     fn step(&mut self, actions: &[u32]) -> Result<()> {
         self.validate_actions(actions, "agent actions", None)?;
-        if self.config.adversary == AdversaryKind::Policy && self.policy.is_none() {
-            return Err(self.missing_policy());
+        if self.config.adversary == AdversaryKind::Policy && self.batch.policy.is_none() {
+            return Err(missing_policy(&self.spec.id));
         }
-        Python::attach(|py| self.step_attached(py, actions))
+        self.step_batch(actions)
     }
 
     fn record(&self) -> &StepRecord<f32> {
-        &self.record
+        &self.batch.record
     }
 
     fn write_states(&self, out: &mut [f32]) {
-        let (qpos, qvel) = (self.kernel.qpos(), self.kernel.qvel());
-        for_each_row_chunk(out, STATE_LEN, &|rows, first| {
-            for (offset, row) in rows.chunks_exact_mut(STATE_LEN).enumerate() {
-                let env = first + offset;
-                write_state_row(
-                    &qpos[env * NQ..(env + 1) * NQ],
-                    &qvel[env * NV..(env + 1) * NV],
-                    row,
-                );
-            }
-        });
+        write_states(self.kernel.qpos(), self.kernel.qvel(), out);
     }
 
     fn write_goals(&self, out: &mut [f32]) {
-        out.copy_from_slice(&self.goal);
+        out.copy_from_slice(&self.batch.goal);
     }
 
     fn set_adversary_policy(&mut self, policy: Box<dyn AdversaryPolicy<f32>>) -> Result<()> {
@@ -1083,7 +1066,7 @@ impl BatchEnv for ClevrPlay {
             ));
         }
         let n = self.num_envs;
-        self.policy = Some(PolicySlot {
+        self.batch.policy = Some(PolicySlot {
             policy,
             states: vec![0.0; n * STATE_LEN],
             goals: vec![0.0; n * GOAL_LEN],

@@ -1,13 +1,18 @@
-//! One physics kernel and the numpy arrays it steps in place.
+//! One physics kernel and the numpy arrays it steps in place, and the one place the env side
+//! meets Python's lock: [`PhysicsKernel::attached`] holds it for a whole lockstep step, its
+//! kernel calls run attached, and the Rust work between them runs detached
+//! ([`Attached::detached`]) so that other Python threads (JAX's, a caller's) run meanwhile.
 
 use std::path::PathBuf;
 use std::ptr::NonNull;
+use std::sync::atomic::{AtomicBool, Ordering};
 
 use numpy::{PyArray1, PyArray2, PyArrayMethods, PyUntypedArrayMethods};
 use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
 use super::{Backend, DV, NQ, NUM_ACTIONS, NV, SUBSTEPS, python};
+use crate::env::parallel::CHUNK_ENVS;
 use crate::error::{Error, Result};
 
 /// How to build a kernel: which backend, from which module and venv, with which options.
@@ -47,7 +52,7 @@ impl Default for KernelConfig {
 
 /// A kernel for `num_envs` envs with its state arrays: `qpos` and `qvel` (`N x 12`
 /// float64, C-contiguous) and `actions` (`N` int64), created once by numpy and stepped in
-/// place, one Python call per [`PhysicsKernel::step`].
+/// place, one Python call per [`Attached::step`] or [`Attached::move_envs`].
 pub struct PhysicsKernel {
     backend: Backend,
     num_envs: usize,
@@ -84,8 +89,8 @@ pub struct StateArrays<'a> {
     pub qpos: &'a mut [f64],
     /// `N x 12` row-major.
     pub qvel: &'a mut [f64],
-    /// `N` actions: the move the next [`PhysicsKernel::step`] (`0..9`) or
-    /// [`PhysicsKernel::move_envs`] (`-1..9`, -1 = stay) applies.
+    /// `N` actions: the move the next [`Attached::step`] (`0..9`) or
+    /// [`Attached::move_envs`] (`-1..9`, -1 = stay) applies.
     pub actions: &'a mut [i64],
 }
 
@@ -219,12 +224,19 @@ impl PhysicsKernel {
         }
     }
 
+    /// Runs `turn` with the interpreter attached (once, however many kernel calls it makes):
+    /// the kernel calls go through the [`Attached`] handle it is given, and Rust work through
+    /// [`Attached::detached`], with the interpreter released.
+    pub fn attached<R>(&mut self, turn: impl FnOnce(&mut Attached<'_, '_>) -> R) -> R {
+        Python::attach(|py| turn(&mut Attached { kernel: self, py }))
+    }
+
     /// One move of every env from the state in the arrays with `actions`, in place: one
     /// Python call. `lockstep_step` only labels errors. A Python exception becomes
     /// [`Error::Physics`] with the env ids the exception names (`env_ids`, as the kernels'
     /// `NonFiniteStateError` has); a kernel that returns other arrays than the in-place
     /// outputs has them checked (float64, `N x 12`) and copied in.
-    pub fn step(&mut self, py: Python<'_>, lockstep_step: u64) -> Result<()> {
+    fn call_step(&mut self, py: Python<'_>, lockstep_step: u64) -> Result<()> {
         let result = self
             .step_method
             .bind(py)
@@ -234,10 +246,9 @@ impl PhysicsKernel {
     }
 
     /// One move per env with `actions` in `-1..9`, where -1 leaves that env as it is: the
-    /// kernel's `move(qpos, qvel, actions, out_qpos=qpos, out_qvel=qvel)`, the second call of
-    /// a lockstep step with an adversary (`kernels/README.md`, "one env step"). Errors as
-    /// in [`PhysicsKernel::step`].
-    pub fn move_envs(&mut self, py: Python<'_>, lockstep_step: u64) -> Result<()> {
+    /// kernel's `move(qpos, qvel, actions, out_qpos=qpos, out_qvel=qvel)`. Errors as in
+    /// [`PhysicsKernel::call_step`].
+    fn call_move(&mut self, py: Python<'_>, lockstep_step: u64) -> Result<()> {
         let Some(method) = &self.move_method else {
             return Err(self.error(
                 lockstep_step,
@@ -251,6 +262,34 @@ impl PhysicsKernel {
             .call(self.move_args.bind(py), Some(self.kwargs.bind(py)))
             .map_err(|error| self.physics_error(py, lockstep_step, &error))?;
         self.check_returned(py, result, lockstep_step)
+    }
+
+    /// Every env whose state holds NaN/inf after a kernel call, as a physics error. The
+    /// scan runs detached and over the rayon pool: 1.5 M values at N = 65536 take a
+    /// fraction of a millisecond on one core, a few percent of a GPU step.
+    fn check_finite(&self, py: Python<'_>, step: u64) -> Result<()> {
+        use rayon::prelude::*;
+        let finite = |values: &[f64]| values.iter().fold(true, |ok, v| ok & v.is_finite());
+        let (qpos, qvel) = (self.qpos(), self.qvel());
+        let chunk = CHUNK_ENVS * NQ;
+        let all_finite = |values: &[f64]| values.par_chunks(chunk).all(finite);
+        if py.detach(|| all_finite(qpos) && all_finite(qvel)) {
+            return Ok(());
+        }
+        let env_ids: Vec<usize> = (0..self.num_envs)
+            .filter(|&env| {
+                !(finite(&qpos[env * NQ..(env + 1) * NQ])
+                    && finite(&qvel[env * NV..(env + 1) * NV]))
+            })
+            .collect();
+        Err(Error::Physics {
+            backend: self.backend.name().into(),
+            step,
+            env_ids,
+            message: "the kernel returned a non-finite qpos/qvel; reset the batch before \
+                      stepping it again"
+                .into(),
+        })
     }
 
     /// Checks what `step`/`move` returned: the in-place outputs, or arrays to check and copy.
@@ -355,6 +394,55 @@ impl PhysicsKernel {
             env_ids,
             message: describe_python_error(py, error),
         }
+    }
+}
+
+/// A kernel while [`PhysicsKernel::attached`] holds the interpreter: its calls, and Rust work
+/// on its arrays with the interpreter released.
+pub struct Attached<'k, 'py> {
+    kernel: &'k mut PhysicsKernel,
+    py: Python<'py>,
+}
+
+impl Attached<'_, '_> {
+    /// Runs `work` on the kernel's arrays with the interpreter detached (other Python threads
+    /// run meanwhile). `work` must not call Python.
+    pub fn detached<T: Send>(&mut self, work: impl FnOnce(StateArrays<'_>) -> T + Send) -> T {
+        let arrays = self.kernel.arrays_mut();
+        self.py.detach(|| work(arrays))
+    }
+
+    /// The kernel's `step(qpos, qvel, actions, None, out_qpos=qpos, out_qvel=qvel)`: one
+    /// move of every env with the actions in the arrays (`0..9`), in place, then the
+    /// outputs checked finite. Meanwhile `alongside` runs on the rayon pool until the call
+    /// returns, when the flag it is given is set (it should then stop soon; the step waits
+    /// for it). `alongside` must not call Python: it runs while this thread holds the
+    /// interpreter, so waiting for it cannot deadlock. Errors: a Python exception or a
+    /// non-finite output is an [`Error::Physics`] labelled with `lockstep_step`, naming the
+    /// env ids it can (the kernels' `NonFiniteStateError` carries them).
+    pub fn step(
+        &mut self,
+        lockstep_step: u64,
+        alongside: impl FnOnce(&AtomicBool) + Send,
+    ) -> Result<()> {
+        let (kernel, py) = (&mut *self.kernel, self.py);
+        let stop = AtomicBool::new(false);
+        rayon::in_place_scope(|scope| {
+            scope.spawn(|_| alongside(&stop));
+            let stepped = kernel.call_step(py, lockstep_step);
+            stop.store(true, Ordering::Relaxed);
+            stepped
+        })?;
+        kernel.check_finite(py, lockstep_step)
+    }
+
+    /// The kernel's `move(qpos, qvel, actions, out_qpos=qpos, out_qvel=qvel)`: one move per
+    /// env with the actions in the arrays (`-1..9`, -1 = stay), in place, the second call of
+    /// a lockstep step with an adversary (`kernels/README.md`, "one env step"); outputs
+    /// checked and errors as in [`Attached::step`].
+    pub fn move_envs(&mut self, lockstep_step: u64) -> Result<()> {
+        self.kernel.call_move(self.py, lockstep_step)?;
+        self.kernel.check_finite(self.py, lockstep_step)
     }
 }
 

@@ -1,10 +1,12 @@
 //! The physics bridge: CLEVR-Play's step kernels (`kernels/`, Python) driven from Rust
-//! through pyo3.
+//! through pyo3. The whole crate's Python (pyo3, numpy, the interpreter's lock) is here.
 //!
 //! | piece | what it does |
 //! |---|---|
 //! | [`python`] | finds the kernels' venv (`$IGOAL_VENV`, else `<repo>/.venv`), puts its site-packages on the embedded interpreter's `sys.path`, imports the kernel module; anything missing is an [`Error::Setup`](crate::Error::Setup) naming `igoal setup` |
 //! | [`PhysicsKernel`] | one kernel `igoal_kernels.make_kernel(backend, num_envs, ...)` and the numpy arrays it steps: `qpos`, `qvel` (`N x 12` float64) and the action vector (`N` int64), allocated once |
+//! | [`Attached`] | a kernel while [`PhysicsKernel::attached`] holds the interpreter for one lockstep step: its `step` and `move` calls attached, Rust work on the arrays detached |
+//! | [`RawKernelLoop`] | the same kernel stepped from a plain Python loop: the baseline of `igoal bench physics` |
 //!
 //! The contract with the kernel is `kernels/README.md`. The arrays are created by numpy once,
 //! at construction, and never reallocated; Rust reads and writes them in place through
@@ -19,11 +21,13 @@
 
 pub mod kernel;
 pub mod python;
+mod raw_loop;
 
 use std::fmt;
 use std::str::FromStr;
 
-pub use kernel::{KernelConfig, PhysicsKernel};
+pub use kernel::{Attached, KernelConfig, PhysicsKernel, StateArrays};
+pub use raw_loop::RawKernelLoop;
 
 use crate::error::{Error, Result};
 
