@@ -233,6 +233,7 @@ mod relabel_rank {
     }
 }
 
+#[cfg(feature = "python")]
 mod physics_bridge {
     use criterion::{BenchmarkId, Criterion, Throughput};
     use igoal::bench::{ACTION_BATCHES, random_actions};
@@ -317,6 +318,14 @@ mod physics_bridge {
             });
         }
         group.finish();
+    }
+}
+
+/// A build without the `python` feature has no bridge to measure.
+#[cfg(not(feature = "python"))]
+mod physics_bridge {
+    pub fn bench(_: &mut criterion::Criterion) {
+        eprintln!("physics_bridge: skipped (igoal built without the `python` feature)");
     }
 }
 

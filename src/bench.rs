@@ -189,6 +189,7 @@ pub fn bench_train(
 
 /// The bridge against the raw kernel loop, in alternating rounds (so that a drift in the
 /// machine's load hits both alike).
+#[cfg(feature = "python")]
 #[derive(Clone, Debug, serde::Serialize)]
 pub struct BridgeBenchReport {
     pub backend: String,
@@ -206,6 +207,7 @@ pub struct BridgeBenchReport {
 
 /// Measures [`RawKernelLoop`](crate::physics::RawKernelLoop) against `ClevrPlay::step` on the
 /// same backend and batch size.
+#[cfg(feature = "python")]
 pub fn bench_physics_bridge(
     backend: crate::physics::Backend,
     num_envs: usize,

@@ -365,6 +365,7 @@ fn train_seed(
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
         EnvId::BitFlip { .. } => on(registry::make_bit_flip, config, seed, tick, on_eval),
+        #[cfg(feature = "python")]
         EnvId::ClevrPlay => on(registry::make_clevr_play, config, seed, tick, on_eval),
     }
 }

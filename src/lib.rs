@@ -4,7 +4,8 @@
 //! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
 //!   with its adversary slot, registry and observation encoders.
-//! - [`physics`]: the pyo3 bridge to the CLEVR-Play physics kernels in `kernels/`.
+//! - `physics` (feature `python`, the default): the pyo3 bridge to the CLEVR-Play physics
+//!   kernels in `kernels/`; the only module that touches Python.
 //! - [`rng`]: counter-based random streams keyed by (seed, env id, episode).
 //! - [`replay`]: the episode replay buffer and hindsight goal selection.
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
@@ -21,6 +22,7 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod nn;
+#[cfg(feature = "python")]
 pub mod physics;
 pub mod replay;
 pub mod report;

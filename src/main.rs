@@ -38,6 +38,7 @@ enum Command {
     },
     /// Create or update the Python venv CLEVR-Play's physics kernels run in (runs
     /// kernels/setup_venv.sh; the venv is $IGOAL_VENV, else <repo>/.venv).
+    #[cfg(feature = "python")]
     Setup {
         /// Also install the GPU backend (MuJoCo Warp; requirements-gpu.txt).
         #[arg(long)]
@@ -72,9 +73,11 @@ enum BenchCommand {
         json: bool,
     },
     /// CLEVR-Play's bridge against the same physics kernel driven from a Python loop.
+    #[cfg(feature = "python")]
     Physics(BenchPhysicsArgs),
 }
 
+#[cfg(feature = "python")]
 #[derive(Args)]
 struct BenchPhysicsArgs {
     /// Physics backend: mujoco, mjx, warp.
@@ -439,7 +442,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
             }
             Ok(())
         }
+        #[cfg(feature = "python")]
         Command::Setup { gpu, force } => setup(gpu, force),
+        #[cfg(feature = "python")]
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
@@ -492,7 +497,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
     }
 }
 
-/// Runs kernels/setup_venv.sh with the venv location igoal looks in.
+/// Runs kernels/setup_venv.sh with the venv location igoal looks in and the interpreter this
+/// build links (`PYO3_PYTHON`), so that the venv's Python is the embedded one.
+#[cfg(feature = "python")]
 fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let repo = igoal::physics::python::repo_root();
     let script = repo.join("kernels").join("setup_venv.sh");
@@ -512,7 +519,8 @@ fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let mut command = std::process::Command::new("bash");
     command
         .arg(&script)
-        .env(igoal::physics::python::VENV_VARIABLE, &venv);
+        .env(igoal::physics::python::VENV_VARIABLE, &venv)
+        .env("PYO3_PYTHON", igoal::physics::python::LINKED_PYTHON);
     if gpu {
         command.arg("--gpu");
     }

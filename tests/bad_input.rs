@@ -130,3 +130,35 @@ fn load_state_checks_rows() {
     env.load_state(1, &[0, 1, 2, 2, 3, 1], &[0, 0, 0, 1])
         .unwrap();
 }
+
+/// A build without the `python` feature has no CLEVR-Play: its ids are an error that names
+/// the feature, at every door (the registry, a run config, the CLI), never a panic.
+#[cfg(not(feature = "python"))]
+#[test]
+fn clevr_play_without_python_names_the_feature() {
+    let wanted = [
+        "clevr-play needs",
+        "`python` feature",
+        "--no-default-features",
+    ];
+    let none = EnvOptions::default();
+    for id in ["clevr-play", " CLEVR-Play", "clevr-play:1"] {
+        check_id(id, &none, &wanted);
+        let error = registry::spec(id, &none).unwrap_err().to_string();
+        assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
+    }
+    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    config.env = "clevr-play".into();
+    let error = config.validate().unwrap_err().to_string();
+    assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .args(["bench", "env", "clevr-play", "--envs", "4", "--steps", "1"])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "it ran: {stderr}");
+    assert!(
+        wanted.iter().all(|word| stderr.contains(word)) && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+}

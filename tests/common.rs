@@ -116,7 +116,9 @@ pub fn record_id(
     )
 }
 
-/// The discrete-env checks take `u8` rows; CLEVR-Play (f32 rows) has its own module.
+/// The discrete-env checks take `u8` rows; CLEVR-Play (f32 rows) has its own module. (Named
+/// by `with_discrete_env!`'s physics arm, which a build without `python` does not have.)
+#[cfg_attr(not(feature = "python"), allow(dead_code))]
 pub fn not_discrete(id: &str) -> ! {
     panic!("{id}: the discrete-env checks take u8 rows; CLEVR-Play has its own tests")
 }

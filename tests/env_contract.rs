@@ -4,7 +4,7 @@ use igoal::env::registry::EnvOptions;
 use igoal::env::{BatchEnv, RowCodec};
 use igoal::with_discrete_env;
 
-use crate::common::{Threads, contract_cases, make, not_discrete, random_actions, record_id};
+use crate::common::{Threads, contract_cases, make, random_actions, record_id};
 
 /// Runs `check(id, options)` over every contract case, naming the case on failure.
 fn check(check: impl Fn(&str, &EnvOptions)) {
@@ -74,7 +74,7 @@ fn values_stay_in_bounds_and_rewards_match_termination() {
                 env.codec().compute_reward(&achieved, &goals, &mut rewards);
                 assert!(rewards.iter().all(|&r| r == -1.0), "{id}: a reset state already satisfies its goal");
             }
-        }, _ => not_discrete(id));
+        }, _ => crate::common::not_discrete(id));
     });
 }
 
@@ -133,7 +133,7 @@ fn auto_reset_keeps_the_final_observation() {
                 }
             }
             assert!(finished > 0, "{id}: no episode finished in 400 steps");
-        }, _ => not_discrete(id));
+        }, _ => crate::common::not_discrete(id));
     });
 }
 
@@ -200,6 +200,6 @@ fn encoders_write_whole_rows() {
                     assert_eq!(ones as usize, blocks, "{id}: one-hot block count");
                 }
             }
-        }, _ => not_discrete(id));
+        }, _ => crate::common::not_discrete(id));
     });
 }

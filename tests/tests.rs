@@ -7,6 +7,7 @@
 
 mod adversary;
 mod bad_input;
+#[cfg(feature = "python")]
 mod clevr_play;
 mod common;
 mod env_contract;

@@ -53,7 +53,7 @@ use crate::physics::{self, KernelConfig, NQ, NUM_ACTIONS, NV, PhysicsKernel, Sta
 use crate::rng::{StreamKey, episode_key, uniform_below};
 
 /// The registry id.
-pub const ID: &str = "clevr-play";
+pub const ID: &str = super::registry::CLEVR_PLAY_ID;
 /// Elements of a state row: `qpos` then `qvel`.
 pub const STATE_LEN: usize = NQ + NV;
 /// Elements of a goal row.

@@ -31,6 +31,7 @@
 
 pub mod adversary;
 pub mod bit_flip;
+#[cfg(feature = "python")]
 pub mod clevr_play;
 pub mod digit_flip;
 pub mod encode;
@@ -41,6 +42,7 @@ use std::fmt::Debug;
 
 pub use adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 pub use bit_flip::{BitFlip, BitFlipConfig};
+#[cfg(feature = "python")]
 pub use clevr_play::{ClevrPlay, ClevrPlayConfig};
 pub use digit_flip::{DigitFlip, DigitFlipConfig};
 pub use encode::Encoding;

@@ -6,13 +6,17 @@
 //! | `digitflip:N,R` | DigitFlip with N digits of R + 1 values |
 //! | `digitflip:easy`, `:medium`, `:hard` | the paper's presets (5,3), (9,3), (9,4) |
 //! | `bitflip:N` | BitFlip with N bits |
-//! | `clevr-play` | CLEVR-Play (low level: reach a point), physics through `kernels/` |
+//! | `clevr-play` | CLEVR-Play (low level: reach a point), physics through `kernels/`; needs the `python` feature (the default) |
 //!
 //! Options that are not part of the id (adversary, anti-goal, step limit, physics backend)
 //! come in [`EnvOptions`].
+//!
+//! Built without the `python` feature, igoal has no CLEVR-Play: its ids parse to
+//! [`clevr_play_needs_python`]'s error, and nothing here names its types.
 
 use super::adversary::{AdversaryKind, AntiGoal};
 use super::bit_flip::{BitFlip, BitFlipConfig};
+#[cfg(feature = "python")]
 use super::clevr_play::{self, ClevrPlay, ClevrPlayConfig};
 use super::digit_flip::{DigitFlip, DigitFlipConfig};
 use super::{BatchEnv, EnvSpec};
@@ -37,9 +41,27 @@ pub struct EnvOptions {
 /// A parsed env id.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub enum EnvId {
-    DigitFlip { n: usize, r: u32 },
-    BitFlip { n: usize },
+    DigitFlip {
+        n: usize,
+        r: u32,
+    },
+    BitFlip {
+        n: usize,
+    },
+    #[cfg(feature = "python")]
     ClevrPlay,
+}
+
+/// CLEVR-Play's id, `clevr-play` (also the family of `clevr-play:...`).
+pub const CLEVR_PLAY_ID: &str = "clevr-play";
+
+/// The error a CLEVR-Play id gives in a build without the `python` feature.
+pub fn clevr_play_needs_python(id: &str) -> Error {
+    Error::Message(format!(
+        "env id `{}`: clevr-play needs igoal built with the `python` feature (the default): \
+         rebuild without --no-default-features",
+        id.trim()
+    ))
 }
 
 /// Named DigitFlip difficulties from the paper.
@@ -54,6 +76,11 @@ fn parse_number<T: std::str::FromStr>(id: &str, text: &str, what: &str) -> Resul
 
 /// Parses an id without building anything.
 pub fn parse(id: &str) -> Result<EnvId> {
+    let family = id.split(':').next().unwrap_or_default().trim();
+    if !cfg!(feature = "python") && family.eq_ignore_ascii_case(CLEVR_PLAY_ID) {
+        return Err(clevr_play_needs_python(id));
+    }
+    #[cfg(feature = "python")]
     if id.trim().eq_ignore_ascii_case(clevr_play::ID) {
         return Ok(EnvId::ClevrPlay);
     }
@@ -129,6 +156,7 @@ pub fn check_num_envs(num_envs: usize, bytes_per_env: usize) -> Result<()> {
 pub enum AnyEnv {
     DigitFlip(DigitFlip),
     BitFlip(BitFlip),
+    #[cfg(feature = "python")]
     ClevrPlay(ClevrPlay),
 }
 
@@ -138,16 +166,17 @@ pub enum AnyEnv {
 #[macro_export]
 macro_rules! with_env {
     ($any:expr, $env:ident => $body:expr) => {
-        match $any {
-            $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
-            $crate::env::registry::AnyEnv::BitFlip($env) => $body,
-            $crate::env::registry::AnyEnv::ClevrPlay($env) => $body,
-        }
+        $crate::with_discrete_env!($any, $env => $body, $env => $body)
     };
 }
 
 /// Like [`with_env!`] for the discrete envs (`u8` rows); a physics env evaluates
 /// `$otherwise` with `$other` bound to the [`AnyEnv`] variant's env.
+///
+/// Defined once per build: a `#[cfg]` inside an exported macro would be decided by the
+/// crate that uses it, not by igoal's features. Without the `python` feature every env is
+/// discrete and `$otherwise` is never evaluated.
+#[cfg(feature = "python")]
 #[macro_export]
 macro_rules! with_discrete_env {
     ($any:expr, $env:ident => $body:expr, $other:pat => $otherwise:expr) => {
@@ -155,6 +184,18 @@ macro_rules! with_discrete_env {
             $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
             $crate::env::registry::AnyEnv::BitFlip($env) => $body,
             $crate::env::registry::AnyEnv::ClevrPlay($other) => $otherwise,
+        }
+    };
+}
+
+/// [`with_discrete_env!`] of a build without the `python` feature.
+#[cfg(not(feature = "python"))]
+#[macro_export]
+macro_rules! with_discrete_env {
+    ($any:expr, $env:ident => $body:expr, $other:pat => $otherwise:expr) => {
+        match $any {
+            $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
+            $crate::env::registry::AnyEnv::BitFlip($env) => $body,
         }
     };
 }
@@ -177,6 +218,7 @@ fn no_backend(id: &str, options: &EnvOptions) -> Result<()> {
 }
 
 /// The CLEVR-Play config for options (the id has no parameters).
+#[cfg(feature = "python")]
 pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
     clevr_play::check_anti_goal(options.anti_goal)?;
     let mut config = ClevrPlayConfig {
@@ -194,6 +236,7 @@ pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
 }
 
 /// Builds a CLEVR-Play batch (typed): starts the physics kernel in the embedded Python.
+#[cfg(feature = "python")]
 pub fn make_clevr_play(id: &str, num_envs: usize, options: &EnvOptions) -> Result<ClevrPlay> {
     match parse(id)? {
         EnvId::ClevrPlay => ClevrPlay::new(clevr_play_config(options)?, num_envs),
@@ -259,6 +302,7 @@ pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
     match parse(id)? {
         EnvId::DigitFlip { .. } => make_digit_flip(id, num_envs, options).map(AnyEnv::DigitFlip),
         EnvId::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
+        #[cfg(feature = "python")]
         EnvId::ClevrPlay => make_clevr_play(id, num_envs, options).map(AnyEnv::ClevrPlay),
     }
 }
@@ -267,6 +311,7 @@ pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
 /// physics (CLEVR-Play's spec comes from its config).
 pub fn spec(id: &str, options: &EnvOptions) -> Result<EnvSpec> {
     match parse(id)? {
+        #[cfg(feature = "python")]
         EnvId::ClevrPlay => Ok(clevr_play_config(options)?.spec()),
         _ => make(id, 1, options).map(|env| env.spec().clone()),
     }
@@ -280,7 +325,7 @@ pub struct Entry {
 }
 
 /// Representative registered envs with their specs: the paper's DigitFlip presets, the
-/// families' bounds, and BitFlip sizes.
+/// families' bounds, BitFlip sizes, and CLEVR-Play where it is built.
 pub fn entries() -> Vec<Entry> {
     let mut ids: Vec<(String, &'static str)> = vec![
         ("digitflip:4,2".into(), "DigitFlip easy (4,2)"),
@@ -299,6 +344,7 @@ pub fn entries() -> Vec<Entry> {
         ("bitflip:256".into(), "BitFlip, largest (n <= 256)"),
     ];
     ids.dedup();
+    #[cfg_attr(not(feature = "python"), allow(unused_mut))]
     let mut entries: Vec<Entry> = ids
         .into_iter()
         .map(|(id, summary)| {
@@ -311,6 +357,7 @@ pub fn entries() -> Vec<Entry> {
         })
         .collect();
     // CLEVR-Play's spec comes from its config: listing it starts no physics.
+    #[cfg(feature = "python")]
     entries.push(Entry {
         id: clevr_play::ID.into(),
         summary: "CLEVR-Play, reach a point (physics: --backend mujoco|mjx|warp)",
@@ -334,6 +381,7 @@ mod tests {
             EnvId::DigitFlip { n: 9, r: 4 }
         );
         assert_eq!(parse("bitflip:50").unwrap(), EnvId::BitFlip { n: 50 });
+        #[cfg(feature = "python")]
         assert_eq!(parse("clevr-play").unwrap(), EnvId::ClevrPlay);
     }
 }

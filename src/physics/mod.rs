@@ -1,5 +1,6 @@
 //! The physics bridge: CLEVR-Play's step kernels (`kernels/`, Python) driven from Rust
-//! through pyo3. The whole crate's Python (pyo3, numpy, the interpreter's lock) is here.
+//! through pyo3. Built with the `python` feature (the default) only; the whole crate's
+//! Python (pyo3, numpy, the interpreter's lock) is here.
 //!
 //! | piece | what it does |
 //! |---|---|

@@ -1,7 +1,8 @@
 //! The embedded Python: where the kernels' venv is and how its packages get imported.
 //!
-//! pyo3 embeds the CPython that `PYO3_PYTHON` named at build time (`.cargo/config.toml`:
-//! Python 3.11). An embedded interpreter does not activate any venv, so [`import_module`]
+//! pyo3 links the CPython it found at build time ([`LINKED_PYTHON`]: `PYO3_PYTHON`, else the
+//! active venv's, else `python` / `python3` on PATH; the kernels' pins want 3.11). An
+//! embedded interpreter does not activate any venv, so [`import_module`]
 //! adds the venv's `lib/pythonX.Y/site-packages` with `site.addsitedir` (which also runs
 //! the `.pth` files an editable install of `igoal_kernels` relies on) before importing.
 //!
@@ -17,6 +18,13 @@ use crate::error::{Error, Result};
 
 /// The environment variable that overrides the venv location.
 pub const VENV_VARIABLE: &str = "IGOAL_VENV";
+
+/// The interpreter pyo3 built this crate against (its executable, as pyo3 found it): the
+/// venv must be made with it, or one of the same `major.minor` ([`LINKED_PYTHON_VERSION`]).
+pub const LINKED_PYTHON: &str = env!("IGOAL_PYTHON");
+
+/// `major.minor` of [`LINKED_PYTHON`].
+pub const LINKED_PYTHON_VERSION: &str = env!("IGOAL_PYTHON_VERSION");
 
 /// The repository root this crate was built from: `kernels/` and the default `.venv` live
 /// there.
@@ -65,7 +73,9 @@ pub fn site_packages(venv: &Path, major: u32, minor: u32) -> Result<PathBuf> {
             .unwrap_or_default();
         return Err(Error::setup(format!(
             "the venv {} has no site-packages for Python {major}.{minor}, the interpreter igoal \
-             embeds (its lib/ holds {found:?}); it was made with another Python",
+             runs in (built against {LINKED_PYTHON}, Python {LINKED_PYTHON_VERSION}; its lib/ \
+             holds {found:?}): it was made with another Python; remove it, or rebuild igoal \
+             with PYO3_PYTHON set to the venv's interpreter",
             venv.display()
         )));
     }
