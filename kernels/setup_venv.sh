@@ -3,7 +3,9 @@
 #
 #   kernels/setup_venv.sh [--gpu] [--force]
 #
-# Venv location: ${IGOAL_VENV:-<repo>/.venv}. Python: ${IGOAL_PYTHON:-python3.11}.
+# Venv location: ${IGOAL_VENV:-<repo>/.venv}. Python: the interpreter pyo3 links into igoal
+# (scripts/pyo3_python.sh: $PYO3_PYTHON, else python / python3 on PATH); the kernels' pins
+# are checked on Python 3.11. An existing venv made with another Python version is an error.
 # Idempotent: a stamp file inside the venv records a hash of the requirements file(s),
 # this script and the kernels' pyproject; when it matches, the script exits at once.
 set -euo pipefail
@@ -11,14 +13,15 @@ set -euo pipefail
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/.." && pwd)"
 venv="${IGOAL_VENV:-$repo/.venv}"
-py="${IGOAL_PYTHON:-python3.11}"
+# shellcheck source=../scripts/pyo3_python.sh
+source "$repo/scripts/pyo3_python.sh"
 gpu=0
 force=0
 for arg in "$@"; do
   case "$arg" in
     --gpu) gpu=1 ;;
     --force) force=1 ;;
-    -h|--help) sed -n 2,8p "$0"; exit 0 ;;
+    -h|--help) sed -n 2,10p "$0"; exit 0 ;;
     *) echo "setup_venv: unknown argument '$arg' (expected --gpu, --force)" >&2; exit 2 ;;
   esac
 done
@@ -34,15 +37,19 @@ hash_inputs() {
 want="$(hash_inputs | sha256sum | cut -d' ' -f1)"
 stamp="$venv/.igoal-kernels-stamp"
 
+py="$(pyo3_python)"
+py_version="$(python_version "$py")"
+check_venv_python "$venv" "$py" "$py_version" setup_venv
+
 if [ "$force" = 0 ] && [ -f "$stamp" ] && [ "$(cat "$stamp")" = "$want" ] \
    && [ -x "$venv/bin/python" ]; then
   echo "setup_venv: $venv is up to date (stamp $want)"
   exit 0
 fi
 
-if ! command -v "$py" >/dev/null 2>&1; then
-  echo "setup_venv: '$py' not found; install Python 3.11 or set IGOAL_PYTHON" >&2
-  exit 1
+if [ "$py_version" != 3.11 ]; then
+  echo "setup_venv: note: $py is Python $py_version; the kernels' pins" \
+    "($(basename "$req")) are checked on Python 3.11 (set PYO3_PYTHON to one)" >&2
 fi
 
 if [ ! -x "$venv/bin/python" ]; then

@@ -4,15 +4,20 @@
 #   py/setup_venv.sh            # pinned test requirements + `maturin develop --release`
 #   IGOAL_TEST_RAY=1 py/setup_venv.sh   # also Ray Tune (py/requirements-tune.txt)
 #
-# Venv: ${IGOAL_VENV:-<repo>/.venv} (shared with kernels/setup_venv.sh). Python:
-# ${IGOAL_PYTHON:-python3.11}. Idempotent: pip is skipped while a stamp of the requirement
-# files matches, and cargo rebuilds the extension only when its sources changed.
+# Venv: ${IGOAL_VENV:-<repo>/.venv} (shared with kernels/setup_venv.sh). Python: the one
+# pyo3 links into igoal (scripts/pyo3_python.sh: $PYO3_PYTHON, else python / python3 on
+# PATH); an existing venv made with another Python version is an error. Idempotent: pip is
+# skipped while a stamp of the requirement files matches, and cargo rebuilds the extension
+# only when its sources changed.
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
 repo="$(cd "$here/.." && pwd)"
 venv="${IGOAL_VENV:-$repo/.venv}"
-py="${IGOAL_PYTHON:-python3.11}"
+# shellcheck source=../scripts/pyo3_python.sh
+source "$repo/scripts/pyo3_python.sh"
+py="$(pyo3_python)"
+check_venv_python "$venv" "$py" "$(python_version "$py")" "setup_venv (py)"
 
 if [ ! -x "$venv/bin/python" ]; then
   echo "setup_venv (py): creating $venv with $py"
