@@ -1,10 +1,13 @@
 //! Stepping allocates nothing after construction, with one thread or two, on a team or
-//! on rayon; nor does learning (sampling with HER, EHER or CHER-RND relabelling, then a
-//! gradient step). A counting global allocator in its own test binary (so no other test
-//! allocates concurrently).
+//! on rayon; nor does learning, counted call by call: storing the env's steps
+//! (`ReplayWriter::push_env_step`, episodes entering and evicting), sampling with HER, EHER
+//! or CHER-RND relabelling, and the gradient step (`QAgent::update`, RND's). A counting
+//! global allocator in its own test binary; its tests take turns ([`serial`]), so no other
+//! test allocates concurrently even under `cargo test`'s threads.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::{Mutex, MutexGuard};
 
 use igoal::algo::{DqnConfig, QAgent, Rnd, RndConfig};
 use igoal::env::parallel::Team;
@@ -42,6 +45,19 @@ unsafe impl GlobalAlloc for Counting {
 #[global_allocator]
 static GLOBAL: Counting = Counting;
 
+/// Held by each test for its whole run: the counter is global.
+fn serial() -> MutexGuard<'static, ()> {
+    static TURN: Mutex<()> = Mutex::new(());
+    TURN.lock().unwrap_or_else(|poisoned| poisoned.into_inner())
+}
+
+/// `work`'s result and the allocations made while it ran.
+fn counting<T>(work: impl FnOnce() -> T) -> (T, usize) {
+    let before = ALLOCATIONS.load(Ordering::SeqCst);
+    let result = work();
+    (result, ALLOCATIONS.load(Ordering::SeqCst) - before)
+}
+
 /// Who runs the parallel passes.
 #[derive(Clone, Copy, Debug)]
 enum Threads {
@@ -51,6 +67,7 @@ enum Threads {
 
 #[test]
 fn stepping_allocates_nothing() {
+    let _turn = serial();
     for threads in [
         Threads::Team(1),
         Threads::Team(2),
@@ -126,14 +143,16 @@ enum Algo {
 }
 
 #[test]
-fn sampling_and_updating_allocate_nothing() {
+fn storing_sampling_and_updating_allocate_nothing() {
+    let _turn = serial();
     // DigitFlip(9, 4): 49-step episodes, so a batch has up to 64 x 49 candidate pairs.
     let num_envs = 32;
     let mut env = DigitFlip::new(DigitFlipConfig::new(9, 4), num_envs).unwrap();
     env.reset(1);
     let spec = env.spec().clone();
+    // 500 steps of 32 envs are 16000 transitions: the ring wraps and evicts while counted.
     let replay = ReplayConfig {
-        capacity: 50_000,
+        capacity: 6_000,
         ..ReplayConfig::default()
     };
     let mut buffer = ReplayBuffer::for_env(&env, &replay).unwrap();
@@ -142,17 +161,29 @@ fn sampling_and_updating_allocate_nothing() {
     let mut goals = vec![0u8; num_envs * spec.goal_len];
     let mut actions = vec![0u32; num_envs];
     let mut stream = Stream::new(StreamKey::new(&[2]));
-    for _ in 0..500 {
+    let mut pushed = 0;
+    for step in 0..500 {
         env.write_states(&mut states);
         env.write_goals(&mut goals);
         actions
             .iter_mut()
             .for_each(|action| *action = stream.below(2) as u32);
         env.step(&actions).unwrap();
-        writer
-            .push_env_step(&mut buffer, &env, &states, &goals, &actions)
-            .unwrap();
+        let (stored, allocated) =
+            counting(|| writer.push_env_step(&mut buffer, &env, &states, &goals, &actions));
+        stored.unwrap();
+        if step >= 10 {
+            pushed += allocated;
+        }
     }
+    assert!(
+        buffer.episodes_added() as usize > buffer.num_episodes(),
+        "nothing was evicted"
+    );
+    assert_eq!(
+        pushed, 0,
+        "push_env_step: {pushed} allocations in 490 steps"
+    );
     let encoding = Encoding::OneHot;
     let config = DqnConfig {
         encoding,
@@ -174,68 +205,54 @@ fn sampling_and_updating_allocate_nothing() {
         let mut selector = RankedSelector::new(&buffer, encoding, batch_size, k, mu).unwrap();
         let mut rnd = Rnd::new(&RndConfig::default(), spec.one_hot.input(), max_pairs, 3).unwrap();
         let mut replay_stream = Stream::new(StreamKey::new(&[4]));
-        let mut learn = |step: u64| {
-            match algo {
-                Algo::Her => {
-                    let mut context = SelectContext::unscored();
-                    sampler
-                        .sample_with(
-                            &buffer,
-                            &mut replay_stream,
-                            &mut UniformSelector,
-                            &mut context,
-                            &mut batch,
-                        )
-                        .unwrap();
-                }
-                Algo::Eher => {
-                    let mut context = SelectContext {
+        // Allocations of the measured steps: sampling, the DQN update, RND's update.
+        let (mut sampled, mut updated, mut observed) = (0, 0, 0);
+        for step in 0..250 {
+            let measured = step >= 50;
+            let (filled, allocated) = counting(|| match algo {
+                Algo::Her => sampler.sample_with(
+                    &buffer,
+                    &mut replay_stream,
+                    &mut UniformSelector,
+                    &mut SelectContext::unscored(),
+                    &mut batch,
+                ),
+                Algo::Eher => sampler.sample_with(
+                    &buffer,
+                    &mut replay_stream,
+                    &mut selector,
+                    &mut SelectContext {
                         progress: 0.5,
                         scorer: Some(&mut agent),
-                    };
-                    sampler
-                        .sample_with(
-                            &buffer,
-                            &mut replay_stream,
-                            &mut selector,
-                            &mut context,
-                            &mut batch,
-                        )
-                        .unwrap();
-                }
-                Algo::CherRnd => {
-                    let mut context = SelectContext {
+                    },
+                    &mut batch,
+                ),
+                Algo::CherRnd => sampler.sample_with(
+                    &buffer,
+                    &mut replay_stream,
+                    &mut selector,
+                    &mut SelectContext {
                         progress: 0.5,
                         scorer: Some(&mut rnd),
-                    };
-                    sampler
-                        .sample_with(
-                            &buffer,
-                            &mut replay_stream,
-                            &mut selector,
-                            &mut context,
-                            &mut batch,
-                        )
-                        .unwrap();
-                }
-            }
-            let td = agent.update(&config, &batch, step).unwrap();
-            assert!(td.is_finite());
+                    },
+                    &mut batch,
+                ),
+            });
+            filled.unwrap();
+            sampled += if measured { allocated } else { 0 };
+            let (td, allocated) = counting(|| agent.update(&config, &batch, step));
+            assert!(td.unwrap().is_finite());
+            updated += if measured { allocated } else { 0 };
             if let Algo::CherRnd = algo {
-                rnd.observe_batch(&batch).unwrap();
+                let (result, allocated) = counting(|| rnd.observe_batch(&batch));
+                result.unwrap();
+                observed += if measured { allocated } else { 0 };
             }
-        };
-        for step in 0..50 {
-            learn(step);
         }
-        let before = ALLOCATIONS.load(Ordering::SeqCst);
-        for step in 50..250 {
-            learn(step);
-        }
-        let allocated = ALLOCATIONS.load(Ordering::SeqCst) - before;
         assert_eq!(
-            allocated, 0,
-            "{algo:?}: {allocated} allocations in 200 learner steps"
+            (sampled, updated, observed),
+            (0, 0, 0),
+            "{algo:?}: allocations in 200 learner steps (sampling, QAgent::update, RND update)"
         );
         if let Algo::Eher | Algo::CherRnd = algo {
             let stats = selector.take_stats();
