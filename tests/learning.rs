@@ -46,11 +46,33 @@ fn her_learns_bitflip_8() {
     );
 }
 
+/// A run whose every env pass splits over two threads: more envs than one chunk
+/// (`CHUNK_ENVS`), in training and in evaluation. One gradient round per lockstep step keeps
+/// it short: 40 lockstep steps of 2048 envs, 8 updates each from the 20th (every episode
+/// of DigitFlip(4, 2) has ended by then, so the replay has transitions to sample).
+fn split_over_two_threads(algo: Algo) -> RunConfig {
+    let num_envs = 2048;
+    let lockstep = num_envs as u64;
+    let mut config = quick("digitflip:4,2", 2, 40 * lockstep);
+    config.algo = algo;
+    config.num_envs = num_envs;
+    config.eval.interval = 10 * lockstep;
+    config.eval.episodes = num_envs;
+    config.dqn.learning_starts = 20 * lockstep;
+    config.dqn.train_freq = lockstep;
+    config.dqn.gradient_steps = 8;
+    let chunk = igoal::env::parallel::chunk_len(num_envs, 2);
+    assert!(
+        chunk < num_envs,
+        "{num_envs} envs are one chunk of {chunk} on two threads"
+    );
+    config
+}
+
 #[test]
 fn same_seed_same_curve_with_one_and_two_threads() {
     for algo in Algo::ALL {
-        let mut config = quick("digitflip:4,2", 2, 2000);
-        config.algo = algo;
+        let config = split_over_two_threads(algo);
         let (one, two) = (run_on(1, &config), run_on(2, &config));
         for (a, b) in one.runs.iter().zip(&two.runs) {
             // NaN != NaN: compare the bits of every metric.
