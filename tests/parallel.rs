@@ -217,16 +217,57 @@ fn nested_passes_run_inline_without_deadlock() {
     team.install(|| assert_eq!(check_pass(Threads::Rayon(3), 5000, 1).len(), 3));
 }
 
+/// Runs `body` on a thread of its own and fails if it has not returned within `limit`: a
+/// lost wake-up fails the test instead of hanging it.
+fn within(limit: Duration, what: &str, body: impl FnOnce() + Send + 'static) {
+    let (done, finished) = std::sync::mpsc::channel();
+    let runner = std::thread::spawn(move || {
+        body();
+        let _ = done.send(());
+    });
+    match finished.recv_timeout(limit) {
+        Ok(()) => runner.join().unwrap(),
+        // The body panicked: its panic is the failure.
+        Err(std::sync::mpsc::RecvTimeoutError::Disconnected) => {
+            std::panic::resume_unwind(runner.join().unwrap_err())
+        }
+        Err(std::sync::mpsc::RecvTimeoutError::Timeout) => {
+            panic!("{what}: still waiting after {limit:?} (a lost wake-up?)")
+        }
+    }
+}
+
 #[test]
 fn an_idle_team_parks_and_wakes_and_a_waiting_caller_is_woken() {
-    let team = Team::new(2).unwrap();
-    for _ in 0..3 {
-        // Longer than the spin: the worker has parked and the next pass must wake it.
-        std::thread::sleep(SPIN * 20);
-        pass_with_worker_chunk(&team, || {}, || {});
-        // The worker's chunk outlasts the caller's spin: the caller parks until woken.
-        pass_with_worker_chunk(&team, || {}, || std::thread::sleep(SPIN * 20));
-    }
+    within(Duration::from_secs(60), "parking and waking", || {
+        let team = Team::new(2).unwrap();
+        for round in 0..3 {
+            // Longer than the spin: the worker has parked and the next pass must wake it.
+            std::thread::sleep(SPIN * 20);
+            let ran = AtomicUsize::new(0);
+            let count = || {
+                ran.fetch_add(1, Ordering::Relaxed);
+            };
+            pass_with_worker_chunk(&team, count, count);
+            assert_eq!(ran.into_inner(), 2, "round {round}: both chunks ran once");
+            // The worker's chunk outlasts the caller's spin: the caller parks until woken,
+            // and returns only once the chunk is done.
+            let finished = AtomicBool::new(false);
+            let started = Instant::now();
+            pass_with_worker_chunk(
+                &team,
+                || {},
+                || {
+                    std::thread::sleep(SPIN * 20);
+                    finished.store(true, Ordering::Release);
+                },
+            );
+            assert!(
+                finished.load(Ordering::Acquire) && started.elapsed() >= SPIN * 20,
+                "round {round}: the caller returned before the worker's chunk finished"
+            );
+        }
+    });
 }
 
 #[test]
