@@ -270,7 +270,7 @@ impl RowCodec<f32> for ClevrPlayCodec {
 // ---------------------------------------------------------------------------------------
 
 /// A batch of CLEVR-Play envs. `qpos`, `qvel` (and the action vector) are columns owned by
-/// the physics kernel's numpy arrays; the rest are Rust columns ([`Batch`]), kept apart from
+/// the physics kernel's numpy arrays; the rest are Rust columns (`Batch`), kept apart from
 /// the kernel so that a step's Rust work can borrow them while the kernel is attached.
 pub struct ClevrPlay {
     config: ClevrPlayConfig,

@@ -162,7 +162,7 @@ pub enum AnyEnv {
 
 /// Calls `$body` with `$env` bound to the concrete env inside an [`AnyEnv`]. The body must
 /// be generic over the env's row element (`u8` for the discrete envs, `f32` for
-/// CLEVR-Play); for code written against `u8` rows use [`with_discrete_env!`].
+/// CLEVR-Play); for code written against `u8` rows use [`with_discrete_env!`](crate::with_discrete_env).
 #[macro_export]
 macro_rules! with_env {
     ($any:expr, $env:ident => $body:expr) => {
@@ -188,7 +188,7 @@ macro_rules! with_discrete_env {
     };
 }
 
-/// [`with_discrete_env!`] of a build without the `python` feature.
+/// [`with_discrete_env!`](crate::with_discrete_env) of a build without the `python` feature.
 #[cfg(not(feature = "python"))]
 #[macro_export]
 macro_rules! with_discrete_env {

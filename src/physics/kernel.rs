@@ -406,7 +406,7 @@ pub struct Attached<'k, 'py> {
 
 impl Attached<'_, '_> {
     /// Runs `work` on the kernel's arrays with the interpreter detached (other Python threads
-    /// run meanwhile). `work` must not call Python.
+    /// run meanwhile).
     pub fn detached<T: Send>(&mut self, work: impl FnOnce(StateArrays<'_>) -> T + Send) -> T {
         let arrays = self.kernel.arrays_mut();
         self.py.detach(|| work(arrays))
@@ -416,8 +416,8 @@ impl Attached<'_, '_> {
     /// move of every env with the actions in the arrays (`0..9`), in place, then the
     /// outputs checked finite. Meanwhile `alongside` runs on the rayon pool until the call
     /// returns, when the flag it is given is set (it should then stop soon; the step waits
-    /// for it). `alongside` must not call Python: it runs while this thread holds the
-    /// interpreter, so waiting for it cannot deadlock. Errors: a Python exception or a
+    /// for it). `alongside` must not call Python: this thread waits for it with the
+    /// interpreter attached, so it would deadlock. Errors: a Python exception or a
     /// non-finite output is an [`Error::Physics`] labelled with `lockstep_step`, naming the
     /// env ids it can (the kernels' `NonFiniteStateError` carries them).
     pub fn step(
