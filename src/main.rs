@@ -398,8 +398,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
                     entry.summary
                 );
             }
+            let clevr_play = if cfg!(feature = "python") {
+                "--backend mujoco|mjx|warp; `igoal setup` installs its physics"
+            } else {
+                "not in this build: it needs the `python` feature, the default"
+            };
             println!(
-                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play (--backend mujoco|mjx|warp; `igoal setup` installs its physics)"
+                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play ({clevr_play})"
             );
             println!(
                 "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), policy"
