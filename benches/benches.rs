@@ -233,12 +233,13 @@ mod relabel_rank {
     }
 }
 
+#[cfg(feature = "python")]
 mod physics_bridge {
     use criterion::{BenchmarkId, Criterion, Throughput};
-    use igoal::bench::{ACTION_BATCHES, RawKernelLoop, random_actions};
+    use igoal::bench::{ACTION_BATCHES, random_actions};
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, ClevrPlay, ClevrPlayConfig};
-    use igoal::physics::{Backend, KernelConfig};
+    use igoal::physics::{Backend, KernelConfig, RawKernelLoop};
 
     /// CLEVR-Play on the `mujoco` backend at N in {1024, 4096}: `raw` is a Python loop
     /// calling the kernel's `step` in place (timed by Python around the loop), `bridge` is
@@ -317,6 +318,14 @@ mod physics_bridge {
             });
         }
         group.finish();
+    }
+}
+
+/// A build without the `python` feature has no bridge to measure.
+#[cfg(not(feature = "python"))]
+mod physics_bridge {
+    pub fn bench(_: &mut criterion::Criterion) {
+        eprintln!("physics_bridge: skipped (igoal built without the `python` feature)");
     }
 }
 

@@ -120,15 +120,22 @@ impl RunConfig {
     /// Observations are the raw f32 physics state (CLEVR-Play has no one-hot form), not
     /// normalised: the paper's stable-baselines DQN does not normalise them.
     pub fn for_env(env: &str) -> RunConfig {
-        let mut config = RunConfig {
+        let config = RunConfig {
             env: env.to_string(),
             ..RunConfig::default()
         };
+        #[cfg(feature = "python")]
         if registry::parse(env).is_ok_and(|id| id == EnvId::ClevrPlay) {
-            config.dqn.target_update = crate::algo::TargetUpdate::Polyak;
-            config.dqn.tau = 0.05;
-            config.dqn.cycles_per_epoch = 50;
-            config.dqn.encoding = crate::env::Encoding::Raw;
+            return RunConfig {
+                dqn: DqnConfig {
+                    target_update: crate::algo::TargetUpdate::Polyak,
+                    tau: 0.05,
+                    cycles_per_epoch: 50,
+                    encoding: crate::env::Encoding::Raw,
+                    ..config.dqn
+                },
+                ..config
+            };
         }
         config
     }
@@ -539,6 +546,7 @@ fn train_seed(
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
         EnvId::BitFlip { .. } => on(registry::make_bit_flip, config, seed, tick, on_eval),
+        #[cfg(feature = "python")]
         EnvId::ClevrPlay => on(registry::make_clevr_play, config, seed, tick, on_eval),
     }
 }

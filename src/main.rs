@@ -43,6 +43,7 @@ enum Command {
     },
     /// Create or update the Python venv CLEVR-Play's physics kernels run in (runs
     /// kernels/setup_venv.sh; the venv is $IGOAL_VENV, else <repo>/.venv).
+    #[cfg(feature = "python")]
     Setup {
         /// Also install the GPU backend (MuJoCo Warp; requirements-gpu.txt).
         #[arg(long)]
@@ -89,9 +90,11 @@ enum BenchCommand {
         json: bool,
     },
     /// CLEVR-Play's bridge against the same physics kernel driven from a Python loop.
+    #[cfg(feature = "python")]
     Physics(BenchPhysicsArgs),
 }
 
+#[cfg(feature = "python")]
 #[derive(Args)]
 struct BenchPhysicsArgs {
     /// Physics backend: mujoco, mjx, warp.
@@ -429,8 +432,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
                     entry.summary
                 );
             }
+            let clevr_play = if cfg!(feature = "python") {
+                "--backend mujoco|mjx|warp; `igoal setup` installs its physics"
+            } else {
+                "not in this build: it needs the `python` feature, the default"
+            };
             println!(
-                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play (--backend mujoco|mjx|warp; `igoal setup` installs its physics)"
+                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play ({clevr_play})"
             );
             println!(
                 "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), snapshot:FILE, pool:DIR"
@@ -483,7 +491,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
             }
             Ok(())
         }
+        #[cfg(feature = "python")]
         Command::Setup { gpu, force } => setup(gpu, force),
+        #[cfg(feature = "python")]
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
@@ -575,7 +585,9 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
     Ok(())
 }
 
-/// Runs kernels/setup_venv.sh with the venv location igoal looks in.
+/// Runs kernels/setup_venv.sh with the venv location igoal looks in and the interpreter this
+/// build links (`PYO3_PYTHON`), so that the venv's Python is the embedded one.
+#[cfg(feature = "python")]
 fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let repo = igoal::physics::python::repo_root();
     let script = repo.join("kernels").join("setup_venv.sh");
@@ -595,7 +607,8 @@ fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let mut command = std::process::Command::new("bash");
     command
         .arg(&script)
-        .env(igoal::physics::python::VENV_VARIABLE, &venv);
+        .env(igoal::physics::python::VENV_VARIABLE, &venv)
+        .env("PYO3_PYTHON", igoal::physics::python::LINKED_PYTHON);
     if gpu {
         command.arg("--gpu");
     }

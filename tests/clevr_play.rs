@@ -772,7 +772,10 @@ fn the_low_level_learns_on_a_tiny_budget() {
     let config = learning_config(igoal::algo::Algo::Her, 6000);
     let summary = igoal::experiment::run(&config, None, &|_, _| {}).unwrap();
     let success = summary.final_success[0];
-    assert!(success >= 0.8, "HER on CLEVR-Play after 6000 steps: {success}");
+    assert!(
+        success >= 0.8,
+        "HER on CLEVR-Play after 6000 steps: {success}"
+    );
 }
 
 #[test]
