@@ -388,6 +388,8 @@ pub struct RunSummary {
     pub gradient_steps: Vec<u64>,
     pub seconds: f64,
     pub out: Option<PathBuf>,
+    /// Per seed, why it stopped before its planned steps (`null` when it did not).
+    pub errors: Vec<Option<String>>,
     /// The snapshot files of the run folder, relative to it: each seed's final network,
     /// then IGOAL's snapshots taken during training (`snapshots/seed-K/step-T.safetensors`).
     pub snapshots: Vec<PathBuf>,
@@ -483,6 +485,7 @@ pub fn run_observed(
         seconds: started.elapsed().as_secs_f64(),
         seeds,
         out: out.map(Path::to_path_buf),
+        errors: runs.iter().map(|run| run.error.clone()).collect(),
         snapshots: match out {
             Some(_) => runs
                 .iter()
@@ -498,9 +501,22 @@ pub fn run_observed(
         },
         runs,
     };
-    if let Some(out) = out {
-        write_outputs(config, &summary, out)?;
+    let written = out.map(|out| write_outputs(config, &summary, out));
+    // A seed that stopped early (a diverged loss, a failing kernel) fails the run, after its
+    // evaluations and its last good network are written beside the other seeds'.
+    if let Some(run) = summary.runs.iter().find(|run| run.error.is_some()) {
+        let error = run.error.as_deref().unwrap_or_default();
+        let kept = match (out, &written) {
+            (Some(out), Some(Ok(()))) => format!(
+                "; {} keeps every seed's evaluations so far and its last good network",
+                out.display()
+            ),
+            (_, Some(Err(write_error))) => format!("; writing the run folder failed too: {write_error}"),
+            _ => String::new(),
+        };
+        return Err(Error::Message(format!("seed {} stopped: {error}{kept}", run.seed)));
     }
+    written.transpose()?;
     Ok(summary)
 }
 

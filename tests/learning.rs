@@ -324,3 +324,30 @@ fn training_against_a_random_adversary_evaluates_against_none() {
     // HER picks uniformly: nothing ranked.
     assert_eq!(evals.last().unwrap().ranked_fraction, 0.0);
 }
+
+#[test]
+fn a_diverged_seed_stops_naming_the_step_and_keeps_its_last_good_network() {
+    let dir = std::env::temp_dir().join(format!("igoal-diverged-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut config = quick("digitflip:4,2", 2, 2000);
+    // Adam's steps are about lr in size: 1e30 overflows the activations within two updates.
+    config.dqn.learning_rate = 1e30;
+    config.dqn.max_grad_norm = None;
+    config.validate().unwrap();
+    let error = experiment::run(&config, Some(&dir), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("diverged at env step") && error.contains("keeps every seed"),
+        "{error}"
+    );
+    for seed in 0..2 {
+        let path = dir.join(format!("snapshots/seed-{seed}.safetensors"));
+        let (network, _) = nn::load(&path).unwrap_or_else(|error| panic!("{error}"));
+        assert!(network.first_non_finite().is_none());
+    }
+    let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    assert!(summary.contains("diverged at env step"), "{summary}");
+    assert!(dir.join("seeds.csv").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -17,3 +17,4 @@ mod igoal;
 mod learning;
 mod parallel;
 mod relabel;
+mod robustness;

@@ -100,6 +100,10 @@ pub struct SeedRun {
     pub seconds: f64,
     /// IGOAL's snapshots taken during training (empty for the other algorithms).
     pub snapshots: Vec<TakenSnapshot>,
+    /// Why the seed stopped before its planned steps (a diverged loss, a failing physics
+    /// kernel): the run holds the evaluations made before and the network as it was, which
+    /// the failed step did not change.
+    pub error: Option<String>,
 }
 
 /// Stream tags: each consumer of randomness in a run has its own stream.
@@ -331,6 +335,8 @@ pub struct Trainer<B: BatchEnv> {
     td_sum: f64,
     td_count: u64,
     evals: Vec<EvalPoint>,
+    /// The online network as of the last evaluation: what a run that diverged keeps.
+    evaluated: Mlp,
     started: Instant,
 }
 
@@ -409,6 +415,7 @@ impl<B: BatchEnv> Trainer<B> {
             td_sum: 0.0,
             td_count: 0,
             evals: Vec::new(),
+            evaluated: agent.online.clone(),
             started: Instant::now(),
             agent,
             buffer,
@@ -553,6 +560,7 @@ impl<B: BatchEnv> Trainer<B> {
         self.td_count = 0;
         self.next_eval += self.config.eval.interval;
         self.evals.push(point);
+        self.evaluated.copy_from(&self.agent.online)?;
         Ok(point)
     }
 
@@ -591,17 +599,23 @@ impl<B: BatchEnv> Trainer<B> {
         &self.buffer
     }
 
-    /// The run so far: evaluations, the online network, counters and time.
+    /// The run so far: evaluations, the online network (or, if training made its weights
+    /// non-finite, the network of the last evaluation), counters and time.
     pub fn into_run(self) -> SeedRun {
+        let network = match self.agent.online.first_non_finite() {
+            None => self.agent.online,
+            Some(_) => self.evaluated,
+        };
         SeedRun {
             seed: self.config.seed,
             evals: self.evals,
-            network: self.agent.online,
+            network,
             env_steps: self.steps,
             episodes: self.episodes,
             gradient_steps: self.updates,
             seconds: self.started.elapsed().as_secs_f64(),
             snapshots: Vec::new(),
+            error: None,
         }
     }
 }
@@ -668,17 +682,36 @@ macro_rules! impl_drive {
 }
 impl_drive!(Trainer, IgoalTrainer);
 
-/// The loop: step until done, evaluating when due.
+/// The loop: step until done, evaluating when due. A step or an evaluation that fails
+/// ends the seed with the run so far and the error in [`SeedRun::error`].
 fn drive(
     mut trainer: impl Drive,
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
-    while !trainer.is_done() {
+    fn step(
+        trainer: &mut impl Drive,
+        progress: &(dyn Fn(u64) + Sync),
+        on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+    ) -> Result<ControlFlow<()>> {
         progress(trainer.step()?);
-        if trainer.eval_due() && on_eval(&trainer.evaluate()?).is_break() {
-            break;
+        if trainer.eval_due() {
+            return Ok(on_eval(&trainer.evaluate()?));
+        }
+        Ok(ControlFlow::Continue(()))
+    }
+    let mut failed = None;
+    while !trainer.is_done() {
+        match step(&mut trainer, progress, on_eval) {
+            Ok(ControlFlow::Continue(())) => {}
+            Ok(ControlFlow::Break(())) => break,
+            Err(error) => {
+                failed = Some(error.to_string());
+                break;
+            }
         }
     }
-    Ok(trainer.into_run())
+    let mut run = trainer.into_run();
+    run.error = failed;
+    Ok(run)
 }
