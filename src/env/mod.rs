@@ -34,6 +34,7 @@ pub mod bit_flip;
 pub mod clevr_play;
 pub mod digit_flip;
 pub mod encode;
+pub mod language;
 pub mod parallel;
 pub mod registry;
 
