@@ -45,7 +45,7 @@
 //! `5c > 3|d|`, i.e. `c > 0` and `16c^2 > 9o^2`, i.e. `4c > 3|o|`: no square root and no
 //! division. Coordinates are widened to `f64`, where the difference of two `f32`
 //! coordinates (of the arena's magnitudes, or zero) is exact and so is the cone test; the
-//! distance test `dx^2 + dy^2 < 0.49` rounds once, at 1e-16 relative, far below the `f32`
+//! distance test `dx^2 + dy^2 < 0.49` rounds at about 1e-16 relative, far below the `f32`
 //! grid (6e-8 near 0.7). Note that no binary float is exactly 0.7: the largest `f32` below
 //! it, 0.69999999, is within range, the next, 0.70000005, is not.
 //!
@@ -528,9 +528,9 @@ impl FromIterator<Triple> for TripleMask {
 /// `Relation::index()`. See the module doc for why `4c > 3|o|` is the cone.
 #[inline(always)]
 fn pair_relations(dx: f64, dy: f64) -> u32 {
-    // The literal 0.49 (the f64 nearest it), not 0.7 * 0.7, which rounds to an f64 below
-    // 0.7f64 * 0.7f64 and would put 0.7f64 (below 0.7) out of range.
-    // NaN is not near.
+    // The literal 0.49 (the f64 nearest it), not MAX_DISTANCE * MAX_DISTANCE: that rounds
+    // to the f64 below 0.49, which would put 0.7f64 (itself below 0.7) out of range. A NaN
+    // is not near.
     let near = dx * dx + dy * dy < 0.49;
     if !near {
         return 0;
