@@ -18,6 +18,10 @@
 //! * [`Heatmap`]: a value per cell, numbers written in the cells, colour bar; e.g. the
 //!   paper's DigitFlip difficulty map ([`Heatmap::digitflip`], rows n = 3..=9,
 //!   columns r = 1..=9).
+//! * [`SceneFigure`]: a top-down picture of a planar scene in metres at equal scales
+//!   (CLEVR-Play's table: spheres and player to scale, the goal and its success ring,
+//!   the walls, paths), from positions alone (`igoal render clevr-play` reads them from
+//!   an env).
 //!
 //! ```ignore
 //! use igoal::report::{Curve, Heatmap, LineFigure, LongTable, PAPER_METRICS, Series};
@@ -45,6 +49,7 @@ mod figure;
 mod heatmap;
 mod io;
 mod line;
+mod scene;
 
 pub use self::csv::{
     LongRow, LongTable, PAPER_METRICS, SeedSeries, curve_csv_string, read_curve_csv,
@@ -56,3 +61,4 @@ pub use self::figure::{Color, PAPER_COLORS};
 pub use self::heatmap::{Heatmap, digitflip_log10_state_space};
 pub use self::io::write_atomic;
 pub use self::line::{LegendPosition, LineFigure, Series};
+pub use self::scene::{Bounds, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
