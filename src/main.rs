@@ -41,6 +41,11 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Draw a picture of an env.
+    Render {
+        #[command(subcommand)]
+        what: RenderCommand,
+    },
     /// Create or update the Python venv CLEVR-Play's physics kernels run in (runs
     /// kernels/setup_venv.sh; the venv is $IGOAL_VENV, else <repo>/.venv).
     Setup {
@@ -63,6 +68,33 @@ enum SnapshotCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[derive(Subcommand)]
+enum RenderCommand {
+    /// A top-down view of one CLEVR-Play env after reset with --seed: spheres and player
+    /// to scale, the goal and its success radius, the walls; with --snapshot, the path of
+    /// a greedy episode. PNG, or SVG when --out ends in .svg.
+    ClevrPlay(RenderClevrPlayArgs),
+}
+
+#[derive(Args)]
+struct RenderClevrPlayArgs {
+    /// Reset seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The picture: *.png or *.svg.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// A policy snapshot (*.safetensors) trained on clevr-play: act greedily from the reset
+    /// and draw the player's path and where the spheres end up.
+    #[arg(long)]
+    snapshot: Option<std::path::PathBuf>,
+    /// With --snapshot: at most this many steps (default: until the episode ends).
+    #[arg(long, requires = "snapshot")]
+    steps: Option<u32>,
+    #[command(flatten)]
+    env: EnvOptionArgs,
 }
 
 #[derive(Subcommand)]
@@ -480,6 +512,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
         Command::Setup { gpu, force } => setup(gpu, force),
+        Command::Render {
+            what: RenderCommand::ClevrPlay(args),
+        } => render_clevr_play(&args),
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
@@ -567,6 +602,138 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
     ];
     for (key, value) in rows {
         println!("  {key:<14} {value}");
+    }
+    Ok(())
+}
+
+/// `igoal render clevr-play`: one env reset with the seed (and, with a snapshot, stepped
+/// greedily), drawn from its state row and goal.
+fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
+    use igoal::env::clevr_play::{
+        ARENA_X, ARENA_Y, GOAL_LEN, OBJECT_RADIUS, PLAYER_RADIUS, STATE_LEN,
+    };
+    use igoal::env::{BatchEnv, RowCodec, language};
+    use igoal::report::{Bounds, Color, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
+    let svg = match args.out.extension().and_then(|e| e.to_str()) {
+        Some("png") => false,
+        Some("svg") => true,
+        _ => {
+            return Err(igoal::Error::parameter(
+                "--out",
+                format!("{}: write a .png or .svg file", args.out.display()),
+            ));
+        }
+    };
+    let mut env = registry::make_clevr_play("clevr-play", 1, &args.env.options())?;
+    env.reset(args.seed);
+    let (mut state, mut goal) = ([0f32; STATE_LEN], [0f32; GOAL_LEN]);
+    env.write_states(&mut state);
+    env.write_goals(&mut goal);
+    let start = state;
+    let mut path = vec![[state[0] as f64, state[1] as f64]];
+    let mut title = format!("CLEVR-Play, seed {}, after reset", args.seed);
+    if let Some(file) = &args.snapshot {
+        let policy = igoal::algo::policy::FrozenPolicy::load(file, env.spec())?;
+        let mut workspace = igoal::nn::InferenceWorkspace::new(policy.network(), 1);
+        let mut input = vec![0f32; env.spec().encoded_len(policy.encoding()).input()];
+        let (mut action, mut outcome) = ([0u32], "not done");
+        for _ in 0..args.steps.unwrap_or(u32::MAX) {
+            env.codec()
+                .encode(&state, &goal, policy.encoding(), &mut input);
+            policy.act(&input, 1, &mut workspace, &mut action);
+            env.step(&action)?;
+            let done = env.terminated()[0] || env.truncated()[0];
+            if done {
+                state.copy_from_slice(env.final_states());
+                outcome = if env.terminated()[0] {
+                    "reached"
+                } else {
+                    "truncated"
+                };
+            } else {
+                env.write_states(&mut state);
+            }
+            path.push([state[0] as f64, state[1] as f64]);
+            if done {
+                break;
+            }
+        }
+        title = format!(
+            "CLEVR-Play, seed {}: {} greedy steps ({outcome})",
+            args.seed,
+            path.len() - 1
+        );
+    }
+    let walls = Bounds::new(ARENA_X, ARENA_Y).grown(OBJECT_RADIUS);
+    let mut figure = SceneFigure::new(title, walls);
+    figure.arena = Some((
+        Bounds::new(ARENA_X, ARENA_Y),
+        "sphere centres and goals stay in".into(),
+    ));
+    let at = |row: &[f32], offset: usize| [row[offset] as f64, row[offset + 1] as f64];
+    for sphere in language::Color::ALL {
+        let [r, g, b] = sphere.rgb();
+        let (from, to) = (at(&start, sphere.offset()), at(&state, sphere.offset()));
+        if (from[0] - to[0]).hypot(from[1] - to[1]) > 1e-3 {
+            let mut ghost = Disc::new("", from, OBJECT_RADIUS, Color::rgb(r, g, b));
+            ghost.opacity = 0.3;
+            figure.discs.push(ghost);
+        }
+        figure.discs.push(Disc::new(
+            sphere.name(),
+            to,
+            OBJECT_RADIUS,
+            Color::rgb(r, g, b),
+        ));
+    }
+    let mut player = Disc::new(
+        format!("player (r = {PLAYER_RADIUS} m)"),
+        at(&state, 0),
+        PLAYER_RADIUS,
+        Color::rgb(45, 45, 45),
+    );
+    player.label_at = DiscLabel::Legend;
+    figure.discs.push(player);
+    let success_radius = env.config().success_radius;
+    figure.goal = Some(GoalMark {
+        label: format!("goal, success radius {success_radius} m"),
+        center: [goal[0] as f64, goal[1] as f64],
+        radius: success_radius as f64,
+        color: Color::rgb(255, 128, 0),
+    });
+    if path.len() > 1 {
+        figure.paths.push(ScenePath {
+            label: "player path".into(),
+            points: path,
+            color: Color::rgb(45, 45, 45),
+        });
+    }
+    // The language goals that hold at the end, a line per subject.
+    let holds = language::row_mask(&state);
+    figure.notes.push(format!("spheres: r = {OBJECT_RADIUS} m"));
+    figure
+        .notes
+        .push(format!("{} language goals hold:", holds.len()));
+    for subject in language::Color::ALL {
+        let facts: Vec<String> = holds
+            .iter()
+            .filter(|triple| triple.subject() == subject)
+            .map(|triple| format!("{} {}", triple.relation(), triple.anchor()))
+            .collect();
+        if !facts.is_empty() {
+            figure
+                .notes
+                .push(format!("  {subject}: {}", facts.join(", ")));
+        }
+    }
+    if svg {
+        figure.write_svg(&args.out)?;
+    } else {
+        figure.write_png(&args.out)?;
+    }
+    println!("wrote {}; language goals that hold:", args.out.display());
+    for triple in holds.iter() {
+        println!("  {:<24} {}", triple.to_string(), triple.text());
     }
     Ok(())
 }

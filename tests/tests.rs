@@ -13,6 +13,7 @@ mod env_contract;
 mod env_oracle;
 mod experiments;
 mod igoal;
+mod language;
 mod learning;
 mod parallel;
 mod relabel;

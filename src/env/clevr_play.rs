@@ -81,6 +81,10 @@ pub const PLAYER_BOUNDS_X: (f64, f64) = (-0.68, 0.68);
 pub const PLAYER_BOUNDS_Y: (f64, f64) = (-0.38, 0.78);
 /// Spheres in the scene.
 pub const NUM_OBJECTS: usize = 5;
+/// The spheres' radius and the player's, metres (`kernels/scene.xml`): the walls' inner
+/// faces are the arena grown by [`OBJECT_RADIUS`] (x = ±0.73, y = -0.43 and 0.83).
+pub const OBJECT_RADIUS: f64 = 0.13;
+pub const PLAYER_RADIUS: f64 = 0.05;
 /// The zero action.
 pub const ZERO_ACTION: u32 = 8;
 /// The kernel's "this env does not move" action (`move`, `adversary_action`).
