@@ -680,17 +680,28 @@ fn a_missing_venv_is_a_setup_error() {
 fn the_cli_names_the_setup_command_without_a_venv() {
     let empty = std::env::temp_dir().join(format!("igoal-cli-empty-venv-{}", std::process::id()));
     std::fs::create_dir_all(&empty).unwrap();
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
-        .args(["bench", "env", "clevr-play", "--envs", "4", "--steps", "1"])
-        .env(python::VENV_VARIABLE, &empty)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "it ran without a venv: {stderr}");
-    assert!(
-        stderr.contains("igoal setup") && !stderr.contains("panicked"),
-        "{stderr}"
-    );
+    let picture = empty.join("scene.png");
+    let commands = [
+        vec!["bench", "env", "clevr-play", "--envs", "4", "--steps", "1"],
+        vec!["render", "clevr-play", "--out", picture.to_str().unwrap()],
+    ];
+    for args in commands {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+            .args(&args)
+            .env(python::VENV_VARIABLE, &empty)
+            .output()
+            .unwrap();
+        let stderr = String::from_utf8_lossy(&output.stderr);
+        assert!(
+            !output.status.success(),
+            "{args:?} ran without a venv: {stderr}"
+        );
+        assert!(
+            stderr.contains("igoal setup") && !stderr.contains("panicked"),
+            "{args:?}: {stderr}"
+        );
+    }
+    assert!(!picture.exists());
 }
 
 #[test]

@@ -118,14 +118,11 @@ fn render_draws_the_reset_scene_as_png_and_svg() {
     need_venv!();
     let dir = temp_dir("render");
     let (png, svg) = (dir.join("scene.png"), dir.join("scene.svg"));
-    let (ok, stdout, stderr) = igoal(&[
-        "render",
-        "clevr-play",
-        "--seed",
-        "5",
-        "--out",
-        png.to_str().unwrap(),
-    ]);
+    let render = |out: &Path| {
+        let out = out.to_str().unwrap();
+        igoal(&["render", "clevr-play", "--seed", "5", "--out", out])
+    };
+    let (ok, stdout, stderr) = render(&png);
     assert!(ok, "{stderr}");
     assert_eq!(png_size(&png), (960, 600));
     // It lists the language goals that hold in the reset state, in index order.
@@ -139,14 +136,7 @@ fn render_draws_the_reset_scene_as_png_and_svg() {
         .collect();
     let expected: Vec<Triple> = language::row_mask(&reset_row(5)).iter().collect();
     assert_eq!(listed, expected, "{stdout}");
-    let (ok, _, stderr) = igoal(&[
-        "render",
-        "clevr-play",
-        "--seed",
-        "5",
-        "--out",
-        svg.to_str().unwrap(),
-    ]);
+    let (ok, _, stderr) = render(&svg);
     assert!(ok, "{stderr}");
     let doc = std::fs::read_to_string(&svg).unwrap();
     let parsed = roxmltree::Document::parse(&doc).expect("well-formed SVG");
@@ -192,19 +182,13 @@ fn render_with_a_snapshot_draws_a_greedy_path() {
     let snapshot = dir.join("policy.safetensors");
     save_policy(&snapshot, &network, &meta).unwrap();
     let out = dir.join("episode.png");
-    let args = [
-        "render",
-        "clevr-play",
-        "--seed",
-        "2",
-        "--out",
-        out.to_str().unwrap(),
-        "--snapshot",
-        snapshot.to_str().unwrap(),
-        "--steps",
-        "12",
-    ];
-    let (ok, stdout, stderr) = igoal(&args);
+    let render = |snapshot: &Path, extra: &[&str]| {
+        let (out, snapshot) = (out.to_str().unwrap(), snapshot.to_str().unwrap());
+        let mut args = vec!["render", "clevr-play", "--out", out, "--snapshot", snapshot];
+        args.extend(extra);
+        igoal(&args)
+    };
+    let (ok, stdout, stderr) = render(&snapshot, &["--seed", "2", "--steps", "12"]);
     assert!(ok, "{stderr}");
     assert!(stdout.starts_with("wrote"), "{stdout}");
     assert_eq!(png_size(&out), (960, 600));
@@ -215,37 +199,7 @@ fn render_with_a_snapshot_draws_a_greedy_path() {
     };
     let other = dir.join("other.safetensors");
     save_policy(&other, &Mlp::new(&[20, 8, 2], 1).unwrap(), &meta).unwrap();
-    let args = [
-        "render",
-        "clevr-play",
-        "--out",
-        out.to_str().unwrap(),
-        "--snapshot",
-        other.to_str().unwrap(),
-    ];
-    let (ok, _, stderr) = igoal(&args);
+    let (ok, _, stderr) = render(&other, &[]);
     assert!(!ok && stderr.contains("digitflip:4,2"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
-}
-
-#[test]
-fn render_without_a_venv_names_the_setup_command() {
-    let empty = temp_dir("render-empty-venv");
-    let output = Command::new(env!("CARGO_BIN_EXE_igoal"))
-        .args([
-            "render",
-            "clevr-play",
-            "--out",
-            empty.join("x.png").to_str().unwrap(),
-        ])
-        .env(python::VENV_VARIABLE, &empty)
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "it ran without a venv: {stderr}");
-    assert!(
-        stderr.contains("igoal setup") && !stderr.contains("panicked"),
-        "{stderr}"
-    );
-    assert!(!empty.join("x.png").exists());
 }

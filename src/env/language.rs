@@ -176,16 +176,26 @@ impl fmt::Display for Color {
 impl FromStr for Color {
     type Err = Error;
     fn from_str(text: &str) -> Result<Self> {
-        Color::ALL
-            .into_iter()
-            .find(|color| color.name().eq_ignore_ascii_case(text))
-            .ok_or_else(|| {
-                Error::parameter(
-                    "sphere colour",
-                    format!("`{text}` is not one of red, blue, green, purple, cyan"),
-                )
-            })
+        parse_named(&Color::ALL, Color::name, "sphere colour", text)
     }
+}
+
+/// The value of `all` whose `name` is `text` (ASCII case ignored), or an error listing
+/// the names.
+fn parse_named<T: Copy>(
+    all: &[T],
+    name: fn(T) -> &'static str,
+    what: &str,
+    text: &str,
+) -> Result<T> {
+    let found = all
+        .iter()
+        .copied()
+        .find(|&v| name(v).eq_ignore_ascii_case(text));
+    found.ok_or_else(|| {
+        let names: Vec<&str> = all.iter().map(|&v| name(v)).collect();
+        Error::parameter(what, format!("`{text}` is not one of {}", names.join(", ")))
+    })
 }
 
 /// Where the subject lies as seen from the anchor.
@@ -265,15 +275,7 @@ impl fmt::Display for Relation {
 impl FromStr for Relation {
     type Err = Error;
     fn from_str(text: &str) -> Result<Self> {
-        Relation::ALL
-            .into_iter()
-            .find(|relation| relation.compact().eq_ignore_ascii_case(text))
-            .ok_or_else(|| {
-                Error::parameter(
-                    "relation",
-                    format!("`{text}` is not one of left-of, right-of, front-of, behind"),
-                )
-            })
+        parse_named(&Relation::ALL, Relation::compact, "relation", text)
     }
 }
 

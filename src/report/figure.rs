@@ -13,7 +13,7 @@ use plotters::coord::Shift;
 use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::{
     BitMapBackend, Cartesian2d, ChartBuilder, ChartContext, DrawingArea, DrawingBackend, FontStyle,
-    IntoDrawingArea, RGBColor, SVGBackend, ShapeStyle, TextStyle,
+    IntoDrawingArea, RGBColor, Rectangle, SVGBackend, ShapeStyle, TextStyle,
 };
 use plotters::style::Color as _;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
@@ -198,6 +198,23 @@ pub(super) fn draw_title<DB: DrawingBackend>(
         root.draw_text(title, &style, (x, 12))?;
     }
     Ok(())
+}
+
+/// Draws a legend's box (white at `opacity`, grey frame) over `corners` and returns the
+/// style of its entries' text: tick size, left-aligned, vertically centred.
+pub(super) fn legend_box<DB: DrawingBackend>(
+    root: &DrawingArea<DB, Shift>,
+    corners: [(i32, i32); 2],
+    opacity: f64,
+) -> Result<TextStyle<'static>, ReportError> {
+    root.draw(&Rectangle::new(corners, Color::WHITE.fill(opacity)))?;
+    root.draw(&Rectangle::new(
+        corners,
+        Color::rgb(170, 170, 170).stroke(1),
+    ))?;
+    Ok(Color::BLACK
+        .text(FONT_TICK)
+        .pos(Pos::new(HPos::Left, VPos::Center)))
 }
 
 /// A figure that draws itself on either back end.

@@ -6,13 +6,12 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::{
     Circle, DrawingArea, DrawingBackend, PathElement, Polygon, Ranged, Rectangle,
 };
-use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::curve::{Curve, CurvePoint};
 use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, figure_files,
-    label_areas, plot_area, text_width,
+    label_areas, legend_box, plot_area, text_width,
 };
 
 /// One labelled curve of a [`LineFigure`].
@@ -380,15 +379,7 @@ impl Figure for LineFigure {
         let Some((lx, ly)) = legend_at else {
             return Ok(());
         };
-        let corners = [(lx, ly), (lx + lw, ly + lh)];
-        root.draw(&Rectangle::new(corners, Color::WHITE.fill(0.92)))?;
-        root.draw(&Rectangle::new(
-            corners,
-            Color::rgb(170, 170, 170).stroke(1),
-        ))?;
-        let style = Color::BLACK
-            .text(FONT_TICK)
-            .pos(Pos::new(HPos::Left, VPos::Center));
+        let style = legend_box(root, [(lx, ly), (lx + lw, ly + lh)], 0.92)?;
         for (i, s) in self.series.iter().enumerate() {
             let (c, y) = (
                 self.color_of(i),

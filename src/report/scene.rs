@@ -12,7 +12,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, figure_files, label_areas,
-    plot_area, text_width,
+    legend_box, plot_area, text_width,
 };
 use super::line::fmt_tick;
 
@@ -455,15 +455,7 @@ impl SceneFigure {
             return Ok(());
         }
         let lh = rows.len() as i32 * LEGEND_ROW + 12;
-        let corners = [(lx, ly), (lx + lw, ly + lh)];
-        root.draw(&Rectangle::new(corners, Color::WHITE.fill(1.0)))?;
-        root.draw(&Rectangle::new(
-            corners,
-            Color::rgb(170, 170, 170).stroke(1),
-        ))?;
-        let style = Color::BLACK
-            .text(FONT_TICK)
-            .pos(Pos::new(HPos::Left, VPos::Center));
+        let style = legend_box(root, [(lx, ly), (lx + lw, ly + lh)], 1.0)?;
         for (i, (symbol, text)) in rows.iter().enumerate() {
             let symbol = *symbol;
             let y = ly + 6 + LEGEND_ROW * i as i32 + LEGEND_ROW / 2;
@@ -500,16 +492,17 @@ impl SceneFigure {
 
 #[cfg(test)]
 mod tests {
-    use super::super::figure::{parse_svg, png_size};
+    use super::super::figure::{PAPER_COLORS, parse_svg, png_size};
     use super::super::io::test_dir;
     use super::*;
 
+    /// Five of the paper's colours, none the goal's orange.
     const COLORS: [Color; 5] = [
-        Color::rgb(222, 41, 41),
-        Color::rgb(41, 77, 222),
-        Color::rgb(28, 158, 51),
-        Color::rgb(128, 41, 191),
-        Color::rgb(41, 209, 209),
+        PAPER_COLORS[2],
+        PAPER_COLORS[0],
+        PAPER_COLORS[3],
+        PAPER_COLORS[4],
+        PAPER_COLORS[6],
     ];
 
     fn demo() -> SceneFigure {
@@ -547,12 +540,8 @@ mod tests {
         let (tags, texts) = parse_svg(&svg);
         assert!(tags.iter().filter(|t| *t == "circle").count() >= 2 * 6 + 2);
         for color in COLORS {
-            assert!(
-                svg.contains(&format!("fill=\"{}\"", color.hex().to_uppercase()))
-                    || svg.contains(&format!("fill=\"{}\"", color.hex())),
-                "no fill {} in the SVG",
-                color.hex()
-            );
+            let fill = format!("fill=\"{}\"", color.hex().to_uppercase());
+            assert!(svg.contains(&fill), "no {fill} in the SVG");
         }
         let texts: Vec<&str> = texts.iter().map(|(t, ..)| t.as_str()).collect();
         for label in [
@@ -579,22 +568,13 @@ mod tests {
         let fig = demo();
         let svg = fig.to_svg().unwrap();
         let doc = roxmltree::Document::parse(&svg).unwrap();
-        let red = doc
-            .descendants()
-            .filter(|n| n.has_tag_name("circle"))
-            .find(|n| {
-                n.attribute("fill")
-                    .is_some_and(|f| f.eq_ignore_ascii_case("#de2929"))
-            })
-            .unwrap();
-        let blue = doc
-            .descendants()
-            .filter(|n| n.has_tag_name("circle"))
-            .find(|n| {
-                n.attribute("fill")
-                    .is_some_and(|f| f.eq_ignore_ascii_case("#294dde"))
-            })
-            .unwrap();
+        let circle_of = |color: Color| {
+            doc.descendants()
+                .filter(|n| n.has_tag_name("circle"))
+                .find(|n| n.attribute("fill") == Some(color.hex().to_uppercase().as_str()))
+                .unwrap()
+        };
+        let (red, blue) = (circle_of(COLORS[0]), circle_of(COLORS[1]));
         let num = |n: roxmltree::Node, a| n.attribute(a).unwrap().parse::<f64>().unwrap();
         // Red at (-0.5, 0), blue at (-0.25, 0.1): 0.25 m across, 0.1 m up.
         let per_m_x = (num(blue, "cx") - num(red, "cx")) / 0.25;
