@@ -701,6 +701,7 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
         radius: success_radius as f64,
         color: Color::rgb(255, 128, 0),
     });
+    let when = if path.len() > 1 { " at the end" } else { "" };
     if path.len() > 1 {
         figure.paths.push(ScenePath {
             label: "player path".into(),
@@ -713,7 +714,7 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
     figure.notes.push(format!("spheres: r = {OBJECT_RADIUS} m"));
     figure
         .notes
-        .push(format!("{} language goals hold:", holds.len()));
+        .push(format!("{} language goals hold{when}:", holds.len()));
     for subject in language::Color::ALL {
         let facts: Vec<String> = holds
             .iter()
@@ -731,7 +732,10 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
     } else {
         figure.write_png(&args.out)?;
     }
-    println!("wrote {}; language goals that hold:", args.out.display());
+    println!(
+        "wrote {}; language goals that hold{when}:",
+        args.out.display()
+    );
     for triple in holds.iter() {
         println!("  {:<24} {}", triple.to_string(), triple.text());
     }
