@@ -511,10 +511,15 @@ pub fn run_observed(
                 "; {} keeps every seed's evaluations so far and its last good network",
                 out.display()
             ),
-            (_, Some(Err(write_error))) => format!("; writing the run folder failed too: {write_error}"),
+            (_, Some(Err(write_error))) => {
+                format!("; writing the run folder failed too: {write_error}")
+            }
             _ => String::new(),
         };
-        return Err(Error::Message(format!("seed {} stopped: {error}{kept}", run.seed)));
+        return Err(Error::Message(format!(
+            "seed {} stopped: {error}{kept}",
+            run.seed
+        )));
     }
     written.transpose()?;
     Ok(summary)

@@ -15,13 +15,31 @@ fn config(
     algo: usize,
     adversary: usize,
     (num_envs, steps, seeds): (usize, u64, usize),
-    (batch_size, buffer_size, learning_starts, train_freq, gradient_steps): (usize, usize, u64, u64, u32),
+    (batch_size, buffer_size, learning_starts, train_freq, gradient_steps): (
+        usize,
+        usize,
+        u64,
+        u64,
+        u32,
+    ),
     (hidden, dueling, encoding, loss): (Vec<usize>, bool, bool, bool),
     (target, interval, k, strategy, mu): (bool, u64, u32, usize, usize),
-    (igoal_mode, igoal_interval, eval_interval, eval_episodes, max_steps): (usize, u64, u64, usize, Option<u32>),
+    (igoal_mode, igoal_interval, eval_interval, eval_episodes, max_steps): (
+        usize,
+        u64,
+        u64,
+        usize,
+        Option<u32>,
+    ),
 ) -> RunConfig {
     let mut config = RunConfig {
-        env: ["digitflip:1,1", "digitflip:4,2", "digitflip:9,4", "bitflip:3", "bitflip:70"][env]
+        env: [
+            "digitflip:1,1",
+            "digitflip:4,2",
+            "digitflip:9,4",
+            "bitflip:3",
+            "bitflip:70",
+        ][env]
             .into(),
         algo: Algo::ALL[algo],
         seeds,
@@ -31,7 +49,11 @@ fn config(
     };
     config.env_options.adversary =
         [Adversary::None, Adversary::Random, Adversary::Competent][adversary].clone();
-    config.env_options.anti_goal = if k % 2 == 0 { AntiGoal::Farthest } else { AntiGoal::Halfway };
+    config.env_options.anti_goal = if k % 2 == 0 {
+        AntiGoal::Farthest
+    } else {
+        AntiGoal::Halfway
+    };
     config.env_options.max_steps = max_steps;
     let dqn = &mut config.dqn;
     dqn.batch_size = batch_size;
@@ -41,14 +63,25 @@ fn config(
     dqn.gradient_steps = gradient_steps;
     dqn.hidden = hidden;
     dqn.dueling = dueling;
-    dqn.encoding = if encoding { Encoding::OneHot } else { Encoding::Raw };
+    dqn.encoding = if encoding {
+        Encoding::OneHot
+    } else {
+        Encoding::Raw
+    };
     dqn.loss = if loss { LossKind::Huber } else { LossKind::Mse };
-    dqn.target_update = if target { TargetUpdate::Hard } else { TargetUpdate::Polyak };
+    dqn.target_update = if target {
+        TargetUpdate::Hard
+    } else {
+        TargetUpdate::Polyak
+    };
     dqn.target_update_interval = interval;
     dqn.relabel.k = k;
-    dqn.relabel.strategy =
-        [GoalStrategy::Future, GoalStrategy::Final, GoalStrategy::Episode, GoalStrategy::None]
-            [strategy];
+    dqn.relabel.strategy = [
+        GoalStrategy::Future,
+        GoalStrategy::Final,
+        GoalStrategy::Episode,
+        GoalStrategy::None,
+    ][strategy];
     dqn.relabel.mu = [
         MixIn::Constant(0.0),
         MixIn::Constant(1.0),

@@ -14,6 +14,8 @@ mod env_contract;
 mod env_oracle;
 mod experiments;
 mod igoal;
+#[cfg(feature = "python")]
+mod language;
 mod learning;
 mod parallel;
 mod relabel;

@@ -35,6 +35,8 @@ pub mod bit_flip;
 pub mod clevr_play;
 pub mod digit_flip;
 pub mod encode;
+#[cfg(feature = "python")]
+pub mod language;
 pub mod parallel;
 pub mod registry;
 
