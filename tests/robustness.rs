@@ -47,6 +47,13 @@ fn config(
         num_envs,
         ..RunConfig::default()
     };
+    // Combinations the validator refuses by design are drawn rarely, so most cases train:
+    // BitFlip has no adversary slot, and IGOAL brings its own.
+    let adversary = if env >= 3 || Algo::ALL[algo] == Algo::Igoal {
+        0
+    } else {
+        adversary
+    };
     config.env_options.adversary =
         [Adversary::None, Adversary::Random, Adversary::Competent][adversary].clone();
     config.env_options.anti_goal = if k % 2 == 0 {
@@ -62,7 +69,7 @@ fn config(
     dqn.train_freq = train_freq;
     dqn.gradient_steps = gradient_steps;
     dqn.hidden = hidden;
-    dqn.dueling = dueling;
+    dqn.dueling = dueling && !dqn.hidden.is_empty();
     dqn.encoding = if encoding {
         Encoding::OneHot
     } else {
@@ -97,7 +104,7 @@ fn config(
 }
 
 proptest! {
-    #![proptest_config(ProptestConfig { cases: 48, ..ProptestConfig::default() })]
+    #![proptest_config(ProptestConfig { cases: 64, ..ProptestConfig::default() })]
 
     #[test]
     fn every_valid_config_trains_or_names_its_error(
