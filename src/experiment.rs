@@ -379,6 +379,10 @@ pub fn preset(name: &str) -> Result<RunConfig> {
 pub struct RunSummary {
     pub env: String,
     pub algo: Algo,
+    /// The adversary of the training env (`igoal:latest` for IGOAL) and of every
+    /// evaluation.
+    pub train_adversary: String,
+    pub test_adversary: String,
     pub seeds: Vec<u64>,
     /// Final success rate of each seed.
     pub final_success: Vec<f64>,
@@ -475,6 +479,8 @@ pub fn run_observed(
     let summary = RunSummary {
         env: config.env.clone(),
         algo: config.algo,
+        train_adversary: config.adversary_label(),
+        test_adversary: config.eval.adversary.to_string(),
         final_success,
         median_final_success,
         env_steps_per_second: runs

@@ -61,9 +61,15 @@ enum Message {
     Done(igoal::Result<RunSummary>),
 }
 
-fn point_dict<'py>(py: Python<'py>, seed: u64, point: &EvalPoint) -> PyResult<Bound<'py, PyDict>> {
+fn point_dict<'py>(
+    py: Python<'py>,
+    adversary: &str,
+    seed: u64,
+    point: &EvalPoint,
+) -> PyResult<Bound<'py, PyDict>> {
     let dict = PyDict::new(py);
     dict.set_item("seed", seed)?;
+    dict.set_item("adversary", adversary)?;
     dict.set_item("step", point.step)?;
     dict.set_item("success_rate", point.success_rate)?;
     dict.set_item("mean_success_length", point.mean_success_length)?;
@@ -117,7 +123,8 @@ pub fn train<'py>(
             match message {
                 Ok(Message::Eval(seed, point)) => {
                     if let (Some(callback), None) = (&on_eval, &raised) {
-                        let called = point_dict(py, seed, &point)
+                        let adversary = config.eval.adversary.to_string();
+                        let called = point_dict(py, &adversary, seed, &point)
                             .and_then(|dict| callback.call1((dict,)).map(drop));
                         if let Err(error) = called {
                             raised = Some(error);
