@@ -1,5 +1,5 @@
 //! Oracle tests: the packed SoA kernels against plain scalar reference implementations
-//! written straight from SPEC.md, over random parameters and action sequences.
+//! written straight from `docs/envs.md`, over random parameters and action sequences.
 
 use igoal::env::digit_flip::random_adversary_flips;
 use igoal::env::{
@@ -8,7 +8,7 @@ use igoal::env::{
 };
 use proptest::prelude::*;
 
-/// DigitFlip as SPEC.md states it, one env, no packing, no tricks.
+/// DigitFlip as `docs/envs.md` ("DigitFlip") states it, one env, no packing, no tricks.
 #[derive(Clone, Debug)]
 struct Reference {
     r: u8,

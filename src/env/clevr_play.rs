@@ -1,8 +1,8 @@
 //! CLEVR-Play, low level: a point-mass player pushing five spheres in a walled arena
 //! (CLEVR-Robot, google-research/clevr_robot_env, with relative velocity actions and an
-//! adversary; SPEC.md "CLEVR-Play"). The physics runs in a kernel of `kernels/` (MuJoCo C,
-//! MJX or MuJoCo Warp) through the pyo3 bridge of [`crate::physics`]; everything else
-//! (goals, rewards, resets, adversaries) is here, in Rust.
+//! adversary; `docs/envs.md`, "CLEVR-Play"). The physics runs in a kernel of `kernels/`
+//! (MuJoCo C, MJX or MuJoCo Warp) through the pyo3 bridge of [`crate::physics`]; everything
+//! else (goals, rewards, resets, adversaries) is here, in Rust.
 //!
 //! | item | value |
 //! |---|---|
