@@ -55,7 +55,7 @@ def demo_state(num_envs: int):
 
 
 def random_layout(rng, num_envs: int, min_sep: float = 0.36):
-    """Reference reset sampler (the Rust side owns resets; this mirrors the spec for tests
+    """Reference reset sampler (Rust owns resets; this mirrors docs/envs.md for tests
     and benchmarks): objects x ~ U(-0.5, 0.5), y ~ U(-0.3, 0.5), centres >= min_sep apart
     (rejection sampling per env); the player uniform in x ~ U(-0.6, 0.6), y ~ U(-0.3, 0.7)
     and >= 0.19 from every object centre; everything at rest."""

@@ -40,8 +40,8 @@ DV = 0.2                              # m/s: velocity change of one compass acti
 VMAX = 0.6                            # m/s: player speed clamp after each velocity change
 OBJECT_RADIUS = 0.13
 PLAYER_RADIUS = 0.05
-# Region the walls confine centres to (m): objects exactly the spec's box; the player
-# 0.08 further out on every side (the walls are 0.13 outside the object box).
+# Region the walls confine centres to (m): objects exactly the arena of docs/envs.md;
+# the player 0.08 further out on every side (the walls are 0.13 outside the object box).
 OBJECT_BOUNDS = ((-0.6, 0.6), (-0.3, 0.7))
 PLAYER_BOUNDS = ((-0.68, 0.68), (-0.38, 0.78))
 NUM_ACTIONS = 9
