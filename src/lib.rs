@@ -2,6 +2,7 @@
 //!
 //! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
 //! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
+//! - [`reproduce`]: the paper's experiment sets as one command each (`igoal reproduce`).
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
 //!   with its adversary slot, registry and observation encoders.
 //! - `physics` (feature `python`, the default): the pyo3 bridge to the CLEVR-Play physics
@@ -26,6 +27,7 @@ pub mod nn;
 pub mod physics;
 pub mod replay;
 pub mod report;
+pub mod reproduce;
 pub mod rng;
 
 pub use error::{Error, Result};

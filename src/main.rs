@@ -31,6 +31,8 @@ enum Command {
     },
     /// Train agents over several seeds and write a run folder (CSV, figures, snapshots).
     Train(Box<TrainArgs>),
+    /// Reproduce one of the paper's experiment sets (or `all`) at its seeds and budgets.
+    Reproduce(ReproduceArgs),
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -58,6 +60,79 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+}
+
+#[derive(Args)]
+struct ReproduceArgs {
+    /// difficulty-map, her-hard, mixins, comparisons, igoal, competent, control, or all.
+    name: String,
+    /// Folder for the sets (one sub-folder per set, one per preset inside).
+    #[arg(long, default_value = "runs/reproduce")]
+    out: std::path::PathBuf,
+    /// Every set on a tiny budget (1 seed, 64 env steps): checks the whole path quickly.
+    #[arg(long)]
+    smoke: bool,
+    /// Rayon threads (seeds run in parallel); default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
+    use igoal::reproduce::{self, SETS};
+    use std::io::IsTerminal;
+    let sets: Vec<&reproduce::Set> = match args.name.as_str() {
+        "all" => SETS.iter().collect(),
+        name => vec![reproduce::set(name)?],
+    };
+    let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
+    let bar = indicatif::ProgressBar::new(1);
+    if std::io::stderr().is_terminal() && !args.json {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
+            )
+            .expect("valid template"),
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut summaries = Vec::new();
+    for (index, set) in sets.iter().enumerate() {
+        let count = sets.len();
+        let summary = pool.install(|| {
+            reproduce::reproduce(set, &args.out, args.smoke, &|part, done, total| {
+                bar.set_length(total);
+                bar.set_position(done);
+                bar.set_message(format!("[{}/{count}] {} {part}", index + 1, set.name));
+            })
+        })?;
+        if !args.json {
+            bar.suspend(|| {
+                println!(
+                    "{} ({:.1} s): {}",
+                    summary.name,
+                    summary.seconds,
+                    summary.folder.display()
+                );
+                for (preset, finals) in &summary.presets {
+                    let finals: Vec<String> = finals
+                        .iter()
+                        .map(|(name, success)| format!("{name} {success:.3}"))
+                        .collect();
+                    println!("  {preset}: median final success {}", finals.join(", "));
+                }
+            });
+        }
+        summaries.push(summary);
+    }
+    bar.finish_and_clear();
+    if args.json {
+        print_json(&summaries);
+    }
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -481,6 +556,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
         Command::Train(args) => train(&args),
+        Command::Reproduce(args) => reproduce(&args),
         Command::Snapshot {
             what: SnapshotCommand::Inspect { file, json },
         } => inspect_snapshot(&file, json),

@@ -413,3 +413,65 @@ fn presets_hold_the_papers_variants() {
         }
     }
 }
+
+#[test]
+fn reproduce_smoke_runs_every_experiment_set() {
+    let dir = temp_dir("reproduce");
+    // Without the `python` feature CLEVR-Play's presets are a named error: run the others.
+    let names: Vec<&str> = if cfg!(feature = "python") {
+        vec!["all"]
+    } else {
+        vec![
+            "difficulty-map",
+            "her-hard",
+            "mixins",
+            "competent",
+            "control",
+        ]
+    };
+    for name in names {
+        let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+            .args(["reproduce", name, "--smoke", "--threads", "2", "--out"])
+            .arg(&dir)
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "reproduce {name}: {output:?}");
+    }
+    let csv = std::fs::read_to_string(dir.join("difficulty-map/difficulty.csv")).unwrap();
+    assert_eq!(csv.lines().count(), 1 + 7 * 9, "{csv}");
+    assert!(csv.starts_with("n,r,seeds,mean_success,variance"));
+    for stem in ["success", "variance", "state_space", "success_length"] {
+        assert!(
+            dir.join(format!("difficulty-map/{stem}.png")).exists(),
+            "{stem}"
+        );
+    }
+    let mut presets = vec![
+        "her-hard/her-hard",
+        "mixins/mixin-medium",
+        "competent/igoal-competent",
+        "control/igoal-control",
+    ];
+    if cfg!(feature = "python") {
+        presets.extend([
+            "comparisons/eher-easy",
+            "comparisons/clevr-her",
+            "igoal/igoal-easy",
+            "igoal/clevr-igoal",
+        ]);
+    }
+    for preset in presets {
+        assert!(dir.join(preset).join("summary.json").exists(), "{preset}");
+    }
+    // A set name that does not exist lists them.
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .args(["reproduce", "everything", "--smoke"])
+        .output()
+        .unwrap();
+    let error = String::from_utf8(output.stderr).unwrap();
+    assert!(
+        error.contains("difficulty-map") && error.contains("all"),
+        "{error}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -1,0 +1,325 @@
+//! `igoal reproduce NAME`: each experiment set the paper reports as one command, at the
+//! paper's seed counts and budgets ([`SETS`]), and `igoal reproduce all`.
+//!
+//! A set is one or more experiment presets (each written by [`run_experiment`] into
+//! `<out>/<preset>/`: figures, CSVs in the paper's columns, snapshots, `summary.json`), or
+//! the difficulty map, which is its own driver ([`difficulty_map`]): HER with the `her-easy`
+//! settings, 5 seeds, every DigitFlip(n, r) with n in 3..=9 and r in 1..=9, 30k env steps,
+//! 1000 test episodes at the end; it writes `difficulty.csv` (one row per cell) and four
+//! heatmaps (`success`, `variance`, `state_space`, `success_length`, each PNG and SVG).
+//!
+//! `smoke` runs every set on a tiny budget (1 seed, 64 env steps, 8 test episodes; the map
+//! on 2 seeds) to check the whole path in CI.
+
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use crate::error::{Error, Result};
+use crate::experiment::{self, Experiment, RunConfig, run_experiment};
+use crate::report::{Heatmap, digitflip_log10_state_space, write_atomic};
+
+/// One experiment set of the paper.
+#[derive(Clone, Copy, Debug)]
+pub struct Set {
+    pub name: &'static str,
+    /// What it reproduces.
+    pub about: &'static str,
+    /// Its experiment presets, run in order; empty for the difficulty map.
+    pub presets: &'static [&'static str],
+}
+
+/// The sets, in the paper's order.
+pub const SETS: &[Set] = &[
+    Set {
+        name: "difficulty-map",
+        about: "experiment 1: HER, 5 seeds, DigitFlip(n, r) for n in 3..=9, r in 1..=9, 30k steps, 1000 test episodes",
+        presets: &[],
+    },
+    Set {
+        name: "her-hard",
+        about: "experiment 2: HER on hard DigitFlip(9,4), 6 seeds, 80k steps",
+        presets: &["her-hard"],
+    },
+    Set {
+        name: "mixins",
+        about: "experiment 3: EHER's mix-in schedules on medium DigitFlip(9,3)",
+        presets: &["mixin-medium"],
+    },
+    Set {
+        name: "comparisons",
+        about: "experiment 4: HER vs EHER vs CHER-RND on easy DigitFlip, HER vs EHER on hard, HER vs EHER vs CHER-RND on CLEVR-Play",
+        presets: &["eher-easy", "eher-hard", "clevr-her"],
+    },
+    Set {
+        name: "igoal",
+        about: "experiment 5: EHER without and against a random adversary, IGOAL against it, on easy DigitFlip and CLEVR-Play",
+        presets: &["igoal-easy", "clevr-igoal"],
+    },
+    Set {
+        name: "competent",
+        about: "experiment 6: EHER and IGOAL against six held-out IGOAL adversaries",
+        presets: &["igoal-competent"],
+    },
+    Set {
+        name: "control",
+        about: "experiment 7: IGOAL, IGOAL using a control agent, EHER",
+        presets: &["igoal-control"],
+    },
+];
+
+/// The set named `name`, or an error listing them.
+pub fn set(name: &str) -> Result<&'static Set> {
+    SETS.iter().find(|set| set.name == name).ok_or_else(|| {
+        let names: Vec<_> = SETS.iter().map(|set| set.name).collect();
+        Error::parameter(
+            "reproduce",
+            format!("`{name}` is not one of {}, all", names.join(", ")),
+        )
+    })
+}
+
+/// What one set produced.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct SetSummary {
+    pub name: String,
+    pub folder: PathBuf,
+    pub seconds: f64,
+    /// Per preset: its name and median final success per variant.
+    pub presets: Vec<(String, Vec<(String, f64)>)>,
+}
+
+/// Shrinks every stage of an experiment to the smoke budget.
+fn smoke(experiment: &mut Experiment) {
+    experiment.edit(|config| {
+        config.seeds = 1;
+        config.steps = 64;
+        config.num_envs = config.num_envs.min(16);
+        config.dqn.learning_starts = 32;
+        config.dqn.buffer_size = 10_000;
+        config.eval.interval = 64;
+        config.eval.episodes = 8;
+        config.igoal.interval = 32;
+    });
+}
+
+/// Runs set `set` into `out/<set name>/`. `progress(set, done, total)` gets env steps within
+/// the running preset.
+pub fn reproduce(
+    set: &Set,
+    out: &Path,
+    smoke_budget: bool,
+    progress: &(dyn Fn(&str, u64, u64) + Sync),
+) -> Result<SetSummary> {
+    let started = Instant::now();
+    let folder = out.join(set.name);
+    let mut presets = Vec::new();
+    if set.presets.is_empty() {
+        let cells = difficulty_map(&folder, smoke_budget, &|done, total| {
+            progress(set.name, done, total)
+        })?;
+        let finals = cells
+            .iter()
+            .map(|cell| {
+                (
+                    format!("digitflip:{},{}", cell.n, cell.r),
+                    cell.mean_success,
+                )
+            })
+            .collect();
+        presets.push(("difficulty-map".to_string(), finals));
+    }
+    for name in set.presets {
+        let mut experiment = Experiment::preset(name)?;
+        if smoke_budget {
+            smoke(&mut experiment);
+        }
+        let summary = run_experiment(&experiment, Some(&folder.join(name)), &|done, total| {
+            progress(name, done, total)
+        })
+        .map_err(|error| Error::Message(format!("reproduce {}: {name}: {error}", set.name)))?;
+        let finals = summary
+            .variants
+            .iter()
+            .map(|variant| (variant.name.clone(), variant.median_final_success))
+            .collect();
+        presets.push((name.to_string(), finals));
+    }
+    Ok(SetSummary {
+        name: set.name.to_string(),
+        folder,
+        seconds: started.elapsed().as_secs_f64(),
+        presets,
+    })
+}
+
+/// One cell of the difficulty map.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct Cell {
+    pub n: usize,
+    pub r: usize,
+    /// Final success rate of each seed.
+    pub final_success: Vec<f64>,
+    /// Their mean (the paper's success rate) and sample variance (between-seed variance).
+    pub mean_success: f64,
+    pub variance: f64,
+    /// Mean over seeds of the mean successful episode length (NaN where none succeeded).
+    pub mean_success_length: f64,
+    /// `log10 |S|`, `|S| = n (r + 1)^n`.
+    pub log10_state_space: f64,
+}
+
+/// The difficulty map (see the module docs) into `out`; returns the cells.
+pub fn difficulty_map(
+    out: &Path,
+    smoke_budget: bool,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<Vec<Cell>> {
+    if out.join("difficulty.csv").exists() {
+        return Err(Error::Message(format!(
+            "{} already holds a difficulty map (difficulty.csv exists); choose another --out \
+             or remove it",
+            out.display()
+        )));
+    }
+    std::fs::create_dir_all(out).map_err(|error| Error::io(out, error))?;
+    let mut base: RunConfig = experiment::preset("her-easy")?;
+    base.algo = crate::algo::Algo::Her;
+    (base.seeds, base.steps, base.eval.episodes) = match smoke_budget {
+        false => (5, 30_000, 1000),
+        true => (2, 64, 8),
+    };
+    if smoke_budget {
+        base.dqn.learning_starts = 32;
+        base.dqn.buffer_size = 10_000;
+    }
+    // One evaluation, at the end: the paper tests the trained models.
+    base.eval.interval = base.steps;
+    let grid: Vec<(usize, usize)> = (3..=9).flat_map(|n| (1..=9).map(move |r| (n, r))).collect();
+    let per_cell = base.steps * base.seeds as u64;
+    let total = per_cell * grid.len() as u64;
+    let mut cells = Vec::with_capacity(grid.len());
+    for (index, &(n, r)) in grid.iter().enumerate() {
+        let config = RunConfig {
+            env: format!("digitflip:{n},{r}"),
+            ..base.clone()
+        };
+        let offset = per_cell * index as u64;
+        let summary = experiment::run(&config, None, &|done, _| {
+            progress((offset + done).min(total), total)
+        })?;
+        let final_success = summary.final_success.clone();
+        let lengths: Vec<f64> = summary
+            .runs
+            .iter()
+            .filter_map(|run| run.evals.last().map(|point| point.mean_success_length))
+            .filter(|length| length.is_finite())
+            .collect();
+        cells.push(Cell {
+            n,
+            r,
+            mean_success: mean(&final_success),
+            variance: sample_variance(&final_success),
+            mean_success_length: mean(&lengths),
+            log10_state_space: digitflip_log10_state_space(n, r),
+            final_success,
+        });
+    }
+    write_difficulty(out, &cells, &base)?;
+    Ok(cells)
+}
+
+fn mean(values: &[f64]) -> f64 {
+    if values.is_empty() {
+        return f64::NAN;
+    }
+    values.iter().sum::<f64>() / values.len() as f64
+}
+
+fn sample_variance(values: &[f64]) -> f64 {
+    if values.len() < 2 {
+        return f64::NAN;
+    }
+    let mean = mean(values);
+    values.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / (values.len() - 1) as f64
+}
+
+/// A heatmap of the map: file stem, title, colour bar label, the cell's value, fixed range.
+type HeatmapSpec = (
+    &'static str,
+    String,
+    &'static str,
+    fn(&Cell) -> f64,
+    Option<(f64, f64)>,
+);
+
+/// `difficulty.csv`, the four heatmaps and `summary.json`.
+fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> {
+    // One row per cell; numbers in Rust's round-trip formatting, NaN as `NaN`.
+    let mut csv =
+        String::from("n,r,seeds,mean_success,variance,mean_success_length,log10_state_space\n");
+    for cell in cells {
+        csv.push_str(&format!(
+            "{},{},{},{},{},{},{}\n",
+            cell.n,
+            cell.r,
+            cell.final_success.len(),
+            cell.mean_success,
+            cell.variance,
+            cell.mean_success_length,
+            cell.log10_state_space
+        ));
+    }
+    write_atomic(&out.join("difficulty.csv"), csv.as_bytes())?;
+    let value = |pick: fn(&Cell) -> f64| {
+        move |n: usize, r: usize| {
+            cells
+                .iter()
+                .find(|cell| cell.n == n && cell.r == r)
+                .map_or(f64::NAN, pick)
+        }
+    };
+    let seeds = base.seeds;
+    let steps = base.steps;
+    let figures: [HeatmapSpec; 4] = [
+        (
+            "success",
+            format!("HER success rate, {seeds} seeds, {steps} steps"),
+            "success rate",
+            |cell| cell.mean_success,
+            Some((0.0, 1.0)),
+        ),
+        (
+            "variance",
+            format!("Between-seed variance of the success rate ({seeds} seeds)"),
+            "variance",
+            |cell| cell.variance,
+            None,
+        ),
+        (
+            "state_space",
+            "log10 of the state-space size n (r + 1)^n".to_string(),
+            "log10 |S|",
+            |cell| cell.log10_state_space,
+            None,
+        ),
+        (
+            "success_length",
+            "Mean successful episode length".to_string(),
+            "steps",
+            |cell| cell.mean_success_length,
+            None,
+        ),
+    ];
+    for (stem, title, label, pick, range) in figures {
+        let mut heatmap = Heatmap::digitflip(title, label, value(pick));
+        heatmap.range = range;
+        heatmap.write(&out.join(stem))?;
+    }
+    let json = serde_json::json!({
+        "config": base,
+        "cells": cells,
+    });
+    let text = serde_json::to_string_pretty(&json).expect("cells serialise");
+    write_atomic(&out.join("summary.json"), text.as_bytes())?;
+    Ok(())
+}
