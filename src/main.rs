@@ -118,6 +118,13 @@ fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
                     summary.folder.display()
                 );
                 for (preset, finals) in &summary.presets {
+                    if preset == "difficulty-map" {
+                        println!(
+                            "  {} cells: mean final success per cell in difficulty.csv, heatmaps success.png, variance.png, state_space.png, success_length.png",
+                            finals.len()
+                        );
+                        continue;
+                    }
                     let finals: Vec<String> = finals
                         .iter()
                         .map(|(name, success)| format!("{name} {success:.3}"))

@@ -88,8 +88,9 @@ pub struct SetSummary {
     pub presets: Vec<(String, Vec<(String, f64)>)>,
 }
 
-/// Shrinks every stage of an experiment to the smoke budget.
-fn smoke(experiment: &mut Experiment) {
+/// Shrinks every stage of an experiment to the smoke budget: 1 seed, 64 env steps, one
+/// evaluation of 8 episodes, learning from step 32, IGOAL snapshots every 32 steps.
+pub fn smoke(experiment: &mut Experiment) {
     experiment.edit(|config| {
         config.seeds = 1;
         config.steps = 64;

@@ -219,16 +219,7 @@ fn every_preset_runs_one_evaluation_on_a_tiny_budget() {
     let _ = std::fs::remove_dir_all(&dir);
     for (name, _) in presets_of_this_build() {
         let mut preset = experiment::Experiment::preset(name).unwrap();
-        preset.edit(|config| {
-            config.seeds = 1;
-            config.steps = 64;
-            config.num_envs = config.num_envs.min(16);
-            config.dqn.learning_starts = 32;
-            config.dqn.buffer_size = 10_000;
-            config.eval.interval = 64;
-            config.eval.episodes = 8;
-            config.igoal.interval = 32;
-        });
+        igoal::reproduce::smoke(&mut preset);
         let summary = experiment::run_experiment(&preset, Some(&dir.join(name)), &|_, _| {})
             .unwrap_or_else(|error| panic!("preset {name}: {error}"));
         for variant in &summary.variants {
