@@ -59,7 +59,8 @@ pub const SEED_METRICS: [&str; 6] = [
     "ranked_fraction",
 ];
 
-fn metric_values(point: &EvalPoint) -> Vec<f64> {
+/// The [`SEED_METRICS`] of one evaluation, in order.
+pub fn metric_values(point: &EvalPoint) -> Vec<f64> {
     vec![
         point.success_rate,
         point.mean_success_length,
@@ -976,6 +977,20 @@ fn one_line(error: &toml::de::Error) -> String {
         .split_whitespace()
         .collect::<Vec<_>>()
         .join(" ")
+}
+
+/// `config` with `overrides` (run config keys) merged over it deeply, as a variant's keys
+/// are merged over an experiment's base. The error is toml's (an unknown key, a wrong
+/// type), on one line.
+pub fn merge_config(
+    config: &RunConfig,
+    overrides: &toml::Table,
+) -> std::result::Result<RunConfig, String> {
+    let mut table = config_table(config);
+    deep_merge(&mut table, overrides.clone());
+    toml::Value::Table(table)
+        .try_into::<RunConfig>()
+        .map_err(|error| one_line(&error))
 }
 
 /// Merges `over` into `base`: tables key by key, recursively; anything else replaces.
