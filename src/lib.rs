@@ -11,6 +11,8 @@
 //!   and safetensors snapshots with metadata.
 //! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
 //!   SVG/PNG figures in the paper's style.
+//! - [`sweep`]: hyperparameter sweeps (grid and random draws over a base config) into a
+//!   resumable SQLite store.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //!
 //! ARCHITECTURE.md at the repository root is the map.
@@ -25,5 +27,7 @@ pub mod physics;
 pub mod replay;
 pub mod report;
 pub mod rng;
+#[cfg(feature = "sweep")]
+pub mod sweep;
 
 pub use error::{Error, Result};
