@@ -31,6 +31,10 @@ enum Command {
     },
     /// Train agents over several seeds and write a run folder (CSV, figures, snapshots).
     Train(Box<TrainArgs>),
+    /// Run a hyperparameter sweep (a grid and random draws over a base config), trial by
+    /// trial into a resumable SQLite store and a run folder per trial.
+    #[cfg(feature = "sweep")]
+    Sweep(SweepArgs),
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -379,6 +383,172 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     Ok(())
 }
 
+#[cfg(feature = "sweep")]
+#[derive(Args)]
+struct SweepArgs {
+    /// The sweep file: `base` (a preset or a run config file), run config keys over it,
+    /// [grid] (dotted keys to lists) and [random] (dotted keys to distributions, `samples`,
+    /// `seed`); see sweeps/example.toml. Not needed with --status.
+    #[arg(required_unless_present = "status")]
+    file: Option<std::path::PathBuf>,
+    /// Output folder: the store DIR/sweep.sqlite and a run folder per trial,
+    /// DIR/trials/<id>/. Run the same command again to resume a stopped sweep.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// Trials trained at once (each trains its seeds in parallel); results do not depend
+    /// on it.
+    #[arg(long, default_value_t = 1)]
+    jobs: usize,
+    /// Rayon threads shared by every trial's seeds; default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Also train again the trials that failed.
+    #[arg(long)]
+    retry_failed: bool,
+    /// Print the store's summary (counts by status, the best trials) and train nothing.
+    #[arg(long)]
+    status: bool,
+    /// How many of the best trials to list.
+    #[arg(long, default_value_t = 5)]
+    top: usize,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+#[cfg(feature = "sweep")]
+fn sweep(args: &SweepArgs) -> igoal::Result<()> {
+    use igoal::sweep::{self, Event, SweepOptions};
+    use std::io::IsTerminal;
+    use std::sync::atomic::{AtomicU64, Ordering};
+    let file = match (&args.file, args.status) {
+        (_, true) => {
+            let status = sweep::status(&args.out, args.top)?;
+            if args.json {
+                print_json(&status);
+            } else {
+                print_sweep_status(&status);
+            }
+            return Ok(());
+        }
+        (Some(file), false) => file,
+        (None, false) => unreachable!("clap requires FILE without --status"),
+    };
+    let plan = sweep::Sweep::load(file)?;
+    let options = SweepOptions {
+        jobs: args.jobs,
+        threads: args.threads,
+        retry_failed: args.retry_failed,
+        top: args.top,
+    };
+    let bar = indicatif::ProgressBar::new(0);
+    if std::io::stderr().is_terminal() && !args.json {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
+            )
+            .expect("valid template"),
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    // The trial counts last shown, packed, so the message is rebuilt only when they change.
+    let shown = AtomicU64::new(u64::MAX);
+    let outcome = sweep::run_sweep(&plan, &args.out, &options, &|event| match event {
+        Event::Notice(text) => bar.suspend(|| eprintln!("{text}")),
+        Event::Progress(progress) => {
+            let counts = ((progress.trials_done as u64) << 32) | progress.running as u64;
+            if shown.swap(counts, Ordering::Relaxed) != counts {
+                bar.set_message(format!(
+                    "{}/{} trials done, {} running",
+                    progress.trials_done, progress.trials_total, progress.running
+                ));
+            }
+            bar.set_length(progress.steps_total);
+            bar.set_position(progress.steps_done);
+        }
+    })?;
+    bar.finish_and_clear();
+    if args.json {
+        print_json(&outcome);
+    } else {
+        println!(
+            "trained {} trial(s) in {:.1} s{}",
+            outcome.ran,
+            outcome.seconds,
+            if outcome.restarted.is_empty() {
+                String::new()
+            } else {
+                format!(
+                    " ({} restarted after an interruption)",
+                    outcome.restarted.len()
+                )
+            }
+        );
+        print_sweep_status(&outcome.status);
+    }
+    let failed = &outcome.status.failed;
+    if !failed.is_empty() {
+        let ids: Vec<String> = failed.iter().map(|trial| trial.id.to_string()).collect();
+        return Err(igoal::Error::Message(format!(
+            "{} trial(s) failed ({}); their errors are in the store (`igoal sweep --status \
+             --out {}`); --retry-failed trains them again",
+            failed.len(),
+            ids.join(", "),
+            args.out.display()
+        )));
+    }
+    Ok(())
+}
+
+#[cfg(feature = "sweep")]
+fn print_sweep_status(status: &igoal::sweep::SweepStatus) {
+    let counts: Vec<String> = status
+        .counts
+        .iter()
+        .filter(|(_, count)| **count > 0)
+        .map(|(name, count)| format!("{count} {name}"))
+        .collect();
+    println!(
+        "sweep {} ({}): {} trials: {}",
+        status.file,
+        status.store.display(),
+        status.trials,
+        counts.join(", ")
+    );
+    match &status.active {
+        Some(holder) => println!("  a sweep is writing the store now ({holder})"),
+        None if status.counts.get("running").copied().unwrap_or(0) > 0 => println!(
+            "  no sweep is running: the running trials were interrupted and train again \
+             when the same command is run again"
+        ),
+        None => {}
+    }
+    if !status.best.is_empty() {
+        println!("best by median final success:");
+    }
+    for trial in &status.best {
+        let success = trial
+            .median_final_success
+            .map_or("-".to_string(), |value| format!("{value:.3}"));
+        println!(
+            "  trial {:<4} {success:>6}  {}  ({:.1} s, {})",
+            trial.id,
+            trial.label(),
+            trial.seconds.unwrap_or(f64::NAN),
+            trial.folder.display()
+        );
+    }
+    for trial in &status.failed {
+        println!(
+            "  trial {} failed ({}): {}",
+            trial.id,
+            trial.label(),
+            trial.error.as_deref().unwrap_or("no error recorded")
+        );
+    }
+}
+
 #[derive(Args)]
 struct BenchEnvArgs {
     /// Env id, e.g. digitflip:9,4, bitflip:50 or clevr-play.
@@ -434,6 +604,8 @@ fn run(cli: Cli) -> igoal::Result<()> {
             Ok(())
         }
         Command::Train(args) => train(&args),
+        #[cfg(feature = "sweep")]
+        Command::Sweep(args) => sweep(&args),
         Command::Snapshot {
             what: SnapshotCommand::Inspect { file, json },
         } => inspect_snapshot(&file, json),
