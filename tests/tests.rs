@@ -16,3 +16,5 @@ mod igoal;
 mod learning;
 mod parallel;
 mod relabel;
+#[cfg(feature = "sweep")]
+mod sweep;
