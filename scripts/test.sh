@@ -29,5 +29,10 @@ venv="${IGOAL_VENV:-$PWD/.venv}"
 if [ -d kernels/tests ]; then
     "$venv/bin/python" -m pytest -q kernels/tests
 fi
+# The CLI binary the Rust tests built: py/tests/test_sweep.py runs a real sweep with it.
+bin="${CARGO_TARGET_DIR:-$PWD/target}/debug/igoal"
+if [ -z "${IGOAL_BIN:-}" ] && [ -x "$bin" ]; then
+    export IGOAL_BIN="$bin"
+fi
 # -rs prints why a test was skipped (the Ray sweep is opt-in: IGOAL_TEST_RAY=1).
 "$venv/bin/python" -m pytest -q -rs py/tests

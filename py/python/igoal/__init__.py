@@ -7,12 +7,15 @@
 - ``load_policy``: a trained snapshot as a greedy policy.
 - ``bench_env``, ``bench_physics``: the ``igoal bench`` throughput benchmarks, run in this
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
+- ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store (DataFrames when
+  pandas is installed).
 - ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable.
 """
 
 from igoal import _native
 from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
+from igoal.sweep import SweepData, load_sweep
 from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
 from igoal.vector import BitFlipVectorEnv, DigitFlipVectorEnv, IgoalEnv, IgoalVectorEnv
 
@@ -22,12 +25,14 @@ __all__ = [
     "IgoalEnv",
     "IgoalVectorEnv",
     "Policy",
+    "SweepData",
     "__version__",
     "_native",
     "bench_env",
     "bench_physics",
     "config_toml",
     "load_policy",
+    "load_sweep",
     "preset",
     "presets",
     "resolve_config",

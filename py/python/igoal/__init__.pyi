@@ -3,7 +3,7 @@
 import os
 from collections.abc import Callable, Mapping
 from pathlib import Path
-from typing import Any, Literal, TypedDict
+from typing import Any, Literal, NamedTuple, TypedDict
 
 import gymnasium as gym
 import numpy as np
@@ -145,3 +145,11 @@ def preset(name: str) -> dict[str, Any]: ...
 def presets() -> list[str]: ...
 def resolve_config(config: ConfigLike) -> dict[str, Any]: ...
 def config_toml(config: ConfigLike) -> str: ...
+
+class SweepData(NamedTuple):
+    """``load_sweep``'s result: DataFrames with pandas, else lists of dicts."""
+
+    trials: Any
+    evals: Any
+
+def load_sweep(path: str | os.PathLike[str], *, pandas: bool | None = None) -> SweepData: ...
