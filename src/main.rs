@@ -457,6 +457,8 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
     let outcome = sweep::run_sweep(&plan, &args.out, &options, &|event| match event {
         Event::Notice(text) => bar.suspend(|| eprintln!("{text}")),
         Event::Progress(progress) => {
+            bar.set_length(progress.steps_total);
+            bar.set_position(progress.steps_done);
             let counts = ((progress.trials_done as u64) << 32) | progress.running as u64;
             if shown.swap(counts, Ordering::Relaxed) != counts {
                 bar.set_message(format!(
@@ -464,8 +466,6 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
                     progress.trials_done, progress.trials_total, progress.running
                 ));
             }
-            bar.set_length(progress.steps_total);
-            bar.set_position(progress.steps_done);
         }
     })?;
     bar.finish_and_clear();

@@ -348,7 +348,7 @@ pub fn run_sweep(
     // The folder first: a kill between the two leaves the trial marked running, and the
     // next start removes its (absent) folder again.
     for &id in &reset {
-        remove_folder(&dir.join(&sweep.trials[id as usize].folder()))?;
+        remove_folder(&dir.join(sweep.trials[id as usize].folder()))?;
     }
     store.reset(&reset)?;
     if !restarted.is_empty() {
@@ -614,7 +614,7 @@ fn check_same(
     if !added.is_empty() {
         lines.push(format!("  only in the file now: {}", list(added)));
     }
-    let changed: Vec<String> = old
+    let mut changed: Vec<(i64, String)> = old
         .iter()
         .filter_map(|(overrides, (id, config))| {
             let (new_id, new_config) = new.get(overrides)?;
@@ -630,15 +630,20 @@ fn check_same(
             } else {
                 None
             }
+            .map(|text| (*id, text))
         })
         .collect();
+    changed.sort();
     if !changed.is_empty() {
-        lines.push(format!("  changed: {}", list(changed)));
+        lines.push(format!(
+            "  changed: {}",
+            list(changed.into_iter().map(|(_, text)| text).collect())
+        ));
     }
     Err(Error::Message(format!(
-        "{} was made from a sweep file ({}, hash {}) that resolved to other trials than {} \
-         (hash {}) does now; refusing to mix their results:\n{}\nrun the original file to \
-         finish the stored sweep, or give the changed one a new --out",
+        "{} holds the trials of {} as it was (hash {}); {} (hash {}) now resolves to other \
+         trials, and their results are not mixed:\n{}\nrun the original file to finish the \
+         stored sweep, or give the changed one a new --out",
         store.display(),
         stored.file,
         stored.hash,
