@@ -26,6 +26,7 @@ interval = 200
 episodes = 20
 "#;
 
+/// A fresh folder for one test, removed by the test when it passes.
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("igoal-sweep-{name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
@@ -239,6 +240,7 @@ fn malformed_sweep_files_name_the_field_and_the_file() {
         .is_err()
     );
     assert!(!out.join("store").exists(), "nothing written");
+    let _ = std::fs::remove_dir_all(&out);
 }
 
 #[test]
@@ -352,6 +354,7 @@ fn the_store_round_trips_every_trial_and_evaluation() {
     assert_eq!(outcome.ran, 0);
     assert!(notices.into_inner().unwrap()[0].contains("same 2 trials"));
     assert_eq!(bits(&evals(&out)), bits(&store.evals(None).unwrap()));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 const GRID: &str = "\n[grid]\n\"dqn.learning_rate\" = [5e-4, 1e-3, 2e-3]\n\"dqn.target_update_interval\" = [250, 500]\n";
@@ -375,6 +378,7 @@ fn jobs_do_not_change_the_results() {
             .collect()
     };
     assert_eq!(finals(&dir.join("one")), finals(&dir.join("two")));
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 fn cli(args: &[&str]) -> Command {
@@ -393,7 +397,7 @@ fn a_killed_sweep_resumes_and_finishes_every_trial_once() {
     let (file_arg, out_arg) = (file.to_str().unwrap(), out.to_str().unwrap());
     let mut child = cli(&["sweep", file_arg, "--out", out_arg, "--jobs", "2"])
         .stdout(Stdio::null())
-        .stderr(Stdio::piped())
+        .stderr(Stdio::null())
         .spawn()
         .unwrap();
     let started = Instant::now();
@@ -490,6 +494,7 @@ fn a_killed_sweep_resumes_and_finishes_every_trial_once() {
     run_in(&sweep, &dir.join("whole"), 1);
     assert_eq!(rows_after, bits(&evals(&dir.join("whole"))));
     assert_eq!(rows_after.len(), 6 * 2 * 6);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -540,6 +545,7 @@ fn a_second_sweep_on_one_store_is_refused() {
         stdout.contains("1 trials: 1 done") && stdout.contains("(base)"),
         "{stdout}"
     );
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
