@@ -115,6 +115,32 @@ impl Default for RunConfig {
 }
 
 impl RunConfig {
+    /// The defaults for training on `env`: [`RunConfig::default`] with `env` set, and for
+    /// CLEVR-Play the paper's CLEVR-Play settings: Polyak averaging of the target network
+    /// after every update with tau = 0.05, and 50 cycles per epoch of the epsilon schedule.
+    /// Observations are the raw f32 physics state (CLEVR-Play has no one-hot form), not
+    /// normalised: the paper's stable-baselines DQN does not normalise them.
+    pub fn for_env(env: &str) -> RunConfig {
+        let config = RunConfig {
+            env: env.to_string(),
+            ..RunConfig::default()
+        };
+        #[cfg(feature = "python")]
+        if registry::parse(env).is_ok_and(|id| id == EnvId::ClevrPlay) {
+            return RunConfig {
+                dqn: DqnConfig {
+                    target_update: crate::algo::TargetUpdate::Polyak,
+                    tau: 0.05,
+                    cycles_per_epoch: 50,
+                    encoding: crate::env::Encoding::Raw,
+                    ..config.dqn
+                },
+                ..config
+            };
+        }
+        config
+    }
+
     /// Parses a TOML config; unknown keys are errors naming the key.
     pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
         toml::from_str(text).map_err(|error| Error::Message(format!("{origin}: {error}")))
@@ -293,7 +319,7 @@ impl RunConfig {
 /// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
 /// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
 /// `mixin-medium`, `igoal-easy`, `igoal-competent` (with `[held_out]` agents),
-/// `igoal-control`).
+/// `igoal-control`, and on CLEVR-Play `clevr-her`, `clevr-igoal`).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -315,6 +341,8 @@ pub const PRESETS: &[(&str, &str)] = &[
         "igoal-control",
         include_str!("../presets/igoal-control.toml"),
     ),
+    ("clevr-her", include_str!("../presets/clevr-her.toml")),
+    ("clevr-igoal", include_str!("../presets/clevr-igoal.toml")),
 ];
 
 fn preset_text(name: &str) -> Result<&'static str> {
@@ -352,6 +380,10 @@ pub fn preset(name: &str) -> Result<RunConfig> {
 pub struct RunSummary {
     pub env: String,
     pub algo: Algo,
+    /// The adversary of the training env (`igoal:latest` for IGOAL) and of every
+    /// evaluation.
+    pub train_adversary: String,
+    pub test_adversary: String,
     pub seeds: Vec<u64>,
     /// Final success rate of each seed.
     pub final_success: Vec<f64>,
@@ -361,6 +393,8 @@ pub struct RunSummary {
     pub gradient_steps: Vec<u64>,
     pub seconds: f64,
     pub out: Option<PathBuf>,
+    /// Per seed, why it stopped before its planned steps (`null` when it did not).
+    pub errors: Vec<Option<String>>,
     /// The snapshot files of the run folder, relative to it: each seed's final network,
     /// then IGOAL's snapshots taken during training (`snapshots/seed-K/step-T.safetensors`).
     pub snapshots: Vec<PathBuf>,
@@ -446,6 +480,8 @@ pub fn run_observed(
     let summary = RunSummary {
         env: config.env.clone(),
         algo: config.algo,
+        train_adversary: config.adversary_label(),
+        test_adversary: config.eval.adversary.to_string(),
         final_success,
         median_final_success,
         env_steps_per_second: runs
@@ -456,6 +492,7 @@ pub fn run_observed(
         seconds: started.elapsed().as_secs_f64(),
         seeds,
         out: out.map(Path::to_path_buf),
+        errors: runs.iter().map(|run| run.error.clone()).collect(),
         snapshots: match out {
             Some(_) => runs
                 .iter()
@@ -471,9 +508,27 @@ pub fn run_observed(
         },
         runs,
     };
-    if let Some(out) = out {
-        write_outputs(config, &summary, out)?;
+    let written = out.map(|out| write_outputs(config, &summary, out));
+    // A seed that stopped early (a diverged loss, a failing kernel) fails the run, after its
+    // evaluations and its last good network are written beside the other seeds'.
+    if let Some(run) = summary.runs.iter().find(|run| run.error.is_some()) {
+        let error = run.error.as_deref().unwrap_or_default();
+        let kept = match (out, &written) {
+            (Some(out), Some(Ok(()))) => format!(
+                "; {} keeps every seed's evaluations so far and its last good network",
+                out.display()
+            ),
+            (_, Some(Err(write_error))) => {
+                format!("; writing the run folder failed too: {write_error}")
+            }
+            _ => String::new(),
+        };
+        return Err(Error::Message(format!(
+            "seed {} stopped: {error}{kept}",
+            run.seed
+        )));
     }
+    written.transpose()?;
     Ok(summary)
 }
 
@@ -519,6 +574,7 @@ fn train_seed(
     match registry::parse(&config.env)? {
         EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
         EnvId::BitFlip { .. } => on(registry::make_bit_flip, config, seed, tick, on_eval),
+        #[cfg(feature = "python")]
         EnvId::ClevrPlay => on(registry::make_clevr_play, config, seed, tick, on_eval),
     }
 }

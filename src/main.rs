@@ -35,6 +35,8 @@ enum Command {
     /// trial into a resumable SQLite store and a run folder per trial.
     #[cfg(feature = "sweep")]
     Sweep(SweepArgs),
+    /// Reproduce one of the paper's experiment sets (or `all`) at its seeds and budgets.
+    Reproduce(ReproduceArgs),
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -45,8 +47,15 @@ enum Command {
         #[command(subcommand)]
         what: BenchCommand,
     },
+    /// Draw a picture of an env.
+    #[cfg(feature = "python")]
+    Render {
+        #[command(subcommand)]
+        what: RenderCommand,
+    },
     /// Create or update the Python venv CLEVR-Play's physics kernels run in (runs
     /// kernels/setup_venv.sh; the venv is $IGOAL_VENV, else <repo>/.venv).
+    #[cfg(feature = "python")]
     Setup {
         /// Also install the GPU backend (MuJoCo Warp; requirements-gpu.txt).
         #[arg(long)]
@@ -55,6 +64,79 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+}
+
+#[derive(Args)]
+struct ReproduceArgs {
+    /// difficulty-map, her-hard, mixins, comparisons, igoal, competent, control, or all.
+    name: String,
+    /// Folder for the sets (one sub-folder per set, one per preset inside).
+    #[arg(long, default_value = "runs/reproduce")]
+    out: std::path::PathBuf,
+    /// Every set on a tiny budget (1 seed, 64 env steps): checks the whole path quickly.
+    #[arg(long)]
+    smoke: bool,
+    /// Rayon threads (seeds run in parallel); default: all cores.
+    #[arg(long)]
+    threads: Option<usize>,
+    /// Print the summary as JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
+    use igoal::reproduce::{self, SETS};
+    use std::io::IsTerminal;
+    let sets: Vec<&reproduce::Set> = match args.name.as_str() {
+        "all" => SETS.iter().collect(),
+        name => vec![reproduce::set(name)?],
+    };
+    let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
+    let bar = indicatif::ProgressBar::new(1);
+    if std::io::stderr().is_terminal() && !args.json {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
+            )
+            .expect("valid template"),
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    let mut summaries = Vec::new();
+    for (index, set) in sets.iter().enumerate() {
+        let count = sets.len();
+        let summary = pool.install(|| {
+            reproduce::reproduce(set, &args.out, args.smoke, &|part, done, total| {
+                bar.set_length(total);
+                bar.set_position(done);
+                bar.set_message(format!("[{}/{count}] {} {part}", index + 1, set.name));
+            })
+        })?;
+        if !args.json {
+            bar.suspend(|| {
+                println!(
+                    "{} ({:.1} s): {}",
+                    summary.name,
+                    summary.seconds,
+                    summary.folder.display()
+                );
+                for (preset, finals) in &summary.presets {
+                    let finals: Vec<String> = finals
+                        .iter()
+                        .map(|(name, success)| format!("{name} {success:.3}"))
+                        .collect();
+                    println!("  {preset}: median final success {}", finals.join(", "));
+                }
+            });
+        }
+        summaries.push(summary);
+    }
+    bar.finish_and_clear();
+    if args.json {
+        print_json(&summaries);
+    }
+    Ok(())
 }
 
 #[derive(Subcommand)]
@@ -67,6 +149,35 @@ enum SnapshotCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+#[cfg(feature = "python")]
+#[derive(Subcommand)]
+enum RenderCommand {
+    /// A top-down view of one CLEVR-Play env after reset with --seed: spheres and player
+    /// to scale, the goal and its success radius, the walls; with --snapshot, the path of
+    /// a greedy episode. PNG, or SVG when --out ends in .svg.
+    ClevrPlay(RenderClevrPlayArgs),
+}
+
+#[cfg(feature = "python")]
+#[derive(Args)]
+struct RenderClevrPlayArgs {
+    /// Reset seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// The picture: *.png or *.svg.
+    #[arg(long)]
+    out: std::path::PathBuf,
+    /// A policy snapshot (*.safetensors) trained on clevr-play: act greedily from the reset
+    /// and draw the player's path and where the spheres end up.
+    #[arg(long)]
+    snapshot: Option<std::path::PathBuf>,
+    /// With --snapshot: at most this many steps (default: until the episode ends).
+    #[arg(long, requires = "snapshot")]
+    steps: Option<u32>,
+    #[command(flatten)]
+    env: EnvOptionArgs,
 }
 
 #[derive(Subcommand)]
@@ -93,9 +204,11 @@ enum BenchCommand {
         json: bool,
     },
     /// CLEVR-Play's bridge against the same physics kernel driven from a Python loop.
+    #[cfg(feature = "python")]
     Physics(BenchPhysicsArgs),
 }
 
+#[cfg(feature = "python")]
 #[derive(Args)]
 struct BenchPhysicsArgs {
     /// Physics backend: mujoco, mjx, warp.
@@ -153,7 +266,7 @@ struct TrainArgs {
     config: Option<std::path::PathBuf>,
     /// A named preset: runs her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput;
     /// experiments eher-easy, eher-hard, mixin-medium, igoal-easy, igoal-competent,
-    /// igoal-control.
+    /// igoal-control; on CLEVR-Play clevr-her, clevr-igoal.
     #[arg(long, conflicts_with = "config")]
     preset: Option<String>,
     /// Env id, e.g. digitflip:5,3.
@@ -227,7 +340,11 @@ impl TrainArgs {
         let mut experiment = match (&self.config, &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,
-            (None, None) => Experiment::single("train", RunConfig::default()),
+            // Without a file, the env's own defaults (CLEVR-Play: the paper's settings there).
+            (None, None) => Experiment::single(
+                "train",
+                RunConfig::for_env(self.env.as_deref().unwrap_or(&RunConfig::default().env)),
+            ),
         };
         experiment.edit(|config| {
             macro_rules! set {
@@ -595,8 +712,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
                     entry.summary
                 );
             }
+            let clevr_play = if cfg!(feature = "python") {
+                "--backend mujoco|mjx|warp; `igoal setup` installs its physics"
+            } else {
+                "not in this build: it needs the `python` feature, the default"
+            };
             println!(
-                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play (--backend mujoco|mjx|warp; `igoal setup` installs its physics)"
+                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play ({clevr_play})"
             );
             println!(
                 "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), snapshot:FILE, pool:DIR"
@@ -606,6 +728,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
         Command::Train(args) => train(&args),
         #[cfg(feature = "sweep")]
         Command::Sweep(args) => sweep(&args),
+        Command::Reproduce(args) => reproduce(&args),
         Command::Snapshot {
             what: SnapshotCommand::Inspect { file, json },
         } => inspect_snapshot(&file, json),
@@ -651,7 +774,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
             }
             Ok(())
         }
+        #[cfg(feature = "python")]
         Command::Setup { gpu, force } => setup(gpu, force),
+        #[cfg(feature = "python")]
+        Command::Render {
+            what: RenderCommand::ClevrPlay(args),
+        } => render_clevr_play(&args),
+        #[cfg(feature = "python")]
         Command::Bench {
             what: BenchCommand::Physics(args),
         } => {
@@ -743,7 +872,147 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
     Ok(())
 }
 
+#[cfg(feature = "python")]
+/// `igoal render clevr-play`: one env reset with the seed (and, with a snapshot, stepped
+/// greedily), drawn from its state row and goal.
+fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
+    use igoal::env::clevr_play::{
+        ARENA_X, ARENA_Y, GOAL_LEN, OBJECT_RADIUS, PLAYER_RADIUS, STATE_LEN,
+    };
+    use igoal::env::{BatchEnv, RowCodec, language};
+    use igoal::report::{Bounds, Color, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
+    let svg = match args.out.extension().and_then(|e| e.to_str()) {
+        Some("png") => false,
+        Some("svg") => true,
+        _ => {
+            return Err(igoal::Error::parameter(
+                "--out",
+                format!("{}: write a .png or .svg file", args.out.display()),
+            ));
+        }
+    };
+    let mut env = registry::make_clevr_play("clevr-play", 1, &args.env.options())?;
+    env.reset(args.seed);
+    let (mut state, mut goal) = ([0f32; STATE_LEN], [0f32; GOAL_LEN]);
+    env.write_states(&mut state);
+    env.write_goals(&mut goal);
+    let start = state;
+    let mut path = vec![[state[0] as f64, state[1] as f64]];
+    let mut title = format!("CLEVR-Play, seed {}, after reset", args.seed);
+    if let Some(file) = &args.snapshot {
+        let policy = igoal::algo::policy::FrozenPolicy::load(file, env.spec())?;
+        let mut workspace = igoal::nn::InferenceWorkspace::new(policy.network(), 1);
+        let mut input = vec![0f32; env.spec().encoded_len(policy.encoding()).input()];
+        let (mut action, mut outcome) = ([0u32], "not done");
+        for _ in 0..args.steps.unwrap_or(u32::MAX) {
+            env.codec()
+                .encode(&state, &goal, policy.encoding(), &mut input);
+            policy.act(&input, 1, &mut workspace, &mut action);
+            env.step(&action)?;
+            let done = env.terminated()[0] || env.truncated()[0];
+            if done {
+                state.copy_from_slice(env.final_states());
+                outcome = if env.terminated()[0] {
+                    "reached"
+                } else {
+                    "truncated"
+                };
+            } else {
+                env.write_states(&mut state);
+            }
+            path.push([state[0] as f64, state[1] as f64]);
+            if done {
+                break;
+            }
+        }
+        title = format!(
+            "CLEVR-Play, seed {}: {} greedy steps ({outcome})",
+            args.seed,
+            path.len() - 1
+        );
+    }
+    let walls = Bounds::new(ARENA_X, ARENA_Y).grown(OBJECT_RADIUS);
+    let mut figure = SceneFigure::new(title, walls);
+    figure.arena = Some((
+        Bounds::new(ARENA_X, ARENA_Y),
+        "sphere centres and goals stay in".into(),
+    ));
+    let at = |row: &[f32], offset: usize| [row[offset] as f64, row[offset + 1] as f64];
+    for sphere in language::Color::ALL {
+        let [r, g, b] = sphere.rgb();
+        let (from, to) = (at(&start, sphere.offset()), at(&state, sphere.offset()));
+        if (from[0] - to[0]).hypot(from[1] - to[1]) > 1e-3 {
+            let mut ghost = Disc::new("", from, OBJECT_RADIUS, Color::rgb(r, g, b));
+            ghost.opacity = 0.3;
+            figure.discs.push(ghost);
+        }
+        figure.discs.push(Disc::new(
+            sphere.name(),
+            to,
+            OBJECT_RADIUS,
+            Color::rgb(r, g, b),
+        ));
+    }
+    let mut player = Disc::new(
+        format!("player (r = {PLAYER_RADIUS} m)"),
+        at(&state, 0),
+        PLAYER_RADIUS,
+        Color::rgb(45, 45, 45),
+    );
+    player.label_at = DiscLabel::Legend;
+    figure.discs.push(player);
+    let success_radius = env.config().success_radius;
+    figure.goal = Some(GoalMark {
+        label: format!("goal, success radius {success_radius} m"),
+        center: [goal[0] as f64, goal[1] as f64],
+        radius: success_radius as f64,
+        color: Color::rgb(255, 128, 0),
+    });
+    let when = if path.len() > 1 { " at the end" } else { "" };
+    if path.len() > 1 {
+        figure.paths.push(ScenePath {
+            label: "player path".into(),
+            points: path,
+            color: Color::rgb(45, 45, 45),
+        });
+    }
+    // The language goals that hold at the end, a line per subject.
+    let holds = language::row_mask(&state);
+    figure.notes.push(format!("spheres: r = {OBJECT_RADIUS} m"));
+    figure
+        .notes
+        .push(format!("{} language goals hold{when}:", holds.len()));
+    for subject in language::Color::ALL {
+        let facts: Vec<String> = holds
+            .iter()
+            .filter(|triple| triple.subject() == subject)
+            .map(|triple| format!("{} {}", triple.relation(), triple.anchor()))
+            .collect();
+        if !facts.is_empty() {
+            figure
+                .notes
+                .push(format!("  {subject}: {}", facts.join(", ")));
+        }
+    }
+    if svg {
+        figure.write_svg(&args.out)?;
+    } else {
+        figure.write_png(&args.out)?;
+    }
+    println!(
+        "wrote {}; language goals that hold{when}:",
+        args.out.display()
+    );
+    for triple in holds.iter() {
+        println!("  {:<24} {}", triple.to_string(), triple.text());
+    }
+    Ok(())
+}
+
 /// Runs kernels/setup_venv.sh with the venv location igoal looks in.
+/// Runs kernels/setup_venv.sh with the venv location igoal looks in and the interpreter this
+/// build links (`PYO3_PYTHON`), so that the venv's Python is the embedded one.
+#[cfg(feature = "python")]
 fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let repo = igoal::physics::python::repo_root();
     let script = repo.join("kernels").join("setup_venv.sh");
@@ -763,7 +1032,8 @@ fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     let mut command = std::process::Command::new("bash");
     command
         .arg(&script)
-        .env(igoal::physics::python::VENV_VARIABLE, &venv);
+        .env(igoal::physics::python::VENV_VARIABLE, &venv)
+        .env("PYO3_PYTHON", igoal::physics::python::LINKED_PYTHON);
     if gpu {
         command.arg("--gpu");
     }

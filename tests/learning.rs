@@ -48,11 +48,33 @@ fn her_learns_bitflip_8() {
     );
 }
 
+/// A run whose every env pass splits over two threads: more envs than one chunk
+/// (`CHUNK_ENVS`), in training and in evaluation. One gradient round per lockstep step keeps
+/// it short: 40 lockstep steps of 2048 envs, 8 updates each from the 20th (every episode
+/// of DigitFlip(4, 2) has ended by then, so the replay has transitions to sample).
+fn split_over_two_threads(algo: Algo) -> RunConfig {
+    let num_envs = 2048;
+    let lockstep = num_envs as u64;
+    let mut config = quick("digitflip:4,2", 2, 40 * lockstep);
+    config.algo = algo;
+    config.num_envs = num_envs;
+    config.eval.interval = 10 * lockstep;
+    config.eval.episodes = num_envs;
+    config.dqn.learning_starts = 20 * lockstep;
+    config.dqn.train_freq = lockstep;
+    config.dqn.gradient_steps = 8;
+    let chunk = igoal::env::parallel::chunk_len(num_envs, 2);
+    assert!(
+        chunk < num_envs,
+        "{num_envs} envs are one chunk of {chunk} on two threads"
+    );
+    config
+}
+
 #[test]
 fn same_seed_same_curve_with_one_and_two_threads() {
     for algo in Algo::ALL {
-        let mut config = quick("digitflip:4,2", 2, 2000);
-        config.algo = algo;
+        let config = split_over_two_threads(algo);
         let (one, two) = (run_on(1, &config), run_on(2, &config));
         for (a, b) in one.runs.iter().zip(&two.runs) {
             // NaN != NaN: compare the bits of every metric.
@@ -171,7 +193,7 @@ fn bad_configs_are_named_errors() {
             .contains("her-easy")
     );
     // Every preset parses and validates, as a run or as an experiment.
-    for (name, _) in experiment::PRESETS {
+    for (name, _) in presets_of_this_build() {
         let preset = experiment::Experiment::preset(name)
             .unwrap_or_else(|error| panic!("preset {name}: {error}"));
         preset
@@ -181,6 +203,44 @@ fn bad_configs_are_named_errors() {
             experiment::preset(name).unwrap().validate().unwrap();
         }
     }
+}
+
+/// The presets, without CLEVR-Play's in a build without the `python` feature (where its
+/// ids are a named error: `bad_input` checks that).
+fn presets_of_this_build() -> impl Iterator<Item = &'static (&'static str, &'static str)> {
+    experiment::PRESETS
+        .iter()
+        .filter(|(name, _)| cfg!(feature = "python") || !name.starts_with("clevr-"))
+}
+
+#[test]
+fn every_preset_runs_one_evaluation_on_a_tiny_budget() {
+    let dir = std::env::temp_dir().join(format!("igoal-presets-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    for (name, _) in presets_of_this_build() {
+        let mut preset = experiment::Experiment::preset(name).unwrap();
+        preset.edit(|config| {
+            config.seeds = 1;
+            config.steps = 64;
+            config.num_envs = config.num_envs.min(16);
+            config.dqn.learning_starts = 32;
+            config.dqn.buffer_size = 10_000;
+            config.eval.interval = 64;
+            config.eval.episodes = 8;
+            config.igoal.interval = 32;
+        });
+        let summary = experiment::run_experiment(&preset, Some(&dir.join(name)), &|_, _| {})
+            .unwrap_or_else(|error| panic!("preset {name}: {error}"));
+        for variant in &summary.variants {
+            assert_eq!(
+                variant.run.runs[0].evals.len(),
+                1,
+                "{name}: {}",
+                variant.name
+            );
+        }
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -263,4 +323,31 @@ fn training_against_a_random_adversary_evaluates_against_none() {
     }
     // HER picks uniformly: nothing ranked.
     assert_eq!(evals.last().unwrap().ranked_fraction, 0.0);
+}
+
+#[test]
+fn a_diverged_seed_stops_naming_the_step_and_keeps_its_last_good_network() {
+    let dir = std::env::temp_dir().join(format!("igoal-diverged-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut config = quick("digitflip:4,2", 2, 2000);
+    // Adam's steps are about lr in size: 1e30 overflows the activations within two updates.
+    config.dqn.learning_rate = 1e30;
+    config.dqn.max_grad_norm = None;
+    config.validate().unwrap();
+    let error = experiment::run(&config, Some(&dir), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("diverged at env step") && error.contains("keeps every seed"),
+        "{error}"
+    );
+    for seed in 0..2 {
+        let path = dir.join(format!("snapshots/seed-{seed}.safetensors"));
+        let (network, _) = nn::load(&path).unwrap_or_else(|error| panic!("{error}"));
+        assert!(network.first_non_finite().is_none());
+    }
+    let summary = std::fs::read_to_string(dir.join("summary.json")).unwrap();
+    assert!(summary.contains("diverged at env step"), "{summary}");
+    assert!(dir.join("seeds.csv").exists());
+    std::fs::remove_dir_all(&dir).unwrap();
 }

@@ -7,14 +7,18 @@
 
 mod adversary;
 mod bad_input;
+#[cfg(feature = "python")]
 mod clevr_play;
 mod common;
 mod env_contract;
 mod env_oracle;
 mod experiments;
 mod igoal;
+#[cfg(feature = "python")]
+mod language;
 mod learning;
 mod parallel;
 mod relabel;
+mod robustness;
 #[cfg(feature = "sweep")]
 mod sweep;

@@ -31,9 +31,12 @@
 
 pub mod adversary;
 pub mod bit_flip;
+#[cfg(feature = "python")]
 pub mod clevr_play;
 pub mod digit_flip;
 pub mod encode;
+#[cfg(feature = "python")]
+pub mod language;
 pub mod parallel;
 pub mod registry;
 
@@ -41,6 +44,7 @@ use std::fmt::Debug;
 
 pub use adversary::{Adversary, AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 pub use bit_flip::{BitFlip, BitFlipConfig};
+#[cfg(feature = "python")]
 pub use clevr_play::{ClevrPlay, ClevrPlayConfig};
 pub use digit_flip::{DigitFlip, DigitFlipConfig};
 pub use encode::Encoding;
