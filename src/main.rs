@@ -86,23 +86,12 @@ struct ReproduceArgs {
 
 fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
     use igoal::reproduce::{self, SETS};
-    use std::io::IsTerminal;
     let sets: Vec<&reproduce::Set> = match args.name.as_str() {
         "all" => SETS.iter().collect(),
         name => vec![reproduce::set(name)?],
     };
     let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
-    let bar = indicatif::ProgressBar::new(1);
-    if std::io::stderr().is_terminal() && !args.json {
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
-            )
-            .expect("valid template"),
-        );
-    } else {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = env_steps_bar(1, args.json);
     let mut summaries = Vec::new();
     for (index, set) in sets.iter().enumerate() {
         let count = sets.len();
@@ -380,12 +369,10 @@ impl TrainArgs {
 }
 
 fn train(args: &TrainArgs) -> igoal::Result<()> {
-    use std::io::IsTerminal;
     use std::sync::atomic::{AtomicUsize, Ordering};
     let experiment = args.resolve()?;
     let threads = args.threads.unwrap_or_else(available_threads);
     let pool = rayon_pool(threads.max(1))?;
-    let bar = indicatif::ProgressBar::new(experiment.total_steps());
     // Where each stage's env steps end, to name the stage in training.
     let stages: Vec<(&str, &RunConfig)> = experiment.stages().collect();
     let ends: Vec<u64> = stages
@@ -409,17 +396,8 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             what
         }
     };
-    if std::io::stderr().is_terminal() && !args.json {
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
-            )
-            .expect("valid template"),
-        );
-        bar.set_message(message(0));
-    } else {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = env_steps_bar(experiment.total_steps(), args.json);
+    bar.set_message(message(0));
     let shown = AtomicUsize::new(0);
     let summary = pool.install(|| {
         experiment::run_experiment(&experiment, args.out.as_deref(), &|done, _| {
@@ -536,7 +514,6 @@ struct SweepArgs {
 #[cfg(feature = "sweep")]
 fn sweep(args: &SweepArgs) -> igoal::Result<()> {
     use igoal::sweep::{self, Event, SweepOptions};
-    use std::io::IsTerminal;
     use std::sync::atomic::{AtomicU64, Ordering};
     let file = match (&args.file, args.status) {
         (_, true) => {
@@ -558,17 +535,7 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         retry_failed: args.retry_failed,
         top: args.top,
     };
-    let bar = indicatif::ProgressBar::new(0);
-    if std::io::stderr().is_terminal() && !args.json {
-        bar.set_style(
-            indicatif::ProgressStyle::with_template(
-                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
-            )
-            .expect("valid template"),
-        );
-    } else {
-        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
-    }
+    let bar = env_steps_bar(0, args.json);
     // The trial counts last shown, packed, so the message is rebuilt only when they change.
     let shown = AtomicU64::new(u64::MAX);
     let outcome = sweep::run_sweep(&plan, &args.out, &options, &|event| match event {
@@ -1051,6 +1018,24 @@ fn setup(gpu: bool, force: bool) -> igoal::Result<()> {
     }
     eprintln!("igoal setup: done");
     Ok(())
+}
+
+/// A bar of `length` env steps with an ETA, drawn on stderr when it is a terminal and the
+/// output is not JSON; hidden otherwise.
+fn env_steps_bar(length: u64, json: bool) -> indicatif::ProgressBar {
+    use std::io::IsTerminal;
+    let bar = indicatif::ProgressBar::new(length);
+    if std::io::stderr().is_terminal() && !json {
+        bar.set_style(
+            indicatif::ProgressStyle::with_template(
+                "{msg} [{elapsed_precise}] {wide_bar} {human_pos}/{human_len} env steps (eta {eta})",
+            )
+            .expect("valid template"),
+        );
+    } else {
+        bar.set_draw_target(indicatif::ProgressDrawTarget::hidden());
+    }
+    bar
 }
 
 /// Prints a report as pretty JSON (the `--json` flag of every command).
