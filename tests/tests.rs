@@ -20,3 +20,5 @@ mod learning;
 mod parallel;
 mod relabel;
 mod robustness;
+#[cfg(feature = "sweep")]
+mod sweep;
