@@ -24,10 +24,21 @@ struct Counting;
 
 static ALLOCATIONS: AtomicUsize = AtomicUsize::new(0);
 
+thread_local! {
+    /// The same count for the current thread only (const-initialised, no destructor: safe to
+    /// touch from the allocator).
+    static THIS_THREAD: std::cell::Cell<usize> = const { std::cell::Cell::new(0) };
+}
+
+fn count_this_thread() {
+    let _ = THIS_THREAD.try_with(|count| count.set(count.get() + 1));
+}
+
 // SAFETY: forwards every call to the system allocator unchanged; only counts them.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count_this_thread();
         // SAFETY: same contract as the caller's.
         unsafe { System.alloc(layout) }
     }
@@ -37,6 +48,7 @@ unsafe impl GlobalAlloc for Counting {
     }
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
         ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+        count_this_thread();
         // SAFETY: same contract as the caller's.
         unsafe { System.realloc(ptr, layout, new_size) }
     }
@@ -56,6 +68,13 @@ fn counting<T>(work: impl FnOnce() -> T) -> (T, usize) {
     let before = ALLOCATIONS.load(Ordering::SeqCst);
     let result = work();
     (result, ALLOCATIONS.load(Ordering::SeqCst) - before)
+}
+
+/// [`counting`] for the calling thread's allocations only (work that stays on it).
+fn counting_here<T>(work: impl FnOnce() -> T) -> (T, usize) {
+    let before = THIS_THREAD.with(std::cell::Cell::get);
+    let result = work();
+    (result, THIS_THREAD.with(std::cell::Cell::get) - before)
 }
 
 /// Who runs the parallel passes.
@@ -261,5 +280,61 @@ fn storing_sampling_and_updating_allocate_nothing() {
                 "{algo:?}: {stats:?}"
             );
         }
+    }
+}
+
+#[test]
+fn a_pool_adversary_acts_without_allocating() {
+    use igoal::algo::{Draw, FrozenPolicy, PolicyPool, PoolAdversary};
+    use igoal::env::{AdversaryPolicy, MirroredBatch, RowCodec};
+    use igoal::nn::Mlp;
+    let _turn = serial();
+    let num_envs = 512;
+    let env = registry::make_digit_flip("digitflip:5,3", num_envs, &EnvOptions::default()).unwrap();
+    let codec = env.codec();
+    let input = codec.encoded_len(Encoding::OneHot).input();
+    let (mut states, mut goals) = (
+        vec![0u8; num_envs * codec.state_len()],
+        vec![0u8; num_envs * codec.goal_len()],
+    );
+    env.write_states(&mut states);
+    env.write_goals(&mut goals);
+    let active = vec![true; num_envs];
+    for draw in [Draw::Latest, Draw::PerEpisode] {
+        let members = (0..3)
+            .map(|seed| {
+                let network = Mlp::new(&[input, 64, 64, 2], seed).unwrap();
+                FrozenPolicy::freeze(&network, Encoding::OneHot, format!("member {seed}"))
+            })
+            .collect();
+        let mut adversary = PoolAdversary::<u8>::new(PolicyPool::new(members), draw, 7, 2);
+        let mut actions = vec![0u32; num_envs];
+        let mut act = |step: u32| {
+            // Episodes turn over at different steps per env, so per-episode draws regroup
+            // the envs (other group sizes) as the steps go on.
+            let episodes: Vec<u32> = (0..num_envs as u32).map(|env| (step + env) / 7).collect();
+            let batch = MirroredBatch {
+                states: &states,
+                goals: &goals,
+                active: &active,
+                episodes: &episodes,
+                codec,
+            };
+            counting_here(|| adversary.act(&batch, &mut actions).unwrap()).1
+        };
+        // On a one-thread team, so that everything `act` does runs on this thread, and only
+        // this thread's allocations are counted (other threads of the test process allocate
+        // now and then, whatever this code does).
+        let team = Team::new(1).unwrap();
+        let allocations: usize = team.install(|| {
+            // Warm-up: the first acts size every buffer (and each team thread's own).
+            (0..10).for_each(|step| drop(act(step)));
+            // Only `act` is counted, not the episode numbers built for it.
+            (10..210).map(&mut act).sum()
+        });
+        assert_eq!(
+            allocations, 0,
+            "{draw:?}: {allocations} allocations in 200 acts"
+        );
     }
 }

@@ -188,14 +188,18 @@ pub struct PoolAdversary<E: RowElement> {
     /// Per env: the member acting this step, and for `PerEpisode` the episode it was drawn for.
     member: Vec<u32>,
     drawn_for: Vec<Option<u32>>,
-    /// Envs ordered by member, and where each member's run of envs starts.
+    /// Envs ordered by member, where each member's run of envs starts, and the sort's
+    /// cursors (kept, so that acting allocates nothing once the buffers have grown).
     order: Vec<u32>,
     starts: Vec<usize>,
+    next: Vec<usize>,
     states: Vec<E>,
     goals: Vec<E>,
     inputs: Vec<f32>,
     actions: Vec<u32>,
     workspace: InferenceWorkspace,
+    /// (envs, members) the buffers were last sized for.
+    reserved_for: (usize, usize),
 }
 
 impl<E: RowElement> PoolAdversary<E> {
@@ -210,11 +214,38 @@ impl<E: RowElement> PoolAdversary<E> {
             drawn_for: Vec::new(),
             order: Vec::new(),
             starts: Vec::new(),
+            next: Vec::new(),
             states: Vec::new(),
             goals: Vec::new(),
             inputs: Vec::new(),
             actions: Vec::new(),
             workspace: InferenceWorkspace::default(),
+            reserved_for: (0, 0),
+        }
+    }
+
+    /// Sizes every buffer for all envs facing any one member, so that acting allocates
+    /// nothing until the batch or the pool changes (an IGOAL snapshot allocates anyway).
+    fn reserve(&mut self, members: &[FrozenPolicy], batch: &MirroredBatch<'_, E>) {
+        let num_envs = batch.num_envs();
+        if self.reserved_for == (num_envs, members.len()) {
+            return;
+        }
+        self.reserved_for = (num_envs, members.len());
+        let grow = |len: usize, capacity: usize| len.saturating_sub(capacity);
+        let width = |policy: &FrozenPolicy| batch.codec.encoded_len(policy.encoding).input();
+        let input = members.iter().map(width).max().unwrap_or(0) * num_envs;
+        self.inputs.reserve(grow(input, self.inputs.len()));
+        let states = num_envs * batch.codec.state_len();
+        self.states.reserve(grow(states, self.states.len()));
+        let goals = num_envs * batch.codec.goal_len();
+        self.goals.reserve(grow(goals, self.goals.len()));
+        self.actions.reserve(grow(num_envs, self.actions.len()));
+        if let Some(widest) = members
+            .iter()
+            .max_by_key(|policy| policy.network.max_width())
+        {
+            self.workspace = InferenceWorkspace::new(&widest.network, num_envs);
         }
     }
 
@@ -269,11 +300,12 @@ impl<E: RowElement> PoolAdversary<E> {
             self.starts[index] += self.starts[index - 1];
         }
         self.order.resize(self.member.len(), 0);
-        let mut next = self.starts.clone();
+        self.next.clear();
+        self.next.extend_from_slice(&self.starts);
         for (env, &member) in self.member.iter().enumerate() {
             let slot = slot(member);
-            self.order[next[slot]] = env as u32;
-            next[slot] += 1;
+            self.order[self.next[slot]] = env as u32;
+            self.next[slot] += 1;
         }
     }
 }
@@ -282,6 +314,7 @@ impl<E: RowElement> AdversaryPolicy<E> for PoolAdversary<E> {
     fn act(&mut self, batch: &MirroredBatch<'_, E>, actions: &mut [u32]) -> Result<()> {
         let pool = self.pool.clone();
         let members = pool.lock();
+        self.reserve(&members, batch);
         let num_envs = batch.num_envs();
         self.assign(batch.episodes, members.len());
         self.group(members.len());
