@@ -328,7 +328,9 @@ fn a_pool_adversary_acts_without_allocating() {
         let team = Team::new(1).unwrap();
         let allocations: usize = team.install(|| {
             // Warm-up: the first acts size every buffer (and each team thread's own).
-            (0..10).for_each(|step| drop(act(step)));
+            for step in 0..10 {
+                act(step);
+            }
             // Only `act` is counted, not the episode numbers built for it.
             (10..210).map(&mut act).sum()
         });
