@@ -38,7 +38,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
-use crate::algo::policy::{self, PolicyMeta};
+use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
 use crate::algo::{
     Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig, trainer,
 };
@@ -169,21 +169,7 @@ impl RunConfig {
     /// [`validate`](Self::validate); `held_out` says whether an experiment's held-out pool
     /// will exist (then `pool:@held-out` is not checked on disk yet).
     fn validate_in(&self, held_out: bool) -> Result<()> {
-        for (key, adversary) in [
-            ("env_options.adversary", &self.env_options.adversary),
-            ("eval.adversary", &self.eval.adversary),
-        ] {
-            if is_held_out(adversary) && !held_out {
-                return Err(Error::parameter(
-                    key,
-                    format!(
-                        "`{adversary}` names an experiment's held-out pool, and this config has \
-                         none: add a [held_out] table to the experiment, or name a folder"
-                    ),
-                ));
-            }
-        }
-        self.check_adversaries()?;
+        self.check_adversaries(held_out)?;
         // Building one env of each checks the id and every env option; their specs must
         // agree, or the trained network could not act in the test episodes.
         let train = registry::spec(&self.env, &self.train_options())?;
@@ -219,13 +205,23 @@ impl RunConfig {
         self.igoal.validate()
     }
 
-    /// Refuses adversaries a run cannot build: a bare `policy` (no network named), and a
-    /// training adversary beside IGOAL's own.
-    fn check_adversaries(&self) -> Result<()> {
+    /// Refuses adversaries a run cannot build: a bare `policy` (no network named), a
+    /// held-out pool where `held_out` says there is none, and a training adversary beside
+    /// IGOAL's own.
+    fn check_adversaries(&self, held_out: bool) -> Result<()> {
         for (key, adversary) in [
             ("env_options.adversary", &self.env_options.adversary),
             ("eval.adversary", &self.eval.adversary),
         ] {
+            if is_held_out(adversary) && !held_out {
+                return Err(Error::parameter(
+                    key,
+                    format!(
+                        "`{adversary}` names an experiment's held-out pool, and this config has \
+                         none: add a [held_out] table to the experiment, or name a folder"
+                    ),
+                ));
+            }
             if *adversary == Adversary::Policy {
                 return Err(Error::parameter(
                     key,
@@ -439,6 +435,8 @@ pub fn run_observed(
     on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
 ) -> Result<RunSummary> {
     config.validate()?;
+    // Snapshots and pools are read once here, and every seed's envs share their networks.
+    let adversaries = RunAdversaries::load(config)?;
     if let Some(out) = out {
         prepare_out(out)?;
         write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
@@ -455,7 +453,11 @@ pub fn run_observed(
         .collect();
     let runs: Vec<SeedRun> = seeds
         .par_iter()
-        .map(|&seed| train_seed(config, seed, &tick, &|point| on_eval(seed, point)))
+        .map(|&seed| {
+            train_seed(config, &adversaries, seed, &tick, &|point| {
+                on_eval(seed, point)
+            })
+        })
         .collect::<Result<_>>()?;
 
     let final_success: Vec<f64> = runs
@@ -532,11 +534,34 @@ pub fn run_observed(
     Ok(summary)
 }
 
+/// A run's snapshot and pool adversaries (training and test), loaded once for all seeds.
+struct RunAdversaries {
+    /// `None` for built-in kinds and for IGOAL, whose driver installs its own.
+    train: Option<LoadedAdversary>,
+    eval: Option<LoadedAdversary>,
+}
+
+impl RunAdversaries {
+    fn load(config: &RunConfig) -> Result<Self> {
+        let train = match config.algo {
+            Algo::Igoal => None,
+            _ => {
+                let spec = registry::spec(&config.env, &config.train_options())?;
+                LoadedAdversary::load(&config.env_options.adversary, &spec)?
+            }
+        };
+        let spec = registry::spec(&config.env, &config.eval_options())?;
+        let eval = LoadedAdversary::load(&config.eval.adversary, &spec)?;
+        Ok(RunAdversaries { train, eval })
+    }
+}
+
 /// Trains one seed: builds its training and evaluation envs of the family the id names,
 /// then runs the one generic loop on them. Algorithms are the trainer's concern, not this
 /// dispatch's.
 fn train_seed(
     config: &RunConfig,
+    adversaries: &RunAdversaries,
     seed: u64,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
@@ -544,6 +569,7 @@ fn train_seed(
     fn on<B: BatchEnv>(
         make: fn(&str, usize, &EnvOptions) -> Result<B>,
         config: &RunConfig,
+        adversaries: &RunAdversaries,
         seed: u64,
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
@@ -551,8 +577,8 @@ fn train_seed(
         let train_options = config.train_options();
         let make_env = || {
             let mut env = make(&config.env, config.num_envs, &train_options)?;
-            if config.algo != Algo::Igoal {
-                policy::install_adversary(&mut env, &config.env_options.adversary, seed)?;
+            if let Some(adversary) = &adversaries.train {
+                adversary.install(&mut env, seed)?;
             }
             Ok(env)
         };
@@ -562,7 +588,9 @@ fn train_seed(
             &config.eval_options(),
         )?;
         // The test adversary's draws are the test episodes': the same for every evaluation.
-        policy::install_adversary(&mut eval_env, &config.eval.adversary, config.eval.seed)?;
+        if let Some(adversary) = &adversaries.eval {
+            adversary.install(&mut eval_env, config.eval.seed)?;
+        }
         trainer::train_observed(
             config.trainer_config(seed),
             &make_env,
@@ -572,10 +600,31 @@ fn train_seed(
         )
     }
     match registry::parse(&config.env)? {
-        EnvId::DigitFlip { .. } => on(registry::make_digit_flip, config, seed, tick, on_eval),
-        EnvId::BitFlip { .. } => on(registry::make_bit_flip, config, seed, tick, on_eval),
+        EnvId::DigitFlip { .. } => on(
+            registry::make_digit_flip,
+            config,
+            adversaries,
+            seed,
+            tick,
+            on_eval,
+        ),
+        EnvId::BitFlip { .. } => on(
+            registry::make_bit_flip,
+            config,
+            adversaries,
+            seed,
+            tick,
+            on_eval,
+        ),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => on(registry::make_clevr_play, config, seed, tick, on_eval),
+        EnvId::ClevrPlay => on(
+            registry::make_clevr_play,
+            config,
+            adversaries,
+            seed,
+            tick,
+            on_eval,
+        ),
     }
 }
 

@@ -19,23 +19,6 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-/// A codec with the row lengths it reads.
-struct Codec {
-    state_len: usize,
-    goal_len: usize,
-    codec: Box<dyn RowCodec<u8>>,
-}
-
-impl Codec {
-    fn of(env: &AnyEnv) -> Self {
-        Codec {
-            state_len: env.spec().state_len,
-            goal_len: env.spec().goal_len,
-            codec: discrete!(env, env => Box::new(env.codec().clone())),
-        }
-    }
-}
-
 /// A frozen greedy policy.
 #[pyclass(module = "igoal._native", name = "Policy", frozen)]
 pub struct Policy {
@@ -44,7 +27,7 @@ pub struct Policy {
     path: PathBuf,
     encoding: Encoding,
     /// The snapshot's env codec, to encode compact rows.
-    codec: Codec,
+    codec: Box<dyn RowCodec<u8>>,
 }
 
 impl Policy {
@@ -59,26 +42,24 @@ impl Policy {
     /// Encoded inputs for compact `(states, goals)` rows.
     fn encode(&self, states: &[u8], goals: &[u8], state_len: usize) -> PyResult<Vec<f32>> {
         let codec = &self.codec;
-        if codec.state_len != state_len {
+        if codec.state_len() != state_len {
             return Err(PyValueError::new_err(format!(
                 "observation rows have {state_len} elements; this {} snapshot reads rows of {} \
                  (or encoded float32 inputs of width {})",
                 self.meta.env_id,
-                codec.state_len,
+                codec.state_len(),
                 self.width()
             )));
         }
         let rows = states.len() / state_len;
         let mut inputs = vec![0f32; rows * self.width()];
-        if goals.len() != rows * codec.goal_len {
+        if goals.len() != rows * codec.goal_len() {
             return Err(PyValueError::new_err(format!(
                 "desired_goal must have {} columns and as many rows as observation",
-                codec.goal_len
+                codec.goal_len()
             )));
         }
-        codec
-            .codec
-            .encode(states, goals, self.encoding, &mut inputs);
+        codec.encode(states, goals, self.encoding, &mut inputs);
         Ok(inputs)
     }
 
@@ -252,7 +233,7 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
         .map_err(crate::error::to_py)?;
     Ok(Policy {
         encoding: meta.encoding,
-        codec: Codec::of(&env),
+        codec: discrete!(&env, env => Box::new(env.codec().clone())),
         network,
         meta,
         path,

@@ -58,7 +58,7 @@ pub fn presets() -> Vec<&'static str> {
 
 enum Message {
     Eval(u64, EvalPoint),
-    Done(igoal::Result<RunSummary>),
+    Done(Box<igoal::Result<RunSummary>>),
 }
 
 fn point_dict<'py>(
@@ -111,7 +111,7 @@ pub fn train<'py>(
                 let _ = sender.send(Message::Eval(seed, *point));
                 ControlFlow::Continue(())
             });
-            let _ = done.send(Message::Done(result));
+            let _ = done.send(Message::Done(Box::new(result)));
         });
         loop {
             let message = py.detach(|| {
@@ -132,7 +132,7 @@ pub fn train<'py>(
                         }
                     }
                 }
-                Ok(Message::Done(result)) => break Some(result),
+                Ok(Message::Done(result)) => break Some(*result),
                 Err(mpsc::RecvTimeoutError::Timeout) => {
                     if let Err(error) = py.check_signals() {
                         raised.get_or_insert(error);

@@ -260,10 +260,6 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         &self.agent
     }
 
-    pub fn trainer_mut(&mut self) -> &mut Trainer<B> {
-        &mut self.agent
-    }
-
     /// The reported agent's run, with every snapshot taken.
     pub fn into_run(self) -> SeedRun {
         let mut run = self.agent.into_run();

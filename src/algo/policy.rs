@@ -153,11 +153,6 @@ impl PolicyPool {
         self.len() == 0
     }
 
-    /// The members as they are now (shared networks, no weight copies).
-    pub fn members(&self) -> Vec<FrozenPolicy> {
-        self.lock().clone()
-    }
-
     fn lock(&self) -> MutexGuard<'_, Vec<FrozenPolicy>> {
         // Members are appended whole, so a panic elsewhere cannot leave the list half-written.
         self.members
@@ -247,13 +242,6 @@ impl<E: RowElement> PoolAdversary<E> {
         {
             self.workspace = InferenceWorkspace::new(&widest.network, num_envs);
         }
-    }
-
-    /// The member each env faced at the last step (`None`: random), for tests and records.
-    pub fn last_members(&self) -> impl Iterator<Item = Option<u32>> + '_ {
-        self.member
-            .iter()
-            .map(|&member| (member != RANDOM).then_some(member))
     }
 
     fn assign(&mut self, episodes: &[u32], members: usize) {
@@ -366,47 +354,66 @@ impl<E: RowElement> AdversaryPolicy<E> for PoolAdversary<E> {
     }
 }
 
-/// Installs the frozen networks `adversary` names on `env` (built with kind `policy`):
-/// `snapshot:FILE` as one member everyone faces, `pool:DIR` as every `*.safetensors` in
-/// DIR (by file name), one drawn per env per episode from `seed`'s stream. Built-in kinds
-/// need nothing; a bare `policy` is an error (nothing says which network).
+/// The frozen networks a run's `snapshot:FILE` or `pool:DIR` names, loaded once and
+/// installed on any number of envs (they share the networks).
+#[derive(Clone, Debug)]
+pub struct LoadedAdversary {
+    members: Vec<FrozenPolicy>,
+    draw: Draw,
+}
+
+impl LoadedAdversary {
+    /// Loads what `adversary` names and checks that it fits `spec`: `snapshot:FILE` as one
+    /// member everyone faces, `pool:DIR` as every `*.safetensors` in DIR (by file name), one
+    /// drawn per env per episode. `None` for the built-in kinds; a bare `policy` is an error
+    /// (nothing says which network).
+    pub fn load(adversary: &Adversary, spec: &EnvSpec) -> Result<Option<Self>> {
+        let (members, draw) = match adversary {
+            Adversary::None | Adversary::Random | Adversary::Competent => return Ok(None),
+            Adversary::Policy => {
+                return Err(Error::parameter(
+                    "adversary",
+                    "`policy` names no network; use snapshot:FILE or pool:DIR (or install one \
+                     with set_adversary_policy from code)",
+                ));
+            }
+            Adversary::Snapshot(path) => (vec![FrozenPolicy::load(path, spec)?], Draw::Latest),
+            Adversary::Pool(dir) => {
+                let members = pool_files(dir)?
+                    .iter()
+                    .map(|path| FrozenPolicy::load(path, spec))
+                    .collect::<Result<Vec<_>>>()?;
+                (members, Draw::PerEpisode)
+            }
+        };
+        Ok(Some(LoadedAdversary { members, draw }))
+    }
+
+    /// Installs the networks on `env` (built with kind `policy`), drawing from `seed`'s
+    /// stream; copies no weights.
+    pub fn install<B: BatchEnv>(&self, env: &mut B, seed: u64) -> Result<()> {
+        let num_actions = env.spec().num_actions;
+        env.set_adversary_policy(Box::new(PoolAdversary::new(
+            PolicyPool::new(self.members.clone()),
+            self.draw,
+            seed,
+            num_actions,
+        )))
+    }
+}
+
+/// [`LoadedAdversary::load`] for `env`, then installs it there (nothing for the built-in
+/// kinds).
 pub fn install_adversary<B: BatchEnv>(env: &mut B, adversary: &Adversary, seed: u64) -> Result<()> {
-    let (members, draw) = match adversary {
-        Adversary::None | Adversary::Random | Adversary::Competent => return Ok(()),
-        Adversary::Policy => {
-            return Err(Error::parameter(
-                "adversary",
-                "`policy` names no network; use snapshot:FILE or pool:DIR (or install one \
-                 with set_adversary_policy from code)",
-            ));
-        }
-        Adversary::Snapshot(path) => (vec![FrozenPolicy::load(path, env.spec())?], Draw::Latest),
-        Adversary::Pool(dir) => {
-            let members = pool_files(dir)?
-                .iter()
-                .map(|path| FrozenPolicy::load(path, env.spec()))
-                .collect::<Result<Vec<_>>>()?;
-            (members, Draw::PerEpisode)
-        }
-    };
-    let num_actions = env.spec().num_actions;
-    env.set_adversary_policy(Box::new(PoolAdversary::new(
-        PolicyPool::new(members),
-        draw,
-        seed,
-        num_actions,
-    )))
+    match LoadedAdversary::load(adversary, env.spec())? {
+        Some(loaded) => loaded.install(env, seed),
+        None => Ok(()),
+    }
 }
 
 /// Checks that `adversary`'s snapshots exist and fit `spec`, without installing anything.
 pub fn check_adversary(adversary: &Adversary, spec: &EnvSpec) -> Result<()> {
-    match adversary {
-        Adversary::Snapshot(path) => FrozenPolicy::load(path, spec).map(drop),
-        Adversary::Pool(dir) => pool_files(dir)?
-            .iter()
-            .try_for_each(|path| FrozenPolicy::load(path, spec).map(drop)),
-        _ => Ok(()),
-    }
+    LoadedAdversary::load(adversary, spec).map(drop)
 }
 
 /// The `*.safetensors` files directly in `dir`, sorted by name; an error if there are none.
