@@ -12,7 +12,10 @@
 //! on 2 seeds) to check the whole path in CI.
 
 use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::Instant;
+
+use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::experiment::{self, Experiment, RunConfig, run_experiment};
@@ -198,33 +201,44 @@ pub fn difficulty_map(
     let grid: Vec<(usize, usize)> = (3..=9).flat_map(|n| (1..=9).map(move |r| (n, r))).collect();
     let per_cell = base.steps * base.seeds as u64;
     let total = per_cell * grid.len() as u64;
-    let mut cells = Vec::with_capacity(grid.len());
-    for (index, &(n, r)) in grid.iter().enumerate() {
-        let config = RunConfig {
-            env: format!("digitflip:{n},{r}"),
-            ..base.clone()
-        };
-        let offset = per_cell * index as u64;
-        let summary = experiment::run(&config, None, &|done, _| {
-            progress((offset + done).min(total), total)
-        })?;
-        let final_success = summary.final_success.clone();
-        let lengths: Vec<f64> = summary
-            .runs
-            .iter()
-            .filter_map(|run| run.evals.last().map(|point| point.mean_success_length))
-            .filter(|length| length.is_finite())
-            .collect();
-        cells.push(Cell {
-            n,
-            r,
-            mean_success: mean(&final_success),
-            variance: sample_variance(&final_success),
-            mean_success_length: mean(&lengths),
-            log10_state_space: digitflip_log10_state_space(n, r),
-            final_success,
-        });
-    }
+    // Cells in parallel as well as their seeds: 5 seeds on 2 cores, cell after cell, leave a
+    // core idle for a fifth of every cell; rayon fills that with the next cell's seeds.
+    // Every run is a pure function of its config and seed, so the cells do not depend on it.
+    let done = AtomicU64::new(0);
+    let cells = grid
+        .par_iter()
+        .map(|&(n, r)| {
+            let config = RunConfig {
+                env: format!("digitflip:{n},{r}"),
+                ..base.clone()
+            };
+            let reported = AtomicU64::new(0);
+            let summary = experiment::run(&config, None, &|cell_done, _| {
+                // Reports of one cell may arrive out of order: count only its growth.
+                let grown =
+                    cell_done.saturating_sub(reported.fetch_max(cell_done, Ordering::Relaxed));
+                let now = done.fetch_add(grown, Ordering::Relaxed) + grown;
+                progress(now.min(total), total)
+            })
+            .map_err(|error| Error::Message(format!("digitflip:{n},{r}: {error}")))?;
+            let final_success = summary.final_success.clone();
+            let lengths: Vec<f64> = summary
+                .runs
+                .iter()
+                .filter_map(|run| run.evals.last().map(|point| point.mean_success_length))
+                .filter(|length| length.is_finite())
+                .collect();
+            Ok(Cell {
+                n,
+                r,
+                mean_success: mean(&final_success),
+                variance: sample_variance(&final_success),
+                mean_success_length: mean(&lengths),
+                log10_state_space: digitflip_log10_state_space(n, r),
+                final_success,
+            })
+        })
+        .collect::<Result<Vec<Cell>>>()?;
     write_difficulty(out, &cells, &base)?;
     Ok(cells)
 }
