@@ -2,6 +2,8 @@
 //!
 //! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
 //! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
+//! - [`inspect`]: `igoal report`: a run, experiment, reproduce or sweep folder as one
+//!   self-contained HTML page and a Markdown twin.
 //! - [`reproduce`]: the paper's experiment sets as one command each (`igoal reproduce`).
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
 //!   with its adversary slot, registry and observation encoders.
@@ -24,6 +26,7 @@ pub mod bench;
 pub mod env;
 pub mod error;
 pub mod experiment;
+pub mod inspect;
 pub mod nn;
 #[cfg(feature = "python")]
 pub mod physics;

@@ -37,6 +37,16 @@ enum Command {
     Sweep(SweepArgs),
     /// Reproduce one of the paper's experiment sets (or `all`) at its seeds and budgets.
     Reproduce(ReproduceArgs),
+    /// Write a run, experiment, reproduce or sweep folder as one self-contained HTML page
+    /// (figures embedded, opens offline) and a Markdown twin (FILE.md, figures in
+    /// FILE-figures/).
+    Report {
+        /// The folder: the --out of igoal train, reproduce or sweep, or an experiment's.
+        folder: std::path::PathBuf,
+        /// The HTML file; default FOLDER/report.html.
+        #[arg(long)]
+        out: Option<std::path::PathBuf>,
+    },
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -703,6 +713,13 @@ fn run(cli: Cli) -> igoal::Result<()> {
         #[cfg(feature = "sweep")]
         Command::Sweep(args) => sweep(&args),
         Command::Reproduce(args) => reproduce(&args),
+        Command::Report { folder, out } => {
+            let page = igoal::inspect::page(&folder)?;
+            let out = out.unwrap_or_else(|| folder.join("report.html"));
+            let (html, markdown) = page.write(&out)?;
+            println!("{}\n{}", html.display(), markdown.display());
+            Ok(())
+        }
         Command::Snapshot {
             what: SnapshotCommand::Inspect { file, json },
         } => inspect_snapshot(&file, json),

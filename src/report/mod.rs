@@ -49,6 +49,7 @@ mod figure;
 mod heatmap;
 mod io;
 mod line;
+mod page;
 mod scene;
 
 pub use self::csv::{
@@ -61,4 +62,5 @@ pub use self::figure::{Color, PAPER_COLORS};
 pub use self::heatmap::{Heatmap, digitflip_log10_state_space};
 pub use self::io::write_atomic;
 pub use self::line::{LegendPosition, LineFigure, Series};
+pub use self::page::Page;
 pub use self::scene::{Bounds, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};

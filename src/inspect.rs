@@ -1,0 +1,432 @@
+//! `igoal report FOLDER`: recognises what a folder holds and builds its [`Page`].
+//!
+//! | Folder | Recognised by | The page shows |
+//! |---|---|---|
+//! | sweep (`igoal sweep --out`) | `sweep.sqlite` | the best trials' curves, the best trials with their configs, every trial, the sweep file |
+//! | experiment (`[[variants]]`) | `experiment.toml` | the combined figures, final success per variant, `experiment.toml` and each variant's `config.toml` |
+//! | run (`igoal train --out`) | `config.toml` and `summary.json` | its figures, final success, `config.toml` |
+//! | difficulty map | `difficulty.csv` | the four heatmaps, every cell's final success, the config |
+//! | reproduce (`igoal reproduce --out`) | sub-folders (two levels deep) that are any of these | a section per sub-folder |
+//!
+//! Final success is the last evaluation of each seed: its median and inter-quartile range
+//! over seeds (numpy's linear method), and the first evaluation step at which the median
+//! success curve reaches [`SUCCESS_THRESHOLD`].
+
+use std::path::{Path, PathBuf};
+
+use serde_json::Value;
+
+use crate::error::{Error, Result};
+use crate::experiment::{RunConfig, SUCCESS_THRESHOLD};
+use crate::report::{Curve, Page, percentile_linear, read_curve_csv};
+
+/// How many sweep trials the page calls best (with their configs and curves).
+pub const BEST_TRIALS: usize = 3;
+
+const FINAL_HEADER: [&str; 5] = [
+    "variant",
+    "seeds",
+    "median final success",
+    "IQR",
+    "steps to 0.9",
+];
+
+/// The page of `dir` (see the module docs); an error naming what was expected when `dir`
+/// is none of those folders.
+pub fn page(dir: &Path) -> Result<Page> {
+    if !dir.is_dir() {
+        return Err(Error::Message(format!(
+            "{} is not a folder; igoal report reads a run, experiment, reproduce or sweep \
+             folder (the --out of igoal train, reproduce or sweep)",
+            dir.display()
+        )));
+    }
+    let name = dir.file_name().map_or_else(
+        || dir.display().to_string(),
+        |name| name.to_string_lossy().into_owned(),
+    );
+    let mut page = Page::new(format!("igoal report: {name}"));
+    if !section(&mut page, dir, "", 2, 2)? {
+        return Err(Error::Message(format!(
+            "{} is not a run, experiment, reproduce or sweep folder: expected sweep.sqlite (igoal \
+             sweep --out), experiment.toml (an experiment's folder), config.toml with \
+             summary.json (igoal train --out), difficulty.csv (the difficulty map), or \
+             sub-folders holding them (igoal reproduce --out)",
+            dir.display()
+        )));
+    }
+    Ok(page)
+}
+
+/// Adds the section of `dir` (named `label` in headings and captions) and returns whether
+/// it was one of the folders; `depth` is how many levels of sub-folders may still follow.
+fn section(page: &mut Page, dir: &Path, label: &str, level: u8, depth: usize) -> Result<bool> {
+    let at = |what: &str| {
+        if label.is_empty() {
+            what.to_string()
+        } else {
+            format!("{what}: {label}")
+        }
+    };
+    if dir.join("sweep.sqlite").is_file() {
+        sweep(page, dir, &at("Sweep"), level)?;
+    } else if dir.join("experiment.toml").is_file() {
+        experiment(page, dir, &at("Experiment"), level)?;
+    } else if dir.join("difficulty.csv").is_file() {
+        difficulty_map(page, dir, &at("Difficulty map"), level)?;
+    } else if dir.join("config.toml").is_file() {
+        run(page, dir, &at("Run"), level)?;
+    } else if depth > 0 {
+        let mut found = false;
+        for sub in sub_folders(dir)? {
+            let name = sub.file_name().unwrap_or_default().to_string_lossy();
+            let label = if label.is_empty() {
+                name.into_owned()
+            } else {
+                format!("{label}/{name}")
+            };
+            let mut inner = Page::new("");
+            if section(&mut inner, &sub, &label, level, depth - 1)? {
+                page.append(inner);
+                found = true;
+            }
+        }
+        return Ok(found);
+    } else {
+        return Ok(false);
+    }
+    Ok(true)
+}
+
+fn sub_folders(dir: &Path) -> Result<Vec<PathBuf>> {
+    let entries = std::fs::read_dir(dir).map_err(|error| Error::io(dir, error))?;
+    let mut folders: Vec<PathBuf> = entries
+        .filter_map(|entry| entry.ok().map(|entry| entry.path()))
+        .filter(|path| {
+            path.is_dir()
+                && !path
+                    .file_name()
+                    .is_some_and(|n| n.as_encoded_bytes().starts_with(b"."))
+        })
+        .collect();
+    folders.sort();
+    Ok(folders)
+}
+
+fn read(path: &Path) -> Result<String> {
+    std::fs::read_to_string(path).map_err(|error| Error::io(path, error))
+}
+
+fn read_json(path: &Path) -> Result<Value> {
+    serde_json::from_str(&read(path)?)
+        .map_err(|error| Error::Message(format!("{}: not valid JSON: {error}", path.display())))
+}
+
+/// Adds `<dir>/<stem>.png` as a figure when the file exists.
+fn figure(page: &mut Page, dir: &Path, stem: &str, caption: String) -> Result<()> {
+    let path = dir.join(format!("{stem}.png"));
+    if path.is_file() {
+        let bytes = std::fs::read(&path).map_err(|error| Error::io(&path, error))?;
+        page.figure(caption, bytes);
+    }
+    Ok(())
+}
+
+/// Median and quartiles of the finite values (NaN for none).
+fn quartiles(values: impl IntoIterator<Item = f64>) -> (f64, f64, f64) {
+    let mut sorted: Vec<f64> = values.into_iter().filter(|x| x.is_finite()).collect();
+    sorted.sort_by(f64::total_cmp);
+    let at = |q| percentile_linear(&sorted, q);
+    (at(0.5), at(0.25), at(0.75))
+}
+
+fn steps_to_threshold(curve: &Curve) -> Option<u64> {
+    let reached = curve.points.iter().find(|p| p.median >= SUCCESS_THRESHOLD);
+    reached.map(|point| point.step)
+}
+
+fn number(x: f64) -> String {
+    if x.is_finite() {
+        format!("{x:.3}")
+    } else {
+        "-".into()
+    }
+}
+
+/// A row of the final-success table.
+fn final_row(
+    name: &str,
+    seeds: usize,
+    (median, lq, uq): (f64, f64, f64),
+    steps: Option<u64>,
+) -> Vec<String> {
+    let iqr = if lq.is_finite() {
+        format!("{lq:.3} to {uq:.3}")
+    } else {
+        "-".into()
+    };
+    let steps = steps.map_or_else(|| "not reached".into(), |s| s.to_string());
+    vec![name.into(), seeds.to_string(), number(median), iqr, steps]
+}
+
+fn seeds_finals(summary: &Value) -> Vec<f64> {
+    let finals = summary["final_success"]
+        .as_array()
+        .cloned()
+        .unwrap_or_default();
+    finals
+        .iter()
+        .map(|x| x.as_f64().unwrap_or(f64::NAN))
+        .collect()
+}
+
+fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
+    let summary_path = dir.join("summary.json");
+    if !summary_path.is_file() {
+        let unfinished = format!(
+            "{} has config.toml but no summary.json: the run did not finish; run it again",
+            dir.display()
+        );
+        // Inside a reproduce folder the other sections still stand.
+        if label == "Run" {
+            return Err(Error::Message(unfinished));
+        }
+        page.heading(level, label);
+        page.text(unfinished);
+        return Ok(());
+    }
+    let summary = read_json(&summary_path)?;
+    let (algo, env) = (text(&summary["algo"]), text(&summary["env"]));
+    page.heading(level, format!("{label} ({algo} on {env})"));
+    let curve = dir.join("success.csv");
+    let steps = match curve.is_file() {
+        true => steps_to_threshold(&read_curve_csv(&curve)?),
+        false => None,
+    };
+    let finals = seeds_finals(&summary);
+    let row = final_row(
+        &algo,
+        finals.len(),
+        quartiles(finals.iter().copied()),
+        steps,
+    );
+    page.table(&FINAL_HEADER, vec![row]);
+    figure(
+        page,
+        dir,
+        "success",
+        format!("{label}: success rate (median and IQR over seeds)"),
+    )?;
+    figure(page, dir, "td_error", format!("{label}: mean TD error"))?;
+    page.code(
+        format!("{label}: config.toml"),
+        read(&dir.join("config.toml"))?,
+    );
+    Ok(())
+}
+
+fn text(value: &Value) -> String {
+    value
+        .as_str()
+        .map_or_else(|| value.to_string(), str::to_string)
+}
+
+fn experiment(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
+    let summary = read_json(&dir.join("summary.json"))?;
+    page.heading(level, format!("{label} ({})", text(&summary["name"])));
+    let variants = summary["variants"].as_array().cloned().unwrap_or_default();
+    let held_out = summary.get("held_out").filter(|v| !v.is_null()).cloned();
+    let rows = variants.iter().chain(&held_out).map(|variant| {
+        let value = |key: &str| variant[key].as_f64().unwrap_or(f64::NAN);
+        let stats = (
+            value("median_final_success"),
+            value("final_success_lq"),
+            value("final_success_uq"),
+        );
+        let seeds = variant["seeds"].as_u64().unwrap_or(0) as usize;
+        final_row(
+            &text(&variant["name"]),
+            seeds,
+            stats,
+            variant["steps_to_0_9"].as_u64(),
+        )
+    });
+    page.table(&FINAL_HEADER, rows.collect());
+    figure(
+        page,
+        dir,
+        "success",
+        format!("{label}: success rate per variant (median and IQR)"),
+    )?;
+    figure(
+        page,
+        dir,
+        "td_error",
+        format!("{label}: TD error of the candidate goals"),
+    )?;
+    page.code(
+        format!("{label}: experiment.toml"),
+        read(&dir.join("experiment.toml"))?,
+    );
+    for sub in sub_folders(dir)? {
+        let config = sub.join("config.toml");
+        if config.is_file() {
+            let name = sub.file_name().unwrap_or_default().to_string_lossy();
+            page.code(format!("{label}: {name}/config.toml"), read(&config)?);
+        }
+    }
+    Ok(())
+}
+
+fn difficulty_map(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
+    let summary = read_json(&dir.join("summary.json"))?;
+    page.heading(level, label);
+    let figures = [
+        ("success", "success rate"),
+        ("variance", "between-seed variance"),
+        ("state_space", "log10 of the state-space size"),
+        ("success_length", "mean successful episode length"),
+    ];
+    for (stem, what) in figures {
+        figure(page, dir, stem, format!("{label}: {what}"))?;
+    }
+    let cells = summary["cells"].as_array().cloned().unwrap_or_default();
+    let rows = cells.iter().map(|cell| {
+        let finals = seeds_finals(cell);
+        let name = format!("digitflip:{},{}", cell["n"], cell["r"]);
+        let mut row = final_row(&name, finals.len(), quartiles(finals), None);
+        row[4] = number(cell["variance"].as_f64().unwrap_or(f64::NAN));
+        row
+    });
+    let mut header = FINAL_HEADER;
+    header[4] = "between-seed variance";
+    page.table(&header, rows.collect());
+    // The config as the run config file it was (JSON in summary.json).
+    let config = serde_json::from_value::<RunConfig>(summary["config"].clone());
+    let config = config.map_or_else(|_| summary["config"].to_string(), |c| c.to_toml());
+    page.code(format!("{label}: config of every cell (env aside)"), config);
+    Ok(())
+}
+
+#[cfg(not(feature = "sweep"))]
+fn sweep(_: &mut Page, dir: &Path, _: &str, _: u8) -> Result<()> {
+    Err(Error::Message(format!(
+        "{} is a sweep folder; reading its store needs the `sweep` feature (a default \
+         feature: build without --no-default-features, or with --features sweep)",
+        dir.display()
+    )))
+}
+
+#[cfg(feature = "sweep")]
+fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
+    use crate::report::LineFigure;
+    use crate::sweep::{Store, TrialStatus};
+    let store = Store::open(dir)?;
+    let trials = store.trials()?;
+    let evals = store.evals(None)?;
+    let stored = store.stored_sweep()?;
+    let file = stored.as_ref().map_or("?", |s| s.file.as_str());
+    page.heading(level, format!("{label} ({file})"));
+    // Per trial: each seed's success curve, in step order (the store's order).
+    let curves: Vec<(Vec<Vec<(u64, f64)>>, Option<Curve>)> = trials
+        .iter()
+        .map(|trial| {
+            let mut seeds: Vec<(u64, Vec<(u64, f64)>)> = Vec::new();
+            for row in evals.iter().filter(|row| row.trial == trial.id) {
+                let success = row.metrics[0].unwrap_or(f64::NAN);
+                match seeds.last_mut() {
+                    Some((seed, points)) if *seed == row.seed => points.push((row.step, success)),
+                    _ => seeds.push((row.seed, vec![(row.step, success)])),
+                }
+            }
+            let seeds: Vec<Vec<(u64, f64)>> = seeds.into_iter().map(|(_, p)| p).collect();
+            let curve = (!seeds.is_empty())
+                .then(|| Curve::aggregate(&seeds).ok())
+                .flatten();
+            (seeds, curve)
+        })
+        .collect();
+    let overrides = |json: &str| match serde_json::from_str::<Value>(json) {
+        Ok(Value::Object(map)) if !map.is_empty() => {
+            let keys: Vec<String> = map.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            keys.join(", ")
+        }
+        _ => "(base)".into(),
+    };
+    let row = |index: usize| {
+        let (seeds, curve) = &curves[index];
+        let finals = seeds.iter().filter_map(|points| points.last().map(|p| p.1));
+        let steps = curve.as_ref().and_then(steps_to_threshold);
+        let mut row = final_row(
+            &trials[index].id.to_string(),
+            seeds.len(),
+            quartiles(finals),
+            steps,
+        );
+        row.insert(1, overrides(&trials[index].overrides));
+        row
+    };
+    let mut done: Vec<usize> = (0..trials.len())
+        .filter(|&i| trials[i].status == TrialStatus::Done)
+        .collect();
+    let key = |i: usize| trials[i].median_final_success.unwrap_or(f64::NEG_INFINITY);
+    done.sort_by(|&a, &b| {
+        key(b)
+            .total_cmp(&key(a))
+            .then(trials[a].id.cmp(&trials[b].id))
+    });
+    let best = &done[..done.len().min(BEST_TRIALS)];
+    page.text(format!(
+        "{} trials, {} done; the best are the done trials with the highest median final \
+         success (ties by trial id).",
+        trials.len(),
+        done.len()
+    ));
+    let mut figure = LineFigure::success_rate(format!("{file}: the best trials"));
+    for &index in best {
+        if let Some(curve) = &curves[index].1 {
+            figure.push(format!("trial {}", trials[index].id), curve.clone());
+        }
+    }
+    if !figure.series.is_empty() {
+        let caption = format!("{label}: success rate of the best trials (median and IQR)");
+        page.figure(caption, figure.to_png()?);
+    }
+    let header = [
+        "trial",
+        "overrides",
+        "seeds",
+        "median final success",
+        "IQR",
+        "steps to 0.9",
+    ];
+    page.heading(level + 1, "Best trials");
+    page.table(&header, best.iter().map(|&i| row(i)).collect());
+    for &index in best {
+        page.code(
+            format!("trial {}: config", trials[index].id),
+            &trials[index].config,
+        );
+    }
+    page.heading(level + 1, "Every trial");
+    let mut header = header.to_vec();
+    header.extend(["status", "seconds", "folder", "error"]);
+    let rows = (0..trials.len()).map(|index| {
+        let trial = &trials[index];
+        let mut row = row(index);
+        row.push(trial.status.as_str().into());
+        row.push(
+            trial
+                .seconds
+                .map_or_else(|| "-".into(), |s| format!("{s:.1}")),
+        );
+        row.push(trial.folder.display().to_string());
+        row.push(trial.error.clone().unwrap_or_default());
+        row
+    });
+    page.table(&header, rows.collect());
+    if let Some(stored) = stored {
+        page.code(format!("the sweep file ({})", stored.file), stored.text);
+    }
+    Ok(())
+}

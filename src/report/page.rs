@@ -1,0 +1,269 @@
+//! A report page: headings, text, tables, figures and collapsible code blocks, written as
+//! one self-contained HTML file (inline CSS, figures as PNG data URIs, no external resource,
+//! so it opens offline) and a Markdown twin beside it (`NAME.md`, its figures as PNG files in
+//! `NAME-figures/`).
+//!
+//! A tiny inline script marks, on load, how many of the page's images decoded: `<body
+//! data-images="N" data-images-loaded="K">`, which a headless browser's `--dump-dom` shows.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use super::error::ReportError;
+use super::io::write_atomic;
+
+/// One block of a [`Page`], in order.
+#[derive(Clone, Debug)]
+enum Block {
+    Heading(u8, String),
+    Text(String),
+    Table(Vec<String>, Vec<Vec<String>>),
+    Figure(String, Vec<u8>),
+    Code(String, String),
+}
+
+/// A report page (see the module docs).
+#[derive(Clone, Debug, Default)]
+pub struct Page {
+    pub title: String,
+    blocks: Vec<Block>,
+}
+
+const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:72rem;margin:2rem auto;\
+padding:0 1rem;color:#222;line-height:1.45}h1,h2,h3{line-height:1.2}h2{border-bottom:1px solid \
+#ddd;padding-bottom:.2rem;margin-top:2.5rem}table{border-collapse:collapse;margin:1rem 0;\
+font-size:.92rem}th,td{border:1px solid #ccc;padding:.3rem .6rem;text-align:left;\
+vertical-align:top}th{background:#f2f2f2}tr:nth-child(even) td{background:#fafafa}\
+figure{margin:1rem 0}img{max-width:100%;height:auto;border:1px solid #eee}figcaption{\
+color:#555;font-size:.9rem}pre{background:#f6f8fa;padding:.8rem;overflow-x:auto;\
+font-size:.85rem}summary{cursor:pointer;color:#0645ad}";
+
+const ONLOAD: &str = "addEventListener('load',()=>{const i=[...document.images];\
+document.body.dataset.images=i.length;document.body.dataset.imagesLoaded=\
+i.filter(x=>x.complete&&x.naturalWidth>0).length})";
+
+impl Page {
+    pub fn new(title: impl Into<String>) -> Self {
+        Page {
+            title: title.into(),
+            blocks: Vec::new(),
+        }
+    }
+
+    /// A section heading; `level` 2 is a section, 3 a subsection (clamped to 2..=6).
+    pub fn heading(&mut self, level: u8, text: impl Into<String>) {
+        self.blocks
+            .push(Block::Heading(level.clamp(2, 6), text.into()));
+    }
+
+    pub fn text(&mut self, text: impl Into<String>) {
+        self.blocks.push(Block::Text(text.into()));
+    }
+
+    /// A table; every row should have the header's length.
+    pub fn table(&mut self, header: &[&str], rows: Vec<Vec<String>>) {
+        let header = header.iter().map(|h| h.to_string()).collect();
+        self.blocks.push(Block::Table(header, rows));
+    }
+
+    /// A figure from its PNG bytes.
+    pub fn figure(&mut self, caption: impl Into<String>, png: Vec<u8>) {
+        self.blocks.push(Block::Figure(caption.into(), png));
+    }
+
+    /// A code block (a config, a sweep file) under a summary line, collapsed in HTML.
+    pub fn code(&mut self, summary: impl Into<String>, text: impl Into<String>) {
+        self.blocks.push(Block::Code(summary.into(), text.into()));
+    }
+
+    /// Appends `other`'s blocks (its title aside).
+    pub fn append(&mut self, other: Page) {
+        self.blocks.extend(other.blocks);
+    }
+
+    /// The number of figures.
+    pub fn figures(&self) -> usize {
+        let is_figure = |b: &&Block| matches!(b, Block::Figure(..));
+        self.blocks.iter().filter(is_figure).count()
+    }
+
+    /// The HTML document.
+    pub fn to_html(&self) -> String {
+        let mut out = format!(
+            "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
+             <title>{}</title><style>{STYLE}</style><script>{ONLOAD}</script></head>\n\
+             <body>\n<h1>{0}</h1>\n",
+            escape(&self.title)
+        );
+        for block in &self.blocks {
+            let _ = match block {
+                Block::Heading(level, text) => {
+                    writeln!(out, "<h{level}>{}</h{level}>", escape(text))
+                }
+                Block::Text(text) => writeln!(out, "<p>{}</p>", escape(text)),
+                Block::Table(header, rows) => {
+                    out.push_str("<table><thead><tr>");
+                    for cell in header {
+                        let _ = write!(out, "<th>{}</th>", escape(cell));
+                    }
+                    out.push_str("</tr></thead><tbody>\n");
+                    for row in rows {
+                        out.push_str("<tr>");
+                        for cell in row {
+                            let _ = write!(out, "<td>{}</td>", escape(cell));
+                        }
+                        out.push_str("</tr>\n");
+                    }
+                    writeln!(out, "</tbody></table>")
+                }
+                Block::Figure(caption, png) => writeln!(
+                    out,
+                    "<figure><img alt=\"{0}\" src=\"data:image/png;base64,{1}\">\
+                     <figcaption>{0}</figcaption></figure>",
+                    escape(caption),
+                    base64(png)
+                ),
+                Block::Code(summary, text) => writeln!(
+                    out,
+                    "<details><summary>{}</summary><pre>{}</pre></details>",
+                    escape(summary),
+                    escape(text)
+                ),
+            };
+        }
+        out.push_str("</body></html>\n");
+        out
+    }
+
+    /// The Markdown document, its figures linked as `{figures}/figure-K.png`, and those
+    /// files' names and bytes.
+    pub fn to_markdown(&self, figures: &str) -> (String, Vec<(String, &[u8])>) {
+        let mut out = format!("# {}\n", self.title);
+        let mut files = Vec::new();
+        let cell = |text: &str| text.replace('|', "\\|").replace('\n', " ");
+        for block in &self.blocks {
+            let _ = match block {
+                Block::Heading(level, text) => {
+                    writeln!(out, "\n{} {text}", "#".repeat(*level as usize))
+                }
+                Block::Text(text) => writeln!(out, "\n{text}"),
+                Block::Table(header, rows) => {
+                    let line = |cells: &[String]| {
+                        let cells: Vec<String> = cells.iter().map(|c| cell(c)).collect();
+                        format!("| {} |\n", cells.join(" | "))
+                    };
+                    out.push('\n');
+                    out.push_str(&line(header));
+                    out.push_str(&line(&vec!["---".to_string(); header.len()]));
+                    rows.iter().for_each(|row| out.push_str(&line(row)));
+                    Ok(())
+                }
+                Block::Figure(caption, png) => {
+                    let name = format!("figure-{}.png", files.len() + 1);
+                    let link = format!("{figures}/{name}");
+                    files.push((name, png.as_slice()));
+                    writeln!(out, "\n![{}]({link})", cell(caption))
+                }
+                Block::Code(summary, text) => writeln!(out, "\n{summary}:\n\n```\n{text}\n```"),
+            };
+        }
+        (out, files)
+    }
+
+    /// Writes the HTML page to `html`, the Markdown twin to the same path with extension
+    /// `md`, and its figures into `<stem>-figures/` beside them (figures of an earlier
+    /// report there are replaced). Returns the HTML and Markdown paths.
+    pub fn write(&self, html: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
+        let markdown = html.with_extension("md");
+        let stem = html.file_stem().unwrap_or_default().to_string_lossy();
+        let folder = html.with_file_name(format!("{stem}-figures"));
+        let (text, files) = self.to_markdown(&format!("{stem}-figures"));
+        if folder.is_dir() {
+            std::fs::remove_dir_all(&folder).map_err(|source| ReportError::Io {
+                op: "remove",
+                path: folder.clone(),
+                source,
+            })?;
+        }
+        for (name, bytes) in files {
+            write_atomic(&folder.join(name), bytes)?;
+        }
+        write_atomic(&markdown, text.as_bytes())?;
+        write_atomic(html, self.to_html().as_bytes())?;
+        Ok((html.to_path_buf(), markdown))
+    }
+}
+
+fn escape(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for c in text.chars() {
+        match c {
+            '&' => out.push_str("&amp;"),
+            '<' => out.push_str("&lt;"),
+            '>' => out.push_str("&gt;"),
+            '"' => out.push_str("&quot;"),
+            c => out.push(c),
+        }
+    }
+    out
+}
+
+/// Standard base64 with padding (RFC 4648).
+fn base64(bytes: &[u8]) -> String {
+    const DIGITS: &[u8; 64] = b"ABCDEFGHIJKLMNOPQRSTUVWXYZabcdefghijklmnopqrstuvwxyz0123456789+/";
+    let mut out = String::with_capacity(bytes.len().div_ceil(3) * 4);
+    for chunk in bytes.chunks(3) {
+        let word = chunk
+            .iter()
+            .enumerate()
+            .fold(0u32, |word, (i, &b)| word | (b as u32) << (16 - 8 * i));
+        for i in 0..4 {
+            out.push(if i <= chunk.len() {
+                DIGITS[(word >> (18 - 6 * i) & 63) as usize] as char
+            } else {
+                '='
+            });
+        }
+    }
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn base64_matches_rfc_4648_vectors() {
+        let cases = [("", ""), ("f", "Zg=="), ("fo", "Zm8="), ("foo", "Zm9v")];
+        for (input, expected) in cases.into_iter().chain([("foobar", "Zm9vYmFy")]) {
+            assert_eq!(base64(input.as_bytes()), expected, "{input}");
+        }
+    }
+
+    #[test]
+    fn html_escapes_and_markdown_links_figures() {
+        let mut page = Page::new("a <b> & c");
+        page.heading(2, "Results");
+        page.table(
+            &["variant", "median"],
+            vec![vec!["x|y".into(), "0.5".into()]],
+        );
+        page.figure("success", vec![1, 2, 3]);
+        page.code("config.toml", "seeds = 2");
+        let html = page.to_html();
+        assert!(html.contains("<h1>a &lt;b&gt; &amp; c</h1>"), "{html}");
+        assert!(
+            html.contains("src=\"data:image/png;base64,AQID\""),
+            "{html}"
+        );
+        assert!(!html.contains("http"), "an external resource: {html}");
+        let (markdown, files) = page.to_markdown("r-figures");
+        assert!(markdown.contains("| x\\|y | 0.5 |"), "{markdown}");
+        assert!(
+            markdown.contains("![success](r-figures/figure-1.png)"),
+            "{markdown}"
+        );
+        assert_eq!(files, vec![("figure-1.png".to_string(), &[1u8, 2, 3][..])]);
+        assert_eq!(page.figures(), 1);
+    }
+}
