@@ -16,6 +16,7 @@ use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
+use crate::algo::Algo;
 use crate::error::{Error, Result};
 use crate::experiment::{RunConfig, SUCCESS_THRESHOLD};
 use crate::report::{Curve, Page, percentile_linear, read_curve_csv};
@@ -196,7 +197,9 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         return Ok(());
     }
     let summary = read_json(&summary_path)?;
-    let (algo, env) = (text(&summary["algo"]), text(&summary["env"]));
+    let algo = serde_json::from_value::<Algo>(summary["algo"].clone());
+    let algo = algo.map_or_else(|_| text(&summary["algo"]), |algo| algo.label().into());
+    let env = text(&summary["env"]);
     page.heading(level, format!("{label} ({algo} on {env})"));
     let curve = dir.join("success.csv");
     let steps = match curve.is_file() {

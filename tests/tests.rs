@@ -19,6 +19,7 @@ mod language;
 mod learning;
 mod parallel;
 mod relabel;
+mod report;
 mod robustness;
 #[cfg(feature = "sweep")]
 mod sweep;

@@ -1,0 +1,282 @@
+//! `igoal report`: a tiny run's and a tiny sweep's page, loaded in a real headless
+//! Chromium. The page's inline script marks on load how many images it has and how many
+//! decoded (`<body data-images=N data-images-loaded=K>`); `--dump-dom` prints the DOM
+//! after that, and the checks read it there: every figure decoded, every variant or trial
+//! in its table.
+//!
+//! Without a `chromium` on PATH the browser checks say so and pass, unless
+//! `IGOAL_REQUIRE_BROWSER=1` (CI sets it), where they fail.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use igoal::experiment::{self, RunConfig};
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("igoal-report-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+/// `igoal report FOLDER` (the default page): its stdout, or its stderr as the error.
+fn report(folder: &Path) -> Result<String, String> {
+    let output = Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .arg("report")
+        .arg(folder)
+        .output()
+        .unwrap();
+    let text = |bytes| String::from_utf8(bytes).unwrap();
+    match output.status.success() {
+        true => Ok(text(output.stdout)),
+        false => Err(text(output.stderr)),
+    }
+}
+
+/// Writes the report of `folder` to `html` with the CLI and checks the files: the page
+/// has `figures` images, all embedded; the Markdown twin links each to a PNG beside it.
+fn write_report(folder: &Path, html: &Path, figures: usize) -> String {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_igoal"));
+    let output = command.arg("report").arg(folder).arg("--out").arg(html);
+    let output = output.output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(output.status.success(), "igoal report failed: {stderr}");
+    let source = std::fs::read_to_string(html).unwrap();
+    assert_eq!(
+        source.matches("<img ").count(),
+        figures,
+        "images in {}",
+        html.display()
+    );
+    let sources = source
+        .match_indices(" src=\"")
+        .map(|(at, _)| &source[at + 6..]);
+    for src in sources {
+        assert!(
+            src.starts_with("data:image/png;base64,"),
+            "an external image: {}",
+            &src[..40]
+        );
+    }
+    assert!(!source.contains("http://") && !source.contains("https://"));
+    let markdown = std::fs::read_to_string(html.with_extension("md")).unwrap();
+    let stem = html.file_stem().unwrap().to_str().unwrap();
+    for k in 1..=figures {
+        let link = format!("]({stem}-figures/figure-{k}.png)");
+        assert!(
+            markdown.contains(&link),
+            "{link} missing in the Markdown twin"
+        );
+        let png = html.with_file_name(format!("{stem}-figures/figure-{k}.png"));
+        assert!(
+            std::fs::read(&png).unwrap().starts_with(b"\x89PNG"),
+            "{}",
+            png.display()
+        );
+    }
+    source
+}
+
+/// The chromium binary, or `None` (said on stderr) when there is none and the browser is
+/// not required.
+fn browser() -> Option<PathBuf> {
+    let path = std::env::var_os("PATH").unwrap_or_default();
+    let found = std::env::split_paths(&path)
+        .flat_map(|dir| ["chromium", "chromium-browser"].map(|name| dir.join(name)))
+        .find(|candidate| candidate.is_file());
+    if found.is_none() {
+        let required = std::env::var("IGOAL_REQUIRE_BROWSER").is_ok_and(|v| v == "1");
+        let message = "no chromium on PATH, so the report was not checked in a browser; \
+                       install Debian's `chromium` (apt-get install chromium)";
+        assert!(!required, "IGOAL_REQUIRE_BROWSER=1 but {message}");
+        eprintln!("SKIPPED the browser check: {message}");
+    }
+    found
+}
+
+/// The DOM of `html` after loading in headless Chromium.
+fn load(chromium: &Path, html: &Path) -> String {
+    let profile = html.with_file_name("chromium-profile");
+    // The DOM holds every figure: into a file, not a pipe nobody reads while waiting.
+    let dom_path = html.with_file_name("dom.html");
+    let mut child = Command::new(chromium)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--virtual-time-budget=10000",
+        ])
+        .arg(format!("--user-data-dir={}", profile.display()))
+        .arg("--dump-dom")
+        .arg(format!("file://{}", html.display()))
+        .stdout(std::fs::File::create(&dom_path).unwrap())
+        .stderr(std::fs::File::create(html.with_file_name("chromium.log")).unwrap())
+        .spawn()
+        .unwrap();
+    let started = Instant::now();
+    let status = loop {
+        if let Some(status) = child.try_wait().unwrap() {
+            break status;
+        }
+        if started.elapsed() > Duration::from_secs(120) {
+            let _ = child.kill();
+            panic!(
+                "chromium did not finish loading {} in 120 s",
+                html.display()
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let dom = std::fs::read_to_string(&dom_path).unwrap();
+    let log = std::fs::read_to_string(html.with_file_name("chromium.log")).unwrap_or_default();
+    assert!(
+        status.success() && dom.contains("</html>"),
+        "chromium failed ({status}): {log}"
+    );
+    dom
+}
+
+/// Loads `html` in the browser (when there is one) and checks that its `figures` images
+/// decoded; returns the DOM.
+fn check_in_browser(html: &Path, figures: usize) -> Option<String> {
+    let dom = load(&browser()?, html);
+    let body = &dom[dom.find("<body").expect("a body")..];
+    let body = &body[..body.find('>').unwrap()];
+    let images = format!("data-images=\"{figures}\"");
+    let loaded = format!("data-images-loaded=\"{figures}\"");
+    assert!(body.contains(&images) && body.contains(&loaded), "{body}");
+    Some(dom)
+}
+
+/// The rows of the first table after `heading` in `dom`, as their cells' text.
+fn table_after(dom: &str, heading: &str) -> Vec<Vec<String>> {
+    let start = dom
+        .find(heading)
+        .unwrap_or_else(|| panic!("no `{heading}`"));
+    let table = &dom[start..];
+    let table = &table[table.find("<tbody>").unwrap()..table.find("</tbody>").unwrap()];
+    let rows = table.split("<tr>").skip(1);
+    let cells = |row: &str| -> Vec<String> {
+        let cells = row.split("<td>").skip(1);
+        cells
+            .map(|cell| cell[..cell.find("</td>").unwrap()].to_string())
+            .collect()
+    };
+    rows.map(cells).collect()
+}
+
+fn tiny_run() -> RunConfig {
+    RunConfig::from_toml(
+        r#"
+env = "digitflip:4,2"
+seeds = 2
+steps = 600
+num_envs = 4
+
+[dqn]
+buffer_size = 20000
+learning_starts = 100
+hidden = [32]
+
+[eval]
+interval = 200
+episodes = 20
+"#,
+        "tiny run",
+    )
+    .unwrap()
+}
+
+#[test]
+fn a_run_report_shows_its_figures_and_final_success_in_a_browser() {
+    let dir = temp_dir("run");
+    let run = dir.join("run");
+    experiment::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
+    let figures = ["success.png", "td_error.png"];
+    let figures = figures.iter().filter(|f| run.join(f).is_file()).count();
+    assert!(figures >= 1, "the run drew no figure");
+    let html = dir.join("page/run.html");
+    let source = write_report(&run, &html, figures);
+    assert!(
+        source.contains("digitflip:4,2") && source.contains("seeds = 2"),
+        "the config"
+    );
+    if let Some(dom) = check_in_browser(&html, figures) {
+        let rows = table_after(&dom, "median final success");
+        assert_eq!(rows.len(), 1, "{rows:?}");
+        assert_eq!(rows[0][..2], ["HER", "2"], "{rows:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[cfg(feature = "sweep")]
+#[test]
+fn a_sweep_report_lists_every_trial_and_shows_the_best_in_a_browser() {
+    use igoal::inspect::BEST_TRIALS;
+    use igoal::sweep::{self, Store, Sweep, SweepOptions};
+    let dir = temp_dir("sweep");
+    let text = format!(
+        "{}\n[grid]\n\"dqn.learning_rate\" = [5e-4, 2e-3]\n\
+         \"dqn.target_update_interval\" = [250, 1000]\n",
+        tiny_run().to_toml()
+    );
+    let sweep = Sweep::from_toml(&text, "tiny.toml", &dir).unwrap();
+    let out = dir.join("sweep");
+    let options = SweepOptions {
+        jobs: 2,
+        ..SweepOptions::default()
+    };
+    sweep::run_sweep(&sweep, &out, &options, &|_| {}).unwrap();
+    let trials = Store::open(&out).unwrap().trials().unwrap();
+    assert_eq!(trials.len(), 4);
+    // The default page is FOLDER/report.html.
+    let printed = report(&out).unwrap();
+    assert!(
+        printed.contains("report.html") && printed.contains("report.md"),
+        "{printed}"
+    );
+    let html = out.join("report.html");
+    let source = write_report(&out, &html, 1);
+    assert!(
+        source.contains("the sweep file (tiny.toml)"),
+        "the sweep file"
+    );
+    if let Some(dom) = check_in_browser(&html, 1) {
+        let every = table_after(&dom, "Every trial");
+        let ids: Vec<String> = every.iter().map(|row| row[0].clone()).collect();
+        let expected: Vec<String> = trials.iter().map(|t| t.id.to_string()).collect();
+        assert_eq!(ids, expected, "every trial, by id");
+        assert!(every.iter().all(|row| row[6] == "done"), "{every:?}");
+        let best = table_after(&dom, "Best trials");
+        assert_eq!(best.len(), BEST_TRIALS.min(trials.len()), "{best:?}");
+        let medians: Vec<f64> = best.iter().map(|row| row[3].parse().unwrap()).collect();
+        assert!(
+            medians.windows(2).all(|w| w[0] >= w[1]),
+            "best first: {medians:?}"
+        );
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_folder_that_is_none_of_them_is_refused_naming_what_was_expected() {
+    let dir = temp_dir("none");
+    std::fs::create_dir_all(dir.join("empty/sub")).unwrap();
+    let error = report(&dir.join("empty")).unwrap_err();
+    for expected in [
+        "is not a run, experiment, reproduce or sweep folder",
+        "summary.json",
+        "sweep.sqlite",
+        "experiment.toml",
+    ] {
+        assert!(error.contains(expected), "{error}");
+    }
+    let error = report(&dir.join("missing")).unwrap_err();
+    assert!(error.contains("is not a folder"), "{error}");
+    std::fs::create_dir_all(dir.join("unfinished")).unwrap();
+    std::fs::write(dir.join("unfinished/config.toml"), "seeds = 1\n").unwrap();
+    let error = report(&dir.join("unfinished")).unwrap_err();
+    assert!(error.contains("no summary.json"), "{error}");
+    std::fs::remove_dir_all(&dir).unwrap();
+}
