@@ -320,6 +320,10 @@ fn sweep(_: &mut Page, dir: &Path, _: &str, _: u8) -> Result<()> {
     )))
 }
 
+/// Per seed, its `(step, success rate)` points.
+#[cfg(feature = "sweep")]
+type Seeds = Vec<Vec<(u64, f64)>>;
+
 #[cfg(feature = "sweep")]
 fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     use crate::report::LineFigure;
@@ -331,7 +335,7 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     let file = stored.as_ref().map_or("?", |s| s.file.as_str());
     page.heading(level, format!("{label} ({file})"));
     // Per trial: each seed's success curve, in step order (the store's order).
-    let curves: Vec<(Vec<Vec<(u64, f64)>>, Option<Curve>)> = trials
+    let curves: Vec<(Seeds, Option<Curve>)> = trials
         .iter()
         .map(|trial| {
             let mut seeds: Vec<(u64, Vec<(u64, f64)>)> = Vec::new();

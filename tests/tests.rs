@@ -13,6 +13,7 @@ mod common;
 mod env_contract;
 mod env_oracle;
 mod experiments;
+mod figures;
 mod igoal;
 #[cfg(feature = "python")]
 mod language;

@@ -5,7 +5,7 @@
 //! table, so text is measured the same for both back ends and the PNG looks the same on
 //! every machine, with or without system fonts.
 
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::sync::Once;
 
 use ab_glyph::{Font, FontRef, ScaleFont, point};
@@ -20,7 +20,6 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters_backend::{BackendColor, BackendCoord, BackendTextStyle, DrawingErrorKind};
 
 use super::error::ReportError;
-use super::io::write_atomic;
 
 /// The embedded font (DejaVu Sans; licence in `DejaVuSans-LICENSE.txt`).
 static FONT_BYTES: &[u8] = include_bytes!("DejaVuSans.ttf");
@@ -30,22 +29,16 @@ const FAMILY: &str = "DejaVu Sans, Verdana, Bitstream Vera Sans, sans-serif";
 /// An sRGB colour.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Color {
-    /// Red.
     pub r: u8,
-    /// Green.
     pub g: u8,
-    /// Blue.
     pub b: u8,
 }
 
 impl Color {
-    /// A colour from its components.
     pub const fn rgb(r: u8, g: u8, b: u8) -> Self {
         Color { r, g, b }
     }
-    /// Black.
     pub const BLACK: Color = Color::rgb(0, 0, 0);
-    /// White.
     pub const WHITE: Color = Color::rgb(255, 255, 255);
 
     /// `#rrggbb`.
@@ -53,7 +46,7 @@ impl Color {
         format!("#{:02x}{:02x}{:02x}", self.r, self.g, self.b)
     }
 
-    /// `t` of this colour mixed with `1 - t` of white (pgf/xcolor's `color!40` is
+    /// `t` of this colour mixed with `1 - t` of white (xcolor's `color!40` is
     /// `mix_white(0.4)`).
     pub fn mix_white(self, t: f32) -> Color {
         self.lerp(Color::WHITE, 1.0 - t)
@@ -64,13 +57,17 @@ impl Color {
         let m = |a: u8, b: u8| {
             (a as f32 + (b as f32 - a as f32) * t)
                 .round()
-                .clamp(0.0, 255.0) as u8
+                .clamp(0.0, 255.0)
         };
-        Color::rgb(m(self.r, other.r), m(self.g, other.g), m(self.b, other.b))
+        Color::rgb(
+            m(self.r, other.r) as u8,
+            m(self.g, other.g) as u8,
+            m(self.b, other.b) as u8,
+        )
     }
 
-    /// Relative luminance in `[0, 1]` (Rec. 709 weights on sRGB values; good enough to
-    /// pick black or white text).
+    /// Relative luminance in `[0, 1]` (Rec. 709 weights on sRGB values; enough to pick
+    /// black or white text).
     pub fn luminance(self) -> f32 {
         (0.2126 * self.r as f32 + 0.7152 * self.g as f32 + 0.0722 * self.b as f32) / 255.0
     }
@@ -127,6 +124,9 @@ pub(super) const FONT_TICK: f64 = 16.0;
 pub(super) const FRAME: Color = Color::rgb(40, 40, 40);
 /// Space between the figure's edge and its labels.
 pub(super) const MARGIN: i32 = 10;
+/// The heights of a title's and an axis description's areas.
+const TITLE_AREA: i32 = FONT_TITLE as i32 + 20;
+const LABEL_AREA: i32 = FONT_LABEL as i32 + 4;
 
 /// The width of `text` at font size `size`, in pixels.
 pub(super) fn text_width<DB: DrawingBackend>(
@@ -134,9 +134,8 @@ pub(super) fn text_width<DB: DrawingBackend>(
     text: &str,
     size: f64,
 ) -> i32 {
-    let style = Color::BLACK.text(size);
-    root.estimate_text_size(text, &style)
-        .map_or(0, |(w, _)| w as i32)
+    let size = root.estimate_text_size(text, &Color::BLACK.text(size));
+    size.map_or(0, |(w, _)| w as i32)
 }
 
 /// The top margin and the left and bottom label areas of a plot with `title`, y tick
@@ -147,23 +146,10 @@ pub(super) fn label_areas(
     y_label: &str,
     tick_w: Option<i32>,
 ) -> (i32, i32, i32) {
-    let desc = |s: &str| {
-        if s.is_empty() {
-            0
-        } else {
-            FONT_LABEL as i32 + 4
-        }
-    };
-    let top = if title.is_empty() {
-        14
-    } else {
-        FONT_TITLE as i32 + 20
-    };
-    (
-        top,
-        tick_w.unwrap_or(0) + 12 + desc(y_label),
-        FONT_TICK as i32 + 12 + desc(x_label),
-    )
+    let desc = |s: &str| if s.is_empty() { 0 } else { LABEL_AREA };
+    let top = if title.is_empty() { 14 } else { TITLE_AREA };
+    let left = tick_w.unwrap_or(0) + 12 + desc(y_label);
+    (top, left, FONT_TICK as i32 + 12 + desc(x_label))
 }
 
 /// The chart of a figure's plot area over `x` × `y`, on `root` cleared to white: the
@@ -175,14 +161,11 @@ pub(super) fn plot_area<'a, DB: DrawingBackend>(
     y: std::ops::Range<f64>,
 ) -> Result<ChartContext<'a, DB, Cartesian2d<RangedCoordf64, RangedCoordf64>>, ReportError> {
     root.fill(&Color::WHITE.plotters())?;
-    Ok(ChartBuilder::on(root)
-        .margin_top(top)
-        .margin_bottom(MARGIN)
-        .margin_left(MARGIN)
-        .margin_right(MARGIN + right)
-        .x_label_area_size(bottom)
-        .y_label_area_size(left)
-        .build_cartesian_2d(x, y)?)
+    let mut chart = ChartBuilder::on(root);
+    chart.margin_top(top).margin_bottom(MARGIN);
+    chart.margin_left(MARGIN).margin_right(MARGIN + right);
+    chart.x_label_area_size(bottom).y_label_area_size(left);
+    Ok(chart.build_cartesian_2d(x, y)?)
 }
 
 /// Draws `title` (if any) at the top, centred on `x`.
@@ -192,10 +175,8 @@ pub(super) fn draw_title<DB: DrawingBackend>(
     x: i32,
 ) -> Result<(), ReportError> {
     if !title.is_empty() {
-        let style = Color::BLACK
-            .text(FONT_TITLE)
-            .pos(Pos::new(HPos::Center, VPos::Top));
-        root.draw_text(title, &style, (x, 12))?;
+        let centred = Pos::new(HPos::Center, VPos::Top);
+        root.draw_text(title, &Color::BLACK.text(FONT_TITLE).pos(centred), (x, 12))?;
     }
     Ok(())
 }
@@ -228,8 +209,9 @@ pub(super) trait Figure {
 fn checked_size(fig: &impl Figure) -> Result<(u32, u32), ReportError> {
     let (w, h) = fig.size();
     if !(200..=20000).contains(&w) || !(150..=20000).contains(&h) {
+        let limits = "200..=20000 x 150..=20000";
         return Err(ReportError::Figure(format!(
-            "size {w}x{h} out of range (200..=20000 x 150..=20000)"
+            "size {w}x{h} out of range ({limits})"
         )));
     }
     Ok((w, h))
@@ -239,11 +221,10 @@ fn checked_size(fig: &impl Figure) -> Result<(u32, u32), ReportError> {
 pub(super) fn svg(fig: &impl Figure) -> Result<String, ReportError> {
     let size = checked_size(fig)?;
     let mut out = String::new();
-    {
-        let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
-        fig.draw(&root)?;
-        root.present()?;
-    }
+    let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
+    fig.draw(&root)?;
+    root.present()?;
+    drop(root);
     Ok(out)
 }
 
@@ -266,10 +247,10 @@ pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError
     let mut encoder = png::Encoder::new(&mut out, w, h);
     encoder.set_color(png::ColorType::Rgb);
     encoder.set_depth(png::BitDepth::Eight);
-    encoder
+    let written = encoder
         .write_header()
-        .and_then(|mut writer| writer.write_image_data(&rgb))
-        .map_err(|e| fail(format!("PNG encoding: {e}")))?;
+        .and_then(|mut writer| writer.write_image_data(&rgb));
+    written.map_err(|e| fail(format!("PNG encoding: {e}")))?;
     Ok(out)
 }
 
@@ -299,7 +280,7 @@ impl DrawingBackend for Bitmap<'_> {
         &mut self,
         text: &str,
         style: &S,
-        pos: BackendCoord,
+        at: BackendCoord,
     ) -> DrawResult {
         let font = FontRef::try_from_slice(FONT_BYTES)
             .map_err(|e| DrawingErrorKind::FontError(Box::new(e)))?;
@@ -339,25 +320,13 @@ impl DrawingBackend for Bitmap<'_> {
                 if result.is_ok() {
                     result = self
                         .0
-                        .draw_pixel((pos.0 + x, pos.1 + y), color.mix(coverage.into()));
+                        .draw_pixel((at.0 + x, at.1 + y), color.mix(coverage.into()));
                 }
             });
             result?;
         }
         Ok(())
     }
-}
-
-/// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is replaced)
-/// and returns both paths.
-pub(super) fn write_both(
-    fig: &impl Figure,
-    stem: &Path,
-) -> Result<(PathBuf, PathBuf), ReportError> {
-    let (svg_path, png_path) = (stem.with_extension("svg"), stem.with_extension("png"));
-    write_atomic(&svg_path, svg(fig)?.as_bytes())?;
-    write_atomic(&png_path, &png(fig, &png_path)?)?;
-    Ok((svg_path, png_path))
 }
 
 /// The public file methods of a [`Figure`] type.
@@ -386,52 +355,15 @@ macro_rules! figure_files {
                 &self,
                 stem: &std::path::Path,
             ) -> Result<(std::path::PathBuf, std::path::PathBuf), ReportError> {
-                super::figure::write_both(self, stem)
+                let (svg, png) = (stem.with_extension("svg"), stem.with_extension("png"));
+                self.write_svg(&svg)?;
+                self.write_png(&png)?;
+                Ok((svg, png))
             }
         }
     };
 }
 pub(super) use figure_files;
-
-/// Decodes a PNG completely and returns its width and height.
-#[cfg(test)]
-pub(super) fn png_size(bytes: &[u8]) -> Option<(u32, u32)> {
-    let mut reader = png::Decoder::new(std::io::Cursor::new(bytes))
-        .read_info()
-        .ok()?;
-    let mut buf = vec![0; reader.output_buffer_size()];
-    let info = reader.next_frame(&mut buf).ok()?;
-    Some((info.width, info.height))
-}
-
-/// Parses an SVG document (panics unless it is well-formed XML with an `<svg>` root):
-/// the tag names of its elements, and the trimmed text, `x` and `y` of each `<text>`.
-#[cfg(test)]
-pub(super) fn parse_svg(doc: &str) -> (Vec<String>, Vec<(String, f64, f64)>) {
-    let doc = roxmltree::Document::parse(doc).expect("well-formed SVG");
-    assert_eq!(doc.root_element().tag_name().name(), "svg");
-    let elements = doc.descendants().filter(|n| n.is_element());
-    let tags = elements
-        .clone()
-        .map(|n| n.tag_name().name().to_string())
-        .collect();
-    let number = |n: roxmltree::Node, a| {
-        n.attribute(a)
-            .and_then(|v| v.parse().ok())
-            .unwrap_or(f64::NAN)
-    };
-    let texts = elements
-        .filter(|n| n.has_tag_name("text"))
-        .map(|n| {
-            (
-                n.text().unwrap_or("").trim().to_string(),
-                number(n, "x"),
-                number(n, "y"),
-            )
-        })
-        .collect();
-    (tags, texts)
-}
 
 #[cfg(test)]
 mod tests {
@@ -452,14 +384,13 @@ mod tests {
             .filter(|i| rgb[3 * i] < 128)
             .map(|i| (i % 200, i / 200))
             .collect();
-        let (x0, x1) = (
-            ink.iter().map(|p| p.0).min().unwrap(),
-            ink.iter().map(|p| p.0).max().unwrap(),
-        );
-        let (y0, y1) = (
-            ink.iter().map(|p| p.1).min().unwrap(),
-            ink.iter().map(|p| p.1).max().unwrap(),
-        );
+        let span = |f: fn(&(usize, usize)) -> usize| {
+            (
+                ink.iter().map(f).min().unwrap(),
+                ink.iter().map(f).max().unwrap(),
+            )
+        };
+        let ((x0, x1), (y0, y1)) = (span(|p| p.0), span(|p| p.1));
         // The em is 40 / 1.24 = 32.3 px: "H" starts 0.1 em right of the pen, the caps are
         // 0.73 em tall and stand on the baseline 0.76 em below the anchor, as in the SVG.
         assert!(

@@ -33,12 +33,8 @@ const BLUES: [Color; 9] = [
 const MISSING: Color = Color::rgb(0xd0, 0xd0, 0xd0);
 
 fn colormap(t: f64) -> Color {
-    let t = if t.is_finite() {
-        t.clamp(0.0, 1.0)
-    } else {
-        0.0
-    };
-    let x = t * (BLUES.len() - 1) as f64;
+    let t = if t.is_finite() { t } else { 0.0 };
+    let x = t.clamp(0.0, 1.0) * (BLUES.len() - 1) as f64;
     let i = (x.floor() as usize).min(BLUES.len() - 2);
     BLUES[i].lerp(BLUES[i + 1], (x - i as f64) as f32)
 }
@@ -55,15 +51,12 @@ pub fn digitflip_log10_state_space(n: usize, r: usize) -> f64 {
 /// deliberate: the difficulty sweep may have cells that did not run.
 #[derive(Debug, Clone)]
 pub struct Heatmap {
-    /// Title above the map (empty: none).
+    /// Title above the map (empty: none); `x_label` goes under the column labels (e.g.
+    /// `r`), `y_label` left of the row labels (e.g. `n`).
     pub title: String,
-    /// Label under the column labels (e.g. `r`).
     pub x_label: String,
-    /// Label left of the row labels (e.g. `n`).
     pub y_label: String,
-    /// One label per column.
     pub col_labels: Vec<String>,
-    /// One label per row.
     pub row_labels: Vec<String>,
     /// `values[row][col]`; all rows must have `col_labels.len()` entries.
     pub values: Vec<Vec<f64>>,
@@ -71,12 +64,8 @@ pub struct Heatmap {
     pub colorbar_label: String,
     /// Fixed colour scale; `None`: min..max of the finite values.
     pub range: Option<(f64, f64)>,
-    /// Decimals of the numbers in the cells; `None`: chosen from the magnitude (2 for
-    /// values in `[0.1, 10)`, more for small values such as variances).
-    pub decimals: Option<usize>,
-    /// Width in pixels.
+    /// Size in pixels.
     pub width: u32,
-    /// Height in pixels.
     pub height: u32,
 }
 
@@ -97,7 +86,6 @@ impl Heatmap {
             values,
             colorbar_label: String::new(),
             range: None,
-            decimals: None,
             width: 820,
             height: 560,
         }
@@ -110,18 +98,10 @@ impl Heatmap {
         colorbar_label: impl Into<String>,
         value: impl Fn(usize, usize) -> f64,
     ) -> Self {
-        let ns: Vec<usize> = (3..=9).collect();
-        let rs: Vec<usize> = (1..=9).collect();
-        let values = ns
-            .iter()
-            .map(|&n| rs.iter().map(|&r| value(n, r)).collect())
-            .collect();
-        let mut h = Heatmap::new(
-            title,
-            ns.iter().map(|n| n.to_string()).collect(),
-            rs.iter().map(|r| r.to_string()).collect(),
-            values,
-        );
+        let values = (3..=9).map(|n| (1..=9).map(|r| value(n, r)).collect());
+        let labels =
+            |range: std::ops::RangeInclusive<usize>| range.map(|x| x.to_string()).collect();
+        let mut h = Heatmap::new(title, labels(3..=9), labels(1..=9), values.collect());
         h.x_label = "r (digit range)".into();
         h.y_label = "n (number of digits)".into();
         h.colorbar_label = colorbar_label.into();
@@ -132,12 +112,8 @@ impl Heatmap {
         if let Some(r) = self.range {
             return r;
         }
-        let finite = self
-            .values
-            .iter()
-            .flatten()
-            .copied()
-            .filter(|v| v.is_finite());
+        let values = self.values.iter().flatten().copied();
+        let finite = values.filter(|v| v.is_finite());
         let (lo, hi) = finite.fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
         });
@@ -150,16 +126,11 @@ impl Heatmap {
         }
     }
 
+    /// Decimals of the numbers in the cells, from the largest magnitude: 2 for values in
+    /// `[0.1, 10)`, fewer for larger ones, more for small values such as variances.
     fn cell_decimals(&self) -> usize {
-        if let Some(d) = self.decimals {
-            return d;
-        }
-        let m = self
-            .values
-            .iter()
-            .flatten()
-            .filter(|v| v.is_finite())
-            .fold(0.0f64, |a, v| a.max(v.abs()));
+        let finite = self.values.iter().flatten().filter(|v| v.is_finite());
+        let m = finite.fold(0.0f64, |a, v| a.max(v.abs()));
         if m >= 100.0 {
             0
         } else if m >= 10.0 {
@@ -186,17 +157,17 @@ impl Figure for Heatmap {
                 "heatmap has no rows or no columns".into(),
             ));
         }
-        if self.values.len() != nr {
-            return Err(ReportError::Figure(format!(
-                "heatmap has {} value rows for {nr} row labels",
-                self.values.len()
-            )));
-        }
-        if let Some((i, row)) = self.values.iter().enumerate().find(|(_, r)| r.len() != nc) {
-            return Err(ReportError::Figure(format!(
+        let ragged = self.values.iter().position(|row| row.len() != nc);
+        let shape = match (self.values.len(), ragged) {
+            (rows, _) if rows != nr => format!("heatmap has {rows} value rows for {nr} row labels"),
+            (_, Some(i)) => format!(
                 "heatmap row {i} has {} values, expected {nc}",
-                row.len()
-            )));
+                self.values[i].len()
+            ),
+            _ => String::new(),
+        };
+        if !shape.is_empty() {
+            return Err(ReportError::Figure(shape));
         }
         let (vmin, vmax) = self.value_range();
         if !(vmin.is_finite() && vmax.is_finite() && vmax > vmin) {
@@ -207,13 +178,10 @@ impl Figure for Heatmap {
         let (w, h) = (self.width as i32, self.height as i32);
         let max_abs = vmin.abs().max(vmax.abs());
         let bar_ticks = RangedCoordf64::from(vmin..vmax).key_points(6);
-        let bar_tick_w = bar_ticks
-            .iter()
-            .map(|&v| text_width(root, &fmt_tick(v, max_abs), FONT_TICK));
-        let row_w = self
-            .row_labels
-            .iter()
-            .map(|l| text_width(root, l, FONT_TICK));
+        let tick_w = |v: &f64| text_width(root, &fmt_tick(*v, max_abs), FONT_TICK);
+        let bar_tick_w = bar_ticks.iter().map(tick_w);
+        let label_w = |label: &String| text_width(root, label, FONT_TICK);
+        let row_w = self.row_labels.iter().map(label_w);
         let (top, left, bottom) =
             label_areas(&self.title, &self.x_label, &self.y_label, row_w.max());
         // The colour bar's label area: tick labels and (rotated) the colour bar label.
@@ -232,16 +200,11 @@ impl Figure for Heatmap {
             0.0..nc as f64,
             0.0..nr as f64,
         )?;
-        chart
-            .configure_mesh()
-            .disable_mesh()
-            .disable_axes()
-            .x_labels(0)
-            .y_labels(0)
-            .x_desc(self.x_label.as_str())
-            .y_desc(self.y_label.as_str())
-            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
-            .draw()?;
+        let mut mesh = chart.configure_mesh();
+        mesh.disable_mesh().disable_axes().x_labels(0).y_labels(0);
+        mesh.x_desc(self.x_label.as_str())
+            .y_desc(self.y_label.as_str());
+        mesh.axis_desc_style(Color::BLACK.text(FONT_LABEL)).draw()?;
         let (cw, ch) = (pw as f64 / nc as f64, ph as f64 / nr as f64);
         let dec = self.cell_decimals();
         let centred = Pos::new(HPos::Center, VPos::Center);
@@ -261,52 +224,40 @@ impl Figure for Heatmap {
             // As large as the tick labels, smaller if the cell is small.
             let mut size = FONT_TICK.min(ch * 0.55);
             size = size.min(size * cw * 0.9 / text_width(root, &text, size).max(1) as f64);
-            let ink = if fill.luminance() < 0.5 {
-                Color::WHITE
-            } else {
-                Color::BLACK
-            };
+            let ink = [Color::WHITE, Color::BLACK][(fill.luminance() >= 0.5) as usize];
             let style = ink.text(size).pos(centred);
             chart.draw_series([Text::new(text, (x + 0.5, y + 0.5), style)])?;
         }
         let tick = Color::BLACK.text(FONT_TICK);
+        let under = tick.pos(Pos::new(HPos::Center, VPos::Top));
         for (j, label) in self.col_labels.iter().enumerate() {
             let (x, y) = chart.backend_coord(&(j as f64 + 0.5, 0.0));
-            root.draw_text(
-                label,
-                &tick.pos(Pos::new(HPos::Center, VPos::Top)),
-                (x, y + 8),
-            )?;
+            root.draw_text(label, &under, (x, y + 8))?;
         }
+        let left_of = tick.pos(Pos::new(HPos::Right, VPos::Center));
         for (i, label) in self.row_labels.iter().enumerate() {
             let (x, y) = chart.backend_coord(&(0.0, (nr - i) as f64 - 0.5));
-            root.draw_text(
-                label,
-                &tick.pos(Pos::new(HPos::Right, VPos::Center)),
-                (x - 8, y),
-            )?;
+            root.draw_text(label, &left_of, (x - 8, y))?;
         }
 
         // Colour bar: 128 strips, bottom = vmin, ticks and label on its right.
-        let mut bar = ChartBuilder::on(root)
-            .margin_top(top)
+        let mut bar = ChartBuilder::on(root);
+        bar.margin_top(top)
             .margin_bottom(MARGIN + bottom)
-            .margin_left(w - right + 16)
-            .margin_right(MARGIN)
-            .right_y_label_area_size(bar_labels)
-            .build_cartesian_2d(0.0..1.0, vmin..vmax)?;
+            .margin_right(MARGIN);
+        bar.margin_left(w - right + 16)
+            .right_y_label_area_size(bar_labels);
+        let mut bar = bar.build_cartesian_2d(0.0..1.0, vmin..vmax)?;
         let fmt_bar = |v: &f64| fmt_tick(*v, max_abs);
-        bar.configure_mesh()
-            .disable_mesh()
+        let mut mesh = bar.configure_mesh();
+        mesh.disable_mesh()
             .disable_x_axis()
             .y_labels(6)
-            .y_label_formatter(&fmt_bar)
-            .y_desc(self.colorbar_label.as_str())
-            .label_style(tick)
-            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
-            .axis_style(FRAME.stroke(1))
-            .set_all_tick_mark_size(4)
-            .draw()?;
+            .y_label_formatter(&fmt_bar);
+        mesh.y_desc(self.colorbar_label.as_str()).label_style(tick);
+        mesh.axis_desc_style(Color::BLACK.text(FONT_LABEL))
+            .axis_style(FRAME.stroke(1));
+        mesh.set_all_tick_mark_size(4).draw()?;
         const STRIPS: usize = 128;
         let at = |k: usize| vmin + (vmax - vmin) * k as f64 / STRIPS as f64;
         bar.draw_series((0..STRIPS).map(|k| {
@@ -315,64 +266,5 @@ impl Figure for Heatmap {
         }))?;
         bar.draw_series([Rectangle::new([(0.0, vmin), (1.0, vmax)], FRAME.stroke(1))])?;
         draw_title(root, &self.title, w / 2)
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::super::figure::{parse_svg, png_size};
-    use super::super::io::test_dir;
-    use super::*;
-
-    #[test]
-    fn digitflip_layout_and_nan_cell() {
-        let mut hm = Heatmap::digitflip("Success rate", "success rate", |n, r| {
-            1.0 - (n * r) as f64 / 81.0
-        });
-        hm.values[2][4] = f64::NAN;
-        let texts = parse_svg(&hm.to_svg().unwrap()).1;
-        let texts: Vec<&str> = texts.iter().map(|(text, ..)| text.as_str()).collect();
-        // cells + column + row labels + 2 axis labels + title + bar label + bar ticks
-        assert!(texts.len() >= 63 + 9 + 7 + 2 + 1 + 1 + 3, "{texts:?}");
-        assert_eq!(texts.iter().filter(|t| **t == "n/a").count(), 1);
-        // 1 - 3/81 = 0.963 rounds to 0.96; 1 - 4/81 → 0.95
-        let labels = [
-            "0.96",
-            "0.95",
-            "Success rate",
-            "success rate",
-            "r (digit range)",
-            "0.8",
-        ];
-        for label in labels.into_iter().chain(["n (number of digits)", "1", "9"]) {
-            assert!(texts.contains(&label), "missing {label} in {texts:?}");
-        }
-        let d = test_dir("heatmap");
-        let (_, png) = hm.write(&d.join("hm")).unwrap();
-        assert_eq!(png_size(&std::fs::read(png).unwrap()), Some((820, 560)));
-    }
-
-    #[test]
-    fn state_space_and_decimals() {
-        // 3 * 2^3 = 24
-        assert!((digitflip_log10_state_space(3, 1) - 24f64.log10()).abs() < 1e-12);
-        let mut hm = Heatmap::digitflip("var", "variance", |_, _| 0.0012);
-        hm.values[0][0] = 0.004;
-        assert_eq!(hm.cell_decimals(), 4);
-        let hm = Heatmap::digitflip("log", "log10 |S|", digitflip_log10_state_space);
-        assert_eq!(hm.cell_decimals(), 2); // max 9.95
-    }
-
-    #[test]
-    fn all_missing_and_bad_shapes() {
-        let hm = Heatmap::digitflip("nan", "", |_, _| f64::NAN);
-        assert!(hm.to_png().is_ok());
-        let mut bad = Heatmap::digitflip("bad", "", |_, _| 0.0);
-        bad.values[1].pop();
-        assert!(matches!(bad.to_svg(), Err(ReportError::Figure(_))));
-        let empty = Heatmap::new("e", vec![], vec![], vec![]);
-        assert!(matches!(empty.to_svg(), Err(ReportError::Empty(_))));
-        let one = Heatmap::new("1x1", vec!["a".into()], vec!["b".into()], vec![vec![0.5]]);
-        assert_eq!(png_size(&one.to_png().unwrap()), Some((820, 560)));
     }
 }
