@@ -139,6 +139,8 @@ const WALL_BAND: f64 = 0.03;
 /// Empty space around the walls' band, metres.
 const VIEW_MARGIN: f64 = 0.04;
 const LEGEND_ROW: i32 = 26;
+/// Grid lines, lighter than the line figures' (the table shows through).
+const GRID: Color = Color::rgb(232, 232, 232);
 /// Notes wrap at this width or the other entries', whichever is wider, in pixels.
 const NOTE_W: i32 = 260;
 /// Space for a legend entry's symbol.
@@ -336,21 +338,15 @@ impl Figure for SceneFigure {
         let max_abs = |(lo, hi): (f64, f64)| lo.abs().max(hi.abs());
         let fmt_x = |v: &f64| fmt_tick(*v, max_abs(xr));
         let fmt_y = |v: &f64| fmt_tick(*v, max_abs(yr));
-        chart
-            .configure_mesh()
-            .x_labels(ticks(xr))
-            .y_labels(ticks(yr))
-            .x_label_formatter(&fmt_x)
-            .y_label_formatter(&fmt_y)
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(Color::BLACK.text(FONT_TICK))
-            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
-            .bold_line_style(Color::rgb(232, 232, 232).stroke(1))
-            .max_light_lines(0)
-            .axis_style(FRAME.stroke(1))
-            .set_all_tick_mark_size(5)
-            .draw()?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_labels(ticks(xr)).y_labels(ticks(yr));
+        mesh.x_label_formatter(&fmt_x).y_label_formatter(&fmt_y);
+        mesh.x_desc(x_label).y_desc(y_label);
+        mesh.label_style(Color::BLACK.text(FONT_TICK));
+        mesh.axis_desc_style(Color::BLACK.text(FONT_LABEL));
+        mesh.bold_line_style(GRID.stroke(1)).max_light_lines(0);
+        mesh.axis_style(FRAME.stroke(1)).set_all_tick_mark_size(5);
+        mesh.draw()?;
 
         // The table (translucent, so the grid shows through), then the walls as a band
         // outside their inner faces.
