@@ -126,3 +126,21 @@ pub fn not_discrete(id: &str) -> ! {
 pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> AnyEnv {
     registry::make(id, num_envs, options).unwrap_or_else(|error| panic!("{id}: {error}"))
 }
+
+/// A sweep file's base and run config keys for trials (or runs) of a few hundred env steps:
+/// 2 seeds of 600 steps on DigitFlip(4,2), 4 envs, one hidden layer of 32.
+pub const TINY: &str = r#"
+base = "her-easy-4-2"
+seeds = 2
+steps = 600
+num_envs = 4
+
+[dqn]
+buffer_size = 20000
+learning_starts = 100
+hidden = [32]
+
+[eval]
+interval = 200
+episodes = 20
+"#;

@@ -11,6 +11,7 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
+use super::common::TINY;
 use igoal::experiment::{self, RunConfig};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -166,26 +167,12 @@ fn table_after(dom: &str, heading: &str) -> Vec<Vec<String>> {
     rows.map(cells).collect()
 }
 
+/// The tiny sweep trial ([`TINY`]) as a run: its keys merged over its base preset.
 fn tiny_run() -> RunConfig {
-    RunConfig::from_toml(
-        r#"
-env = "digitflip:4,2"
-seeds = 2
-steps = 600
-num_envs = 4
-
-[dqn]
-buffer_size = 20000
-learning_starts = 100
-hidden = [32]
-
-[eval]
-interval = 200
-episodes = 20
-"#,
-        "tiny run",
-    )
-    .unwrap()
+    let mut keys: toml::Table = TINY.parse().unwrap();
+    let base = keys.remove("base").unwrap();
+    let base = experiment::preset(base.as_str().unwrap()).unwrap();
+    experiment::merge_config(&base, &keys).unwrap()
 }
 
 #[test]
@@ -216,11 +203,9 @@ fn a_sweep_report_lists_every_trial_and_shows_the_best_in_a_browser() {
     use igoal::inspect::BEST_TRIALS;
     use igoal::sweep::{self, Store, Sweep, SweepOptions};
     let dir = temp_dir("sweep");
-    let text = format!(
-        "{}\n[grid]\n\"dqn.learning_rate\" = [5e-4, 2e-3]\n\
-         \"dqn.target_update_interval\" = [250, 1000]\n",
-        tiny_run().to_toml()
-    );
+    let grid =
+        "[grid]\n\"dqn.learning_rate\" = [5e-4, 2e-3]\ndqn.target_update_interval = [250, 1000]";
+    let text = format!("{TINY}\n{grid}\n");
     let sweep = Sweep::from_toml(&text, "tiny.toml", &dir).unwrap();
     let out = dir.join("sweep");
     let options = SweepOptions {

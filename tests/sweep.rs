@@ -5,26 +5,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
+use super::common::TINY;
 use igoal::sweep::{
     self, EvalRow, Event, Store, Sweep, SweepLock, SweepOptions, TrialRecord, TrialStatus,
 };
-
-/// Trials of a few hundred env steps: 2 seeds of 600 steps on DigitFlip(4,2).
-const TINY: &str = r#"
-base = "her-easy-4-2"
-seeds = 2
-steps = 600
-num_envs = 4
-
-[dqn]
-buffer_size = 20000
-learning_starts = 100
-hidden = [32]
-
-[eval]
-interval = 200
-episodes = 20
-"#;
 
 /// A fresh folder for one test, removed by the test when it passes.
 fn temp_dir(name: &str) -> PathBuf {
