@@ -327,12 +327,12 @@ type Seeds = Vec<Vec<(u64, f64)>>;
 #[cfg(feature = "sweep")]
 fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     use crate::report::LineFigure;
-    use crate::sweep::{Store, TrialStatus};
+    use crate::sweep::Store;
+    // The best trials as `igoal sweep --status` ranks them.
+    let status = crate::sweep::status(dir, BEST_TRIALS)?;
     let store = Store::open(dir)?;
-    let trials = store.trials()?;
-    let evals = store.evals(None)?;
-    let stored = store.stored_sweep()?;
-    let file = stored.as_ref().map_or("?", |s| s.file.as_str());
+    let (trials, evals) = (store.trials()?, store.evals(None)?);
+    let file = status.file.as_str();
     page.heading(level, format!("{label} ({file})"));
     // Per trial: each seed's success curve, in step order (the store's order).
     let curves: Vec<(Seeds, Option<Curve>)> = trials
@@ -373,24 +373,29 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         row.insert(1, overrides(&trials[index].overrides));
         row
     };
-    let mut done: Vec<usize> = (0..trials.len())
-        .filter(|&i| trials[i].status == TrialStatus::Done)
+    let best: Vec<usize> = status
+        .best
+        .iter()
+        .filter_map(|brief| trials.iter().position(|trial| trial.id == brief.id))
         .collect();
-    let key = |i: usize| trials[i].median_final_success.unwrap_or(f64::NEG_INFINITY);
-    done.sort_by(|&a, &b| {
-        key(b)
-            .total_cmp(&key(a))
-            .then(trials[a].id.cmp(&trials[b].id))
-    });
-    let best = &done[..done.len().min(BEST_TRIALS)];
+    let counts: Vec<String> = status
+        .counts
+        .iter()
+        .map(|(k, n)| format!("{n} {k}"))
+        .collect();
     page.text(format!(
-        "{} trials, {} done; the best are the done trials with the highest median final \
+        "{} trials ({}); the best are the done trials with the highest median final \
          success (ties by trial id).",
-        trials.len(),
-        done.len()
+        status.trials,
+        counts.join(", ")
     ));
+    if let Some(active) = &status.active {
+        page.text(format!(
+            "A sweep is writing this store now ({active}): these are the trials so far."
+        ));
+    }
     let mut figure = LineFigure::success_rate(format!("{file}: the best trials"));
-    for &index in best {
+    for &index in &best {
         if let Some(curve) = &curves[index].1 {
             figure.push(format!("trial {}", trials[index].id), curve.clone());
         }
@@ -409,7 +414,7 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     ];
     page.heading(level + 1, "Best trials");
     page.table(&header, best.iter().map(|&i| row(i)).collect());
-    for &index in best {
+    for &index in &best {
         page.code(
             format!("trial {}: config", trials[index].id),
             &trials[index].config,
@@ -432,7 +437,7 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         row
     });
     page.table(&header, rows.collect());
-    if let Some(stored) = stored {
+    if let Some(stored) = store.stored_sweep()? {
         page.code(format!("the sweep file ({})", stored.file), stored.text);
     }
     Ok(())
