@@ -13,12 +13,14 @@ mod common;
 mod env_contract;
 mod env_oracle;
 mod experiments;
+mod figures;
 mod igoal;
 #[cfg(feature = "python")]
 mod language;
 mod learning;
 mod parallel;
 mod relabel;
+mod report;
 mod robustness;
 #[cfg(feature = "sweep")]
 mod sweep;

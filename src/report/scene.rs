@@ -139,6 +139,8 @@ const WALL_BAND: f64 = 0.03;
 /// Empty space around the walls' band, metres.
 const VIEW_MARGIN: f64 = 0.04;
 const LEGEND_ROW: i32 = 26;
+/// Grid lines, lighter than the line figures' (the table shows through).
+const GRID: Color = Color::rgb(232, 232, 232);
 /// Notes wrap at this width or the other entries', whichever is wider, in pixels.
 const NOTE_W: i32 = 260;
 /// Space for a legend entry's symbol.
@@ -336,21 +338,15 @@ impl Figure for SceneFigure {
         let max_abs = |(lo, hi): (f64, f64)| lo.abs().max(hi.abs());
         let fmt_x = |v: &f64| fmt_tick(*v, max_abs(xr));
         let fmt_y = |v: &f64| fmt_tick(*v, max_abs(yr));
-        chart
-            .configure_mesh()
-            .x_labels(ticks(xr))
-            .y_labels(ticks(yr))
-            .x_label_formatter(&fmt_x)
-            .y_label_formatter(&fmt_y)
-            .x_desc(x_label)
-            .y_desc(y_label)
-            .label_style(Color::BLACK.text(FONT_TICK))
-            .axis_desc_style(Color::BLACK.text(FONT_LABEL))
-            .bold_line_style(Color::rgb(232, 232, 232).stroke(1))
-            .max_light_lines(0)
-            .axis_style(FRAME.stroke(1))
-            .set_all_tick_mark_size(5)
-            .draw()?;
+        let mut mesh = chart.configure_mesh();
+        mesh.x_labels(ticks(xr)).y_labels(ticks(yr));
+        mesh.x_label_formatter(&fmt_x).y_label_formatter(&fmt_y);
+        mesh.x_desc(x_label).y_desc(y_label);
+        mesh.label_style(Color::BLACK.text(FONT_TICK));
+        mesh.axis_desc_style(Color::BLACK.text(FONT_LABEL));
+        mesh.bold_line_style(GRID.stroke(1)).max_light_lines(0);
+        mesh.axis_style(FRAME.stroke(1)).set_all_tick_mark_size(5);
+        mesh.draw()?;
 
         // The table (translucent, so the grid shows through), then the walls as a band
         // outside their inner faces.
@@ -487,120 +483,5 @@ impl SceneFigure {
             root.draw_text(text, &style, (x0 + symbol.indent(), y))?;
         }
         Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::super::figure::{PAPER_COLORS, parse_svg, png_size};
-    use super::super::io::test_dir;
-    use super::*;
-
-    /// Five of the paper's colours, none the goal's orange.
-    const COLORS: [Color; 5] = [
-        PAPER_COLORS[2],
-        PAPER_COLORS[0],
-        PAPER_COLORS[3],
-        PAPER_COLORS[4],
-        PAPER_COLORS[6],
-    ];
-
-    fn demo() -> SceneFigure {
-        let mut fig = SceneFigure::new("demo scene", Bounds::new((-0.73, 0.73), (-0.43, 0.83)));
-        fig.arena = Some((
-            Bounds::new((-0.6, 0.6), (-0.3, 0.7)),
-            "sphere centres, goals".into(),
-        ));
-        let names = ["red", "blue", "green", "purple", "cyan"];
-        for (i, (name, color)) in names.into_iter().zip(COLORS).enumerate() {
-            let center = [-0.5 + 0.25 * i as f64, 0.1 * i as f64];
-            fig.discs.push(Disc::new(name, center, 0.13, color));
-        }
-        let mut player = Disc::new("player", [0.3, -0.2], 0.05, Color::rgb(50, 50, 50));
-        player.label_at = DiscLabel::Legend;
-        fig.discs.push(player);
-        fig.goal = Some(GoalMark {
-            label: "goal".into(),
-            center: [-0.4, 0.6],
-            radius: 0.1,
-            color: Color::rgb(255, 128, 0),
-        });
-        fig
-    }
-
-    #[test]
-    fn png_has_the_requested_size_and_svg_the_five_fills() {
-        let mut fig = demo();
-        for (w, h) in [(960, 600), (500, 700), (1200, 400)] {
-            fig.width = w;
-            fig.height = h;
-            assert_eq!(png_size(&fig.to_png().unwrap()), Some((w, h)));
-        }
-        let svg = demo().to_svg().unwrap();
-        let (tags, texts) = parse_svg(&svg);
-        assert!(tags.iter().filter(|t| *t == "circle").count() >= 2 * 6 + 2);
-        for color in COLORS {
-            let fill = format!("fill=\"{}\"", color.hex().to_uppercase());
-            assert!(svg.contains(&fill), "no {fill} in the SVG");
-        }
-        let texts: Vec<&str> = texts.iter().map(|(t, ..)| t.as_str()).collect();
-        for label in [
-            "red",
-            "cyan",
-            "player",
-            "goal",
-            "walls",
-            "x (m)",
-            "y (m)",
-            "demo scene",
-        ] {
-            assert!(texts.contains(&label), "{label} missing from {texts:?}");
-        }
-        let dir = test_dir("scene");
-        let (svg_path, png_path) = demo().write(&dir.join("scene")).unwrap();
-        assert!(svg_path.is_file() && png_path.is_file());
-    }
-
-    #[test]
-    fn the_scales_are_equal_and_discs_to_scale() {
-        // Circle centres and radii in the SVG: the spheres' radius in pixels per metre
-        // must be the same along x (centre spacing) and as a radius.
-        let fig = demo();
-        let svg = fig.to_svg().unwrap();
-        let doc = roxmltree::Document::parse(&svg).unwrap();
-        let circle_of = |color: Color| {
-            doc.descendants()
-                .filter(|n| n.has_tag_name("circle"))
-                .find(|n| n.attribute("fill") == Some(color.hex().to_uppercase().as_str()))
-                .unwrap()
-        };
-        let (red, blue) = (circle_of(COLORS[0]), circle_of(COLORS[1]));
-        let num = |n: roxmltree::Node, a| n.attribute(a).unwrap().parse::<f64>().unwrap();
-        // Red at (-0.5, 0), blue at (-0.25, 0.1): 0.25 m across, 0.1 m up.
-        let per_m_x = (num(blue, "cx") - num(red, "cx")) / 0.25;
-        let per_m_y = (num(red, "cy") - num(blue, "cy")) / 0.1;
-        let per_m_r = num(red, "r") / 0.13;
-        assert!(per_m_x > 300.0, "{per_m_x}");
-        assert!(
-            (per_m_x - per_m_y).abs() < 0.02 * per_m_x,
-            "{per_m_x} vs {per_m_y}"
-        );
-        assert!(
-            (per_m_x - per_m_r).abs() < 0.02 * per_m_x,
-            "{per_m_x} vs {per_m_r}"
-        );
-    }
-
-    #[test]
-    fn bad_scenes_are_errors() {
-        let mut fig = demo();
-        fig.discs[0].center[0] = f64::NAN;
-        assert!(matches!(fig.to_png(), Err(ReportError::Figure(_))));
-        let mut fig = demo();
-        fig.walls = Bounds::new((0.5, -0.5), (0.0, 1.0));
-        assert!(matches!(fig.to_svg(), Err(ReportError::Figure(_))));
-        let mut fig = demo();
-        fig.width = 220;
-        assert!(fig.to_png().is_err());
     }
 }
