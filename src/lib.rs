@@ -14,7 +14,8 @@
 //! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
 //!   SVG/PNG figures in the paper's style.
 //! - [`sweep`]: hyperparameter sweeps (grid and random draws over a base config) into a
-//!   resumable SQLite store.
+//!   resumable SQLite store. Without the feature `sweep` (no SQLite) only sweep files are
+//!   parsed into trials: what the Python door needs to run them on Ray.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //!
 //! ARCHITECTURE.md at the repository root is the map.
@@ -33,5 +34,15 @@ pub mod reproduce;
 pub mod rng;
 #[cfg(feature = "sweep")]
 pub mod sweep;
+/// Sweep files into trials (`src/sweep/file.rs`, the same parser as `igoal sweep`), in a
+/// build without the store (the feature `sweep` adds it, its runner and `igoal sweep`).
+/// The Python extension builds this way: its sweeps on Ray write the store with Python's
+/// own sqlite3, and one process must not hold two copies of SQLite on one database file.
+#[cfg(not(feature = "sweep"))]
+pub mod sweep {
+    mod file;
+
+    pub use file::{Bounds, Distribution, Random, Sweep, Trial, text_hash, trial_steps};
+}
 
 pub use error::{Error, Result};

@@ -4,7 +4,8 @@
 //!   (the gymnasium `VectorEnv` in `python/igoal/vector.py` wraps it);
 //! - [`train`]: whole training runs with a per-evaluation callback;
 //! - [`policy`]: snapshots loaded as greedy policies;
-//! - [`bench`]: the env and physics-bridge throughput benchmarks.
+//! - [`bench`]: the env and physics-bridge throughput benchmarks;
+//! - [`sweep`]: sweep files resolved into trials (for `igoal.tune.sweep`).
 //!
 //! Invariant: Python is only ever called from the thread that called into this module;
 //! Rust compute (env steps, training, forward passes) runs detached from the interpreter,
@@ -33,6 +34,7 @@ pub(crate) fn clevr_play_not_offered() -> pyo3::PyErr {
 mod bench;
 mod error;
 mod policy;
+mod sweep;
 mod train;
 mod vector;
 
@@ -51,6 +53,9 @@ mod _native {
 
     #[pymodule_export]
     use crate::train::{config_json, config_toml, presets, train};
+
+    #[pymodule_export]
+    use crate::sweep::sweep_plan;
 
     use pyo3::prelude::*;
 

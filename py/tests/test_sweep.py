@@ -1,9 +1,9 @@
-"""igoal.load_sweep: reading the SQLite store of ``igoal sweep``.
+"""igoal.load_sweep and the store writer of igoal.tune.sweep (no Ray needed here).
 
-One test builds a store with the repository's schema (``src/sweep/schema.sql``, the file
+Some tests build a store with the repository's schema (``src/sweep/schema.sql``, the file
 the Rust side creates its stores from) and rows written the way the Rust side writes
-them; the other runs a real sweep with the CLI binary named by ``IGOAL_BIN`` (set by
-``scripts/test.sh`` after the Rust tests built it) and is skipped without one.
+them; others run a real sweep with the CLI binary named by ``IGOAL_BIN`` (set by
+``scripts/test.sh`` after the Rust tests built it) and are skipped without one.
 """
 
 from __future__ import annotations
@@ -18,6 +18,8 @@ from pathlib import Path
 import pytest
 
 import igoal
+from igoal import _native
+from igoal.sweep import StoreWriter, SweepLock
 
 SCHEMA = Path(__file__).resolve().parents[2] / "src" / "sweep" / "schema.sql"
 
@@ -87,17 +89,31 @@ def test_load_sweep_refuses_a_folder_without_a_store(tmp_path):
         igoal.load_sweep(tmp_path)
 
 
-def test_load_sweep_reads_a_store_the_cli_wrote(tmp_path):
+TINY_SWEEP = (
+    'base = "her-easy-4-2"\nseeds = 2\nsteps = 400\nnum_envs = 4\n'
+    "[dqn]\nbuffer_size = 20000\nlearning_starts = 100\nhidden = [16]\n"
+    "[eval]\ninterval = 200\nepisodes = 20\n"
+    '[grid]\n"dqn.learning_rate" = [5e-4, 2e-3]\n'
+)
+
+
+def _binary() -> str:
     binary = os.environ.get("IGOAL_BIN")
     if not binary or not Path(binary).is_file():
         pytest.skip("IGOAL_BIN does not name the igoal binary (scripts/test.sh sets it)")
+    return binary
+
+
+def _plan(folder: Path, text: str) -> dict:
+    sweep = folder / "sweep.toml"
+    sweep.write_text(text)
+    return json.loads(_native.sweep_plan(sweep))
+
+
+def test_load_sweep_reads_a_store_the_cli_wrote(tmp_path):
+    binary = _binary()
     sweep = tmp_path / "sweep.toml"
-    sweep.write_text(
-        'base = "her-easy-4-2"\nseeds = 2\nsteps = 400\nnum_envs = 4\n'
-        "[dqn]\nbuffer_size = 20000\nlearning_starts = 100\nhidden = [16]\n"
-        "[eval]\ninterval = 200\nepisodes = 20\n"
-        '[grid]\n"dqn.learning_rate" = [5e-4, 2e-3]\n'
-    )
+    sweep.write_text(TINY_SWEEP)
     out = tmp_path / "out"
     subprocess.run(
         [binary, "sweep", str(sweep), "--out", str(out), "--jobs", "2"],
@@ -112,3 +128,60 @@ def test_load_sweep_reads_a_store_the_cli_wrote(tmp_path):
     for trial in trials:
         seeds_csv = Path(trial["folder"]) / "seeds.csv"
         assert len(seeds_csv.read_text().splitlines()) == 1 + 2 * 2
+    # The extension resolves the file into the very trials the CLI stored.
+    plan = json.loads(_native.sweep_plan(sweep))
+    assert [(t["id"], t["config"], t["overrides"]) for t in plan["trials"]] == [
+        (t["id"], t["config"], json.dumps(t["overrides"], separators=(",", ":")))
+        for t in trials
+    ]
+
+
+def test_sweep_plan_refuses_a_bad_file_naming_the_key_and_the_file(tmp_path):
+    with pytest.raises(ValueError, match=r"sweep\.toml.*`grid\.dqn\.learning_rate` is an empty list"):
+        _plan(tmp_path, 'base = "her-easy-4-2"\n[grid]\n"dqn.learning_rate" = []\n')
+    with pytest.raises(ValueError, match=r"sweep\.toml.*no_such_knob"):
+        _plan(tmp_path, 'base = "her-easy-4-2"\n[grid]\n"dqn.no_such_knob" = [1]\n')
+
+
+def test_store_writer_writes_what_load_sweep_reads_and_refuses_other_trials(tmp_path):
+    plan = _plan(tmp_path, TINY_SWEEP)
+    writer = StoreWriter(tmp_path, plan)
+    writer.mark_running(0)
+    nan = math.nan
+    writer.finish(0, [(0, 200, 0.5, nan, nan, nan, nan, 0.0), (1, 200, 0.25, 3.0, nan, nan, nan, 0.0),
+                      (0, 400, 0.75, 3.5, 0.1, 0.2, 0.3, 0.0), (1, 400, 1.0, 2.0, nan, nan, nan, 0.0)], 1.5)
+    writer.mark_running(1)
+    writer.close()
+    trials, evals = igoal.load_sweep(tmp_path, pandas=False)
+    assert [(t["status"], t["attempts"]) for t in trials] == [("done", 1), ("running", 1)]
+    # The median of the seeds' last success rates (0.75 and 1.0).
+    assert trials[0]["median_final_success"] == 0.875
+    assert len(evals) == 4 and math.isnan(evals[0]["mean_success_length"])
+    # Reopened with the same file: the trials are the store's; a kill's running trial resets.
+    (tmp_path / "trials" / "1").mkdir(parents=True)
+    writer = StoreWriter(tmp_path, plan)
+    writer.reset([1])
+    assert writer.statuses() == {0: "done", 1: "pending"}
+    assert not (tmp_path / "trials" / "1").exists()
+    writer.close()
+    other = _plan(tmp_path, TINY_SWEEP.replace("2e-3]", "2e-3, 1e-2]"))
+    with pytest.raises(ValueError, match=r"(?s)now resolves to other trials.*2 in the store, 3 now.*#2"):
+        StoreWriter(tmp_path, other)
+
+
+def test_a_python_sweep_lock_keeps_the_cli_out(tmp_path):
+    binary = _binary()
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(TINY_SWEEP)
+    out = tmp_path / "out"
+    out.mkdir()
+    with SweepLock(out):
+        refused = subprocess.run(
+            [binary, "sweep", str(sweep), "--out", str(out)], capture_output=True, text=True, timeout=60
+        )
+        assert refused.returncode != 0
+        assert f"is being written by another sweep (pid {os.getpid()}" in refused.stderr
+        with pytest.raises(RuntimeError, match="is being written by another sweep"):
+            SweepLock(out)
+    # Released: the lock is free for the next sweep.
+    SweepLock(out).release()

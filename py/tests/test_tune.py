@@ -1,14 +1,24 @@
-"""igoal.tune: Ray is an optional extra. The 2-trial sweep on a local Ray instance is
-opt-in (IGOAL_TEST_RAY=1): Ray is about 535 MB installed (24 s to install here), and some
-of our machines have had under 300 MB of free disk."""
+"""igoal.tune: Ray is an optional extra. The tests on a local Ray instance are opt-in
+(IGOAL_TEST_RAY=1; CI sets it): Ray is about 535 MB installed (24 s to install here), and
+some of our machines have had under 300 MB of free disk. The sweep-file test also needs the
+CLI binary named by IGOAL_BIN (scripts/test.sh sets it), whose store it compares with."""
 
 from __future__ import annotations
 
+import json
 import os
+import sqlite3
 import subprocess
 import sys
+import time
+from pathlib import Path
 
 import pytest
+
+ray_opt_in = pytest.mark.skipif(
+    os.environ.get("IGOAL_TEST_RAY") != "1",
+    reason="the Ray Tune tests are opt-in: IGOAL_TEST_RAY=1 (scripts/test.sh then installs ray[tune])",
+)
 
 
 def test_igoal_imports_without_ray_and_tune_names_the_extra():
@@ -41,10 +51,7 @@ def test_run_config_merges_dotted_keys():
         igoal.tune.run_config({"dqn.no_such_knob": 1})
 
 
-@pytest.mark.skipif(
-    os.environ.get("IGOAL_TEST_RAY") != "1",
-    reason="the Ray Tune sweep is opt-in: IGOAL_TEST_RAY=1 (scripts/test.sh then installs ray[tune])",
-)
+@ray_opt_in
 def test_two_trial_sweep_on_a_local_ray(tmp_path):
     ray = pytest.importorskip("ray")
     from ray import tune
@@ -76,5 +83,101 @@ def test_two_trial_sweep_on_a_local_ray(tmp_path):
             assert list(history["step"]) == [1000, 2000, 3000]
             assert list(history["training_iteration"]) == [1, 2, 3]
             assert history["success_rate"].between(0, 1).all()
+            # Every seed's evaluation rides along with the medians.
+            assert list(history["evals/0/step"]) == [1000, 2000, 3000]
+            assert history["evals/0/success_rate"].between(0, 1).all()
+    finally:
+        ray.shutdown()
+
+
+SWEEP_FILE = (
+    'base = "her-easy-4-2"\nseeds = 2\nsteps = 400\nnum_envs = 4\n'
+    "[dqn]\nbuffer_size = 20000\nlearning_starts = 100\nhidden = [16]\n"
+    "[eval]\ninterval = 200\nepisodes = 20\n"
+    '[grid]\n"dqn.learning_rate" = [5e-4, 2e-3]\n'
+)
+
+
+def _store_rows(out: Path) -> tuple[list[tuple], list[tuple], list[tuple]]:
+    """The trials (what a sweep decides: id, config, overrides, folder, status, final
+    success, attempts) and every evaluation row of the store in ``out``, NULLs as None."""
+    conn = sqlite3.connect(out / "sweep.sqlite")
+    try:
+        trials = conn.execute(
+            "SELECT id, config, overrides, folder, status, median_final_success FROM trials "
+            "ORDER BY id"
+        ).fetchall()
+        attempts = conn.execute("SELECT id, attempts FROM trials ORDER BY id").fetchall()
+        evals = conn.execute("SELECT * FROM evals ORDER BY trial, seed, step").fetchall()
+    finally:
+        conn.close()
+    return trials, attempts, evals
+
+
+@ray_opt_in
+def test_a_sweep_file_on_a_local_ray_gives_the_local_sweep_and_resumes(tmp_path):
+    """The same two-trial file through the CLI and through Ray: the same trials (ids,
+    resolved configs, seeds) and the same evaluation rows, bit for bit; the CLI reads the
+    Ray store; a killed Ray sweep run again trains only the trial it left running."""
+    binary = os.environ.get("IGOAL_BIN")
+    if not binary or not Path(binary).is_file():
+        pytest.skip("IGOAL_BIN does not name the igoal binary (scripts/test.sh sets it)")
+    ray = pytest.importorskip("ray")
+    import igoal.tune
+
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SWEEP_FILE)
+    local, on_ray = tmp_path / "local", tmp_path / "ray"
+    subprocess.run(
+        [binary, "sweep", str(sweep_file), "--out", str(local)],
+        check=True,
+        capture_output=True,
+        timeout=300,
+    )
+    local_trials, _, local_evals = _store_rows(local)
+    assert [t[4] for t in local_trials] == ["done", "done"]
+    assert len(local_evals) == 2 * 2 * 2  # trials x seeds x evaluations
+
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        started = time.monotonic()
+        trials, evals = igoal.tune.sweep(sweep_file, on_ray, pandas=False)
+        print(f"two trials on Ray: {time.monotonic() - started:.1f} s")
+        assert [t["status"] for t in trials] == ["done", "done"]
+        ray_trials, ray_attempts, ray_evals = _store_rows(on_ray)
+        assert ray_trials == local_trials
+        assert ray_evals == local_evals
+        assert ray_attempts == [(0, 1), (1, 1)]
+        for trial in trials:
+            assert (Path(trial["folder"]) / "seeds.csv").is_file()
+
+        # The CLI reads the store Ray wrote, and sees no sweep writing it.
+        status = subprocess.run(
+            [binary, "sweep", "--status", "--out", str(on_ray), "--json"],
+            check=True,
+            capture_output=True,
+            text=True,
+            timeout=60,
+        )
+        summary = json.loads(status.stdout)
+        assert summary["counts"]["done"] == 2 and summary["active"] is None
+
+        # What a kill while trial 1 trains leaves: trial 1 running, its rows not written,
+        # part of its run folder.
+        conn = sqlite3.connect(on_ray / "sweep.sqlite")
+        with conn:
+            conn.execute("UPDATE trials SET status = 'running', attempts = 2 WHERE id = 1")
+            conn.execute("DELETE FROM evals WHERE trial = 1")
+        conn.close()
+        (on_ray / "trials" / "1" / "snapshots").mkdir(exist_ok=True)
+        igoal.tune.sweep(sweep_file, on_ray)
+        ray_trials, ray_attempts, ray_evals = _store_rows(on_ray)
+        assert ray_trials == local_trials
+        assert ray_evals == local_evals
+        assert ray_attempts == [(0, 1), (1, 3)]  # trial 0 not run again
+
+        # Everything done: nothing runs.
+        igoal.tune.sweep(sweep_file, on_ray)
+        assert _store_rows(on_ray)[1] == [(0, 1), (1, 3)]
     finally:
         ray.shutdown()

@@ -9,7 +9,8 @@
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
 - ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store (DataFrames when
   pandas is installed).
-- ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable.
+- ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable, and
+  ``igoal.tune.sweep``: an ``igoal sweep`` file run on Ray into the same store.
 """
 
 from igoal import _native

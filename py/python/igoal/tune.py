@@ -23,11 +23,22 @@ config to start from (a preset name, TOML text, a ``.toml`` path or a dict; defa
     )
     results = tuner.fit()
 
+Two more keys are not run config keys: ``"out"``, a run folder for the trial to write (as
+``igoal.train``'s ``out``; on the node that runs the trial), and ``"sweep_trial"``, a label
+the run ignores (``sweep`` puts a sweep trial's id there).
+
 Each report is one evaluation step: ``step`` (env steps per seed), ``success_rate`` (the
 median over the run's seeds at that step), ``success_rate_mean``,
 ``mean_success_length`` and ``mean_td_error`` (medians over seeds, NaN where undefined),
-``seeds``. With several seeds a step is reported once every seed has evaluated it. A
-scheduler that stops a trial (ASHA, ...) stops its Rust run at the next evaluation.
+``seeds``, and ``evals``: every seed's evaluation at that step, the dicts ``igoal.train``
+hands ``on_eval`` keyed by the seed as a string (so Tune's loggers flatten them into
+``evals/<seed>/<metric>`` columns and TensorBoard curves). With several seeds a step is
+reported once every seed has evaluated it. A scheduler that stops a trial (ASHA, ...) stops
+its Rust run at the next evaluation.
+
+``sweep(path, out)`` runs an ``igoal sweep`` file on Ray: the trials the Rust parser
+resolves it to, each through ``trainable``, their results written into the same SQLite
+store the CLI writes (see ``sweep``).
 
 The Rust run uses ``RAYON_NUM_THREADS`` threads; unless it is already set, the trainable
 sets it to the trial's CPU count so trials do not oversubscribe the machine.
@@ -36,10 +47,13 @@ sets it to the trial's CPU count so trials do not oversubscribe the machine.
 from __future__ import annotations
 
 import copy
+import json
 import math
 import os
 import statistics
+import time
 from collections.abc import Mapping
+from pathlib import Path
 from typing import Any
 
 try:
@@ -51,10 +65,16 @@ except ImportError as error:  # pragma: no cover - exercised without Ray install
     ) from error
 
 import igoal
+from igoal import _native
+from igoal.sweep import METRICS, StoreWriter, SweepData, SweepLock, load_sweep
 
-__all__ = ["run_config", "trainable"]
+__all__ = ["run_config", "sweep", "trainable"]
 
 DEFAULT_BASE = "her-easy"
+
+# Trial config keys that are not run config keys (``base`` aside).
+OUT_KEY = "out"
+SWEEP_TRIAL_KEY = "sweep_trial"
 
 
 def _set_path(config: dict[str, Any], dotted: str, value: Any) -> None:
@@ -106,6 +126,9 @@ def trainable(config: dict[str, Any]) -> None:
     cpus = _cpus_of_trial()
     if cpus is not None:
         os.environ.setdefault("RAYON_NUM_THREADS", str(cpus))
+    config = dict(config)
+    out = config.pop(OUT_KEY, None)
+    config.pop(SWEEP_TRIAL_KEY, None)
     run = run_config(config)
     seeds = run["seeds"]
     pending: dict[int, list[dict[str, Any]]] = {}
@@ -125,10 +148,11 @@ def trainable(config: dict[str, Any]) -> None:
                 "mean_success_length": _median([p["mean_success_length"] for p in points]),
                 "mean_td_error": _median([p["mean_td_error"] for p in points]),
                 "seeds": seeds,
+                "evals": {str(p["seed"]): p for p in sorted(points, key=lambda p: p["seed"])},
             }
         )
 
-    result = igoal.train(run, on_eval=on_eval)
+    result = igoal.train(run, out, on_eval=on_eval)
     if run["eval"]["interval"] == 0:
         # No evaluations: report the run's end so the trial has a result.
         _tune.report(
@@ -138,3 +162,155 @@ def trainable(config: dict[str, Any]) -> None:
                 "seeds": seeds,
             }
         )
+
+
+class _StoreCallback(_tune.Callback):
+    """Writes each sweep trial's progress into the store, in the driver (the one process
+    that holds the sweep lock): running when Ray starts it, then its evaluation rows and
+    ``done`` in one transaction when it completes, or ``failed`` with Ray's error."""
+
+    def __init__(self, writer: StoreWriter) -> None:
+        self.writer = writer
+        self.started: dict[int, float] = {}
+        self.rows: dict[int, dict[tuple[int, int], tuple[Any, ...]]] = {}
+
+    def __getstate__(self) -> dict[str, Any]:
+        # The Tuner pickles its run config, callbacks included (for Tuner.restore, which
+        # `sweep` does not use: it resumes from the store); the store stays with the driver.
+        return {**self.__dict__, "writer": None}
+
+    def on_trial_start(self, iteration, trials, trial, **info):
+        id = trial.config[SWEEP_TRIAL_KEY]
+        self.writer.mark_running(id)
+        self.started[id] = time.monotonic()
+        self.rows[id] = {}
+
+    def on_trial_result(self, iteration, trials, trial, result, **info):
+        rows = self.rows[trial.config[SWEEP_TRIAL_KEY]]
+        for point in result.get("evals", {}).values():
+            key = (point["seed"], point["step"])
+            rows[key] = (*key, *(point[metric] for metric in METRICS))
+
+    def _seconds(self, id: int) -> float:
+        return time.monotonic() - self.started.get(id, time.monotonic())
+
+    def on_trial_complete(self, iteration, trials, trial, **info):
+        # Tune calls this once a trial's function has returned, or when a scheduler or
+        # stopper stops it (`sweep` sets neither); an interrupted experiment stops its
+        # trials without it, so they stay running in the store and train again on resume.
+        id = trial.config[SWEEP_TRIAL_KEY]
+        rows = self.rows.pop(id, {})
+        self.writer.finish(id, [rows[key] for key in sorted(rows)], self._seconds(id))
+
+    def on_trial_error(self, iteration, trials, trial, **info):
+        id = trial.config[SWEEP_TRIAL_KEY]
+        self.rows.pop(id, None)
+        error = trial.get_error()
+        message = str(error) if error is not None else "failed on Ray (no error recorded)"
+        self.writer.fail(id, message, self._seconds(id))
+
+
+def sweep(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    address: str | None = None,
+    cpus_per_trial: float = 1,
+    retry_failed: bool = False,
+    init: Mapping[str, Any] | None = None,
+    verbose: int = 0,
+    pandas: bool | None = None,
+) -> SweepData:
+    """Runs the sweep file ``path`` on a Ray cluster into the store ``out/sweep.sqlite``:
+    what ``igoal sweep FILE --out DIR`` does on one machine.
+
+    The trials are the CLI's: the Rust parser resolves the file (``igoal._native.sweep_plan``),
+    so ids, resolved configs, seeds and overrides are the same, and since a run is a
+    function of its config, so are the curves. Each trial runs through ``trainable`` (its
+    resolved config as ``base``, its run folder ``out/trials/<id>`` as ``out``); the driver
+    (this process) writes the store, with Python's sqlite3 and the schema the CLI uses, and
+    holds the CLI's lock on ``out/sweep.lock`` meanwhile, so ``igoal sweep FILE --status``
+    and ``igoal.load_sweep`` read it, and neither the CLI nor another ``sweep`` writes it at
+    the same time. Run again after a kill, it resumes as the CLI does: trials left running
+    start again from scratch, done ones are skipped (failed ones too, unless
+    ``retry_failed``); a store the CLI started is finished the same way.
+
+    Args:
+        path: the sweep file (``base``, run config keys, ``[grid]``, ``[random]``).
+        out: the sweep's output folder (created if needed).
+        address: the Ray cluster to connect to (``"auto"``, ``"ray://host:10001"``, ...);
+            None starts a local instance unless Ray is already initialised, in which case
+            that one is used. A Ray this call started is shut down when it returns.
+        cpus_per_trial: Ray CPUs per trial (also each trial's ``RAYON_NUM_THREADS``).
+        retry_failed: run trials that failed before again.
+        init: more ``ray.init`` keyword arguments (e.g. ``num_cpus``), when this call starts
+            or connects to Ray.
+        verbose: Tune's verbosity (0 is silent).
+        pandas: as ``igoal.load_sweep``'s.
+
+    Returns:
+        ``igoal.load_sweep(out, pandas=pandas)``: every trial (failed ones with their error) and the
+        evaluation rows of the done ones.
+
+    Run folders are written on the node that runs each trial, under the same absolute path;
+    the store, written by the driver, holds every evaluation row whatever the node.
+    """
+    import ray
+
+    plan = json.loads(_native.sweep_plan(Path(path)))
+    out = Path(out).resolve()
+    out.mkdir(parents=True, exist_ok=True)
+    with SweepLock(out):
+        writer = StoreWriter(out, plan)
+        try:
+            statuses = writer.statuses()
+            again = {"running"} | ({"failed"} if retry_failed else set())
+            writer.reset(id for id, status in statuses.items() if status in again)
+            pending = sorted(id for id, status in writer.statuses().items() if status == "pending")
+            # No run folder is left where a pending trial writes (its `out` refuses one).
+            writer.remove_folders(pending)
+            if pending:
+                started_ray = False
+                if not ray.is_initialized():
+                    ray.init(address=address, **dict(init or {}))
+                    started_ray = True
+                elif address is not None:
+                    raise RuntimeError(
+                        f"Ray is already initialised; call ray.shutdown() first to connect to "
+                        f"{address}, or pass address=None to use the running instance"
+                    )
+                try:
+                    _run_trials(plan, pending, out, writer, cpus_per_trial, verbose)
+                finally:
+                    if started_ray:
+                        ray.shutdown()
+        finally:
+            writer.close()
+    return load_sweep(out, pandas=pandas)
+
+
+def _run_trials(
+    plan: dict[str, Any],
+    pending: list[int],
+    out: Path,
+    writer: StoreWriter,
+    cpus_per_trial: float,
+    verbose: int,
+) -> None:
+    trials = {trial["id"]: trial for trial in plan["trials"]}
+    tuner = _tune.Tuner(
+        _tune.with_resources(trainable, {"cpu": cpus_per_trial}),
+        param_space={
+            SWEEP_TRIAL_KEY: _tune.grid_search(pending),
+            "base": _tune.sample_from(lambda config: trials[config[SWEEP_TRIAL_KEY]]["config"]),
+            OUT_KEY: _tune.sample_from(
+                lambda config: str(out / trials[config[SWEEP_TRIAL_KEY]]["folder"])
+            ),
+        },
+        run_config=_tune.RunConfig(
+            storage_path=str(out / "ray"),
+            callbacks=[_StoreCallback(writer)],
+            verbose=verbose,
+        ),
+    )
+    tuner.fit()
