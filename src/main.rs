@@ -516,6 +516,79 @@ struct SweepArgs {
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
+    /// Train the trials on Ray instead, through the Python package's igoal.tune.sweep (the
+    /// venv's Python: $IGOAL_VENV, else .venv; it needs ray[tune]): `local` starts a Ray
+    /// instance here, else a cluster's address (`auto`, `ray://HOST:10001`). Same trials,
+    /// same store.
+    #[arg(long, value_name = "ADDRESS", conflicts_with_all = ["jobs", "threads"])]
+    ray: Option<String>,
+}
+
+/// `igoal sweep FILE --ray ADDRESS`: `igoal.tune.sweep` in the venv's Python, then the
+/// store's summary.
+#[cfg(feature = "sweep")]
+fn sweep_on_ray(file: &std::path::Path, args: &SweepArgs, address: &str) -> igoal::Result<()> {
+    // The venv rule of `physics::python::venv_path`, which a build without `python` lacks.
+    let venv = std::env::var_os("IGOAL_VENV")
+        .filter(|venv| !venv.is_empty())
+        .map_or_else(
+            || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv"),
+            std::path::PathBuf::from,
+        );
+    let python = venv.join("bin").join("python");
+    if !python.is_file() {
+        return Err(igoal::Error::Setup {
+            message: format!(
+                "igoal sweep --ray runs igoal.tune.sweep in the venv's Python, and {} does not \
+                 exist: build the venv with `IGOAL_TEST_RAY=1 bash py/setup_venv.sh`, or set \
+                 IGOAL_VENV to one with igoal and ray[tune]",
+                python.display()
+            ),
+        });
+    }
+    let code = "import sys, igoal.tune\n\
+                igoal.tune.sweep(sys.argv[1], sys.argv[2], address=sys.argv[3], \
+                retry_failed=sys.argv[4] == '1', pandas=False)";
+    let exit = std::process::Command::new(&python)
+        .args(["-c", code])
+        .arg(file)
+        .arg(&args.out)
+        .arg(address)
+        .arg(if args.retry_failed { "1" } else { "0" })
+        // Ray's and Tune's messages go to stderr: stdout is the summary (JSON with --json).
+        .stdout(std::io::stderr())
+        .status()
+        .map_err(|error| igoal::Error::io(&python, error))?;
+    if !exit.success() {
+        return Err(igoal::Error::Message(format!(
+            "the sweep on Ray ({} running igoal.tune.sweep) failed ({exit}); its error is \
+             above",
+            python.display()
+        )));
+    }
+    let status = igoal::sweep::status(&args.out, args.top)?;
+    if args.json {
+        print_json(&status);
+    } else {
+        print_sweep_status(&status);
+    }
+    failed_trials(&status.failed, &args.out)
+}
+
+/// An error listing the failed trials of a sweep, if any.
+#[cfg(feature = "sweep")]
+fn failed_trials(failed: &[igoal::sweep::TrialBrief], out: &std::path::Path) -> igoal::Result<()> {
+    if failed.is_empty() {
+        return Ok(());
+    }
+    let ids: Vec<String> = failed.iter().map(|trial| trial.id.to_string()).collect();
+    Err(igoal::Error::Message(format!(
+        "{} trial(s) failed ({}); their errors are in the store (`igoal sweep --status --out \
+         {}`); --retry-failed trains them again",
+        failed.len(),
+        ids.join(", "),
+        out.display()
+    )))
 }
 
 #[cfg(feature = "sweep")]
@@ -535,6 +608,9 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         (Some(file), false) => file,
         (None, false) => unreachable!("clap requires FILE without --status"),
     };
+    if let Some(address) = &args.ray {
+        return sweep_on_ray(file, args, address);
+    }
     let plan = sweep::Sweep::load(file)?;
     let options = SweepOptions {
         jobs: args.jobs,
@@ -578,18 +654,7 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         );
         print_sweep_status(&outcome.status);
     }
-    let failed = &outcome.status.failed;
-    if !failed.is_empty() {
-        let ids: Vec<String> = failed.iter().map(|trial| trial.id.to_string()).collect();
-        return Err(igoal::Error::Message(format!(
-            "{} trial(s) failed ({}); their errors are in the store (`igoal sweep --status \
-             --out {}`); --retry-failed trains them again",
-            failed.len(),
-            ids.join(", "),
-            args.out.display()
-        )));
-    }
-    Ok(())
+    failed_trials(&outcome.status.failed, &args.out)
 }
 
 #[cfg(feature = "sweep")]

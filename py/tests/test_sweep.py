@@ -185,3 +185,18 @@ def test_a_python_sweep_lock_keeps_the_cli_out(tmp_path):
             SweepLock(out)
     # Released: the lock is free for the next sweep.
     SweepLock(out).release()
+
+
+def test_cli_ray_without_a_venv_names_the_setup(tmp_path):
+    binary = _binary()
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(TINY_SWEEP)
+    refused = subprocess.run(
+        [binary, "sweep", str(sweep), "--out", str(tmp_path / "out"), "--ray", "local"],
+        env={**os.environ, "IGOAL_VENV": str(tmp_path / "no-venv")},
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert refused.returncode != 0
+    assert "py/setup_venv.sh" in refused.stderr and "no-venv" in refused.stderr

@@ -118,7 +118,8 @@ def _store_rows(out: Path) -> tuple[list[tuple], list[tuple], list[tuple]]:
 def test_a_sweep_file_on_a_local_ray_gives_the_local_sweep_and_resumes(tmp_path):
     """The same two-trial file through the CLI and through Ray: the same trials (ids,
     resolved configs, seeds) and the same evaluation rows, bit for bit; the CLI reads the
-    Ray store; a killed Ray sweep run again trains only the trial it left running."""
+    Ray store; a killed Ray sweep run again (by `igoal sweep --ray`) trains only the trial
+    it left running."""
     binary = os.environ.get("IGOAL_BIN")
     if not binary or not Path(binary).is_file():
         pytest.skip("IGOAL_BIN does not name the igoal binary (scripts/test.sh sets it)")
@@ -162,22 +163,32 @@ def test_a_sweep_file_on_a_local_ray_gives_the_local_sweep_and_resumes(tmp_path)
         summary = json.loads(status.stdout)
         assert summary["counts"]["done"] == 2 and summary["active"] is None
 
-        # What a kill while trial 1 trains leaves: trial 1 running, its rows not written,
-        # part of its run folder.
-        conn = sqlite3.connect(on_ray / "sweep.sqlite")
-        with conn:
-            conn.execute("UPDATE trials SET status = 'running', attempts = 2 WHERE id = 1")
-            conn.execute("DELETE FROM evals WHERE trial = 1")
-        conn.close()
-        (on_ray / "trials" / "1" / "snapshots").mkdir(exist_ok=True)
-        igoal.tune.sweep(sweep_file, on_ray)
-        ray_trials, ray_attempts, ray_evals = _store_rows(on_ray)
-        assert ray_trials == local_trials
-        assert ray_evals == local_evals
-        assert ray_attempts == [(0, 1), (1, 3)]  # trial 0 not run again
-
-        # Everything done: nothing runs.
-        igoal.tune.sweep(sweep_file, on_ray)
-        assert _store_rows(on_ray)[1] == [(0, 1), (1, 3)]
     finally:
         ray.shutdown()
+
+    # What a kill while trial 1 trains leaves: trial 1 running, its rows not written, part
+    # of its run folder. The CLI's --ray (a Ray instance of its own) resumes it.
+    conn = sqlite3.connect(on_ray / "sweep.sqlite")
+    with conn:
+        conn.execute("UPDATE trials SET status = 'running', attempts = 2 WHERE id = 1")
+        conn.execute("DELETE FROM evals WHERE trial = 1")
+    conn.close()
+    (on_ray / "trials" / "1" / "snapshots").mkdir(exist_ok=True)
+    resumed = subprocess.run(
+        [binary, "sweep", str(sweep_file), "--out", str(on_ray), "--ray", "local", "--json"],
+        env={**os.environ, "IGOAL_VENV": sys.prefix},
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert resumed.returncode == 0, resumed.stderr[-3000:]
+    assert json.loads(resumed.stdout)["counts"]["done"] == 2  # Ray's messages on stderr
+    ray_trials, ray_attempts, ray_evals = _store_rows(on_ray)
+    assert ray_trials == local_trials
+    assert ray_evals == local_evals
+    assert ray_attempts == [(0, 1), (1, 3)]  # trial 0 not run again
+
+    # Everything done: nothing runs (and no Ray starts).
+    igoal.tune.sweep(sweep_file, on_ray)
+    assert _store_rows(on_ray)[1] == [(0, 1), (1, 3)]
+    assert not ray.is_initialized()
