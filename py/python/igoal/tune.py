@@ -224,16 +224,17 @@ def sweep(
     """Runs the sweep file ``path`` on a Ray cluster into the store ``out/sweep.sqlite``:
     what ``igoal sweep FILE --out DIR`` does on one machine.
 
-    The trials are the CLI's: the Rust parser resolves the file (``igoal._native.sweep_plan``),
-    so ids, resolved configs, seeds and overrides are the same, and since a run is a
-    function of its config, so are the curves. Each trial runs through ``trainable`` (its
-    resolved config as ``base``, its run folder ``out/trials/<id>`` as ``out``); the driver
-    (this process) writes the store, with Python's sqlite3 and the schema the CLI uses, and
-    holds the CLI's lock on ``out/sweep.lock`` meanwhile, so ``igoal sweep FILE --status``
-    and ``igoal.load_sweep`` read it, and neither the CLI nor another ``sweep`` writes it at
-    the same time. Run again after a kill, it resumes as the CLI does: trials left running
-    start again from scratch, done ones are skipped (failed ones too, unless
-    ``retry_failed``); a store the CLI started is finished the same way.
+    The trials are the CLI's: the Rust parser resolves the file
+    (``igoal._native.sweep_plan``), so ids, resolved configs, seeds and overrides are the
+    same, and since a run is a function of its config, so are the curves. Each trial runs
+    through ``trainable`` (its resolved config as ``base``, its run folder
+    ``out/trials/<id>`` as ``out``); the driver (this process) writes the store, with
+    Python's sqlite3 and the schema the CLI uses, and holds the CLI's lock on
+    ``out/sweep.lock`` meanwhile, so ``igoal sweep FILE --status`` and ``igoal.load_sweep``
+    read it, and neither the CLI nor another ``sweep`` writes it at the same time. Run
+    again after a kill, it resumes as the CLI does: trials left running start again from
+    scratch, done ones are skipped (failed ones too, unless ``retry_failed``); a store the
+    CLI started is finished the same way.
 
     Args:
         path: the sweep file (``base``, run config keys, ``[grid]``, ``[random]``).
@@ -249,8 +250,8 @@ def sweep(
         pandas: as ``igoal.load_sweep``'s.
 
     Returns:
-        ``igoal.load_sweep(out, pandas=pandas)``: every trial (failed ones with their error) and the
-        evaluation rows of the done ones.
+        ``igoal.load_sweep(out, pandas=pandas)``: every trial (failed ones with their
+        error) and the evaluation rows of the done ones.
 
     Run folders are written on the node that runs each trial, under the same absolute path;
     the store, written by the driver, holds every evaluation row whatever the node.
