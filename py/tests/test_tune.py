@@ -192,3 +192,38 @@ def test_a_sweep_file_on_a_local_ray_gives_the_local_sweep_and_resumes(tmp_path)
     igoal.tune.sweep(sweep_file, on_ray)
     assert _store_rows(on_ray)[1] == [(0, 1), (1, 3)]
     assert not ray.is_initialized()
+
+
+def test_the_store_callback_records_a_failed_trial_and_pickles_without_the_store(tmp_path):
+    """What the driver writes when Tune reports a trial's error (no Ray instance needed):
+    failed, with the error, and none of the rows it reported before failing."""
+    pytest.importorskip("ray.tune", reason="Ray Tune is not installed (pip install 'igoal[tune]')")
+    import pickle
+
+    import igoal
+    import igoal.tune
+    from igoal.sweep import StoreWriter
+
+    sweep_file = tmp_path / "sweep.toml"
+    sweep_file.write_text(SWEEP_FILE)
+    writer = StoreWriter(tmp_path, json.loads(igoal._native.sweep_plan(sweep_file)))
+    callback = igoal.tune._StoreCallback(writer)
+
+    class Trial:
+        config = {"sweep_trial": 1, "base": "...", "out": "..."}
+
+        def get_error(self):
+            return RuntimeError("a worker died")
+
+    trial = Trial()
+    callback.on_trial_start(0, [trial], trial)
+    point = {"seed": 0, "step": 200, **{metric: 0.5 for metric in igoal.sweep.METRICS}}
+    callback.on_trial_result(0, [trial], trial, {"evals": {"0": point}})
+    callback.on_trial_error(0, [trial], trial)
+    writer.close()
+    trials, evals = igoal.load_sweep(tmp_path, pandas=False)
+    assert [(t["status"], t["attempts"]) for t in trials] == [("pending", 0), ("failed", 1)]
+    assert trials[1]["error"] == "a worker died"
+    assert evals == []
+    # Tune pickles its callbacks; the store connection stays behind.
+    assert pickle.loads(pickle.dumps(callback)).writer is None
