@@ -717,15 +717,6 @@ fn taken_snapshot(seed: u64, step: u64) -> PathBuf {
     PathBuf::from(format!("snapshots/seed-{seed}/step-{step}.safetensors"))
 }
 
-/// The last evaluation of each seed.
-pub fn final_points(summary: &RunSummary) -> Vec<Option<EvalPoint>> {
-    summary
-        .runs
-        .iter()
-        .map(|run| run.evals.last().copied())
-        .collect()
-}
-
 // Experiments: variants of a base config, trained one after another, drawn in one figure.
 
 /// The success rate that [`VariantSummary::steps_to_0_9`] waits for.

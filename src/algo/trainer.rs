@@ -590,11 +590,6 @@ impl<B: BatchEnv> Trainer<B> {
         &mut self.env
     }
 
-    /// The evaluation envs.
-    pub fn eval_env_mut(&mut self) -> &mut B {
-        &mut self.eval_env
-    }
-
     pub fn replay(&self) -> &ReplayBuffer<B::Element> {
         &self.buffer
     }

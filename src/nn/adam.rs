@@ -53,11 +53,6 @@ impl Adam {
         &self.config
     }
 
-    /// Changes the learning rate (for schedules) without resetting the moments.
-    pub fn set_learning_rate(&mut self, learning_rate: f32) {
-        self.config.learning_rate = learning_rate;
-    }
-
     /// Number of steps taken so far (the `t` of the bias correction).
     pub fn steps_taken(&self) -> u64 {
         self.step
@@ -127,31 +122,6 @@ fn flush_subnormal(value: f32) -> f32 {
         0.0
     } else {
         value
-    }
-}
-
-/// Plain stochastic gradient descent, `p -= lr * g`: a baseline and a debugging aid.
-#[derive(Clone, Copy, Debug, PartialEq)]
-pub struct Sgd {
-    /// Step size.
-    pub learning_rate: f32,
-}
-
-impl Sgd {
-    /// One update of `network` from `gradients`.
-    ///
-    /// # Panics
-    /// If the gradients do not belong to `network`'s architecture.
-    pub fn step(&self, network: &mut Mlp, gradients: &Gradients) {
-        let parameters = network.parameters_mut();
-        assert_eq!(
-            parameters.len(),
-            gradients.as_slice().len(),
-            "gradient count differs"
-        );
-        for (parameter, &gradient) in parameters.iter_mut().zip(gradients.as_slice()) {
-            *parameter -= self.learning_rate * gradient;
-        }
     }
 }
 
@@ -253,15 +223,5 @@ mod tests {
             "0.9^2000 underflows"
         );
         assert!(network.first_non_finite().is_none());
-    }
-
-    #[test]
-    fn sgd_steps_against_the_gradient() {
-        let mut network = Mlp::new(&[1, 1], 0).unwrap();
-        let before = network.parameters().to_vec();
-        let mut gradients = Gradients::new(&network);
-        gradients.as_mut_slice().copy_from_slice(&[1.0, -2.0]);
-        Sgd { learning_rate: 0.5 }.step(&mut network, &gradients);
-        assert_eq!(network.parameters(), &[before[0] - 0.5, before[1] + 1.0]);
     }
 }

@@ -516,9 +516,7 @@ impl Mlp {
     /// d loss / d Q, turned into d loss / d `[V, A]` as `dV = sum_a dQ_a` and
     /// `dA_a = dQ_a - mean_a' dQ_a'` before the last layer.
     ///
-    /// **Overwrites** `gradients` (no accumulation, no need to zero them first). To sum
-    /// over several batches, backward into a second [`Gradients`] and call
-    /// [`Gradients::accumulate`].
+    /// **Overwrites** `gradients` (no accumulation, no need to zero them first).
     ///
     /// # Panics
     /// If `input` is not `batch` input rows, `output_gradient` is not a whole number of
@@ -897,22 +895,6 @@ impl Gradients {
         self.values.fill(0.0);
     }
 
-    /// Adds `other` into `self`, for summing [`Mlp::backward`] results over several
-    /// batches (backward itself overwrites).
-    ///
-    /// # Panics
-    /// If the two belong to different architectures.
-    pub fn accumulate(&mut self, other: &Gradients) {
-        assert_eq!(
-            self.values.len(),
-            other.values.len(),
-            "gradients of different architectures"
-        );
-        for (sum, &value) in self.values.iter_mut().zip(&other.values) {
-            *sum += value;
-        }
-    }
-
     /// Euclidean norm over all parameters, accumulated in `f64` so that thousands of
     /// small squares do not lose precision.
     ///
@@ -920,7 +902,7 @@ impl Gradients {
     /// parameters of the DQN net (add latency bound); the lanes vectorize, and sixteen
     /// (four AVX2 registers of four `f64`) keep enough adds in flight to hide their
     /// latency (eight took 1.1 us, still latency bound).
-    pub fn global_norm(&self) -> f32 {
+    fn global_norm(&self) -> f32 {
         const SUM_LANES: usize = 16;
         let mut lanes = [0.0f64; SUM_LANES];
         let chunks = self.values.chunks_exact(SUM_LANES);
@@ -937,11 +919,11 @@ impl Gradients {
         (lanes.iter().sum::<f64>() + tail).sqrt() as f32
     }
 
-    /// Scales the gradients so their global norm is at most `max_norm`, like PyTorch's
+    /// The exact clip behind [`clip_to_global_norm`](Self::clip_to_global_norm): scales
+    /// the gradients so their global norm is at most `max_norm`, like PyTorch's
     /// `clip_grad_norm_` (scale `max_norm / (norm + 1e-6)`, applied only when below one).
-    ///
-    /// Returns the norm before clipping, for logging.
-    pub fn clip_global_norm(&mut self, max_norm: f32) -> f32 {
+    /// Returns the norm before clipping.
+    fn clip_global_norm(&mut self, max_norm: f32) -> f32 {
         let norm = self.global_norm();
         let scale = max_norm / (norm + 1e-6);
         if scale < 1.0 {
@@ -952,11 +934,12 @@ impl Gradients {
         norm
     }
 
-    /// [`clip_global_norm`](Self::clip_global_norm) without the norm: the same result bit
-    /// for bit, cheaper when no clipping is due. A single-precision sum of squares (32
-    /// lanes, fused multiply-adds, in registers) bounds the norm first; only when it is not
-    /// clearly below `max_norm` is the exact `f64` norm computed and applied. Returns
-    /// whether it clipped.
+    /// Scales the gradients so their global norm is at most `max_norm`, like PyTorch's
+    /// `clip_grad_norm_` (scale `max_norm / (norm + 1e-6)`, applied only when below one),
+    /// and returns whether it clipped. Cheap when no clipping is due: a single-precision
+    /// sum of squares (32 lanes, fused multiply-adds, in registers) bounds the norm first;
+    /// only when it is not clearly below `max_norm` is the exact `f64` norm computed and
+    /// applied, so the result is the exact clip's bit for bit.
     ///
     /// Why the bound is safe: every term is non-negative, so the single-precision sum is
     /// within a relative `k x 2^-24` of the exact one, `k` the longest chain of additions
@@ -1258,32 +1241,6 @@ mod tests {
         assert_send_sync::<Workspace>();
         assert_send_sync::<InferenceWorkspace>();
         assert_send_sync::<Gradients>();
-    }
-
-    #[test]
-    fn accumulate_sums_two_backward_results() {
-        let network = Mlp::new(&[3, 4, 2], 6).unwrap();
-        let input = sample_input(4, 3, 3);
-        let output_gradient = sample_input(4, 2, 4);
-        let mut workspace = Workspace::new(&network, 4);
-        let mut whole = Gradients::new(&network);
-        network.forward_into(&input, 4, &mut workspace);
-        network.backward(&input, &mut workspace, &output_gradient, &mut whole);
-        let mut sum = Gradients::new(&network);
-        let mut part = Gradients::new(&network);
-        for half in 0..2 {
-            network.forward_into(&input[half * 6..half * 6 + 6], 2, &mut workspace);
-            network.backward(
-                &input[half * 6..half * 6 + 6],
-                &mut workspace,
-                &output_gradient[half * 4..half * 4 + 4],
-                &mut part,
-            );
-            sum.accumulate(&part);
-        }
-        for (&left, &right) in sum.as_slice().iter().zip(whole.as_slice()) {
-            assert!((left - right).abs() < 1e-5, "{left} vs {right}");
-        }
     }
 
     #[test]

@@ -20,7 +20,7 @@
 //! - [`Loss`] (Huber/smooth L1 and mean squared error, mean-reduced like PyTorch), with
 //!   [`Loss::evaluate_selected`] for the DQN case of one taken action per row.
 //! - [`Gradients`] (flat, same layout as the parameters) with global-norm clipping;
-//!   [`Adam`] (PyTorch's formula and defaults) and [`Sgd`].
+//!   [`Adam`] (PyTorch's formula and defaults).
 //! - Target networks: [`Mlp::copy_from`] (hard copy) and [`Mlp::polyak`].
 //! - Snapshots: [`save`], [`load`] and [`load_expect`] write and read safetensors files
 //!   with [`SnapshotMeta`]; see [`snapshot`] for the file contract.
@@ -72,10 +72,10 @@
 //! let loss = Loss::default().evaluate_selected(&q_both[..batch * actions_count], &taken, &targets, &mut q_gradient);
 //! // Back-propagate the s rows only; the s' rows cost nothing.
 //! online.backward(&states_then_next, &mut workspace, &q_gradient, &mut gradients);
-//! let norm_before_clipping = gradients.clip_global_norm(10.0);
+//! gradients.clip_to_global_norm(10.0);
 //! adam.step(&mut online, &gradients);
 //! target.polyak(&online, 0.05)?;
-//! assert!(loss.is_finite() && norm_before_clipping.is_finite());
+//! assert!(loss.is_finite());
 //! # Ok::<(), igoal::nn::NnError>(())
 //! ```
 
@@ -89,7 +89,7 @@ pub mod snapshot;
 
 use std::path::PathBuf;
 
-pub use adam::{Adam, AdamConfig, Sgd};
+pub use adam::{Adam, AdamConfig};
 pub use loss::Loss;
 pub use mlp::{
     Gradients, Head, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows,

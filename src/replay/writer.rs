@@ -74,11 +74,6 @@ impl<E: RowElement> ReplayWriter<E> {
         &self.lengths
     }
 
-    /// Drops every ongoing episode (call after resetting the env).
-    pub fn discard_staged(&mut self) {
-        self.lengths.fill(0);
-    }
-
     /// [`push_step`](Self::push_step) with the outcome read from `env` right after its step.
     pub fn push_env_step<B: BatchEnv<Element = E>>(
         &mut self,
