@@ -36,7 +36,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicU64, Ordering};
 
-use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
+use safetensors::tensor::{Dtype, Metadata, SafeTensorError, SafeTensors, TensorInfo};
 
 use super::{Head, Mlp, NnError};
 
@@ -44,8 +44,6 @@ const FORMAT: &str = "igoal.nn.mlp";
 const FORMAT_VERSION: &str = "1";
 const ACTIVATION: &str = "relu";
 const EXTRA_PREFIX: &str = "extra.";
-/// safetensors refuses headers above 100 MB; anything larger is not a snapshot of ours.
-const MAX_HEADER_BYTES: u64 = 100_000_000;
 
 /// What a snapshot records besides the weights.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -83,10 +81,9 @@ impl SnapshotMeta {
         }
     }
 
-    /// The `__metadata__` entries, sorted by key (so a file's bytes do not depend on hash
-    /// order; see [`encode`]).
-    fn to_header(&self) -> BTreeMap<String, String> {
-        let mut header = BTreeMap::new();
+    /// The `__metadata__` entries ([`encode`] writes them in key order).
+    fn to_header(&self) -> HashMap<String, String> {
+        let mut header = HashMap::new();
         header.insert("format".into(), FORMAT.into());
         header.insert("format_version".into(), FORMAT_VERSION.into());
         header.insert("activation".into(), ACTIVATION.into());
@@ -115,26 +112,26 @@ impl SnapshotMeta {
                 .get(key)
                 .ok_or_else(|| invalid(key, "missing".into()))
         };
-        let format = get("format")?;
-        if format != FORMAT {
-            return Err(invalid(
-                "format",
-                format!("is {format:?}, expected {FORMAT:?}: not an igoal network snapshot"),
-            ));
-        }
-        let version = get("format_version")?;
-        if version != FORMAT_VERSION {
-            return Err(invalid(
+        for (key, expected, hint) in [
+            ("format", FORMAT, "not an igoal network snapshot"),
+            (
                 "format_version",
-                format!("is {version:?}; this build reads version {FORMAT_VERSION}"),
-            ));
-        }
-        let activation = get("activation")?;
-        if activation != ACTIVATION {
-            return Err(invalid(
+                FORMAT_VERSION,
+                "the only version this build reads",
+            ),
+            (
                 "activation",
-                format!("is {activation:?}; only {ACTIVATION:?} is supported"),
-            ));
+                ACTIVATION,
+                "the only activation igoal's networks use",
+            ),
+        ] {
+            let found = get(key)?;
+            if found != expected {
+                return Err(invalid(
+                    key,
+                    format!("is {found:?}, expected {expected:?}: {hint}"),
+                ));
+            }
         }
         let layer_sizes: Vec<usize> =
             serde_json::from_str(get("layer_sizes")?).map_err(|error| {
@@ -223,9 +220,9 @@ pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Resul
             value: network.parameters()[index],
         });
     }
-    let bytes = encode(network, meta).map_err(|reason| NnError::Corrupt {
+    let bytes = encode(network, meta).map_err(|error| NnError::Corrupt {
         path: path.to_path_buf(),
-        reason: format!("could not serialize: {reason}"),
+        reason: format!("could not serialize: {error}"),
     })?;
     write_atomically(path, &bytes)
 }
@@ -294,83 +291,52 @@ fn tensor_at(network: &Mlp, index: usize) -> (String, usize) {
     unreachable!("index {index} is past the parameters")
 }
 
-fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
-    values
-        .iter()
-        .flat_map(|value| value.to_le_bytes())
-        .collect()
-}
-
-/// The file's bytes. The same network and meta always give the same bytes: safetensors
-/// takes the metadata as a `HashMap` and writes it in that map's (per-process random)
-/// order, so the `__metadata__` object is rewritten in place with its keys sorted. The
-/// entries are the same, so the rewrite has the same length and the header stays valid.
-fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, String> {
-    let mut buffers = Vec::with_capacity(2 * network.layer_count());
+/// The file's bytes: safetensors' own header type ([`Metadata`], which checks the offsets),
+/// then the tensors in layer order. The header goes through a `serde_json::Value`, whose
+/// objects are sorted maps: `safetensors::serialize` writes the metadata in its
+/// `HashMap`'s per-process random order, and this way the same network and meta always
+/// give the same bytes.
+fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, SafeTensorError> {
+    let mut data = Vec::with_capacity(size_of_val(network.parameters()));
+    let mut tensors = Vec::with_capacity(2 * network.layer_count());
     for layer in 0..network.layer_count() {
         let (inputs, outputs) = network.layer_shape(layer);
-        buffers.push((
-            weight_name(layer),
-            vec![outputs, inputs],
-            little_endian_bytes(network.weight(layer)),
-        ));
-        buffers.push((
-            bias_name(layer),
-            vec![outputs],
-            little_endian_bytes(network.bias(layer)),
-        ));
+        for (name, shape, values) in [
+            (
+                weight_name(layer),
+                vec![outputs, inputs],
+                network.weight(layer),
+            ),
+            (bias_name(layer), vec![outputs], network.bias(layer)),
+        ] {
+            let start = data.len();
+            data.extend(values.iter().flat_map(|value| value.to_le_bytes()));
+            let data_offsets = (start, data.len());
+            tensors.push((
+                name,
+                TensorInfo {
+                    dtype: Dtype::F32,
+                    shape,
+                    data_offsets,
+                },
+            ));
+        }
     }
-    let mut views = Vec::with_capacity(buffers.len());
-    for (name, shape, bytes) in &buffers {
-        views.push((
-            name.clone(),
-            TensorView::new(Dtype::F32, shape.clone(), bytes).map_err(|error| error.to_string())?,
-        ));
-    }
-    let header = meta.to_header();
-    let unordered: HashMap<String, String> = header.clone().into_iter().collect();
-    let mut bytes =
-        safetensors::serialize(views, Some(unordered)).map_err(|error| error.to_string())?;
-    sort_metadata(&mut bytes, &header)?;
+    let header = Metadata::new(Some(meta.to_header()), tensors)?;
+    let mut header = serde_json::to_vec(&serde_json::to_value(&header)?)?;
+    // The format pads the header with spaces to a multiple of 8 bytes.
+    header.resize(header.len().next_multiple_of(8), b' ');
+    let mut bytes = Vec::with_capacity(8 + header.len() + data.len());
+    bytes.extend((header.len() as u64).to_le_bytes());
+    bytes.extend(header);
+    bytes.extend(data);
     Ok(bytes)
 }
 
-/// Overwrites the `__metadata__` object of serialized safetensors `bytes` with `header`
-/// in key order. safetensors writes the header as `{"__metadata__":{...},<tensors>}` after
-/// its 8-byte length; the object found there must hold exactly `header`'s entries.
-fn sort_metadata(bytes: &mut [u8], header: &BTreeMap<String, String>) -> Result<(), String> {
-    const PREFIX: &[u8] = b"{\"__metadata__\":";
-    let sorted = serde_json::to_string(header).map_err(|error| error.to_string())?;
-    let start = 8 + PREFIX.len();
-    let end = start + sorted.len();
-    let unexpected = || "safetensors wrote an unexpected metadata layout".to_string();
-    if bytes.len() < end || &bytes[8..start] != PREFIX {
-        return Err(unexpected());
-    }
-    let written: BTreeMap<String, String> =
-        serde_json::from_slice(&bytes[start..end]).map_err(|_| unexpected())?;
-    if &written != header {
-        return Err(unexpected());
-    }
-    bytes[start..end].copy_from_slice(sorted.as_bytes());
-    Ok(())
-}
-
 fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
-    let corrupt = |reason: String| NnError::Corrupt {
-        path: path.to_path_buf(),
-        reason,
-    };
-    check_length(path, bytes)?;
-    let tensors = SafeTensors::deserialize(bytes).map_err(|error| match error {
-        SafeTensorError::MetadataIncompleteBuffer => {
-            corrupt("the tensor data does not end where the header says (trailing bytes)".into())
-        }
-        other => corrupt(format!("not a valid safetensors file: {other}")),
-    })?;
-    let (_, header) = SafeTensors::read_metadata(bytes)
-        .map_err(|error| corrupt(format!("not a valid safetensors file: {error}")))?;
-    let header = header
+    let (header_length, header) =
+        SafeTensors::read_metadata(bytes).map_err(|error| read_error(path, bytes, error))?;
+    let entries = header
         .metadata()
         .as_ref()
         .ok_or_else(|| NnError::InvalidMetadata {
@@ -378,7 +344,7 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
             key: "__metadata__".into(),
             reason: "missing: the file was not written by igoal's nn::save".into(),
         })?;
-    let meta = SnapshotMeta::from_header(path, header)?;
+    let meta = SnapshotMeta::from_header(path, entries)?;
     // Check the declared architecture against the bytes present before allocating for it:
     // a damaged header claiming [1e12, 1e12] must be an error, not an allocation abort.
     let file_bytes = bytes.len();
@@ -402,120 +368,118 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
             key: "layer_sizes".into(),
             reason: error.to_string(),
         })?;
-    let sizes = meta.layer_sizes.clone();
+    // `read_metadata` checked that the tensors tile the data after the header exactly.
+    let data = &bytes[8 + header_length..];
     let mut expected_names = Vec::with_capacity(2 * network.layer_count());
     for layer in 0..network.layer_count() {
         let (inputs, outputs) = network.layer_shape(layer);
-        let name = weight_name(layer);
+        let (weight, bias) = (weight_name(layer), bias_name(layer));
+        let file = (&header, data);
         read_tensor(
             path,
-            &tensors,
-            &name,
+            file,
+            &weight,
             &[outputs, inputs],
             network.weight_mut(layer),
         )?;
-        expected_names.push(name);
-        let name = bias_name(layer);
-        read_tensor(path, &tensors, &name, &[outputs], network.bias_mut(layer))?;
-        expected_names.push(name);
+        read_tensor(path, file, &bias, &[outputs], network.bias_mut(layer))?;
+        expected_names.extend([weight, bias]);
     }
-    let mut names = tensors.names();
-    names.sort_unstable();
-    if let Some(extra) = names
+    if let Some(extra) = header
+        .offset_keys()
         .into_iter()
-        .find(|name| !expected_names.iter().any(|expected| expected == name))
+        .find(|name| !expected_names.contains(name))
     {
         return Err(NnError::UnexpectedTensor {
             path: path.to_path_buf(),
-            tensor: extra.to_string(),
-            layer_sizes: sizes,
+            tensor: extra,
+            layer_sizes: meta.layer_sizes,
         });
     }
     Ok((network, meta))
 }
 
-/// Tells a truncated file (header or data cut short) from other damage, because the fix
-/// differs: a truncated file is usually an interrupted copy that can be fetched again.
-fn check_length(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
-    let actual = bytes.len() as u64;
-    let truncated = |expected: u64| NnError::Truncated {
+/// The error for a file safetensors refuses. A truncated file (header or data cut short)
+/// is told from other damage because the fix differs: it is usually an interrupted copy
+/// that can be fetched again.
+fn read_error(path: &Path, bytes: &[u8], error: SafeTensorError) -> NnError {
+    let truncated = |expected_bytes: usize| NnError::Truncated {
         path: path.to_path_buf(),
-        expected_bytes: expected,
-        actual_bytes: actual,
+        expected_bytes: expected_bytes as u64,
+        actual_bytes: bytes.len() as u64,
     };
-    let Some(length_bytes) = bytes.first_chunk::<8>() else {
-        return Err(truncated(8));
-    };
-    let header_length = u64::from_le_bytes(*length_bytes);
-    if header_length > MAX_HEADER_BYTES {
-        return Err(NnError::Corrupt {
+    let header_end = bytes
+        .first_chunk::<8>()
+        .and_then(|length| usize::try_from(u64::from_le_bytes(*length)).ok())
+        .and_then(|length| length.checked_add(8));
+    match (error, header_end) {
+        (SafeTensorError::HeaderTooSmall, _) => truncated(8),
+        (SafeTensorError::InvalidHeaderLength, Some(header_end)) => truncated(header_end),
+        // The header is valid but the data is shorter or longer than it says; only the
+        // header's own data length tells which.
+        (SafeTensorError::MetadataIncompleteBuffer, Some(header_end)) => {
+            let data_end = bytes
+                .get(8..header_end)
+                .and_then(|header| serde_json::from_slice::<Metadata>(header).ok())
+                .map(|header| header_end + header.data_len());
+            match data_end {
+                Some(data_end) if bytes.len() < data_end => truncated(data_end),
+                _ => NnError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason: "the tensor data does not end where the header says (trailing \
+                             bytes)"
+                        .into(),
+                },
+            }
+        }
+        (other, _) => NnError::Corrupt {
             path: path.to_path_buf(),
-            reason: format!(
-                "header length field says {header_length} bytes: this is not a safetensors file"
-            ),
-        });
+            reason: format!("not a valid safetensors file: {other}"),
+        },
     }
-    let data_start = 8 + header_length;
-    if actual < data_start {
-        return Err(truncated(data_start));
-    }
-    // The header parses on its own; find where the last tensor ends.
-    let header: serde_json::Value = serde_json::from_slice(&bytes[8..data_start as usize])
-        .map_err(|error| NnError::Corrupt {
-            path: path.to_path_buf(),
-            reason: format!("header is not valid JSON: {error}"),
-        })?;
-    let data_end = header
-        .as_object()
-        .into_iter()
-        .flat_map(|entries| entries.values())
-        .filter_map(|entry| entry.get("data_offsets")?.get(1)?.as_u64())
-        .max()
-        .unwrap_or(0);
-    if actual < data_start.saturating_add(data_end) {
-        return Err(truncated(data_start.saturating_add(data_end)));
-    }
-    Ok(())
 }
 
+/// Checks tensor `name`'s dtype and shape and reads it into `destination`, refusing
+/// non-finite values.
 fn read_tensor(
     path: &Path,
-    tensors: &SafeTensors<'_>,
+    (header, data): (&Metadata, &[u8]),
     name: &str,
     shape: &[usize],
     destination: &mut [f32],
 ) -> Result<(), NnError> {
-    let view = tensors.tensor(name).map_err(|_| NnError::MissingTensor {
-        path: path.to_path_buf(),
-        tensor: name.to_string(),
-    })?;
-    if view.dtype() != Dtype::F32 {
+    let (path, tensor) = (path.to_path_buf(), name.to_string());
+    let Some(info) = header.info(name) else {
+        return Err(NnError::MissingTensor { path, tensor });
+    };
+    if info.dtype != Dtype::F32 {
+        let found = format!("{:?}", info.dtype);
         return Err(NnError::WrongDtype {
-            path: path.to_path_buf(),
-            tensor: name.to_string(),
-            found: format!("{:?}", view.dtype()),
+            path,
+            tensor,
+            found,
         });
     }
-    if view.shape() != shape {
+    if info.shape != shape {
+        let (expected, found) = (shape.to_vec(), info.shape.clone());
         return Err(NnError::ShapeMismatch {
-            path: path.to_path_buf(),
-            tensor: name.to_string(),
-            expected: shape.to_vec(),
-            found: view.shape().to_vec(),
+            path,
+            tensor,
+            expected,
+            found,
         });
     }
-    for (index, (value, chunk)) in destination
-        .iter_mut()
-        .zip(view.data().chunks_exact(4))
-        .enumerate()
-    {
-        *value = f32::from_le_bytes(chunk.try_into().expect("chunks of four bytes"));
-        if !value.is_finite() {
+    let (start, end) = info.data_offsets;
+    let values = data[start..end].chunks_exact(size_of::<f32>());
+    for (index, (slot, value)) in destination.iter_mut().zip(values).enumerate() {
+        *slot = f32::from_le_bytes(value.try_into().expect("chunks of four bytes"));
+        if !slot.is_finite() {
+            let value = *slot;
             return Err(NnError::NonFiniteWeight {
-                path: path.to_path_buf(),
-                tensor: name.to_string(),
+                path,
+                tensor,
                 index,
-                value: *value,
+                value,
             });
         }
     }
@@ -570,6 +534,7 @@ fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
 mod tests {
     use super::super::InferenceWorkspace;
     use super::*;
+    use safetensors::tensor::TensorView;
 
     fn scratch_directory(name: &str) -> PathBuf {
         let directory = std::env::temp_dir().join(format!(
@@ -611,7 +576,7 @@ mod tests {
     /// Re-encodes the sample with a custom tensor list and header.
     fn custom_file(
         tensors: Vec<(&str, Vec<usize>, Dtype, Vec<u8>)>,
-        header: Option<BTreeMap<String, String>>,
+        header: Option<HashMap<String, String>>,
     ) -> Vec<u8> {
         let views: Vec<(String, TensorView<'_>)> = tensors
             .iter()
@@ -622,7 +587,14 @@ mod tests {
                 )
             })
             .collect();
-        safetensors::serialize(views, header.map(|header| header.into_iter().collect())).unwrap()
+        safetensors::serialize(views, header).unwrap()
+    }
+
+    fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
+        values
+            .iter()
+            .flat_map(|value| value.to_le_bytes())
+            .collect()
     }
 
     fn sample_tensors() -> Vec<(&'static str, Vec<usize>, Dtype, Vec<u8>)> {
