@@ -251,7 +251,7 @@ pub fn bench_physics_bridge(
     }
     let mut raw = crate::physics::RawKernelLoop::new(backend, num_envs)?;
     let options = EnvOptions {
-        backend: Some(backend.name().into()),
+        backend: Some(backend.to_string()),
         ..EnvOptions::default()
     };
     let mut env = registry::make_clevr_play("clevr-play", num_envs, &options)?;
@@ -275,7 +275,7 @@ pub fn bench_physics_bridge(
     }
     let rate = |seconds: f64| (num_envs * steps) as f64 / seconds;
     Ok(BridgeBenchReport {
-        backend: backend.name().into(),
+        backend: backend.to_string(),
         num_envs,
         steps_per_round: steps,
         rounds,

@@ -16,6 +16,7 @@
 //! - [`sweep`]: hyperparameter sweeps (grid and random draws over a base config) into a
 //!   resumable SQLite store.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
+//! - [`names`]: the one spelling of every config enum's names (CLI, TOML, errors).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
 
@@ -24,6 +25,7 @@ pub mod bench;
 pub mod env;
 pub mod error;
 pub mod experiment;
+pub mod names;
 pub mod nn;
 #[cfg(feature = "python")]
 pub mod physics;

@@ -303,7 +303,7 @@ fn bad_experiments_are_named_errors() {
     );
     check(
         "[[variants]]\nname = \"A\"\nalgo = \"igoal\"\nigoal.mode = \"all\"\n",
-        &["variant `A`", "unknown variant `all`"],
+        &["variant `A`", "`all` is not one of latest, pool, control"],
     );
     check(
         "[[variants]]\nname = \"A\"\ndqn.gamma = 1.5\n",

@@ -15,6 +15,7 @@ use igoal::env::{
     Encoding, MirroredBatch,
 };
 use igoal::experiment::{self, Experiment, RunConfig};
+use igoal::names::ConfigName;
 use igoal::nn::{InferenceWorkspace, Mlp};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -245,7 +246,7 @@ fn igoal_latest_snapshots_every_h_steps() {
 #[test]
 fn igoal_modes_train_and_keep_their_snapshots() {
     let dir = temp_dir("igoal-modes");
-    for mode in IgoalMode::ALL {
+    for &mode in IgoalMode::all() {
         let mut config = quick(Algo::Igoal, 800);
         config.igoal.mode = mode;
         config.seeds = 1;

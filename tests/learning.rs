@@ -4,6 +4,7 @@
 use igoal::algo::{Algo, DqnConfig};
 use igoal::env::Adversary;
 use igoal::experiment::{self, RunConfig};
+use igoal::names::ConfigName;
 use igoal::nn;
 
 fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
@@ -73,7 +74,7 @@ fn split_over_two_threads(algo: Algo) -> RunConfig {
 
 #[test]
 fn same_seed_same_curve_with_one_and_two_threads() {
-    for algo in Algo::ALL {
+    for &algo in Algo::all() {
         let config = split_over_two_threads(algo);
         let (one, two) = (run_on(1, &config), run_on(2, &config));
         for (a, b) in one.runs.iter().zip(&two.runs) {
@@ -170,7 +171,7 @@ fn bad_configs_are_named_errors() {
     check("algo = \"igoal\"\n[igoal]\nbase = \"igoal\"", "igoal.base");
     check(
         "algo = \"igoal\"\n[igoal]\nmode = \"newest\"",
-        "unknown variant `newest`",
+        "`newest` is not one of latest, pool, control",
     );
     check(
         "algo = \"igoal\"\n[env_options]\nadversary = \"random\"",

@@ -6,6 +6,7 @@ use proptest::prelude::*;
 use igoal::algo::{Algo, IgoalMode, LossKind, TargetUpdate};
 use igoal::env::{Adversary, AntiGoal, Encoding};
 use igoal::experiment::{self, RunConfig};
+use igoal::names::ConfigName;
 use igoal::replay::{GoalStrategy, MixIn, Ramp};
 
 /// One random config on a tiny budget (the knobs a sweep turns).
@@ -41,7 +42,7 @@ fn config(
             "bitflip:70",
         ][env]
             .into(),
-        algo: Algo::ALL[algo],
+        algo: Algo::all()[algo],
         seeds,
         steps,
         num_envs,
@@ -49,7 +50,7 @@ fn config(
     };
     // Combinations the validator refuses by design are drawn rarely, so most cases train:
     // BitFlip has no adversary slot, and IGOAL brings its own.
-    let adversary = if env >= 3 || Algo::ALL[algo] == Algo::Igoal {
+    let adversary = if env >= 3 || Algo::all()[algo] == Algo::Igoal {
         0
     } else {
         adversary
@@ -95,7 +96,7 @@ fn config(
         MixIn::Linear(Ramp::Increasing),
         MixIn::Linear(Ramp::Decreasing),
     ][mu];
-    config.igoal.mode = IgoalMode::ALL[igoal_mode];
+    config.igoal.mode = IgoalMode::all()[igoal_mode];
     config.igoal.interval = igoal_interval;
     config.eval.interval = eval_interval;
     config.eval.episodes = eval_episodes;

@@ -19,6 +19,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
+use crate::names::ConfigName;
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,
@@ -27,8 +28,21 @@ use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
 
 /// How the target network follows the online one.
-#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum TargetUpdate {
     /// Hard copy every `target_update_interval` env steps (the paper on DigitFlip).
     Hard,
@@ -37,11 +51,32 @@ pub enum TargetUpdate {
 }
 
 /// Which regression loss the TD targets use.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum LossKind {
     Huber,
     Mse,
+}
+
+impl ConfigName for TargetUpdate {
+    const PARAMETER: &'static str = "dqn.target_update";
+}
+
+impl ConfigName for LossKind {
+    const PARAMETER: &'static str = "dqn.loss";
 }
 
 /// Double DQN hyperparameters. Defaults are the paper's (its appendix: stable-baselines'

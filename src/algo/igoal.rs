@@ -25,6 +25,7 @@ use super::trainer::{SeedRun, Trainer, TrainerConfig};
 use super::{Algo, EvalPoint};
 use crate::env::BatchEnv;
 use crate::error::{Error, Result};
+use crate::names::ConfigName;
 use crate::nn::Mlp;
 use crate::rng::StreamKey;
 
@@ -32,8 +33,22 @@ use crate::rng::StreamKey;
 const CONTROL_TAG: u64 = 0xC0_7201;
 
 /// Who the IGOAL agent trains against.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum IgoalMode {
     /// The newest snapshot of the agent (the paper).
     #[default]
@@ -45,37 +60,8 @@ pub enum IgoalMode {
     Control,
 }
 
-impl IgoalMode {
-    pub const ALL: [IgoalMode; 3] = [IgoalMode::Latest, IgoalMode::Pool, IgoalMode::Control];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            IgoalMode::Latest => "latest",
-            IgoalMode::Pool => "pool",
-            IgoalMode::Control => "control",
-        }
-    }
-}
-
-impl std::fmt::Display for IgoalMode {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for IgoalMode {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        IgoalMode::ALL
-            .into_iter()
-            .find(|mode| mode.name() == text)
-            .ok_or_else(|| {
-                Error::parameter(
-                    "igoal.mode",
-                    format!("`{text}` is not one of latest, pool, control"),
-                )
-            })
-    }
+impl ConfigName for IgoalMode {
+    const PARAMETER: &'static str = "igoal.mode";
 }
 
 /// The `[igoal]` table of a run config.

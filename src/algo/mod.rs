@@ -20,9 +20,6 @@ pub mod policy;
 pub mod rnd;
 pub mod trainer;
 
-use std::fmt;
-use std::str::FromStr;
-
 pub use dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
 pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
@@ -30,11 +27,26 @@ pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};
 pub use rnd::{Rnd, RndConfig};
 pub use trainer::{SeedRun, Trainer, TrainerConfig, train, train_observed};
 
-use crate::error::{Error, Result};
+use crate::error::Error;
+use crate::names::{ConfigName, not_one_of};
 
 /// The relabelling algorithm of a run.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "kebab-case")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum Algo {
     /// Hindsight Experience Replay: uniform relabelling.
     #[default]
@@ -49,17 +61,6 @@ pub enum Algo {
 }
 
 impl Algo {
-    pub const ALL: [Algo; 4] = [Algo::Her, Algo::Eher, Algo::CherRnd, Algo::Igoal];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            Algo::Her => "her",
-            Algo::Eher => "eher",
-            Algo::CherRnd => "cher-rnd",
-            Algo::Igoal => "igoal",
-        }
-    }
-
     /// The name in figures and legends.
     pub fn label(self) -> &'static str {
         match self {
@@ -71,28 +72,17 @@ impl Algo {
     }
 }
 
-impl fmt::Display for Algo {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
+impl ConfigName for Algo {
+    const PARAMETER: &'static str = "algo";
 
-impl FromStr for Algo {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        if let Some(algo) = Algo::ALL.into_iter().find(|algo| algo.name() == text) {
-            return Ok(algo);
-        }
-        match text {
-            "cher" => Err(Error::parameter(
+    fn unknown(text: &str) -> Error {
+        if text == "cher" {
+            return Error::parameter(
                 "algo",
                 "`cher` is ambiguous (Fang et al.'s curriculum-guided HER is also CHER); the \
                  paper's RND-scored variant is `cher-rnd`",
-            )),
-            _ => Err(Error::parameter(
-                "algo",
-                format!("`{text}` is not one of her, eher, cher-rnd, igoal"),
-            )),
+            );
         }
+        not_one_of::<Algo>(text)
     }
 }

@@ -14,10 +14,25 @@ use std::str::FromStr;
 
 use super::{RowCodec, RowElement};
 use crate::error::{Error, Result};
+use crate::names::ConfigName;
 
 /// Which adversary acts after the agent.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum AdversaryKind {
     /// No adversary: the agent acts alone.
     #[default]
@@ -30,43 +45,8 @@ pub enum AdversaryKind {
     Policy,
 }
 
-impl AdversaryKind {
-    pub const ALL: [AdversaryKind; 4] = [
-        AdversaryKind::None,
-        AdversaryKind::Random,
-        AdversaryKind::Competent,
-        AdversaryKind::Policy,
-    ];
-
-    pub fn name(self) -> &'static str {
-        match self {
-            AdversaryKind::None => "none",
-            AdversaryKind::Random => "random",
-            AdversaryKind::Competent => "competent",
-            AdversaryKind::Policy => "policy",
-        }
-    }
-}
-
-impl fmt::Display for AdversaryKind {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for AdversaryKind {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        AdversaryKind::ALL
-            .into_iter()
-            .find(|kind| kind.name() == text)
-            .ok_or_else(|| {
-                Error::parameter(
-                    "adversary",
-                    format!("`{text}` is not one of none, random, competent, policy"),
-                )
-            })
-    }
+impl ConfigName for AdversaryKind {
+    const PARAMETER: &'static str = "adversary";
 }
 
 /// The adversary a run asks for: a built-in kind, or frozen networks from disk. This is
@@ -150,12 +130,10 @@ impl FromStr for Adversary {
         text.parse::<AdversaryKind>()
             .map(Adversary::from)
             .map_err(|_| {
+                let kinds = <AdversaryKind as strum::VariantNames>::VARIANTS.join(", ");
                 Error::parameter(
                     "adversary",
-                    format!(
-                        "`{text}` is not one of none, random, competent, policy, \
-                         snapshot:FILE, pool:DIR"
-                    ),
+                    format!("`{text}` is not one of {kinds}, snapshot:FILE, pool:DIR"),
                 )
             })
     }
@@ -175,8 +153,22 @@ impl From<Adversary> for String {
 }
 
 /// Where a competent DigitFlip adversary drives each digit.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum AntiGoal {
     /// `(g + 1) mod (r + 1)`: under increment-only flips the agent is then `r` flips from
     /// every digit, the farthest possible.
@@ -186,27 +178,8 @@ pub enum AntiGoal {
     Halfway,
 }
 
-impl AntiGoal {
-    pub fn name(self) -> &'static str {
-        match self {
-            AntiGoal::Farthest => "farthest",
-            AntiGoal::Halfway => "halfway",
-        }
-    }
-}
-
-impl FromStr for AntiGoal {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        match text {
-            "farthest" => Ok(AntiGoal::Farthest),
-            "halfway" => Ok(AntiGoal::Halfway),
-            _ => Err(Error::parameter(
-                "anti-goal",
-                format!("`{text}` is not one of farthest, halfway"),
-            )),
-        }
-    }
+impl ConfigName for AntiGoal {
+    const PARAMETER: &'static str = "anti-goal";
 }
 
 /// The batch a policy adversary acts on: mirrored compact rows of every env.

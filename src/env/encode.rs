@@ -3,51 +3,38 @@
 //! Encoders write straight into the learner's `f32` batch buffer, one `[observation | goal]`
 //! row per sample, with no intermediate allocation.
 
-use std::fmt;
-use std::str::FromStr;
-
-use crate::error::{Error, Result};
+use crate::error::Error;
+use crate::names::ConfigName;
 
 /// How compact rows are turned into network inputs.
 #[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
 )]
-#[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum Encoding {
     /// Each integer becomes a one-hot block over its range (the paper's encoding).
     #[default]
+    #[strum(to_string = "one-hot", serialize = "onehot")]
     OneHot,
     /// Each integer is written as its value, as a float.
     Raw,
 }
 
-impl Encoding {
-    pub fn name(self) -> &'static str {
-        match self {
-            Encoding::OneHot => "one-hot",
-            Encoding::Raw => "raw",
-        }
-    }
-}
-
-impl fmt::Display for Encoding {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Encoding {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        match text {
-            "one-hot" | "onehot" => Ok(Encoding::OneHot),
-            "raw" => Ok(Encoding::Raw),
-            _ => Err(Error::parameter(
-                "encoding",
-                format!("`{text}` is not one of one-hot, raw"),
-            )),
-        }
-    }
+impl ConfigName for Encoding {
+    const PARAMETER: &'static str = "encoding";
 }
 
 /// Writes one-hot blocks of width `width` for each value of `values` into `out`, which must

@@ -24,13 +24,11 @@ pub mod kernel;
 pub mod python;
 mod raw_loop;
 
-use std::fmt;
-use std::str::FromStr;
-
 pub use kernel::{Attached, KernelConfig, PhysicsKernel, StateArrays};
 pub use raw_loop::RawKernelLoop;
 
-use crate::error::{Error, Result};
+use crate::error::Error;
+use crate::names::ConfigName;
 
 /// Positions per env in `qpos` (player x, y, then five spheres' x, y).
 pub const NQ: usize = 12;
@@ -49,9 +47,22 @@ pub const VMAX: f64 = 0.6;
 
 /// Which physics engine steps the scene (`kernels/README.md`, "backends").
 #[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
 )]
-#[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum Backend {
     /// MuJoCo's C engine, batched on a thread pool (`mujoco.batch`): the CPU default.
     #[default]
@@ -62,36 +73,6 @@ pub enum Backend {
     Warp,
 }
 
-impl Backend {
-    pub const ALL: [Backend; 3] = [Backend::Mujoco, Backend::Mjx, Backend::Warp];
-
-    /// The name `make_kernel` takes.
-    pub fn name(self) -> &'static str {
-        match self {
-            Backend::Mujoco => "mujoco",
-            Backend::Mjx => "mjx",
-            Backend::Warp => "warp",
-        }
-    }
-}
-
-impl fmt::Display for Backend {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for Backend {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        Backend::ALL
-            .into_iter()
-            .find(|backend| backend.name() == text)
-            .ok_or_else(|| {
-                Error::parameter(
-                    "physics backend",
-                    format!("`{text}` is not one of mujoco, mjx, warp"),
-                )
-            })
-    }
+impl ConfigName for Backend {
+    const PARAMETER: &'static str = "physics backend";
 }

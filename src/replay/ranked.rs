@@ -34,6 +34,7 @@ use super::buffer::{ReplayBuffer, SampledTransitions};
 use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
 use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
+use crate::names::ConfigName;
 use crate::rng::Stream;
 
 /// The mix-in probability `mu(t)` of Algorithm 1: how often a pick is uniform instead of
@@ -47,13 +48,30 @@ pub enum MixIn {
 }
 
 /// A linear mix-in schedule over the run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum Ramp {
     /// `mu(t) = t / steps`.
     Increasing,
     /// `mu(t) = 1 - t / steps`.
     Decreasing,
+}
+
+impl ConfigName for Ramp {
+    const PARAMETER: &'static str = "relabel.mu";
 }
 
 impl Default for MixIn {
@@ -92,15 +110,17 @@ impl std::str::FromStr for MixIn {
     type Err = Error;
     /// `0.5`, `increasing` or `decreasing` (the CLI's `--mu`).
     fn from_str(text: &str) -> Result<Self> {
-        let mu = match text.trim() {
-            "increasing" => MixIn::Linear(Ramp::Increasing),
-            "decreasing" => MixIn::Linear(Ramp::Decreasing),
-            number => MixIn::Constant(number.parse().map_err(|_| {
-                Error::parameter(
+        let text = text.trim();
+        let mu = match (text.parse(), text.parse()) {
+            (Ok(ramp), _) => MixIn::Linear(ramp),
+            (_, Ok(mu)) => MixIn::Constant(mu),
+            _ => {
+                let ramps = <Ramp as strum::VariantNames>::VARIANTS.join(", ");
+                return Err(Error::parameter(
                     "relabel.mu",
-                    format!("`{text}` is not a number in [0, 1], increasing or decreasing"),
-                )
-            })?),
+                    format!("`{text}` is not a number in [0, 1] nor one of {ramps}"),
+                ));
+            }
         };
         mu.validate()?;
         Ok(mu)
@@ -111,8 +131,7 @@ impl fmt::Display for MixIn {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
             MixIn::Constant(mu) => write!(f, "{mu}"),
-            MixIn::Linear(Ramp::Increasing) => f.write_str("increasing"),
-            MixIn::Linear(Ramp::Decreasing) => f.write_str("decreasing"),
+            MixIn::Linear(ramp) => write!(f, "{ramp}"),
         }
     }
 }

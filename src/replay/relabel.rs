@@ -12,22 +12,34 @@
 //! A transition is relabelled with probability `k / (k + 1)` (HER's k = 4 gives 0.8, SB3's
 //! `her_ratio`); the others get an empty candidate range and keep their original goal.
 
-use std::fmt;
 use std::ops::Range;
-use std::str::FromStr;
 
 use super::batch::LearnerBatch;
 use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
 use super::ranked::{MixIn, PairScorer};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
+use crate::names::ConfigName;
 use crate::rng::Stream;
 
 /// Which achieved goals are candidates for relabelling a transition.
 #[derive(
-    Clone, Copy, Debug, Default, PartialEq, Eq, Hash, serde::Serialize, serde::Deserialize,
+    Clone,
+    Copy,
+    Debug,
+    Default,
+    PartialEq,
+    Eq,
+    Hash,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
 )]
-#[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum GoalStrategy {
     /// Goals achieved later in the same episode (HER's best strategy).
     #[default]
@@ -40,16 +52,11 @@ pub enum GoalStrategy {
     None,
 }
 
-impl GoalStrategy {
-    pub fn name(self) -> &'static str {
-        match self {
-            GoalStrategy::Future => "future",
-            GoalStrategy::Final => "final",
-            GoalStrategy::Episode => "episode",
-            GoalStrategy::None => "none",
-        }
-    }
+impl ConfigName for GoalStrategy {
+    const PARAMETER: &'static str = "relabelling strategy";
+}
 
+impl GoalStrategy {
     /// The candidate steps (half-open) of transition `step` of an episode of `episode_len`
     /// transitions.
     pub fn candidate_steps(self, step: u32, episode_len: u32) -> Range<u32> {
@@ -58,28 +65,6 @@ impl GoalStrategy {
             GoalStrategy::Final => episode_len..episode_len + 1,
             GoalStrategy::Episode => 1..episode_len + 1,
             GoalStrategy::None => 0..0,
-        }
-    }
-}
-
-impl fmt::Display for GoalStrategy {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl FromStr for GoalStrategy {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        match text {
-            "future" => Ok(GoalStrategy::Future),
-            "final" => Ok(GoalStrategy::Final),
-            "episode" => Ok(GoalStrategy::Episode),
-            "none" => Ok(GoalStrategy::None),
-            _ => Err(Error::parameter(
-                "relabelling strategy",
-                format!("`{text}` is not one of future, final, episode, none"),
-            )),
         }
     }
 }

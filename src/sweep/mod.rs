@@ -60,6 +60,7 @@ pub use store::{
 use crate::env::parallel::rayon_pool;
 use crate::error::{Error, Result};
 use crate::experiment::{self, RunSummary, metric_values};
+use crate::names::ConfigName;
 
 /// The lock file inside a sweep's output folder.
 pub const LOCK_FILE: &str = "sweep.lock";
@@ -253,12 +254,12 @@ fn summarise(store: &Store, dir: &Path, top: usize, active: Option<String>) -> R
         ))
     })?;
     let records = store.trials()?;
-    let mut counts: BTreeMap<&'static str, usize> = TrialStatus::ALL
-        .into_iter()
-        .map(|status| (status.as_str(), 0))
+    let mut counts: BTreeMap<&'static str, usize> = TrialStatus::all()
+        .iter()
+        .map(|status| (status.name(), 0))
         .collect();
     for record in &records {
-        *counts.entry(record.status.as_str()).or_default() += 1;
+        *counts.entry(record.status.name()).or_default() += 1;
     }
     let brief = |record: &TrialRecord| TrialBrief {
         id: record.id,

@@ -10,6 +10,7 @@ use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, pa
 use super::file::Sweep;
 use crate::error::{Error, Result};
 use crate::experiment::SEED_METRICS;
+use crate::names::ConfigName;
 
 /// The store's tables (`src/sweep/schema.sql`; the Python door reads the same file).
 pub const SCHEMA: &str = include_str!("schema.sql");
@@ -21,8 +22,21 @@ pub const SCHEMA_VERSION: i32 = 1;
 pub const STORE_FILE: &str = "sweep.sqlite";
 
 /// Where a trial stands.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(
+    Clone,
+    Copy,
+    Debug,
+    PartialEq,
+    Eq,
+    strum::Display,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantArray,
+    strum::VariantNames,
+    serde_with::SerializeDisplay,
+    serde_with::DeserializeFromStr,
+)]
+#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
 pub enum TrialStatus {
     Pending,
     Running,
@@ -30,28 +44,8 @@ pub enum TrialStatus {
     Failed,
 }
 
-impl TrialStatus {
-    pub const ALL: [TrialStatus; 4] = [
-        TrialStatus::Pending,
-        TrialStatus::Running,
-        TrialStatus::Done,
-        TrialStatus::Failed,
-    ];
-
-    pub fn as_str(self) -> &'static str {
-        match self {
-            TrialStatus::Pending => "pending",
-            TrialStatus::Running => "running",
-            TrialStatus::Done => "done",
-            TrialStatus::Failed => "failed",
-        }
-    }
-
-    fn parse(text: &str) -> Option<TrialStatus> {
-        TrialStatus::ALL
-            .into_iter()
-            .find(|status| status.as_str() == text)
-    }
+impl ConfigName for TrialStatus {
+    const PARAMETER: &'static str = "trial status";
 }
 
 /// The sweep row: the file the store was made from.
@@ -288,9 +282,9 @@ impl Store {
         let rows = self.db(rows.and_then(|rows| rows.collect::<rusqlite::Result<Vec<_>>>()))?;
         rows.into_iter()
             .map(|(status, mut record)| {
-                record.status = TrialStatus::parse(&status).ok_or_else(|| {
+                record.status = status.parse().map_err(|error| {
                     Error::Message(format!(
-                        "{}: trial {} has status `{status}`",
+                        "{}: trial {}: {error}",
                         self.path.display(),
                         record.id
                     ))
