@@ -327,7 +327,7 @@ impl QAgent {
         step: u64,
     ) -> Result<f32> {
         let rows = batch.len();
-        let actions_count = self.num_actions;
+        let num_actions = self.num_actions;
         // One forward over [s; s'] (contiguous in the batch) serves both the loss and the
         // next-action argmax.
         let q_both = self.online.forward_into(
@@ -336,8 +336,8 @@ impl QAgent {
             &mut self.online_workspace,
         );
         argmax_rows(
-            &q_both[rows * actions_count..2 * rows * actions_count],
-            actions_count,
+            &q_both[rows * num_actions..2 * rows * num_actions],
+            num_actions,
             &mut self.greedy_next[..rows],
         );
         let q_next =
@@ -345,17 +345,17 @@ impl QAgent {
                 .forward_inference(batch.next_obs_goal(), rows, &mut self.target_workspace);
         let mut td_sum = 0f32;
         for row in 0..rows {
-            let bootstrap = q_next[row * actions_count + self.greedy_next[row] as usize];
+            let bootstrap = q_next[row * num_actions + self.greedy_next[row] as usize];
             let continuing = if batch.terminated()[row] { 0.0 } else { 1.0 };
             let target = batch.rewards()[row] + config.gamma * continuing * bootstrap;
             self.targets[row] = target;
-            td_sum += (target - q_both[row * actions_count + batch.actions()[row] as usize]).abs();
+            td_sum += (target - q_both[row * num_actions + batch.actions()[row] as usize]).abs();
         }
         let loss = self.loss.evaluate_selected(
-            &q_both[..rows * actions_count],
+            &q_both[..rows * num_actions],
             batch.actions(),
             &self.targets[..rows],
-            &mut self.q_gradient[..rows * actions_count],
+            &mut self.q_gradient[..rows * num_actions],
         );
         if !loss.is_finite() {
             return Err(Error::Message(format!(
@@ -366,7 +366,7 @@ impl QAgent {
         self.online.backward(
             batch.obs_then_next_obs_goal(),
             &mut self.online_workspace,
-            &self.q_gradient[..rows * actions_count],
+            &self.q_gradient[..rows * num_actions],
             &mut self.gradients,
         );
         if let Some(max_norm) = config.max_grad_norm {
@@ -573,20 +573,20 @@ impl QAgent {
         } else {
             hidden
         };
-        let actions_count = self.num_actions;
-        let (q_now, q_next) = q.split_at(total * actions_count);
+        let num_actions = self.num_actions;
+        let (q_now, q_next) = q.split_at(total * num_actions);
         let (rewards, terminated) = (pairs.rewards(), pairs.terminated());
         for transition in 0..pairs.transitions() {
             let action = pairs.actions()[transition] as usize;
             for pair in pairs.pairs(transition) {
-                let next = &q_next[pair * actions_count..(pair + 1) * actions_count];
+                let next = &q_next[pair * num_actions..(pair + 1) * num_actions];
                 let best_next = next.iter().copied().fold(f32::NEG_INFINITY, f32::max);
                 let bootstrap = if terminated[pair] {
                     0.0
                 } else {
                     self.gamma * best_next
                 };
-                let taken = q_now[pair * actions_count + action];
+                let taken = q_now[pair * num_actions + action];
                 out[pair] = (rewards[pair] + bootstrap - taken).abs();
             }
         }

@@ -82,7 +82,7 @@ impl Loss {
     /// DQN loss: mean over rows of the loss between `q[row, actions[row]]` and
     /// `targets[row]`.
     ///
-    /// `q` is `[rows, actions_count]` row-major with `rows = actions.len()`. Writes
+    /// `q` is `[rows, num_actions]` row-major with `rows = actions.len()`. Writes
     /// d loss / d q into `q_gradient` (same shape): the derivative at each taken action,
     /// zero everywhere else, ready for [`super::Mlp::backward`].
     ///
@@ -102,17 +102,17 @@ impl Loss {
             return 0.0;
         }
         assert_eq!(q.len() % actions.len(), 0, "q must be rows x actions");
-        let actions_count = q.len() / actions.len();
+        let num_actions = q.len() / actions.len();
         let scale = 1.0 / actions.len() as f32;
         q_gradient.fill(0.0);
         let mut total = 0.0f64;
         for (row, (&action, &target)) in actions.iter().zip(targets).enumerate() {
             let action = action as usize;
             assert!(
-                action < actions_count,
-                "action {action} out of range 0..{actions_count}"
+                action < num_actions,
+                "action {action} out of range 0..{num_actions}"
             );
-            let index = row * actions_count + action;
+            let index = row * num_actions + action;
             let (value, slope) = self.value_and_slope(q[index] - target);
             total += f64::from(value);
             q_gradient[index] = slope * scale;

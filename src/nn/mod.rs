@@ -43,8 +43,8 @@
 //! ```
 //! use igoal::nn::{Adam, AdamConfig, Gradients, Loss, Mlp, Workspace, argmax_rows};
 //!
-//! let (batch, actions_count, gamma) = (4, 2, 0.9);
-//! let mut online = Mlp::new(&[3, 16, actions_count], 0)?;
+//! let (batch, num_actions, gamma) = (4, 2, 0.9);
+//! let mut online = Mlp::new(&[3, 16, num_actions], 0)?;
 //! let mut target = online.clone();
 //! let mut workspace = Workspace::new(&online, 2 * batch);
 //! let mut target_workspace = Workspace::new(&target, batch);
@@ -59,17 +59,17 @@
 //!
 //! let q_both = online.forward_into(&states_then_next, 2 * batch, &mut workspace).to_vec();
 //! let mut greedy_next = [0u32; 4];
-//! argmax_rows(&q_both[batch * actions_count..], actions_count, &mut greedy_next);
+//! argmax_rows(&q_both[batch * num_actions..], num_actions, &mut greedy_next);
 //! let q_target_next = target.forward_into(&states_then_next[batch * 3..], batch, &mut target_workspace);
 //! let targets: Vec<f32> = (0..batch)
 //!     .map(|row| {
-//!         let bootstrap = q_target_next[row * actions_count + greedy_next[row] as usize];
+//!         let bootstrap = q_target_next[row * num_actions + greedy_next[row] as usize];
 //!         rewards[row] + if terminated[row] { 0.0 } else { gamma * bootstrap }
 //!     })
 //!     .collect();
 //!
-//! let mut q_gradient = vec![0.0; batch * actions_count];
-//! let loss = Loss::default().evaluate_selected(&q_both[..batch * actions_count], &taken, &targets, &mut q_gradient);
+//! let mut q_gradient = vec![0.0; batch * num_actions];
+//! let loss = Loss::default().evaluate_selected(&q_both[..batch * num_actions], &taken, &targets, &mut q_gradient);
 //! // Back-propagate the s rows only; the s' rows cost nothing.
 //! online.backward(&states_then_next, &mut workspace, &q_gradient, &mut gradients);
 //! gradients.clip_to_global_norm(10.0);
