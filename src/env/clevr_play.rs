@@ -405,8 +405,9 @@ struct PolicySlot {
 /// What a pass over the columns does after a kernel call.
 #[derive(Clone, Copy, PartialEq, Eq)]
 enum Pass {
-    /// No adversary: rewards, step bookkeeping and resets after the agent's move.
-    AgentAlone,
+    /// The whole step in one pass (no adversary): rewards, step bookkeeping and resets
+    /// after the agent's move.
+    Full,
     /// With an adversary, after the agent's move: success (`won`), final states of the
     /// winners, and the built-in adversary's actions into the kernel's action vector.
     AfterAgent,
@@ -620,7 +621,7 @@ impl ClevrPlay {
                 })
             })?;
             if params.adversary == AdversaryKind::None {
-                kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AgentAlone));
+                kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::Full));
             } else {
                 kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AfterAgent));
                 if params.adversary == AdversaryKind::Policy {
@@ -666,7 +667,7 @@ impl Batch {
     /// Runs `pass` over the columns, split over rayon workers.
     fn run_pass(&mut self, arrays: StateArrays<'_>, params: &KernelParams, pass: Pass) {
         for_each_chunk(self.columns(arrays), 0, &|chunk, first| match pass {
-            Pass::AgentAlone | Pass::AfterAdversary => finish_step(params, chunk, first),
+            Pass::Full | Pass::AfterAdversary => finish_step(params, chunk, first),
             Pass::AfterAgent => after_agent(params, chunk, first),
         });
     }
