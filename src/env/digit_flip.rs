@@ -607,10 +607,12 @@ struct PolicySlot {
 enum Pass {
     /// Agent move, built-in adversary move (`Builtin`), step bookkeeping and resets.
     Full,
-    /// Agent move only; `terminated` holds success. First half of a policy step.
-    AgentOnly,
-    /// Adversary moves from given actions where the agent did not win, then bookkeeping.
-    GivenAdversary,
+    /// The step up to the agent's move; `terminated` holds success. First half of a
+    /// policy step.
+    AfterAgent,
+    /// The rest of a policy step: the adversary moves from given actions where the agent
+    /// did not win, then bookkeeping.
+    AfterAdversary,
 }
 
 /// Everything the kernel reads but does not write.
@@ -843,8 +845,8 @@ impl DigitFlip {
         with_words!(&mut self.words, packed => {
             let columns = columns!(self, packed, actions, adversary_actions);
             for_each_chunk(columns, 0, &|chunk, first| match (words, pass, adversary) {
-                (1, Pass::AgentOnly, _) => step_chunk::<_, 1>(&params, pass, chunk, first),
-                (1, Pass::GivenAdversary, _) => step_one_word::<_, ADVERSARY_GIVEN>(&params, chunk, first),
+                (1, Pass::AfterAgent, _) => step_chunk::<_, 1>(&params, pass, chunk, first),
+                (1, Pass::AfterAdversary, _) => step_one_word::<_, ADVERSARY_GIVEN>(&params, chunk, first),
                 (1, Pass::Full, AdversaryKind::Random) => {
                     step_one_word::<_, ADVERSARY_RANDOM>(&params, chunk, first)
                 }
@@ -865,7 +867,7 @@ impl DigitFlip {
                 self.spec.id
             )));
         };
-        self.run_pass(Pass::AgentOnly, actions, actions);
+        self.run_pass(Pass::AfterAgent, actions, actions);
         self.write_mirrored(&mut slot);
         let batch = MirroredBatch {
             states: &slot.states,
@@ -886,7 +888,7 @@ impl DigitFlip {
             self.policy = Some(slot);
             return Err(error);
         }
-        self.run_pass(Pass::GivenAdversary, actions, &slot.actions);
+        self.run_pass(Pass::AfterAdversary, actions, &slot.actions);
         self.policy = Some(slot);
         Ok(())
     }
@@ -1116,7 +1118,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
         let goal = &columns.goal[range.clone()];
 
         let mut success;
-        if pass == Pass::GivenAdversary {
+        if pass == Pass::AfterAdversary {
             success = columns.record.terminated[env];
         } else {
             act::<W, WORDS>(
@@ -1126,7 +1128,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
                 columns.actions[env] == 0,
             );
             success = rows_equal::<W, WORDS>(row, goal);
-            if pass == Pass::AgentOnly {
+            if pass == Pass::AfterAgent {
                 columns.record.terminated[env] = success;
                 continue;
             }
@@ -1134,7 +1136,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
 
         // The adversary moves only where the agent did not just win.
         let adversary_flip = match (pass, params.adversary) {
-            (Pass::GivenAdversary, _) => Some(columns.adversary_actions[env] == 0),
+            (Pass::AfterAdversary, _) => Some(columns.adversary_actions[env] == 0),
             (_, AdversaryKind::Random) => Some(random_adversary_flips(
                 columns.stream[env],
                 columns.record.steps[env],
@@ -1174,7 +1176,7 @@ fn step_chunk<W: Word, const WORDS: usize>(
         columns.record.truncated[env] = truncated;
         any_done |= success | truncated;
     }
-    if any_done && pass != Pass::AgentOnly {
+    if any_done && pass != Pass::AfterAgent {
         reset_done(params, columns, first_env);
     }
 }
