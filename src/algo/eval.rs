@@ -68,14 +68,14 @@ pub struct Evaluator<E> {
 impl<E: crate::env::RowElement> Evaluator<E> {
     pub fn new<B: BatchEnv<Element = E>>(env: &B, encoding: Encoding) -> Self {
         let spec = env.spec();
-        let n = env.num_envs();
+        let num_envs = env.num_envs();
         Evaluator {
             encoding,
-            states: vec![E::default(); n * spec.state_len],
-            goals: vec![E::default(); n * spec.goal_len],
-            inputs: vec![0.0; n * spec.encoded_len(encoding).input()],
-            actions: vec![0; n],
-            finished: vec![false; n],
+            states: vec![E::default(); num_envs * spec.state_len],
+            goals: vec![E::default(); num_envs * spec.goal_len],
+            inputs: vec![0.0; num_envs * spec.encoded_len(encoding).input()],
+            actions: vec![0; num_envs],
+            finished: vec![false; num_envs],
         }
     }
 
@@ -89,11 +89,11 @@ impl<E: crate::env::RowElement> Evaluator<E> {
         step: u64,
         mean_td_error: f64,
     ) -> Result<EvalPoint> {
-        let n = env.num_envs();
+        let num_envs = env.num_envs();
         let num_actions = env.spec().num_actions;
         env.reset(seed);
         self.finished.fill(false);
-        let (mut successes, mut success_steps, mut remaining) = (0usize, 0u64, n);
+        let (mut successes, mut success_steps, mut remaining) = (0usize, 0u64, num_envs);
         // All test episodes start together, so an episode that ends at iteration `length`
         // has that many steps. Every episode ends by the step limit, so the loop ends too.
         let mut length = 0u64;
@@ -103,10 +103,10 @@ impl<E: crate::env::RowElement> Evaluator<E> {
             env.write_goals(&mut self.goals);
             env.codec()
                 .encode(&self.states, &self.goals, self.encoding, &mut self.inputs);
-            let q = network.forward_inference(&self.inputs, n, workspace);
+            let q = network.forward_inference(&self.inputs, num_envs, workspace);
             argmax_rows(q, num_actions, &mut self.actions);
             env.step(&self.actions)?;
-            for index in 0..n {
+            for index in 0..num_envs {
                 if self.finished[index] || !(env.terminated()[index] || env.truncated()[index]) {
                     continue;
                 }
@@ -120,7 +120,7 @@ impl<E: crate::env::RowElement> Evaluator<E> {
         }
         Ok(EvalPoint {
             step,
-            success_rate: successes as f64 / n as f64,
+            success_rate: successes as f64 / num_envs as f64,
             mean_success_length: if successes > 0 {
                 success_steps as f64 / successes as f64
             } else {

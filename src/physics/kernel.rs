@@ -213,14 +213,14 @@ impl PhysicsKernel {
 
     /// The three arrays, mutably, at once.
     pub fn arrays_mut(&mut self) -> StateArrays<'_> {
-        let n = self.num_envs;
+        let num_envs = self.num_envs;
         // SAFETY: three distinct owned numpy buffers of these lengths (see the `Send`
         // impl); `&mut self` makes these the only views for the borrow's lifetime.
         unsafe {
             StateArrays {
-                qpos: std::slice::from_raw_parts_mut(self.qpos_data.as_ptr(), n * NQ),
-                qvel: std::slice::from_raw_parts_mut(self.qvel_data.as_ptr(), n * NV),
-                actions: std::slice::from_raw_parts_mut(self.actions_data.as_ptr(), n),
+                qpos: std::slice::from_raw_parts_mut(self.qpos_data.as_ptr(), num_envs * NQ),
+                qvel: std::slice::from_raw_parts_mut(self.qvel_data.as_ptr(), num_envs * NV),
+                actions: std::slice::from_raw_parts_mut(self.actions_data.as_ptr(), num_envs),
             }
         }
     }
@@ -328,29 +328,29 @@ impl PhysicsKernel {
 
     /// Copies a returned array that is not the in-place output into ours, after checking it.
     fn copy_returned(&mut self, item: &Bound<'_, PyAny>, name: &str, step: u64) -> Result<()> {
-        let n = self.num_envs;
+        let num_envs = self.num_envs;
         let array = item.cast::<PyArray2<f64>>().map_err(|_| {
             let dtype = item
                 .getattr("dtype")
-                .map(|d| d.to_string())
+                .map(|dtype| dtype.to_string())
                 .unwrap_or_else(|_| item.get_type().to_string());
             let shape = item
                 .getattr("shape")
-                .map(|s| s.to_string())
+                .map(|shape| shape.to_string())
                 .unwrap_or_default();
             self.error(
                 step,
                 format!(
                     "step() returned {name} as {dtype} {shape}; expected a float64 array of \
-                     shape ({n}, {NQ})"
+                     shape ({num_envs}, {NQ})"
                 ),
             )
         })?;
-        if array.shape() != [n, NQ] {
+        if array.shape() != [num_envs, NQ] {
             return Err(self.error(
                 step,
                 format!(
-                    "step() returned {name} of shape {:?}; expected ({n}, {NQ})",
+                    "step() returned {name} of shape {:?}; expected ({num_envs}, {NQ})",
                     array.shape()
                 ),
             ));

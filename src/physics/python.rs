@@ -100,24 +100,24 @@ pub fn import_module<'py>(
     };
     let sys = py
         .import("sys")
-        .map_err(|e| setup_error("the embedded Python has no `sys`", e))?;
+        .map_err(|error| setup_error("the embedded Python has no `sys`", error))?;
     let (major, minor): (u32, u32) = sys
         .getattr("version_info")
         .and_then(|info| Ok((info.get_item(0)?.extract()?, info.get_item(1)?.extract()?)))
-        .map_err(|e| setup_error("could not read the embedded Python's version", e))?;
+        .map_err(|error| setup_error("could not read the embedded Python's version", error))?;
     let path = sys
         .getattr("path")
         .and_then(|path| Ok(path.cast_into::<PyList>()?))
-        .map_err(|e| setup_error("sys.path is not a list", e))?;
+        .map_err(|error| setup_error("sys.path is not a list", error))?;
     let on_path = |dir: &Path| -> bool {
         let text = dir.to_string_lossy();
         path.iter()
-            .any(|entry| entry.extract::<String>().is_ok_and(|e| e == text))
+            .any(|entry| entry.extract::<String>().is_ok_and(|path| path == text))
     };
     for dir in extra_paths {
         if !on_path(dir) {
             path.insert(0, dir.to_string_lossy().as_ref())
-                .map_err(|e| setup_error("could not extend sys.path", e))?;
+                .map_err(|error| setup_error("could not extend sys.path", error))?;
         }
     }
     if !cfg!(feature = "embed") && !venv.exists() {
@@ -132,10 +132,10 @@ pub fn import_module<'py>(
     if !on_path(&site) {
         let site_module = py
             .import("site")
-            .map_err(|e| setup_error("the embedded Python has no `site` module", e))?;
+            .map_err(|error| setup_error("the embedded Python has no `site` module", error))?;
         site_module
             .call_method1("addsitedir", (site.to_string_lossy().as_ref(),))
-            .map_err(|e| setup_error("could not add the venv's site-packages", e))?;
+            .map_err(|error| setup_error("could not add the venv's site-packages", error))?;
     }
     py.import(module).map_err(|error| {
         setup_error(
