@@ -573,58 +573,33 @@ mod tests {
         error
     }
 
-    /// Re-encodes the sample with a custom tensor list and header.
-    fn custom_file(
-        tensors: Vec<(&str, Vec<usize>, Dtype, Vec<u8>)>,
-        header: Option<HashMap<String, String>>,
-    ) -> Vec<u8> {
-        let views: Vec<(String, TensorView<'_>)> = tensors
-            .iter()
-            .map(|(name, shape, dtype, bytes)| {
-                (
-                    name.to_string(),
-                    TensorView::new(*dtype, shape.clone(), bytes).unwrap(),
-                )
-            })
-            .collect();
+    /// A tensor as `(name, shape, dtype, little-endian bytes)`.
+    type Tensor = (String, Vec<usize>, Dtype, Vec<u8>);
+
+    /// A file of `tensors` and `header` written by `safetensors::serialize` itself.
+    fn custom_file(tensors: Vec<Tensor>, header: Option<HashMap<String, String>>) -> Vec<u8> {
+        let views = tensors.iter().map(|(name, shape, dtype, bytes)| {
+            (name, TensorView::new(*dtype, shape.clone(), bytes).unwrap())
+        });
         safetensors::serialize(views, header).unwrap()
     }
 
-    fn little_endian_bytes(values: &[f32]) -> Vec<u8> {
-        values
-            .iter()
-            .flat_map(|value| value.to_le_bytes())
-            .collect()
+    /// `network`'s tensors as [`encode`] writes them, in layer order (weight, then bias).
+    fn tensors_of(network: &Mlp, meta: &SnapshotMeta) -> Vec<Tensor> {
+        let bytes = encode(network, meta).unwrap();
+        let (header_length, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let data = &bytes[8 + header_length..];
+        let tensor = |name: String| {
+            let info = header.info(&name).unwrap();
+            let bytes = data[info.data_offsets.0..info.data_offsets.1].to_vec();
+            (name, info.shape.clone(), info.dtype, bytes)
+        };
+        header.offset_keys().into_iter().map(tensor).collect()
     }
 
-    fn sample_tensors() -> Vec<(&'static str, Vec<usize>, Dtype, Vec<u8>)> {
-        let (network, _) = sample();
-        vec![
-            (
-                "layers.0.weight",
-                vec![8, 5],
-                Dtype::F32,
-                little_endian_bytes(network.weight(0)),
-            ),
-            (
-                "layers.0.bias",
-                vec![8],
-                Dtype::F32,
-                little_endian_bytes(network.bias(0)),
-            ),
-            (
-                "layers.1.weight",
-                vec![3, 8],
-                Dtype::F32,
-                little_endian_bytes(network.weight(1)),
-            ),
-            (
-                "layers.1.bias",
-                vec![3],
-                Dtype::F32,
-                little_endian_bytes(network.bias(1)),
-            ),
-        ]
+    fn sample_tensors() -> Vec<Tensor> {
+        let (network, meta) = sample();
+        tensors_of(&network, &meta)
     }
 
     #[test]
@@ -782,7 +757,12 @@ mod tests {
     fn extra_tensor_is_rejected() {
         let (_, meta) = sample();
         let mut tensors = sample_tensors();
-        tensors.push(("layers.2.weight", vec![1, 3], Dtype::F32, vec![0; 12]));
+        tensors.push((
+            "layers.2.weight".into(),
+            vec![1, 3],
+            Dtype::F32,
+            vec![0; 12],
+        ));
         let error = load_damaged("extra", |_| custom_file(tensors, Some(meta.to_header())));
         assert!(matches!(error, NnError::UnexpectedTensor { .. }), "{error}");
     }
@@ -807,7 +787,7 @@ mod tests {
             other => panic!("expected ShapeMismatch, got {other}"),
         }
         let mut tensors = sample_tensors();
-        tensors[1] = ("layers.0.bias", vec![8], Dtype::F64, vec![0; 64]);
+        tensors[1] = ("layers.0.bias".into(), vec![8], Dtype::F64, vec![0; 64]);
         let error = load_damaged("dtype", |_| custom_file(tensors, Some(meta.to_header())));
         assert!(matches!(error, NnError::WrongDtype { .. }), "{error}");
     }
@@ -1004,20 +984,7 @@ mod tests {
         let (network, meta) = dueling_sample();
         let mut header = meta.to_header();
         header.remove("head");
-        let bytes = encode(&network, &meta).unwrap();
-        let tensors = SafeTensors::deserialize(&bytes).unwrap();
-        let owned: Vec<(String, Vec<usize>, Vec<u8>)> = tensors
-            .tensors()
-            .into_iter()
-            .map(|(name, view)| (name, view.shape().to_vec(), view.data().to_vec()))
-            .collect();
-        let stripped = custom_file(
-            owned
-                .iter()
-                .map(|(name, shape, data)| (name.as_str(), shape.clone(), Dtype::F32, data.clone()))
-                .collect(),
-            Some(header),
-        );
+        let stripped = custom_file(tensors_of(&network, &meta), Some(header));
         let error = decode(Path::new("stripped.safetensors"), &stripped).unwrap_err();
         assert!(matches!(error, NnError::ShapeMismatch { .. }), "{error}");
         // Saving with meta of the other head.
