@@ -426,7 +426,7 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     let rows = (0..trials.len()).map(|index| {
         let trial = &trials[index];
         let mut row = row(index);
-        row.push(trial.status.as_str().into());
+        row.push(trial.status.to_string());
         row.push(
             trial
                 .seconds
