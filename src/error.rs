@@ -71,6 +71,18 @@ pub enum Error {
         message: String,
     },
 
+    /// A checkpoint that cannot be resumed from (truncated, damaged, another format
+    /// version, env or config). Nothing is loaded from it.
+    #[error(
+        "checkpoint {path}: {problem}; remove it to restart that seed from step 0, or resume \
+         with the config and igoal that wrote it"
+    )]
+    Checkpoint { path: PathBuf, problem: String },
+
+    /// Training stopped on a signal after writing its checkpoints.
+    #[error("stopped by {signal} at {env_steps} env steps")]
+    Interrupted { signal: String, env_steps: u64 },
+
     /// Anything else with a message that already names the problem and the fix.
     #[error("{0}")]
     Message(String),

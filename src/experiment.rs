@@ -42,6 +42,7 @@ use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
 use crate::algo::{
     Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig, trainer,
 };
+use crate::checkpoint;
 use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::env::{Adversary, BatchEnv};
 use crate::error::{Error, Result};
@@ -94,6 +95,10 @@ pub struct RunConfig {
     /// IGOAL's mode, snapshot interval h and base algo.
     pub igoal: IgoalConfig,
     pub eval: EvalConfig,
+    /// Env steps between checkpoints of each seed (0: none), in a run with an output
+    /// folder. The default, 250000, is under a minute of training on every preset of the
+    /// dev box; a checkpoint is also written on SIGINT/SIGTERM.
+    pub checkpoint_interval: u64,
 }
 
 impl Default for RunConfig {
@@ -110,9 +115,13 @@ impl Default for RunConfig {
             rnd: RndConfig::default(),
             igoal: IgoalConfig::default(),
             eval: EvalConfig::default(),
+            checkpoint_interval: DEFAULT_CHECKPOINT_INTERVAL,
         }
     }
 }
+
+/// [`RunConfig::checkpoint_interval`]'s default.
+pub const DEFAULT_CHECKPOINT_INTERVAL: u64 = 250_000;
 
 impl RunConfig {
     /// The defaults for training on `env`: [`RunConfig::default`] with `env` set, and for
@@ -438,8 +447,15 @@ pub fn run_observed(
     // Snapshots and pools are read once here, and every seed's envs share their networks.
     let adversaries = RunAdversaries::load(config)?;
     if let Some(out) = out {
-        prepare_out(out)?;
-        write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
+        match RunFolder::read(out)? {
+            RunFolder::New => {
+                prepare_out(out)?;
+                write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
+            }
+            RunFolder::Complete => return Err(complete_error(out)),
+            RunFolder::Incomplete { config: found, .. } => check_same_config(out, &found, config)?,
+        }
+        write_status(out, "running")?;
     }
     let started = Instant::now();
     let total = config.steps * config.seeds as u64;
@@ -451,14 +467,29 @@ pub fn run_observed(
     let seeds: Vec<u64> = (0..config.seeds as u64)
         .map(|k| config.first_seed + k)
         .collect();
-    let runs: Vec<SeedRun> = seeds
+    let runs: Result<Vec<SeedRun>> = seeds
         .par_iter()
         .map(|&seed| {
-            train_seed(config, &adversaries, seed, &tick, &|point| {
+            train_seed(config, &adversaries, seed, out, &tick, &|point| {
                 on_eval(seed, point)
             })
         })
-        .collect::<Result<_>>()?;
+        .collect();
+    let runs = match (runs, out) {
+        (Ok(runs), _) => runs,
+        (Err(error), None) => return Err(error),
+        (Err(error), Some(out)) => {
+            let status = match &error {
+                Error::Interrupted { signal, .. } => format!(
+                    "interrupted: by {signal}; resume with `igoal train --resume {}`",
+                    out.display()
+                ),
+                error => format!("failed: {error}"),
+            };
+            write_status(out, &status)?;
+            return Err(error);
+        }
+    };
 
     let final_success: Vec<f64> = runs
         .iter()
@@ -531,7 +562,158 @@ pub fn run_observed(
         )));
     }
     written.transpose()?;
+    if let Some(out) = out {
+        write_status(out, "complete")?;
+        // A complete run is never resumed: its checkpoints have served.
+        let checkpoints = out.join(CHECKPOINT_DIR);
+        if checkpoints.exists() {
+            std::fs::remove_dir_all(&checkpoints)
+                .map_err(|error| Error::io(&checkpoints, error))?;
+        }
+    }
     Ok(summary)
+}
+
+/// The run folder's status file: `running`, `complete`, `failed: ...` or `interrupted: ...`.
+pub const STATUS_FILE: &str = "status";
+
+/// The run folder's checkpoints, `seed-K.ckpt` each.
+pub const CHECKPOINT_DIR: &str = "checkpoints";
+
+/// Where a run folder keeps seed `seed`'s checkpoint.
+pub fn checkpoint_file(out: &Path, seed: u64) -> PathBuf {
+    out.join(CHECKPOINT_DIR).join(format!("seed-{seed}.ckpt"))
+}
+
+fn write_status(out: &Path, status: &str) -> Result<()> {
+    write_atomic(&out.join(STATUS_FILE), format!("{status}\n").as_bytes())?;
+    Ok(())
+}
+
+fn complete_error(out: &Path) -> Error {
+    Error::Message(format!(
+        "{} holds a complete run (its status file says `complete`); a complete run is never \
+         touched: choose another --out",
+        out.display()
+    ))
+}
+
+/// What an output folder holds before a run starts.
+#[derive(Debug)]
+pub enum RunFolder {
+    /// Nothing of a run: a fresh run starts.
+    New,
+    /// A complete run.
+    Complete,
+    /// A run that has not completed (killed, interrupted or failed): it resumes from its
+    /// checkpoints. `status` is its status file's line.
+    Incomplete { status: String, config: RunConfig },
+}
+
+impl RunFolder {
+    /// Reads `out`'s `config.toml` and status. A run written before status files existed
+    /// counts as complete if it has a `summary.json`; an experiment folder is refused.
+    pub fn read(out: &Path) -> Result<RunFolder> {
+        if !out.join("config.toml").exists() {
+            if out.join("experiment.toml").exists() {
+                return Err(Error::Message(format!(
+                    "{} holds an experiment (experiment.toml exists), not a run; resume it \
+                     with the experiment's config or preset, or choose another --out",
+                    out.display()
+                )));
+            }
+            return Ok(RunFolder::New);
+        }
+        let status_path = out.join(STATUS_FILE);
+        let status = match std::fs::read_to_string(&status_path) {
+            Ok(text) => text.trim().to_string(),
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+                if out.join("summary.json").exists() {
+                    return Ok(RunFolder::Complete);
+                }
+                "killed (no status file)".to_string()
+            }
+            Err(error) => return Err(Error::io(status_path, error)),
+        };
+        if status == "complete" {
+            return Ok(RunFolder::Complete);
+        }
+        let config = RunConfig::load(&out.join("config.toml"))?;
+        Ok(RunFolder::Incomplete { status, config })
+    }
+}
+
+/// What resuming `out` will do, one line per seed (`None` for a new folder): for `igoal
+/// train` to say before it trains.
+pub fn describe_resume(out: &Path) -> Result<Option<String>> {
+    let RunFolder::Incomplete { status, config } = RunFolder::read(out)? else {
+        return Ok(None);
+    };
+    let mut text = format!(
+        "{} holds an incomplete run (status: {status}); resuming it:",
+        out.display()
+    );
+    for seed in config.seed_range() {
+        let path = checkpoint_file(out, seed);
+        let line = match checkpoint::read(&path, &config.env, &config.hash()) {
+            Ok((header, _)) => format!(
+                "seed {seed} continues from its checkpoint at {} env steps",
+                header.env_steps
+            ),
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
+                format!("seed {seed} starts from step 0 (no checkpoint yet)")
+            }
+            Err(error) => return Err(error),
+        };
+        text.push_str("\n  ");
+        text.push_str(&line);
+    }
+    Ok(Some(text))
+}
+
+/// Refuses to resume a folder written under another config, naming the fields that differ.
+fn check_same_config(out: &Path, found: &RunConfig, config: &RunConfig) -> Result<()> {
+    if found == config {
+        return Ok(());
+    }
+    let mut fields = Vec::new();
+    differing_keys("", &config_table(found), &config_table(config), &mut fields);
+    if fields.is_empty() {
+        // The same TOML with values that only compare unequal (NaN): nothing to name.
+        return Ok(());
+    }
+    Err(Error::Message(format!(
+        "{} holds an incomplete run of another config; these fields differ (folder vs now): \
+         {}; resume with the folder's config (`igoal train --resume {}`) or choose another \
+         --out",
+        out.display(),
+        fields.join(", "),
+        out.display()
+    )))
+}
+
+/// The dotted keys whose values differ between two tables, with both values.
+fn differing_keys(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for key in keys {
+        let name = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match (a.get(key), b.get(key)) {
+            (Some(toml::Value::Table(a)), Some(toml::Value::Table(b))) => {
+                differing_keys(&name, a, b, out)
+            }
+            (a, b) if a != b => {
+                let show = |value: Option<&toml::Value>| {
+                    value.map_or("(unset)".to_string(), |value| value.to_string())
+                };
+                out.push(format!("{name} {} vs {}", show(a), show(b)));
+            }
+            _ => {}
+        }
+    }
 }
 
 /// A run's snapshot and pool adversaries (training and test), loaded once for all seeds.
@@ -563,14 +745,17 @@ fn train_seed(
     config: &RunConfig,
     adversaries: &RunAdversaries,
     seed: u64,
+    out: Option<&Path>,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
+    #[allow(clippy::too_many_arguments)]
     fn on<B: BatchEnv>(
         make: fn(&str, usize, &EnvOptions) -> Result<B>,
         config: &RunConfig,
         adversaries: &RunAdversaries,
         seed: u64,
+        out: Option<&Path>,
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
@@ -591,12 +776,50 @@ fn train_seed(
         if let Some(adversary) = &adversaries.eval {
             adversary.install(&mut eval_env, config.eval.seed)?;
         }
-        trainer::train_observed(
+        let Some(out) = out else {
+            return trainer::train_observed(
+                config.trainer_config(seed),
+                &make_env,
+                eval_env,
+                tick,
+                on_eval,
+            );
+        };
+        let path = checkpoint_file(out, seed);
+        let hash = config.hash();
+        let resume = match checkpoint::read(&path, &config.env, &hash) {
+            Ok((header, payload)) if header.seed == seed => Some(payload),
+            Ok((header, _)) => {
+                return Err(Error::Checkpoint {
+                    path,
+                    problem: format!("it holds seed {}, not seed {seed}", header.seed),
+                });
+            }
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
+            Err(error) => return Err(error),
+        };
+        let save = |env_steps: u64, payload: &[u8]| {
+            let header = checkpoint::Header {
+                env_id: config.env.clone(),
+                config_hash: hash.clone(),
+                seed,
+                env_steps,
+            };
+            checkpoint::write(&path, &header, payload)
+        };
+        let checkpoints = trainer::Checkpoints {
+            interval: config.checkpoint_interval,
+            save: Some(&save),
+            resume,
+            path: Some(&path),
+        };
+        trainer::train_checkpointed(
             config.trainer_config(seed),
             &make_env,
             eval_env,
             tick,
             on_eval,
+            &checkpoints,
         )
     }
     match registry::parse(&config.env)? {
@@ -605,6 +828,7 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
             tick,
             on_eval,
         ),
@@ -613,6 +837,7 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
             tick,
             on_eval,
         ),
@@ -622,6 +847,7 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
             tick,
             on_eval,
         ),

@@ -20,7 +20,9 @@
 //! ARCHITECTURE.md at the repository root is the map.
 
 pub mod algo;
+pub mod atomic_file;
 pub mod bench;
+pub mod checkpoint;
 pub mod env;
 pub mod error;
 pub mod experiment;

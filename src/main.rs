@@ -320,10 +320,18 @@ struct TrainArgs {
     /// Rayon threads (seeds run in parallel); default: all cores.
     #[arg(long)]
     threads: Option<usize>,
-    /// Run folder (an experiment's: a run folder per variant inside); refused if it
-    /// already holds a run or an experiment.
+    /// Run folder (an experiment's: a run folder per variant inside). A folder holding an
+    /// incomplete run (killed, interrupted, failed) resumes it from its checkpoints if the
+    /// config is the same; a complete run is refused.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
+    /// Resume the incomplete run in DIR with the config it was started with
+    /// (DIR/config.toml); the same as `--config DIR/config.toml --out DIR`.
+    #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "preset", "out"])]
+    resume: Option<std::path::PathBuf>,
+    /// Env steps between checkpoints of each seed (0: none; default 250000).
+    #[arg(long)]
+    checkpoint_interval: Option<u64>,
     /// Print the summary as JSON.
     #[arg(long)]
     json: bool,
@@ -333,7 +341,8 @@ impl TrainArgs {
     /// The experiment of --config or --preset (a plain run config is one variant), with
     /// the flags applied to every variant after merging.
     fn resolve(&self) -> igoal::Result<Experiment> {
-        let mut experiment = match (&self.config, &self.preset) {
+        let resumed = self.resume.as_ref().map(|dir| dir.join("config.toml"));
+        let mut experiment = match (resumed.as_ref().or(self.config.as_ref()), &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,
             // Without a file, the env's own defaults (CLEVR-Play: the paper's settings there).
@@ -369,6 +378,7 @@ impl TrainArgs {
             set!(config.igoal.base, self.igoal_base);
             set!(config.eval.interval, self.eval_interval);
             set!(config.eval.episodes, self.eval_episodes);
+            set!(config.checkpoint_interval, self.checkpoint_interval);
         });
         experiment.validate()?;
         Ok(experiment)
@@ -403,11 +413,19 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             what
         }
     };
+    let out = args.resume.as_deref().or(args.out.as_deref());
+    if let (Some(out), false) = (out, experiment.multi)
+        && let Some(plan) = experiment::describe_resume(out)?
+    {
+        eprintln!("{plan}");
+    }
+    // SIGINT/SIGTERM now checkpoint every seed and stop (a second one kills).
+    igoal::checkpoint::install_signal_handlers();
     let bar = env_steps_bar(experiment.total_steps(), args.json);
     bar.set_message(message(0));
     let shown = AtomicUsize::new(0);
     let summary = pool.install(|| {
-        experiment::run_experiment(&experiment, args.out.as_deref(), &|done, _| {
+        experiment::run_experiment(&experiment, out, &|done, _| {
             let index = ends
                 .iter()
                 .position(|&end| done < end)
@@ -417,8 +435,19 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             }
             bar.set_position(done)
         })
-    })?;
+    });
     bar.finish_and_clear();
+    let summary = match (summary, out) {
+        (Err(igoal::Error::Interrupted { signal, env_steps }), Some(out)) => {
+            return Err(igoal::Error::Message(format!(
+                "stopped by {signal} (a seed at {env_steps} env steps); every seed wrote its \
+                 checkpoint in {}; resume with `igoal train --resume {}`",
+                out.join(experiment::CHECKPOINT_DIR).display(),
+                out.display()
+            )));
+        }
+        (summary, _) => summary?,
+    };
     if args.json {
         println!("{}", summary.to_json());
     } else if !summary.multi {

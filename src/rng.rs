@@ -121,6 +121,16 @@ impl Stream {
         Stream { key, counter: 0 }
     }
 
+    /// Draws taken so far: with the key, all a checkpoint needs to continue the stream.
+    pub fn counter(&self) -> u64 {
+        self.counter
+    }
+
+    /// Continues the stream at `counter` draws (a resumed checkpoint).
+    pub fn set_counter(&mut self, counter: u64) {
+        self.counter = counter;
+    }
+
     #[inline]
     pub fn next_u64(&mut self) -> u64 {
         let value = self.key.draw(self.counter);

@@ -17,6 +17,7 @@
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::{
@@ -273,6 +274,22 @@ impl QAgent {
             lens,
             pair_scratch: PairScratch::default(),
         })
+    }
+
+    /// Saves the networks and the optimiser's moments into a checkpoint.
+    pub fn save_state(&self, out: &mut Encoder) {
+        out.section("q agent");
+        out.slice(self.online.parameters());
+        out.slice(self.target.parameters());
+        save_adam(&self.adam, out);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved onto an agent of the same config.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("q agent")?;
+        input.fill("online network", self.online.parameters_mut())?;
+        input.fill("target network", self.target.parameters_mut())?;
+        restore_adam(&mut self.adam, input)
     }
 
     /// Greedy actions of the online network for `rows` input rows.
@@ -564,6 +581,23 @@ impl<E: RowElement> PairScorer<E> for QAgent {
     fn score(&mut self, pairs: &PairBatch<E>, scores: &mut [f32]) -> Result<()> {
         self.td_errors(pairs, scores)
     }
+}
+
+/// Saves an optimiser's moments and step count (for the agent's and RND's checkpoints).
+pub(crate) fn save_adam(adam: &Adam, out: &mut Encoder) {
+    let (first, second, step) = adam.moments();
+    out.slice(first);
+    out.slice(second);
+    out.u64(step);
+}
+
+/// Restores what [`save_adam`] saved.
+pub(crate) fn restore_adam(adam: &mut Adam, input: &mut Decoder) -> Result<()> {
+    let (first, second, step) = adam.moments_mut();
+    input.fill("Adam first moments", first)?;
+    input.fill("Adam second moments", second)?;
+    *step = input.u64("Adam steps")?;
+    Ok(())
 }
 
 #[cfg(test)]

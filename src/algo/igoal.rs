@@ -23,6 +23,7 @@ use std::sync::Arc;
 use super::policy::{Draw, FrozenPolicy, PolicyPool, PoolAdversary};
 use super::trainer::{SeedRun, Trainer, TrainerConfig};
 use super::{Algo, EvalPoint};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::BatchEnv;
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
@@ -231,6 +232,50 @@ impl<B: BatchEnv> IgoalTrainer<B> {
             }
         }
         Ok(steps)
+    }
+
+    /// Saves the reported agent's trainer (and control mode's A), the snapshots taken so
+    /// far and when the next is due: the pool is rebuilt from the snapshots on restore.
+    pub fn save_state(&self, out: &mut Encoder) -> Result<()> {
+        out.section("igoal");
+        out.u64(self.next_snapshot);
+        out.u64(self.snapshots.len() as u64);
+        for taken in &self.snapshots {
+            out.u64(taken.step);
+            out.slice(taken.network.parameters());
+        }
+        self.agent.save_state(out)?;
+        if let Some(control) = &self.control {
+            control.save_state(out)?;
+        }
+        Ok(())
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved onto a driver built by
+    /// [`new`](Self::new) from the same config.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("igoal")?;
+        self.next_snapshot = input.u64("next snapshot")?;
+        let count = input.u64("snapshots")?;
+        let source = self.control.as_ref().unwrap_or(&self.agent);
+        let encoding = source.config().dqn.encoding;
+        let mut network = source.agent().online.clone();
+        self.snapshots.clear();
+        for _ in 0..count {
+            let step = input.u64("snapshot step")?;
+            input.fill("snapshot network", network.parameters_mut())?;
+            let policy = FrozenPolicy::freeze(&network, encoding, format!("step {step}"));
+            self.snapshots.push(TakenSnapshot {
+                step,
+                network: Arc::clone(policy.network()),
+            });
+            self.pool.push(policy);
+        }
+        self.agent.restore_state(input)?;
+        if let Some(control) = &mut self.control {
+            control.restore_state(input)?;
+        }
+        Ok(())
     }
 
     pub fn is_done(&self) -> bool {

@@ -28,7 +28,9 @@ pub use eval::{EvalConfig, EvalPoint};
 pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
 pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};
 pub use rnd::{Rnd, RndConfig};
-pub use trainer::{SeedRun, Trainer, TrainerConfig, train, train_observed};
+pub use trainer::{
+    Checkpoints, SeedRun, Trainer, TrainerConfig, train, train_checkpointed, train_observed,
+};
 
 use crate::error::{Error, Result};
 

@@ -25,6 +25,7 @@ use std::path::{Path, PathBuf};
 use std::sync::{Arc, Mutex, MutexGuard};
 
 use super::Algo;
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::registry;
 use crate::env::{
     Adversary, AdversaryPolicy, BatchEnv, Encoding, EnvSpec, MirroredBatch, RowElement,
@@ -299,6 +300,39 @@ impl<E: RowElement> PoolAdversary<E> {
 }
 
 impl<E: RowElement> AdversaryPolicy<E> for PoolAdversary<E> {
+    /// The random draws' counter and each env's member with the episode it was drawn for
+    /// (a member drawn for an episode stays for the whole episode as the pool grows).
+    fn save_state(&self, out: &mut Encoder) {
+        out.section("pool adversary");
+        out.u64(self.calls);
+        out.slice(&self.member);
+        let drawn: Vec<u64> = self
+            .drawn_for
+            .iter()
+            .map(|episode| episode.map_or(u64::MAX, u64::from))
+            .collect();
+        out.slice(&drawn);
+    }
+
+    fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("pool adversary")?;
+        self.calls = input.u64("adversary calls")?;
+        self.member = input.vec("adversary members")?;
+        let drawn: Vec<u64> = input.vec("adversary episodes")?;
+        if drawn.len() != self.member.len() {
+            return Err(Error::Message(format!(
+                "the adversary's members ({}) and episodes ({}) differ in length",
+                self.member.len(),
+                drawn.len()
+            )));
+        }
+        self.drawn_for = drawn
+            .into_iter()
+            .map(|episode| u32::try_from(episode).ok())
+            .collect();
+        Ok(())
+    }
+
     fn act(&mut self, batch: &MirroredBatch<'_, E>, actions: &mut [u32]) -> Result<()> {
         let pool = self.pool.clone();
         let members = pool.lock();

@@ -11,6 +11,7 @@
 //! The paper calls this CHER; the name CHER also denotes Fang et al.'s curriculum-guided HER,
 //! a different algorithm, so igoal calls it CHER-RND.
 
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
 use crate::nn::{Adam, AdamConfig, Gradients, InferenceWorkspace, Loss, Mlp, Workspace};
@@ -129,6 +130,32 @@ impl Rnd {
             predictor,
             adam,
         })
+    }
+
+    /// Saves the networks, the predictor's optimiser and the running input statistics.
+    pub fn save_state(&self, out: &mut Encoder) {
+        out.section("rnd");
+        out.slice(self.target.parameters());
+        out.slice(self.predictor.parameters());
+        super::dqn::save_adam(&self.adam, out);
+        out.value(self.count);
+        out.slice(&self.sum_mean);
+        out.slice(&self.sum_squares);
+        out.slice(&self.mean);
+        out.slice(&self.inverse_std);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved onto an `Rnd` of the same config.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("rnd")?;
+        input.fill("RND target", self.target.parameters_mut())?;
+        input.fill("RND predictor", self.predictor.parameters_mut())?;
+        super::dqn::restore_adam(&mut self.adam, input)?;
+        self.count = input.value("RND count")?;
+        input.fill("RND sums", &mut self.sum_mean)?;
+        input.fill("RND squares", &mut self.sum_squares)?;
+        input.fill("RND means", &mut self.mean)?;
+        input.fill("RND inverse deviations", &mut self.inverse_std)
     }
 
     fn input_len(&self) -> usize {

@@ -47,13 +47,14 @@
 //! ```
 
 use std::ops::ControlFlow;
-use std::time::Instant;
+use std::time::{Duration, Instant};
 
 use super::Algo;
 use super::dqn::{DqnConfig, QAgent, TargetUpdate};
 use super::eval::{EvalConfig, EvalPoint, Evaluator};
 use super::igoal::{IgoalConfig, IgoalTrainer, TakenSnapshot};
 use super::rnd::{Rnd, RndConfig};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
@@ -166,6 +167,35 @@ impl<E: RowElement> Relabelling<E> {
     fn observe(&mut self, batch: &LearnerBatch<E>) -> Result<()> {
         if let Relabelling::NoveltyRanked(_, rnd) = self {
             rnd.observe_batch(batch)?;
+        }
+        Ok(())
+    }
+
+    fn save_state(&self, out: &mut Encoder) {
+        out.section("relabelling");
+        if let Relabelling::TdRanked(selector) | Relabelling::NoveltyRanked(selector, _) = self {
+            let stats = selector.stats();
+            out.slice(&[stats.picks, stats.ranked, stats.scored_pairs]);
+        }
+        if let Relabelling::NoveltyRanked(_, rnd) = self {
+            rnd.save_state(out);
+        }
+    }
+
+    fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("relabelling")?;
+        if let Relabelling::TdRanked(selector) | Relabelling::NoveltyRanked(selector, _) = self {
+            let mut counts = [0u64; 3];
+            input.fill("pick counts", &mut counts)?;
+            let [picks, ranked, scored_pairs] = counts;
+            selector.set_stats(PickStats {
+                picks,
+                ranked,
+                scored_pairs,
+            });
+        }
+        if let Relabelling::NoveltyRanked(_, rnd) = self {
+            rnd.restore_state(input)?;
         }
         Ok(())
     }
@@ -564,6 +594,132 @@ impl<B: BatchEnv> Trainer<B> {
         Ok(point)
     }
 
+    /// Saves everything training has changed since [`new`](Self::new) into a checkpoint:
+    /// counters, stream positions, networks and optimiser moments, the relabelling's state,
+    /// the replay and its staged episodes, the training envs mid-episode and the
+    /// evaluations so far. Call it between steps, after any due evaluation.
+    pub fn save_state(&self, out: &mut Encoder) -> Result<()> {
+        out.section("trainer");
+        for value in [
+            self.steps,
+            self.episodes,
+            self.updates,
+            self.pending,
+            self.next_target_copy,
+            self.next_eval,
+            self.td_count,
+            self.explore.counter(),
+            self.replay_stream.counter(),
+        ] {
+            out.u64(value);
+        }
+        out.value(self.td_sum);
+        out.value(self.started.elapsed().as_secs_f64());
+        out.u64(self.evals.len() as u64);
+        for point in &self.evals {
+            out.u64(point.step);
+            for value in [
+                point.success_rate,
+                point.mean_success_length,
+                point.mean_td_error,
+                point.chosen_td_error,
+                point.candidate_td_error,
+                point.ranked_fraction,
+            ] {
+                out.value(value);
+            }
+        }
+        self.agent.save_state(out);
+        out.slice(self.evaluated.parameters());
+        self.relabelling.save_state(out);
+        self.writer.save_state(out);
+        self.buffer.save_state(out);
+        self.env.save_state(out)?;
+        // The evaluation envs restart from the test seed at every evaluation; only an
+        // installed test adversary's draws carry over.
+        self.eval_env.save_state(out)
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved onto a trainer built by
+    /// [`new`](Self::new) from the same config and envs.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("trainer")?;
+        let mut counters = [0u64; 9];
+        for (counter, what) in counters.iter_mut().zip([
+            "env steps",
+            "episodes",
+            "gradient steps",
+            "pending env steps",
+            "next target copy",
+            "next evaluation",
+            "TD count",
+            "exploration stream",
+            "replay stream",
+        ]) {
+            *counter = input.u64(what)?;
+        }
+        let [
+            steps,
+            episodes,
+            updates,
+            pending,
+            next_target_copy,
+            next_eval,
+            td_count,
+            explore,
+            replay,
+        ] = counters;
+        self.steps = steps;
+        self.episodes = episodes;
+        self.updates = updates;
+        self.pending = pending;
+        self.next_target_copy = next_target_copy;
+        self.next_eval = next_eval;
+        self.td_count = td_count;
+        self.explore.set_counter(explore);
+        self.replay_stream.set_counter(replay);
+        self.td_sum = input.value("TD sum")?;
+        // Training time before the checkpoint counts in the resumed run's timings.
+        let seconds: f64 = input.value("training seconds")?;
+        let before = Duration::try_from_secs_f64(seconds).unwrap_or_default();
+        self.started = Instant::now()
+            .checked_sub(before)
+            .unwrap_or_else(Instant::now);
+        let count = input.u64("evaluations")?;
+        self.evals.clear();
+        for _ in 0..count {
+            let step = input.u64("evaluation step")?;
+            let mut values = [0f64; 6];
+            for value in &mut values {
+                *value = input.value("evaluation metric")?;
+            }
+            let [
+                success_rate,
+                mean_success_length,
+                mean_td_error,
+                chosen_td_error,
+                candidate_td_error,
+                ranked_fraction,
+            ] = values;
+            self.evals.push(EvalPoint {
+                step,
+                success_rate,
+                mean_success_length,
+                mean_td_error,
+                chosen_td_error,
+                candidate_td_error,
+                ranked_fraction,
+            });
+        }
+        self.agent.restore_state(input)?;
+        input.fill("evaluated network", self.evaluated.parameters_mut())?;
+        self.relabelling.restore_state(input)?;
+        self.writer.restore_state(input)?;
+        self.buffer.restore_state(input)?;
+        self.env.restore_state(input)?;
+        self.eval_env.restore_state(input)
+    }
+
     pub fn config(&self) -> &TrainerConfig {
         &self.config
     }
@@ -645,17 +801,53 @@ pub fn train_observed<B: BatchEnv>(
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
+    train_checkpointed(
+        config,
+        make_env,
+        eval_env,
+        progress,
+        on_eval,
+        &Checkpoints::default(),
+    )
+}
+
+/// How a seed checkpoints: every `interval` env steps (0: never) and when a stop is asked
+/// for ([`crate::checkpoint::stop_requested`]), `save(env_steps, payload)` stores the
+/// trainer's state; `resume` is a payload to continue from.
+#[derive(Default)]
+pub struct Checkpoints<'a> {
+    pub interval: u64,
+    pub save: Option<&'a dyn Fn(u64, &[u8]) -> Result<()>>,
+    pub resume: Option<Vec<u8>>,
+    /// The checkpoint file `resume` was read from, to name in errors.
+    pub path: Option<&'a std::path::Path>,
+}
+
+/// [`train_observed`] with checkpoints: restores `checkpoints.resume` first, then saves
+/// every `checkpoints.interval` env steps (after any evaluation due at that step). A stop
+/// request saves and returns [`Error::Interrupted`]; the resumed seed's evaluations,
+/// networks and snapshots are those of a run never stopped.
+pub fn train_checkpointed<B: BatchEnv>(
+    config: TrainerConfig,
+    make_env: &dyn Fn() -> Result<B>,
+    eval_env: B,
+    progress: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+    checkpoints: &Checkpoints,
+) -> Result<SeedRun> {
     if config.algo == Algo::Igoal {
         drive(
             IgoalTrainer::new(config, make_env, eval_env)?,
             progress,
             on_eval,
+            checkpoints,
         )
     } else {
         drive(
             Trainer::new(config, make_env()?, eval_env)?,
             progress,
             on_eval,
+            checkpoints,
         )
     }
 }
@@ -667,6 +859,9 @@ trait Drive {
     fn eval_due(&self) -> bool;
     fn evaluate(&mut self) -> Result<EvalPoint>;
     fn into_run(self) -> SeedRun;
+    fn env_steps(&self) -> u64;
+    fn save_state(&self, out: &mut Encoder) -> Result<()>;
+    fn restore_state(&mut self, input: &mut Decoder) -> Result<()>;
 }
 
 macro_rules! impl_drive {
@@ -677,17 +872,42 @@ macro_rules! impl_drive {
             fn eval_due(&self) -> bool { $trainer::eval_due(self) }
             fn evaluate(&mut self) -> Result<EvalPoint> { $trainer::evaluate(self) }
             fn into_run(self) -> SeedRun { $trainer::into_run(self) }
+            fn env_steps(&self) -> u64 { $trainer::env_steps(self) }
+            fn save_state(&self, out: &mut Encoder) -> Result<()> {
+                $trainer::save_state(self, out)
+            }
+            fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+                $trainer::restore_state(self, input)
+            }
         }
     )*};
 }
 impl_drive!(Trainer, IgoalTrainer);
 
-/// The loop: step until done, evaluating when due. A step or an evaluation that fails
-/// ends the seed with the run so far and the error in [`SeedRun::error`].
+impl<B: BatchEnv> IgoalTrainer<B> {
+    fn env_steps(&self) -> u64 {
+        self.trainer().env_steps()
+    }
+}
+
+/// Saves `trainer` through `checkpoints.save` (nothing without one).
+fn save_checkpoint(trainer: &impl Drive, checkpoints: &Checkpoints) -> Result<()> {
+    let Some(save) = checkpoints.save else {
+        return Ok(());
+    };
+    let mut out = Encoder::new();
+    trainer.save_state(&mut out)?;
+    save(trainer.env_steps(), &out.into_bytes())
+}
+
+/// The loop: step until done, evaluating when due and checkpointing when due. A step or
+/// an evaluation that fails ends the seed with the run so far and the error in
+/// [`SeedRun::error`]; a stop request ends it with a checkpoint and [`Error::Interrupted`].
 fn drive(
     mut trainer: impl Drive,
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+    checkpoints: &Checkpoints,
 ) -> Result<SeedRun> {
     fn step(
         trainer: &mut impl Drive,
@@ -700,8 +920,29 @@ fn drive(
         }
         Ok(ControlFlow::Continue(()))
     }
+    if let Some(payload) = &checkpoints.resume {
+        let mut input = Decoder::new(payload);
+        trainer
+            .restore_state(&mut input)
+            .and_then(|()| input.finish())
+            .map_err(|error| Error::Checkpoint {
+                path: checkpoints.path.map(Into::into).unwrap_or_default(),
+                problem: format!("it does not fit this run: {error}"),
+            })?;
+        progress(trainer.env_steps());
+    }
+    let interval = checkpoints.interval;
+    let next_after = |steps: u64| (steps / interval.max(1) + 1) * interval.max(1);
+    let mut next_checkpoint = next_after(trainer.env_steps());
     let mut failed = None;
     while !trainer.is_done() {
+        if let Some(signal) = crate::checkpoint::stop_requested() {
+            save_checkpoint(&trainer, checkpoints)?;
+            return Err(Error::Interrupted {
+                signal: signal.to_string(),
+                env_steps: trainer.env_steps(),
+            });
+        }
         match step(&mut trainer, progress, on_eval) {
             Ok(ControlFlow::Continue(())) => {}
             Ok(ControlFlow::Break(())) => break,
@@ -709,6 +950,10 @@ fn drive(
                 failed = Some(error.to_string());
                 break;
             }
+        }
+        if interval > 0 && trainer.env_steps() >= next_checkpoint && !trainer.is_done() {
+            save_checkpoint(&trainer, checkpoints)?;
+            next_checkpoint = next_after(trainer.env_steps());
         }
     }
     let mut run = trainer.into_run();

@@ -234,4 +234,14 @@ impl<E: RowElement> MirroredBatch<'_, E> {
 pub trait AdversaryPolicy<E: RowElement>: Send + Sync {
     /// Writes one action per env into `actions` (length = number of envs).
     fn act(&mut self, batch: &MirroredBatch<'_, E>, actions: &mut [u32]) -> Result<()>;
+
+    /// Saves whatever acting has changed (draw counters, per-episode choices) into a
+    /// checkpoint. The default is for stateless policies (the scripted ones), whose acts
+    /// depend on the rows alone.
+    fn save_state(&self, _out: &mut crate::checkpoint::Encoder) {}
+
+    /// Restores what [`save_state`](Self::save_state) saved onto a policy built the same way.
+    fn restore_state(&mut self, _input: &mut crate::checkpoint::Decoder) -> Result<()> {
+        Ok(())
+    }
 }

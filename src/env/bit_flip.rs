@@ -23,6 +23,7 @@ use super::parallel::{
     SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::error::{Error, Result};
 use crate::rng::StreamKey;
 
@@ -467,6 +468,23 @@ impl BatchEnv for BitFlip {
                 self.spec.id
             ),
         ))
+    }
+
+    fn save_state(&self, out: &mut Encoder) -> Result<()> {
+        out.section("bitflip");
+        out.u64(self.seed);
+        out.slice(&self.bits);
+        out.slice(&self.goal);
+        super::save_record(&self.record, out);
+        Ok(())
+    }
+
+    fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("bitflip")?;
+        self.seed = input.u64("seed")?;
+        input.fill("bits", &mut self.bits)?;
+        input.fill("goals", &mut self.goal)?;
+        super::restore_record(&mut self.record, input)
     }
 }
 

@@ -28,6 +28,7 @@ use super::parallel::{
     SplitColumns, done_envs, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::error::{Error, Result};
 use crate::rng::{Fraction, StreamKey, draws_per_value, episode_key};
 
@@ -1455,6 +1456,42 @@ impl BatchEnv for DigitFlip {
             active: vec![false; n],
             actions: vec![0; n],
         });
+        Ok(())
+    }
+
+    fn save_state(&self, out: &mut Encoder) -> Result<()> {
+        out.section("digitflip");
+        out.u64(self.seed);
+        with_words!(&self.words, packed => {
+            out.slice(&packed.digits);
+            out.slice(&packed.goal);
+            out.slice(&packed.anti_goal);
+        });
+        out.slice(&self.cursor);
+        out.slice(&self.adversary_cursor);
+        out.slice(&self.stream);
+        super::save_record(&self.record, out);
+        if let Some(slot) = &self.policy {
+            slot.policy.save_state(out);
+        }
+        Ok(())
+    }
+
+    fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("digitflip")?;
+        self.seed = input.u64("seed")?;
+        with_words!(&mut self.words, packed => {
+            input.fill("digits", &mut packed.digits)?;
+            input.fill("goals", &mut packed.goal)?;
+            input.fill("anti-goals", &mut packed.anti_goal)?;
+        });
+        input.fill("cursors", &mut self.cursor)?;
+        input.fill("adversary cursors", &mut self.adversary_cursor)?;
+        input.fill("episode streams", &mut self.stream)?;
+        super::restore_record(&mut self.record, input)?;
+        if let Some(slot) = &mut self.policy {
+            slot.policy.restore_state(input)?;
+        }
         Ok(())
     }
 }

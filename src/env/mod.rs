@@ -53,7 +53,9 @@ use crate::error::Result;
 
 /// The element type of compact state and goal rows: `u8` for the discrete envs, `f32` for
 /// physics envs.
-pub trait RowElement: Copy + Default + Send + Sync + PartialEq + Debug + 'static {
+pub trait RowElement:
+    Copy + Default + Send + Sync + PartialEq + Debug + crate::checkpoint::Plain + 'static
+{
     /// The dtype's name as numpy spells it.
     const DTYPE: &'static str;
 }
@@ -279,6 +281,54 @@ pub trait BatchEnv: Send {
         &mut self,
         policy: Box<dyn AdversaryPolicy<Self::Element>>,
     ) -> Result<()>;
+
+    /// Saves every state column (and an installed adversary policy's state) into a
+    /// checkpoint, mid-episode as the envs are, so that [`restore_state`](Self::restore_state)
+    /// on a batch built from the same id, options and size continues bit for bit. The
+    /// default refuses: an env type that cannot be restored exactly says so.
+    fn save_state(&self, _out: &mut crate::checkpoint::Encoder) -> Result<()> {
+        Err(crate::error::Error::Message(format!(
+            "{} cannot save its state for a checkpoint; train it without checkpoints \
+             (checkpoint_interval = 0)",
+            self.spec().id
+        )))
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved.
+    fn restore_state(&mut self, _input: &mut crate::checkpoint::Decoder) -> Result<()> {
+        Err(crate::error::Error::Message(format!(
+            "{} cannot restore its state from a checkpoint",
+            self.spec().id
+        )))
+    }
+}
+
+/// Saves a [`StepRecord`]'s columns (for an env's [`BatchEnv::save_state`]).
+pub(crate) fn save_record<E: RowElement>(
+    record: &StepRecord<E>,
+    out: &mut crate::checkpoint::Encoder,
+) {
+    out.section("step record");
+    out.slice(&record.reward);
+    out.slice(&record.terminated);
+    out.slice(&record.truncated);
+    out.slice(&record.steps);
+    out.slice(&record.episode);
+    out.slice(&record.final_states);
+}
+
+/// Restores what [`save_record`] saved.
+pub(crate) fn restore_record<E: RowElement>(
+    record: &mut StepRecord<E>,
+    input: &mut crate::checkpoint::Decoder,
+) -> Result<()> {
+    input.section("step record")?;
+    input.fill("rewards", &mut record.reward)?;
+    input.fill("terminated flags", &mut record.terminated)?;
+    input.fill("truncated flags", &mut record.truncated)?;
+    input.fill("episode steps", &mut record.steps)?;
+    input.fill("episode counters", &mut record.episode)?;
+    input.fill("final states", &mut record.final_states)
 }
 
 /// Checks one batch of actions before anything is stepped: every action (of the envs where

@@ -63,6 +63,21 @@ impl Adam {
         self.step
     }
 
+    /// The first and second moments, and the step count: all an optimizer's state (for
+    /// checkpoints).
+    pub fn moments(&self) -> (&[f32], &[f32], u64) {
+        (&self.first_moment, &self.second_moment, self.step)
+    }
+
+    /// The moments and the step count to restore from a checkpoint.
+    pub fn moments_mut(&mut self) -> (&mut [f32], &mut [f32], &mut u64) {
+        (
+            &mut self.first_moment,
+            &mut self.second_moment,
+            &mut self.step,
+        )
+    }
+
     /// One update of `network` from `gradients`.
     ///
     /// # Panics

@@ -32,9 +32,7 @@
 //! Loading checks everything and turns every defect into an [`NnError`] naming the file.
 
 use std::collections::{BTreeMap, HashMap};
-use std::io::Write;
-use std::path::{Path, PathBuf};
-use std::sync::atomic::{AtomicU64, Ordering};
+use std::path::Path;
 
 use safetensors::tensor::{Dtype, SafeTensorError, SafeTensors, TensorView};
 
@@ -522,54 +520,22 @@ fn read_tensor(
     Ok(())
 }
 
-/// Distinguishes concurrent saves from one process (e.g. a pool of adversaries).
-static TEMPORARY_COUNTER: AtomicU64 = AtomicU64::new(0);
-
+/// Writes through the crate's one atomic writer ([`crate::atomic_file`]).
 fn write_atomically(path: &Path, bytes: &[u8]) -> Result<(), NnError> {
-    let io_error = |path: &Path, source| NnError::Io {
+    crate::atomic_file::write_atomic(path, bytes).map_err(|source| NnError::Io {
         path: path.to_path_buf(),
         source,
-    };
-    let file_name = path.file_name().ok_or_else(|| {
-        io_error(
-            path,
-            std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"),
-        )
-    })?;
-    let directory = match path.parent() {
-        Some(parent) if !parent.as_os_str().is_empty() => parent.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    let mut temporary_name = std::ffi::OsString::from(".");
-    temporary_name.push(file_name);
-    temporary_name.push(format!(
-        ".tmp.{}.{}",
-        std::process::id(),
-        TEMPORARY_COUNTER.fetch_add(1, Ordering::Relaxed)
-    ));
-    let temporary = directory.join(temporary_name);
-    let result = (|| {
-        let mut file = std::fs::File::create(&temporary)?;
-        file.write_all(bytes)?;
-        file.sync_all()?;
-        drop(file);
-        std::fs::rename(&temporary, path)
-    })();
-    if let Err(source) = result {
-        let _ = std::fs::remove_file(&temporary);
-        return Err(io_error(path, source));
-    }
-    // Make the rename itself durable; some platforms cannot open directories, so best effort.
-    if let Ok(directory) = std::fs::File::open(&directory) {
-        let _ = directory.sync_all();
-    }
-    Ok(())
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::super::InferenceWorkspace;
     use super::*;
+    use std::path::PathBuf;
+    use std::sync::atomic::{AtomicU64, Ordering};
+
+    static TEMPORARY_COUNTER: AtomicU64 = AtomicU64::new(0);
 
     fn scratch_directory(name: &str) -> PathBuf {
         let directory = std::env::temp_dir().join(format!(

@@ -25,6 +25,7 @@
 use super::ReplayConfig;
 use super::batch::{LearnerBatch, PairBatch};
 use super::relabel::{CandidateBatch, GoalChoice};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::encode::{copy_row, rows_equal};
 use crate::env::{BatchEnv, Encoding, RowCodec, RowElement};
 use crate::error::{Error, Result};
@@ -433,6 +434,89 @@ impl<E: RowElement> ReplayBuffer<E> {
         if self.stored == 0 {
             self.oldest_position = 0;
         }
+    }
+
+    /// Saves the stored episodes and the ring's positions into a checkpoint: the columns up
+    /// to the last slot in use (a buffer that has not wrapped yet stores only what it
+    /// holds).
+    pub fn save_state(&self, out: &mut Encoder) {
+        out.section("replay");
+        for value in [self.oldest_position, self.stored] {
+            out.u64(value as u64);
+        }
+        out.u64(self.oldest_episode);
+        out.u64(self.next_episode);
+        let slots = self.slots_in_use();
+        let episodes = self.episode_slots_in_use();
+        out.slice(&self.states[..slots * self.state_len]);
+        out.slice(&self.actions[..slots]);
+        out.slice(&self.transition_slot[..slots]);
+        out.slice(&self.episode_start[..episodes]);
+        out.slice(&self.episode_len[..episodes]);
+        out.slice(&self.episode_terminated[..episodes]);
+        out.slice(&self.episode_goal[..episodes * self.goal_len]);
+        out.slice(&self.episode_final[..episodes * self.state_len]);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved onto a buffer built from the
+    /// same config.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("replay")?;
+        let oldest_position = input.u64("replay oldest position")? as usize;
+        let stored = input.u64("replay stored transitions")? as usize;
+        let oldest_episode = input.u64("replay oldest episode")?;
+        let next_episode = input.u64("replay next episode")?;
+        if oldest_position >= self.capacity.max(1)
+            || stored > self.capacity
+            || oldest_episode > next_episode
+            || next_episode - oldest_episode > self.episode_capacity as u64
+        {
+            return Err(Error::Message(format!(
+                "replay positions (oldest {oldest_position}, stored {stored}, episodes \
+                 {oldest_episode}..{next_episode}) do not fit a buffer of {} transitions",
+                self.capacity
+            )));
+        }
+        self.oldest_position = oldest_position;
+        self.stored = stored;
+        self.oldest_episode = oldest_episode;
+        self.next_episode = next_episode;
+        let slots = self.slots_in_use();
+        let episodes = self.episode_slots_in_use();
+        input.fill("replay states", &mut self.states[..slots * self.state_len])?;
+        input.fill("replay actions", &mut self.actions[..slots])?;
+        input.fill(
+            "replay transition slots",
+            &mut self.transition_slot[..slots],
+        )?;
+        input.fill("replay episode starts", &mut self.episode_start[..episodes])?;
+        input.fill("replay episode lengths", &mut self.episode_len[..episodes])?;
+        input.fill(
+            "replay terminations",
+            &mut self.episode_terminated[..episodes],
+        )?;
+        input.fill(
+            "replay goals",
+            &mut self.episode_goal[..episodes * self.goal_len],
+        )?;
+        input.fill(
+            "replay final states",
+            &mut self.episode_final[..episodes * self.state_len],
+        )
+    }
+
+    /// Transition slots written so far: all of them once the ring has wrapped.
+    fn slots_in_use(&self) -> usize {
+        if self.oldest_position == 0 {
+            self.stored
+        } else {
+            self.capacity
+        }
+    }
+
+    /// Episode slots written so far.
+    fn episode_slots_in_use(&self) -> usize {
+        (self.next_episode.min(self.episode_capacity as u64)) as usize
     }
 
     /// Forgets every episode (ids keep counting, so old ids stay invalid).

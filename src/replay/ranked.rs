@@ -216,6 +216,17 @@ impl<E: RowElement> RankedSelector<E> {
         std::mem::take(&mut self.stats)
     }
 
+    /// The counts since the last [`take_stats`](Self::take_stats) (a checkpoint keeps
+    /// them; everything else in a selector is scratch).
+    pub fn stats(&self) -> PickStats {
+        self.stats
+    }
+
+    /// Continues counting from `stats` (a resumed checkpoint).
+    pub fn set_stats(&mut self, stats: PickStats) {
+        self.stats = stats;
+    }
+
     /// The pairs of the last batch's scored transitions and their scores (empty when no
     /// pick was ranked).
     pub fn last_scored(&self) -> (&PairBatch<E>, &[f32]) {

@@ -3,6 +3,7 @@
 //! episodes enter the buffer whole when their env reports them done.
 
 use super::buffer::{EpisodeRows, ReplayBuffer};
+use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{BatchEnv, RowElement};
 use crate::error::{Error, Result};
 
@@ -72,6 +73,24 @@ impl<E: RowElement> ReplayWriter<E> {
     /// Transitions staged so far in each env's ongoing episode.
     pub fn staged_lengths(&self) -> &[u32] {
         &self.lengths
+    }
+
+    /// Saves the staged episodes into a checkpoint.
+    pub fn save_state(&self, out: &mut Encoder) {
+        out.section("replay writer");
+        out.slice(&self.states);
+        out.slice(&self.actions);
+        out.slice(&self.goals);
+        out.slice(&self.lengths);
+    }
+
+    /// Restores the staged episodes onto a writer for the same env and batch.
+    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+        input.section("replay writer")?;
+        input.fill("staged states", &mut self.states)?;
+        input.fill("staged actions", &mut self.actions)?;
+        input.fill("staged goals", &mut self.goals)?;
+        input.fill("staged lengths", &mut self.lengths)
     }
 
     /// Drops every ongoing episode (call after resetting the env).

@@ -1,8 +1,9 @@
-//! Crash-safe file writing: temp file in the target directory, then rename.
+//! File reading and writing for reports; writes go through the crate's one atomic writer.
 
 use std::fs;
-use std::io::Write;
-use std::path::{Path, PathBuf};
+use std::path::Path;
+#[cfg(test)]
+use std::path::PathBuf;
 
 use super::error::ReportError;
 
@@ -14,42 +15,10 @@ fn io_err<'a>(op: &'static str, path: &'a Path) -> impl FnOnce(std::io::Error) -
     }
 }
 
-/// Writes `bytes` to `path` atomically: the data go to a temporary file
-/// `.<name>.tmp-<pid>-<n>` in the same directory, are flushed and synced, and the
-/// temporary file is renamed over `path`. On any error the temporary file is removed and
-/// an existing file at `path` is left untouched. Missing parent directories are created.
+/// Writes `bytes` to `path` atomically through [`crate::atomic_file`] (temporary file,
+/// sync, rename, directory sync); an error names the path.
 pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<(), ReportError> {
-    use std::sync::atomic::{AtomicU64, Ordering};
-    static COUNTER: AtomicU64 = AtomicU64::new(0);
-
-    let name = path.file_name().ok_or_else(|| ReportError::Io {
-        op: "write",
-        path: path.to_path_buf(),
-        source: std::io::Error::new(std::io::ErrorKind::InvalidInput, "path has no file name"),
-    })?;
-    let dir = match path.parent() {
-        Some(p) if !p.as_os_str().is_empty() => p.to_path_buf(),
-        _ => PathBuf::from("."),
-    };
-    fs::create_dir_all(&dir).map_err(io_err("create directory", &dir))?;
-    let n = COUNTER.fetch_add(1, Ordering::Relaxed);
-    let tmp = dir.join(format!(
-        ".{}.tmp-{}-{}",
-        name.to_string_lossy(),
-        std::process::id(),
-        n
-    ));
-    let result = (|| {
-        let mut f = fs::File::create(&tmp).map_err(io_err("create", &tmp))?;
-        f.write_all(bytes).map_err(io_err("write", &tmp))?;
-        f.sync_all().map_err(io_err("sync", &tmp))?;
-        drop(f);
-        fs::rename(&tmp, path).map_err(io_err("rename", path))
-    })();
-    if result.is_err() {
-        let _ = fs::remove_file(&tmp);
-    }
-    result
+    crate::atomic_file::write_atomic(path, bytes).map_err(io_err("write", path))
 }
 
 /// Reads a whole file as UTF-8, mapping errors to [`ReportError::Io`].
