@@ -443,19 +443,63 @@ pub fn run_observed(
     progress: &(dyn Fn(u64, u64) + Sync),
     on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
 ) -> Result<RunSummary> {
+    run_in(config, out, progress, on_eval, Stage::Run)
+}
+
+/// How [`run_in`] treats its folder.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    /// A run of its own: its checkpoints go when it completes.
+    Run,
+    /// A stage of an experiment: each seed also checkpoints when it completes, and the
+    /// checkpoints stay until the experiment completes, so that resuming the experiment
+    /// can read this run back without training or touching it ([`Stage::Reload`]).
+    Part,
+    /// A complete stage of an experiment being resumed: every seed is restored from its
+    /// final checkpoint and nothing is written.
+    Reload,
+}
+
+fn run_in(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    stage: Stage,
+) -> Result<RunSummary> {
     config.validate()?;
     // Snapshots and pools are read once here, and every seed's envs share their networks.
     let adversaries = RunAdversaries::load(config)?;
     if let Some(out) = out {
-        match RunFolder::read(out)? {
-            RunFolder::New => {
+        match (RunFolder::read(out)?, stage) {
+            (RunFolder::Complete, Stage::Reload) => {
+                let config_path = out.join("config.toml");
+                check_same_config(out, &RunConfig::load(&config_path)?, config)?;
+                if let Some(seed) = config
+                    .seed_range()
+                    .find(|&seed| !checkpoint_file(out, seed).is_file())
+                {
+                    return Err(Error::Message(format!(
+                        "{} is complete but keeps no final checkpoint of seed {seed} to read \
+                         it back for the experiment's summary; remove that folder to train \
+                         it again",
+                        out.display()
+                    )));
+                }
+            }
+            (_, Stage::Reload) => unreachable!("only complete stages are reloaded"),
+            (RunFolder::New, _) => {
                 prepare_out(out)?;
                 write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
             }
-            RunFolder::Complete => return Err(complete_error(out)),
-            RunFolder::Incomplete { config: found, .. } => check_same_config(out, &found, config)?,
+            (RunFolder::Complete, _) => return Err(complete_error(out)),
+            (RunFolder::Incomplete { config: found, .. }, _) => {
+                check_same_config(out, &found, config)?
+            }
         }
-        write_status(out, "running")?;
+        if stage != Stage::Reload {
+            write_status(out, "running")?;
+        }
     }
     let started = Instant::now();
     let total = config.steps * config.seeds as u64;
@@ -470,7 +514,7 @@ pub fn run_observed(
     let runs: Result<Vec<SeedRun>> = seeds
         .par_iter()
         .map(|&seed| {
-            train_seed(config, &adversaries, seed, out, &tick, &|point| {
+            train_seed(config, &adversaries, seed, out, stage, &tick, &|point| {
                 on_eval(seed, point)
             })
         })
@@ -541,6 +585,9 @@ pub fn run_observed(
         },
         runs,
     };
+    if stage == Stage::Reload {
+        return Ok(summary);
+    }
     let written = out.map(|out| write_outputs(config, &summary, out));
     // A seed that stopped early (a diverged loss, a failing kernel) fails the run, after its
     // evaluations and its last good network are written beside the other seeds'.
@@ -564,14 +611,20 @@ pub fn run_observed(
     written.transpose()?;
     if let Some(out) = out {
         write_status(out, "complete")?;
-        // A complete run is never resumed: its checkpoints have served.
-        let checkpoints = out.join(CHECKPOINT_DIR);
-        if checkpoints.exists() {
-            std::fs::remove_dir_all(&checkpoints)
-                .map_err(|error| Error::io(&checkpoints, error))?;
+        if stage == Stage::Run {
+            remove_checkpoints(out)?;
         }
     }
     Ok(summary)
+}
+
+/// Removes a complete folder's checkpoints: they have served.
+fn remove_checkpoints(out: &Path) -> Result<()> {
+    let checkpoints = out.join(CHECKPOINT_DIR);
+    if checkpoints.exists() {
+        std::fs::remove_dir_all(&checkpoints).map_err(|error| Error::io(&checkpoints, error))?;
+    }
+    Ok(())
 }
 
 /// The run folder's status file: `running`, `complete`, `failed: ...` or `interrupted: ...`.
@@ -746,6 +799,7 @@ fn train_seed(
     adversaries: &RunAdversaries,
     seed: u64,
     out: Option<&Path>,
+    stage: Stage,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
@@ -756,6 +810,7 @@ fn train_seed(
         adversaries: &RunAdversaries,
         seed: u64,
         out: Option<&Path>,
+        stage: Stage,
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
@@ -812,6 +867,7 @@ fn train_seed(
             save: Some(&save),
             resume,
             path: Some(&path),
+            at_end: stage == Stage::Part,
         };
         trainer::train_checkpointed(
             config.trainer_config(seed),
@@ -829,6 +885,7 @@ fn train_seed(
             adversaries,
             seed,
             out,
+            stage,
             tick,
             on_eval,
         ),
@@ -838,6 +895,7 @@ fn train_seed(
             adversaries,
             seed,
             out,
+            stage,
             tick,
             on_eval,
         ),
@@ -848,6 +906,7 @@ fn train_seed(
             adversaries,
             seed,
             out,
+            stage,
             tick,
             on_eval,
         ),
@@ -1524,69 +1583,165 @@ pub fn run_experiment(
             .map(|variant| out.join(slug(&variant.name)))
             .collect()
     });
+    // An experiment folder that is not complete resumes: complete stages are read back
+    // from their final checkpoints, the others continue from theirs.
+    let mut resuming = false;
     if let (Some(out), Some(folders)) = (out, &folders) {
-        refuse_existing(out)?;
-        for folder in folders {
-            refuse_existing(folder)?;
+        resuming = check_resumable_experiment(experiment, out)?;
+        if !resuming {
+            refuse_existing(out)?;
+            for folder in folders {
+                refuse_existing(folder)?;
+            }
+            write_atomic(
+                &out.join("experiment.toml"),
+                experiment.to_toml().as_bytes(),
+            )?;
         }
-        write_atomic(
-            &out.join("experiment.toml"),
-            experiment.to_toml().as_bytes(),
-        )?;
+        write_status(out, "running")?;
     }
-    let total = experiment.total_steps();
-    let mut offset = 0;
-    // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
-    let mut held_out = None;
-    let mut pool_dir = None;
-    if let Some(config) = &experiment.held_out {
-        let Some(out) = out else {
-            return Err(Error::Message(format!(
-                "`{}` trains held-out agents that its variants face; give it an output folder \
-                 (--out DIR) to keep their snapshots in",
-                experiment.name
-            )));
-        };
-        let folder = out.join("held-out");
-        refuse_existing(&folder)?;
-        let run = run(config, Some(&folder), &|done, _| {
-            progress(done.min(total), total)
+    let stage_of = |folder: &Path| -> Result<Stage> {
+        Ok(match RunFolder::read(folder)? {
+            RunFolder::Complete if resuming => Stage::Reload,
+            _ => Stage::Part,
         })
-        .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
-        offset += config.steps * config.seeds as u64;
-        let variant = Variant {
-            name: "held-out".into(),
-            config: config.clone(),
-        };
-        held_out = Some(VariantSummary::new(&variant, run)?);
-        pool_dir = Some(folder.join("snapshots"));
-    }
-    let mut variants = Vec::with_capacity(experiment.variants.len());
-    for (index, variant) in experiment.variants.iter().enumerate() {
-        let folder = folders.as_ref().map(|folders| folders[index].as_path());
-        let config = match &pool_dir {
-            Some(dir) => variant.config.with_held_out(dir),
-            None => variant.config.clone(),
-        };
-        let run = run(&config, folder, &|done, _| {
-            progress((offset + done).min(total), total)
-        })
-        .map_err(|error| Error::Message(format!("variant `{}`: {error}", variant.name)))?;
-        offset += config.steps * config.seeds as u64;
-        variants.push(VariantSummary::new(variant, run)?);
-    }
-    let summary = ExperimentSummary {
-        held_out,
-        name: experiment.name.clone(),
-        variants,
-        seconds: started.elapsed().as_secs_f64(),
-        out: out.map(Path::to_path_buf),
-        multi: true,
     };
-    if let Some(out) = out {
-        write_experiment_outputs(experiment, &summary, out)?;
+    let no_eval = |_: u64, _: &EvalPoint| ControlFlow::Continue(());
+    let result = (|| -> Result<ExperimentSummary> {
+        let total = experiment.total_steps();
+        let mut offset = 0;
+        // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
+        let mut held_out = None;
+        let mut pool_dir = None;
+        if let Some(config) = &experiment.held_out {
+            let Some(out) = out else {
+                return Err(Error::Message(format!(
+                    "`{}` trains held-out agents that its variants face; give it an output folder \
+                 (--out DIR) to keep their snapshots in",
+                    experiment.name
+                )));
+            };
+            let folder = out.join("held-out");
+            if !resuming {
+                refuse_existing(&folder)?;
+            }
+            let run = run_in(
+                config,
+                Some(&folder),
+                &|done, _| progress(done.min(total), total),
+                &no_eval,
+                stage_of(&folder)?,
+            )
+            .map_err(|error| stage_error("[held_out]", error))?;
+            offset += config.steps * config.seeds as u64;
+            let variant = Variant {
+                name: "held-out".into(),
+                config: config.clone(),
+            };
+            held_out = Some(VariantSummary::new(&variant, run)?);
+            pool_dir = Some(folder.join("snapshots"));
+        }
+        let mut variants = Vec::with_capacity(experiment.variants.len());
+        for (index, variant) in experiment.variants.iter().enumerate() {
+            let folder = folders.as_ref().map(|folders| folders[index].as_path());
+            let config = match &pool_dir {
+                Some(dir) => variant.config.with_held_out(dir),
+                None => variant.config.clone(),
+            };
+            let stage = match folder {
+                Some(folder) => stage_of(folder)?,
+                None => Stage::Run,
+            };
+            let run = run_in(
+                &config,
+                folder,
+                &|done, _| progress((offset + done).min(total), total),
+                &no_eval,
+                stage,
+            )
+            .map_err(|error| stage_error(&format!("variant `{}`", variant.name), error))?;
+            offset += config.steps * config.seeds as u64;
+            variants.push(VariantSummary::new(variant, run)?);
+        }
+        let summary = ExperimentSummary {
+            held_out,
+            name: experiment.name.clone(),
+            variants,
+            seconds: started.elapsed().as_secs_f64(),
+            out: out.map(Path::to_path_buf),
+            multi: true,
+        };
+        if let Some(out) = out {
+            write_experiment_outputs(experiment, &summary, out)?;
+        }
+        Ok(summary)
+    })();
+    let Some(out) = out else {
+        return result;
+    };
+    match &result {
+        Ok(_) => {
+            write_status(out, "complete")?;
+            for folder in folders.iter().flatten().chain(Some(&out.join("held-out"))) {
+                remove_checkpoints(folder)?;
+            }
+        }
+        Err(Error::Interrupted { signal, .. }) => write_status(
+            out,
+            &format!("interrupted: by {signal}; resume with the same command"),
+        )?,
+        Err(error) => write_status(out, &format!("failed: {error}"))?,
     }
-    Ok(summary)
+    result
+}
+
+/// A stage's error prefixed with the stage's name; an interruption passes unchanged (the
+/// CLI names the resume command for it).
+fn stage_error(stage: &str, error: Error) -> Error {
+    match error {
+        error @ Error::Interrupted { .. } => error,
+        error => Error::Message(format!("{stage}: {error}")),
+    }
+}
+
+/// Whether `out` holds this experiment, incomplete (then it resumes); an error if it holds
+/// a complete one or another experiment.
+fn check_resumable_experiment(experiment: &Experiment, out: &Path) -> Result<bool> {
+    let path = out.join("experiment.toml");
+    let found = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(error) => return Err(Error::io(path, error)),
+    };
+    let status = std::fs::read_to_string(out.join(STATUS_FILE)).unwrap_or_default();
+    if status.trim() == "complete" || (status.is_empty() && out.join("summary.json").exists()) {
+        return Err(Error::Message(format!(
+            "{} holds a complete experiment; a complete experiment is never touched: choose \
+             another --out",
+            out.display()
+        )));
+    }
+    let expected = experiment.to_toml();
+    if found != expected {
+        let differing: Vec<String> = found
+            .lines()
+            .zip(expected.lines())
+            .filter(|(a, b)| a != b)
+            .take(4)
+            .map(|(a, b)| format!("`{a}` vs `{b}`"))
+            .collect();
+        return Err(Error::Message(format!(
+            "{} holds an incomplete experiment of another config; experiment.toml differs \
+             (folder vs now): {}; resume with the same config or choose another --out",
+            out.display(),
+            if differing.is_empty() {
+                "in its length".to_string()
+            } else {
+                differing.join(", ")
+            }
+        )));
+    }
+    Ok(true)
 }
 
 /// The median curve of one of [`SEED_METRICS`] over a run's seeds, at the evaluations

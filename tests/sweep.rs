@@ -391,7 +391,11 @@ fn cli(args: &[&str]) -> Command {
 fn a_killed_sweep_resumes_and_finishes_every_trial_once() {
     let dir = temp_dir("kill");
     // Longer trials than the others here, so some still run when the first is done.
-    let text = format!("{}{GRID}", TINY.replace("steps = 600", "steps = 1200"));
+    // Checkpoints every 200 env steps: a trial killed mid-run continues from one.
+    let text = format!(
+        "{}{GRID}",
+        TINY.replace("steps = 600", "steps = 1200\ncheckpoint_interval = 200")
+    );
     let file = write_sweep(&dir, &text);
     let out = dir.join("out");
     let (file_arg, out_arg) = (file.to_str().unwrap(), out.to_str().unwrap());
@@ -414,7 +418,20 @@ fn a_killed_sweep_resumes_and_finishes_every_trial_once() {
                 )
             })
             .unwrap_or((0, 0));
-        if done >= 1 && running >= 1 {
+        // ... and a running trial has a checkpoint to continue from.
+        let checkpointed = || {
+            Store::open(&out)
+                .and_then(|store| store.trials())
+                .unwrap_or_default()
+                .iter()
+                .filter(|t| t.status == TrialStatus::Running)
+                .any(|t| {
+                    out.join(&t.folder)
+                        .join("checkpoints/seed-0.ckpt")
+                        .is_file()
+                })
+        };
+        if done >= 1 && running >= 1 && checkpointed() {
             break;
         }
         if let Some(status) = child.try_wait().unwrap() {
@@ -459,6 +476,10 @@ fn a_killed_sweep_resumes_and_finishes_every_trial_once() {
     let stderr = String::from_utf8_lossy(&resumed.stderr);
     assert!(resumed.status.success(), "{stderr}");
     assert!(stderr.contains("resuming"), "{stderr}");
+    assert!(
+        stderr.contains("continue from their checkpoints"),
+        "{stderr}"
+    );
     let outcome: serde_json::Value = serde_json::from_slice(&resumed.stdout).unwrap();
     assert_eq!(outcome["ran"], before.len() - done_before.len());
     assert_eq!(outcome["restarted"], serde_json::json!(running));

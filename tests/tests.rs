@@ -7,6 +7,7 @@
 
 mod adversary;
 mod bad_input;
+mod checkpoint;
 #[cfg(feature = "python")]
 mod clevr_play;
 mod common;

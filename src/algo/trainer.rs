@@ -741,6 +741,11 @@ impl<B: BatchEnv> Trainer<B> {
         &self.agent
     }
 
+    /// Itself: [`Drive`] reaches a trainer's envs the same way for both drivers.
+    fn trainer(&self) -> &Self {
+        self
+    }
+
     /// The training envs (to install an adversary policy between steps, as IGOAL does).
     pub fn env_mut(&mut self) -> &mut B {
         &mut self.env
@@ -821,6 +826,9 @@ pub struct Checkpoints<'a> {
     pub resume: Option<Vec<u8>>,
     /// The checkpoint file `resume` was read from, to name in errors.
     pub path: Option<&'a std::path::Path>,
+    /// Also save when the seed completes (an experiment reads complete stages back from
+    /// these when it resumes).
+    pub at_end: bool,
 }
 
 /// [`train_observed`] with checkpoints: restores `checkpoints.resume` first, then saves
@@ -862,6 +870,9 @@ trait Drive {
     fn env_steps(&self) -> u64;
     fn save_state(&self, out: &mut Encoder) -> Result<()>;
     fn restore_state(&mut self, input: &mut Decoder) -> Result<()>;
+    /// The training envs' part of [`save_state`](Self::save_state): an error when the env
+    /// type cannot be checkpointed.
+    fn save_env_state(&self, out: &mut Encoder) -> Result<()>;
 }
 
 macro_rules! impl_drive {
@@ -878,6 +889,9 @@ macro_rules! impl_drive {
             }
             fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
                 $trainer::restore_state(self, input)
+            }
+            fn save_env_state(&self, out: &mut Encoder) -> Result<()> {
+                self.trainer().env.save_state(out)
             }
         }
     )*};
@@ -931,7 +945,26 @@ fn drive(
             })?;
         progress(trainer.env_steps());
     }
-    let interval = checkpoints.interval;
+    // An env that cannot save its state (CLEVR-Play today) trains without checkpoints
+    // rather than failing at the first one.
+    let mut probe = Encoder::new();
+    let checkpointable = checkpoints.save.is_some() && trainer.save_env_state(&mut probe).is_ok();
+    if checkpoints.save.is_some() && !checkpointable {
+        if let Err(error) = trainer.save_env_state(&mut probe) {
+            eprintln!("igoal: this run writes no checkpoints: {error}");
+        }
+    }
+    let interval = if checkpointable {
+        checkpoints.interval
+    } else {
+        0
+    };
+    let unsaved = Checkpoints::default();
+    let checkpoints = if checkpointable {
+        checkpoints
+    } else {
+        &unsaved
+    };
     let next_after = |steps: u64| (steps / interval.max(1) + 1) * interval.max(1);
     let mut next_checkpoint = next_after(trainer.env_steps());
     let mut failed = None;
@@ -955,6 +988,9 @@ fn drive(
             save_checkpoint(&trainer, checkpoints)?;
             next_checkpoint = next_after(trainer.env_steps());
         }
+    }
+    if checkpoints.at_end && failed.is_none() && trainer.is_done() {
+        save_checkpoint(&trainer, checkpoints)?;
     }
     let mut run = trainer.into_run();
     run.error = failed;

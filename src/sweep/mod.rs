@@ -8,9 +8,10 @@
 //!
 //! - a trial's evaluation rows and its `done` status are written in one transaction, so a
 //!   kill never leaves half a trial;
-//! - started again, trials still marked running (by a sweep that was killed) have their
-//!   run folder removed and train again from scratch; done trials are never rerun, failed
-//!   ones only with `retry_failed`;
+//! - started again, trials still marked running (by a sweep that was killed) continue in
+//!   their run folders from the seeds' checkpoints (`experiment::run` resumes an incomplete
+//!   run folder of the same config; see `RunConfig::checkpoint_interval`); done trials are
+//!   never rerun, failed ones only with `retry_failed`, from scratch;
 //! - one sweep at a time writes a store: it holds an exclusive OS lock (`flock` on Linux,
 //!   through [`std::fs::File::try_lock`]) on `DIR/sweep.lock`, which also holds its pid. The
 //!   OS drops the lock when the process dies however it dies, so a trial marked running
@@ -342,20 +343,22 @@ pub fn run_sweep(
     };
     let restarted = ids_with(TrialStatus::Running);
     let mut reset = restarted.clone();
+    let mut retried = Vec::new();
     if options.retry_failed {
-        reset.extend(ids_with(TrialStatus::Failed));
+        retried = ids_with(TrialStatus::Failed);
+        reset.extend(&retried);
     }
-    // The folder first: a kill between the two leaves the trial marked running, and the
-    // next start removes its (absent) folder again.
-    for &id in &reset {
+    // A failed trial retried starts over; a trial left running keeps its folder, whose
+    // checkpoints `experiment::run` resumes from (its config is the trial's).
+    for &id in &retried {
         remove_folder(&dir.join(sweep.trials[id as usize].folder()))?;
     }
     store.reset(&reset)?;
     if !restarted.is_empty() {
         let ids: Vec<String> = restarted.iter().map(i64::to_string).collect();
         on_event(Event::Notice(&format!(
-            "resuming {}: trial(s) {} were running when a sweep stopped; training them again \
-             from scratch",
+            "resuming {}: trial(s) {} were running when a sweep stopped; they continue from \
+             their checkpoints (trials/<id>/checkpoints/, step 0 for a seed without one)",
             dir.display(),
             ids.join(", ")
         )));
@@ -463,7 +466,14 @@ impl Runner<'_> {
         let id = trial.id as i64;
         let folder = self.dir.join(trial.folder());
         self.store.lock().expect("not poisoned").mark_running(id)?;
-        remove_folder(&folder)?;
+        // A folder left by a killed sweep resumes, unless the kill came after the run was
+        // complete but before the store recorded it: then the trial trains again.
+        if !matches!(
+            experiment::RunFolder::read(&folder),
+            Ok(experiment::RunFolder::Incomplete { ref config, .. }) if *config == trial.config
+        ) {
+            remove_folder(&folder)?;
+        }
         self.running.fetch_add(1, Ordering::Relaxed);
         self.report();
         let started = Instant::now();
