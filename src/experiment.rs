@@ -660,7 +660,10 @@ pub enum RunFolder {
     Complete,
     /// A run that has not completed (killed, interrupted or failed): it resumes from its
     /// checkpoints. `status` is its status file's line.
-    Incomplete { status: String, config: RunConfig },
+    Incomplete {
+        status: String,
+        config: Box<RunConfig>,
+    },
 }
 
 impl RunFolder {
@@ -692,7 +695,10 @@ impl RunFolder {
             return Ok(RunFolder::Complete);
         }
         let config = RunConfig::load(&out.join("config.toml"))?;
-        Ok(RunFolder::Incomplete { status, config })
+        Ok(RunFolder::Incomplete {
+            status,
+            config: Box::new(config),
+        })
     }
 }
 

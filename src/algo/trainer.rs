@@ -816,13 +816,16 @@ pub fn train_observed<B: BatchEnv>(
     )
 }
 
+/// Stores a checkpoint payload taken at the given env steps.
+pub type SaveCheckpoint<'a> = dyn Fn(u64, &[u8]) -> Result<()> + 'a;
+
 /// How a seed checkpoints: every `interval` env steps (0: never) and when a stop is asked
 /// for ([`crate::checkpoint::stop_requested`]), `save(env_steps, payload)` stores the
 /// trainer's state; `resume` is a payload to continue from.
 #[derive(Default)]
 pub struct Checkpoints<'a> {
     pub interval: u64,
-    pub save: Option<&'a dyn Fn(u64, &[u8]) -> Result<()>>,
+    pub save: Option<&'a SaveCheckpoint<'a>>,
     pub resume: Option<Vec<u8>>,
     /// The checkpoint file `resume` was read from, to name in errors.
     pub path: Option<&'a std::path::Path>,
@@ -949,10 +952,11 @@ fn drive(
     // rather than failing at the first one.
     let mut probe = Encoder::new();
     let checkpointable = checkpoints.save.is_some() && trainer.save_env_state(&mut probe).is_ok();
-    if checkpoints.save.is_some() && !checkpointable {
-        if let Err(error) = trainer.save_env_state(&mut probe) {
-            eprintln!("igoal: this run writes no checkpoints: {error}");
-        }
+    if checkpoints.save.is_some()
+        && !checkpointable
+        && let Err(error) = trainer.save_env_state(&mut probe)
+    {
+        eprintln!("igoal: this run writes no checkpoints: {error}");
     }
     let interval = if checkpointable {
         checkpoints.interval

@@ -470,7 +470,7 @@ impl Runner<'_> {
         // complete but before the store recorded it: then the trial trains again.
         if !matches!(
             experiment::RunFolder::read(&folder),
-            Ok(experiment::RunFolder::Incomplete { ref config, .. }) if *config == trial.config
+            Ok(experiment::RunFolder::Incomplete { ref config, .. }) if **config == trial.config
         ) {
             remove_folder(&folder)?;
         }
