@@ -325,8 +325,8 @@ struct TrainArgs {
     /// config is the same; a complete run is refused.
     #[arg(long)]
     out: Option<std::path::PathBuf>,
-    /// Resume the incomplete run in DIR with the config it was started with
-    /// (DIR/config.toml); the same as `--config DIR/config.toml --out DIR`.
+    /// Resume the incomplete run or experiment in DIR with the config it was started with
+    /// (DIR/config.toml or DIR/experiment.toml); the same as `--config that --out DIR`.
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "preset", "out"])]
     resume: Option<std::path::PathBuf>,
     /// Env steps between checkpoints of each seed (0: none; default 250000).
@@ -341,7 +341,15 @@ impl TrainArgs {
     /// The experiment of --config or --preset (a plain run config is one variant), with
     /// the flags applied to every variant after merging.
     fn resolve(&self) -> igoal::Result<Experiment> {
-        let resumed = self.resume.as_ref().map(|dir| dir.join("config.toml"));
+        // A resumed folder's own config: an experiment's, else its run's.
+        let resumed = self.resume.as_ref().map(|dir| {
+            let experiment = dir.join("experiment.toml");
+            if experiment.exists() {
+                experiment
+            } else {
+                dir.join("config.toml")
+            }
+        });
         let mut experiment = match (resumed.as_ref().or(self.config.as_ref()), &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,

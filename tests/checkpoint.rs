@@ -299,3 +299,56 @@ fn sigterm_writes_checkpoints_and_the_resume_completes() {
     let _ = std::fs::remove_dir_all(&reference);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn an_experiment_resumes_its_incomplete_variant_and_leaves_the_complete_one() {
+    let config = CONFIG.replace("steps = 2400", "steps = 1200")
+        + "\n[[variants]]\nname = \"HER\"\nalgo = \"her\"\n\n[[variants]]\nname = \"EHER\"\n";
+    let reference = reference_experiment(&config);
+    let dir = case("experiment", &config);
+    // Each variant writes 3 checkpoints per seed (400, 800 env steps and its end): the
+    // 9th write is inside the second variant.
+    let output = train(&dir, 2, &[])
+        .env("IGOAL_TEST_ABORT_IN_CHECKPOINT", "9")
+        .output()
+        .unwrap();
+    assert!(!output.status.success(), "the hook did not abort");
+    let first = dir.join("run/her/seeds.csv");
+    let written = std::fs::metadata(&first).unwrap().modified().unwrap();
+    assert_eq!(
+        std::fs::read_to_string(dir.join("run/her/status")).unwrap(),
+        "complete\n"
+    );
+    // The same command resumes (`--resume run` would title the figures after the folder,
+    // as `--config run/experiment.toml` does).
+    succeed(&mut train(&dir, 2, &[]));
+    assert_eq!(status(&dir), "complete\n");
+    assert_eq!(
+        std::fs::metadata(&first).unwrap().modified().unwrap(),
+        written
+    );
+    for file in [
+        "success.csv",
+        "success.svg",
+        "her/seeds.csv",
+        "eher/seeds.csv",
+        "eher/snapshots/seed-1.safetensors",
+    ] {
+        let read = |dir: &Path| std::fs::read(dir.join("run").join(file)).unwrap();
+        assert!(
+            read(&reference) == read(&dir),
+            "{file} differs after resuming"
+        );
+    }
+    for variant in ["her", "eher"] {
+        assert!(!dir.join("run").join(variant).join("checkpoints").exists());
+    }
+    let _ = std::fs::remove_dir_all(&reference);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+fn reference_experiment(config: &str) -> PathBuf {
+    let dir = case("experiment-reference", config);
+    succeed(&mut train(&dir, 1, &[]));
+    dir
+}
