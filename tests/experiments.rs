@@ -168,11 +168,11 @@ fn two_variants_write_their_folders_and_one_figure() {
     assert_eq!(again.variants, experiment.variants);
     assert_eq!(again.base, experiment.base);
 
-    // A second run into the folder is refused before anything trains.
+    // A second run into the complete folder is refused before anything trains.
     let error = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
-    assert!(error.contains("experiment.toml exists"), "{error}");
+    assert!(error.contains("holds a complete experiment"), "{error}");
     // So is a single run into it, and an experiment over a folder that holds a run.
     let single = parse(QUICK);
     let error = experiment::run_experiment(&single, Some(&dir), &|_, _| {})
