@@ -11,6 +11,8 @@
 //! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
+//! | `status` | `running`, `complete`, `failed: ...` or `interrupted: ...` |
+//! | `checkpoints/seed-K.ckpt` | each seed's training state ([`crate::checkpoint`]), while the run is incomplete |
 //!
 //! An [`Experiment`] compares variants of a base config in one figure (the paper's HER vs
 //! EHER vs CHER-RND, EHER's mix-in schedules). Its file is a run config (the base) plus
@@ -424,8 +426,10 @@ impl RunSummary {
     }
 }
 
-/// Trains every seed of `config` and, with `out`, writes the run folder. `progress(done,
-/// total)` receives env steps over all seeds.
+/// Trains every seed of `config` and, with `out`, writes the run folder (checkpointing every
+/// `checkpoint_interval` env steps). An incomplete run folder of the same config resumes
+/// from its checkpoints; a complete one, or one of another config, is refused.
+/// `progress(done, total)` receives env steps over all seeds.
 pub fn run(
     config: &RunConfig,
     out: Option<&Path>,
@@ -1560,8 +1564,10 @@ impl ExperimentSummary {
 /// [`run`]) and, with `out`, writes each into `out/<slug of its name>/` and the combined
 /// figures, CSVs, `experiment.toml` and `summary.json` into `out` (see the module docs).
 /// Without `[[variants]]` this is [`run`] into `out` itself. `progress(done, total)`
-/// receives env steps over every seed of every variant. A folder that already holds a run
-/// or an experiment, or a variant folder that holds a run, is refused before anything
+/// receives env steps over every seed of every variant. A folder that holds this
+/// experiment incomplete resumes it (complete stages are read back from their final
+/// checkpoints, the others continue from theirs); a complete experiment, another
+/// experiment, or a run where a fresh experiment would go is refused before anything
 /// trains.
 pub fn run_experiment(
     experiment: &Experiment,

@@ -143,7 +143,7 @@ fn run_folder_and_snapshot_round_trip() {
     let error = experiment::run(&config, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
-    assert!(error.contains("already holds a run"), "{error}");
+    assert!(error.contains("holds a complete run"), "{error}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
