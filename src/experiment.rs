@@ -11,6 +11,8 @@
 //! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
+//! | `status` | `running`, `complete`, `failed: ...` or `interrupted: ...` |
+//! | `checkpoints/seed-K.ckpt` | each seed's training state ([`crate::checkpoint`]), while the run is incomplete |
 //!
 //! An [`Experiment`] compares variants of a base config in one figure (the paper's HER vs
 //! EHER vs CHER-RND, EHER's mix-in schedules). Its file is a run config (the base) plus
@@ -42,6 +44,7 @@ use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
 use crate::algo::{
     Algo, DqnConfig, EvalConfig, EvalPoint, IgoalConfig, RndConfig, SeedRun, TrainerConfig, trainer,
 };
+use crate::checkpoint;
 use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::env::{Adversary, BatchEnv};
 use crate::error::{Error, Result};
@@ -94,6 +97,10 @@ pub struct RunConfig {
     /// IGOAL's mode, snapshot interval h and base algo.
     pub igoal: IgoalConfig,
     pub eval: EvalConfig,
+    /// Env steps between checkpoints of each seed (0: none), in a run with an output
+    /// folder. The default, 250000, is under a minute of training on every preset of the
+    /// dev box; a checkpoint is also written on SIGINT/SIGTERM.
+    pub checkpoint_interval: u64,
 }
 
 impl Default for RunConfig {
@@ -110,9 +117,13 @@ impl Default for RunConfig {
             rnd: RndConfig::default(),
             igoal: IgoalConfig::default(),
             eval: EvalConfig::default(),
+            checkpoint_interval: DEFAULT_CHECKPOINT_INTERVAL,
         }
     }
 }
+
+/// [`RunConfig::checkpoint_interval`]'s default.
+pub const DEFAULT_CHECKPOINT_INTERVAL: u64 = 250_000;
 
 impl RunConfig {
     /// The defaults for training on `env`: [`RunConfig::default`] with `env` set, and for
@@ -415,8 +426,10 @@ impl RunSummary {
     }
 }
 
-/// Trains every seed of `config` and, with `out`, writes the run folder. `progress(done,
-/// total)` receives env steps over all seeds.
+/// Trains every seed of `config` and, with `out`, writes the run folder (checkpointing every
+/// `checkpoint_interval` env steps). An incomplete run folder of the same config resumes
+/// from its checkpoints; a complete one, or one of another config, is refused.
+/// `progress(done, total)` receives env steps over all seeds.
 pub fn run(
     config: &RunConfig,
     out: Option<&Path>,
@@ -434,12 +447,63 @@ pub fn run_observed(
     progress: &(dyn Fn(u64, u64) + Sync),
     on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
 ) -> Result<RunSummary> {
+    run_in(config, out, progress, on_eval, Stage::Run)
+}
+
+/// How [`run_in`] treats its folder.
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Stage {
+    /// A run of its own: its checkpoints go when it completes.
+    Run,
+    /// A stage of an experiment: each seed also checkpoints when it completes, and the
+    /// checkpoints stay until the experiment completes, so that resuming the experiment
+    /// can read this run back without training or touching it ([`Stage::Reload`]).
+    Part,
+    /// A complete stage of an experiment being resumed: every seed is restored from its
+    /// final checkpoint and nothing is written.
+    Reload,
+}
+
+fn run_in(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    stage: Stage,
+) -> Result<RunSummary> {
     config.validate()?;
     // Snapshots and pools are read once here, and every seed's envs share their networks.
     let adversaries = RunAdversaries::load(config)?;
     if let Some(out) = out {
-        prepare_out(out)?;
-        write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
+        match (RunFolder::read(out)?, stage) {
+            (RunFolder::Complete, Stage::Reload) => {
+                let config_path = out.join("config.toml");
+                check_same_config(out, &RunConfig::load(&config_path)?, config)?;
+                if let Some(seed) = config
+                    .seed_range()
+                    .find(|&seed| !checkpoint_file(out, seed).is_file())
+                {
+                    return Err(Error::Message(format!(
+                        "{} is complete but keeps no final checkpoint of seed {seed} to read \
+                         it back for the experiment's summary; remove that folder to train \
+                         it again",
+                        out.display()
+                    )));
+                }
+            }
+            (_, Stage::Reload) => unreachable!("only complete stages are reloaded"),
+            (RunFolder::New, _) => {
+                prepare_out(out)?;
+                write_atomic(&out.join("config.toml"), config.to_toml().as_bytes())?;
+            }
+            (RunFolder::Complete, _) => return Err(complete_error(out)),
+            (RunFolder::Incomplete { config: found, .. }, _) => {
+                check_same_config(out, &found, config)?
+            }
+        }
+        if stage != Stage::Reload {
+            write_status(out, "running")?;
+        }
     }
     let started = Instant::now();
     let total = config.steps * config.seeds as u64;
@@ -451,14 +515,29 @@ pub fn run_observed(
     let seeds: Vec<u64> = (0..config.seeds as u64)
         .map(|k| config.first_seed + k)
         .collect();
-    let runs: Vec<SeedRun> = seeds
+    let runs: Result<Vec<SeedRun>> = seeds
         .par_iter()
         .map(|&seed| {
-            train_seed(config, &adversaries, seed, &tick, &|point| {
+            train_seed(config, &adversaries, seed, out, stage, &tick, &|point| {
                 on_eval(seed, point)
             })
         })
-        .collect::<Result<_>>()?;
+        .collect();
+    let runs = match (runs, out) {
+        (Ok(runs), _) => runs,
+        (Err(error), None) => return Err(error),
+        (Err(error), Some(out)) => {
+            let status = match &error {
+                Error::Interrupted { signal, .. } => format!(
+                    "interrupted: by {signal}; resume with `igoal train --resume {}`",
+                    out.display()
+                ),
+                error => format!("failed: {error}"),
+            };
+            write_status(out, &status)?;
+            return Err(error);
+        }
+    };
 
     let final_success: Vec<f64> = runs
         .iter()
@@ -510,6 +589,9 @@ pub fn run_observed(
         },
         runs,
     };
+    if stage == Stage::Reload {
+        return Ok(summary);
+    }
     let written = out.map(|out| write_outputs(config, &summary, out));
     // A seed that stopped early (a diverged loss, a failing kernel) fails the run, after its
     // evaluations and its last good network are written beside the other seeds'.
@@ -531,7 +613,170 @@ pub fn run_observed(
         )));
     }
     written.transpose()?;
+    if let Some(out) = out {
+        write_status(out, "complete")?;
+        if stage == Stage::Run {
+            remove_checkpoints(out)?;
+        }
+    }
     Ok(summary)
+}
+
+/// Removes a complete folder's checkpoints: they have served.
+fn remove_checkpoints(out: &Path) -> Result<()> {
+    let checkpoints = out.join(CHECKPOINT_DIR);
+    if checkpoints.exists() {
+        std::fs::remove_dir_all(&checkpoints).map_err(|error| Error::io(&checkpoints, error))?;
+    }
+    Ok(())
+}
+
+/// The run folder's status file: `running`, `complete`, `failed: ...` or `interrupted: ...`.
+pub const STATUS_FILE: &str = "status";
+
+/// The run folder's checkpoints, `seed-K.ckpt` each.
+pub const CHECKPOINT_DIR: &str = "checkpoints";
+
+/// Where a run folder keeps seed `seed`'s checkpoint.
+pub fn checkpoint_file(out: &Path, seed: u64) -> PathBuf {
+    out.join(CHECKPOINT_DIR).join(format!("seed-{seed}.ckpt"))
+}
+
+fn write_status(out: &Path, status: &str) -> Result<()> {
+    write_atomic(&out.join(STATUS_FILE), format!("{status}\n").as_bytes())?;
+    Ok(())
+}
+
+fn complete_error(out: &Path) -> Error {
+    Error::Message(format!(
+        "{} holds a complete run (its status file says `complete`); a complete run is never \
+         touched: choose another --out",
+        out.display()
+    ))
+}
+
+/// What an output folder holds before a run starts.
+#[derive(Debug)]
+pub enum RunFolder {
+    /// Nothing of a run: a fresh run starts.
+    New,
+    /// A complete run.
+    Complete,
+    /// A run that has not completed (killed, interrupted or failed): it resumes from its
+    /// checkpoints. `status` is its status file's line.
+    Incomplete {
+        status: String,
+        config: Box<RunConfig>,
+    },
+}
+
+impl RunFolder {
+    /// Reads `out`'s `config.toml` and status. A run written before status files existed
+    /// counts as complete if it has a `summary.json`; an experiment folder is refused.
+    pub fn read(out: &Path) -> Result<RunFolder> {
+        if !out.join("config.toml").exists() {
+            if out.join("experiment.toml").exists() {
+                return Err(Error::Message(format!(
+                    "{} holds an experiment (experiment.toml exists), not a run; resume it \
+                     with the experiment's config or preset, or choose another --out",
+                    out.display()
+                )));
+            }
+            return Ok(RunFolder::New);
+        }
+        let status_path = out.join(STATUS_FILE);
+        let status = match std::fs::read_to_string(&status_path) {
+            Ok(text) => text.trim().to_string(),
+            Err(error) if error.kind() == std::io::ErrorKind::NotFound => {
+                if out.join("summary.json").exists() {
+                    return Ok(RunFolder::Complete);
+                }
+                "killed (no status file)".to_string()
+            }
+            Err(error) => return Err(Error::io(status_path, error)),
+        };
+        if status == "complete" {
+            return Ok(RunFolder::Complete);
+        }
+        let config = RunConfig::load(&out.join("config.toml"))?;
+        Ok(RunFolder::Incomplete {
+            status,
+            config: Box::new(config),
+        })
+    }
+}
+
+/// What resuming `out` will do, one line per seed (`None` for a new folder): for `igoal
+/// train` to say before it trains.
+pub fn describe_resume(out: &Path) -> Result<Option<String>> {
+    let RunFolder::Incomplete { status, config } = RunFolder::read(out)? else {
+        return Ok(None);
+    };
+    let mut text = format!(
+        "{} holds an incomplete run (status: {status}); resuming it:",
+        out.display()
+    );
+    for seed in config.seed_range() {
+        let path = checkpoint_file(out, seed);
+        let line = match checkpoint::read(&path, &config.env, &config.hash()) {
+            Ok((header, _)) => format!(
+                "seed {seed} continues from its checkpoint at {} env steps",
+                header.env_steps
+            ),
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => {
+                format!("seed {seed} starts from step 0 (no checkpoint yet)")
+            }
+            Err(error) => return Err(error),
+        };
+        text.push_str("\n  ");
+        text.push_str(&line);
+    }
+    Ok(Some(text))
+}
+
+/// Refuses to resume a folder written under another config, naming the fields that differ.
+fn check_same_config(out: &Path, found: &RunConfig, config: &RunConfig) -> Result<()> {
+    if found == config {
+        return Ok(());
+    }
+    let mut fields = Vec::new();
+    differing_keys("", &config_table(found), &config_table(config), &mut fields);
+    if fields.is_empty() {
+        // The same TOML with values that only compare unequal (NaN): nothing to name.
+        return Ok(());
+    }
+    Err(Error::Message(format!(
+        "{} holds an incomplete run of another config; these fields differ (folder vs now): \
+         {}; resume with the folder's config (`igoal train --resume {}`) or choose another \
+         --out",
+        out.display(),
+        fields.join(", "),
+        out.display()
+    )))
+}
+
+/// The dotted keys whose values differ between two tables, with both values.
+fn differing_keys(prefix: &str, a: &toml::Table, b: &toml::Table, out: &mut Vec<String>) {
+    let keys: std::collections::BTreeSet<&String> = a.keys().chain(b.keys()).collect();
+    for key in keys {
+        let name = if prefix.is_empty() {
+            key.clone()
+        } else {
+            format!("{prefix}.{key}")
+        };
+        match (a.get(key), b.get(key)) {
+            (Some(toml::Value::Table(a)), Some(toml::Value::Table(b))) => {
+                differing_keys(&name, a, b, out)
+            }
+            (a, b) if a != b => {
+                let show = |value: Option<&toml::Value>| {
+                    value.map_or("(unset)".to_string(), |value| value.to_string())
+                };
+                out.push(format!("{name} {} vs {}", show(a), show(b)));
+            }
+            _ => {}
+        }
+    }
 }
 
 /// A run's snapshot and pool adversaries (training and test), loaded once for all seeds.
@@ -563,14 +808,19 @@ fn train_seed(
     config: &RunConfig,
     adversaries: &RunAdversaries,
     seed: u64,
+    out: Option<&Path>,
+    stage: Stage,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
 ) -> Result<SeedRun> {
+    #[allow(clippy::too_many_arguments)]
     fn on<B: BatchEnv>(
         make: fn(&str, usize, &EnvOptions) -> Result<B>,
         config: &RunConfig,
         adversaries: &RunAdversaries,
         seed: u64,
+        out: Option<&Path>,
+        stage: Stage,
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
@@ -591,12 +841,51 @@ fn train_seed(
         if let Some(adversary) = &adversaries.eval {
             adversary.install(&mut eval_env, config.eval.seed)?;
         }
-        trainer::train_observed(
+        let Some(out) = out else {
+            return trainer::train_observed(
+                config.trainer_config(seed),
+                &make_env,
+                eval_env,
+                tick,
+                on_eval,
+            );
+        };
+        let path = checkpoint_file(out, seed);
+        let hash = config.hash();
+        let resume = match checkpoint::read(&path, &config.env, &hash) {
+            Ok((header, payload)) if header.seed == seed => Some(payload),
+            Ok((header, _)) => {
+                return Err(Error::Checkpoint {
+                    path,
+                    problem: format!("it holds seed {}, not seed {seed}", header.seed),
+                });
+            }
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
+            Err(error) => return Err(error),
+        };
+        let save = |env_steps: u64, payload: &[u8]| {
+            let header = checkpoint::Header {
+                env_id: config.env.clone(),
+                config_hash: hash.clone(),
+                seed,
+                env_steps,
+            };
+            checkpoint::write(&path, &header, payload)
+        };
+        let checkpoints = trainer::Checkpoints {
+            interval: config.checkpoint_interval,
+            save: Some(&save),
+            resume,
+            path: Some(&path),
+            at_end: stage == Stage::Part,
+        };
+        trainer::train_checkpointed(
             config.trainer_config(seed),
             &make_env,
             eval_env,
             tick,
             on_eval,
+            &checkpoints,
         )
     }
     match registry::parse(&config.env)? {
@@ -605,6 +894,8 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
+            stage,
             tick,
             on_eval,
         ),
@@ -613,6 +904,8 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
+            stage,
             tick,
             on_eval,
         ),
@@ -622,6 +915,8 @@ fn train_seed(
             config,
             adversaries,
             seed,
+            out,
+            stage,
             tick,
             on_eval,
         ),
@@ -1260,8 +1555,10 @@ impl ExperimentSummary {
 /// [`run`]) and, with `out`, writes each into `out/<slug of its name>/` and the combined
 /// figures, CSVs, `experiment.toml` and `summary.json` into `out` (see the module docs).
 /// Without `[[variants]]` this is [`run`] into `out` itself. `progress(done, total)`
-/// receives env steps over every seed of every variant. A folder that already holds a run
-/// or an experiment, or a variant folder that holds a run, is refused before anything
+/// receives env steps over every seed of every variant. A folder that holds this
+/// experiment incomplete resumes it (complete stages are read back from their final
+/// checkpoints, the others continue from theirs); a complete experiment, another
+/// experiment, or a run where a fresh experiment would go is refused before anything
 /// trains.
 pub fn run_experiment(
     experiment: &Experiment,
@@ -1289,69 +1586,165 @@ pub fn run_experiment(
             .map(|variant| out.join(slug(&variant.name)))
             .collect()
     });
+    // An experiment folder that is not complete resumes: complete stages are read back
+    // from their final checkpoints, the others continue from theirs.
+    let mut resuming = false;
     if let (Some(out), Some(folders)) = (out, &folders) {
-        refuse_existing(out)?;
-        for folder in folders {
-            refuse_existing(folder)?;
+        resuming = check_resumable_experiment(experiment, out)?;
+        if !resuming {
+            refuse_existing(out)?;
+            for folder in folders {
+                refuse_existing(folder)?;
+            }
+            write_atomic(
+                &out.join("experiment.toml"),
+                experiment.to_toml().as_bytes(),
+            )?;
         }
-        write_atomic(
-            &out.join("experiment.toml"),
-            experiment.to_toml().as_bytes(),
-        )?;
+        write_status(out, "running")?;
     }
-    let total = experiment.total_steps();
-    let mut offset = 0;
-    // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
-    let mut held_out = None;
-    let mut pool_dir = None;
-    if let Some(config) = &experiment.held_out {
-        let Some(out) = out else {
-            return Err(Error::Message(format!(
-                "`{}` trains held-out agents that its variants face; give it an output folder \
-                 (--out DIR) to keep their snapshots in",
-                experiment.name
-            )));
-        };
-        let folder = out.join("held-out");
-        refuse_existing(&folder)?;
-        let run = run(config, Some(&folder), &|done, _| {
-            progress(done.min(total), total)
+    let stage_of = |folder: &Path| -> Result<Stage> {
+        Ok(match RunFolder::read(folder)? {
+            RunFolder::Complete if resuming => Stage::Reload,
+            _ => Stage::Part,
         })
-        .map_err(|error| Error::Message(format!("[held_out]: {error}")))?;
-        offset += config.steps * config.seeds as u64;
-        let variant = Variant {
-            name: "held-out".into(),
-            config: config.clone(),
-        };
-        held_out = Some(VariantSummary::new(&variant, run)?);
-        pool_dir = Some(folder.join("snapshots"));
-    }
-    let mut variants = Vec::with_capacity(experiment.variants.len());
-    for (index, variant) in experiment.variants.iter().enumerate() {
-        let folder = folders.as_ref().map(|folders| folders[index].as_path());
-        let config = match &pool_dir {
-            Some(dir) => variant.config.with_held_out(dir),
-            None => variant.config.clone(),
-        };
-        let run = run(&config, folder, &|done, _| {
-            progress((offset + done).min(total), total)
-        })
-        .map_err(|error| Error::Message(format!("variant `{}`: {error}", variant.name)))?;
-        offset += config.steps * config.seeds as u64;
-        variants.push(VariantSummary::new(variant, run)?);
-    }
-    let summary = ExperimentSummary {
-        held_out,
-        name: experiment.name.clone(),
-        variants,
-        seconds: started.elapsed().as_secs_f64(),
-        out: out.map(Path::to_path_buf),
-        multi: true,
     };
-    if let Some(out) = out {
-        write_experiment_outputs(experiment, &summary, out)?;
+    let no_eval = |_: u64, _: &EvalPoint| ControlFlow::Continue(());
+    let result = (|| -> Result<ExperimentSummary> {
+        let total = experiment.total_steps();
+        let mut offset = 0;
+        // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
+        let mut held_out = None;
+        let mut pool_dir = None;
+        if let Some(config) = &experiment.held_out {
+            let Some(out) = out else {
+                return Err(Error::Message(format!(
+                    "`{}` trains held-out agents that its variants face; give it an output folder \
+                 (--out DIR) to keep their snapshots in",
+                    experiment.name
+                )));
+            };
+            let folder = out.join("held-out");
+            if !resuming {
+                refuse_existing(&folder)?;
+            }
+            let run = run_in(
+                config,
+                Some(&folder),
+                &|done, _| progress(done.min(total), total),
+                &no_eval,
+                stage_of(&folder)?,
+            )
+            .map_err(|error| stage_error("[held_out]", error))?;
+            offset += config.steps * config.seeds as u64;
+            let variant = Variant {
+                name: "held-out".into(),
+                config: config.clone(),
+            };
+            held_out = Some(VariantSummary::new(&variant, run)?);
+            pool_dir = Some(folder.join("snapshots"));
+        }
+        let mut variants = Vec::with_capacity(experiment.variants.len());
+        for (index, variant) in experiment.variants.iter().enumerate() {
+            let folder = folders.as_ref().map(|folders| folders[index].as_path());
+            let config = match &pool_dir {
+                Some(dir) => variant.config.with_held_out(dir),
+                None => variant.config.clone(),
+            };
+            let stage = match folder {
+                Some(folder) => stage_of(folder)?,
+                None => Stage::Run,
+            };
+            let run = run_in(
+                &config,
+                folder,
+                &|done, _| progress((offset + done).min(total), total),
+                &no_eval,
+                stage,
+            )
+            .map_err(|error| stage_error(&format!("variant `{}`", variant.name), error))?;
+            offset += config.steps * config.seeds as u64;
+            variants.push(VariantSummary::new(variant, run)?);
+        }
+        let summary = ExperimentSummary {
+            held_out,
+            name: experiment.name.clone(),
+            variants,
+            seconds: started.elapsed().as_secs_f64(),
+            out: out.map(Path::to_path_buf),
+            multi: true,
+        };
+        if let Some(out) = out {
+            write_experiment_outputs(experiment, &summary, out)?;
+        }
+        Ok(summary)
+    })();
+    let Some(out) = out else {
+        return result;
+    };
+    match &result {
+        Ok(_) => {
+            write_status(out, "complete")?;
+            for folder in folders.iter().flatten().chain(Some(&out.join("held-out"))) {
+                remove_checkpoints(folder)?;
+            }
+        }
+        Err(Error::Interrupted { signal, .. }) => write_status(
+            out,
+            &format!("interrupted: by {signal}; resume with the same command"),
+        )?,
+        Err(error) => write_status(out, &format!("failed: {error}"))?,
     }
-    Ok(summary)
+    result
+}
+
+/// A stage's error prefixed with the stage's name; an interruption passes unchanged (the
+/// CLI names the resume command for it).
+fn stage_error(stage: &str, error: Error) -> Error {
+    match error {
+        error @ Error::Interrupted { .. } => error,
+        error => Error::Message(format!("{stage}: {error}")),
+    }
+}
+
+/// Whether `out` holds this experiment, incomplete (then it resumes); an error if it holds
+/// a complete one or another experiment.
+fn check_resumable_experiment(experiment: &Experiment, out: &Path) -> Result<bool> {
+    let path = out.join("experiment.toml");
+    let found = match std::fs::read_to_string(&path) {
+        Ok(text) => text,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(false),
+        Err(error) => return Err(Error::io(path, error)),
+    };
+    let status = std::fs::read_to_string(out.join(STATUS_FILE)).unwrap_or_default();
+    if status.trim() == "complete" || (status.is_empty() && out.join("summary.json").exists()) {
+        return Err(Error::Message(format!(
+            "{} holds a complete experiment; a complete experiment is never touched: choose \
+             another --out",
+            out.display()
+        )));
+    }
+    let expected = experiment.to_toml();
+    if found != expected {
+        let differing: Vec<String> = found
+            .lines()
+            .zip(expected.lines())
+            .filter(|(a, b)| a != b)
+            .take(4)
+            .map(|(a, b)| format!("`{a}` vs `{b}`"))
+            .collect();
+        return Err(Error::Message(format!(
+            "{} holds an incomplete experiment of another config; experiment.toml differs \
+             (folder vs now): {}; resume with the same config or choose another --out",
+            out.display(),
+            if differing.is_empty() {
+                "in its length".to_string()
+            } else {
+                differing.join(", ")
+            }
+        )));
+    }
+    Ok(true)
 }
 
 /// The median curve of one of [`SEED_METRICS`] over a run's seeds, at the evaluations
