@@ -111,12 +111,47 @@ pub struct TrainBenchReport {
     /// episodes, and EHER ranks every goal achieved to an episode's end), so the ratio is
     /// the cost of IGOAL's own machinery (snapshots, frozen forwards, the policy pass).
     pub ratio_to_eher: Option<f64>,
+    /// CLEVR-Play only: the physics alone at the same batch size, and where a training
+    /// env-step's time goes.
+    pub physics: Option<TrainTimeSplit>,
+}
+
+/// Where a training env-step's time goes on a physics env, from three rates at the same
+/// batch size and thread count: the kernel driven from a plain Python loop (`raw`), the
+/// env's `step` with random actions (`bridge`: raw plus actions in, rewards, bookkeeping
+/// and auto-reset) and training. The shares are of one training env-step's time:
+/// physics `1/raw`, bridge `1/bridge - 1/raw`, learner (acting forwards, replay, updates)
+/// `1/train - 1/bridge`.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct TrainTimeSplit {
+    pub raw_env_steps_per_second: f64,
+    pub bridge_env_steps_per_second: f64,
+    pub physics_share: f64,
+    pub bridge_share: f64,
+    pub learner_share: f64,
+}
+
+impl TrainTimeSplit {
+    fn new(raw: f64, bridge: f64, train: f64) -> Self {
+        let (physics, env, total) = (1.0 / raw, 1.0 / bridge, 1.0 / train);
+        TrainTimeSplit {
+            raw_env_steps_per_second: raw,
+            bridge_env_steps_per_second: bridge,
+            physics_share: physics / total,
+            bridge_share: (env - physics) / total,
+            learner_share: (total - env) / total,
+        }
+    }
 }
 
 /// Training throughput of one seed on one thread (the figure): the `throughput`
 /// preset (DigitFlip(5,3), HER, [64, 64], batch 64, one gradient step per 4 env steps),
 /// then one gradient step per env step, then [256, 256]. Evaluation is off; learning starts
 /// after the usual 1000 steps, which the timing includes.
+///
+/// On CLEVR-Play (`env = clevr-play`), the physics alone is timed too at the same batch
+/// size on the same single thread ([`bench_physics_bridge`], on the run's backend), and
+/// each report carries the [`TrainTimeSplit`].
 ///
 /// With `algo` other than HER, each config is trained `rounds` times with HER and with
 /// `algo`, alternating (so a shared machine's load falls on both alike), and the medians and
@@ -152,6 +187,7 @@ pub fn bench_train(
     };
     let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
+    let physics = physics_rates(env, &base, steps)?;
     for (label, train_freq, hidden) in variants {
         let mut config: RunConfig = base.clone();
         if let Some(env) = env {
@@ -210,10 +246,46 @@ pub fn bench_train(
                 ratio_to_eher: eher_rate
                     .filter(|_| algo == Algo::Igoal)
                     .map(|eher| rate / eher),
+                physics: physics.map(|(raw, bridge)| TrainTimeSplit::new(raw, bridge, rate)),
             });
         }
     }
     Ok(reports)
+}
+
+/// The raw kernel's and the bridge's env-steps/s at the training batch size on one thread,
+/// where `env` is CLEVR-Play (`None` for the discrete envs): lockstep steps enough for
+/// about a tenth of the training's env steps, best of 3 rounds.
+#[cfg(feature = "python")]
+fn physics_rates(
+    env: Option<&str>,
+    base: &crate::experiment::RunConfig,
+    steps: u64,
+) -> Result<Option<(f64, f64)>> {
+    let Some(id) = env else { return Ok(None) };
+    if registry::parse(id)? != registry::EnvId::ClevrPlay {
+        return Ok(None);
+    }
+    let backend = registry::clevr_play_config(&base.env_options)?
+        .kernel
+        .backend;
+    let lockstep = (steps as usize / base.num_envs / 10).max(20);
+    let report = on_threads(1, || {
+        bench_physics_bridge(backend, base.num_envs, lockstep, 3)
+    })?;
+    Ok(Some((
+        report.raw_env_steps_per_second,
+        report.bridge_env_steps_per_second,
+    )))
+}
+
+#[cfg(not(feature = "python"))]
+fn physics_rates(
+    _env: Option<&str>,
+    _base: &crate::experiment::RunConfig,
+    _steps: u64,
+) -> Result<Option<(f64, f64)>> {
+    Ok(None)
 }
 
 /// The bridge against the raw kernel loop, in alternating rounds (so that a drift in the
