@@ -170,6 +170,7 @@ impl RunConfig {
     /// will exist (then `pool:@held-out` is not checked on disk yet).
     fn validate_in(&self, held_out: bool) -> Result<()> {
         self.check_adversaries(held_out)?;
+        self.check_low_level(held_out)?;
         // Building one env of each checks the id and every env option; their specs must
         // agree, or the trained network could not act in the test episodes.
         let train = registry::spec(&self.env, &self.train_options())?;
@@ -243,6 +244,27 @@ impl RunConfig {
         Ok(())
     }
 
+    /// Refuses a `low_level = "@held-out"` without a held-out stage, and (in a build with
+    /// CLEVR-Play) a low-level snapshot that does not load as a CLEVR-Play network.
+    fn check_low_level(&self, held_out: bool) -> Result<()> {
+        let Some(file) = &self.env_options.low_level else {
+            return Ok(());
+        };
+        if file.as_os_str() == HELD_OUT {
+            if held_out {
+                return Ok(());
+            }
+            return Err(Error::parameter(
+                "env_options.low_level",
+                "`@held-out` names an experiment's [held_out] stage, and this config has \
+                 none: add a [held_out] table that trains clevr-play, or name a snapshot file",
+            ));
+        }
+        #[cfg(feature = "python")]
+        policy::load_low_level(file)?;
+        Ok(())
+    }
+
     /// The training env's options: IGOAL's envs take a policy adversary (its snapshots).
     fn train_options(&self) -> EnvOptions {
         match self.algo {
@@ -292,9 +314,15 @@ fn is_held_out(adversary: &Adversary) -> bool {
 }
 
 impl RunConfig {
-    /// Every `pool:@held-out` replaced by `pool:DIR`.
-    fn with_held_out(&self, dir: &Path) -> RunConfig {
+    /// Every `pool:@held-out` replaced by `pool:DIR`, and a `low_level = "@held-out"` by
+    /// `low_level`, the held-out stage's best seed's final snapshot.
+    fn with_held_out(&self, dir: &Path, low_level: &Path) -> RunConfig {
         let mut config = self.clone();
+        if let Some(file) = &mut config.env_options.low_level
+            && file.as_os_str() == HELD_OUT
+        {
+            *file = low_level.to_path_buf();
+        }
         for adversary in [
             &mut config.env_options.adversary,
             &mut config.eval.adversary,
@@ -315,7 +343,8 @@ impl RunConfig {
 /// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
 /// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
 /// `mixin-medium`, `igoal-easy`, `igoal-competent` (with `[held_out]` agents),
-/// `igoal-control`, and on CLEVR-Play `clevr-her`, `clevr-igoal`).
+/// `igoal-control`, and on CLEVR-Play `clevr-her`, `clevr-igoal`, `clevr-language` (its
+/// `[held_out]` stage trains the low level its variants' `low_level = "@held-out"` names)).
 pub const PRESETS: &[(&str, &str)] = &[
     ("her-easy", include_str!("../presets/her-easy.toml")),
     ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
@@ -339,6 +368,10 @@ pub const PRESETS: &[(&str, &str)] = &[
     ),
     ("clevr-her", include_str!("../presets/clevr-her.toml")),
     ("clevr-igoal", include_str!("../presets/clevr-igoal.toml")),
+    (
+        "clevr-language",
+        include_str!("../presets/clevr-language.toml"),
+    ),
 ];
 
 fn preset_text(name: &str) -> Result<&'static str> {
@@ -619,6 +652,15 @@ fn train_seed(
         #[cfg(feature = "python")]
         EnvId::ClevrPlay => on(
             registry::make_clevr_play,
+            config,
+            adversaries,
+            seed,
+            tick,
+            on_eval,
+        ),
+        #[cfg(feature = "python")]
+        EnvId::ClevrLanguage => on(
+            policy::make_clevr_language,
             config,
             adversaries,
             seed,
@@ -1313,6 +1355,7 @@ pub fn run_experiment(
     // The held-out agents first: their final snapshots are the variants' `pool:@held-out`.
     let mut held_out = None;
     let mut pool_dir = None;
+    let mut best_snapshot = PathBuf::new();
     if let Some(config) = &experiment.held_out {
         let Some(out) = out else {
             return Err(Error::Message(format!(
@@ -1332,6 +1375,16 @@ pub fn run_experiment(
             name: "held-out".into(),
             config: config.clone(),
         };
+        // The prerequisite's best seed (highest final success, the first of equals) serves
+        // a variant's `low_level = "@held-out"`.
+        let best = (0..run.seeds.len())
+            .max_by(|&a, &b| {
+                run.final_success[a]
+                    .total_cmp(&run.final_success[b])
+                    .then(b.cmp(&a))
+            })
+            .unwrap_or(0);
+        best_snapshot = folder.join(final_snapshot(run.seeds[best]));
         held_out = Some(VariantSummary::new(&variant, run)?);
         pool_dir = Some(folder.join("snapshots"));
     }
@@ -1339,7 +1392,7 @@ pub fn run_experiment(
     for (index, variant) in experiment.variants.iter().enumerate() {
         let folder = folders.as_ref().map(|folders| folders[index].as_path());
         let config = match &pool_dir {
-            Some(dir) => variant.config.with_held_out(dir),
+            Some(dir) => variant.config.with_held_out(dir, &best_snapshot),
             None => variant.config.clone(),
         };
         let run = run(&config, folder, &|done, _| {

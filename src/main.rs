@@ -181,7 +181,8 @@ enum BenchCommand {
     /// Env-steps/s of one env id with pre-generated random actions.
     Env(BenchEnvArgs),
     /// Training env-steps/s of one seed on one thread (HER on DigitFlip(5,3) by default;
-    /// with --algo eher|cher-rnd, that algorithm beside HER's in the same run).
+    /// with --algo eher|cher-rnd, that algorithm beside HER's in the same run). With
+    /// --env clevr-play, the physics alone at the same N and where the time goes.
     Train {
         /// Env steps per variant.
         #[arg(long, default_value_t = 40_000)]
@@ -243,6 +244,15 @@ struct EnvOptionArgs {
     backend: Option<String>,
 }
 
+/// The high level's low-level policy (`clevr-play:language`): a CLEVR-Play snapshot.
+#[derive(Args)]
+struct LowLevelArg {
+    /// clevr-play:language: the CLEVR-Play snapshot that carries out the pushes (default:
+    /// a scripted controller).
+    #[arg(long)]
+    low_level: Option<std::path::PathBuf>,
+}
+
 impl EnvOptionArgs {
     fn options(&self) -> EnvOptions {
         EnvOptions {
@@ -250,6 +260,7 @@ impl EnvOptionArgs {
             anti_goal: self.anti_goal,
             max_steps: self.max_steps,
             backend: self.backend.clone(),
+            low_level: None,
         }
     }
 }
@@ -262,7 +273,7 @@ struct TrainArgs {
     config: Option<std::path::PathBuf>,
     /// A named preset: runs her-easy, her-easy-4-2, her-hard, her-bitflip-50, throughput;
     /// experiments eher-easy, eher-hard, mixin-medium, igoal-easy, igoal-competent,
-    /// igoal-control; on CLEVR-Play clevr-her, clevr-igoal.
+    /// igoal-control; on CLEVR-Play clevr-her, clevr-igoal, clevr-language.
     #[arg(long, conflicts_with = "config")]
     preset: Option<String>,
     /// Env id, e.g. digitflip:5,3.
@@ -302,6 +313,8 @@ struct TrainArgs {
     /// Adversary of the test episodes (the same choices).
     #[arg(long)]
     eval_adversary: Option<Adversary>,
+    #[command(flatten)]
+    low_level: LowLevelArg,
     /// IGOAL (--algo igoal): latest (the paper), pool or control.
     #[arg(long)]
     igoal_mode: Option<igoal::algo::IgoalMode>,
@@ -364,6 +377,9 @@ impl TrainArgs {
             }
             set!(config.env_options.adversary, self.adversary);
             set!(config.eval.adversary, self.eval_adversary);
+            if let Some(file) = &self.low_level.low_level {
+                config.env_options.low_level = Some(file.clone());
+            }
             set!(config.igoal.mode, self.igoal_mode);
             set!(config.igoal.interval, self.igoal_interval);
             set!(config.igoal.base, self.igoal_base);
@@ -727,6 +743,16 @@ fn run(cli: Cli) -> igoal::Result<()> {
                         .unwrap_or_default();
                     if let Some(eher) = report.ratio_to_eher {
                         ratio += &format!(", {eher:.2}x EHER vs random");
+                    }
+                    if let Some(split) = &report.physics {
+                        ratio += &format!(
+                            "; physics alone {:.0}, env step {:.0} env-steps/s: time {:.0}% physics, {:.0}% bridge, {:.0}% learner",
+                            split.raw_env_steps_per_second,
+                            split.bridge_env_steps_per_second,
+                            100.0 * split.physics_share,
+                            100.0 * split.bridge_share,
+                            100.0 * split.learner_share
+                        );
                     }
                     let algo = match report.adversary.as_str() {
                         "none" | "igoal" => report.algo.label().to_string(),

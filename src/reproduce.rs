@@ -65,6 +65,11 @@ pub const SETS: &[Set] = &[
         about: "experiment 7: IGOAL, IGOAL using a control agent, EHER",
         presets: &["igoal-control"],
     },
+    Set {
+        name: "language",
+        about: "CLEVR-Play's high level (designed, not trained, in the paper): a low level trained first, then 40 pushes on language goals with hindsight instruction relabelling, 6 seeds",
+        presets: &["clevr-language"],
+    },
 ];
 
 /// The set named `name`, or an error listing them.

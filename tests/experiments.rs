@@ -458,6 +458,7 @@ fn reproduce_smoke_runs_every_experiment_set() {
             "comparisons/clevr-her",
             "igoal/igoal-easy",
             "igoal/clevr-igoal",
+            "language/clevr-language",
         ]);
     }
     for preset in presets {

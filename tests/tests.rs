@@ -8,6 +8,8 @@
 mod adversary;
 mod bad_input;
 #[cfg(feature = "python")]
+mod clevr_language;
+#[cfg(feature = "python")]
 mod clevr_play;
 mod common;
 mod env_contract;

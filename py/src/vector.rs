@@ -269,8 +269,12 @@ impl VecEnvCore {
             anti_goal: parse_option::<AntiGoal>(anti_goal)?,
             max_steps,
             backend: None,
+            low_level: None,
         };
-        if registry::parse(env_id).map_err(to_py)? == EnvId::ClevrPlay {
+        if matches!(
+            registry::parse(env_id).map_err(to_py)?,
+            EnvId::ClevrPlay | EnvId::ClevrLanguage
+        ) {
             return Err(clevr_play_not_offered());
         }
         let encoding = encoding.map(parse_option::<Encoding>).transpose()?;

@@ -411,6 +411,43 @@ pub fn install_adversary<B: BatchEnv>(env: &mut B, adversary: &Adversary, seed: 
     }
 }
 
+/// Builds a `clevr-play:language` batch and, where `options.low_level` names a CLEVR-Play
+/// snapshot, installs its greedy policy as the low level (one member, every env, one
+/// batched forward per low-level move); the env itself knows no networks. Without
+/// `low_level`, the batch drives the low level with its scripted controller.
+#[cfg(feature = "python")]
+pub fn make_clevr_language(
+    id: &str,
+    num_envs: usize,
+    options: &registry::EnvOptions,
+) -> Result<crate::env::ClevrLanguage> {
+    let mut env = registry::make_clevr_language(id, num_envs, options)?;
+    if let Some(file) = &options.low_level {
+        let policy = load_low_level(file)?;
+        env.set_low_level(Box::new(PoolAdversary::<f32>::new(
+            PolicyPool::new(vec![policy]),
+            Draw::Latest,
+            0,
+            crate::physics::NUM_ACTIONS,
+        )))?;
+    }
+    Ok(env)
+}
+
+/// Loads a low-level snapshot for the high level: it must be a CLEVR-Play (`clevr-play`)
+/// network.
+#[cfg(feature = "python")]
+pub fn load_low_level(file: &Path) -> Result<FrozenPolicy> {
+    let spec = crate::env::ClevrPlayConfig::default().spec();
+    FrozenPolicy::load(file, &spec).map_err(|error| {
+        Error::Message(format!(
+            "env_options.low_level `{}`: {error}; the high level needs a network trained on \
+             clevr-play (e.g. the final snapshot of `igoal train --env clevr-play`)",
+            file.display()
+        ))
+    })
+}
+
 /// Checks that `adversary`'s snapshots exist and fit `spec`, without installing anything.
 pub fn check_adversary(adversary: &Adversary, spec: &EnvSpec) -> Result<()> {
     LoadedAdversary::load(adversary, spec).map(drop)

@@ -220,6 +220,14 @@ pub fn reached(achieved: [f32; 2], goal: [f32; 2], radius: f32) -> bool {
     dx * dx + dy * dy < radius * radius
 }
 
+impl ClevrPlayCodec {
+    /// The codec of a batch whose success radius is `success_radius` (for drivers that
+    /// feed CLEVR-Play rows to a policy without a batch, e.g. the high level's low level).
+    pub fn new(success_radius: f32) -> Self {
+        ClevrPlayCodec { success_radius }
+    }
+}
+
 impl RowCodec<f32> for ClevrPlayCodec {
     fn state_len(&self) -> usize {
         STATE_LEN

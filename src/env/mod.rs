@@ -32,6 +32,8 @@
 pub mod adversary;
 pub mod bit_flip;
 #[cfg(feature = "python")]
+pub mod clevr_language;
+#[cfg(feature = "python")]
 pub mod clevr_play;
 pub mod digit_flip;
 pub mod encode;
@@ -44,6 +46,8 @@ use std::fmt::Debug;
 
 pub use adversary::{Adversary, AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
 pub use bit_flip::{BitFlip, BitFlipConfig};
+#[cfg(feature = "python")]
+pub use clevr_language::{ClevrLanguage, ClevrLanguageConfig};
 #[cfg(feature = "python")]
 pub use clevr_play::{ClevrPlay, ClevrPlayConfig};
 pub use digit_flip::{DigitFlip, DigitFlipConfig};

@@ -7,15 +7,18 @@
 //! | `digitflip:easy`, `:medium`, `:hard` | the paper's presets (5,3), (9,3), (9,4) |
 //! | `bitflip:N` | BitFlip with N bits |
 //! | `clevr-play` | CLEVR-Play (low level: reach a point), physics through `kernels/`; needs the `python` feature (the default) |
+//! | `clevr-play:language` | CLEVR-Play's high level: make a language goal true with 40 pushes carried out by a low-level policy (`low_level` option: a CLEVR-Play snapshot; absent, a scripted controller); `python` feature |
 //!
-//! Options that are not part of the id (adversary, anti-goal, step limit, physics backend)
-//! come in [`EnvOptions`].
+//! Options that are not part of the id (adversary, anti-goal, step limit, physics backend,
+//! the high level's low-level policy) come in [`EnvOptions`].
 //!
 //! Built without the `python` feature, igoal has no CLEVR-Play: its ids parse to
 //! [`clevr_play_needs_python`]'s error, and nothing here names its types.
 
 use super::adversary::{Adversary, AdversaryKind, AntiGoal};
 use super::bit_flip::{BitFlip, BitFlipConfig};
+#[cfg(feature = "python")]
+use super::clevr_language::{ClevrLanguage, ClevrLanguageConfig};
 #[cfg(feature = "python")]
 use super::clevr_play::{self, ClevrPlay, ClevrPlayConfig};
 use super::digit_flip::{DigitFlip, DigitFlipConfig};
@@ -38,6 +41,12 @@ pub struct EnvOptions {
     /// Physics backend of a physics env (`mujoco`, `mjx`, `warp`); `mujoco` when absent.
     /// The discrete envs refuse it.
     pub backend: Option<String>,
+    /// `clevr-play:language` only: the CLEVR-Play snapshot whose greedy policy carries out
+    /// the pushes (installed by the runner, `algo::policy::make_clevr_language`); absent,
+    /// the scripted controller. `@held-out` names the experiment's `[held_out]` stage's
+    /// best seed. Other envs refuse it.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub low_level: Option<std::path::PathBuf>,
 }
 
 /// A parsed env id.
@@ -52,10 +61,14 @@ pub enum EnvId {
     },
     #[cfg(feature = "python")]
     ClevrPlay,
+    #[cfg(feature = "python")]
+    ClevrLanguage,
 }
 
 /// CLEVR-Play's id, `clevr-play` (also the family of `clevr-play:...`).
 pub const CLEVR_PLAY_ID: &str = "clevr-play";
+/// CLEVR-Play's high level.
+pub const CLEVR_LANGUAGE_ID: &str = "clevr-play:language";
 
 /// The error a CLEVR-Play id gives in a build without the `python` feature.
 pub fn clevr_play_needs_python(id: &str) -> Error {
@@ -86,6 +99,10 @@ pub fn parse(id: &str) -> Result<EnvId> {
     if id.trim().eq_ignore_ascii_case(clevr_play::ID) {
         return Ok(EnvId::ClevrPlay);
     }
+    #[cfg(feature = "python")]
+    if id.trim().eq_ignore_ascii_case(CLEVR_LANGUAGE_ID) {
+        return Ok(EnvId::ClevrLanguage);
+    }
     let Some((family, params)) = id.split_once(':') else {
         return Err(Error::env_id(
             id,
@@ -114,6 +131,10 @@ pub fn parse(id: &str) -> Result<EnvId> {
         "bitflip" => Ok(EnvId::BitFlip {
             n: parse_number(id, params, "n")?,
         }),
+        "clevr-play" => Err(Error::env_id(
+            id,
+            "CLEVR-Play's ids are `clevr-play` (low level) and `clevr-play:language` (high level)",
+        )),
         other => Err(Error::env_id(
             id,
             format!("unknown env family `{other}`; known: digitflip, bitflip, clevr-play"),
@@ -160,6 +181,8 @@ pub enum AnyEnv {
     BitFlip(BitFlip),
     #[cfg(feature = "python")]
     ClevrPlay(ClevrPlay),
+    #[cfg(feature = "python")]
+    ClevrLanguage(ClevrLanguage),
 }
 
 /// Calls `$body` with `$env` bound to the concrete env inside an [`AnyEnv`]. The body must
@@ -186,6 +209,7 @@ macro_rules! with_discrete_env {
             $crate::env::registry::AnyEnv::DigitFlip($env) => $body,
             $crate::env::registry::AnyEnv::BitFlip($env) => $body,
             $crate::env::registry::AnyEnv::ClevrPlay($other) => $otherwise,
+            $crate::env::registry::AnyEnv::ClevrLanguage($other) => $otherwise,
         }
     };
 }
@@ -208,8 +232,10 @@ impl AnyEnv {
     }
 }
 
-/// Refuses a physics backend for an env that has no physics.
+/// Refuses a physics backend for an env that has no physics, and a low-level policy for an
+/// env that is not a high level.
 fn no_backend(id: &str, options: &EnvOptions) -> Result<()> {
+    no_low_level(id, options)?;
     match &options.backend {
         Some(backend) => Err(Error::env_id(
             id,
@@ -219,9 +245,24 @@ fn no_backend(id: &str, options: &EnvOptions) -> Result<()> {
     }
 }
 
+/// Refuses a `low_level` option for an env other than `clevr-play:language`.
+fn no_low_level(id: &str, options: &EnvOptions) -> Result<()> {
+    match &options.low_level {
+        Some(file) => Err(Error::env_id(
+            id,
+            format!(
+                "only clevr-play:language takes a low-level policy (asked for `{}`)",
+                file.display()
+            ),
+        )),
+        None => Ok(()),
+    }
+}
+
 /// The CLEVR-Play config for options (the id has no parameters).
 #[cfg(feature = "python")]
 pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
+    no_low_level(clevr_play::ID, options)?;
     clevr_play::check_anti_goal(options.anti_goal)?;
     let mut config = ClevrPlayConfig {
         max_steps: options.max_steps,
@@ -243,6 +284,55 @@ pub fn make_clevr_play(id: &str, num_envs: usize, options: &EnvOptions) -> Resul
     match parse(id)? {
         EnvId::ClevrPlay => ClevrPlay::new(clevr_play_config(options)?, num_envs),
         _ => Err(Error::env_id(id, "not a CLEVR-Play id")),
+    }
+}
+
+/// The `clevr-play:language` config for options: no adversary (the high level has none),
+/// the default anti-goal, a step limit in actions, the backend, and whether a low-level
+/// snapshot is named.
+#[cfg(feature = "python")]
+pub fn clevr_language_config(options: &EnvOptions) -> Result<ClevrLanguageConfig> {
+    let id = CLEVR_LANGUAGE_ID;
+    if options.adversary.kind() != AdversaryKind::None {
+        return Err(Error::env_id(
+            id,
+            format!(
+                "the high level has no adversary slot (asked for `{}`); use adversary none",
+                options.adversary
+            ),
+        ));
+    }
+    if options.anti_goal != AntiGoal::default() {
+        return Err(Error::env_id(
+            id,
+            "anti_goal belongs to an adversary, and the high level has none; leave it unset",
+        ));
+    }
+    let mut config = ClevrLanguageConfig {
+        max_steps: options.max_steps,
+        low_level_policy: options.low_level.is_some(),
+        ..ClevrLanguageConfig::default()
+    };
+    if let Some(backend) = &options.backend {
+        config.kernel.backend = backend.parse()?;
+    }
+    config
+        .validate()
+        .map_err(|error| Error::env_id(id, error.to_string()))?;
+    Ok(config)
+}
+
+/// Builds a `clevr-play:language` batch (typed). With a `low_level` snapshot named, its
+/// policy must be installed before stepping (`algo::policy::make_clevr_language` does both).
+#[cfg(feature = "python")]
+pub fn make_clevr_language(
+    id: &str,
+    num_envs: usize,
+    options: &EnvOptions,
+) -> Result<ClevrLanguage> {
+    match parse(id)? {
+        EnvId::ClevrLanguage => ClevrLanguage::new(clevr_language_config(options)?, num_envs),
+        _ => Err(Error::env_id(id, "not the clevr-play:language id")),
     }
 }
 
@@ -306,6 +396,10 @@ pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
         EnvId::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
         #[cfg(feature = "python")]
         EnvId::ClevrPlay => make_clevr_play(id, num_envs, options).map(AnyEnv::ClevrPlay),
+        #[cfg(feature = "python")]
+        EnvId::ClevrLanguage => {
+            make_clevr_language(id, num_envs, options).map(AnyEnv::ClevrLanguage)
+        }
     }
 }
 
@@ -315,6 +409,8 @@ pub fn spec(id: &str, options: &EnvOptions) -> Result<EnvSpec> {
     match parse(id)? {
         #[cfg(feature = "python")]
         EnvId::ClevrPlay => Ok(clevr_play_config(options)?.spec()),
+        #[cfg(feature = "python")]
+        EnvId::ClevrLanguage => Ok(clevr_language_config(options)?.spec()),
         _ => make(id, 1, options).map(|env| env.spec().clone()),
     }
 }
@@ -365,6 +461,12 @@ pub fn entries() -> Vec<Entry> {
         summary: "CLEVR-Play, reach a point (physics: --backend mujoco|mjx|warp)",
         spec: ClevrPlayConfig::default().spec(),
     });
+    #[cfg(feature = "python")]
+    entries.push(Entry {
+        id: CLEVR_LANGUAGE_ID.into(),
+        summary: "CLEVR-Play high level: language goals by 40 pushes (low_level = snapshot)",
+        spec: ClevrLanguageConfig::default().spec(),
+    });
     entries
 }
 
@@ -385,5 +487,7 @@ mod tests {
         assert_eq!(parse("bitflip:50").unwrap(), EnvId::BitFlip { n: 50 });
         #[cfg(feature = "python")]
         assert_eq!(parse("clevr-play").unwrap(), EnvId::ClevrPlay);
+        #[cfg(feature = "python")]
+        assert_eq!(parse("clevr-play:language").unwrap(), EnvId::ClevrLanguage);
     }
 }
