@@ -252,10 +252,9 @@ fn relabelled_rewards_are_zero_iff_the_triple_holds() {
 #[test]
 fn a_push_moves_the_sphere_it_names_that_way() {
     // Every env pushes the red sphere east (sphere 0, direction 2) with the scripted low
-    // level, 25 moves. Measured (seed 8): red moves east by 5 cm or more in about half the
-    // envs with room to its east (the controller runs straight at the waypoint behind the
-    // sphere, so from the far side it first bumps the sphere, and 25 moves do not always
-    // reach it), and west in far fewer.
+    // level, 25 moves. Measured (seed 8): red moves east by 5 cm or more in 13 of the 27
+    // envs with room to its east and west in none (25 moves do not always take the player
+    // around the sphere and behind it first).
     let n = 32;
     let mut env = make(n, clevr_language::DEFAULT_LOW_LEVEL_STEPS);
     env.reset(8);

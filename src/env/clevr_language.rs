@@ -49,8 +49,8 @@
 //! envs against the kernel's milliseconds); each env's work reads only its own columns and
 //! streams, so results do not depend on the thread count.
 //!
-//! Allocation: nothing on the Rust side after construction (a snapshot policy's buffers
-//! are sized on its first call).
+//! Allocation: every Rust buffer is sized at construction (a snapshot policy's on its
+//! first call); `tests/allocations.rs` does not count this env yet.
 
 use super::adversary::{AdversaryKind, AdversaryPolicy, MirroredBatch};
 use super::clevr_play::{
