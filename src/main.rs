@@ -708,7 +708,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
                 "not in this build: it needs the `python` feature, the default"
             };
             println!(
-                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play ({clevr_play})"
+                "\nids: digitflip:N,R (1 <= N <= 64, 1 <= R <= 254; presets easy, medium, hard), bitflip:N (1 <= N <= 256), clevr-play and clevr-play:language ({clevr_play}; the high level's pushes by --low-level FILE, default scripted)"
             );
             println!(
                 "adversaries (DigitFlip, CLEVR-Play): none, random, competent (DigitFlip: --anti-goal farthest|halfway), snapshot:FILE, pool:DIR"

@@ -180,7 +180,7 @@ fn row_highs(id: &str, spec: &EnvSpec) -> PyResult<(Vec<u8>, Vec<u8>)> {
             Ok((state, vec![r as u8; n]))
         }
         EnvId::BitFlip { n } => Ok((vec![1; n], vec![1; n])),
-        EnvId::ClevrPlay => Err(clevr_play_not_offered()),
+        EnvId::ClevrPlay | EnvId::ClevrLanguage => Err(clevr_play_not_offered()),
     }
 }
 
