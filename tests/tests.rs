@@ -9,6 +9,8 @@ mod adversary;
 mod bad_input;
 mod checkpoint;
 #[cfg(feature = "python")]
+mod clevr_language;
+#[cfg(feature = "python")]
 mod clevr_play;
 mod common;
 mod env_contract;

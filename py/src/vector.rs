@@ -181,7 +181,7 @@ fn row_highs(id: &str, spec: &EnvSpec) -> PyResult<(Vec<u8>, Vec<u8>)> {
             Ok((state, vec![r as u8; n]))
         }
         EnvId::BitFlip { n } => Ok((vec![1; n], vec![1; n])),
-        EnvId::ClevrPlay => Err(clevr_play_not_offered()),
+        EnvId::ClevrPlay | EnvId::ClevrLanguage => Err(clevr_play_not_offered()),
     }
 }
 
@@ -270,8 +270,12 @@ impl VecEnvCore {
             anti_goal: parse_option::<AntiGoal>(anti_goal)?,
             max_steps,
             backend: None,
+            low_level: None,
         };
-        if registry::parse(env_id).map_err(to_py)? == EnvId::ClevrPlay {
+        if matches!(
+            registry::parse(env_id).map_err(to_py)?,
+            EnvId::ClevrPlay | EnvId::ClevrLanguage
+        ) {
             return Err(clevr_play_not_offered());
         }
         let encoding = encoding.map(parse_option::<Encoding>).transpose()?;
