@@ -228,6 +228,42 @@ fn igoal_and_cher_rnd_resume_exactly() {
     }
 }
 
+/// CLEVR-Play on the C engine: the kernel keeps nothing between calls, so positions,
+/// velocities and the Rust columns restore the physics exactly. IGOAL, so a policy
+/// adversary's state and the snapshots it acts from are in the checkpoint too.
+#[cfg(feature = "python")]
+#[test]
+fn clevr_play_resumes_exactly() {
+    let config = r#"
+env = "clevr-play"
+algo = "igoal"
+seeds = 2
+steps = 1200
+num_envs = 4
+checkpoint_interval = 200
+
+[dqn]
+buffer_size = 1000
+learning_starts = 200
+hidden = [32]
+
+[igoal]
+interval = 300
+
+[eval]
+interval = 400
+episodes = 4
+"#;
+    let reference = reference("clevr-reference", config);
+    let dir = case("clevr-resumed", config);
+    abort_in_write(&dir, 2, 5);
+    let said = stderr(&resume(&dir, 2));
+    assert!(said.contains("continues from its checkpoint at"), "{said}");
+    assert_same_outputs(&reference, &dir);
+    let _ = std::fs::remove_dir_all(&reference);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn a_damaged_checkpoint_is_named_and_not_loaded() {
     let dir = case("damaged", CONFIG);

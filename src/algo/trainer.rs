@@ -943,8 +943,8 @@ fn drive(
             })?;
         progress(trainer.env_steps());
     }
-    // An env that cannot save its state (CLEVR-Play today) trains without checkpoints
-    // rather than failing at the first one.
+    // An env that cannot save its state (CLEVR-Play on MJX or Warp, its high level) trains
+    // without checkpoints rather than failing at the first one.
     let mut probe = Encoder::new();
     let checkpointable = checkpoints.save.is_some() && trainer.save_env_state(&mut probe).is_ok();
     if checkpoints.save.is_some()

@@ -1059,6 +1059,56 @@ impl BatchEnv for ClevrPlay {
         &self.batch.record
     }
 
+    /// The kernel's positions and velocities and the Rust columns. Exact on the C engine,
+    /// whose kernel keeps nothing between calls (it zeroes MuJoCo's warm start and time on
+    /// every call); episode starts drawn ahead are not saved: a restored batch draws them
+    /// on the spot, the same values. MJX and Warp keep device state of their own, so their
+    /// runs refuse checkpoints.
+    fn save_state(&self, out: &mut crate::checkpoint::Encoder) -> Result<()> {
+        if self.kernel.backend() != physics::Backend::Mujoco {
+            return Err(Error::Message(format!(
+                "{} on the {} backend cannot save its state for a checkpoint (only the C \
+                 engine, backend mujoco, restores exactly); train it with \
+                 checkpoint_interval = 0 or on backend mujoco",
+                self.spec.id,
+                self.kernel.backend()
+            )));
+        }
+        out.section("clevr-play");
+        out.u64(self.seed);
+        out.u64(self.lockstep_step);
+        out.slice(self.kernel.qpos());
+        out.slice(self.kernel.qvel());
+        out.slice(&self.batch.goal);
+        out.slice(&self.batch.anti_goal);
+        out.slice(&self.batch.stream);
+        out.slice(&self.batch.won);
+        super::save_record(&self.batch.record, out);
+        if let Some(slot) = &self.batch.policy {
+            slot.policy.save_state(out);
+        }
+        Ok(())
+    }
+
+    fn restore_state(&mut self, input: &mut crate::checkpoint::Decoder) -> Result<()> {
+        input.section("clevr-play")?;
+        self.seed = input.u64("seed")?;
+        self.lockstep_step = input.u64("lockstep step")?;
+        let arrays = self.kernel.arrays_mut();
+        input.fill("positions", arrays.qpos)?;
+        input.fill("velocities", arrays.qvel)?;
+        input.fill("goals", &mut self.batch.goal)?;
+        input.fill("anti-goals", &mut self.batch.anti_goal)?;
+        input.fill("episode streams", &mut self.batch.stream)?;
+        input.fill("won flags", &mut self.batch.won)?;
+        super::restore_record(&mut self.batch.record, input)?;
+        if let Some(slot) = &mut self.batch.policy {
+            slot.policy.restore_state(input)?;
+        }
+        self.batch.ahead.episode.fill(Ahead::NONE);
+        Ok(())
+    }
+
     fn write_states(&self, out: &mut [f32]) {
         write_states(self.kernel.qpos(), self.kernel.qvel(), out);
     }

@@ -98,6 +98,21 @@ pub fn import_module<'py>(
             crate::physics::kernel::describe_python_error(py, &error)
         ))
     };
+    // One thread at a time: `addsitedir` puts the folder on `sys.path` before it runs the
+    // venv's `.pth` files (editable installs' import hooks), and Python may switch threads
+    // in between, so a second seed's thread saw the folder on the path and imported the
+    // kernels before their hook existed. Waiting threads detach, so the holder can take
+    // Python's lock back whenever it releases it.
+    static SETUP: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    let _setup = loop {
+        match SETUP.try_lock() {
+            Ok(guard) => break guard,
+            Err(std::sync::TryLockError::Poisoned(poisoned)) => break poisoned.into_inner(),
+            Err(std::sync::TryLockError::WouldBlock) => {
+                py.detach(|| std::thread::sleep(std::time::Duration::from_micros(200)))
+            }
+        }
+    };
     let sys = py
         .import("sys")
         .map_err(|error| setup_error("the embedded Python has no `sys`", error))?;
