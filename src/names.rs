@@ -27,6 +27,45 @@
 
 use crate::error::Error;
 
+/// Declares a config enum whose names come from one strum derive: `Clone, Copy, Debug,
+/// PartialEq, Eq`, strum's `Display`, `FromStr`, `&'static str` and variant lists in the
+/// spelling `#[names = "lowercase" | "kebab-case" | ...]` (strum's `serialize_all`), and
+/// serde through `Display` / `FromStr`. `FromStr`'s error is [`ConfigName::unknown`], so
+/// the module must `use crate::names::ConfigName` and implement it (its `PARAMETER`).
+/// Further derives go after `#[names]`.
+macro_rules! config_enum {
+    (
+        $(#[doc = $doc:literal])*
+        #[names = $case:literal]
+        $(#[$attr:meta])*
+        $vis:vis enum $name:ident { $($body:tt)* }
+    ) => {
+        $(#[doc = $doc])*
+        #[derive(
+            Clone,
+            Copy,
+            Debug,
+            PartialEq,
+            Eq,
+            strum::Display,
+            strum::EnumString,
+            strum::IntoStaticStr,
+            strum::VariantArray,
+            strum::VariantNames,
+            serde_with::SerializeDisplay,
+            serde_with::DeserializeFromStr,
+        )]
+        #[strum(
+            serialize_all = $case,
+            parse_err_ty = $crate::error::Error,
+            parse_err_fn = Self::unknown
+        )]
+        $(#[$attr])*
+        $vis enum $name { $($body)* }
+    };
+}
+pub(crate) use config_enum;
+
 /// A config enum whose names come from one strum derive (see the module docs).
 pub trait ConfigName:
     Copy + Into<&'static str> + strum::VariantArray + strum::VariantNames + 'static

@@ -20,7 +20,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,
@@ -28,48 +28,24 @@ use crate::nn::{
 use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
 
-/// How the target network follows the online one.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum TargetUpdate {
-    /// Hard copy every `target_update_interval` env steps (the paper on DigitFlip).
-    Hard,
-    /// `target = (1 - tau) target + tau online` after every gradient step (CLEVR-Play).
-    Polyak,
+config_enum! {
+    /// How the target network follows the online one.
+    #[names = "lowercase"]
+    pub enum TargetUpdate {
+        /// Hard copy every `target_update_interval` env steps (the paper on DigitFlip).
+        Hard,
+        /// `target = (1 - tau) target + tau online` after every gradient step (CLEVR-Play).
+        Polyak,
+    }
 }
 
-/// Which regression loss the TD targets use.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum LossKind {
-    Huber,
-    Mse,
+config_enum! {
+    /// Which regression loss the TD targets use.
+    #[names = "lowercase"]
+    pub enum LossKind {
+        Huber,
+        Mse,
+    }
 }
 
 impl ConfigName for TargetUpdate {

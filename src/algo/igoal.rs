@@ -26,39 +26,27 @@ use super::{Algo, EvalPoint};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::BatchEnv;
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 use crate::nn::Mlp;
 use crate::rng::StreamKey;
 
 /// Derives the control agent A's seed from the run's seed.
 const CONTROL_TAG: u64 = 0xC0_7201;
 
-/// Who the IGOAL agent trains against.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum IgoalMode {
-    /// The newest snapshot of the agent (the paper).
-    #[default]
-    Latest,
-    /// A snapshot per env per episode, uniform over every one taken so far.
-    Pool,
-    /// The paper's last experiment: the reported agent trains with the base algo against
-    /// the newest snapshot of a second agent trained with IGOAL `latest` beside it.
-    Control,
+config_enum! {
+    /// Who the IGOAL agent trains against.
+    #[names = "lowercase"]
+    #[derive(Default)]
+    pub enum IgoalMode {
+        /// The newest snapshot of the agent (the paper).
+        #[default]
+        Latest,
+        /// A snapshot per env per episode, uniform over every one taken so far.
+        Pool,
+        /// The paper's last experiment: the reported agent trains with the base algo against
+        /// the newest snapshot of a second agent trained with IGOAL `latest` beside it.
+        Control,
+    }
 }
 
 impl ConfigName for IgoalMode {

@@ -30,36 +30,24 @@ pub use trainer::{
 };
 
 use crate::error::Error;
-use crate::names::{ConfigName, not_one_of};
+use crate::names::{ConfigName, config_enum, not_one_of};
 
-/// The relabelling algorithm of a run.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum Algo {
-    /// Hindsight Experience Replay: uniform relabelling.
-    #[default]
-    Her,
-    /// Error-prioritised HER: Algorithm 1 ranked by the online TD error.
-    Eher,
-    /// Curiosity-prioritised HER with RND novelty as the score (the paper's CHER).
-    CherRnd,
-    /// Iterative Goal-Oriented Adversary Learning: the base algo (`[igoal] base`) trained
-    /// against frozen copies of the agent.
-    Igoal,
+config_enum! {
+    /// The relabelling algorithm of a run.
+    #[names = "kebab-case"]
+    #[derive(Default)]
+    pub enum Algo {
+        /// Hindsight Experience Replay: uniform relabelling.
+        #[default]
+        Her,
+        /// Error-prioritised HER: Algorithm 1 ranked by the online TD error.
+        Eher,
+        /// Curiosity-prioritised HER with RND novelty as the score (the paper's CHER).
+        CherRnd,
+        /// Iterative Goal-Oriented Adversary Learning: the base algo (`[igoal] base`) trained
+        /// against frozen copies of the agent.
+        Igoal,
+    }
 }
 
 impl Algo {

@@ -14,35 +14,23 @@ use std::str::FromStr;
 
 use super::{RowCodec, RowElement};
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 
-/// Which adversary acts after the agent.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum AdversaryKind {
-    /// No adversary: the agent acts alone.
-    #[default]
-    None,
-    /// Uniform random actions.
-    Random,
-    /// Greedy toward the anti-goal (env-specific).
-    Competent,
-    /// Actions chosen by an installed [`AdversaryPolicy`] (a frozen snapshot or a pool).
-    Policy,
+config_enum! {
+    /// Which adversary acts after the agent.
+    #[names = "lowercase"]
+    #[derive(Default)]
+    pub enum AdversaryKind {
+        /// No adversary: the agent acts alone.
+        #[default]
+        None,
+        /// Uniform random actions.
+        Random,
+        /// Greedy toward the anti-goal (env-specific).
+        Competent,
+        /// Actions chosen by an installed [`AdversaryPolicy`] (a frozen snapshot or a pool).
+        Policy,
+    }
 }
 
 impl ConfigName for AdversaryKind {
@@ -152,30 +140,18 @@ impl From<Adversary> for String {
     }
 }
 
-/// Where a competent DigitFlip adversary drives each digit.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum AntiGoal {
-    /// `(g + 1) mod (r + 1)`: under increment-only flips the agent is then `r` flips from
-    /// every digit, the farthest possible.
-    #[default]
-    Farthest,
-    /// `(g + ceil((r + 1) / 2)) mod (r + 1)`: the paper's literal text.
-    Halfway,
+config_enum! {
+    /// Where a competent DigitFlip adversary drives each digit.
+    #[names = "lowercase"]
+    #[derive(Default)]
+    pub enum AntiGoal {
+        /// `(g + 1) mod (r + 1)`: under increment-only flips the agent is then `r` flips from
+        /// every digit, the farthest possible.
+        #[default]
+        Farthest,
+        /// `(g + ceil((r + 1) / 2)) mod (r + 1)`: the paper's literal text.
+        Halfway,
+    }
 }
 
 impl ConfigName for AntiGoal {

@@ -3,34 +3,20 @@
 //! Encoders write straight into the learner's `f32` batch buffer, one `[observation | goal]`
 //! row per sample, with no intermediate allocation.
 
-use crate::error::Error;
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 
-/// How compact rows are turned into network inputs.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Hash,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum Encoding {
-    /// Each integer becomes a one-hot block over its range (the paper's encoding).
-    #[default]
-    #[strum(to_string = "one-hot", serialize = "onehot")]
-    OneHot,
-    /// Each integer is written as its value, as a float.
-    Raw,
+config_enum! {
+    /// How compact rows are turned into network inputs.
+    #[names = "kebab-case"]
+    #[derive(Default, Hash)]
+    pub enum Encoding {
+        /// Each integer becomes a one-hot block over its range (the paper's encoding).
+        #[default]
+        #[strum(to_string = "one-hot", serialize = "onehot")]
+        OneHot,
+        /// Each integer is written as its value, as a float.
+        Raw,
+    }
 }
 
 impl ConfigName for Encoding {

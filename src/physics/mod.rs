@@ -27,8 +27,7 @@ mod raw_loop;
 pub use kernel::{Attached, KernelConfig, PhysicsKernel, StateArrays};
 pub use raw_loop::RawKernelLoop;
 
-use crate::error::Error;
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 
 /// Positions per env in `qpos` (player x, y, then five spheres' x, y).
 pub const NQ: usize = 12;
@@ -45,32 +44,19 @@ pub const DV: f64 = 0.2;
 /// The player's speed clamp, m/s.
 pub const VMAX: f64 = 0.6;
 
-/// Which physics engine steps the scene (`kernels/README.md`, "backends").
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Hash,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum Backend {
-    /// MuJoCo's C engine, batched on a thread pool (`mujoco.batch`): the CPU default.
-    #[default]
-    Mujoco,
-    /// MJX on JAX (XLA:CPU or GPU), float32 physics.
-    Mjx,
-    /// MuJoCo Warp: CUDA GPUs only.
-    Warp,
+config_enum! {
+    /// Which physics engine steps the scene (`kernels/README.md`, "backends").
+    #[names = "lowercase"]
+    #[derive(Default, Hash)]
+    pub enum Backend {
+        /// MuJoCo's C engine, batched on a thread pool (`mujoco.batch`): the CPU default.
+        #[default]
+        Mujoco,
+        /// MJX on JAX (XLA:CPU or GPU), float32 physics.
+        Mjx,
+        /// MuJoCo Warp: CUDA GPUs only.
+        Warp,
+    }
 }
 
 impl ConfigName for Backend {

@@ -34,7 +34,7 @@ use super::buffer::{ReplayBuffer, SampledTransitions};
 use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
 use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 use crate::rng::Stream;
 
 /// The mix-in probability `mu(t)` of Algorithm 1: how often a pick is uniform instead of
@@ -47,27 +47,15 @@ pub enum MixIn {
     Linear(Ramp),
 }
 
-/// A linear mix-in schedule over the run.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum Ramp {
-    /// `mu(t) = t / steps`.
-    Increasing,
-    /// `mu(t) = 1 - t / steps`.
-    Decreasing,
+config_enum! {
+    /// A linear mix-in schedule over the run.
+    #[names = "lowercase"]
+    pub enum Ramp {
+        /// `mu(t) = t / steps`.
+        Increasing,
+        /// `mu(t) = 1 - t / steps`.
+        Decreasing,
+    }
 }
 
 impl ConfigName for Ramp {

@@ -19,37 +19,24 @@ use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
 use super::ranked::{MixIn, PairScorer};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 use crate::rng::Stream;
 
-/// Which achieved goals are candidates for relabelling a transition.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    Default,
-    PartialEq,
-    Eq,
-    Hash,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "kebab-case", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum GoalStrategy {
-    /// Goals achieved later in the same episode (HER's best strategy).
-    #[default]
-    Future,
-    /// The goal achieved at the end of the episode.
-    Final,
-    /// Goals achieved anywhere in the episode.
-    Episode,
-    /// No relabelling: plain goal-conditioned DQN.
-    None,
+config_enum! {
+    /// Which achieved goals are candidates for relabelling a transition.
+    #[names = "kebab-case"]
+    #[derive(Default, Hash)]
+    pub enum GoalStrategy {
+        /// Goals achieved later in the same episode (HER's best strategy).
+        #[default]
+        Future,
+        /// The goal achieved at the end of the episode.
+        Final,
+        /// Goals achieved anywhere in the episode.
+        Episode,
+        /// No relabelling: plain goal-conditioned DQN.
+        None,
+    }
 }
 
 impl ConfigName for GoalStrategy {

@@ -10,7 +10,7 @@ use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, pa
 use super::file::Sweep;
 use crate::error::{Error, Result};
 use crate::experiment::SEED_METRICS;
-use crate::names::ConfigName;
+use crate::names::{ConfigName, config_enum};
 
 /// The store's tables (`src/sweep/schema.sql`; the Python door reads the same file).
 pub const SCHEMA: &str = include_str!("schema.sql");
@@ -21,27 +21,15 @@ pub const SCHEMA_VERSION: i32 = 1;
 /// The store's file name inside a sweep's output folder.
 pub const STORE_FILE: &str = "sweep.sqlite";
 
-/// Where a trial stands.
-#[derive(
-    Clone,
-    Copy,
-    Debug,
-    PartialEq,
-    Eq,
-    strum::Display,
-    strum::EnumString,
-    strum::IntoStaticStr,
-    strum::VariantArray,
-    strum::VariantNames,
-    serde_with::SerializeDisplay,
-    serde_with::DeserializeFromStr,
-)]
-#[strum(serialize_all = "lowercase", parse_err_ty = Error, parse_err_fn = Self::unknown)]
-pub enum TrialStatus {
-    Pending,
-    Running,
-    Done,
-    Failed,
+config_enum! {
+    /// Where a trial stands.
+    #[names = "lowercase"]
+    pub enum TrialStatus {
+        Pending,
+        Running,
+        Done,
+        Failed,
+    }
 }
 
 impl ConfigName for TrialStatus {
