@@ -64,14 +64,7 @@ pub const SEED_METRICS: [&str; 6] = [
 
 /// The [`SEED_METRICS`] of one evaluation, in order.
 pub fn metric_values(point: &EvalPoint) -> Vec<f64> {
-    vec![
-        point.success_rate,
-        point.mean_success_length,
-        point.mean_td_error,
-        point.chosen_td_error,
-        point.candidate_td_error,
-        point.ranked_fraction,
-    ]
+    point.metrics().to_vec()
 }
 
 /// Everything that defines a run.

@@ -55,6 +55,43 @@ pub struct EvalPoint {
     pub ranked_fraction: f64,
 }
 
+impl EvalPoint {
+    /// The metrics after `step`, in the order of `experiment::SEED_METRICS` (the CSV
+    /// columns and the sweep store's): success rate, mean success length, mean, chosen and
+    /// candidate TD error, ranked fraction.
+    pub fn metrics(&self) -> [f64; 6] {
+        [
+            self.success_rate,
+            self.mean_success_length,
+            self.mean_td_error,
+            self.chosen_td_error,
+            self.candidate_td_error,
+            self.ranked_fraction,
+        ]
+    }
+
+    /// The point of [`metrics`](Self::metrics) `values` at `step`.
+    pub fn from_metrics(step: u64, values: [f64; 6]) -> Self {
+        let [
+            success_rate,
+            mean_success_length,
+            mean_td_error,
+            chosen_td_error,
+            candidate_td_error,
+            ranked_fraction,
+        ] = values;
+        EvalPoint {
+            step,
+            success_rate,
+            mean_success_length,
+            mean_td_error,
+            chosen_td_error,
+            candidate_td_error,
+            ranked_fraction,
+        }
+    }
+}
+
 /// Preallocated buffers for evaluating on one eval batch.
 pub struct Evaluator<E> {
     encoding: Encoding,

@@ -618,14 +618,7 @@ impl<B: BatchEnv> Trainer<B> {
         out.u64(self.evals.len() as u64);
         for point in &self.evals {
             out.u64(point.step);
-            for value in [
-                point.success_rate,
-                point.mean_success_length,
-                point.mean_td_error,
-                point.chosen_td_error,
-                point.candidate_td_error,
-                point.ranked_fraction,
-            ] {
+            for value in point.metrics() {
                 out.value(value);
             }
         }
@@ -693,23 +686,7 @@ impl<B: BatchEnv> Trainer<B> {
             for value in &mut values {
                 *value = input.value("evaluation metric")?;
             }
-            let [
-                success_rate,
-                mean_success_length,
-                mean_td_error,
-                chosen_td_error,
-                candidate_td_error,
-                ranked_fraction,
-            ] = values;
-            self.evals.push(EvalPoint {
-                step,
-                success_rate,
-                mean_success_length,
-                mean_td_error,
-                chosen_td_error,
-                candidate_td_error,
-                ranked_fraction,
-            });
+            self.evals.push(EvalPoint::from_metrics(step, values));
         }
         self.agent.restore_state(input)?;
         input.fill("evaluated network", self.evaluated.parameters_mut())?;
