@@ -83,7 +83,7 @@ def test_out_folder_holds_the_run(tmp_path, tiny):
     assert json.loads((out / "summary.json").read_text())["seeds"] == [0, 1]
     for seed in result["seeds"]:
         assert seed["snapshot"].exists()
-    with pytest.raises(ValueError, match="already holds a run"):
+    with pytest.raises(ValueError, match="holds a complete run"):
         igoal.train(tiny, out)
 
 

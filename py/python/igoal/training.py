@@ -80,7 +80,8 @@ def train(
     Args:
         config: a config dict, TOML text, a ``.toml`` path or a preset name.
         out: a run folder to write (CSV, figures, ``snapshots/seed-K.safetensors``,
-            ``summary.json``); refused if it already holds a run.
+            ``summary.json``); a folder holding an incomplete run of the same config resumes it
+            from its checkpoints, a complete run is refused.
         on_eval: called with ``{"seed", "step", "success_rate", "mean_success_length",
             "mean_td_error", "chosen_td_error", "candidate_td_error", "ranked_fraction"}``
             after each evaluation of each seed, in the calling thread,
