@@ -304,7 +304,8 @@ pub fn read(path: &Path, env_id: &str, config_hash: &str) -> Result<(Header, Vec
     })();
     let (header, len) = parsed.map_err(|error| bad(format!("truncated header: {error}")))?;
     let payload_start = 12 + head.at;
-    let expected_len = payload_start + len + 4;
+    // A damaged length field may be any number: no overflow, just a mismatch.
+    let expected_len = payload_start.saturating_add(len).saturating_add(4);
     if bytes.len() != expected_len {
         return Err(bad(format!(
             "truncated or overlong: the header promises {expected_len} bytes, the file has {}",
@@ -435,6 +436,12 @@ mod tests {
         let at = flipped.len() - 10;
         flipped[at] ^= 1;
         check(&flipped, "checksum mismatch");
+        // The payload length field (after the magic, the version, the env id, the config
+        // hash, the seed and the env steps) set to the largest number.
+        let mut length = bytes.clone();
+        let at = 12 + 4 + "digitflip:4,2".len() + 4 + "abc".len() + 8 + 8;
+        length[at..at + 8].copy_from_slice(&u64::MAX.to_le_bytes());
+        check(&length, "truncated or overlong");
         let mut version = bytes.clone();
         version[8] = 9;
         check(&version, "format version 9");
