@@ -914,49 +914,19 @@ fn train_seed(
             &checkpoints,
         )
     }
+    // One generic call per env family: only the constructor differs.
+    macro_rules! train_with {
+        ($make:expr) => {
+            on($make, config, adversaries, seed, out, stage, tick, on_eval)
+        };
+    }
     match registry::parse(&config.env)? {
-        EnvId::DigitFlip { .. } => on(
-            registry::make_digit_flip,
-            config,
-            adversaries,
-            seed,
-            out,
-            stage,
-            tick,
-            on_eval,
-        ),
-        EnvId::BitFlip { .. } => on(
-            registry::make_bit_flip,
-            config,
-            adversaries,
-            seed,
-            out,
-            stage,
-            tick,
-            on_eval,
-        ),
+        EnvId::DigitFlip { .. } => train_with!(registry::make_digit_flip),
+        EnvId::BitFlip { .. } => train_with!(registry::make_bit_flip),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => on(
-            registry::make_clevr_play,
-            config,
-            adversaries,
-            seed,
-            out,
-            stage,
-            tick,
-            on_eval,
-        ),
+        EnvId::ClevrPlay => train_with!(registry::make_clevr_play),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => on(
-            policy::make_clevr_language,
-            config,
-            adversaries,
-            seed,
-            out,
-            stage,
-            tick,
-            on_eval,
-        ),
+        EnvId::ClevrLanguage => train_with!(policy::make_clevr_language),
     }
 }
 
