@@ -922,25 +922,21 @@ fn drive(
     }
     // An env that cannot save its state (CLEVR-Play on MJX or Warp, its high level) trains
     // without checkpoints rather than failing at the first one.
-    let mut probe = Encoder::new();
-    let checkpointable = checkpoints.save.is_some() && trainer.save_env_state(&mut probe).is_ok();
-    if checkpoints.save.is_some()
-        && !checkpointable
-        && let Err(error) = trainer.save_env_state(&mut probe)
-    {
-        eprintln!("igoal: this run writes no checkpoints: {error}");
-    }
-    let interval = if checkpointable {
-        checkpoints.interval
-    } else {
-        0
-    };
+    let checkpointable = checkpoints.save.is_some()
+        && match trainer.save_env_state(&mut Encoder::new()) {
+            Ok(()) => true,
+            Err(error) => {
+                eprintln!("igoal: this run writes no checkpoints: {error}");
+                false
+            }
+        };
     let unsaved = Checkpoints::default();
     let checkpoints = if checkpointable {
         checkpoints
     } else {
         &unsaved
     };
+    let interval = checkpoints.interval;
     let next_after = |steps: u64| (steps / interval.max(1) + 1) * interval.max(1);
     let mut next_checkpoint = next_after(trainer.env_steps());
     let mut failed = None;
