@@ -956,7 +956,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
 fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
     let (network, meta) = igoal::algo::policy::load_policy(file)?;
     let layers = network.layer_sizes().to_vec();
-    let head = network.head().as_str();
+    let head = network.head().name();
     let parameters = network.parameters().len();
     if json {
         print_json(&serde_json::json!({

@@ -2,7 +2,8 @@
 //! metadata and the sweep store.
 //!
 //! Each config enum (algorithm, IGOAL mode, adversary kind, anti-goal, encoding, physics
-//! backend, relabelling strategy, mix-in ramp, target update, loss, trial status) derives
+//! backend, relabelling strategy, mix-in ramp, target update, loss, trial status, network
+//! head, and CLEVR-Play's sphere colours and relations) derives
 //! every use of its names from strum's `serialize_all` spelling: `Display`,
 //! `FromStr` (its error from [`ConfigName::unknown`], naming the parameter and listing the
 //! valid names), `&'static str` ([`ConfigName::name`]) and the variant list
@@ -150,8 +151,13 @@ mod tests {
         check::<crate::env::Encoding>();
         check::<crate::replay::GoalStrategy>();
         check::<crate::replay::Ramp>();
+        check::<crate::nn::Head>();
         #[cfg(feature = "python")]
         check::<crate::physics::Backend>();
+        #[cfg(feature = "python")]
+        check::<crate::env::language::Color>();
+        #[cfg(feature = "python")]
+        check::<crate::env::language::Relation>();
         #[cfg(feature = "sweep")]
         check::<crate::sweep::TrialStatus>();
     }

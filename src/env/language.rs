@@ -86,6 +86,7 @@ use std::str::FromStr;
 use super::clevr_play::{NUM_OBJECTS, STATE_LEN};
 use super::parallel::for_each_row_chunk;
 use crate::error::{Error, Result};
+use crate::names::{ConfigName, config_enum};
 
 /// Sphere colours.
 pub const NUM_COLORS: usize = NUM_OBJECTS;
@@ -109,14 +110,22 @@ pub type Spheres = [[f64; 2]; NUM_COLORS];
 // Colours and relations
 // ---------------------------------------------------------------------------------------
 
-/// A sphere, named by its colour, in the env's object order.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Color {
-    Red,
-    Blue,
-    Green,
-    Purple,
-    Cyan,
+config_enum! {
+    /// A sphere, named by its colour, in the env's object order.
+    #[names = "lowercase"]
+    #[derive(Hash, PartialOrd, Ord)]
+    #[strum(ascii_case_insensitive)]
+    pub enum Color {
+        Red,
+        Blue,
+        Green,
+        Purple,
+        Cyan,
+    }
+}
+
+impl ConfigName for Color {
+    const PARAMETER: &'static str = "sphere colour";
 }
 
 impl Color {
@@ -139,17 +148,6 @@ impl Color {
         Color::ALL.get(index).copied()
     }
 
-    /// `red`, `blue`, ...
-    pub const fn name(self) -> &'static str {
-        match self {
-            Color::Red => "red",
-            Color::Blue => "blue",
-            Color::Green => "green",
-            Color::Purple => "purple",
-            Color::Cyan => "cyan",
-        }
-    }
-
     /// The sphere's colour in the scene (`kernels/scene.xml`), sRGB.
     pub const fn rgb(self) -> [u8; 3] {
         match self {
@@ -167,48 +165,29 @@ impl Color {
     }
 }
 
-impl fmt::Display for Color {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.name())
+config_enum! {
+    /// Where the subject lies as seen from the anchor; named in the compact form
+    /// (`left-of`, `right-of`, `front-of`, `behind`).
+    #[names = "kebab-case"]
+    #[derive(Hash, PartialOrd, Ord)]
+    #[strum(ascii_case_insensitive)]
+    pub enum Relation {
+        /// Direction -x.
+        #[strum(serialize = "left-of")]
+        Left,
+        /// Direction +x.
+        #[strum(serialize = "right-of")]
+        Right,
+        /// Direction +y.
+        #[strum(serialize = "front-of")]
+        Front,
+        /// Direction -y.
+        Behind,
     }
 }
 
-impl FromStr for Color {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        parse_named(&Color::ALL, Color::name, "sphere colour", text)
-    }
-}
-
-/// The value of `all` whose `name` is `text` (ASCII case ignored), or an error listing
-/// the names.
-fn parse_named<T: Copy>(
-    all: &[T],
-    name: fn(T) -> &'static str,
-    what: &str,
-    text: &str,
-) -> Result<T> {
-    let found = all
-        .iter()
-        .copied()
-        .find(|&v| name(v).eq_ignore_ascii_case(text));
-    found.ok_or_else(|| {
-        let names: Vec<&str> = all.iter().map(|&v| name(v)).collect();
-        Error::parameter(what, format!("`{text}` is not one of {}", names.join(", ")))
-    })
-}
-
-/// Where the subject lies as seen from the anchor.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash, PartialOrd, Ord)]
-pub enum Relation {
-    /// Direction -x.
-    Left,
-    /// Direction +x.
-    Right,
-    /// Direction +y.
-    Front,
-    /// Direction -y.
-    Behind,
+impl ConfigName for Relation {
+    const PARAMETER: &'static str = "relation";
 }
 
 impl Relation {
@@ -245,16 +224,6 @@ impl Relation {
         }
     }
 
-    /// The compact form: `left-of`, `right-of`, `front-of`, `behind`.
-    pub const fn compact(self) -> &'static str {
-        match self {
-            Relation::Left => "left-of",
-            Relation::Right => "right-of",
-            Relation::Front => "front-of",
-            Relation::Behind => "behind",
-        }
-    }
-
     /// The words of the text form: `left of`, `right of`, `in front of`, `behind`.
     pub const fn words(self) -> &'static str {
         match self {
@@ -263,19 +232,6 @@ impl Relation {
             Relation::Front => "in front of",
             Relation::Behind => "behind",
         }
-    }
-}
-
-impl fmt::Display for Relation {
-    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(self.compact())
-    }
-}
-
-impl FromStr for Relation {
-    type Err = Error;
-    fn from_str(text: &str) -> Result<Self> {
-        parse_named(&Relation::ALL, Relation::compact, "relation", text)
     }
 }
 
@@ -431,7 +387,12 @@ impl FromStr for Triple {
                     .into(),
             ));
         };
-        let (subject, relation, anchor) = (subject.parse()?, relation.parse()?, anchor.parse()?);
+        let named = |error: Error| bad(error.to_string());
+        let subject = subject.parse().map_err(named)?;
+        let (relation, anchor) = (
+            relation.parse().map_err(named)?,
+            anchor.parse().map_err(named)?,
+        );
         Triple::new(subject, relation, anchor)
             .ok_or_else(|| bad("a sphere is not in a relation to itself".into()))
     }

@@ -23,6 +23,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::NnError;
 use super::rng::SplitMix64;
+use crate::names::{ConfigName, config_enum};
 
 /// How initial weights are drawn. Both are uniform; they differ in the bound.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -35,42 +36,36 @@ pub enum Initialization {
     HeUniform,
 }
 
-/// What the outputs of the last layer mean.
-///
-/// Both heads return `[batch, num_actions]` Q-values and share the whole API; they differ
-/// in the last layer's width and in how its outputs become Q-values.
-#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
-pub enum Head {
-    /// The last layer's `num_actions` outputs are the Q-values.
-    #[default]
-    Plain,
-    /// Dueling head (Wang et al. 2016): the last layer has `num_actions + 1` outputs
-    /// `[V, A_0, .., A_{n-1}]`, combined per row into `Q_a = V + A_a - mean_a' A_a'`.
-    /// The mean subtraction makes `V` identifiable: `mean_a Q_a = V`.
-    Dueling,
+config_enum! {
+    /// What the outputs of the last layer mean; snapshots store its name (`plain` or
+    /// `dueling`).
+    ///
+    /// Both heads return `[batch, num_actions]` Q-values and share the whole API; they differ
+    /// in the last layer's width and in how its outputs become Q-values.
+    #[names = "lowercase"]
+    #[derive(Default, Hash)]
+    pub enum Head {
+        /// The last layer's `num_actions` outputs are the Q-values.
+        #[default]
+        Plain,
+        /// Dueling head (Wang et al. 2016): the last layer has `num_actions + 1` outputs
+        /// `[V, A_0, .., A_{n-1}]`, combined per row into `Q_a = V + A_a - mean_a' A_a'`.
+        /// The mean subtraction makes `V` identifiable: `mean_a Q_a = V`.
+        Dueling,
+    }
+}
+
+impl ConfigName for Head {
+    const PARAMETER: &'static str = "head";
 }
 
 impl Head {
-    /// The name snapshots store: `plain` or `dueling`.
-    pub fn as_str(self) -> &'static str {
-        match self {
-            Head::Plain => "plain",
-            Head::Dueling => "dueling",
-        }
-    }
-
     /// Outputs the last layer stores for `actions` Q-values, `None` on overflow.
     fn stored_outputs(self, actions: usize) -> Option<usize> {
         match self {
             Head::Plain => Some(actions),
             Head::Dueling => actions.checked_add(1),
         }
-    }
-}
-
-impl core::fmt::Display for Head {
-    fn fmt(&self, formatter: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
-        formatter.write_str(self.as_str())
     }
 }
 

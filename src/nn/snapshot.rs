@@ -37,6 +37,8 @@ use std::path::Path;
 use safetensors::tensor::{Dtype, Metadata, SafeTensorError, SafeTensors, TensorInfo};
 
 use super::{Head, Mlp, NnError};
+use crate::names::ConfigName;
+use strum::VariantNames;
 
 const FORMAT: &str = "igoal.nn.mlp";
 const FORMAT_VERSION: &str = "1";
@@ -89,7 +91,7 @@ impl SnapshotMeta {
             "layer_sizes".into(),
             serde_json::to_string(&self.layer_sizes).expect("a list of integers serializes"),
         );
-        header.insert("head".into(), self.head.as_str().into());
+        header.insert("head".into(), self.head.name().into());
         header.insert("env_id".into(), self.env_id.clone());
         header.insert("training_step".into(), self.training_step.to_string());
         header.insert("config_hash".into(), self.config_hash.clone());
@@ -138,15 +140,14 @@ impl SnapshotMeta {
                     format!("is not a JSON list of sizes: {error}"),
                 )
             })?;
-        let head = match header.get("head").map(String::as_str) {
-            None | Some("plain") => Head::Plain,
-            Some("dueling") => Head::Dueling,
-            Some(other) => {
-                return Err(invalid(
+        let head = match header.get("head") {
+            None => Head::Plain,
+            Some(name) => name.parse::<Head>().map_err(|_| {
+                invalid(
                     "head",
-                    format!("is {other:?}; expected \"plain\" or \"dueling\""),
-                ));
-            }
+                    format!("is {name:?}; expected one of {}", Head::VARIANTS.join(", ")),
+                )
+            })?,
         };
         let training_step = get("training_step")?.parse::<u64>().map_err(|error| {
             invalid(
