@@ -5,7 +5,8 @@
 //! - [`train`]: whole training runs with a per-evaluation callback;
 //! - [`policy`]: snapshots loaded as greedy policies;
 //! - [`bench`]: the env and physics-bridge throughput benchmarks;
-//! - [`sweep`]: sweep files resolved into trials (for `igoal.tune.sweep`).
+//! - [`sweep`]: sweep files resolved into trials (for `igoal.tune.sweep`);
+//! - [`language`]: CLEVR-Play's language goals (triples, text, the relation predicate).
 //!
 //! Invariant: Python is only ever called from the thread that called into this module;
 //! Rust compute (env steps, training, forward passes) runs detached from the interpreter,
@@ -33,6 +34,7 @@ pub(crate) fn clevr_play_not_offered() -> pyo3::PyErr {
 
 mod bench;
 mod error;
+mod language;
 mod policy;
 mod sweep;
 mod train;
@@ -56,6 +58,9 @@ mod _native {
 
     #[pymodule_export]
     use crate::sweep::sweep_plan;
+
+    #[pymodule_export]
+    use crate::language::{language_became_true, language_holds, language_parse, language_triples};
 
     use pyo3::prelude::*;
 

@@ -9,11 +9,13 @@
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
 - ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store (DataFrames when
   pandas is installed).
+- ``igoal.language``: CLEVR-Play's 80 language goals (text forms, and which hold in state
+  rows), computed by the same Rust code as the high-level env.
 - ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable, and
   ``igoal.tune.sweep``: an ``igoal sweep`` file run on Ray into the same store.
 """
 
-from igoal import _native
+from igoal import _native, language
 from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
 from igoal.sweep import SweepData, load_sweep
@@ -32,6 +34,7 @@ __all__ = [
     "bench_env",
     "bench_physics",
     "config_toml",
+    "language",
     "load_policy",
     "load_sweep",
     "preset",

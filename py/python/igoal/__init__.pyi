@@ -11,6 +11,7 @@ import numpy.typing as npt
 from gymnasium.vector import VectorEnv
 
 from igoal import _native as _native
+from igoal import language as language
 
 __version__: str
 
