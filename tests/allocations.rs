@@ -77,6 +77,13 @@ fn counting_here<T>(work: impl FnOnce() -> T) -> (T, usize) {
     (result, THIS_THREAD.with(std::cell::Cell::get) - before)
 }
 
+/// Makes every worker of rayon's global pool run (and steal) a job: a worker's first steal
+/// registers it with crossbeam's epoch collector, an allocation of rayon's that would
+/// otherwise land in whichever measured call first spreads work on a loaded machine.
+fn warm_global_pool() {
+    rayon::broadcast(|_| std::hint::black_box(()));
+}
+
 /// Who runs the parallel passes.
 #[derive(Clone, Copy, Debug)]
 enum Threads {
@@ -164,6 +171,7 @@ enum Algo {
 #[test]
 fn storing_sampling_and_updating_allocate_nothing() {
     let _turn = serial();
+    warm_global_pool();
     // DigitFlip(9, 4): 49-step episodes, so a batch has up to 64 x 49 candidate pairs.
     let num_envs = 32;
     let mut env = DigitFlip::new(DigitFlipConfig::new(9, 4), num_envs).unwrap();
@@ -338,5 +346,73 @@ fn a_pool_adversary_acts_without_allocating() {
             allocations, 0,
             "{draw:?}: {allocations} allocations in 200 acts"
         );
+    }
+}
+
+/// CLEVR-Play: the language-goal batches (masks, triples made true, goal rewards), and the
+/// low-level and high-level envs stepping on the C engine. Counted: Rust's allocations on
+/// every thread. The kernels' own work inside the interpreter uses Python's allocator,
+/// which this does not see; the bridge around it (the columns, the arrays it lends the
+/// kernel, the high level's low-level moves) allocates nothing after construction but the
+/// low level's one rayon job per step.
+#[cfg(feature = "python")]
+#[test]
+fn clevr_play_language_batches_and_steps_allocate_only_the_draw_ahead_job() {
+    use igoal::env::clevr_play::STATE_LEN;
+    use igoal::env::language::{self, Triple, TripleMask};
+    let _turn = serial();
+    warm_global_pool();
+    let rows = 512;
+    let scene = |salt: usize| -> Vec<f32> {
+        (0..rows * STATE_LEN)
+            .map(|i| ((i * 37 + salt) % 101) as f32 / 101.0 * 1.2 - 0.6)
+            .collect()
+    };
+    let (before, after) = (scene(0), scene(13));
+    let goals: Vec<Triple> = (0..rows).map(|i| Triple::ALL[i * 7 % 80]).collect();
+    let mut masks = vec![TripleMask::EMPTY; rows];
+    let mut rewards = vec![0f32; rows];
+    let mut language_batches = || {
+        language::masks(&after, &mut masks);
+        language::became_true(&before, &after, &mut masks);
+        language::goal_rewards(&after, &goals, &mut rewards);
+    };
+    language_batches();
+    let ((), allocated) = counting(&mut language_batches);
+    assert_eq!(
+        allocated, 0,
+        "{allocated} allocations in the language batches"
+    );
+    assert!(
+        masks.iter().any(|mask| !mask.is_empty()),
+        "the scenes hold no triple"
+    );
+
+    let venv = igoal::physics::python::venv_path(None);
+    if let Err(error) = igoal::physics::python::site_packages(&venv, 3, 11) {
+        eprintln!("skipping the CLEVR-Play env steps: no physics venv: {error}");
+        return;
+    }
+    // The low level runs its next resets' draws beside each kernel call, a rayon job: one
+    // small allocation of rayon's per lockstep step, nothing else. The high level's kernel
+    // calls (25 per push) have nothing beside them and allocate nothing.
+    for (id, per_step) in [("clevr-play", 1), ("clevr-play:language", 0)] {
+        let mut env = registry::make(id, 64, &EnvOptions::default()).unwrap();
+        let num_actions = env.spec().num_actions as u32;
+        let actions: Vec<Vec<u32>> = (0..4)
+            .map(|k| (0..64u32).map(|i| (i * 7 + k) % num_actions).collect())
+            .collect();
+        igoal::with_env!(&mut env, env => {
+            env.reset(1);
+            for step in 0..20 {
+                env.step(&actions[step % 4]).unwrap();
+            }
+            let ((), allocated) = counting(|| {
+                for step in 0..30 {
+                    env.step(&actions[step % 4]).unwrap();
+                }
+            });
+            assert_eq!(allocated, 30 * per_step, "{id}: {allocated} allocations in 30 steps");
+        });
     }
 }

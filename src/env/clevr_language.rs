@@ -594,7 +594,7 @@ impl ClevrLanguage {
                         *slot = action as i64;
                     }
                 });
-                kernel.step(step, |_| {})
+                kernel.step_alone(step)
             })?;
             self.lockstep_step += 1;
         }

@@ -37,8 +37,9 @@
 //! agent just won get -1 (no move). Those envs save their final state before the second
 //! call anyway, so that it is exact whatever a backend does with a -1 row.
 //!
-//! Allocation: nothing on the Rust side after construction; the kernel's Python code may
-//! allocate temporaries.
+//! Allocation: on the Rust side, after construction, only the one rayon job per lockstep
+//! step that draws the next resets beside the kernel call (`tests/allocations.rs` counts
+//! it); the kernel's Python code may allocate temporaries.
 
 use std::sync::atomic::{AtomicBool, Ordering};
 

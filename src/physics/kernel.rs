@@ -437,6 +437,14 @@ impl Attached<'_, '_> {
         kernel.check_finite(py, lockstep_step)
     }
 
+    /// [`step`](Self::step) with nothing beside the kernel call. Unlike `step` it
+    /// allocates nothing on the Rust side (`step`'s job for `alongside` is one small
+    /// allocation of rayon's per call).
+    pub fn step_alone(&mut self, lockstep_step: u64) -> Result<()> {
+        self.kernel.call_step(self.py, lockstep_step)?;
+        self.kernel.check_finite(self.py, lockstep_step)
+    }
+
     /// The kernel's `move(qpos, qvel, actions, out_qpos=qpos, out_qvel=qvel)`: one move per
     /// env with the actions in the arrays (`-1..9`, -1 = stay), in place, the second call of
     /// a lockstep step with an adversary (`kernels/README.md`, "one env step"); outputs
