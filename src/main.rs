@@ -173,11 +173,12 @@ struct RenderClevrPlayArgs {
     /// Reset seed.
     #[arg(long, default_value_t = 0)]
     seed: u64,
-    /// The picture: *.png or *.svg.
+    /// The picture: *.png or *.svg (the end of the episode), or *.gif (with --snapshot: one
+    /// frame per step).
     #[arg(long)]
     out: std::path::PathBuf,
     /// A policy snapshot (*.safetensors) trained on clevr-play: act greedily from the reset
-    /// and draw the player's path and where the spheres end up.
+    /// and draw the player's path and where the spheres end up (or, to a .gif, each step).
     #[arg(long)]
     snapshot: Option<std::path::PathBuf>,
     /// With --snapshot: at most this many steps (default: until the episode ends).
@@ -994,36 +995,42 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
 
 #[cfg(feature = "python")]
 /// `igoal render clevr-play`: one env reset with the seed (and, with a snapshot, stepped
-/// greedily), drawn from its state row and goal.
+/// greedily), drawn from its state rows and goal: one picture (PNG or SVG) of the end, or
+/// with a `.gif` out, one frame per step.
 fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
-    use igoal::env::clevr_play::{
-        ARENA_X, ARENA_Y, GOAL_LEN, OBJECT_RADIUS, PLAYER_RADIUS, STATE_LEN,
-    };
+    use igoal::env::clevr_play::{GOAL_LEN, STATE_LEN};
     use igoal::env::{BatchEnv, RowCodec, language};
-    use igoal::report::{Bounds, Color, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
-    let svg = match args.out.extension().and_then(|e| e.to_str()) {
-        Some("png") => false,
-        Some("svg") => true,
-        _ => {
-            return Err(igoal::Error::parameter(
-                "--out",
-                format!("{}: write a .png or .svg file", args.out.display()),
-            ));
-        }
-    };
+    let extension = args.out.extension().and_then(|e| e.to_str());
+    if !matches!(extension, Some("png" | "svg" | "gif")) {
+        return Err(igoal::Error::parameter(
+            "--out",
+            format!("{}: write a .png, .svg or .gif file", args.out.display()),
+        ));
+    }
+    let gif = extension == Some("gif");
+    if gif && args.snapshot.is_none() {
+        return Err(igoal::Error::parameter(
+            "--out",
+            format!(
+                "{}: a GIF animates an episode; give --snapshot FILE (a policy trained on \
+                 clevr-play) or write a .png / .svg of the reset",
+                args.out.display()
+            ),
+        ));
+    }
     let mut env = registry::make_clevr_play("clevr-play", 1, &args.env.options())?;
     env.reset(args.seed);
     let (mut state, mut goal) = ([0f32; STATE_LEN], [0f32; GOAL_LEN]);
     env.write_states(&mut state);
     env.write_goals(&mut goal);
-    let start = state;
-    let mut path = vec![[state[0] as f64, state[1] as f64]];
-    let mut title = format!("CLEVR-Play, seed {}, after reset", args.seed);
+    // Every state of the episode, the reset's first.
+    let mut states = vec![state];
+    let mut outcome = "not done";
     if let Some(file) = &args.snapshot {
         let policy = igoal::algo::policy::FrozenPolicy::load(file, env.spec())?;
         let mut workspace = igoal::nn::InferenceWorkspace::new(policy.network(), 1);
         let mut input = vec![0f32; env.spec().encoded_len(policy.encoding()).input()];
-        let (mut action, mut outcome) = ([0u32], "not done");
+        let mut action = [0u32];
         for _ in 0..args.steps.unwrap_or(u32::MAX) {
             env.codec()
                 .encode(&state, &goal, policy.encoding(), &mut input);
@@ -1040,17 +1047,70 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
             } else {
                 env.write_states(&mut state);
             }
-            path.push([state[0] as f64, state[1] as f64]);
+            states.push(state);
             if done {
                 break;
             }
         }
-        title = format!(
-            "CLEVR-Play, seed {}: {} greedy steps ({outcome})",
-            args.seed,
-            path.len() - 1
-        );
     }
+    let success_radius = env.config().success_radius;
+    let title = |steps: usize| match &args.snapshot {
+        None => format!("CLEVR-Play, seed {}, after reset", args.seed),
+        Some(_) if steps + 1 < states.len() => {
+            format!("CLEVR-Play, seed {}: greedy step {steps}", args.seed)
+        }
+        Some(_) => format!(
+            "CLEVR-Play, seed {}: {steps} greedy steps ({outcome})",
+            args.seed
+        ),
+    };
+    let scene =
+        |upto: usize| clevr_play_scene(&states[..=upto], &goal, success_radius, title(upto));
+    let last = states.len() - 1;
+    if gif {
+        let frames: Vec<_> = (0..=last)
+            .map(|upto| {
+                let mut frame = scene(upto);
+                (frame.width, frame.height) = (800, 500);
+                frame
+            })
+            .collect();
+        igoal::report::SceneFigure::write_gif(&frames, 200, &args.out)?;
+    } else if extension == Some("svg") {
+        scene(last).write_svg(&args.out)?;
+    } else {
+        scene(last).write_png(&args.out)?;
+    }
+    let when = if last > 0 { " at the end" } else { "" };
+    let frames = if gif {
+        format!(" ({} frames)", last + 1)
+    } else {
+        String::new()
+    };
+    println!(
+        "wrote {}{frames}; language goals that hold{when}:",
+        args.out.display()
+    );
+    for triple in language::row_mask(&states[last]).iter() {
+        println!("  {:<24} {}", triple.to_string(), triple.text());
+    }
+    Ok(())
+}
+
+#[cfg(feature = "python")]
+/// The top-down picture of CLEVR-Play after `states` (the reset's state first, the current
+/// one last): the spheres where they are (faint where they started, if they moved), the
+/// player and its path, the goal, and the language goals that hold.
+fn clevr_play_scene(
+    states: &[[f32; igoal::env::clevr_play::STATE_LEN]],
+    goal: &[f32],
+    success_radius: f32,
+    title: String,
+) -> igoal::report::SceneFigure {
+    use igoal::env::clevr_play::{ARENA_X, ARENA_Y, OBJECT_RADIUS, PLAYER_RADIUS};
+    use igoal::env::language;
+    use igoal::report::{Bounds, Color, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
+    let (start, state) = (&states[0], &states[states.len() - 1]);
     let walls = Bounds::new(ARENA_X, ARENA_Y).grown(OBJECT_RADIUS);
     let mut figure = SceneFigure::new(title, walls);
     figure.arena = Some((
@@ -1060,7 +1120,7 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
     let at = |row: &[f32], offset: usize| [row[offset] as f64, row[offset + 1] as f64];
     for sphere in language::Color::ALL {
         let [r, g, b] = sphere.rgb();
-        let (from, to) = (at(&start, sphere.offset()), at(&state, sphere.offset()));
+        let (from, to) = (at(start, sphere.offset()), at(state, sphere.offset()));
         if (from[0] - to[0]).hypot(from[1] - to[1]) > 1e-3 {
             let mut ghost = Disc::new("", from, OBJECT_RADIUS, Color::rgb(r, g, b));
             ghost.opacity = 0.3;
@@ -1075,29 +1135,28 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
     }
     let mut player = Disc::new(
         format!("player (r = {PLAYER_RADIUS} m)"),
-        at(&state, 0),
+        at(state, 0),
         PLAYER_RADIUS,
         Color::rgb(45, 45, 45),
     );
     player.label_at = DiscLabel::Legend;
     figure.discs.push(player);
-    let success_radius = env.config().success_radius;
     figure.goal = Some(GoalMark {
         label: format!("goal, success radius {success_radius} m"),
         center: [goal[0] as f64, goal[1] as f64],
         radius: success_radius as f64,
         color: Color::rgb(255, 128, 0),
     });
-    let when = if path.len() > 1 { " at the end" } else { "" };
-    if path.len() > 1 {
+    if states.len() > 1 {
         figure.paths.push(ScenePath {
             label: "player path".into(),
-            points: path,
+            points: states.iter().map(|row| at(row, 0)).collect(),
             color: Color::rgb(45, 45, 45),
         });
     }
-    // The language goals that hold at the end, a line per subject.
-    let holds = language::row_mask(&state);
+    // The language goals that hold now, a line per subject.
+    let holds = language::row_mask(state);
+    let when = if states.len() > 1 { " now" } else { "" };
     figure.notes.push(format!("spheres: r = {OBJECT_RADIUS} m"));
     figure
         .notes
@@ -1114,19 +1173,7 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
                 .push(format!("  {subject}: {}", facts.join(", ")));
         }
     }
-    if svg {
-        figure.write_svg(&args.out)?;
-    } else {
-        figure.write_png(&args.out)?;
-    }
-    println!(
-        "wrote {}; language goals that hold{when}:",
-        args.out.display()
-    );
-    for triple in holds.iter() {
-        println!("  {:<24} {}", triple.to_string(), triple.text());
-    }
-    Ok(())
+    figure
 }
 
 /// Runs kernels/setup_venv.sh with the venv location igoal looks in.

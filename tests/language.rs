@@ -159,7 +159,15 @@ fn render_draws_the_reset_scene_as_png_and_svg() {
         "--out",
         dir.join("scene.jpg").to_str().unwrap(),
     ]);
-    assert!(!ok && stderr.contains(".png or .svg"), "{stderr}");
+    assert!(!ok && stderr.contains(".png, .svg or .gif"), "{stderr}");
+    // A GIF animates an episode, so it needs a policy to act.
+    let (ok, _, stderr) = igoal(&[
+        "render",
+        "clevr-play",
+        "--out",
+        dir.join("scene.gif").to_str().unwrap(),
+    ]);
+    assert!(!ok && stderr.contains("--snapshot"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
 }
 
@@ -192,6 +200,29 @@ fn render_with_a_snapshot_draws_a_greedy_path() {
     assert!(ok, "{stderr}");
     assert!(stdout.starts_with("wrote"), "{stdout}");
     assert_eq!(png_size(&out), (960, 600));
+    // To a GIF: the reset and one frame per step, each the same size, looping.
+    let gif = dir.join("episode.gif");
+    let (ok, stdout, stderr) = igoal(&[
+        "render",
+        "clevr-play",
+        "--out",
+        gif.to_str().unwrap(),
+        "--snapshot",
+        snapshot.to_str().unwrap(),
+        "--seed",
+        "2",
+        "--steps",
+        "12",
+    ]);
+    assert!(ok, "{stderr}");
+    let frames = gif_frames(&gif);
+    assert!(
+        stdout.contains(&format!("({} frames)", frames.len())),
+        "{stdout}"
+    );
+    // 12 steps unless the episode ended first (an untrained policy rarely reaches).
+    assert!((2..=13).contains(&frames.len()), "{} frames", frames.len());
+    assert!(frames.iter().all(|&size| size == (800, 500)), "{frames:?}");
     // A snapshot of another env is refused, naming both.
     let meta = PolicyMeta {
         env_id: "digitflip:4,2".into(),
@@ -202,4 +233,17 @@ fn render_with_a_snapshot_draws_a_greedy_path() {
     let (ok, _, stderr) = render(&other, &[]);
     assert!(!ok && stderr.contains("digitflip:4,2"), "{stderr}");
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The sizes of an animated GIF's frames.
+fn gif_frames(path: &Path) -> Vec<(u16, u16)> {
+    let file = std::fs::File::open(path).unwrap();
+    let mut options = gif::DecodeOptions::new();
+    options.set_color_output(gif::ColorOutput::Indexed);
+    let mut decoder = options.read_info(file).unwrap();
+    let mut sizes = Vec::new();
+    while let Some(frame) = decoder.read_next_frame().unwrap() {
+        sizes.push((frame.width, frame.height));
+    }
+    sizes
 }

@@ -44,14 +44,17 @@ pub enum ReportError {
     Render { path: PathBuf, msg: String },
 }
 
+impl ReportError {
+    pub(super) fn render(path: &std::path::Path, msg: String) -> Self {
+        let path = path.to_path_buf();
+        ReportError::Render { path, msg }
+    }
+}
+
 impl<E: std::error::Error + Send + Sync> From<plotters::drawing::DrawingAreaErrorKind<E>>
     for ReportError
 {
     fn from(e: plotters::drawing::DrawingAreaErrorKind<E>) -> Self {
-        let msg = e.to_string();
-        ReportError::Render {
-            path: PathBuf::new(),
-            msg,
-        }
+        ReportError::render(std::path::Path::new(""), e.to_string())
     }
 }

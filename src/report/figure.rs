@@ -228,21 +228,23 @@ pub(super) fn svg(fig: &impl Figure) -> Result<String, ReportError> {
     Ok(out)
 }
 
-/// PNG bytes of `fig`; a rendering error names `path` (empty when no file is involved).
-pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError> {
+/// The RGB pixels of `fig` row by row, and its size; errors name `path` (may be empty).
+pub(super) fn rgb(fig: &impl Figure, path: &Path) -> Result<(Vec<u8>, u32, u32), ReportError> {
     let (w, h) = checked_size(fig)?;
-    let fail = |msg| ReportError::Render {
-        path: path.to_path_buf(),
-        msg,
-    };
     let mut rgb = vec![0u8; 3 * w as usize * h as usize];
     let root = Bitmap(BitMapBackend::with_buffer(&mut rgb, (w, h))).into_drawing_area();
     let drawn = fig.draw(&root).and_then(|()| Ok(root.present()?));
     drawn.map_err(|e| match e {
-        ReportError::Render { msg, .. } => fail(msg),
+        ReportError::Render { msg, .. } => ReportError::render(path, msg),
         e => e,
     })?;
     drop(root);
+    Ok((rgb, w, h))
+}
+
+/// PNG bytes of `fig`; a rendering error names `path` (empty when no file is involved).
+pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError> {
+    let (rgb, w, h) = rgb(fig, path)?;
     let mut out = Vec::new();
     let mut encoder = png::Encoder::new(&mut out, w, h);
     encoder.set_color(png::ColorType::Rgb);
@@ -250,7 +252,7 @@ pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError
     let written = encoder
         .write_header()
         .and_then(|mut writer| writer.write_image_data(&rgb));
-    written.map_err(|e| fail(format!("PNG encoding: {e}")))?;
+    written.map_err(|e| ReportError::render(path, format!("PNG encoding: {e}")))?;
     Ok(out)
 }
 

@@ -1,7 +1,7 @@
 //! Learning-curve aggregation, CSV output, paper-style figures and report pages.
 //!
 //! This module is self-contained (it only uses `self::`/`super::` paths and the external
-//! crates `thiserror`, `plotters` (with `plotters-backend`), `ab_glyph` and `png`).
+//! crates `thiserror`, `plotters` (with `plotters-backend`), `ab_glyph`, `png` and `gif`).
 //!
 //! * [`Curve`]: per-seed series of `(training_step, value)` → points `(step, median, lq,
 //!   uq)`, quartiles as numpy's default `np.percentile(..., method="linear")`.
@@ -11,7 +11,8 @@
 //! * [`LineFigure`]: median line and inter-quartile band per series, legend, axes,
 //!   title; [`Heatmap`]: a value in each cell and a colour bar (the DigitFlip difficulty
 //!   map, [`Heatmap::digitflip`]); [`SceneFigure`]: a top-down picture of a planar scene
-//!   in metres (CLEVR-Play's table, from positions alone). Each draws with `plotters` as
+//!   in metres (CLEVR-Play's table, from positions alone), also as an animated GIF of
+//!   frames ([`SceneFigure::write_gif`]). Each draws with `plotters` as
 //!   SVG and as PNG, text in the embedded DejaVu Sans (licence in
 //!   `DejaVuSans-LICENSE.txt`) so the PNG looks the same on every machine. Their tests
 //!   are `tests/figures.rs`, at the module's public boundary.

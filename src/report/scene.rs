@@ -296,6 +296,53 @@ enum Symbol {
 
 figure_files!(SceneFigure);
 
+impl SceneFigure {
+    /// An animated GIF of `frames` (looping, `frame_ms` per frame, the last one held three
+    /// times as long), all drawn at the first frame's size; written atomically.
+    pub fn write_gif(
+        frames: &[SceneFigure],
+        frame_ms: u32,
+        path: &std::path::Path,
+    ) -> Result<(), ReportError> {
+        let Some(first) = frames.first() else {
+            return Err(ReportError::Empty("an animation needs a frame".into()));
+        };
+        let (w, h) = (first.width, first.height);
+        let (gif_w, gif_h) = (u16::try_from(w), u16::try_from(h));
+        let (Ok(gif_w), Ok(gif_h)) = (gif_w, gif_h) else {
+            return Err(ReportError::Figure(format!(
+                "{w}x{h} is too large for a GIF"
+            )));
+        };
+        let fail = |msg: String| ReportError::render(path, msg);
+        let mut out = Vec::new();
+        {
+            let mut encoder = gif::Encoder::new(&mut out, gif_w, gif_h, &[])
+                .map_err(|e| fail(format!("GIF encoding: {e}")))?;
+            encoder
+                .set_repeat(gif::Repeat::Infinite)
+                .map_err(|e| fail(format!("GIF encoding: {e}")))?;
+            let centiseconds = (frame_ms / 10).clamp(2, u16::MAX as u32 / 3) as u16;
+            for (index, frame) in frames.iter().enumerate() {
+                let sized = SceneFigure {
+                    width: w,
+                    height: h,
+                    ..frame.clone()
+                };
+                let (rgb, _, _) = super::figure::rgb(&sized, path)?;
+                // NeuQuant at speed 10: a few tens of ms a frame; the scene has few colours.
+                let mut gif_frame = gif::Frame::from_rgb_speed(gif_w, gif_h, &rgb, 10);
+                let last = index + 1 == frames.len();
+                gif_frame.delay = if last { 3 * centiseconds } else { centiseconds };
+                encoder
+                    .write_frame(&gif_frame)
+                    .map_err(|e| fail(format!("GIF encoding: {e}")))?;
+            }
+        }
+        super::io::write_atomic(path, &out)
+    }
+}
+
 impl Figure for SceneFigure {
     fn size(&self) -> (u32, u32) {
         (self.width, self.height)
