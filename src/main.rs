@@ -79,7 +79,8 @@ enum Command {
 
 #[derive(Args)]
 struct ReproduceArgs {
-    /// difficulty-map, her-hard, mixins, comparisons, igoal, competent, control, or all.
+    /// A set (difficulty-map, her-hard, mixins, comparisons, igoal, competent, control,
+    /// language), or a group: all, digitflip (every set's DigitFlip part), clevr-play.
     name: String,
     /// Folder for the sets (one sub-folder per set, one per preset inside).
     #[arg(long, default_value = "runs/reproduce")]
@@ -96,21 +97,20 @@ struct ReproduceArgs {
 }
 
 fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
-    use igoal::reproduce::{self, SETS};
-    let sets: Vec<&reproduce::Set> = match args.name.as_str() {
-        "all" => SETS.iter().collect(),
-        name => vec![reproduce::set(name)?],
-    };
+    use igoal::reproduce;
+    let sets = reproduce::plan(&args.name)?;
+    let started = std::time::Instant::now();
     let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
     let bar = env_steps_bar(1, args.json);
     let mut summaries = Vec::new();
-    for (index, set) in sets.iter().enumerate() {
+    for (index, part) in sets.iter().enumerate() {
         let count = sets.len();
+        let name = part.set.name;
         let summary = pool.install(|| {
-            reproduce::reproduce(set, &args.out, args.smoke, &|part, done, total| {
+            reproduce::reproduce(part, &args.out, args.smoke, &|preset, done, total| {
                 bar.set_length(total);
                 bar.set_position(done);
-                bar.set_message(format!("[{}/{count}] {} {part}", index + 1, set.name));
+                bar.set_message(format!("[{}/{count}] {name} {preset}", index + 1));
             })
         })?;
         if !args.json {
@@ -142,6 +142,13 @@ fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
     bar.finish_and_clear();
     if args.json {
         print_json(&summaries);
+    } else if sets.len() > 1 {
+        println!(
+            "{} sets in {:.1} s ({:.1} min)",
+            sets.len(),
+            started.elapsed().as_secs_f64(),
+            started.elapsed().as_secs_f64() / 60.0
+        );
     }
     Ok(())
 }

@@ -1,5 +1,6 @@
 //! `igoal reproduce NAME`: each experiment set the paper reports as one command, at the
-//! paper's seed counts and budgets ([`SETS`]), and `igoal reproduce all`.
+//! paper's seed counts and budgets ([`SETS`]), and `igoal reproduce all` (or `digitflip`,
+//! `clevr-play`: every set's part on that env family, [`plan`]).
 //!
 //! A set is one or more experiment presets (each written by [`run_experiment`] into
 //! `<out>/<preset>/`: figures, CSVs in the paper's columns, snapshots, `summary.json`), or
@@ -75,15 +76,78 @@ pub const SETS: &[Set] = &[
     },
 ];
 
+/// The groups of sets `igoal reproduce` also takes: every set, and every set's DigitFlip
+/// or CLEVR-Play part.
+pub const GROUPS: [&str; 3] = ["all", "digitflip", "clevr-play"];
+
 /// The set named `name`, or an error listing them.
 pub fn set(name: &str) -> Result<&'static Set> {
     SETS.iter().find(|set| set.name == name).ok_or_else(|| {
         let names: Vec<_> = SETS.iter().map(|set| set.name).collect();
         Error::parameter(
             "reproduce",
-            format!("`{name}` is not one of {}, all", names.join(", ")),
+            format!(
+                "`{name}` is not one of {}, {}",
+                names.join(", "),
+                GROUPS.join(", ")
+            ),
         )
     })
+}
+
+/// A set as one command runs it: the whole set, or its part on one env family.
+#[derive(Clone, Debug)]
+pub struct Part {
+    pub set: &'static Set,
+    /// Whether the difficulty map runs (the set is the map).
+    pub map: bool,
+    /// The presets that run, in the set's order.
+    pub presets: Vec<&'static str>,
+}
+
+impl Part {
+    /// All of `set`.
+    pub fn whole(set: &'static Set) -> Part {
+        Part {
+            set,
+            map: set.presets.is_empty(),
+            presets: set.presets.to_vec(),
+        }
+    }
+}
+
+/// What `igoal reproduce NAME` runs, in order: one set, or a group ([`GROUPS`]):
+/// `all`, `digitflip` (the difficulty map and every DigitFlip preset) or `clevr-play`
+/// (every CLEVR-Play preset); sets with nothing of the group are left out.
+pub fn plan(name: &str) -> Result<Vec<Part>> {
+    let clevr = match name {
+        "all" => None,
+        "digitflip" => Some(false),
+        "clevr-play" => Some(true),
+        name => return Ok(vec![Part::whole(set(name)?)]),
+    };
+    let mut parts = Vec::new();
+    for set in SETS {
+        let mut part = Part::whole(set);
+        if let Some(clevr) = clevr {
+            part.map &= !clevr;
+            let mut kept = Vec::new();
+            for &preset in set.presets {
+                let on_clevr = Experiment::preset(preset)?
+                    .base
+                    .env
+                    .starts_with("clevr-play");
+                if on_clevr == clevr {
+                    kept.push(preset);
+                }
+            }
+            part.presets = kept;
+        }
+        if part.map || !part.presets.is_empty() {
+            parts.push(part);
+        }
+    }
+    Ok(parts)
 }
 
 /// What one set produced.
@@ -111,18 +175,19 @@ pub fn smoke(experiment: &mut Experiment) {
     });
 }
 
-/// Runs set `set` into `out/<set name>/`. `progress(set, done, total)` gets env steps within
-/// the running preset.
+/// Runs `part` of a set into `out/<set name>/`. `progress(set, done, total)` gets env steps
+/// within the running preset.
 pub fn reproduce(
-    set: &Set,
+    part: &Part,
     out: &Path,
     smoke_budget: bool,
     progress: &(dyn Fn(&str, u64, u64) + Sync),
 ) -> Result<SetSummary> {
     let started = Instant::now();
+    let set = part.set;
     let folder = out.join(set.name);
     let mut presets = Vec::new();
-    if set.presets.is_empty() {
+    if part.map {
         let cells = difficulty_map(&folder, smoke_budget, &|done, total| {
             progress(set.name, done, total)
         })?;
@@ -137,7 +202,7 @@ pub fn reproduce(
             .collect();
         presets.push(("difficulty-map".to_string(), finals));
     }
-    for name in set.presets {
+    for &name in &part.presets {
         let mut experiment = Experiment::preset(name)?;
         if smoke_budget {
             smoke(&mut experiment);

@@ -417,17 +417,12 @@ fn presets_hold_the_papers_variants() {
 #[test]
 fn reproduce_smoke_runs_every_experiment_set() {
     let dir = temp_dir("reproduce");
-    // Without the `python` feature CLEVR-Play's presets are a named error: run the others.
-    let names: Vec<&str> = if cfg!(feature = "python") {
-        vec!["all"]
+    // Without the `python` feature CLEVR-Play's presets are a named error: run every set's
+    // DigitFlip part.
+    let names = if cfg!(feature = "python") {
+        ["all"]
     } else {
-        vec![
-            "difficulty-map",
-            "her-hard",
-            "mixins",
-            "competent",
-            "control",
-        ]
+        ["digitflip"]
     };
     for name in names {
         let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
@@ -446,23 +441,26 @@ fn reproduce_smoke_runs_every_experiment_set() {
             "{stem}"
         );
     }
-    let mut presets = vec![
+    let digitflip = [
         "her-hard/her-hard",
         "mixins/mixin-medium",
+        "comparisons/eher-easy",
+        "comparisons/eher-hard",
+        "igoal/igoal-easy",
         "competent/igoal-competent",
         "control/igoal-control",
     ];
-    if cfg!(feature = "python") {
-        presets.extend([
-            "comparisons/eher-easy",
-            "comparisons/clevr-her",
-            "igoal/igoal-easy",
-            "igoal/clevr-igoal",
-            "language/clevr-language",
-        ]);
-    }
-    for preset in presets {
+    let clevr = [
+        "comparisons/clevr-her",
+        "igoal/clevr-igoal",
+        "language/clevr-language",
+    ];
+    for preset in digitflip {
         assert!(dir.join(preset).join("summary.json").exists(), "{preset}");
+    }
+    for preset in clevr {
+        let ran = dir.join(preset).join("summary.json").exists();
+        assert_eq!(ran, cfg!(feature = "python"), "{preset}");
     }
     // A set name that does not exist lists them.
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
@@ -475,4 +473,48 @@ fn reproduce_smoke_runs_every_experiment_set() {
         "{error}"
     );
     std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn reproduce_groups_split_the_sets_by_env_family() {
+    use igoal::reproduce::plan;
+    let names = |group: &str| -> Vec<(String, bool, Vec<&str>)> {
+        plan(group)
+            .unwrap()
+            .into_iter()
+            .map(|part| (part.set.name.to_string(), part.map, part.presets))
+            .collect()
+    };
+    let digitflip = names("digitflip");
+    assert_eq!(digitflip[0], ("difficulty-map".into(), true, vec![]));
+    let presets: Vec<&str> = digitflip.iter().flat_map(|(_, _, p)| p.clone()).collect();
+    assert_eq!(
+        presets,
+        [
+            "her-hard",
+            "mixin-medium",
+            "eher-easy",
+            "eher-hard",
+            "igoal-easy",
+            "igoal-competent",
+            "igoal-control"
+        ]
+    );
+    let clevr = names("clevr-play");
+    assert_eq!(
+        clevr,
+        [
+            ("comparisons".into(), false, vec!["clevr-her"]),
+            ("igoal".into(), false, vec!["clevr-igoal"]),
+            ("language".into(), false, vec!["clevr-language"]),
+        ]
+    );
+    // `all` is every set whole; one set is itself.
+    assert_eq!(names("all").len(), igoal::reproduce::SETS.len());
+    assert_eq!(
+        names("mixins"),
+        [("mixins".into(), false, vec!["mixin-medium"])]
+    );
+    let error = plan("everything").unwrap_err().to_string();
+    assert!(error.contains("digitflip, clevr-play"), "{error}");
 }
