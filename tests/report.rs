@@ -1,8 +1,8 @@
-//! `igoal report`: a tiny run's and a tiny sweep's page, loaded in a real headless
-//! Chromium. The page's inline script marks on load how many images it has and how many
-//! decoded (`<body data-images=N data-images-loaded=K>`); `--dump-dom` prints the DOM
-//! after that, and the checks read it there: every figure decoded, every variant or trial
-//! in its table.
+//! `igoal report`: a tiny run's, a tiny sweep's and a smoke `igoal reproduce` folder's
+//! page, loaded in a real headless Chromium. The page's inline script marks on load how
+//! many images it has and how many decoded (`<body data-images=N data-images-loaded=K>`);
+//! `--dump-dom` prints the DOM after that, and the checks read it there: every figure
+//! decoded, every variant, trial or difficulty-map cell in its table.
 //!
 //! Without a `chromium` on PATH the browser checks say so and pass, unless
 //! `IGOAL_REQUIRE_BROWSER=1` (CI sets it), where they fail.
@@ -193,6 +193,46 @@ fn a_run_report_shows_its_figures_and_final_success_in_a_browser() {
         let rows = table_after(&dom, "median final success");
         assert_eq!(rows.len(), 1, "{rows:?}");
         assert_eq!(rows[0][..2], ["HER", "2"], "{rows:?}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
+#[test]
+fn a_reproduce_report_shows_every_set_in_a_browser() {
+    let dir = temp_dir("reproduce");
+    let out = dir.join("reproduce");
+    for set in ["difficulty-map", "her-hard", "control"] {
+        let output = Command::new(env!("CARGO_BIN_EXE_igoal"))
+            .args(["reproduce", set, "--smoke", "--threads", "2", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        assert!(output.status.success(), "reproduce {set}: {output:?}");
+    }
+    // The map's four heatmaps, then each preset's figures that exist.
+    let mut figures = 4;
+    for folder in ["her-hard/her-hard", "control/igoal-control"] {
+        for stem in ["success", "td_error"] {
+            figures += out.join(folder).join(format!("{stem}.png")).is_file() as usize;
+        }
+    }
+    let html = dir.join("page/reproduce.html");
+    let source = write_report(&out, &html, figures);
+    for text in ["difficulty-map", "her-hard", "igoal-control"] {
+        assert!(source.contains(text), "no {text} section");
+    }
+    if let Some(dom) = check_in_browser(&html, figures) {
+        let rows = table_after(&dom, "between-seed variance");
+        assert_eq!(rows.len(), 63, "difficulty-map rows");
+        assert_eq!(rows[0][0], "digitflip:3,1", "{:?}", rows[0]);
+        let variants: Vec<String> = table_after(&dom, "igoal-control")
+            .into_iter()
+            .map(|row| row[0].clone())
+            .collect();
+        assert_eq!(
+            variants,
+            ["IGOAL", "IGOAL using control agent", "EHER without IGOAL"]
+        );
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
