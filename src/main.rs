@@ -99,6 +99,7 @@ struct ReproduceArgs {
 fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
     use igoal::reproduce;
     let sets = reproduce::plan(&args.name)?;
+    reproduce::preflight(&sets)?;
     let started = std::time::Instant::now();
     let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
     let bar = env_steps_bar(1, args.json);

@@ -175,6 +175,33 @@ pub fn smoke(experiment: &mut Experiment) {
     });
 }
 
+/// Checks, before anything trains, that every preset of `parts` can run here: its
+/// experiment validates, and where one trains on CLEVR-Play a one-env CLEVR-Play batch can
+/// be built (the `python` feature, the kernels' venv). Without it `reproduce all` would
+/// stop at its first CLEVR-Play preset after the DigitFlip sets had run for many minutes.
+pub fn preflight(parts: &[Part]) -> Result<()> {
+    let mut physics_ready = false;
+    for part in parts {
+        for &name in &part.presets {
+            let cannot = |error: Error| {
+                Error::Message(format!(
+                    "reproduce: preset {name} (set {}) cannot run here, so nothing was run: \
+                     {error}; `igoal reproduce digitflip` runs every set's DigitFlip part",
+                    part.set.name
+                ))
+            };
+            let experiment = Experiment::preset(name)?;
+            experiment.validate().map_err(cannot)?;
+            if !physics_ready && experiment.base.env.starts_with("clevr-play") {
+                let options = crate::env::registry::EnvOptions::default();
+                crate::env::registry::make("clevr-play", 1, &options).map_err(cannot)?;
+                physics_ready = true;
+            }
+        }
+    }
+    Ok(())
+}
+
 /// Runs `part` of a set into `out/<set name>/`. `progress(set, done, total)` gets env steps
 /// within the running preset.
 pub fn reproduce(

@@ -681,9 +681,18 @@ fn the_cli_names_the_setup_command_without_a_venv() {
     let empty = std::env::temp_dir().join(format!("igoal-cli-empty-venv-{}", std::process::id()));
     std::fs::create_dir_all(&empty).unwrap();
     let picture = empty.join("scene.png");
+    let reproduced = empty.join("reproduce");
     let commands = [
         vec!["bench", "env", "clevr-play", "--envs", "4", "--steps", "1"],
         vec!["render", "clevr-play", "--out", picture.to_str().unwrap()],
+        // Refused before its DigitFlip sets run, not at its first CLEVR-Play preset.
+        vec![
+            "reproduce",
+            "all",
+            "--smoke",
+            "--out",
+            reproduced.to_str().unwrap(),
+        ],
     ];
     for args in commands {
         let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
@@ -702,6 +711,10 @@ fn the_cli_names_the_setup_command_without_a_venv() {
         );
     }
     assert!(!picture.exists());
+    assert!(
+        !reproduced.exists(),
+        "reproduce all ran a set before refusing"
+    );
 }
 
 #[test]

@@ -518,3 +518,23 @@ fn reproduce_groups_split_the_sets_by_env_family() {
     let error = plan("everything").unwrap_err().to_string();
     assert!(error.contains("digitflip, clevr-play"), "{error}");
 }
+
+#[cfg(not(feature = "python"))]
+#[test]
+fn reproduce_all_without_python_is_refused_before_anything_runs() {
+    let dir = temp_dir("reproduce-no-python");
+    let out = dir.join("out");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .args(["reproduce", "all", "--smoke", "--out"])
+        .arg(&out)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{stderr}");
+    assert!(
+        stderr.contains("python") && stderr.contains("igoal reproduce digitflip"),
+        "{stderr}"
+    );
+    assert!(!out.exists(), "a set ran before the refusal");
+    let _ = std::fs::remove_dir_all(&dir);
+}
