@@ -104,3 +104,26 @@ def test_numpy_values_in_a_config_dict_are_accepted(tiny):
     resolved = igoal.resolve_config(config)
     assert resolved["steps"] == 2000 and resolved["dqn"]["hidden"] == [8]
     assert resolved["dqn"]["learning_rate"] == pytest.approx(1e-3)
+
+
+def test_train_runs_clevr_play_on_the_c_engine():
+    """CLEVR-Play trains through the Python door, its kernels imported from this
+    interpreter's sys.path; the same seed gives the same curve."""
+    pytest.importorskip("igoal_kernels", reason="CLEVR-Play's kernels are not installed here")
+    config = {
+        "env": "clevr-play",
+        "algo": "her",
+        "seeds": 1,
+        "steps": 1600,
+        "num_envs": 16,
+        "dqn": {"learning_starts": 800, "encoding": "raw", "hidden": [16]},
+        "eval": {"interval": 800, "episodes": 10},
+    }
+    first, again = igoal.train(config), igoal.train(config)
+    seed = first["seeds"][0]
+    assert first["summary"]["env"] == "clevr-play"
+    assert seed["env_steps"] == 1600 and seed["gradient_steps"] > 0
+    assert list(seed["steps"]) == [800, 1600]
+    assert np.all((seed["success_rate"] >= 0) & (seed["success_rate"] <= 1))
+    np.testing.assert_array_equal(seed["success_rate"], again["seeds"][0]["success_rate"])
+    np.testing.assert_array_equal(seed["mean_td_error"], again["seeds"][0]["mean_td_error"])
