@@ -36,7 +36,8 @@ enum Command {
     /// trial into a resumable SQLite store and a run folder per trial.
     #[cfg(feature = "sweep")]
     Sweep(SweepArgs),
-    /// Reproduce one of the paper's experiment sets (or `all`) at its seeds and budgets.
+    /// Reproduce one of the paper's experiment sets, or a group (`all`, `digitflip`,
+    /// `clevr-play`), at the paper's seeds and budgets.
     Reproduce(ReproduceArgs),
     /// Write a run, experiment, reproduce or sweep folder as one self-contained HTML page
     /// (figures embedded, opens offline) and a Markdown twin (FILE.md, figures in
