@@ -12,6 +12,7 @@ use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
 
 use crate::error::to_py;
+use crate::policy::contiguous;
 
 /// The 80 triples in index order, each as `(compact, text)`: `("red left-of blue", "is
 /// there a red sphere left of the blue sphere?")`.
@@ -39,10 +40,7 @@ fn state_rows<'a>(states: &'a PyReadonlyArray2<'_, f32>, what: &str) -> PyResult
              spheres' x, y, then the 12 velocities), got an array of shape ({rows}, {columns})"
         )));
     }
-    Ok(match states.as_slice() {
-        Ok(slice) => Cow::Borrowed(slice),
-        Err(_) => Cow::Owned(states.as_array().iter().copied().collect()),
-    })
+    Ok(contiguous(states))
 }
 
 /// The masks as a `[rows, 80]` bool array: column `i` is triple `i`.

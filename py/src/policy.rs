@@ -132,7 +132,9 @@ impl Policy {
 
 /// The elements of a 2-D array in row-major order, borrowed when it is contiguous (any numpy
 /// view works, the vector env's strided `achieved_goal` included).
-fn contiguous<'a, T: numpy::Element + Copy>(array: &'a PyReadonlyArray2<'_, T>) -> Cow<'a, [T]> {
+pub(crate) fn contiguous<'a, T: numpy::Element + Copy>(
+    array: &'a PyReadonlyArray2<'_, T>,
+) -> Cow<'a, [T]> {
     match array.as_slice() {
         Ok(slice) => Cow::Borrowed(slice),
         Err(_) => Cow::Owned(array.as_array().iter().copied().collect()),
