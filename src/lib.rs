@@ -41,6 +41,7 @@ pub mod reproduce;
 pub mod rng;
 #[cfg(feature = "sweep")]
 pub mod sweep;
+pub mod venv;
 /// Sweep files into trials (`src/sweep/file.rs`, the same parser as `igoal sweep`), in a
 /// build without the store (the feature `sweep` adds it, its runner and `igoal sweep`).
 /// The Python extension builds this way: its sweeps on Ray write the store with Python's

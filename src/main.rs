@@ -602,14 +602,7 @@ struct SweepArgs {
 /// store's summary.
 #[cfg(feature = "sweep")]
 fn sweep_on_ray(file: &std::path::Path, args: &SweepArgs, address: &str) -> igoal::Result<()> {
-    // The venv rule of `physics::python::venv_path`, which a build without `python` lacks.
-    let venv = std::env::var_os("IGOAL_VENV")
-        .filter(|venv| !venv.is_empty())
-        .map_or_else(
-            || std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join(".venv"),
-            std::path::PathBuf::from,
-        );
-    let python = venv.join("bin").join("python");
+    let python = igoal::venv::venv_path(None).join("bin").join("python");
     if !python.is_file() {
         return Err(igoal::Error::Setup {
             message: format!(

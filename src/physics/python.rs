@@ -16,8 +16,7 @@ use pyo3::types::PyList;
 
 use crate::error::{Error, Result};
 
-/// The environment variable that overrides the venv location.
-pub const VENV_VARIABLE: &str = "IGOAL_VENV";
+pub use crate::venv::{VENV_VARIABLE, repo_root, venv_path};
 
 /// The interpreter pyo3 built this crate against (its executable, as pyo3 found it): the
 /// venv must be made with it, or one of the same `major.minor` ([`LINKED_PYTHON_VERSION`]).
@@ -25,23 +24,6 @@ pub const LINKED_PYTHON: &str = env!("IGOAL_PYTHON");
 
 /// `major.minor` of [`LINKED_PYTHON`].
 pub const LINKED_PYTHON_VERSION: &str = env!("IGOAL_PYTHON_VERSION");
-
-/// The repository root this crate was built from: `kernels/` and the default `.venv` live
-/// there.
-pub fn repo_root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-/// The venv to use: `explicit` if given, else `$IGOAL_VENV`, else `<repo>/.venv`.
-pub fn venv_path(explicit: Option<&Path>) -> PathBuf {
-    if let Some(path) = explicit {
-        return path.to_path_buf();
-    }
-    match std::env::var_os(VENV_VARIABLE) {
-        Some(path) if !path.is_empty() => PathBuf::from(path),
-        _ => repo_root().join(".venv"),
-    }
-}
 
 /// The site-packages directory of `venv` for Python `major.minor`, or a setup error saying
 /// what is wrong with the venv.
