@@ -4,9 +4,9 @@
 use std::path::Path;
 
 use igoal::report::{
-    Bounds, Color, Curve, CurvePoint, Disc, DiscLabel, GoalMark, Heatmap, LineFigure, LongTable,
-    PAPER_COLORS, PAPER_METRICS, SceneFigure, ScenePath, Series, digitflip_log10_state_space,
-    write_curve_csv,
+    Bounds, Color, Curve, CurvePoint, Disc, DiscLabel, Figure, GoalMark, Heatmap, LineFigure,
+    LongTable, PAPER_COLORS, PAPER_METRICS, SceneFigure, ScenePath, Series,
+    digitflip_log10_state_space, write_curve_csv,
 };
 
 fn demo_curve(offset: f64) -> Curve {

@@ -49,7 +49,8 @@ use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::env::{Adversary, BatchEnv};
 use crate::error::{Error, Result};
 use crate::report::{
-    Curve, LineFigure, LongTable, Series, percentile_linear, write_atomic, write_curve_csv,
+    Curve, Figure as _, LineFigure, LongTable, Series, percentile_linear, write_atomic,
+    write_curve_csv,
 };
 
 /// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).

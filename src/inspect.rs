@@ -326,7 +326,7 @@ type Seeds = Vec<Vec<(u64, f64)>>;
 
 #[cfg(feature = "sweep")]
 fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
-    use crate::report::LineFigure;
+    use crate::report::{Figure as _, LineFigure};
     use crate::sweep::Store;
     // The best trials as `igoal sweep --status` ranks them.
     let status = crate::sweep::status(dir, BEST_TRIALS)?;

@@ -1002,6 +1002,7 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
 fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
     use igoal::env::clevr_play::{GOAL_LEN, STATE_LEN};
     use igoal::env::{BatchEnv, RowCodec, language};
+    use igoal::report::Figure as _;
     let extension = args.out.extension().and_then(|e| e.to_str());
     if !matches!(extension, Some("png" | "svg" | "gif")) {
         return Err(igoal::Error::parameter(

@@ -20,7 +20,7 @@ use rayon::prelude::*;
 
 use crate::error::{Error, Result};
 use crate::experiment::{self, Experiment, RunConfig, run_experiment};
-use crate::report::{Heatmap, digitflip_log10_state_space, write_atomic};
+use crate::report::{Figure as _, Heatmap, digitflip_log10_state_space, write_atomic};
 
 /// One experiment set of the paper.
 #[derive(Clone, Copy, Debug)]

@@ -5,9 +5,9 @@
 use std::path::PathBuf;
 
 use igoal::report::{
-    Bounds, Color, Curve, CurvePoint, Disc, DiscLabel, GoalMark, Heatmap, LineFigure, LongTable,
-    PAPER_COLORS, PAPER_METRICS, ReportError, SceneFigure, Series, digitflip_log10_state_space,
-    percentile_linear, read_curve_csv, write_curve_csv,
+    Bounds, Color, Curve, CurvePoint, Disc, DiscLabel, Figure, GoalMark, Heatmap, LineFigure,
+    LongTable, PAPER_COLORS, PAPER_METRICS, ReportError, SceneFigure, Series,
+    digitflip_log10_state_space, percentile_linear, read_curve_csv, write_curve_csv,
 };
 
 fn temp_dir(name: &str) -> PathBuf {

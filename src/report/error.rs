@@ -49,6 +49,14 @@ impl ReportError {
         let path = path.to_path_buf();
         ReportError::Render { path, msg }
     }
+
+    /// This error, naming the figure's file `path` if it is a rendering error.
+    pub(super) fn at(self, path: &std::path::Path) -> Self {
+        match self {
+            ReportError::Render { msg, .. } => ReportError::render(path, msg),
+            e => e,
+        }
+    }
 }
 
 impl<E: std::error::Error + Send + Sync> From<plotters::drawing::DrawingAreaErrorKind<E>>

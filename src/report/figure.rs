@@ -5,7 +5,7 @@
 //! table, so text is measured the same for both back ends and the PNG looks the same on
 //! every machine, with or without system fonts.
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::sync::Once;
 
 use ab_glyph::{Font, FontRef, ScaleFont, point};
@@ -20,6 +20,7 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters_backend::{BackendColor, BackendCoord, BackendTextStyle, DrawingErrorKind};
 
 use super::error::ReportError;
+use super::io::write_atomic;
 
 /// The embedded font (DejaVu Sans; licence in `DejaVuSans-LICENSE.txt`).
 static FONT_BYTES: &[u8] = include_bytes!("DejaVuSans.ttf");
@@ -198,12 +199,53 @@ pub(super) fn legend_box<DB: DrawingBackend>(
         .pos(Pos::new(HPos::Left, VPos::Center)))
 }
 
-/// A figure that draws itself on either back end.
-pub(super) trait Figure {
+/// A figure that draws itself on either back end, and its SVG and PNG documents and files
+/// (written atomically).
+pub trait Figure: Sized {
     /// Width and height in pixels.
     fn size(&self) -> (u32, u32);
     /// Checks the figure and draws it on `root`, which has [`Figure::size`].
     fn draw<DB: DrawingBackend>(&self, root: &DrawingArea<DB, Shift>) -> Result<(), ReportError>;
+
+    /// The SVG document.
+    fn to_svg(&self) -> Result<String, ReportError> {
+        let size = checked_size(self)?;
+        let mut out = String::new();
+        let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
+        self.draw(&root)?;
+        root.present()?;
+        drop(root);
+        Ok(out)
+    }
+    /// PNG bytes, exactly `width × height` pixels.
+    fn to_png(&self) -> Result<Vec<u8>, ReportError> {
+        let (rgb, (w, h)) = (rgb(self)?, self.size());
+        let mut out = Vec::new();
+        let mut encoder = png::Encoder::new(&mut out, w, h);
+        encoder.set_color(png::ColorType::Rgb);
+        encoder.set_depth(png::BitDepth::Eight);
+        let written = encoder
+            .write_header()
+            .and_then(|mut writer| writer.write_image_data(&rgb));
+        written.map_err(|e| ReportError::render(Path::new(""), format!("PNG encoding: {e}")))?;
+        Ok(out)
+    }
+    /// Writes the SVG atomically.
+    fn write_svg(&self, path: &Path) -> Result<(), ReportError> {
+        write_atomic(path, self.to_svg()?.as_bytes())
+    }
+    /// Writes the PNG atomically; a rendering error names `path`.
+    fn write_png(&self, path: &Path) -> Result<(), ReportError> {
+        write_atomic(path, &self.to_png().map_err(|e| e.at(path))?)
+    }
+    /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is replaced)
+    /// and returns both paths.
+    fn write(&self, stem: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
+        let (svg, png) = (stem.with_extension("svg"), stem.with_extension("png"));
+        self.write_svg(&svg)?;
+        self.write_png(&png)?;
+        Ok((svg, png))
+    }
 }
 
 fn checked_size(fig: &impl Figure) -> Result<(u32, u32), ReportError> {
@@ -217,43 +259,15 @@ fn checked_size(fig: &impl Figure) -> Result<(u32, u32), ReportError> {
     Ok((w, h))
 }
 
-/// The SVG document of `fig`.
-pub(super) fn svg(fig: &impl Figure) -> Result<String, ReportError> {
-    let size = checked_size(fig)?;
-    let mut out = String::new();
-    let root = SVGBackend::with_string(&mut out, size).into_drawing_area();
-    fig.draw(&root)?;
-    root.present()?;
-    drop(root);
-    Ok(out)
-}
-
-/// The RGB pixels of `fig` row by row, and its size; errors name `path` (may be empty).
-pub(super) fn rgb(fig: &impl Figure, path: &Path) -> Result<(Vec<u8>, u32, u32), ReportError> {
+/// The RGB pixels of `fig`, row by row.
+pub(super) fn rgb(fig: &impl Figure) -> Result<Vec<u8>, ReportError> {
     let (w, h) = checked_size(fig)?;
     let mut rgb = vec![0u8; 3 * w as usize * h as usize];
     let root = Bitmap(BitMapBackend::with_buffer(&mut rgb, (w, h))).into_drawing_area();
-    let drawn = fig.draw(&root).and_then(|()| Ok(root.present()?));
-    drawn.map_err(|e| match e {
-        ReportError::Render { msg, .. } => ReportError::render(path, msg),
-        e => e,
-    })?;
+    fig.draw(&root)?;
+    root.present()?;
     drop(root);
-    Ok((rgb, w, h))
-}
-
-/// PNG bytes of `fig`; a rendering error names `path` (empty when no file is involved).
-pub(super) fn png(fig: &impl Figure, path: &Path) -> Result<Vec<u8>, ReportError> {
-    let (rgb, w, h) = rgb(fig, path)?;
-    let mut out = Vec::new();
-    let mut encoder = png::Encoder::new(&mut out, w, h);
-    encoder.set_color(png::ColorType::Rgb);
-    encoder.set_depth(png::BitDepth::Eight);
-    let written = encoder
-        .write_header()
-        .and_then(|mut writer| writer.write_image_data(&rgb));
-    written.map_err(|e| ReportError::render(path, format!("PNG encoding: {e}")))?;
-    Ok(out)
+    Ok(rgb)
 }
 
 /// `plotters`' bitmap back end with its own text drawing: `plotters`' `ab_glyph` text
@@ -330,42 +344,6 @@ impl DrawingBackend for Bitmap<'_> {
         Ok(())
     }
 }
-
-/// The public file methods of a [`Figure`] type.
-macro_rules! figure_files {
-    ($t:ty) => {
-        impl $t {
-            /// The SVG document.
-            pub fn to_svg(&self) -> Result<String, ReportError> {
-                super::figure::svg(self)
-            }
-            /// PNG bytes, exactly `width × height` pixels.
-            pub fn to_png(&self) -> Result<Vec<u8>, ReportError> {
-                super::figure::png(self, std::path::Path::new(""))
-            }
-            /// Writes the SVG atomically.
-            pub fn write_svg(&self, path: &std::path::Path) -> Result<(), ReportError> {
-                super::io::write_atomic(path, self.to_svg()?.as_bytes())
-            }
-            /// Writes the PNG atomically.
-            pub fn write_png(&self, path: &std::path::Path) -> Result<(), ReportError> {
-                super::io::write_atomic(path, &super::figure::png(self, path)?)
-            }
-            /// Writes `<stem>.svg` and `<stem>.png` (the extension of `stem`, if any, is
-            /// replaced) and returns both paths.
-            pub fn write(
-                &self,
-                stem: &std::path::Path,
-            ) -> Result<(std::path::PathBuf, std::path::PathBuf), ReportError> {
-                let (svg, png) = (stem.with_extension("svg"), stem.with_extension("png"));
-                self.write_svg(&svg)?;
-                self.write_png(&png)?;
-                Ok((svg, png))
-            }
-        }
-    };
-}
-pub(super) use figure_files;
 
 #[cfg(test)]
 mod tests {

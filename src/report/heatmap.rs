@@ -8,8 +8,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::error::ReportError;
 use super::figure::{
-    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, figure_files, label_areas,
-    plot_area, text_width,
+    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, label_areas, plot_area,
+    text_width,
 };
 use super::line::fmt_tick;
 
@@ -142,8 +142,6 @@ impl Heatmap {
         }
     }
 }
-
-figure_files!(Heatmap);
 
 impl Figure for Heatmap {
     fn size(&self) -> (u32, u32) {

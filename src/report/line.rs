@@ -10,8 +10,8 @@ use plotters::prelude::{
 use super::curve::{Curve, CurvePoint};
 use super::error::ReportError;
 use super::figure::{
-    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, figure_files,
-    label_areas, legend_box, plot_area, text_width,
+    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, label_areas,
+    legend_box, plot_area, text_width,
 };
 
 /// One labelled curve of a [`LineFigure`]: its median line and `lq..uq` band.
@@ -184,8 +184,6 @@ impl LineFigure {
         places.into_iter().find(free)
     }
 }
-
-figure_files!(LineFigure);
 
 impl Figure for LineFigure {
     fn size(&self) -> (u32, u32) {

@@ -43,7 +43,7 @@ pub use self::csv::{
 };
 pub use self::curve::{Curve, CurvePoint, percentile_linear};
 pub use self::error::ReportError;
-pub use self::figure::{Color, PAPER_COLORS};
+pub use self::figure::{Color, Figure, PAPER_COLORS};
 pub use self::heatmap::{Heatmap, digitflip_log10_state_space};
 pub use self::io::write_atomic;
 pub use self::line::{LineFigure, Series};

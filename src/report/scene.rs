@@ -11,8 +11,8 @@ use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use super::error::ReportError;
 use super::figure::{
-    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, figure_files, label_areas,
-    legend_box, plot_area, text_width,
+    Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, label_areas, legend_box,
+    plot_area, text_width,
 };
 use super::line::fmt_tick;
 
@@ -294,8 +294,6 @@ enum Symbol {
     Note,
 }
 
-figure_files!(SceneFigure);
-
 impl SceneFigure {
     /// An animated GIF of `frames` (looping, `frame_ms` per frame, the last one held three
     /// times as long), all drawn at the first frame's size; written atomically.
@@ -329,7 +327,7 @@ impl SceneFigure {
                     height: h,
                     ..frame.clone()
                 };
-                let (rgb, _, _) = super::figure::rgb(&sized, path)?;
+                let rgb = super::figure::rgb(&sized).map_err(|e| e.at(path))?;
                 // NeuQuant at speed 10: a few tens of ms a frame; the scene has few colours.
                 let mut gif_frame = gif::Frame::from_rgb_speed(gif_w, gif_h, &rgb, 10);
                 let last = index + 1 == frames.len();
