@@ -36,32 +36,28 @@ impl Curve {
         let first = seeds[0].as_ref();
         for (seed, s) in seeds.iter().map(AsRef::as_ref).enumerate() {
             for (index, &(step, value)) in s.iter().enumerate() {
-                let bad = |problem: String| {
-                    Err(ReportError::Steps {
-                        seed,
-                        index,
-                        problem,
-                    })
-                };
-                if !value.is_finite() {
+                let problem = if !value.is_finite() {
                     return Err(ReportError::NonFinite { seed, step, value });
                 } else if index > 0 && s[index - 1].0 >= step {
-                    return bad(format!(
-                        "step {} then {step}: not increasing",
-                        s[index - 1].0
-                    ));
+                    format!("step {} then {step}: not increasing", s[index - 1].0)
                 } else if index < len && first[index].0 != step {
-                    return bad(format!("step {step}, seed #0 has {}", first[index].0));
-                }
+                    format!("step {step}, seed #0 has {}", first[index].0)
+                } else {
+                    continue;
+                };
+                return Err(ReportError::Steps {
+                    seed,
+                    index,
+                    problem,
+                });
             }
         }
         let points = (0..len).map(|index| {
             let mut column: Vec<f64> = seeds.iter().map(|s| s.as_ref()[index].1).collect();
             column.sort_by(f64::total_cmp);
             let at = |q| percentile_linear(&column, q);
-            let step = first[index].0;
             CurvePoint {
-                step,
+                step: first[index].0,
                 median: at(0.5),
                 lq: at(0.25),
                 uq: at(0.75),
