@@ -12,7 +12,7 @@
 //!   title; [`Heatmap`]: a value in each cell and a colour bar (the DigitFlip difficulty
 //!   map, [`Heatmap::digitflip`]); [`SceneFigure`]: a top-down picture of a planar scene
 //!   in metres (CLEVR-Play's table, from positions alone), also as an animated GIF of
-//!   frames ([`SceneFigure::write_gif`]). Each draws with `plotters` as
+//!   frames ([`SceneFigure::write_gif`]). Each is a [`Figure`], drawn with `plotters` as
 //!   SVG and as PNG, text in the embedded DejaVu Sans (licence in
 //!   `DejaVuSans-LICENSE.txt`) so the PNG looks the same on every machine. Their tests
 //!   are `tests/figures.rs`, at the module's public boundary.
