@@ -18,9 +18,9 @@
 //! EHER vs CHER-RND, EHER's mix-in schedules). Its file is a run config (the base) plus
 //! `[[variants]]` tables, each a `name` (the legend label) and any run config keys as
 //! overrides, merged deeply over the base (`dqn.relabel.mu = 0.0` keeps the base's
-//! `dqn.target_update_interval`). [`run_experiment`] trains the variants together (every
-//! variant's seeds in one rayon pool), each into a complete run folder `<out>/<slug of
-//! name>/` as above, then writes in `<out>`:
+//! `dqn.target_update_interval`). [`run_experiment`] trains the variants one after
+//! another, each into a complete run folder `<out>/<slug of name>/` as above, then writes
+//! in `<out>`:
 //!
 //! | file | contents |
 //! |---|---|
@@ -1020,7 +1020,7 @@ fn taken_snapshot(seed: u64, step: u64) -> PathBuf {
     PathBuf::from(format!("snapshots/seed-{seed}/step-{step}.safetensors"))
 }
 
-// Experiments: variants of a base config, trained together, drawn in one figure.
+// Experiments: variants of a base config, trained one after another, drawn in one figure.
 
 /// The success rate that [`VariantSummary::steps_to_0_9`] waits for.
 pub const SUCCESS_THRESHOLD: f64 = 0.9;
@@ -1559,12 +1559,11 @@ impl ExperimentSummary {
     }
 }
 
-/// Trains the variants of `experiment` (the held-out agents first, if any, then every
-/// variant's seeds at once in the rayon pool) and, with `out`, writes each into
-/// `out/<slug of its name>/` and the combined figures, CSVs, `experiment.toml` and
-/// `summary.json` into `out` (see the module docs). Without `[[variants]]` this is [`run`]
-/// into `out` itself. `progress(done, total)` receives env steps over every seed of every
-/// variant. A folder that holds this
+/// Trains the variants of `experiment` one after another (each one's seeds in parallel, as
+/// [`run`]) and, with `out`, writes each into `out/<slug of its name>/` and the combined
+/// figures, CSVs, `experiment.toml` and `summary.json` into `out` (see the module docs).
+/// Without `[[variants]]` this is [`run`] into `out` itself. `progress(done, total)`
+/// receives env steps over every seed of every variant. A folder that holds this
 /// experiment incomplete resumes it (complete stages are read back from their final
 /// checkpoints, the others continue from theirs); a complete experiment, another
 /// experiment, or a run where a fresh experiment would go is refused before anything
@@ -1664,40 +1663,28 @@ pub fn run_experiment(
             held_out = Some(VariantSummary::new(&variant, run)?);
             pool_dir = Some(folder.join("snapshots"));
         }
-        // The variants train at once (their seeds all in one rayon pool), so no core idles
-        // while the last seeds of one variant finish; each run is a pure function of its
-        // config and seed, so the order changes no result. Progress sums every variant's
-        // env steps.
-        let done: Vec<AtomicU64> = experiment
-            .variants
-            .iter()
-            .map(|_| AtomicU64::new(0))
-            .collect();
-        let variants: Result<Vec<VariantSummary>> = experiment
-            .variants
-            .par_iter()
-            .enumerate()
-            .map(|(index, variant)| {
-                let folder = folders.as_ref().map(|folders| folders[index].as_path());
-                let config = match &pool_dir {
-                    Some(dir) => variant.config.with_held_out(dir, &best_snapshot),
-                    None => variant.config.clone(),
-                };
-                let stage = match folder {
-                    Some(folder) => stage_of(folder)?,
-                    None => Stage::Run,
-                };
-                let tick = |steps: u64, _| {
-                    done[index].store(steps, Ordering::Relaxed);
-                    let all: u64 = done.iter().map(|d| d.load(Ordering::Relaxed)).sum();
-                    progress((offset + all).min(total), total);
-                };
-                let run = run_in(&config, folder, &tick, &no_eval, stage)
-                    .map_err(|error| stage_error(&format!("variant `{}`", variant.name), error))?;
-                VariantSummary::new(variant, run)
-            })
-            .collect();
-        let variants = variants?;
+        let mut variants = Vec::with_capacity(experiment.variants.len());
+        for (index, variant) in experiment.variants.iter().enumerate() {
+            let folder = folders.as_ref().map(|folders| folders[index].as_path());
+            let config = match &pool_dir {
+                Some(dir) => variant.config.with_held_out(dir, &best_snapshot),
+                None => variant.config.clone(),
+            };
+            let stage = match folder {
+                Some(folder) => stage_of(folder)?,
+                None => Stage::Run,
+            };
+            let run = run_in(
+                &config,
+                folder,
+                &|done, _| progress((offset + done).min(total), total),
+                &no_eval,
+                stage,
+            )
+            .map_err(|error| stage_error(&format!("variant `{}`", variant.name), error))?;
+            offset += config.steps * config.seeds as u64;
+            variants.push(VariantSummary::new(variant, run)?);
+        }
         let summary = ExperimentSummary {
             held_out,
             name: experiment.name.clone(),
