@@ -82,7 +82,7 @@ mod env_step {
 
 mod learning {
     use criterion::{BenchmarkId, Criterion, Throughput};
-    use igoal::algo::{DqnConfig, QAgent};
+    use igoal::algo::{DqnConfig, QAgent, QInput};
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, Encoding};
     use igoal::nn::{InferenceWorkspace, Mlp};
@@ -125,18 +125,28 @@ mod learning {
                     .unwrap()
             })
         });
-        for hidden in [vec![64usize, 64], vec![256, 256]] {
+        for (hidden, sparse) in [
+            (vec![64usize, 64], false),
+            (vec![64usize, 64], true),
+            (vec![256, 256], false),
+            (vec![256, 256], true),
+        ] {
             let config = DqnConfig {
                 hidden: hidden.clone(),
                 ..DqnConfig::default()
             };
-            let mut agent = QAgent::new(&config, spec.one_hot, 2, 64, 0).unwrap();
+            let input = QInput {
+                lens: spec.one_hot,
+                sparse,
+            };
+            let mut agent = QAgent::new(&config, input, 2, 64, 0).unwrap();
             sampler
                 .sample(&buffer, &mut stream, &mut UniformSelector, &mut batch)
                 .unwrap();
             group.throughput(Throughput::Elements(1));
+            let layer = if sparse { "sparse" } else { "dense" };
             let label = format!("{hidden:?}").replace(' ', "");
-            group.bench_function(format!("dqn_update/{label}/batch=64"), |b| {
+            group.bench_function(format!("dqn_update/{label}/{layer}/batch=64"), |b| {
                 b.iter(|| agent.update(&config, &batch, 0).unwrap())
             });
         }
@@ -148,7 +158,7 @@ mod relabel_rank {
     use criterion::{BenchmarkId, Criterion, Throughput};
     use faer::linalg::matmul::matmul;
     use faer::{Accum, Mat, Par};
-    use igoal::algo::{DqnConfig, QAgent};
+    use igoal::algo::{DqnConfig, QAgent, QInput};
     use igoal::env::registry::{self, EnvOptions};
     use igoal::env::{BatchEnv, Encoding};
     use igoal::replay::{
@@ -197,15 +207,25 @@ mod relabel_rank {
             candidates.total(),
             pairs.len()
         );
-        for hidden in [vec![64usize, 64], vec![256, 256]] {
+        for (hidden, sparse) in [
+            (vec![64usize, 64], false),
+            (vec![64usize, 64], true),
+            (vec![256, 256], false),
+            (vec![256, 256], true),
+        ] {
             let config = DqnConfig {
                 hidden: hidden.clone(),
                 ..DqnConfig::default()
             };
-            let mut agent = QAgent::new(&config, spec.one_hot, 2, 64, 0).unwrap();
+            let input = QInput {
+                lens: spec.one_hot,
+                sparse,
+            };
+            let mut agent = QAgent::new(&config, input, 2, 64, 0).unwrap();
             agent.reserve_pair_scoring(64, max_pairs);
             group.throughput(Throughput::Elements(pairs.len() as u64));
-            let label = format!("{hidden:?}").replace(' ', "");
+            let layer = if sparse { "sparse" } else { "dense" };
+            let label = format!("{hidden:?}/{layer}").replace(' ', "");
             group.bench_function(BenchmarkId::new("td_errors", label), |b| {
                 b.iter(|| agent.td_errors(&pairs, &mut scores).unwrap())
             });
@@ -321,6 +341,65 @@ mod physics_bridge {
     }
 }
 
+mod first_layer {
+    use criterion::{BenchmarkId, Criterion, Throughput};
+    use igoal::nn::{Gradients, Mlp, Workspace};
+    use igoal::rng::{Stream, StreamKey};
+
+    /// DigitFlip(n, r)'s one-hot input blocks without an adversary: n digits, the cursor,
+    /// the goal's n digits.
+    fn blocks(n: usize, r: usize) -> Vec<usize> {
+        let mut blocks = vec![r + 1; n];
+        blocks.push(n);
+        blocks.extend(vec![r + 1; n]);
+        blocks
+    }
+
+    /// The first layer dense (faer GEMM) against sparse (gather-sum, scatter-add) on random
+    /// one-hot rows of DigitFlip(9,3) (81 inputs, 19 ones) and (9,9) (189, 19): a Double DQN
+    /// update's training forward over `[s; s']` (128 rows) and its backward over `s`.
+    pub fn bench(c: &mut Criterion) {
+        let mut group = c.benchmark_group("first_layer");
+        for (n, r) in [(9usize, 3usize), (9, 9)] {
+            let blocks = blocks(n, r);
+            let input: usize = blocks.iter().sum();
+            let network = Mlp::new(&[input, 64, 64, 2], 0).unwrap();
+            let batch = 128;
+            let mut stream = Stream::new(StreamKey::new(&[5]));
+            let mut rows = vec![0.0f32; batch * input];
+            for row in rows.chunks_exact_mut(input) {
+                let mut offset = 0;
+                for &block in &blocks {
+                    row[offset + stream.below(block as u64) as usize] = 1.0;
+                    offset += block;
+                }
+            }
+            let q_gradient = vec![0.01f32; batch / 2 * 2];
+            for sparse in [false, true] {
+                let layer = if sparse { "sparse" } else { "dense" };
+                let mut workspace = Workspace::new(&network, batch);
+                workspace.set_sparse_input(sparse);
+                let mut gradients = Gradients::new(&network);
+                group.throughput(Throughput::Elements(1));
+                let name = format!("digitflip:{n},{r}/[64,64]/{layer}");
+                group.bench_function(BenchmarkId::new(format!("{name}/forward"), batch), |b| {
+                    b.iter(|| network.forward_into(&rows, batch, &mut workspace)[0])
+                });
+                group.bench_function(
+                    BenchmarkId::new(format!("{name}/forward+backward"), batch),
+                    |b| {
+                        b.iter(|| {
+                            network.forward_into(&rows, batch, &mut workspace);
+                            network.backward(&rows, &mut workspace, &q_gradient, &mut gradients);
+                        })
+                    },
+                );
+            }
+        }
+        group.finish();
+    }
+}
+
 /// A build without the `python` feature has no bridge to measure.
 #[cfg(not(feature = "python"))]
 mod physics_bridge {
@@ -334,6 +413,6 @@ criterion_group! {
     config = criterion::Criterion::default()
         .warm_up_time(std::time::Duration::from_millis(500))
         .measurement_time(std::time::Duration::from_secs(2));
-    targets = env_step::bench, learning::bench, relabel_rank::bench, physics_bridge::bench
+    targets = env_step::bench, learning::bench, relabel_rank::bench, first_layer::bench, physics_bridge::bench
 }
 criterion_main!(benches);

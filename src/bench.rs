@@ -111,6 +111,11 @@ pub struct TrainBenchReport {
     /// episodes, and EHER ranks every goal achieved to an episode's end), so the ratio is
     /// the cost of IGOAL's own machinery (snapshots, frozen forwards, the policy pass).
     pub ratio_to_eher: Option<f64>,
+    /// The first layer's `dqn.sparse_input` setting of this run (`auto`, `true`, `false`).
+    pub sparse_input: String,
+    /// This run's env-steps/s over the same algorithm's with the dense first layer
+    /// (`sparse_input = false`), alternated in the same process; only where both ran.
+    pub ratio_to_dense: Option<f64>,
     /// CLEVR-Play only: the physics alone at the same batch size, and where a training
     /// env-step's time goes.
     pub physics: Option<TrainTimeSplit>,
@@ -155,19 +160,36 @@ impl TrainTimeSplit {
 ///
 /// With `algo` other than HER, each config is trained `rounds` times with HER and with
 /// `algo`, alternating (so a shared machine's load falls on both alike), and the medians and
-/// their ratio are reported.
+/// their ratio are reported. Each of those runs once per `first_layers` setting
+/// (`dqn.sparse_input`), alternated too: `[Off, On]` times the sparse first layer beside
+/// the dense one.
 pub fn bench_train(
     steps: u64,
     env: Option<&str>,
     algo: crate::algo::Algo,
     rounds: usize,
+    first_layers: &[crate::algo::SparseInput],
 ) -> Result<Vec<TrainBenchReport>> {
-    use crate::algo::Algo;
+    use crate::algo::{Algo, SparseInput};
     use crate::env::Adversary;
     use crate::experiment::{self, RunConfig};
     if rounds == 0 {
         return Err(Error::parameter("rounds", "0; time at least 1 run"));
     }
+    if first_layers.is_empty() {
+        return Err(Error::parameter("sparse_input", "no setting to time"));
+    }
+    // Every run of the product: (algo, adversary, first layer).
+    let runs_of = |algos: &[(Algo, Adversary)]| -> Vec<(Algo, Adversary, SparseInput)> {
+        algos
+            .iter()
+            .flat_map(|(algo, adversary)| {
+                first_layers
+                    .iter()
+                    .map(move |&layer| (*algo, adversary.clone(), layer))
+            })
+            .collect()
+    };
     let base = experiment::preset("throughput")?;
     let variants: [(&str, u64, Vec<usize>); 3] = [
         ("[64,64], 1 update / 4 steps", 4, vec![64, 64]),
@@ -185,6 +207,7 @@ pub fn bench_train(
         ],
         algo => vec![(Algo::Her, Adversary::None), (algo, Adversary::None)],
     };
+    let algos = runs_of(&algos);
     let pool = rayon_pool(1)?;
     let mut reports = Vec::new();
     let physics = physics_rates(env, &base, steps)?;
@@ -199,9 +222,10 @@ pub fn bench_train(
         // runs[a][round] = (seconds, env steps, gradient steps) of algos[a].
         let mut runs = vec![Vec::new(); algos.len()];
         for _ in 0..rounds {
-            for (index, (algo, adversary)) in algos.iter().enumerate() {
+            for (index, (algo, adversary, layer)) in algos.iter().enumerate() {
                 config.algo = *algo;
                 config.env_options.adversary = adversary.clone();
+                config.dqn.sparse_input = *layer;
                 let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
                 let run = &summary.runs[0];
                 runs[index].push((run.seconds, run.env_steps, run.gradient_steps));
@@ -215,15 +239,22 @@ pub fn bench_train(
             })
             .collect();
         let rate_of = |index: usize| medians[index].1 as f64 / medians[index].0;
-        let her_rate = rate_of(0);
-        let eher_rate = algos
-            .iter()
-            .position(|entry| *entry == (Algo::Eher, Adversary::Random))
-            .map(rate_of);
-        for ((algo, adversary), &(seconds, env_steps, gradient_steps)) in algos.iter().zip(&medians)
+        // The rate of `(algo, adversary)` with the first layer `layer`, if it ran.
+        let rate_with = |algo: Algo, adversary: &Adversary, layer: SparseInput| {
+            algos
+                .iter()
+                .position(|entry| entry.0 == algo && entry.1 == *adversary && entry.2 == layer)
+                .map(rate_of)
+        };
+        for ((algo, adversary, layer), &(seconds, env_steps, gradient_steps)) in
+            algos.iter().zip(&medians)
         {
-            let algo = *algo;
+            let (algo, layer) = (*algo, *layer);
             let rate = env_steps as f64 / seconds;
+            let her_rate = rate_with(Algo::Her, &Adversary::None, layer).unwrap_or(rate);
+            let eher_rate = rate_with(Algo::Eher, &Adversary::Random, layer);
+            let dense_rate =
+                rate_with(algo, adversary, SparseInput::Off).filter(|_| layer != SparseInput::Off);
             reports.push(TrainBenchReport {
                 label: label.to_string(),
                 algo,
@@ -246,6 +277,8 @@ pub fn bench_train(
                 ratio_to_eher: eher_rate
                     .filter(|_| algo == Algo::Igoal)
                     .map(|eher| rate / eher),
+                sparse_input: layer.to_string(),
+                ratio_to_dense: dense_rate.map(|dense| rate / dense),
                 physics: physics.map(|(raw, bridge)| TrainTimeSplit::new(raw, bridge, rate)),
             });
         }

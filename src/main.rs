@@ -217,6 +217,10 @@ enum BenchCommand {
         /// Runs per algorithm and config, alternated; medians are reported.
         #[arg(long, default_value_t = 3)]
         rounds: usize,
+        /// The first layer (`dqn.sparse_input`): auto, true, false, or both (dense and
+        /// sparse alternated, with the ratio).
+        #[arg(long, default_value = "auto")]
+        sparse_input: String,
         /// Print JSON.
         #[arg(long)]
         json: bool,
@@ -852,10 +856,17 @@ fn run(cli: Cli) -> igoal::Result<()> {
                     env,
                     algo,
                     rounds,
+                    sparse_input,
                     json,
                 },
         } => {
-            let reports = igoal::bench::bench_train(steps, env.as_deref(), algo, rounds)?;
+            use igoal::algo::SparseInput;
+            let first_layers = match sparse_input.as_str() {
+                "both" => vec![SparseInput::Off, SparseInput::On],
+                one => vec![one.parse::<SparseInput>()?],
+            };
+            let reports =
+                igoal::bench::bench_train(steps, env.as_deref(), algo, rounds, &first_layers)?;
             if json {
                 print_json(&reports);
             } else {
@@ -867,6 +878,9 @@ fn run(cli: Cli) -> igoal::Result<()> {
                     if let Some(eher) = report.ratio_to_eher {
                         ratio += &format!(", {eher:.2}x EHER vs random");
                     }
+                    if let Some(dense) = report.ratio_to_dense {
+                        ratio += &format!(", {dense:.2}x dense");
+                    }
                     if let Some(split) = &report.physics {
                         ratio += &format!(
                             "; physics alone {:.0}, env step {:.0} env-steps/s: time {:.0}% physics, {:.0}% bridge, {:.0}% learner",
@@ -877,10 +891,18 @@ fn run(cli: Cli) -> igoal::Result<()> {
                             100.0 * split.learner_share
                         );
                     }
-                    let algo = match report.adversary.as_str() {
+                    let mut algo = match report.adversary.as_str() {
                         "none" | "igoal" => report.algo.label().to_string(),
                         adversary => format!("{} vs {adversary}", report.algo.label()),
                     };
+                    if first_layers.len() > 1 {
+                        let layer = if report.sparse_input == "false" {
+                            "dense"
+                        } else {
+                            "sparse"
+                        };
+                        algo = format!("{algo} {layer}");
+                    }
                     println!(
                         "{}: {:<15} {:>30}: {:>9.0} env-steps/s, {:>7.0} gradient steps/s (median of {}: {} steps in {:.2} s, {} envs){ratio}",
                         report.env,

@@ -9,7 +9,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::{Mutex, MutexGuard};
 
-use igoal::algo::{DqnConfig, QAgent, Rnd, RndConfig};
+use igoal::algo::{DqnConfig, QAgent, QInput, Rnd, RndConfig};
 use igoal::env::parallel::Team;
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig, Encoding};
@@ -222,9 +222,19 @@ fn storing_sampling_and_updating_allocate_nothing() {
     };
     let batch_size = config.batch_size;
     let max_pairs = batch_size * buffer.max_episode_len();
-    for algo in [Algo::Her, Algo::Eher, Algo::CherRnd] {
-        // As the Trainer builds them.
-        let mut agent = QAgent::new(&config, spec.one_hot, spec.num_actions, num_envs, 3).unwrap();
+    for (algo, sparse) in [
+        (Algo::Her, true),
+        (Algo::Eher, true),
+        (Algo::CherRnd, true),
+        (Algo::Her, false),
+        (Algo::Eher, false),
+    ] {
+        // As the Trainer builds them (one-hot rows: the sparse first layer), and dense.
+        let input = QInput {
+            lens: spec.one_hot,
+            sparse,
+        };
+        let mut agent = QAgent::new(&config, input, spec.num_actions, num_envs, 3).unwrap();
         agent.reserve_pair_scoring(batch_size, max_pairs);
         let mut sampler = HindsightSampler::new(config.relabel, batch_size).unwrap();
         let mut batch = LearnerBatch::new(&buffer, encoding, batch_size).unwrap();
@@ -279,7 +289,8 @@ fn storing_sampling_and_updating_allocate_nothing() {
         assert_eq!(
             (sampled, updated, observed),
             (0, 0, 0),
-            "{algo:?}: allocations in 200 learner steps (sampling, QAgent::update, RND update)"
+            "{algo:?} (sparse {sparse}): allocations in 200 learner steps (sampling, \
+             QAgent::update, RND update)"
         );
         if let Algo::Eher | Algo::CherRnd = algo {
             let stats = selector.take_stats();

@@ -5,7 +5,7 @@
 
 use std::collections::BTreeSet;
 
-use igoal::algo::{DqnConfig, QAgent, Rnd, RndConfig};
+use igoal::algo::{DqnConfig, QAgent, QInput, Rnd, RndConfig};
 use igoal::env::{BatchEnv, DigitFlip, DigitFlipConfig, EncodedLen, Encoding, EnvSpec, RowCodec};
 use igoal::nn::{Head, Mlp};
 use igoal::replay::{
@@ -63,12 +63,24 @@ fn rollout(
     (buffer, spec)
 }
 
+/// An agent as the trainer builds it: one-hot rows run the sparse first layer.
 fn agent(spec: &EnvSpec, hidden: Vec<usize>, lens: EncodedLen, seed: u64) -> (QAgent, DqnConfig) {
+    agent_with(spec, hidden, lens, lens == spec.one_hot, seed)
+}
+
+fn agent_with(
+    spec: &EnvSpec,
+    hidden: Vec<usize>,
+    lens: EncodedLen,
+    sparse: bool,
+    seed: u64,
+) -> (QAgent, DqnConfig) {
     let config = DqnConfig {
         hidden,
         ..DqnConfig::default()
     };
-    let agent = QAgent::new(&config, lens, spec.num_actions, 64, seed).unwrap();
+    let input = QInput { lens, sparse };
+    let agent = QAgent::new(&config, input, spec.num_actions, 64, seed).unwrap();
     (agent, config)
 }
 
@@ -715,14 +727,20 @@ fn a_batch_without_ranked_picks_reports_nothing_scored() {
 #[test]
 fn batched_td_errors_equal_a_per_pair_scalar_forward() {
     let (buffer, spec) = rollout(5, 3, 16, 400, 21);
-    for (hidden, encoding) in [
-        (vec![64, 64], Encoding::OneHot),
-        (vec![32], Encoding::OneHot),
-        (vec![], Encoding::OneHot),
-        (vec![64, 64], Encoding::Raw),
+    for (hidden, encoding, sparse) in [
+        (vec![64, 64], Encoding::OneHot, true),
+        (vec![64, 64], Encoding::OneHot, false),
+        (vec![32], Encoding::OneHot, true),
+        (vec![32], Encoding::OneHot, false),
+        (vec![], Encoding::OneHot, true),
+        (vec![], Encoding::OneHot, false),
+        (vec![64, 64], Encoding::Raw, false),
+        // Exact for any row, only slower: the sparse layer over raw rows too.
+        (vec![64, 64], Encoding::Raw, true),
     ] {
-        let (mut agent, config) = agent(&spec, hidden.clone(), spec.encoded_len(encoding), 22);
-        let label = format!("{hidden:?} {encoding}");
+        let lens = spec.encoded_len(encoding);
+        let (mut agent, config) = agent_with(&spec, hidden.clone(), lens, sparse, 22);
+        let label = format!("{hidden:?} {encoding} sparse {sparse}");
         check_td_errors(&buffer, &mut agent, &config, encoding, &label);
         check_predict(&buffer, &agent, &config, encoding, &label);
     }
@@ -734,26 +752,31 @@ fn batched_td_errors_equal_a_per_pair_scalar_forward() {
 fn batched_td_errors_follow_a_dueling_head() {
     let (buffer, spec) = rollout(5, 3, 16, 400, 24);
     for hidden in [vec![64, 64], vec![32]] {
-        let (mut agent, config) = dueling_agent(&spec, hidden.clone());
-        check_td_errors(
-            &buffer,
-            &mut agent,
-            &config,
-            Encoding::OneHot,
-            &format!("dueling {hidden:?}"),
-        );
+        for sparse in [true, false] {
+            let (mut agent, config) = dueling_agent(&spec, hidden.clone(), sparse);
+            check_td_errors(
+                &buffer,
+                &mut agent,
+                &config,
+                Encoding::OneHot,
+                &format!("dueling {hidden:?} sparse {sparse}"),
+            );
+        }
     }
 }
 
 #[test]
 fn batched_td_errors_follow_a_dueling_head_without_hidden_layers() {
     let (buffer, spec) = rollout(5, 3, 16, 400, 25);
-    let (mut agent, config) = dueling_agent(&spec, vec![]);
-    check_td_errors(&buffer, &mut agent, &config, Encoding::OneHot, "dueling []");
+    for sparse in [true, false] {
+        let (mut agent, config) = dueling_agent(&spec, vec![], sparse);
+        let label = format!("dueling [] sparse {sparse}");
+        check_td_errors(&buffer, &mut agent, &config, Encoding::OneHot, &label);
+    }
 }
 
-fn dueling_agent(spec: &EnvSpec, hidden: Vec<usize>) -> (QAgent, DqnConfig) {
-    let (mut agent, config) = agent(spec, hidden.clone(), spec.one_hot, 26);
+fn dueling_agent(spec: &EnvSpec, hidden: Vec<usize>, sparse: bool) -> (QAgent, DqnConfig) {
+    let (mut agent, config) = agent_with(spec, hidden.clone(), spec.one_hot, sparse, 26);
     let mut sizes = vec![spec.one_hot.input()];
     sizes.extend(hidden);
     sizes.push(spec.num_actions);

@@ -21,6 +21,7 @@ use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::names::{ConfigName, config_enum};
+use crate::nn::sparse::{DenseBlock, FirstLayer};
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,
@@ -54,6 +55,105 @@ impl ConfigName for TargetUpdate {
 
 impl ConfigName for LossKind {
     const PARAMETER: &'static str = "dqn.loss";
+}
+
+/// Whether the Q-network's first layer runs over sparse rows (`dqn.sparse_input`): a
+/// gather-sum of weight rows forward and a scatter-add for its weight gradient instead of
+/// a dense GEMM over one-hot rows that are mostly zeros (see [`crate::nn::sparse`]).
+///
+/// In TOML: `"auto"` (the default), `true` or `false` (booleans or their strings).
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub enum SparseInput {
+    /// Sparse where the encoder emits one-hot blocks (the one-hot encoding of integer
+    /// rows: DigitFlip, BitFlip), dense for raw rows (CLEVR-Play).
+    #[default]
+    Auto,
+    /// Sparse; refused where the rows are not one-hot.
+    On,
+    /// The dense GEMM everywhere.
+    Off,
+}
+
+impl SparseInput {
+    fn is_auto(&self) -> bool {
+        *self == SparseInput::Auto
+    }
+
+    /// Whether the first layer runs sparse for rows encoded with `encoding`, `one_hot`
+    /// saying whether that encoding writes one-hot blocks for this env (an error for `On`
+    /// where it does not).
+    pub fn resolve(self, encoding: Encoding, one_hot: bool) -> Result<bool> {
+        let one_hot = one_hot && encoding == Encoding::OneHot;
+        match self {
+            SparseInput::Auto => Ok(one_hot),
+            SparseInput::Off => Ok(false),
+            SparseInput::On if one_hot => Ok(true),
+            SparseInput::On => Err(Error::parameter(
+                "dqn.sparse_input",
+                format!(
+                    "true needs one-hot rows, but this env's rows under the {} encoding are                      dense floats; set sparse_input = \"auto\" or false",
+                    encoding.name()
+                ),
+            )),
+        }
+    }
+}
+
+impl core::fmt::Display for SparseInput {
+    fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+        f.write_str(match self {
+            SparseInput::Auto => "auto",
+            SparseInput::On => "true",
+            SparseInput::Off => "false",
+        })
+    }
+}
+
+impl core::str::FromStr for SparseInput {
+    type Err = Error;
+
+    fn from_str(text: &str) -> Result<Self> {
+        match text {
+            "auto" => Ok(SparseInput::Auto),
+            "true" => Ok(SparseInput::On),
+            "false" => Ok(SparseInput::Off),
+            other => Err(Error::parameter(
+                "dqn.sparse_input",
+                format!("`{other}` is not one of \"auto\", true, false"),
+            )),
+        }
+    }
+}
+
+impl serde::Serialize for SparseInput {
+    fn serialize<S: serde::Serializer>(
+        &self,
+        serializer: S,
+    ) -> core::result::Result<S::Ok, S::Error> {
+        match self {
+            SparseInput::Auto => serializer.serialize_str("auto"),
+            SparseInput::On => serializer.serialize_bool(true),
+            SparseInput::Off => serializer.serialize_bool(false),
+        }
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for SparseInput {
+    fn deserialize<D: serde::Deserializer<'de>>(
+        deserializer: D,
+    ) -> core::result::Result<Self, D::Error> {
+        #[derive(serde::Deserialize)]
+        #[serde(untagged)]
+        enum Spelling {
+            Flag(bool),
+            Name(String),
+        }
+        match Spelling::deserialize(deserializer)? {
+            Spelling::Flag(true) => Ok(SparseInput::On),
+            Spelling::Flag(false) => Ok(SparseInput::Off),
+            Spelling::Name(name) => name.parse().map_err(serde::de::Error::custom),
+        }
+    }
 }
 
 /// Double DQN hyperparameters. Defaults are the paper's (its appendix: stable-baselines'
@@ -101,6 +201,10 @@ pub struct DqnConfig {
     pub max_grad_norm: Option<f32>,
     /// Hindsight relabelling strategy and k.
     pub relabel: RelabelConfig,
+    /// The first layer over sparse rows: `"auto"`, `true`, `false`. Left out of a written
+    /// config while `"auto"`, so configs (and their hashes) from before it read the same.
+    #[serde(skip_serializing_if = "SparseInput::is_auto")]
+    pub sparse_input: SparseInput,
 }
 
 impl Default for DqnConfig {
@@ -126,6 +230,7 @@ impl Default for DqnConfig {
             loss: LossKind::Huber,
             max_grad_norm: Some(10.0),
             relabel: RelabelConfig::default(),
+            sparse_input: SparseInput::Auto,
         }
     }
 }
@@ -234,17 +339,27 @@ pub struct QAgent {
     pair_scratch: PairScratch,
 }
 
+/// What the Q-network reads: the widths of its input rows and whether they are one-hot
+/// (its first layer then runs sparse, see [`SparseInput`]).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct QInput {
+    pub lens: EncodedLen,
+    pub sparse: bool,
+}
+
 impl QAgent {
-    /// The networks for inputs of `lens` (observation then goal), `num_actions` actions, and
-    /// acting on up to `act_batch` rows at once, initialised from `seed`.
+    /// The networks for `input` rows (observation then goal; sparse or dense first layer),
+    /// `num_actions` actions, and acting on up to `act_batch` rows at once, initialised
+    /// from `seed`.
     pub fn new(
         config: &DqnConfig,
-        lens: EncodedLen,
+        input: QInput,
         num_actions: usize,
         act_batch: usize,
         seed: u64,
     ) -> Result<Self> {
         config.validate()?;
+        let QInput { lens, sparse } = input;
         let input_len = lens.input();
         let mut sizes = vec![input_len];
         sizes.extend_from_slice(&config.hidden);
@@ -268,11 +383,13 @@ impl QAgent {
             LossKind::Huber => Loss::default(),
             LossKind::Mse => Loss::MeanSquared,
         };
+        let mut online_workspace = Workspace::new(&online, 2 * batch);
+        online_workspace.set_sparse_input(sparse);
         Ok(QAgent {
             gradients: Gradients::new(&online),
-            online_workspace: Workspace::new(&online, 2 * batch),
-            target_workspace: InferenceWorkspace::new(&target, batch),
-            act_workspace: InferenceWorkspace::new(&online, act_batch.max(1)),
+            online_workspace,
+            target_workspace: InferenceWorkspace::with_sparse_input(&target, batch, sparse),
+            act_workspace: InferenceWorkspace::with_sparse_input(&online, act_batch.max(1), sparse),
             greedy_next: vec![0; batch],
             targets: vec![0.0; batch],
             q_gradient: vec![0.0; batch * num_actions],
@@ -283,7 +400,10 @@ impl QAgent {
             num_actions,
             gamma: config.gamma,
             lens,
-            pair_scratch: PairScratch::default(),
+            pair_scratch: PairScratch {
+                first_layer: sparse.then(FirstLayer::default),
+                ..PairScratch::default()
+            },
         })
     }
 
@@ -389,6 +509,8 @@ struct PairScratch {
     /// Q-values of a one-layer dueling network (combined from `hidden`).
     q: Vec<f32>,
     workspace: InferenceWorkspace,
+    /// The sparse first layer's products, when the agent's input is one-hot.
+    first_layer: Option<FirstLayer>,
 }
 
 /// One pair's first-layer outputs: `state + goal + bias` and `next + goal + bias`, each
@@ -436,6 +558,9 @@ impl QAgent {
         grow(&mut scratch.goal_hidden, pairs * width);
         grow(&mut scratch.hidden, 2 * pairs * width);
         scratch.workspace = InferenceWorkspace::new(&self.online, 2 * pairs);
+        if let Some(first_layer) = &mut scratch.first_layer {
+            first_layer.reserve((2 * transitions).max(pairs), self.lens.input());
+        }
     }
 
     /// The TD error of every (transition, candidate goal) pair under the **online** network,
@@ -499,35 +624,59 @@ impl QAgent {
                 .copy_from_slice(&next_inputs[row * input_len..row * input_len + observation]);
             row += 1;
         }
-        // W_s [s; s'] and W_g g: two GEMMs over the two column blocks of the first layer.
-        matmul(
-            MatMut::from_row_major_slice_mut(
+        // W_s [s; s'] and W_g g: two products over the two column blocks of the first
+        // layer, gather-sums over one-hot rows or GEMMs.
+        if let Some(first_layer) = &mut scratch.first_layer {
+            let states = &scratch.states[..2 * scored * observation];
+            first_layer.product(
+                network,
+                DenseBlock::whole(states, 2 * scored, observation),
+                None,
                 &mut scratch.state_hidden[..2 * scored * width],
-                2 * scored,
-                width,
-            ),
-            Accum::Replace,
-            MatRef::from_row_major_slice(
-                &scratch.states[..2 * scored * observation],
-                2 * scored,
-                observation,
-            ),
-            weight.subcols(0, observation).transpose(),
-            1.0,
-            Par::Seq,
-        );
-        matmul(
-            MatMut::from_row_major_slice_mut(
+            );
+            let goals = DenseBlock {
+                values: inputs,
+                rows: total,
+                stride: input_len,
+                columns: observation..input_len,
+            };
+            first_layer.product(
+                network,
+                goals,
+                None,
                 &mut scratch.goal_hidden[..total * width],
-                total,
-                width,
-            ),
-            Accum::Replace,
-            MatRef::from_row_major_slice(inputs, total, input_len).subcols(observation, lens.goal),
-            weight.subcols(observation, lens.goal).transpose(),
-            1.0,
-            Par::Seq,
-        );
+            );
+        } else {
+            matmul(
+                MatMut::from_row_major_slice_mut(
+                    &mut scratch.state_hidden[..2 * scored * width],
+                    2 * scored,
+                    width,
+                ),
+                Accum::Replace,
+                MatRef::from_row_major_slice(
+                    &scratch.states[..2 * scored * observation],
+                    2 * scored,
+                    observation,
+                ),
+                weight.subcols(0, observation).transpose(),
+                1.0,
+                Par::Seq,
+            );
+            matmul(
+                MatMut::from_row_major_slice_mut(
+                    &mut scratch.goal_hidden[..total * width],
+                    total,
+                    width,
+                ),
+                Accum::Replace,
+                MatRef::from_row_major_slice(inputs, total, input_len)
+                    .subcols(observation, lens.goal),
+                weight.subcols(observation, lens.goal).transpose(),
+                1.0,
+                Par::Seq,
+            );
+        }
         // First-layer activations of [s | g] (rows 0..total) and [s' | g] (total..2 total),
         // through the ReLU unless the first layer is a one-layer network's linear output.
         let relu = network.layer_count() > 1;
@@ -691,7 +840,17 @@ mod tests {
             ..DqnConfig::default()
         };
         let lens = env.spec().raw;
-        let mut agent = QAgent::new(&config, lens, 2, 1, 0).unwrap();
+        let mut agent = QAgent::new(
+            &config,
+            QInput {
+                lens,
+                sparse: false,
+            },
+            2,
+            1,
+            0,
+        )
+        .unwrap();
         // `[outputs, inputs]` row-major weights, then the bias (nn::mlp's layout).
         #[rustfmt::skip]
         agent.online.parameters_mut().copy_from_slice(&[

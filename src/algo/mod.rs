@@ -20,7 +20,7 @@ pub mod policy;
 pub mod rnd;
 pub mod trainer;
 
-pub use dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
+pub use dqn::{DqnConfig, LossKind, QAgent, QInput, SparseInput, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
 pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
 pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};

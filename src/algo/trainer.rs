@@ -50,12 +50,12 @@ use std::ops::ControlFlow;
 use std::time::{Duration, Instant};
 
 use super::Algo;
-use super::dqn::{DqnConfig, QAgent, TargetUpdate};
+use super::dqn::{DqnConfig, QAgent, QInput, TargetUpdate};
 use super::eval::{EvalConfig, EvalPoint, Evaluator};
 use super::igoal::{IgoalConfig, IgoalTrainer, TakenSnapshot};
 use super::rnd::{Rnd, RndConfig};
 use crate::checkpoint::{Decoder, Encoder};
-use crate::env::{BatchEnv, EnvSpec, RowCodec, RowElement};
+use crate::env::{BatchEnv, Encoding, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
 use crate::replay::{
@@ -411,7 +411,15 @@ impl<B: BatchEnv> Trainer<B> {
         check_specs_match(&spec, eval_env.spec(), dqn)?;
         let num_envs = env.num_envs();
         let lens = spec.encoded_len(dqn.encoding);
-        let mut agent = QAgent::new(dqn, lens, spec.num_actions, num_envs, config.seed)?;
+        // The one-hot encoding writes one-hot blocks where it widens the rows (integer
+        // rows); CLEVR-Play's float rows are the same either way.
+        let one_hot_blocks =
+            spec.encoded_len(Encoding::OneHot).input() > spec.encoded_len(Encoding::Raw).input();
+        let input = QInput {
+            lens,
+            sparse: dqn.sparse_input.resolve(dqn.encoding, one_hot_blocks)?,
+        };
+        let mut agent = QAgent::new(dqn, input, spec.num_actions, num_envs, config.seed)?;
         let buffer = ReplayBuffer::for_env(
             &env,
             &ReplayConfig {

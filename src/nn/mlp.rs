@@ -23,6 +23,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::NnError;
 use super::rng::SplitMix64;
+use super::sparse::{DenseBlock, FirstLayer};
 use crate::names::{ConfigName, config_enum};
 
 /// How initial weights are drawn. Both are uniform; they differ in the bound.
@@ -110,7 +111,7 @@ impl LayerShape {
 ///
 /// `layer_sizes` lists the widths from input to output, e.g. `[45, 64, 64, 2]` has three
 /// layers. Cloning gives an independent copy (a target network, a frozen adversary).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug)]
 pub struct Mlp {
     /// Logical sizes: the last is the number of Q-values, whatever the head.
     layer_sizes: Vec<usize>,
@@ -118,6 +119,28 @@ pub struct Mlp {
     /// Stored shapes: a dueling head's last layer has one more output.
     layers: Vec<LayerShape>,
     parameters: Vec<f32>,
+    /// Names these parameter values: a fresh number from [`next_generation`] whenever
+    /// they may change (every `&mut` access), kept by a clone (same values). A sparse
+    /// first layer's transposed weight is rebuilt only when it differs.
+    generation: u64,
+}
+
+/// Equal architectures and parameters (the generation is bookkeeping, not the network).
+impl PartialEq for Mlp {
+    fn eq(&self, other: &Self) -> bool {
+        self.layer_sizes == other.layer_sizes
+            && self.head == other.head
+            && self.layers == other.layers
+            && self.parameters == other.parameters
+    }
+}
+
+/// A number never handed out before in this process: the generation of parameters that
+/// may just have changed.
+fn next_generation() -> u64 {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    static NEXT: AtomicU64 = AtomicU64::new(1);
+    NEXT.fetch_add(1, Ordering::Relaxed)
 }
 
 impl Mlp {
@@ -221,6 +244,7 @@ impl Mlp {
             head,
             layers,
             parameters: vec![0.0; offset],
+            generation: next_generation(),
         })
     }
 
@@ -292,7 +316,13 @@ impl Mlp {
 
     /// All parameters, flat and writable (the optimizer's view).
     pub fn parameters_mut(&mut self) -> &mut [f32] {
+        self.generation = next_generation();
         &mut self.parameters
+    }
+
+    /// Names the current parameter values: changes whenever they may have changed.
+    pub(super) fn generation(&self) -> u64 {
+        self.generation
     }
 
     /// Weight matrix of `layer`, `[outputs, inputs]` row-major. A dueling network's last
@@ -314,18 +344,20 @@ impl Mlp {
 
     pub(super) fn weight_mut(&mut self, layer: usize) -> &mut [f32] {
         let range = self.layers[layer].weight_range();
-        &mut self.parameters[range]
+        &mut self.parameters_mut()[range]
     }
 
     pub(super) fn bias_mut(&mut self, layer: usize) -> &mut [f32] {
         let range = self.layers[layer].bias_range();
-        &mut self.parameters[range]
+        &mut self.parameters_mut()[range]
     }
 
     /// Hard copy: `self = other`, without allocating (the DQN target network update).
     pub fn copy_from(&mut self, other: &Mlp) -> Result<(), NnError> {
         self.check_same_architecture(other)?;
         self.parameters.copy_from_slice(&other.parameters);
+        // The same values as `other`'s: its transposed first layer serves both.
+        self.generation = other.generation;
         Ok(())
     }
 
@@ -342,6 +374,7 @@ impl Mlp {
             });
         }
         let keep = 1.0 - tau;
+        self.generation = next_generation();
         for (target, &online) in self.parameters.iter_mut().zip(&other.parameters) {
             *target = keep * *target + tau * online;
         }
@@ -390,6 +423,15 @@ impl Mlp {
         workspace.batch = batch;
         for (index, layer) in self.layers.iter().enumerate() {
             let (before, after) = workspace.activations.split_at_mut(index);
+            let output = &mut after[0][..batch * layer.outputs];
+            if index == 0
+                && let Some(sparse) = &mut workspace.sparse
+            {
+                let relu = self.layers.len() > 1;
+                let input = DenseBlock::whole(input, batch, layer.inputs);
+                sparse.product(self, input, Some(relu), output);
+                continue;
+            }
             let layer_input = if index == 0 {
                 input
             } else {
@@ -399,7 +441,7 @@ impl Mlp {
                 self,
                 index,
                 layer_input,
-                &mut after[0][..batch * layer.outputs],
+                output,
                 &mut workspace.narrow_scratch,
                 batch,
             );
@@ -464,23 +506,25 @@ impl Mlp {
         let InferenceWorkspace {
             buffers: [first, second],
             narrow_scratch,
-            ..
+            sparse,
         } = workspace;
         let (mut source, mut destination) = (first, second);
         for (index, layer) in self.layers.iter().enumerate().skip(first_layer) {
-            let layer_input: &[f32] = if index == first_layer {
-                input
+            let output = &mut destination[..batch * layer.outputs];
+            if index == 0
+                && let Some(sparse) = sparse
+            {
+                let relu = self.layers.len() > 1;
+                let input = DenseBlock::whole(input, batch, layer.inputs);
+                sparse.product(self, input, Some(relu), output);
             } else {
-                &source[..batch * layer.inputs]
-            };
-            layer_forward(
-                self,
-                index,
-                layer_input,
-                &mut destination[..batch * layer.outputs],
-                narrow_scratch,
-                batch,
-            );
+                let layer_input: &[f32] = if index == first_layer {
+                    input
+                } else {
+                    &source[..batch * layer.inputs]
+                };
+                layer_forward(self, index, layer_input, output, narrow_scratch, batch);
+            }
             core::mem::swap(&mut source, &mut destination);
         }
         let output_size = self.output_size();
@@ -548,6 +592,7 @@ impl Mlp {
             activations,
             delta_current,
             delta_next,
+            sparse,
             ..
         } = workspace;
         let (mut current, mut next) = (delta_current, delta_next);
@@ -571,15 +616,21 @@ impl Mlp {
             };
             let (weight_gradient, bias_gradient) =
                 gradients.values[layer.weight_offset..].split_at_mut(layer.inputs * layer.outputs);
-            // d weight [outputs, inputs] = deltaᵀ [outputs, rows] · input [rows, inputs].
-            matmul(
-                MatMut::from_row_major_slice_mut(weight_gradient, layer.outputs, layer.inputs),
-                Accum::Replace,
-                MatRef::from_row_major_slice(delta, rows, layer.outputs).transpose(),
-                MatRef::from_row_major_slice(layer_input, rows, layer.inputs),
-                1.0,
-                Par::Seq,
-            );
+            // d weight [outputs, inputs] = deltaᵀ [outputs, rows] · input [rows, inputs]; a
+            // sparse first layer scatters each delta row into its inputs' columns instead.
+            match sparse {
+                Some(sparse) if index == 0 => {
+                    sparse.weight_gradient(layer.outputs, delta, weight_gradient);
+                }
+                _ => matmul(
+                    MatMut::from_row_major_slice_mut(weight_gradient, layer.outputs, layer.inputs),
+                    Accum::Replace,
+                    MatRef::from_row_major_slice(delta, rows, layer.outputs).transpose(),
+                    MatRef::from_row_major_slice(layer_input, rows, layer.inputs),
+                    1.0,
+                    Par::Seq,
+                ),
+            }
             let bias_gradient = &mut bias_gradient[..layer.outputs];
             if layer.outputs <= NARROW_OUTPUTS {
                 // In registers: the row loop below keeps a narrow sum in memory and waits
@@ -763,6 +814,8 @@ pub struct Workspace {
     delta_current: Vec<f32>,
     delta_next: Vec<f32>,
     narrow_scratch: Vec<f32>,
+    /// The sparse first layer, when on (see [`Workspace::set_sparse_input`]).
+    sparse: Option<FirstLayer>,
 }
 
 impl Workspace {
@@ -778,9 +831,29 @@ impl Workspace {
             delta_current: Vec::new(),
             delta_next: Vec::new(),
             narrow_scratch: Vec::new(),
+            sparse: None,
         };
         workspace.reserve(max_batch);
         workspace
+    }
+
+    /// Runs the first layer over sparse rows (`on`) or as a dense GEMM: a gather-sum of
+    /// weight rows forward and a scatter-add for its weight gradient (see
+    /// [`sparse`](super::sparse)). Worth it for one-hot inputs; exact for any input.
+    pub fn set_sparse_input(&mut self, on: bool) {
+        if on == self.sparse.is_some() {
+            return;
+        }
+        self.sparse = on.then(|| {
+            let mut sparse = FirstLayer::default();
+            sparse.reserve(self.capacity, self.layer_sizes[0]);
+            sparse
+        });
+    }
+
+    /// Whether the first layer runs over sparse rows.
+    pub fn sparse_input(&self) -> bool {
+        self.sparse.is_some()
     }
 
     /// Rows the last forward pass computed.
@@ -823,6 +896,9 @@ impl Workspace {
         self.delta_current.resize(batch * max_width, 0.0);
         self.delta_next.resize(batch * max_width, 0.0);
         self.narrow_scratch.resize(batch * NARROW_OUTPUTS, 0.0);
+        if let Some(sparse) = &mut self.sparse {
+            sparse.reserve(batch, self.layer_sizes[0]);
+        }
         self.capacity = batch;
     }
 }
@@ -835,6 +911,8 @@ impl Workspace {
 pub struct InferenceWorkspace {
     buffers: [Vec<f32>; 2],
     narrow_scratch: Vec<f32>,
+    /// The sparse first layer, when on (see [`InferenceWorkspace::set_sparse_input`]).
+    sparse: Option<FirstLayer>,
 }
 
 impl InferenceWorkspace {
@@ -843,6 +921,28 @@ impl InferenceWorkspace {
         let mut workspace = Self::default();
         workspace.reserve(max_batch, network.max_width());
         workspace
+    }
+
+    /// [`InferenceWorkspace::new`] with the first layer over sparse rows when `sparse`.
+    pub fn with_sparse_input(network: &Mlp, max_batch: usize, sparse: bool) -> Self {
+        let mut workspace = Self::default();
+        workspace.set_sparse_input(sparse);
+        workspace.reserve(max_batch, network.max_width());
+        workspace
+    }
+
+    /// Runs the first layer over sparse rows (`on`) or as a dense GEMM, as
+    /// [`Workspace::set_sparse_input`]. Networks of any shape may still share it: the
+    /// transposed weight it keeps is rebuilt for whichever network it last served.
+    pub fn set_sparse_input(&mut self, on: bool) {
+        if on != self.sparse.is_some() {
+            self.sparse = on.then(FirstLayer::default);
+        }
+    }
+
+    /// Whether the first layer runs over sparse rows.
+    pub fn sparse_input(&self) -> bool {
+        self.sparse.is_some()
     }
 
     /// Each buffer grows on its own need: a narrow network at a large batch can need more
@@ -857,6 +957,10 @@ impl InferenceWorkspace {
         let narrow_needed = batch * NARROW_OUTPUTS;
         if self.narrow_scratch.len() < narrow_needed {
             self.narrow_scratch.resize(narrow_needed, 0.0);
+        }
+        if let Some(sparse) = &mut self.sparse {
+            // The input is no wider than the widest layer.
+            sparse.reserve(batch, max_width);
         }
     }
 }

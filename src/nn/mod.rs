@@ -86,6 +86,7 @@ mod mlp;
 mod reference;
 mod rng;
 pub mod snapshot;
+pub mod sparse;
 
 use std::path::PathBuf;
 
