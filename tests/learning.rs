@@ -110,6 +110,37 @@ fn same_seed_same_curve_with_one_and_two_threads() {
     );
 }
 
+/// The sparse first layer adds the same weights in the order faer's GEMM adds their
+/// products (`0 · w` is exact): every algorithm's run, against an adversary too, ends with
+/// the dense layer's network bit for bit (docs/algorithms.md, "Sparse first layer").
+#[test]
+fn the_sparse_first_layer_gives_the_dense_layers_bits() {
+    use igoal::algo::SparseInput;
+    for &algo in Algo::all() {
+        let mut config = quick("digitflip:5,3", 1, 2000);
+        config.algo = algo;
+        if algo != Algo::Igoal {
+            config.env_options.adversary = Adversary::Random;
+        }
+        let run = |layer: SparseInput| {
+            let mut config = config.clone();
+            config.dqn.sparse_input = layer;
+            run_on(1, &config)
+        };
+        let (dense, sparse) = (run(SparseInput::Off), run(SparseInput::On));
+        let (dense, sparse) = (&dense.runs[0], &sparse.runs[0]);
+        assert_eq!(
+            dense.network.parameters(),
+            sparse.network.parameters(),
+            "{algo}: the sparse layer's network differs from the dense one's"
+        );
+        let success = |run: &igoal::algo::SeedRun| -> Vec<u64> {
+            run.evals.iter().map(|p| p.success_rate.to_bits()).collect()
+        };
+        assert_eq!(success(dense), success(sparse), "{algo}: curves differ");
+    }
+}
+
 #[test]
 fn run_folder_and_snapshot_round_trip() {
     let dir = std::env::temp_dir().join(format!("igoal-run-{}", std::process::id()));
