@@ -25,6 +25,8 @@ from contextlib import closing
 from pathlib import Path
 from typing import Any, NamedTuple
 
+from igoal.runs import want_pandas
+
 STORE_FILE = "sweep.sqlite"
 SCHEMA_VERSION = 1
 LOCK_FILE = "sweep.lock"
@@ -82,8 +84,9 @@ def load_sweep(path: str | os.PathLike, *, pandas: bool | None = None) -> SweepD
 
     Args:
         path: the sweep's output folder (``--out DIR``) or its ``sweep.sqlite``.
-        pandas: ``True`` for DataFrames, ``False`` for lists of dicts; by default
-            DataFrames when pandas is installed.
+        pandas: ``True`` for DataFrames (an ImportError naming ``igoal[pandas]`` without
+            pandas), ``False`` for lists of dicts; by default DataFrames when pandas is
+            installed, else lists with a warning that says so.
 
     Returns:
         ``SweepData(trials, evals)``. ``trials`` has a row per trial: ``id``, ``status``
@@ -133,14 +136,7 @@ def load_sweep(path: str | os.PathLike, *, pandas: bool | None = None) -> SweepD
                 record[metric] = math.nan
         evals.append(record)
 
-    if pandas is None:
-        try:
-            import pandas as pd  # noqa: F401
-        except ImportError:
-            pandas = False
-        else:
-            pandas = True
-    if not pandas:
+    if not want_pandas(pandas, "load_sweep"):
         return SweepData(trials, evals)
     import pandas as pd
 
