@@ -3,6 +3,7 @@
 #
 #   py/setup_venv.sh            # pinned test requirements + `maturin develop --release`
 #   IGOAL_TEST_RAY=1 py/setup_venv.sh   # also Ray Tune (py/requirements-tune.txt)
+#   IGOAL_TEST_SB3=1 py/setup_venv.sh   # also Stable-Baselines3 + PyTorch (py/requirements-sb3.txt)
 #
 # Venv: ${IGOAL_VENV:-<repo>/.venv} (shared with kernels/setup_venv.sh). Python: the one
 # pyo3 links into igoal (scripts/pyo3_python.sh: $PYO3_PYTHON, else python / python3 on
@@ -27,6 +28,9 @@ fi
 requirements=("$here/requirements-test.txt")
 if [ "${IGOAL_TEST_RAY:-0}" = "1" ]; then
   requirements+=("$here/requirements-tune.txt")
+fi
+if [ "${IGOAL_TEST_SB3:-0}" = "1" ]; then
+  requirements+=("$here/requirements-sb3.txt")
 fi
 want="$(cat "${requirements[@]}" | sha256sum | cut -d' ' -f1)"
 stamp="$venv/.igoal-py-stamp"
