@@ -7,8 +7,13 @@
 - ``load_policy``: a trained snapshot as a greedy policy.
 - ``bench_env``, ``bench_physics``: the ``igoal bench`` throughput benchmarks, run in this
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
-- ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store (DataFrames when
-  pandas is installed).
+- ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store; ``load_run``: a
+  run or experiment folder (config, status, summary, ``seeds.csv``, variants). DataFrames
+  with pandas (``pip install igoal[pandas]``), else lists of dicts with a warning.
+- gymnasium ids, registered on import: ``gym.make("igoal/DigitFlip-v0", n=5, r=3)``,
+  ``gym.make("igoal/BitFlip-v0", n=8)``; ``gym.make_vec`` gives the Rust batch env.
+- ``igoal.sb3`` (``pip install igoal[sb3]``): ``SB3VecEnv``, the Rust batch env as a
+  Stable-Baselines3 ``VecEnv`` (dict observations for ``HerReplayBuffer``).
 - ``igoal.language``: CLEVR-Play's 80 language goals (text forms, and which hold in state
   rows), computed by the same Rust code as the high-level env.
 - ``igoal.tune`` (``pip install igoal[tune]``): a Ray Tune function trainable, and
@@ -18,9 +23,13 @@
 from igoal import _native, language
 from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
+from igoal.registration import register_envs
+from igoal.runs import Run, load_run
 from igoal.sweep import SweepData, load_sweep
 from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
 from igoal.vector import BitFlipVectorEnv, DigitFlipVectorEnv, IgoalEnv, IgoalVectorEnv
+
+register_envs()
 
 __all__ = [
     "BitFlipVectorEnv",
@@ -28,6 +37,7 @@ __all__ = [
     "IgoalEnv",
     "IgoalVectorEnv",
     "Policy",
+    "Run",
     "SweepData",
     "__version__",
     "_native",
@@ -36,9 +46,11 @@ __all__ = [
     "config_toml",
     "language",
     "load_policy",
+    "load_run",
     "load_sweep",
     "preset",
     "presets",
+    "register_envs",
     "resolve_config",
     "train",
 ]

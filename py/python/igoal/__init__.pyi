@@ -154,3 +154,23 @@ class SweepData(NamedTuple):
     evals: Any
 
 def load_sweep(path: str | os.PathLike[str], *, pandas: bool | None = None) -> SweepData: ...
+
+class Run:
+    """``load_run``'s result: a run folder (``kind == "run"``) or an experiment folder."""
+
+    folder: Path
+    kind: Literal["run", "experiment"]
+    status: str
+    config: dict[str, Any]
+    config_toml: str
+    summary: dict[str, Any] | None
+    seeds: Any
+    success: Any
+    variants: dict[str, Run]
+    @property
+    def complete(self) -> bool: ...
+    @property
+    def median_final_success(self) -> float | None: ...
+
+def load_run(folder: str | os.PathLike[str], *, pandas: bool | None = None) -> Run: ...
+def register_envs() -> None: ...
