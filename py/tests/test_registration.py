@@ -90,3 +90,14 @@ def test_bad_arguments_are_named_errors():
         gym.make("igoal/DigitFlip-v0", n=4, r=300)
     with pytest.raises(ValueError, match="no render modes"):
         gym.make("igoal/DigitFlip-v0", render_mode="rgb_array")
+
+
+def test_igoal_sb3_without_stable_baselines3_names_the_extra():
+    # Runs whether or not SB3 is installed: a fresh interpreter where its import fails.
+    import subprocess
+    import sys
+
+    code = "import sys; sys.modules['stable_baselines3'] = None\nimport igoal.sb3\n"
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert result.returncode != 0
+    assert "igoal.sb3 needs Stable-Baselines3: pip install 'igoal[sb3]'" in result.stderr

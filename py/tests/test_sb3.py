@@ -157,6 +157,18 @@ def test_a_short_dqn_with_her_trains_on_it():
     """SB3's DQN with its HER buffer on the batch (8 envs), 800 env steps (100 batch steps):
     it runs through SB3's collect/relabel/train loop, and the relabelled rewards come from
     the batch's compute_reward."""
+    import torch
+
+    # One thread: on a shared 2-core machine torch's pool only contends with other jobs.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        _train_and_check()
+    finally:
+        torch.set_num_threads(threads)
+
+
+def _train_and_check():
     env = VecMonitor(SB3VecEnv("digitflip:3,1", 8, encoding="one-hot"))
     model = DQN(
         "MultiInputPolicy",
