@@ -9,7 +9,8 @@ cd "$(dirname "$0")/.."
 if [ -f kernels/setup_venv.sh ]; then
     bash kernels/setup_venv.sh
 fi
-# The Python package: builds the wheel into the same venv (IGOAL_TEST_RAY=1 adds Ray Tune).
+# The Python package: builds the wheel into the same venv (IGOAL_TEST_RAY=1 adds Ray Tune,
+# IGOAL_TEST_SB3=1 Stable-Baselines3 and PyTorch).
 bash py/setup_venv.sh
 
 nextest_args=(--no-fail-fast)
@@ -34,5 +35,6 @@ bin="${CARGO_TARGET_DIR:-$PWD/target}/debug/igoal"
 if [ -z "${IGOAL_BIN:-}" ] && [ -x "$bin" ]; then
     export IGOAL_BIN="$bin"
 fi
-# -rs prints why a test was skipped (the Ray sweep is opt-in: IGOAL_TEST_RAY=1).
+# -rs prints why a test was skipped (the Ray sweep is opt-in: IGOAL_TEST_RAY=1; SB3's tests:
+# IGOAL_TEST_SB3=1, which py/setup_venv.sh reads).
 "$venv/bin/python" -m pytest -q -rs py/tests
