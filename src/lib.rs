@@ -18,6 +18,8 @@
 //! - [`sweep`]: hyperparameter sweeps (grid and random draws over a base config) into a
 //!   resumable SQLite store. Without the feature `sweep` (no SQLite) only sweep files are
 //!   parsed into trials: what the Python door needs to run them on Ray.
+//! - [`ceiling`]: exact success ceilings of DigitFlip by dynamic programming
+//!   (`igoal ceiling`), with a Monte Carlo fallback.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //! - [`names`]: the one spelling of every config enum's names (CLI, TOML, errors).
 //!
@@ -26,6 +28,7 @@
 pub mod algo;
 pub mod atomic_file;
 pub mod bench;
+pub mod ceiling;
 pub mod checkpoint;
 pub mod env;
 pub mod error;

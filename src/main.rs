@@ -49,6 +49,10 @@ enum Command {
         #[arg(long)]
         out: Option<std::path::PathBuf>,
     },
+    /// The best success rate any policy can reach on DigitFlip under the env's reset
+    /// distribution, by exact dynamic programming (Monte Carlo above the state bound),
+    /// beside the greedy solver's value and both mean successful episode lengths.
+    Ceiling(CeilingArgs),
     /// Inspect policy snapshots (*.safetensors).
     Snapshot {
         #[command(subcommand)]
@@ -150,6 +154,108 @@ fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
             sets.len(),
             started.elapsed().as_secs_f64(),
             started.elapsed().as_secs_f64() / 60.0
+        );
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+struct CeilingArgs {
+    /// A DigitFlip id: digitflip:N,R or easy, medium, hard.
+    env: String,
+    /// Adversary acting after the agent: none, random, competent.
+    #[arg(long, default_value = "none")]
+    adversary: Adversary,
+    /// Competent adversary's target: farthest or halfway.
+    #[arg(long, default_value = "farthest")]
+    anti_goal: AntiGoal,
+    /// Step limits, comma-separated (default: the env's own, n (r + 1) + n).
+    #[arg(long, value_delimiter = ',', conflicts_with = "limit_multiplier")]
+    max_steps: Option<Vec<u32>>,
+    /// Step limits as multiples of the default one, rounded up, e.g. 1,1.5,2,3,4.
+    #[arg(long, value_delimiter = ',')]
+    limit_multiplier: Option<Vec<f64>>,
+    /// auto (exact up to 2^25 DP states per layer, else Monte Carlo), exact, monte-carlo.
+    #[arg(long, default_value = "auto")]
+    method: igoal::ceiling::MethodChoice,
+    /// Monte Carlo episodes per limit.
+    #[arg(long, default_value_t = igoal::ceiling::DEFAULT_EPISODES)]
+    episodes: u64,
+    /// Monte Carlo reset seed.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Print JSON.
+    #[arg(long)]
+    json: bool,
+}
+
+fn ceiling(args: &CeilingArgs) -> igoal::Result<()> {
+    use igoal::ceiling::{Limits, Method, Request};
+    let limits = match (&args.max_steps, &args.limit_multiplier) {
+        (Some(steps), _) => Limits::Steps(steps.clone()),
+        (None, Some(multipliers)) => Limits::Multipliers(multipliers.clone()),
+        (None, None) => Limits::Default,
+    };
+    let request = Request {
+        anti_goal: args.anti_goal,
+        limits,
+        method: args.method,
+        episodes: args.episodes,
+        seed: args.seed,
+        ..Request::new(&args.env, args.adversary.clone())
+    };
+    let ceilings = igoal::ceiling::ceilings(&request)?;
+    if args.json {
+        print_json(&ceilings);
+        return Ok(());
+    }
+    let first = &ceilings[0];
+    let against = match &first.anti_goal {
+        Some(anti_goal) => format!("{} (anti-goal {anti_goal})", first.adversary),
+        None => first.adversary.clone(),
+    };
+    let method = match first.method {
+        Method::Exact => format!("exact DP over {} states per layer", first.states),
+        Method::MonteCarlo => format!(
+            "Monte Carlo of the greedy solver in the env, {} episodes per limit, 95% Wilson interval (no exact optimum: {} DP states per layer, above the bound {})",
+            args.episodes,
+            if first.states == u64::MAX {
+                "more than 2^64".to_string()
+            } else {
+                first.states.to_string()
+            },
+            igoal::ceiling::MAX_EXACT_STATES
+        ),
+    };
+    println!(
+        "{} against {against}: {method}",
+        first.env
+    );
+    let length = |length: Option<f64>| length.map_or("-".to_string(), |l| format!("{l:.2}"));
+    println!(
+        "{:>9} {:>9} {:>9} {:>9} {:>9} {:>9}  method",
+        "max_steps", "x default", "optimum", "length", "greedy", "length"
+    );
+    for ceiling in &ceilings {
+        let optimum = ceiling
+            .optimum
+            .map_or("-".to_string(), |value| format!("{value:.4}"));
+        let greedy = match ceiling.greedy_ci95 {
+            Some([low, high]) => format!("{:.4} ({low:.4}-{high:.4})", ceiling.greedy),
+            None => format!("{:.4}", ceiling.greedy),
+        };
+        println!(
+            "{:>9} {:>9.2} {:>9} {:>9} {:>9} {:>9}  {}",
+            ceiling.max_steps,
+            ceiling.multiplier,
+            optimum,
+            length(ceiling.optimum_mean_length),
+            greedy,
+            length(ceiling.greedy_mean_length),
+            match ceiling.method {
+                Method::Exact => "exact",
+                Method::MonteCarlo => "monte-carlo",
+            }
         );
     }
     Ok(())
@@ -842,6 +948,7 @@ fn run(cli: Cli) -> igoal::Result<()> {
             println!("{}\n{}", html.display(), markdown.display());
             Ok(())
         }
+        Command::Ceiling(args) => ceiling(&args),
         Command::Snapshot {
             what: SnapshotCommand::Inspect { file, json },
         } => inspect_snapshot(&file, json),

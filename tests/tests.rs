@@ -7,6 +7,7 @@
 
 mod adversary;
 mod bad_input;
+mod ceiling;
 mod checkpoint;
 #[cfg(feature = "python")]
 mod clevr_language;

@@ -1,0 +1,814 @@
+//! Exact success ceilings of DigitFlip: the best success rate any policy can reach under the
+//! env's reset distribution, by finite-horizon dynamic programming (`igoal ceiling`).
+//!
+//! # What is counted
+//!
+//! Exactly what the env counts (`src/env/digit_flip.rs`, the step kernel):
+//!
+//! - reset: digits `v`, agent cursor `p`, adversary cursor `q` uniform and independent, the
+//!   goal `g` uniform and redrawn until `g != v` (so the start is never the goal);
+//! - one step: the agent's FLIP (`v[p] += 1 mod (r + 1)`) or MOVE (`p += 1 mod n`); if then
+//!   `v == g` the step succeeds and the adversary does not act; otherwise the adversary acts
+//!   at `q` (random: a fair coin between FLIP and MOVE, drawn per step whatever the state;
+//!   competent: FLIP unless `v[q]` already is the anti-goal digit, else MOVE) and the step
+//!   succeeds if its move completes the goal;
+//! - truncation after `max_steps` agent steps without success: a success on the last step
+//!   counts.
+//!
+//! # The state the DP runs over
+//!
+//! The dynamics depend on the digits only through their differences to the goal,
+//! `d_i = (g_i - v_i) mod (r + 1)` (a FLIP lowers `d_i` by one, success is `d = 0`, the
+//! competent adversary moves where `d_q` is `r` (anti-goal `farthest`, `g + 1`) or
+//! `floor((r + 1) / 2)` (`halfway`)), and they commute with rotating every position, so the
+//! DP's state is `d` read from the agent's cursor (`d'_i = d_{(p + i) mod n}`) and the
+//! adversary's offset `(q - p) mod n` (dropped without an adversary): `(r + 1)^n n` states
+//! per layer against an adversary, `(r + 1)^n` without. The reset distribution is uniform
+//! over these states with `d != 0`: `d` is uniform over the nonzero vectors whatever `v`,
+//! and the rotation and offset are uniform because `p` and `q` are.
+//!
+//! The DP layer `t` holds, for each state with `t` agent steps left, the best success
+//! probability and, beside it, `E[T 1{success}]` (`T` the steps to success) of the policy
+//! that attains it, ties between FLIP and MOVE broken toward the shorter successful
+//! episodes, then toward the greedy action. The greedy solver
+//! ([`optimal_action`](crate::env::digit_flip::optimal_action): flip while the digit under
+//! the cursor differs from the goal, else move; optimal without an adversary) is evaluated
+//! exactly in the same pass. One pass to the largest limit gives every smaller limit too.
+//!
+//! Above [`MAX_EXACT_STATES`] states per layer (memory: eight `f64` arrays of that size,
+//! 2 GiB) the tool falls back to Monte Carlo: it steps igoal's own DigitFlip batch with the
+//! greedy solver and reports the greedy value with a 95% Wilson interval; the optimum is
+//! then not known (the greedy value is a lower bound on it). Each result says which method
+//! gave it.
+//!
+//! Results do not depend on the thread count: every state of a layer is computed on its
+//! own from the previous layer, and sums are taken over fixed chunks in a fixed order.
+
+use rayon::prelude::*;
+
+use crate::env::BatchEnv;
+use crate::env::adversary::{Adversary, AdversaryKind, AntiGoal};
+use crate::env::digit_flip::{DigitFlip, DigitFlipConfig, ScriptedOptimal};
+use crate::env::registry::{self, EnvId};
+use crate::error::{Error, Result};
+use crate::names::{ConfigName, config_enum};
+
+/// Largest DP layer (states) solved exactly; larger boards fall back to Monte Carlo.
+/// DigitFlip(9,4) against an adversary has 5^9 * 9 = 17,578,125.
+pub const MAX_EXACT_STATES: u64 = 1 << 25;
+/// Largest `states * max_steps` for which [`ExactPolicy`] keeps every layer's decisions.
+pub const MAX_POLICY_DECISIONS: u64 = 1 << 30;
+/// Monte Carlo episodes by default.
+pub const DEFAULT_EPISODES: u64 = 100_000;
+/// z of the reported two-sided 95% interval.
+pub const Z95: f64 = 1.959_963_984_540_054;
+/// Q-values closer than this are a tie.
+const TIE: f64 = 1e-12;
+/// States per parallel work item; a multiple of 64 (the policy's bit words).
+const CHUNK: usize = 1 << 14;
+/// Envs per Monte Carlo batch.
+const MC_BATCH: u64 = 1 << 16;
+
+config_enum! {
+    /// How `igoal ceiling` computes its numbers.
+    #[names = "kebab-case"]
+    #[derive(Default)]
+    pub enum MethodChoice {
+        /// Exact DP where the state space is at most [`MAX_EXACT_STATES`], else Monte Carlo.
+        #[default]
+        Auto,
+        /// Exact DP, or an error above the bound.
+        Exact,
+        /// Monte Carlo of the greedy solver in the env (no optimum).
+        MonteCarlo,
+    }
+}
+
+impl ConfigName for MethodChoice {
+    const PARAMETER: &'static str = "ceiling method";
+}
+
+/// Which method gave a result.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, serde::Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    Exact,
+    MonteCarlo,
+}
+
+/// Which step limits to evaluate.
+#[derive(Clone, Debug, PartialEq)]
+pub enum Limits {
+    /// The env's default limit `n (r + 1) + n`.
+    Default,
+    /// These limits.
+    Steps(Vec<u32>),
+    /// These multiples of the default limit, rounded up.
+    Multipliers(Vec<f64>),
+}
+
+/// What to evaluate.
+#[derive(Clone, Debug)]
+pub struct Request {
+    /// A DigitFlip id (`digitflip:N,R`, `easy`, `medium`, `hard`).
+    pub env: String,
+    /// `none`, `random` or `competent`.
+    pub adversary: Adversary,
+    /// The competent adversary's target.
+    pub anti_goal: AntiGoal,
+    pub limits: Limits,
+    pub method: MethodChoice,
+    /// Monte Carlo episodes per limit.
+    pub episodes: u64,
+    /// Monte Carlo reset seed.
+    pub seed: u64,
+}
+
+impl Request {
+    pub fn new(env: &str, adversary: Adversary) -> Self {
+        Request {
+            env: env.to_string(),
+            adversary,
+            anti_goal: AntiGoal::Farthest,
+            limits: Limits::Default,
+            method: MethodChoice::Auto,
+            episodes: DEFAULT_EPISODES,
+            seed: 0,
+        }
+    }
+}
+
+/// A Monte Carlo estimate of a success rate.
+#[derive(Clone, Copy, Debug, PartialEq, serde::Serialize)]
+pub struct Estimate {
+    pub episodes: u64,
+    pub successes: u64,
+    /// Sum of the successful episodes' lengths.
+    pub success_steps: u64,
+}
+
+impl Estimate {
+    pub fn rate(&self) -> f64 {
+        self.successes as f64 / self.episodes as f64
+    }
+
+    /// Mean length of the successful episodes (`None` without any).
+    pub fn mean_length(&self) -> Option<f64> {
+        (self.successes > 0).then(|| self.success_steps as f64 / self.successes as f64)
+    }
+
+    /// The Wilson score interval at `z` (1.96: 95%).
+    pub fn wilson(&self, z: f64) -> [f64; 2] {
+        let n = self.episodes as f64;
+        let p = self.rate();
+        let z2 = z * z;
+        let centre = (p + z2 / (2.0 * n)) / (1.0 + z2 / n);
+        let half = z / (1.0 + z2 / n) * (p * (1.0 - p) / n + z2 / (4.0 * n * n)).sqrt();
+        [(centre - half).max(0.0), (centre + half).min(1.0)]
+    }
+}
+
+/// One limit's ceiling.
+#[derive(Clone, Debug, PartialEq, serde::Serialize)]
+pub struct Ceiling {
+    /// The registry id, e.g. `digitflip:5,3`.
+    pub env: String,
+    pub adversary: String,
+    /// The competent adversary's target (`None` for the others).
+    pub anti_goal: Option<String>,
+    pub max_steps: u32,
+    pub default_max_steps: u32,
+    /// `max_steps / default_max_steps`.
+    pub multiplier: f64,
+    pub method: Method,
+    /// States per DP layer (what [`MAX_EXACT_STATES`] bounds).
+    pub states: u64,
+    /// The best success rate of any policy (exact DP only).
+    pub optimum: Option<f64>,
+    /// Mean length of the optimal policy's successful episodes (ties toward shorter ones).
+    pub optimum_mean_length: Option<f64>,
+    /// The greedy solver's success rate (exact, or the Monte Carlo mean).
+    pub greedy: f64,
+    /// Mean length of the greedy solver's successful episodes.
+    pub greedy_mean_length: Option<f64>,
+    /// Monte Carlo only: the 95% Wilson interval of `greedy`.
+    pub greedy_ci95: Option<[f64; 2]>,
+    /// Monte Carlo only: episodes, successes.
+    pub estimate: Option<Estimate>,
+}
+
+/// The adversary's behaviour in the DP.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Model {
+    None,
+    Random,
+    /// The competent adversary moves (instead of flipping) where `d_q == rest`.
+    Competent {
+        rest: u64,
+    },
+}
+
+/// Index arithmetic of the DP state `offset * digits + dcode`, `dcode = sum d'_i V^i`.
+#[derive(Clone, Debug)]
+struct Board {
+    n: usize,
+    /// `r + 1`.
+    values: u64,
+    /// `(r + 1)^n`.
+    digits: u64,
+    /// `V^i`.
+    power: Vec<u64>,
+    /// Adversary offsets: `n` with an adversary, 1 without.
+    offsets: u64,
+    model: Model,
+}
+
+impl Board {
+    fn new(n: usize, r: u32, model: Model) -> Option<Board> {
+        let values = r as u64 + 1;
+        let digits = values.checked_pow(n as u32)?;
+        let offsets = if model == Model::None { 1 } else { n as u64 };
+        digits.checked_mul(offsets)?;
+        let power = (0..n).map(|i| values.pow(i as u32)).collect();
+        Some(Board {
+            n,
+            values,
+            digits,
+            power,
+            offsets,
+            model,
+        })
+    }
+
+    fn states(&self) -> u64 {
+        self.digits * self.offsets
+    }
+
+    /// The agent's action from `(dcode, offset)`.
+    #[inline(always)]
+    fn agent(&self, dcode: u64, offset: u64, flip: bool) -> (u64, u64) {
+        let first = dcode % self.values;
+        if flip {
+            let lowered = if first == 0 { self.values - 1 } else { first - 1 };
+            (dcode - first + lowered, offset)
+        } else {
+            // The cursor moves on: every relative position shifts down by one.
+            let rotated = dcode / self.values + first * self.power[self.n - 1];
+            let offset = if self.offsets == 1 {
+                0
+            } else if offset == 0 {
+                self.offsets - 1
+            } else {
+                offset - 1
+            };
+            (rotated, offset)
+        }
+    }
+
+    #[inline(always)]
+    fn digit(&self, dcode: u64, position: u64) -> u64 {
+        (dcode / self.power[position as usize]) % self.values
+    }
+
+    /// The adversary's action at relative position `offset`.
+    #[inline(always)]
+    fn adversary(&self, dcode: u64, offset: u64, flip: bool) -> (u64, u64) {
+        if flip {
+            let power = self.power[offset as usize];
+            let digit = (dcode / power) % self.values;
+            let lowered = if digit == 0 { self.values - 1 } else { digit - 1 };
+            (dcode - digit * power + lowered * power, offset)
+        } else {
+            let moved = offset + 1;
+            (dcode, if moved == self.offsets { 0 } else { moved })
+        }
+    }
+
+    /// `(P(success), E[T 1{success}])` of the continuation from a post-step state.
+    #[inline(always)]
+    fn then(&self, dcode: u64, offset: u64, layer: &Layer) -> (f64, f64) {
+        if dcode == 0 {
+            return (1.0, 1.0);
+        }
+        let index = (offset * self.digits + dcode) as usize;
+        let value = layer.value[index];
+        (value, value + layer.length[index])
+    }
+
+    /// `(P(success), E[T 1{success}])` of taking `flip` now, then following the policy of
+    /// `previous` (the layer with one step fewer left).
+    #[inline(always)]
+    fn action_value(&self, dcode: u64, offset: u64, flip: bool, previous: &Layer) -> (f64, f64) {
+        let (dcode, offset) = self.agent(dcode, offset, flip);
+        if dcode == 0 {
+            return (1.0, 1.0);
+        }
+        match self.model {
+            Model::None => self.then(dcode, offset, previous),
+            Model::Random => {
+                let (a, b) = self.adversary(dcode, offset, true);
+                let (flipped_value, flipped_length) = self.then(a, b, previous);
+                let (a, b) = self.adversary(dcode, offset, false);
+                let (moved_value, moved_length) = self.then(a, b, previous);
+                (
+                    0.5 * (flipped_value + moved_value),
+                    0.5 * (flipped_length + moved_length),
+                )
+            }
+            Model::Competent { rest } => {
+                let flip = self.digit(dcode, offset) != rest;
+                let (a, b) = self.adversary(dcode, offset, flip);
+                self.then(a, b, previous)
+            }
+        }
+    }
+}
+
+/// One DP layer of one policy: success probability and `E[T 1{success}]` per state.
+struct Layer {
+    value: Vec<f64>,
+    length: Vec<f64>,
+}
+
+impl Layer {
+    fn zeros(states: usize) -> Self {
+        Layer {
+            value: vec![0.0; states],
+            length: vec![0.0; states],
+        }
+    }
+}
+
+/// The exact values at one limit.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct ExactValues {
+    optimum: f64,
+    optimum_length: Option<f64>,
+    greedy: f64,
+    greedy_length: Option<f64>,
+}
+
+/// Runs the DP to the largest of `horizons`; returns the values at each of `horizons` and,
+/// with `keep_policy`, the optimal decisions of every layer (bit set: FLIP).
+fn solve(board: &Board, horizons: &[u32], keep_policy: bool) -> (Vec<ExactValues>, Vec<Vec<u64>>) {
+    let states = board.states() as usize;
+    let last = horizons.iter().copied().max().unwrap_or(0);
+    let mut previous = Layer::zeros(states);
+    let mut current = Layer::zeros(states);
+    let mut greedy_previous = Layer::zeros(states);
+    let mut greedy_current = Layer::zeros(states);
+    let mut decisions = vec![0u64; states.div_ceil(64)];
+    let mut policy = Vec::new();
+    let mut at = vec![None; horizons.len()];
+    let starts = (board.offsets * (board.digits - 1)) as f64;
+    for t in 1..=last {
+        let sums: Vec<[f64; 4]> = current
+            .value
+            .par_chunks_mut(CHUNK)
+            .zip(current.length.par_chunks_mut(CHUNK))
+            .zip(greedy_current.value.par_chunks_mut(CHUNK))
+            .zip(greedy_current.length.par_chunks_mut(CHUNK))
+            .zip(decisions.par_chunks_mut(CHUNK / 64))
+            .enumerate()
+            .map(|(chunk, ((((value, length), greedy_value), greedy_length), bits))| {
+                let mut sum = [0.0; 4];
+                bits.fill(0);
+                let first = chunk * CHUNK;
+                for local in 0..value.len() {
+                    let state = (first + local) as u64;
+                    let (offset, dcode) = (state / board.digits, state % board.digits);
+                    if dcode == 0 {
+                        // The goal: episodes end there, so no step starts from it.
+                        value[local] = 0.0;
+                        length[local] = 0.0;
+                        greedy_value[local] = 0.0;
+                        greedy_length[local] = 0.0;
+                        continue;
+                    }
+                    let greedy_flip = dcode % board.values != 0;
+                    let flipped = board.action_value(dcode, offset, true, &previous);
+                    let moved = board.action_value(dcode, offset, false, &previous);
+                    let flip = if flipped.0 > moved.0 + TIE {
+                        true
+                    } else if moved.0 > flipped.0 + TIE {
+                        false
+                    } else if flipped.1 < moved.1 - TIE {
+                        true
+                    } else if moved.1 < flipped.1 - TIE {
+                        false
+                    } else {
+                        greedy_flip
+                    };
+                    let best = if flip { flipped } else { moved };
+                    value[local] = best.0;
+                    length[local] = best.1;
+                    if flip {
+                        bits[local / 64] |= 1 << (local % 64);
+                    }
+                    let greedy =
+                        board.action_value(dcode, offset, greedy_flip, &greedy_previous);
+                    greedy_value[local] = greedy.0;
+                    greedy_length[local] = greedy.1;
+                    sum[0] += best.0;
+                    sum[1] += best.1;
+                    sum[2] += greedy.0;
+                    sum[3] += greedy.1;
+                }
+                sum
+            })
+            .collect();
+        if keep_policy {
+            policy.push(decisions.clone());
+        }
+        let mut total = [0.0; 4];
+        for sum in &sums {
+            for (total, part) in total.iter_mut().zip(sum) {
+                *total += part;
+            }
+        }
+        for (slot, &horizon) in at.iter_mut().zip(horizons) {
+            if horizon == t {
+                let length = |value: f64, length: f64| (value > 0.0).then(|| length / value);
+                *slot = Some(ExactValues {
+                    optimum: total[0] / starts,
+                    optimum_length: length(total[0], total[1]),
+                    greedy: total[2] / starts,
+                    greedy_length: length(total[2], total[3]),
+                });
+            }
+        }
+        std::mem::swap(&mut previous, &mut current);
+        std::mem::swap(&mut greedy_previous, &mut greedy_current);
+    }
+    let values = at
+        .into_iter()
+        .map(|slot| slot.expect("every horizon is at most the last layer"))
+        .collect();
+    (values, policy)
+}
+
+/// A DigitFlip board and adversary the tool can evaluate, with the limits asked for.
+struct Checked {
+    config: DigitFlipConfig,
+    model: Model,
+    limits: Vec<u32>,
+}
+
+fn model(adversary: AdversaryKind, anti_goal: AntiGoal, r: u32) -> Model {
+    let values = r as u64 + 1;
+    match adversary {
+        AdversaryKind::None => Model::None,
+        AdversaryKind::Random => Model::Random,
+        AdversaryKind::Competent => Model::Competent {
+            // The anti-goal digit `g + 1` (or `g + ceil(V / 2)`) is `d = -1` (`-ceil(V / 2)`).
+            rest: match anti_goal {
+                AntiGoal::Farthest => values - 1,
+                AntiGoal::Halfway => values - values.div_ceil(2),
+            },
+        },
+        AdversaryKind::Policy => unreachable!("policy adversaries are refused by check"),
+    }
+}
+
+fn check(request: &Request) -> Result<Checked> {
+    let (n, r) = match registry::parse(&request.env)? {
+        EnvId::DigitFlip { n, r } => (n, r),
+        _ => {
+            return Err(Error::env_id(
+                &request.env,
+                "`igoal ceiling` evaluates DigitFlip only (digitflip:N,R or easy, medium, \
+                 hard); other envs have no exact ceiling here",
+            ));
+        }
+    };
+    let kind = match &request.adversary {
+        Adversary::None => AdversaryKind::None,
+        Adversary::Random => AdversaryKind::Random,
+        Adversary::Competent => AdversaryKind::Competent,
+        other => {
+            return Err(Error::parameter(
+                "ceiling adversary",
+                format!(
+                    "`{other}` cannot be evaluated: the ceiling is computed against the \
+                     scripted adversaries none, random and competent only (snapshot and pool \
+                     adversaries are not implemented)"
+                ),
+            ));
+        }
+    };
+    let mut config = DigitFlipConfig::new(n, r);
+    config.adversary = kind;
+    config.anti_goal = request.anti_goal;
+    config
+        .validate()
+        .map_err(|error| Error::env_id(&request.env, error.to_string()))?;
+    let default = DigitFlipConfig::default_max_steps(n, r);
+    let limits = match &request.limits {
+        Limits::Default => vec![default],
+        Limits::Steps(steps) => steps.clone(),
+        Limits::Multipliers(multipliers) => multipliers
+            .iter()
+            .map(|&multiplier| {
+                if !(multiplier.is_finite() && multiplier > 0.0) {
+                    return Err(Error::parameter(
+                        "ceiling limit multiplier",
+                        format!("{multiplier} is not a positive number; use e.g. 1.5"),
+                    ));
+                }
+                let steps = (multiplier * default as f64).ceil();
+                if steps > u32::MAX as f64 {
+                    return Err(Error::parameter(
+                        "ceiling limit multiplier",
+                        format!("{multiplier} x {default} steps does not fit a step limit"),
+                    ));
+                }
+                Ok(steps as u32)
+            })
+            .collect::<Result<_>>()?,
+    };
+    if limits.is_empty() {
+        return Err(Error::parameter(
+            "ceiling max_steps",
+            "no step limit given; name at least one",
+        ));
+    }
+    if limits.contains(&0) {
+        return Err(Error::parameter(
+            "ceiling max_steps",
+            "a step limit of 0 truncates every episode before it starts; use >= 1",
+        ));
+    }
+    if request.method != MethodChoice::Exact && request.episodes == 0 {
+        return Err(Error::parameter(
+            "ceiling episodes",
+            "0 Monte Carlo episodes estimate nothing; use >= 1",
+        ));
+    }
+    Ok(Checked {
+        model: model(kind, request.anti_goal, r),
+        config,
+        limits,
+    })
+}
+
+/// The ceilings a request asks for, one per step limit, in the order given.
+pub fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
+    let checked = check(request)?;
+    let config = &checked.config;
+    let board = Board::new(config.n, config.r, checked.model);
+    let states = board.as_ref().map_or(u64::MAX, Board::states);
+    let exact = match request.method {
+        MethodChoice::Auto => states <= MAX_EXACT_STATES,
+        MethodChoice::Exact if states <= MAX_EXACT_STATES => true,
+        MethodChoice::Exact => {
+            return Err(Error::parameter(
+                "ceiling method",
+                format!(
+                    "{} has {} DP states per layer against `{}`, above the exact bound {}; \
+                     use --method auto or monte-carlo",
+                    config.id(),
+                    if states == u64::MAX {
+                        "more than 2^64".to_string()
+                    } else {
+                        states.to_string()
+                    },
+                    request.adversary,
+                    MAX_EXACT_STATES
+                ),
+            ));
+        }
+        MethodChoice::MonteCarlo => false,
+    };
+    let default = DigitFlipConfig::default_max_steps(config.n, config.r);
+    let base = |max_steps: u32| Ceiling {
+        env: config.id(),
+        adversary: request.adversary.to_string(),
+        anti_goal: (config.adversary == AdversaryKind::Competent)
+            .then(|| config.anti_goal.name().to_string()),
+        max_steps,
+        default_max_steps: default,
+        multiplier: max_steps as f64 / default as f64,
+        method: if exact {
+            Method::Exact
+        } else {
+            Method::MonteCarlo
+        },
+        states,
+        optimum: None,
+        optimum_mean_length: None,
+        greedy: 0.0,
+        greedy_mean_length: None,
+        greedy_ci95: None,
+        estimate: None,
+    };
+    if exact {
+        let board = board.expect("within the exact bound");
+        let (values, _) = solve(&board, &checked.limits, false);
+        Ok(checked
+            .limits
+            .iter()
+            .zip(values)
+            .map(|(&max_steps, values)| Ceiling {
+                optimum: Some(values.optimum),
+                optimum_mean_length: values.optimum_length,
+                greedy: values.greedy,
+                greedy_mean_length: values.greedy_length,
+                ..base(max_steps)
+            })
+            .collect())
+    } else {
+        checked
+            .limits
+            .iter()
+            .map(|&max_steps| {
+                let estimate = greedy_monte_carlo(config, max_steps, request.episodes, request.seed)?;
+                Ok(Ceiling {
+                    greedy: estimate.rate(),
+                    greedy_mean_length: estimate.mean_length(),
+                    greedy_ci95: Some(estimate.wilson(Z95)),
+                    estimate: Some(estimate),
+                    ..base(max_steps)
+                })
+            })
+            .collect()
+    }
+}
+
+/// Steps igoal's DigitFlip batch (`config`'s board and adversary, limit `max_steps`) with
+/// `act(states, goals, steps_taken, actions)` for the first episode of each of `episodes`
+/// envs (batches of up to 65,536 envs, batch `b` reset with seed `seed + b`), and counts
+/// successes as the env reports them (`terminated`).
+pub fn monte_carlo(
+    config: &DigitFlipConfig,
+    max_steps: u32,
+    episodes: u64,
+    seed: u64,
+    mut act: impl FnMut(&[u8], &[u8], u32, &mut [u32]),
+) -> Result<Estimate> {
+    let mut config = config.clone();
+    config.max_steps = Some(max_steps);
+    config.validate()?;
+    let n = config.n;
+    let mut estimate = Estimate {
+        episodes: 0,
+        successes: 0,
+        success_steps: 0,
+    };
+    let mut batch = 0u64;
+    while estimate.episodes < episodes {
+        let num_envs = (episodes - estimate.episodes).min(MC_BATCH) as usize;
+        let mut env = DigitFlip::new(config.clone(), num_envs)?;
+        env.reset(seed.wrapping_add(batch));
+        let mut states = vec![0u8; num_envs * (n + 2)];
+        let mut goals = vec![0u8; num_envs * n];
+        let mut actions = vec![0u32; num_envs];
+        let mut done = vec![false; num_envs];
+        let mut left = num_envs;
+        for step in 1..=max_steps {
+            env.write_states(&mut states);
+            env.write_goals(&mut goals);
+            act(&states, &goals, step - 1, &mut actions);
+            env.step(&actions)?;
+            let (terminated, truncated) = (env.terminated(), env.truncated());
+            for index in 0..num_envs {
+                if !done[index] && (terminated[index] || truncated[index]) {
+                    done[index] = true;
+                    left -= 1;
+                    if terminated[index] {
+                        estimate.successes += 1;
+                        estimate.success_steps += step as u64;
+                    }
+                }
+            }
+            if left == 0 {
+                break;
+            }
+        }
+        if left != 0 {
+            return Err(Error::Message(format!(
+                "{}: {left} episodes neither ended nor were truncated after {max_steps} steps",
+                config.id()
+            )));
+        }
+        estimate.episodes += num_envs as u64;
+        batch += 1;
+    }
+    Ok(estimate)
+}
+
+/// The greedy solver's success in igoal's env, by [`monte_carlo`].
+pub fn greedy_monte_carlo(
+    config: &DigitFlipConfig,
+    max_steps: u32,
+    episodes: u64,
+    seed: u64,
+) -> Result<Estimate> {
+    let greedy = ScriptedOptimal {
+        n: config.n,
+        state_len: config.n + 2,
+    };
+    monte_carlo(config, max_steps, episodes, seed, |states, goals, _, actions| {
+        greedy.act_rows(states, goals, actions)
+    })
+}
+
+/// The DP's optimal policy for one board, adversary and step limit, to act in the env.
+#[derive(Clone, Debug)]
+pub struct ExactPolicy {
+    board: Board,
+    max_steps: u32,
+    /// Layer `t - 1`: the decisions with `t` steps left (bit set: FLIP).
+    decisions: Vec<Vec<u64>>,
+    /// The exact optimum under the reset distribution.
+    pub optimum: f64,
+    /// The greedy solver's exact value.
+    pub greedy: f64,
+}
+
+impl ExactPolicy {
+    /// Solves `config` (its board, adversary, anti-goal and step limit) and keeps every
+    /// layer's decisions; at most [`MAX_POLICY_DECISIONS`] of them.
+    pub fn new(config: &DigitFlipConfig) -> Result<Self> {
+        config.validate()?;
+        if config.adversary == AdversaryKind::Policy {
+            return Err(Error::parameter(
+                "ceiling adversary",
+                "a policy adversary cannot be evaluated; use none, random or competent",
+            ));
+        }
+        let max_steps = config.max_steps();
+        let board = Board::new(config.n, config.r, model(config.adversary, config.anti_goal, config.r))
+            .filter(|board| {
+                board
+                    .states()
+                    .checked_mul(max_steps as u64)
+                    .is_some_and(|decisions| decisions <= MAX_POLICY_DECISIONS)
+            })
+            .ok_or_else(|| {
+                Error::parameter(
+                    "ceiling policy",
+                    format!(
+                        "{} with {max_steps} steps has more than {MAX_POLICY_DECISIONS} decisions to keep",
+                        config.id()
+                    ),
+                )
+            })?;
+        let (values, decisions) = solve(&board, &[max_steps], true);
+        Ok(ExactPolicy {
+            board,
+            max_steps,
+            decisions,
+            optimum: values[0].optimum,
+            greedy: values[0].greedy,
+        })
+    }
+
+    /// The optimal action (0 = FLIP, 1 = MOVE) from digits, cursors and goal with
+    /// `steps_taken` steps of the episode already taken.
+    pub fn action(
+        &self,
+        digits: &[u8],
+        cursor: usize,
+        adversary_cursor: usize,
+        goal: &[u8],
+        steps_taken: u32,
+    ) -> u32 {
+        let board = &self.board;
+        let n = board.n;
+        let values = board.values;
+        let mut dcode = 0;
+        for i in (0..n).rev() {
+            let position = (cursor + i) % n;
+            let difference = (goal[position] as u64 + values - digits[position] as u64) % values;
+            dcode = dcode * values + difference;
+        }
+        let offset = if board.offsets == 1 {
+            0
+        } else {
+            ((adversary_cursor + n - cursor) % n) as u64
+        };
+        let state = (offset * board.digits + dcode) as usize;
+        let left = self.max_steps.saturating_sub(steps_taken).max(1);
+        let bits = &self.decisions[left as usize - 1];
+        if bits[state / 64] >> (state % 64) & 1 == 1 { 0 } else { 1 }
+    }
+
+    /// One action per (state row, goal row) pair of DigitFlip's compact rows
+    /// (`[v_0..v_{n-1}, p, q]`, `[g_0..g_{n-1}]`).
+    pub fn act_rows(&self, states: &[u8], goals: &[u8], steps_taken: u32, actions: &mut [u32]) {
+        let n = self.board.n;
+        for ((state, goal), action) in states
+            .chunks_exact(n + 2)
+            .zip(goals.chunks_exact(n))
+            .zip(actions.iter_mut())
+        {
+            *action = self.action(
+                &state[..n],
+                state[n] as usize,
+                state[n + 1] as usize,
+                goal,
+                steps_taken,
+            );
+        }
+    }
+}
