@@ -249,7 +249,11 @@ impl Board {
     fn agent(&self, dcode: u64, offset: u64, flip: bool) -> (u64, u64) {
         let first = dcode % self.values;
         if flip {
-            let lowered = if first == 0 { self.values - 1 } else { first - 1 };
+            let lowered = if first == 0 {
+                self.values - 1
+            } else {
+                first - 1
+            };
             (dcode - first + lowered, offset)
         } else {
             // The cursor moves on: every relative position shifts down by one.
@@ -276,7 +280,11 @@ impl Board {
         if flip {
             let power = self.power[offset as usize];
             let digit = (dcode / power) % self.values;
-            let lowered = if digit == 0 { self.values - 1 } else { digit - 1 };
+            let lowered = if digit == 0 {
+                self.values - 1
+            } else {
+                digit - 1
+            };
             (dcode - digit * power + lowered * power, offset)
         } else {
             let moved = offset + 1;
@@ -370,52 +378,54 @@ fn solve(board: &Board, horizons: &[u32], keep_policy: bool) -> (Vec<ExactValues
             .zip(greedy_current.length.par_chunks_mut(CHUNK))
             .zip(decisions.par_chunks_mut(CHUNK / 64))
             .enumerate()
-            .map(|(chunk, ((((value, length), greedy_value), greedy_length), bits))| {
-                let mut sum = [0.0; 4];
-                bits.fill(0);
-                let first = chunk * CHUNK;
-                for local in 0..value.len() {
-                    let state = (first + local) as u64;
-                    let (offset, dcode) = (state / board.digits, state % board.digits);
-                    if dcode == 0 {
-                        // The goal: episodes end there, so no step starts from it.
-                        value[local] = 0.0;
-                        length[local] = 0.0;
-                        greedy_value[local] = 0.0;
-                        greedy_length[local] = 0.0;
-                        continue;
+            .map(
+                |(chunk, ((((value, length), greedy_value), greedy_length), bits))| {
+                    let mut sum = [0.0; 4];
+                    bits.fill(0);
+                    let first = chunk * CHUNK;
+                    for local in 0..value.len() {
+                        let state = (first + local) as u64;
+                        let (offset, dcode) = (state / board.digits, state % board.digits);
+                        if dcode == 0 {
+                            // The goal: episodes end there, so no step starts from it.
+                            value[local] = 0.0;
+                            length[local] = 0.0;
+                            greedy_value[local] = 0.0;
+                            greedy_length[local] = 0.0;
+                            continue;
+                        }
+                        let greedy_flip = dcode % board.values != 0;
+                        let flipped = board.action_value(dcode, offset, true, &previous);
+                        let moved = board.action_value(dcode, offset, false, &previous);
+                        let flip = if flipped.0 > moved.0 + TIE {
+                            true
+                        } else if moved.0 > flipped.0 + TIE {
+                            false
+                        } else if flipped.1 < moved.1 - TIE {
+                            true
+                        } else if moved.1 < flipped.1 - TIE {
+                            false
+                        } else {
+                            greedy_flip
+                        };
+                        let best = if flip { flipped } else { moved };
+                        value[local] = best.0;
+                        length[local] = best.1;
+                        if flip {
+                            bits[local / 64] |= 1 << (local % 64);
+                        }
+                        let greedy =
+                            board.action_value(dcode, offset, greedy_flip, &greedy_previous);
+                        greedy_value[local] = greedy.0;
+                        greedy_length[local] = greedy.1;
+                        sum[0] += best.0;
+                        sum[1] += best.1;
+                        sum[2] += greedy.0;
+                        sum[3] += greedy.1;
                     }
-                    let greedy_flip = dcode % board.values != 0;
-                    let flipped = board.action_value(dcode, offset, true, &previous);
-                    let moved = board.action_value(dcode, offset, false, &previous);
-                    let flip = if flipped.0 > moved.0 + TIE {
-                        true
-                    } else if moved.0 > flipped.0 + TIE {
-                        false
-                    } else if flipped.1 < moved.1 - TIE {
-                        true
-                    } else if moved.1 < flipped.1 - TIE {
-                        false
-                    } else {
-                        greedy_flip
-                    };
-                    let best = if flip { flipped } else { moved };
-                    value[local] = best.0;
-                    length[local] = best.1;
-                    if flip {
-                        bits[local / 64] |= 1 << (local % 64);
-                    }
-                    let greedy =
-                        board.action_value(dcode, offset, greedy_flip, &greedy_previous);
-                    greedy_value[local] = greedy.0;
-                    greedy_length[local] = greedy.1;
-                    sum[0] += best.0;
-                    sum[1] += best.1;
-                    sum[2] += greedy.0;
-                    sum[3] += greedy.1;
-                }
-                sum
-            })
+                    sum
+                },
+            )
             .collect();
         if keep_policy {
             policy.push(decisions.clone());
@@ -621,7 +631,8 @@ pub fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
             .limits
             .iter()
             .map(|&max_steps| {
-                let estimate = greedy_monte_carlo(config, max_steps, request.episodes, request.seed)?;
+                let estimate =
+                    greedy_monte_carlo(config, max_steps, request.episodes, request.seed)?;
                 Ok(Ceiling {
                     greedy: estimate.rate(),
                     greedy_mean_length: estimate.mean_length(),
@@ -707,9 +718,13 @@ pub fn greedy_monte_carlo(
         n: config.n,
         state_len: config.n + 2,
     };
-    monte_carlo(config, max_steps, episodes, seed, |states, goals, _, actions| {
-        greedy.act_rows(states, goals, actions)
-    })
+    monte_carlo(
+        config,
+        max_steps,
+        episodes,
+        seed,
+        |states, goals, _, actions| greedy.act_rows(states, goals, actions),
+    )
 }
 
 /// The DP's optimal policy for one board, adversary and step limit, to act in the env.
@@ -790,7 +805,11 @@ impl ExactPolicy {
         let state = (offset * board.digits + dcode) as usize;
         let left = self.max_steps.saturating_sub(steps_taken).max(1);
         let bits = &self.decisions[left as usize - 1];
-        if bits[state / 64] >> (state % 64) & 1 == 1 { 0 } else { 1 }
+        if bits[state / 64] >> (state % 64) & 1 == 1 {
+            0
+        } else {
+            1
+        }
     }
 
     /// One action per (state row, goal row) pair of DigitFlip's compact rows

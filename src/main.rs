@@ -227,10 +227,7 @@ fn ceiling(args: &CeilingArgs) -> igoal::Result<()> {
             igoal::ceiling::MAX_EXACT_STATES
         ),
     };
-    println!(
-        "{} against {against}: {method}",
-        first.env
-    );
+    println!("{} against {against}: {method}", first.env);
     let length = |length: Option<f64>| length.map_or("-".to_string(), |l| format!("{l:.2}"));
     println!(
         "{:>9} {:>9} {:>9} {:>9} {:>9} {:>9}  method",
