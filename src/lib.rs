@@ -19,7 +19,8 @@
 //!   resumable SQLite store. Without the feature `sweep` (no SQLite) only sweep files are
 //!   parsed into trials: what the Python door needs to run them on Ray.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
-//! - [`names`]: the one spelling of every config enum's names (CLI, TOML, errors).
+//! - [`config_enum`]: `config_enum!` and `ConfigName`, the one spelling of every config
+//!   enum's names (CLI, TOML, errors).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
 
@@ -31,7 +32,7 @@ pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod inspect;
-pub mod names;
+pub mod config_enum;
 pub mod nn;
 #[cfg(feature = "python")]
 pub mod physics;

@@ -9,7 +9,7 @@ use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{Adversary, AdversaryKind, AntiGoal};
 use igoal::experiment::{self, Experiment, RunConfig};
-use igoal::names::ConfigName;
+use igoal::config_enum::ConfigName;
 
 #[derive(Parser)]
 #[command(

@@ -15,7 +15,7 @@ use igoal::env::{
     Encoding, MirroredBatch,
 };
 use igoal::experiment::{self, Experiment, RunConfig};
-use igoal::names::ConfigName;
+use igoal::config_enum::ConfigName;
 use igoal::nn::{InferenceWorkspace, Mlp};
 
 fn temp_dir(name: &str) -> PathBuf {

@@ -4,7 +4,7 @@
 use igoal::algo::{Algo, DqnConfig};
 use igoal::env::Adversary;
 use igoal::experiment::{self, RunConfig};
-use igoal::names::ConfigName;
+use igoal::config_enum::ConfigName;
 use igoal::nn;
 
 fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {

@@ -6,7 +6,7 @@ use proptest::prelude::*;
 use igoal::algo::{Algo, IgoalMode, LossKind, TargetUpdate};
 use igoal::env::{Adversary, AntiGoal, Encoding};
 use igoal::experiment::{self, RunConfig};
-use igoal::names::ConfigName;
+use igoal::config_enum::ConfigName;
 use igoal::replay::{GoalStrategy, MixIn, Ramp};
 
 /// One random config on a tiny budget (the knobs a sweep turns).

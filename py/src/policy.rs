@@ -12,7 +12,7 @@ use igoal::algo::FrozenPolicy;
 use igoal::algo::policy::{PolicyMeta, load_policy as load_snapshot};
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
 use igoal::env::{BatchEnv, Encoding, RowCodec};
-use igoal::names::ConfigName;
+use igoal::config_enum::ConfigName;
 use igoal::nn::{Mlp, argmax_rows};
 use numpy::prelude::*;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2};

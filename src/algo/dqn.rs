@@ -20,7 +20,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,

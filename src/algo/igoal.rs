@@ -26,7 +26,7 @@ use super::{Algo, EvalPoint};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::BatchEnv;
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::nn::Mlp;
 use crate::rng::StreamKey;
 

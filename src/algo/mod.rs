@@ -30,7 +30,7 @@ pub use trainer::{
 };
 
 use crate::error::Error;
-use crate::names::{ConfigName, config_enum, not_one_of};
+use crate::config_enum::{ConfigName, config_enum, not_one_of};
 
 config_enum! {
     /// The relabelling algorithm of a run.

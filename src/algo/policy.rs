@@ -31,7 +31,7 @@ use crate::env::{
     Adversary, AdversaryPolicy, BatchEnv, Encoding, EnvSpec, MirroredBatch, RowElement,
 };
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::config_enum::ConfigName;
 use crate::nn::{InferenceWorkspace, Mlp, SnapshotMeta, argmax_rows};
 use crate::rng::{StreamKey, uniform_below};
 

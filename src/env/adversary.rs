@@ -14,7 +14,7 @@ use std::str::FromStr;
 
 use super::{RowCodec, RowElement};
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 
 config_enum! {
     /// Which adversary acts after the agent.

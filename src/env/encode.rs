@@ -3,7 +3,7 @@
 //! Encoders write straight into the learner's `f32` batch buffer, one `[observation | goal]`
 //! row per sample, with no intermediate allocation.
 
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 
 config_enum! {
     /// How compact rows are turned into network inputs.

@@ -23,7 +23,7 @@ use faer::{Accum, MatMut, MatRef, Par};
 
 use super::NnError;
 use super::rng::SplitMix64;
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 
 /// How initial weights are drawn. Both are uniform; they differ in the bound.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]

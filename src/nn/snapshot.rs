@@ -37,7 +37,7 @@ use std::path::Path;
 use safetensors::tensor::{Dtype, Metadata, SafeTensorError, SafeTensors, TensorInfo};
 
 use super::{Head, Mlp, NnError};
-use crate::names::ConfigName;
+use crate::config_enum::ConfigName;
 use strum::VariantNames;
 
 const FORMAT: &str = "igoal.nn.mlp";

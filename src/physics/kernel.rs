@@ -14,7 +14,7 @@ use pyo3::types::{PyDict, PyTuple};
 use super::{Backend, DV, NQ, NUM_ACTIONS, NV, SUBSTEPS, python};
 use crate::env::parallel::CHUNK_ENVS;
 use crate::error::{Error, Result};
-use crate::names::ConfigName;
+use crate::config_enum::ConfigName;
 
 /// How to build a kernel: which backend, from which module and venv, with which options.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

@@ -27,7 +27,7 @@ mod raw_loop;
 pub use kernel::{Attached, KernelConfig, PhysicsKernel, StateArrays};
 pub use raw_loop::RawKernelLoop;
 
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 
 /// Positions per env in `qpos` (player x, y, then five spheres' x, y).
 pub const NQ: usize = 12;

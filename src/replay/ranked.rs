@@ -34,7 +34,7 @@ use super::buffer::{ReplayBuffer, SampledTransitions};
 use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
 use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::rng::Stream;
 
 /// The mix-in probability `mu(t)` of Algorithm 1: how often a pick is uniform instead of

@@ -19,7 +19,7 @@ use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
 use super::ranked::{MixIn, PairScorer};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::rng::Stream;
 
 config_enum! {

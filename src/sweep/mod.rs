@@ -61,7 +61,7 @@ pub use store::{
 use crate::env::parallel::rayon_pool;
 use crate::error::{Error, Result};
 use crate::experiment::{self, RunSummary, metric_values};
-use crate::names::ConfigName;
+use crate::config_enum::ConfigName;
 
 /// The lock file inside a sweep's output folder.
 pub const LOCK_FILE: &str = "sweep.lock";
