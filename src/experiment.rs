@@ -345,39 +345,12 @@ impl RunConfig {
     }
 }
 
-/// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
-/// run configs, and experiments (with `[[variants]]`: `eher-easy`, `eher-hard`,
-/// `mixin-medium`, `igoal-easy`, `igoal-competent` (with `[held_out]` agents),
-/// `igoal-control`, and on CLEVR-Play `clevr-her`, `clevr-igoal`, `clevr-language` (its
-/// `[held_out]` stage trains the low level its variants' `low_level = "@held-out"` names)).
-pub const PRESETS: &[(&str, &str)] = &[
-    ("her-easy", include_str!("../presets/her-easy.toml")),
-    ("her-easy-4-2", include_str!("../presets/her-easy-4-2.toml")),
-    ("her-hard", include_str!("../presets/her-hard.toml")),
-    (
-        "her-bitflip-50",
-        include_str!("../presets/her-bitflip-50.toml"),
-    ),
-    ("throughput", include_str!("../presets/throughput.toml")),
-    ("eher-easy", include_str!("../presets/eher-easy.toml")),
-    ("eher-hard", include_str!("../presets/eher-hard.toml")),
-    ("mixin-medium", include_str!("../presets/mixin-medium.toml")),
-    ("igoal-easy", include_str!("../presets/igoal-easy.toml")),
-    (
-        "igoal-competent",
-        include_str!("../presets/igoal-competent.toml"),
-    ),
-    (
-        "igoal-control",
-        include_str!("../presets/igoal-control.toml"),
-    ),
-    ("clevr-her", include_str!("../presets/clevr-her.toml")),
-    ("clevr-igoal", include_str!("../presets/clevr-igoal.toml")),
-    (
-        "clevr-language",
-        include_str!("../presets/clevr-language.toml"),
-    ),
-];
+// Named presets, one TOML file each in `presets/`, embedded so the binary runs anywhere:
+// run configs, and experiments (with `[[variants]]`, and optionally a `[held_out]` stage).
+// `build.rs` generates `PRESETS` (name, text), `PRESET_ABOUT` (name, description: the first
+// sentence of the file's leading comment) and the `--preset` help texts from the folder
+// (`src/preset_files.rs`), so a new preset is a new file and nothing else.
+include!(concat!(env!("OUT_DIR"), "/presets.rs"));
 
 fn preset_text(name: &str) -> Result<&'static str> {
     PRESETS

@@ -21,6 +21,7 @@
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //! - [`config_enum`]: `config_enum!` and `ConfigName`, the one spelling of every config
 //!   enum's names (CLI, TOML, errors).
+//! - [`preset_files`]: `presets/*.toml` read into the embedded preset table (`build.rs`).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
 
@@ -36,6 +37,7 @@ pub mod config_enum;
 pub mod nn;
 #[cfg(feature = "python")]
 pub mod physics;
+pub mod preset_files;
 pub mod replay;
 pub mod report;
 pub mod reproduce;

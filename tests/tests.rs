@@ -22,6 +22,7 @@ mod igoal;
 mod language;
 mod learning;
 mod parallel;
+mod presets;
 mod relabel;
 mod report;
 mod robustness;
