@@ -21,6 +21,7 @@
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //! - [`config_enum`]: `config_enum!` and `ConfigName`, the one spelling of every config
 //!   enum's names (CLI, TOML, errors).
+//! - [`overrides`]: `igoal train --set dotted.key=value` over the run config.
 //! - [`preset_files`]: `presets/*.toml` read into the embedded preset table (`build.rs`).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
@@ -35,6 +36,7 @@ pub mod experiment;
 pub mod inspect;
 pub mod config_enum;
 pub mod nn;
+pub mod overrides;
 #[cfg(feature = "python")]
 pub mod physics;
 pub mod preset_files;

@@ -300,6 +300,13 @@ struct TrainArgs {
         long_help = experiment::PRESET_HELP
     )]
     preset: Option<String>,
+    /// Sets any run config key, dotted, to a TOML value (a bare word is a string); repeatable:
+    /// --set dqn.hidden=[64,64] --set dqn.relabel.mu=0.5 --set algo=her. Applied to every
+    /// variant after --config / --preset and before the flags here, so a flag wins over a
+    /// --set of the same key (and a later --set over an earlier one). An unknown key is
+    /// refused with the keys valid at its level.
+    #[arg(long = "set", value_name = "KEY=VALUE")]
+    set: Vec<String>,
     /// Env id, e.g. digitflip:5,3.
     #[arg(long)]
     env: Option<String>,
@@ -396,6 +403,28 @@ impl TrainArgs {
                 RunConfig::for_env(self.env.as_deref().unwrap_or(&RunConfig::default().env)),
             ),
         };
+        // --set first (each key checked on the base config, so an error names it once),
+        // then the flags.
+        let assignments = self
+            .set
+            .iter()
+            .map(|text| igoal::overrides::Assignment::parse(text))
+            .collect::<igoal::Result<Vec<_>>>()?;
+        let failed = std::cell::RefCell::new(None);
+        if !assignments.is_empty() {
+            igoal::overrides::apply(&experiment.base, &assignments)?;
+            experiment.edit(|config| {
+                match igoal::overrides::apply(config, &assignments) {
+                    Ok(set) => *config = set,
+                    Err(error) => {
+                        failed.borrow_mut().get_or_insert(error);
+                    }
+                }
+            });
+        }
+        if let Some(error) = failed.into_inner() {
+            return Err(error);
+        }
         experiment.edit(|config| {
             macro_rules! set {
                 ($field:expr, $value:expr) => {

@@ -21,6 +21,7 @@ mod igoal;
 #[cfg(feature = "python")]
 mod language;
 mod learning;
+mod overrides;
 mod parallel;
 mod presets;
 mod relabel;

@@ -470,16 +470,7 @@ fn set_key(config: &RunConfig, key: &str, value: toml::Value) -> Result<RunConfi
     if parts.iter().any(|part| part.is_empty()) {
         return Err("a dotted key has an empty part".into());
     }
-    let mut nested = value;
-    for part in parts.iter().rev() {
-        let mut table = toml::Table::new();
-        table.insert((*part).to_string(), nested);
-        nested = toml::Value::Table(table);
-    }
-    let toml::Value::Table(overrides) = nested else {
-        unreachable!("a key has at least one part")
-    };
-    experiment::merge_config(config, &overrides)
+    experiment::merge_config(config, &crate::overrides::dotted_table(key, value))
 }
 
 /// The grid's cartesian product (the keys in alphabetical order, the last fastest) times
