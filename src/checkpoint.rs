@@ -28,7 +28,7 @@
 
 use std::io::Write;
 use std::path::Path;
-use std::sync::atomic::{AtomicI32, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, AtomicUsize, Ordering};
 
 use crate::error::{Error, Result};
 
@@ -336,14 +336,20 @@ pub fn read(path: &Path, env_id: &str, config_hash: &str) -> Result<(Header, Vec
 }
 
 /// The signal that asked training to stop (0 while none has).
-static STOP: AtomicI32 = AtomicI32::new(0);
+static STOP: AtomicUsize = AtomicUsize::new(0);
+
+/// Whether a signal (not [`request_stop`]) has asked for a stop: the next one kills.
+static SIGNALLED: AtomicBool = AtomicBool::new(false);
+
+const SIGINT: usize = signal_hook::consts::SIGINT as usize;
+const SIGTERM: usize = signal_hook::consts::SIGTERM as usize;
 
 /// Whether a stop was asked for: the signal's name.
 pub fn stop_requested() -> Option<&'static str> {
     match STOP.load(Ordering::Relaxed) {
         0 => None,
-        libc::SIGINT => Some("SIGINT"),
-        libc::SIGTERM => Some("SIGTERM"),
+        SIGINT => Some("SIGINT"),
+        SIGTERM => Some("SIGTERM"),
         _ => Some("a stop request"),
     }
 }
@@ -351,28 +357,30 @@ pub fn stop_requested() -> Option<&'static str> {
 /// Asks every training loop in the process to checkpoint and stop (what the signal
 /// handler does; also for embedding code and tests).
 pub fn request_stop(signal: i32) {
-    STOP.store(signal, Ordering::Relaxed);
-}
-
-extern "C" fn on_signal(signal: libc::c_int) {
-    // Only an atomic store: async-signal-safe.
-    STOP.store(signal, Ordering::Relaxed);
+    STOP.store(signal as usize, Ordering::Relaxed);
 }
 
 /// Makes SIGINT and SIGTERM ask for a checkpoint and a stop instead of killing the process.
-/// A second signal after the first kills as usual, so a stuck run can still be stopped.
+/// A second signal after the first kills as usual (the default action), so a stuck run can
+/// still be stopped. Installs once per process; later calls do nothing.
 pub fn install_signal_handlers() {
     #[cfg(unix)]
-    for signal in [libc::SIGINT, libc::SIGTERM] {
-        // SAFETY: `on_signal` only stores to an atomic, which is async-signal-safe, and
-        // SA_RESETHAND restores the default action after the first delivery.
-        unsafe {
-            let mut action: libc::sigaction = std::mem::zeroed();
-            action.sa_sigaction = on_signal as *const () as libc::sighandler_t;
-            action.sa_flags = libc::SA_RESETHAND;
-            libc::sigemptyset(&mut action.sa_mask);
-            libc::sigaction(signal, &action, std::ptr::null_mut());
-        }
+    {
+        static INSTALL: std::sync::Once = std::sync::Once::new();
+        INSTALL.call_once(|| {
+            for signal in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+                // signal-hook runs a signal's actions in the order registered: the default
+                // action if a signal came before, then the two flags (atomic stores only).
+                let installed = signal_hook::flag::register_conditional_default(signal, &SIGNALLED)
+                    .and_then(|_| signal_hook::flag::register_usize(signal, &STOP, signal as usize))
+                    .and_then(|_| signal_hook::flag::register(signal, &SIGNALLED));
+                if let Err(error) = installed {
+                    // Without the handler a signal still kills; training just cannot
+                    // checkpoint on it.
+                    eprintln!("warning: no SIGINT/SIGTERM handler ({error}); a signal kills without a checkpoint");
+                }
+            }
+        });
     }
 }
 
