@@ -121,6 +121,17 @@ impl Stream {
         Stream { key, counter: 0 }
     }
 
+    /// SplitMix64 (Steele, Lea and Flood, 2014) seeded with `seed`: its state after n outputs
+    /// is `seed + n * GOLDEN` and its output the finaliser of the state, so it is the stream
+    /// keyed by `seed` from counter 1 (the reference C implementation's outputs; `nn` draws
+    /// its initial weights from it).
+    pub fn splitmix64(seed: u64) -> Self {
+        Stream {
+            key: StreamKey(seed),
+            counter: 1,
+        }
+    }
+
     /// Draws taken so far: with the key, all a checkpoint needs to continue the stream.
     pub fn counter(&self) -> u64 {
         self.counter
@@ -148,6 +159,12 @@ impl Stream {
     #[inline]
     pub fn next_f32(&mut self) -> f32 {
         (self.next_u64() >> 40) as f32 * (1.0 / (1u64 << 24) as f32)
+    }
+
+    /// Uniform in `[-bound, bound)`.
+    #[inline]
+    pub fn next_symmetric_f32(&mut self, bound: f32) -> f32 {
+        (2.0 * self.next_f32() - 1.0) * bound
     }
 }
 

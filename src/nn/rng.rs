@@ -50,6 +50,32 @@ mod tests {
         assert_eq!(generator.next_u64(), 3_203_168_211_198_807_973);
     }
 
+    /// The crate's `rng::Stream::splitmix64` gives this generator's outputs bit for bit
+    /// (the check before one of the two is removed).
+    #[test]
+    fn crate_stream_gives_the_same_outputs() {
+        for seed in [0, 1, 5, 7, 8, 1_234_567, u64::MAX, 0x9E37_79B9_7F4A_7C15] {
+            let mut ours = SplitMix64::new(seed);
+            let mut crate_stream = crate::rng::Stream::splitmix64(seed);
+            for index in 0..20_000 {
+                match index % 3 {
+                    0 => assert_eq!(ours.next_u64(), crate_stream.next_u64()),
+                    1 => assert_eq!(
+                        ours.next_unit_f32().to_bits(),
+                        crate_stream.next_f32().to_bits()
+                    ),
+                    _ => {
+                        let bound = 0.001 + index as f32 * 0.37;
+                        assert_eq!(
+                            ours.next_symmetric_f32(bound).to_bits(),
+                            crate_stream.next_symmetric_f32(bound).to_bits()
+                        )
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn unit_floats_stay_in_range() {
         let mut generator = SplitMix64::new(7);
