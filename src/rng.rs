@@ -173,6 +173,43 @@ mod tests {
     use super::*;
 
     #[test]
+    fn splitmix64_matches_the_reference_stream() {
+        // First outputs of the reference C implementation seeded with 1234567.
+        let mut generator = Stream::splitmix64(1_234_567);
+        assert_eq!(generator.next_u64(), 6_457_827_717_110_365_317);
+        assert_eq!(generator.next_u64(), 3_203_168_211_198_807_973);
+    }
+
+    #[test]
+    fn splitmix64_is_the_generator_nn_had() {
+        // Folds of 10000 alternating draws (u64, then the bits of a symmetric f32 with bound
+        // 0.125) of the former `nn::rng::SplitMix64`, computed from it before it was removed
+        // (the commit before this one checked the two bit for bit): initial weights are the
+        // same.
+        for (seed, expected) in [
+            (0, 2_231_588_405_393_347_600u64),
+            (42, 17_572_704_862_934_262_676),
+            (1_234_567, 13_675_157_095_633_276_245),
+        ] {
+            let mut generator = Stream::splitmix64(seed);
+            let mut fold = 0u64;
+            for index in 0..10_000 {
+                let value = if index % 2 == 0 {
+                    generator.next_u64()
+                } else {
+                    generator.next_symmetric_f32(0.125).to_bits() as u64
+                };
+                fold = fold.rotate_left(5) ^ value;
+            }
+            assert_eq!(fold, expected, "seed {seed}");
+        }
+        let mut generator = Stream::splitmix64(7);
+        for _ in 0..10_000 {
+            assert!((0.0..1.0).contains(&generator.next_f32()));
+        }
+    }
+
+    #[test]
     fn streams_are_distinct_and_uniformish() {
         let a = StreamKey::new(&[1, 2, 3]);
         let b = StreamKey::new(&[1, 2, 4]);

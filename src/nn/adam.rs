@@ -181,7 +181,7 @@ mod tests {
     #[test]
     fn adam_reduces_regression_loss() {
         let mut network = Mlp::new(&[2, 32, 32, 1], 3).unwrap();
-        let mut generator = super::super::rng::SplitMix64::new(8);
+        let mut generator = crate::rng::Stream::splitmix64(8);
         let batch = 64;
         let input: Vec<f32> = (0..batch * 2)
             .map(|_| generator.next_symmetric_f32(1.0))

@@ -184,7 +184,7 @@ mod tests {
     fn check_gradients_of(sizes: &[usize], loss: Loss, selected: bool, head: Head) {
         let batch = 7;
         let network = Mlp::with_head(sizes, 21, head).unwrap();
-        let mut generator = super::super::rng::SplitMix64::new(5);
+        let mut generator = crate::rng::Stream::splitmix64(5);
         let input: Vec<f32> = (0..batch * sizes[0])
             .map(|_| generator.next_symmetric_f32(2.0))
             .collect();

@@ -22,8 +22,8 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use super::NnError;
-use super::rng::SplitMix64;
 use crate::config_enum::{ConfigName, config_enum};
+use crate::rng::Stream;
 
 /// How initial weights are drawn. Both are uniform; they differ in the bound.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
@@ -155,7 +155,7 @@ impl Mlp {
         head: Head,
     ) -> Result<Self, NnError> {
         let mut network = Self::zeros(layer_sizes, head)?;
-        let mut generator = SplitMix64::new(seed);
+        let mut generator = Stream::splitmix64(seed);
         for layer in network.layers.clone() {
             let fan_in = layer.inputs as f32;
             let (weight_bound, bias_bound) = match initialization {
@@ -996,7 +996,7 @@ mod tests {
     use super::*;
 
     fn sample_input(rows: usize, columns: usize, seed: u64) -> Vec<f32> {
-        let mut generator = SplitMix64::new(seed);
+        let mut generator = Stream::splitmix64(seed);
         (0..rows * columns)
             .map(|_| generator.next_symmetric_f32(1.0))
             .collect()
@@ -1175,7 +1175,7 @@ mod tests {
     #[test]
     fn clip_to_global_norm_matches_clip_global_norm_bit_for_bit() {
         let network = Mlp::new(&[45, 64, 64, 2], 3).unwrap();
-        let mut generator = SplitMix64::new(8);
+        let mut generator = Stream::splitmix64(8);
         let mut base = Gradients::new(&network);
         for value in base.as_mut_slice() {
             *value = generator.next_symmetric_f32(1.0);

@@ -84,7 +84,6 @@ mod loss;
 mod mlp;
 #[cfg(test)]
 mod reference;
-mod rng;
 pub mod snapshot;
 
 use std::path::PathBuf;
