@@ -15,7 +15,7 @@
 //!
 //! ```
 //! use igoal::algo::Algo;
-//! use igoal::names::ConfigName;
+//! use igoal::config_enum::ConfigName;
 //!
 //! assert_eq!("cher-rnd".parse::<Algo>()?, Algo::CherRnd);
 //! assert_eq!(Algo::CherRnd.to_string(), "cher-rnd");
@@ -32,7 +32,7 @@ use crate::error::Error;
 /// PartialEq, Eq`, strum's `Display`, `FromStr`, `&'static str` and variant lists in the
 /// spelling `#[names = "lowercase" | "kebab-case" | ...]` (strum's `serialize_all`), and
 /// serde through `Display` / `FromStr`. `FromStr`'s error is [`ConfigName::unknown`], so
-/// the module must `use crate::names::ConfigName` and implement it (its `PARAMETER`).
+/// the module must `use crate::config_enum::ConfigName` and implement it (its `PARAMETER`).
 /// Further derives go after `#[names]`.
 macro_rules! config_enum {
     (

@@ -30,11 +30,11 @@ pub mod algo;
 pub mod atomic_file;
 pub mod bench;
 pub mod checkpoint;
+pub mod config_enum;
 pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod inspect;
-pub mod config_enum;
 pub mod nn;
 pub mod overrides;
 #[cfg(feature = "python")]

@@ -5,11 +5,11 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand};
 
 use igoal::algo::Algo;
+use igoal::config_enum::ConfigName;
 use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{Adversary, AdversaryKind, AntiGoal};
 use igoal::experiment::{self, Experiment, RunConfig};
-use igoal::config_enum::ConfigName;
 
 #[derive(Parser)]
 #[command(
@@ -413,14 +413,14 @@ impl TrainArgs {
         let failed = std::cell::RefCell::new(None);
         if !assignments.is_empty() {
             igoal::overrides::apply(&experiment.base, &assignments)?;
-            experiment.edit(|config| {
-                match igoal::overrides::apply(config, &assignments) {
+            experiment.edit(
+                |config| match igoal::overrides::apply(config, &assignments) {
                     Ok(set) => *config = set,
                     Err(error) => {
                         failed.borrow_mut().get_or_insert(error);
                     }
-                }
-            });
+                },
+            );
         }
         if let Some(error) = failed.into_inner() {
             return Err(error);

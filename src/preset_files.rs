@@ -35,7 +35,10 @@ pub fn scan(dir: &Path) -> Result<Vec<PresetFile>, String> {
         if path.extension().and_then(|ext| ext.to_str()) != Some("toml") {
             continue;
         }
-        let stem = path.file_stem().and_then(|stem| stem.to_str()).unwrap_or("");
+        let stem = path
+            .file_stem()
+            .and_then(|stem| stem.to_str())
+            .unwrap_or("");
         let valid = !stem.is_empty()
             && stem
                 .bytes()
@@ -112,7 +115,10 @@ pub fn generate(dir: &Path) -> Result<String, String> {
         )
     ));
     source.push_str("/// `igoal train --preset`'s long help: every preset and its description.\n");
-    source.push_str(&format!("pub const PRESET_HELP: &str = {:?};\n", help(&presets)));
+    source.push_str(&format!(
+        "pub const PRESET_HELP: &str = {:?};\n",
+        help(&presets)
+    ));
     Ok(source)
 }
 

@@ -8,6 +8,7 @@ use igoal::algo::{
     Algo, DqnConfig, Draw, FrozenPolicy, IgoalMode, IgoalTrainer, PolicyPool, PoolAdversary,
     TrainerConfig,
 };
+use igoal::config_enum::ConfigName;
 use igoal::env::digit_flip::{ScriptedOptimal, optimal_steps};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{
@@ -15,7 +16,6 @@ use igoal::env::{
     Encoding, MirroredBatch,
 };
 use igoal::experiment::{self, Experiment, RunConfig};
-use igoal::config_enum::ConfigName;
 use igoal::nn::{InferenceWorkspace, Mlp};
 
 fn temp_dir(name: &str) -> PathBuf {

@@ -2,9 +2,9 @@
 //! count, write their folder, and refuse bad configs.
 
 use igoal::algo::{Algo, DqnConfig};
+use igoal::config_enum::ConfigName;
 use igoal::env::Adversary;
 use igoal::experiment::{self, RunConfig};
-use igoal::config_enum::ConfigName;
 use igoal::nn;
 
 fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {

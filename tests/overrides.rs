@@ -32,10 +32,22 @@ fn values_are_toml_and_a_bare_word_is_a_string() {
         value("env=digitflip:5,3"),
         toml::Value::String("digitflip:5,3".into())
     );
-    assert_eq!(Assignment::parse(" dqn . hidden =[8]").unwrap().key, "dqn.hidden");
-    for bad in ["dqn.hidden", "=3", "dqn..hidden=3", "dqn.hidden=[64,", "x={a="] {
+    assert_eq!(
+        Assignment::parse(" dqn . hidden =[8]").unwrap().key,
+        "dqn.hidden"
+    );
+    for bad in [
+        "dqn.hidden",
+        "=3",
+        "dqn..hidden=3",
+        "dqn.hidden=[64,",
+        "x={a=",
+    ] {
         let error = Assignment::parse(bad).unwrap_err().to_string();
-        assert!(error.contains("--set") && error.contains(bad.trim()), "{bad}: {error}");
+        assert!(
+            error.contains("--set") && error.contains(bad.trim()),
+            "{bad}: {error}"
+        );
     }
 }
 
@@ -96,7 +108,10 @@ fn an_unknown_key_is_refused_naming_the_valid_ones() {
     );
     // A wrong type names what the key takes.
     let error = set(&base, &["seeds=many"]).unwrap_err().to_string();
-    assert!(error.contains("seeds=") && error.contains("many"), "{error}");
+    assert!(
+        error.contains("seeds=") && error.contains("many"),
+        "{error}"
+    );
 }
 
 fn temp_dir(name: &str) -> PathBuf {

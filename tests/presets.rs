@@ -33,9 +33,16 @@ fn the_embedded_presets_are_the_files_in_presets() {
         );
         // Every preset parses, and carries a description (the convention new files follow).
         Experiment::preset(name).unwrap_or_else(|error| panic!("{name}: {error}"));
-        let about = PRESET_ABOUT.iter().find(|(about, _)| about == name).unwrap().1;
+        let about = PRESET_ABOUT
+            .iter()
+            .find(|(about, _)| about == name)
+            .unwrap()
+            .1;
         assert_eq!(about, file.about, "{name}");
-        assert!(about.len() > 10 && about.ends_with('.'), "{name}: `{about}`");
+        assert!(
+            about.len() > 10 && about.ends_with('.'),
+            "{name}: `{about}`"
+        );
     }
     // The help and an unknown name's error list every file.
     for (name, about) in PRESET_ABOUT {
@@ -45,7 +52,9 @@ fn the_embedded_presets_are_the_files_in_presets() {
         );
         assert!(experiment::PRESET_SHORT_HELP.contains(name), "{name}");
     }
-    let error = Experiment::preset("no-such-preset").unwrap_err().to_string();
+    let error = Experiment::preset("no-such-preset")
+        .unwrap_err()
+        .to_string();
     for name in names {
         assert!(error.contains(name), "{name}: {error}");
     }
@@ -53,12 +62,16 @@ fn the_embedded_presets_are_the_files_in_presets() {
 
 #[test]
 fn a_description_is_the_first_sentence_of_the_leading_comment() {
-    let text = "# HER on a board: 6 seeds,\n# 40k steps. More detail\n# here.\nenv = \"x\"\n# later";
+    let text =
+        "# HER on a board: 6 seeds,\n# 40k steps. More detail\n# here.\nenv = \"x\"\n# later";
     assert_eq!(
         preset_files::description(text),
         "HER on a board: 6 seeds, 40k steps."
     );
-    assert_eq!(preset_files::description("# One line only\nseeds = 1"), "One line only");
+    assert_eq!(
+        preset_files::description("# One line only\nseeds = 1"),
+        "One line only"
+    );
     assert_eq!(preset_files::description("seeds = 1\n# not leading"), "");
 }
 

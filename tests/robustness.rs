@@ -4,9 +4,9 @@
 use proptest::prelude::*;
 
 use igoal::algo::{Algo, IgoalMode, LossKind, TargetUpdate};
+use igoal::config_enum::ConfigName;
 use igoal::env::{Adversary, AntiGoal, Encoding};
 use igoal::experiment::{self, RunConfig};
-use igoal::config_enum::ConfigName;
 use igoal::replay::{GoalStrategy, MixIn, Ramp};
 
 /// One random config on a tiny budget (the knobs a sweep turns).

@@ -18,9 +18,9 @@ use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
 
 use crate::checkpoint::{Decoder, Encoder};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::config_enum::{ConfigName, config_enum};
 use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,

@@ -24,9 +24,9 @@ use super::policy::{Draw, FrozenPolicy, PolicyPool, PoolAdversary};
 use super::trainer::{SeedRun, Trainer, TrainerConfig};
 use super::{Algo, EvalPoint};
 use crate::checkpoint::{Decoder, Encoder};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::env::BatchEnv;
 use crate::error::{Error, Result};
-use crate::config_enum::{ConfigName, config_enum};
 use crate::nn::Mlp;
 use crate::rng::StreamKey;
 

@@ -29,8 +29,8 @@ pub use trainer::{
     Checkpoints, SeedRun, Trainer, TrainerConfig, train, train_checkpointed, train_observed,
 };
 
-use crate::error::Error;
 use crate::config_enum::{ConfigName, config_enum, not_one_of};
+use crate::error::Error;
 
 config_enum! {
     /// The relabelling algorithm of a run.

@@ -26,12 +26,12 @@ use std::sync::{Arc, Mutex, MutexGuard};
 
 use super::Algo;
 use crate::checkpoint::{Decoder, Encoder};
+use crate::config_enum::ConfigName;
 use crate::env::registry;
 use crate::env::{
     Adversary, AdversaryPolicy, BatchEnv, Encoding, EnvSpec, MirroredBatch, RowElement,
 };
 use crate::error::{Error, Result};
-use crate::config_enum::ConfigName;
 use crate::nn::{InferenceWorkspace, Mlp, SnapshotMeta, argmax_rows};
 use crate::rng::{StreamKey, uniform_below};
 

@@ -13,8 +13,8 @@ use std::path::PathBuf;
 use std::str::FromStr;
 
 use super::{RowCodec, RowElement};
-use crate::error::{Error, Result};
 use crate::config_enum::{ConfigName, config_enum};
+use crate::error::{Error, Result};
 
 config_enum! {
     /// Which adversary acts after the agent.

@@ -85,8 +85,8 @@ use std::str::FromStr;
 
 use super::clevr_play::{NUM_OBJECTS, STATE_LEN};
 use super::parallel::for_each_row_chunk;
-use crate::error::{Error, Result};
 use crate::config_enum::{ConfigName, config_enum};
+use crate::error::{Error, Result};
 
 /// Sphere colours.
 pub const NUM_COLORS: usize = NUM_OBJECTS;

@@ -12,9 +12,9 @@ use pyo3::prelude::*;
 use pyo3::types::{PyDict, PyTuple};
 
 use super::{Backend, DV, NQ, NUM_ACTIONS, NV, SUBSTEPS, python};
+use crate::config_enum::ConfigName;
 use crate::env::parallel::CHUNK_ENVS;
 use crate::error::{Error, Result};
-use crate::config_enum::ConfigName;
 
 /// How to build a kernel: which backend, from which module and venv, with which options.
 #[derive(Clone, Debug, PartialEq, Eq, serde::Serialize, serde::Deserialize)]

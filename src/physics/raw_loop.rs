@@ -6,8 +6,8 @@ use pyo3::types::PyDict;
 
 use super::kernel::describe_python_error;
 use super::{Backend, KernelConfig, python};
-use crate::error::{Error, Result};
 use crate::config_enum::ConfigName;
+use crate::error::{Error, Result};
 
 /// The same kernel driven from a plain Python loop, the baseline the bridge is measured
 /// against: `k.step(qpos, qvel, actions[i % 16], None, out_qpos=qpos, out_qvel=qvel)` with

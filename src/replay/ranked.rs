@@ -32,9 +32,9 @@ use std::fmt;
 use super::batch::PairBatch;
 use super::buffer::{ReplayBuffer, SampledTransitions};
 use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
-use crate::config_enum::{ConfigName, config_enum};
 use crate::rng::Stream;
 
 /// The mix-in probability `mu(t)` of Algorithm 1: how often a pick is uniform instead of

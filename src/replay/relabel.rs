@@ -17,9 +17,9 @@ use std::ops::Range;
 use super::batch::LearnerBatch;
 use super::buffer::{EpisodeId, ReplayBuffer, SampledTransitions};
 use super::ranked::{MixIn, PairScorer};
+use crate::config_enum::{ConfigName, config_enum};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
-use crate::config_enum::{ConfigName, config_enum};
 use crate::rng::Stream;
 
 config_enum! {

@@ -58,10 +58,10 @@ pub use store::{
     EvalRow, SCHEMA, SCHEMA_VERSION, STORE_FILE, Store, StoredSweep, TrialRecord, TrialStatus,
 };
 
+use crate::config_enum::ConfigName;
 use crate::env::parallel::rayon_pool;
 use crate::error::{Error, Result};
 use crate::experiment::{self, RunSummary, metric_values};
-use crate::config_enum::ConfigName;
 
 /// The lock file inside a sweep's output folder.
 pub const LOCK_FILE: &str = "sweep.lock";

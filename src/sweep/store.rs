@@ -8,9 +8,9 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, params};
 
 use super::file::Sweep;
+use crate::config_enum::{ConfigName, config_enum};
 use crate::error::{Error, Result};
 use crate::experiment::SEED_METRICS;
-use crate::config_enum::{ConfigName, config_enum};
 
 /// The store's tables (`src/sweep/schema.sql`; the Python door reads the same file).
 pub const SCHEMA: &str = include_str!("schema.sql");
