@@ -20,6 +20,7 @@ mod figures;
 mod igoal;
 #[cfg(feature = "python")]
 mod language;
+mod layering;
 mod learning;
 mod overrides;
 mod parallel;

@@ -25,18 +25,17 @@
 //! - Snapshots: [`save`], [`load`] and [`load_expect`] write and read safetensors files
 //!   with [`SnapshotMeta`]; see [`snapshot`] for the file contract.
 //!
-//! Invariant: `nn` knows nothing of environments, replay or algorithms; it depends only
-//! on faer, safetensors, serde_json and thiserror.
+//! Invariant: `nn` knows nothing of environments, replay or algorithms; inside the crate it
+//! names only `atomic_file` (snapshots are written through it), `config_enum` (the spelling
+//! of its config enums) and `rng` (the SplitMix64 stream its initial weights come from);
+//! `tests/layering.rs` holds this. Outside it: faer, safetensors, serde, serde_json, strum
+//! and thiserror.
 //!
 //! # Performance
 //!
-//! Measured 2026-12-13 on a shared 2-core Intel Xeon @ 2.6 GHz (AVX-512, which faer's
-//! kernels use at run time), one thread, release, `-C target-cpu=x86-64-v3`, median of 9
-//! runs, [45, 64, 64, 2] net: forward batch 64 in 7.9 us, forward batch 4096 in 490 us,
-//! one Double DQN step (online forward on s', target forward on s', forward and backward
-//! on s, Adam; batch 64) in 41 us, about 24k steps/s. The hidden-layer GEMMs run near
-//! the core's peak; what remains is the per-layer passes, the narrow output layer and
-//! Adam (3.2 us). No allocation happens in any of these after warm-up.
+//! Every GEMM is faer with `Par::Seq`, and nothing allocates after warm-up
+//! (`tests/allocations.rs`). Measured timings are records with their date and machine in
+//! `benches/runs/` (`2026-12-13-nn-mlp.md`), not here.
 //!
 //! # Example: one Double DQN update
 //!
