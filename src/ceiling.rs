@@ -46,12 +46,12 @@
 
 use rayon::prelude::*;
 
+use crate::config_enum::{ConfigName, config_enum};
 use crate::env::BatchEnv;
 use crate::env::adversary::{Adversary, AdversaryKind, AntiGoal};
 use crate::env::digit_flip::{DigitFlip, DigitFlipConfig, ScriptedOptimal};
 use crate::env::registry::{self, EnvId};
 use crate::error::{Error, Result};
-use crate::names::{ConfigName, config_enum};
 
 /// Largest DP layer (states) solved exactly; larger boards fall back to Monte Carlo.
 /// DigitFlip(9,4) against an adversary has 5^9 * 9 = 17,578,125.

@@ -21,7 +21,10 @@
 //! - [`ceiling`]: exact success ceilings of DigitFlip by dynamic programming
 //!   (`igoal ceiling`), with a Monte Carlo fallback.
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
-//! - [`names`]: the one spelling of every config enum's names (CLI, TOML, errors).
+//! - [`config_enum`]: `config_enum!` and `ConfigName`, the one spelling of every config
+//!   enum's names (CLI, TOML, errors).
+//! - [`overrides`]: `igoal train --set dotted.key=value` over the run config.
+//! - [`preset_files`]: `presets/*.toml` read into the embedded preset table (`build.rs`).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
 
@@ -30,14 +33,16 @@ pub mod atomic_file;
 pub mod bench;
 pub mod ceiling;
 pub mod checkpoint;
+pub mod config_enum;
 pub mod env;
 pub mod error;
 pub mod experiment;
 pub mod inspect;
-pub mod names;
 pub mod nn;
+pub mod overrides;
 #[cfg(feature = "python")]
 pub mod physics;
+pub mod preset_files;
 pub mod replay;
 pub mod report;
 pub mod reproduce;

@@ -21,8 +21,11 @@ mod figures;
 mod igoal;
 #[cfg(feature = "python")]
 mod language;
+mod layering;
 mod learning;
+mod overrides;
 mod parallel;
+mod presets;
 mod relabel;
 mod report;
 mod robustness;

@@ -558,13 +558,13 @@ impl FirstLayer {
 
 #[cfg(test)]
 mod tests {
-    use super::super::rng::SplitMix64;
     use super::super::{Gradients, Head, InferenceWorkspace, Workspace};
     use super::*;
+    use crate::rng::Stream;
 
     /// `rows` rows of one-hot blocks of `widths` (a DigitFlip row's shape).
     fn one_hot_rows(rows: usize, widths: &[usize], seed: u64) -> Vec<f32> {
-        let mut generator = SplitMix64::new(seed);
+        let mut generator = Stream::splitmix64(seed);
         let width: usize = widths.iter().sum();
         let mut dense = vec![0.0f32; rows * width];
         for row in dense.chunks_exact_mut(width) {
@@ -705,7 +705,7 @@ mod tests {
 
     #[test]
     fn the_vector_compress_equals_the_scalar_one() {
-        let mut generator = SplitMix64::new(9);
+        let mut generator = Stream::splitmix64(9);
         for len in [0usize, 1, 7, 8, 9, 16, 45, 81, 189, 200] {
             let source: Vec<f32> = (0..len)
                 .map(|_| match generator.next_u64() % 5 {
