@@ -3,7 +3,7 @@
 # (5,3), medium (9,3) and hard (9,4) against no, the random and the competent adversary, at
 # 1, 1.5, 2, 3 and 4 times the default step limit (rounded up), as a Markdown table.
 # IGOAL=path/to/igoal picks the binary (default: target/release/igoal; build it with
-# `cargo build --release`). About 6 CPU-minutes, most of it (9,4).
+# `cargo build --release`). About 6.5 CPU-minutes (1.1 GB of memory), most of it (9,4).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 igoal="${IGOAL:-target/release/igoal}"
