@@ -305,3 +305,92 @@ fn a_folder_that_is_none_of_them_is_refused_naming_what_was_expected() {
     assert!(error.contains("no summary.json"), "{error}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
+
+/// `igoal report FOLDER --out OUT`: its stderr when it fails.
+fn report_to(folder: &Path, out: &Path) -> Result<String, String> {
+    let output = Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .arg("report")
+        .arg(folder)
+        .arg("--out")
+        .arg(out)
+        .output()
+        .unwrap();
+    let text = |bytes| String::from_utf8(bytes).unwrap();
+    match output.status.success() {
+        true => Ok(text(output.stdout)),
+        false => Err(text(output.stderr)),
+    }
+}
+
+#[test]
+fn a_report_replaces_only_its_own_files() {
+    let dir = temp_dir("replace");
+    let run = dir.join("run");
+    experiment::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
+    let inputs: Vec<(PathBuf, Vec<u8>)> = ["seeds.csv", "config.toml", "summary.json", "status"]
+        .iter()
+        .map(|name| (run.join(name), std::fs::read(run.join(name)).unwrap()))
+        .collect();
+    // Not an .html file: the run's own files, and a Markdown name (which would have put the
+    // page and its twin in one file).
+    for (out, expected) in [
+        (run.join("seeds.csv"), "must be an .html file"),
+        (run.join("config.toml"), "must be an .html file"),
+        (dir.join("x.md"), "must be an .html file"),
+    ] {
+        let error = report_to(&run, &out).expect_err("refused");
+        assert!(error.contains(expected), "{}: {error}", out.display());
+    }
+    // An .html file, a Markdown twin or a figures folder that igoal did not write.
+    std::fs::write(dir.join("mine.html"), "<html>my notes</html>").unwrap();
+    std::fs::write(dir.join("notes.md"), "# my notes\n").unwrap();
+    std::fs::create_dir_all(dir.join("pics-figures")).unwrap();
+    std::fs::write(dir.join("pics-figures/holiday.jpg"), "jpeg").unwrap();
+    std::fs::create_dir_all(dir.join("folder.html")).unwrap();
+    for (out, expected) in [
+        ("mine.html", "is not a report igoal wrote"),
+        ("notes.html", "is not a report igoal wrote"),
+        ("pics.html", "holds `holiday.jpg`"),
+        ("folder.html", "is a folder"),
+    ] {
+        let error = report_to(&run, &dir.join(out)).expect_err("refused");
+        assert!(error.contains(expected), "{out}: {error}");
+    }
+    #[cfg(unix)]
+    {
+        std::os::unix::fs::symlink(run.join("seeds.csv"), dir.join("link.html")).unwrap();
+        let error = report_to(&run, &dir.join("link.html")).expect_err("refused");
+        assert!(error.contains("symbolic link"), "{error}");
+    }
+    assert_eq!(
+        std::fs::read_to_string(dir.join("mine.html")).unwrap(),
+        "<html>my notes</html>"
+    );
+    assert_eq!(
+        std::fs::read_to_string(dir.join("notes.md")).unwrap(),
+        "# my notes\n"
+    );
+    assert!(dir.join("pics-figures/holiday.jpg").is_file());
+    for (path, bytes) in &inputs {
+        assert_eq!(
+            &std::fs::read(path).unwrap(),
+            bytes,
+            "{} changed",
+            path.display()
+        );
+    }
+    // Its own report it replaces, twice over (the default path and another).
+    report(&run).unwrap();
+    report(&run).unwrap();
+    let html = dir.join("page.html");
+    report_to(&run, &html).unwrap();
+    report_to(&run, &html).unwrap();
+    let source = std::fs::read_to_string(&html).unwrap();
+    assert!(source.contains(igoal::report::HTML_MARKER), "the marker");
+    let markdown = std::fs::read_to_string(html.with_extension("md")).unwrap();
+    assert!(
+        markdown.starts_with(igoal::report::MARKDOWN_MARKER),
+        "{markdown}"
+    );
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -39,6 +39,10 @@ pub enum ReportError {
     /// An invalid figure (size, ragged heatmap, ...).
     #[error("invalid figure: {0}")]
     Figure(String),
+    /// A report path igoal will not write: not an `.html` file, or an existing file or
+    /// folder that is not a report `igoal report` wrote (see [`super::Page::write`]).
+    #[error("{}: {reason}", path.display())]
+    Refused { path: PathBuf, reason: String },
     /// Rasterising or PNG encoding failed (`path` is empty when rendering to memory).
     #[error("rendering {} failed: {msg}", if path.as_os_str().is_empty() { "<in-memory figure>".into() } else { path.display().to_string() })]
     Render { path: PathBuf, msg: String },

@@ -47,5 +47,5 @@ pub use self::figure::{Color, Figure, PAPER_COLORS};
 pub use self::heatmap::{Heatmap, digitflip_log10_state_space};
 pub use self::io::write_atomic;
 pub use self::line::{LineFigure, Series};
-pub use self::page::Page;
+pub use self::page::{HTML_MARKER, MARKDOWN_MARKER, Page};
 pub use self::scene::{Bounds, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};

@@ -3,6 +3,12 @@
 //! so it opens offline) and a Markdown twin beside it (`NAME.md`, its figures as PNG files in
 //! `NAME-figures/`).
 //!
+//! Every page carries a marker, [`HTML_MARKER`] in the HTML head and [`MARKDOWN_MARKER`] on the
+//! Markdown twin's first line, and [`Page::write`] replaces only files that carry it (or the
+//! fixed opening that pages written before the marker existed have): anything else at a
+//! report's paths (a run's `seeds.csv`, a device node, a folder, a symlink) is refused,
+//! never overwritten.
+//!
 //! A tiny inline script marks, on load, how many of the page's images decoded: `<body
 //! data-images="N" data-images-loaded="K">`, which a headless browser's `--dump-dom` shows.
 
@@ -28,6 +34,21 @@ pub struct Page {
     pub title: String,
     blocks: Vec<Block>,
 }
+
+/// The marker in the head of every HTML page this module writes: [`Page::write`] replaces an
+/// existing file only if it carries it.
+pub const HTML_MARKER: &str = "<meta name=\"generator\" content=\"igoal report\">";
+
+/// The first line of every Markdown twin (an HTML comment, invisible when rendered).
+pub const MARKDOWN_MARKER: &str = "<!-- generator: igoal report (it replaces this file) -->";
+
+/// How pages written before the markers existed begin: they are replaced too.
+const LEGACY_HTML: &str =
+    "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\"><title>igoal report";
+const LEGACY_MARKDOWN: &str = "# igoal report";
+
+/// How many bytes of an existing file are read to find its marker.
+const MARKER_WINDOW: usize = 1024;
 
 const STYLE: &str = "body{font-family:system-ui,sans-serif;max-width:72rem;margin:2rem auto;\
 padding:0 1rem;color:#222;line-height:1.45}h1,h2,h3{line-height:1.2}h2{border-bottom:1px solid \
@@ -91,7 +112,7 @@ impl Page {
     pub fn to_html(&self) -> String {
         let mut out = format!(
             "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
-             <title>{}</title><style>{STYLE}</style><script>{ONLOAD}</script></head>\n\
+             {HTML_MARKER}<title>{}</title><style>{STYLE}</style><script>{ONLOAD}</script></head>\n\
              <body>\n<h1>{0}</h1>\n",
             escape(&self.title)
         );
@@ -138,7 +159,7 @@ impl Page {
     /// The Markdown document, its figures linked as `{figures}/figure-K.png`, and those
     /// files' names and bytes.
     pub fn to_markdown(&self, figures: &str) -> (String, Vec<(String, &[u8])>) {
-        let mut out = format!("# {}\n", self.title);
+        let mut out = format!("{MARKDOWN_MARKER}\n# {}\n", self.title);
         let mut files = Vec::new();
         let cell = |text: &str| text.replace('|', "\\|").replace('\n', " ");
         for block in &self.blocks {
@@ -173,10 +194,36 @@ impl Page {
     /// Writes the HTML page to `html`, the Markdown twin to the same path with extension
     /// `md`, and its figures into `<stem>-figures/` beside them (figures of an earlier
     /// report there are replaced). Returns the HTML and Markdown paths.
+    ///
+    /// Nothing but an earlier report is replaced: `html` must end in `.html` (or `.htm`), and
+    /// each of the three paths must be absent or hold what this writer wrote (a regular
+    /// file with the marker; a folder of `figure-K.png` files only), else
+    /// [`ReportError::Refused`] before anything is written.
     pub fn write(&self, html: &Path) -> Result<(PathBuf, PathBuf), ReportError> {
+        let refuse = |path: &Path, reason: String| ReportError::Refused {
+            path: path.to_path_buf(),
+            reason,
+        };
+        let is_html = html
+            .extension()
+            .and_then(|extension| extension.to_str())
+            .is_some_and(|extension| {
+                extension.eq_ignore_ascii_case("html") || extension.eq_ignore_ascii_case("htm")
+            });
+        if !is_html {
+            return Err(refuse(
+                html,
+                "a report's --out must be an .html file (its Markdown twin goes beside it as \
+                 NAME.md, its figures in NAME-figures/); name one ending in .html"
+                    .into(),
+            ));
+        }
         let markdown = html.with_extension("md");
         let stem = html.file_stem().unwrap_or_default().to_string_lossy();
         let folder = html.with_file_name(format!("{stem}-figures"));
+        check_replaceable(html, &[HTML_MARKER, LEGACY_HTML])?;
+        check_replaceable(&markdown, &[MARKDOWN_MARKER, LEGACY_MARKDOWN])?;
+        check_figures_folder(&folder)?;
         let (text, files) = self.to_markdown(&format!("{stem}-figures"));
         if folder.is_dir() {
             std::fs::remove_dir_all(&folder).map_err(|source| ReportError::Io {
@@ -192,6 +239,116 @@ impl Page {
         write_atomic(html, self.to_html().as_bytes())?;
         Ok((html.to_path_buf(), markdown))
     }
+}
+
+/// What an existing path is, in words, when it is not a regular file.
+fn kind_of(file_type: std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt as _;
+        if file_type.is_fifo() {
+            return "a FIFO";
+        }
+        if file_type.is_char_device() {
+            return "a character device";
+        }
+        if file_type.is_block_device() {
+            return "a block device";
+        }
+        if file_type.is_socket() {
+            return "a socket";
+        }
+    }
+    if file_type.is_dir() {
+        "a folder"
+    } else if file_type.is_symlink() {
+        "a symbolic link"
+    } else {
+        "not a regular file"
+    }
+}
+
+/// Refuses `path` unless it is absent, or a regular file whose first bytes hold one of
+/// `markers` (a report this writer wrote).
+fn check_replaceable(path: &Path, markers: &[&str]) -> Result<(), ReportError> {
+    let io = |source| ReportError::Io {
+        op: "inspect",
+        path: path.to_path_buf(),
+        source,
+    };
+    let metadata = match std::fs::symlink_metadata(path) {
+        Ok(metadata) => metadata,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) => return Err(io(error)),
+    };
+    let refuse = |reason: String| ReportError::Refused {
+        path: path.to_path_buf(),
+        reason,
+    };
+    if !metadata.file_type().is_file() {
+        return Err(refuse(format!(
+            "exists and is {}; igoal report replaces only a report it wrote, so it leaves this \
+             alone: choose another --out",
+            kind_of(metadata.file_type())
+        )));
+    }
+    let mut head = Vec::with_capacity(MARKER_WINDOW);
+    std::io::Read::read_to_end(
+        &mut std::io::Read::take(std::fs::File::open(path).map_err(io)?, MARKER_WINDOW as u64),
+        &mut head,
+    )
+    .map_err(io)?;
+    let head = String::from_utf8_lossy(&head);
+    if markers.iter().any(|marker| head.contains(marker)) {
+        return Ok(());
+    }
+    Err(refuse(format!(
+        "exists and is not a report igoal wrote (its first {MARKER_WINDOW} bytes lack the \
+         marker `{}`); igoal report never replaces other files: choose another --out, or \
+         remove the file if it is not needed",
+        markers[0]
+    )))
+}
+
+/// Refuses an existing figures folder unless it holds only `figure-K.png` files.
+fn check_figures_folder(folder: &Path) -> Result<(), ReportError> {
+    let io = |source| ReportError::Io {
+        op: "inspect",
+        path: folder.to_path_buf(),
+        source,
+    };
+    let metadata = match std::fs::symlink_metadata(folder) {
+        Ok(metadata) => metadata,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) => return Err(io(error)),
+    };
+    let refuse = |reason: String| ReportError::Refused {
+        path: folder.to_path_buf(),
+        reason,
+    };
+    if !metadata.file_type().is_dir() {
+        return Err(refuse(format!(
+            "exists and is {}, where the report's figures folder goes; choose another --out",
+            kind_of(metadata.file_type())
+        )));
+    }
+    for entry in std::fs::read_dir(folder).map_err(io)? {
+        let entry = entry.map_err(io)?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        let is_figure = name
+            .strip_prefix("figure-")
+            .and_then(|rest| rest.strip_suffix(".png"))
+            .is_some_and(|k| !k.is_empty() && k.bytes().all(|b| b.is_ascii_digit()));
+        let regular = entry.file_type().map_err(io)?.is_file();
+        if !(is_figure && regular) {
+            return Err(refuse(format!(
+                "holds `{name}`, which no report wrote (a report's figures folder holds only \
+                 figure-K.png files, and is replaced whole); choose another --out"
+            )));
+        }
+    }
+    Ok(())
 }
 
 fn escape(text: &str) -> String {
