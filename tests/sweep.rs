@@ -573,3 +573,73 @@ fn the_evals_table_has_a_column_per_seed_metric() {
     );
     assert_eq!(columns, expected);
 }
+
+#[test]
+fn a_sweep_whose_store_is_gone_refuses_to_train_over_its_trial_folders() {
+    let dir = temp_dir("orphans");
+    let sweep = parse(TINY);
+    let out = dir.join("out");
+    run_in(&sweep, &out, 1);
+    let csv = out.join("trials/0/seeds.csv");
+    let before = std::fs::read(&csv).unwrap();
+    // The store deleted by hand (its WAL files too): the trial folders remain.
+    for name in ["sweep.sqlite", "sweep.sqlite-wal", "sweep.sqlite-shm"] {
+        let _ = std::fs::remove_file(out.join(name));
+    }
+    // Missing, then empty (the refused call left a fresh store with no sweep in it).
+    for case in ["missing", "empty"] {
+        let error = sweep::run_sweep(&sweep, &out, &SweepOptions::default(), &|_| {})
+            .err()
+            .unwrap_or_else(|| panic!("{case} store: the sweep trained over its trials"))
+            .to_string();
+        for word in [
+            "records no sweep",
+            "1 trial folder(s) (0)",
+            "1 of them complete (0)",
+        ] {
+            assert!(
+                error.contains(word),
+                "{case} store: `{word}` missing: {error}"
+            );
+        }
+        assert!(error.contains("Restore the store") && error.contains("another --out"));
+        assert_eq!(
+            std::fs::read(&csv).unwrap(),
+            before,
+            "{case}: the trial was touched"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_sweep_out_that_is_a_file_and_too_many_trials_are_named_errors() {
+    let dir = temp_dir("out-file");
+    let file = dir.join("not-a-folder");
+    std::fs::write(&file, "keep me").unwrap();
+    let error = sweep::run_sweep(&parse(TINY), &file, &SweepOptions::default(), &|_| {})
+        .err()
+        .expect("a file as --out was accepted")
+        .to_string();
+    assert!(
+        error.contains("is not a folder") && error.contains("not-a-folder"),
+        "{error}"
+    );
+    assert_eq!(std::fs::read_to_string(&file).unwrap(), "keep me");
+    let error = sweep::status(&file, 5).err().unwrap().to_string();
+    assert!(error.contains("is not a folder"), "{error}");
+
+    let huge = format!(
+        "{TINY}\n[random]\nsamples = 100000000\n\"dqn.gamma\" = {{ uniform = [0.8, 0.9] }}\n"
+    );
+    let error = Sweep::from_toml(&huge, "huge.toml", Path::new("."))
+        .err()
+        .expect("10^8 trials were accepted")
+        .to_string();
+    assert!(
+        error.contains(&format!("more than {} trials", sweep::MAX_TRIALS))
+            && error.contains("100000000 random samples"),
+        "{error}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -482,6 +482,9 @@ fn set_key(config: &RunConfig, key: &str, value: toml::Value) -> Result<RunConfi
     experiment::merge_config(config, &overrides)
 }
 
+/// The most trials one sweep may resolve to (grid points times random samples).
+pub const MAX_TRIALS: usize = 10_000;
+
 /// The grid's cartesian product (the keys in alphabetical order, the last fastest) times
 /// the random draws.
 fn make_trials(
@@ -489,8 +492,30 @@ fn make_trials(
     grid: &[(String, Vec<toml::Value>)],
     random: Option<&Random>,
 ) -> Result<Vec<Trial>, String> {
-    let points: usize = grid.iter().map(|(_, values)| values.len()).product();
     let samples = random.map_or(1, |random| random.samples);
+    // The trial count is bounded before anything is allocated for it.
+    let within = grid
+        .iter()
+        .try_fold(samples, |count, (_, values)| {
+            count.checked_mul(values.len())
+        })
+        .is_some_and(|count| count <= MAX_TRIALS);
+    if !within {
+        let sizes: Vec<String> = grid
+            .iter()
+            .map(|(key, values)| format!("{key}: {}", values.len()))
+            .collect();
+        return Err(format!(
+            "the sweep resolves to more than {MAX_TRIALS} trials, the limit (grid values {}, \
+             times {samples} random samples); sweep fewer values or draw fewer samples",
+            if sizes.is_empty() {
+                "none".to_string()
+            } else {
+                sizes.join(", ")
+            }
+        ));
+    }
+    let points: usize = grid.iter().map(|(_, values)| values.len()).product();
     // Each grid value applied once: an error names the key and the value.
     for (key, values) in grid {
         for value in values {

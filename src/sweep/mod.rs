@@ -53,7 +53,7 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-pub use file::{Bounds, Distribution, Random, Sweep, Trial, text_hash, trial_steps};
+pub use file::{Bounds, Distribution, MAX_TRIALS, Random, Sweep, Trial, text_hash, trial_steps};
 pub use store::{
     EvalRow, SCHEMA, SCHEMA_VERSION, STORE_FILE, Store, StoredSweep, TrialRecord, TrialStatus,
 };
@@ -243,6 +243,7 @@ pub struct SweepOutcome {
 
 /// Reads the summary of the store in `dir`, listing the `top` best trials.
 pub fn status(dir: &Path, top: usize) -> Result<SweepStatus> {
+    check_is_folder(dir)?;
     let store = Store::open(dir)?;
     summarise(&store, dir, top, active_sweep(dir)?)
 }
@@ -315,11 +316,15 @@ pub fn run_sweep(
     sweep.validate()?;
     let pool = options.threads.map(rayon_pool).transpose()?;
     let started = Instant::now();
+    check_is_folder(dir)?;
     std::fs::create_dir_all(dir).map_err(|error| Error::io(dir, error))?;
     let _lock = SweepLock::acquire(dir)?;
     let mut store = Store::create(dir)?;
     match store.stored_sweep()? {
-        None => store.init(sweep)?,
+        None => {
+            refuse_orphan_trials(dir, store.path())?;
+            store.init(sweep)?
+        }
         Some(stored) => {
             let records = store.trials()?;
             check_same(&stored, &records, sweep, store.path())?;
@@ -537,6 +542,84 @@ fn eval_rows(trial: i64, summary: &RunSummary) -> Vec<EvalRow> {
             })
         })
         .collect()
+}
+
+/// Refuses a `--out` that exists and is not a folder (a file, say), naming what it is.
+fn check_is_folder(dir: &Path) -> Result<()> {
+    match std::fs::metadata(dir) {
+        Ok(metadata) if !metadata.is_dir() => Err(Error::parameter(
+            "--out",
+            format!(
+                "{} exists and is not a folder; a sweep's --out is a folder (it holds {} and \
+                 a run folder per trial in trials/): name a new or existing folder",
+                dir.display(),
+                STORE_FILE
+            ),
+        )),
+        _ => Ok(()),
+    }
+}
+
+/// Refuses to start a new store in `dir` while `dir/trials/` holds trial folders: the
+/// store that recorded them is missing or empty (deleted, or replaced by hand), and a new
+/// sweep would train over them (with a changed sweep file, other hyperparameters into a
+/// finished trial's folder). The error names the folders and how to go on.
+fn refuse_orphan_trials(dir: &Path, store: &Path) -> Result<()> {
+    let trials = dir.join("trials");
+    let entries = match std::fs::read_dir(&trials) {
+        Ok(entries) => entries,
+        Err(error) if error.kind() == std::io::ErrorKind::NotFound => return Ok(()),
+        Err(error) => return Err(Error::io(&trials, error)),
+    };
+    let mut names: Vec<String> = entries
+        .filter_map(|entry| entry.ok())
+        .map(|entry| entry.file_name().to_string_lossy().into_owned())
+        .collect();
+    if names.is_empty() {
+        return Ok(());
+    }
+    names.sort_by_key(|name| (name.parse::<u64>().unwrap_or(u64::MAX), name.clone()));
+    let complete: Vec<&str> = names
+        .iter()
+        .filter(|name| {
+            matches!(
+                experiment::RunFolder::read(&trials.join(name.as_str())),
+                Ok(experiment::RunFolder::Complete)
+            )
+        })
+        .map(String::as_str)
+        .collect();
+    const SHOWN: usize = 10;
+    let show = |items: &[&str]| {
+        let mut text = items
+            .iter()
+            .take(SHOWN)
+            .copied()
+            .collect::<Vec<_>>()
+            .join(", ");
+        if items.len() > SHOWN {
+            text.push_str(&format!(" and {} more", items.len() - SHOWN));
+        }
+        text
+    };
+    let all: Vec<&str> = names.iter().map(String::as_str).collect();
+    Err(Error::Message(format!(
+        "{} records no sweep (it is missing or empty), but {} holds {} trial folder(s) ({}), \
+         {} of them complete ({}): a new sweep would train over them. Restore the store \
+         from a copy and run again, or move {} away to start afresh, or give this sweep \
+         another --out",
+        store.display(),
+        trials.display(),
+        names.len(),
+        show(&all),
+        complete.len(),
+        if complete.is_empty() {
+            "none".to_string()
+        } else {
+            show(&complete)
+        },
+        trials.display()
+    )))
 }
 
 fn remove_folder(folder: &Path) -> Result<()> {
