@@ -142,6 +142,18 @@ pub enum NnError {
         #[source]
         source: std::io::Error,
     },
+    /// The path is not a regular file (a folder, a FIFO, a device): it is never opened, so
+    /// a FIFO cannot block the load and a device cannot feed it without end.
+    #[error(
+        "snapshot {}: {kind}, not a regular file; name a *.safetensors file written by igoal",
+        path.display()
+    )]
+    NotAFile {
+        /// The path given.
+        path: PathBuf,
+        /// What it is instead, in words.
+        kind: &'static str,
+    },
     /// The file ends before the data its header announces.
     #[error(
         "snapshot {}: truncated, {actual_bytes} bytes but at least {expected_bytes} expected; \

@@ -26,6 +26,12 @@
 //! | `training_step`  | decimal `u64`                                  |
 //! | `config_hash`    | free string                                    |
 //! | `extra.{key}`    | one per entry of [`SnapshotMeta::extras`]      |
+//! | `checksum_crc32` | CRC-32 (IEEE) of the tensor data, 8 hex digits |
+//!
+//! Loading checks `checksum_crc32` against the data after every other check, so weights
+//! changed after saving (a flipped byte that is still a finite number) are an
+//! [`NnError::Corrupt`] instead of a network that silently acts differently. Files written
+//! before the key existed load with one warning on stderr per process.
 //!
 //! Saving writes a temporary file in the target directory, syncs it and renames it over the
 //! target, so a crash leaves either the old snapshot or the new one, never half of one.
@@ -44,6 +50,16 @@ const FORMAT: &str = "igoal.nn.mlp";
 const FORMAT_VERSION: &str = "1";
 const ACTIVATION: &str = "relu";
 const EXTRA_PREFIX: &str = "extra.";
+const CHECKSUM_KEY: &str = "checksum_crc32";
+
+/// Whether a snapshot without a checksum has been reported in this process.
+static WARNED_NO_CHECKSUM: std::sync::atomic::AtomicBool =
+    std::sync::atomic::AtomicBool::new(false);
+
+/// The checksum of a snapshot's tensor data, as written in [`CHECKSUM_KEY`].
+fn checksum(data: &[u8]) -> String {
+    format!("{:08x}", crc32fast::hash(data))
+}
 
 /// What a snapshot records besides the weights.
 #[derive(Clone, Debug, PartialEq, Eq)]
@@ -226,9 +242,21 @@ pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Resul
     write_atomically(path, &bytes)
 }
 
-/// Reads a snapshot and rebuilds the exact network that was saved.
+/// Reads a snapshot and rebuilds the exact network that was saved. The path's type is
+/// checked before it is opened: anything but a regular file (after symlinks) is
+/// [`NnError::NotAFile`].
 pub fn load(path: impl AsRef<Path>) -> Result<(Mlp, SnapshotMeta), NnError> {
     let path = path.as_ref();
+    let metadata = std::fs::metadata(path).map_err(|source| NnError::Io {
+        path: path.to_path_buf(),
+        source,
+    })?;
+    if !metadata.is_file() {
+        return Err(NnError::NotAFile {
+            path: path.to_path_buf(),
+            kind: file_kind(metadata.file_type()),
+        });
+    }
     let bytes = std::fs::read(path).map_err(|source| NnError::Io {
         path: path.to_path_buf(),
         source,
@@ -262,6 +290,31 @@ pub fn load_expect(
         });
     }
     Ok((network, meta))
+}
+
+/// What a path that is not a regular file is, in words.
+fn file_kind(file_type: std::fs::FileType) -> &'static str {
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::FileTypeExt as _;
+        if file_type.is_fifo() {
+            return "a FIFO";
+        }
+        if file_type.is_char_device() {
+            return "a character device";
+        }
+        if file_type.is_block_device() {
+            return "a block device";
+        }
+        if file_type.is_socket() {
+            return "a socket";
+        }
+    }
+    if file_type.is_dir() {
+        "a folder"
+    } else {
+        "not a regular file"
+    }
 }
 
 fn weight_name(layer: usize) -> String {
@@ -321,7 +374,9 @@ fn encode(network: &Mlp, meta: &SnapshotMeta) -> Result<Vec<u8>, SafeTensorError
             ));
         }
     }
-    let header = Metadata::new(Some(meta.to_header()), tensors)?;
+    let mut entries = meta.to_header();
+    entries.insert(CHECKSUM_KEY.into(), checksum(&data));
+    let header = Metadata::new(Some(entries), tensors)?;
     let mut header = serde_json::to_vec(&serde_json::to_value(&header)?)?;
     // The format pads the header with spaces to a multiple of 8 bytes.
     header.resize(header.len().next_multiple_of(8), b' ');
@@ -394,6 +449,31 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
             tensor: extra,
             layer_sizes: meta.layer_sizes,
         });
+    }
+    match entries.get(CHECKSUM_KEY) {
+        Some(stored) => {
+            let computed = checksum(data);
+            if *stored != computed {
+                return Err(NnError::Corrupt {
+                    path: path.to_path_buf(),
+                    reason: format!(
+                        "{CHECKSUM_KEY} is {stored:?} but the tensor data hashes to \
+                         {computed:?}: the weights changed after saving (a damaged copy or \
+                         an edit); copy or save it again"
+                    ),
+                });
+            }
+        }
+        None => {
+            if !WARNED_NO_CHECKSUM.swap(true, std::sync::atomic::Ordering::Relaxed) {
+                eprintln!(
+                    "warning: snapshot {} has no {CHECKSUM_KEY} (written before igoal \
+                     recorded one), so its weights cannot be checked; saving it again adds \
+                     one (said once per process)",
+                    path.display()
+                );
+            }
+        }
     }
     Ok((network, meta))
 }
@@ -670,6 +750,29 @@ mod tests {
             let error = decode(path, &bytes[..length]).unwrap_err();
             assert!(error.to_string().contains("fuzzed.safetensors"));
         }
+    }
+
+    #[test]
+    fn a_flipped_weight_byte_fails_the_checksum_and_files_without_one_load() {
+        let (network, meta) = sample();
+        let bytes = encode(&network, &meta).unwrap();
+        let (header_length, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let stored = &header.metadata().as_ref().unwrap()[CHECKSUM_KEY];
+        assert_eq!(*stored, checksum(&bytes[8 + header_length..]));
+        // The lowest mantissa bit of the first weight: still finite, a different network.
+        let mut damaged = bytes.clone();
+        damaged[8 + header_length] ^= 0x01;
+        let error = decode(Path::new("flipped.safetensors"), &damaged).unwrap_err();
+        match &error {
+            NnError::Corrupt { reason, .. } => {
+                assert!(reason.contains(CHECKSUM_KEY), "{error}")
+            }
+            other => panic!("expected Corrupt, got {other}"),
+        }
+        // A file without the key (an older igoal's) loads as before.
+        let old = custom_file(sample_tensors(), Some(meta.to_header()));
+        let (loaded, loaded_meta) = decode(Path::new("old.safetensors"), &old).unwrap();
+        assert_eq!((loaded, loaded_meta), (network, meta));
     }
 
     #[test]
