@@ -116,6 +116,49 @@ impl Default for RunConfig {
     }
 }
 
+/// The most seeds one run trains.
+pub const MAX_SEEDS: usize = 4096;
+
+/// The most envs a seed steps in lockstep (`num_envs`).
+pub const MAX_NUM_ENVS: usize = 1 << 16;
+
+/// The most test episodes per evaluation (`eval.episodes`).
+pub const MAX_EVAL_EPISODES: usize = 1 << 16;
+
+/// The most parameters (weights and biases) a Q-network may have: 2^26, 256 MiB of f32 per
+/// copy (training keeps about five: online, target, gradients and Adam's two moments).
+pub const MAX_PARAMETERS: u64 = 1 << 26;
+
+/// Refuses a Q-network over [`MAX_PARAMETERS`] for the env's input and action counts.
+fn check_parameters(dqn: &DqnConfig, spec: &crate::env::EnvSpec) -> Result<()> {
+    let outputs = spec.num_actions as u64 + u64::from(dqn.dueling);
+    let widths: Vec<u64> = std::iter::once(spec.encoded_len(dqn.encoding).input() as u64)
+        .chain(dqn.hidden.iter().map(|&width| width as u64))
+        .chain(std::iter::once(outputs))
+        .collect();
+    let count = widths.windows(2).try_fold(0u64, |count, pair| {
+        pair[0]
+            .checked_mul(pair[1])
+            .and_then(|weights| weights.checked_add(pair[1]))
+            .and_then(|layer| count.checked_add(layer))
+    });
+    match count {
+        Some(count) if count <= MAX_PARAMETERS => Ok(()),
+        count => Err(Error::parameter(
+            "dqn.hidden",
+            format!(
+                "{:?} on {} ({} inputs, {} outputs) needs {} parameters, over the limit of \
+                 {MAX_PARAMETERS}; use narrower or fewer hidden layers",
+                dqn.hidden,
+                spec.id,
+                widths[0],
+                outputs,
+                count.map_or("more than 2^64".to_string(), |count| count.to_string())
+            ),
+        )),
+    }
+}
+
 /// [`RunConfig::checkpoint_interval`]'s default.
 pub const DEFAULT_CHECKPOINT_INTERVAL: u64 = 250_000;
 
@@ -174,6 +217,9 @@ impl RunConfig {
     /// [`validate`](Self::validate); `held_out` says whether an experiment's held-out pool
     /// will exist (then `pool:@held-out` is not checked on disk yet).
     fn validate_in(&self, held_out: bool) -> Result<()> {
+        // Sizes first: nothing below may allocate for a size past its limit.
+        self.check_limits()?;
+        self.dqn.validate()?;
         self.check_adversaries(held_out)?;
         self.check_low_level(held_out)?;
         // Building one env of each checks the id and every env option; their specs must
@@ -181,6 +227,7 @@ impl RunConfig {
         let train = registry::spec(&self.env, &self.train_options())?;
         let eval = registry::spec(&self.env, &self.eval_options())?;
         crate::algo::trainer::check_specs_match(&train, &eval, &self.dqn)?;
+        check_parameters(&self.dqn, &train)?;
         // Snapshots and pools must exist and fit the env's rows (a held-out pool is
         // checked when it has been trained).
         for (adversary, spec) in [
@@ -191,8 +238,38 @@ impl RunConfig {
                 policy::check_adversary(adversary, spec)?;
             }
         }
+        self.rnd.validate()?;
+        self.igoal.validate()
+    }
+
+    /// The fixed bounds on seeds, envs and test episodes ([`MAX_SEEDS`], [`MAX_NUM_ENVS`],
+    /// [`MAX_EVAL_EPISODES`]), checked before anything is built.
+    fn check_limits(&self) -> Result<()> {
         if self.seeds == 0 {
             return Err(Error::parameter("seeds", "0; train at least 1 seed"));
+        }
+        if self.seeds > MAX_SEEDS {
+            return Err(Error::parameter(
+                "seeds",
+                format!(
+                    "{} exceeds the limit of {MAX_SEEDS} seeds per run; split them over runs \
+                     with first_seed",
+                    self.seeds
+                ),
+            ));
+        }
+        if self.first_seed.checked_add(self.seeds as u64).is_none() {
+            return Err(Error::parameter(
+                "first_seed",
+                format!(
+                    "{} with {} seeds runs past the largest seed {} (seeds would wrap around \
+                     to 0); use first_seed <= {}",
+                    self.first_seed,
+                    self.seeds,
+                    u64::MAX,
+                    u64::MAX - self.seeds as u64
+                ),
+            ));
         }
         if self.steps == 0 {
             return Err(Error::parameter("steps", "0; train at least 1 env step"));
@@ -200,15 +277,80 @@ impl RunConfig {
         if self.num_envs == 0 {
             return Err(Error::parameter("num_envs", "0; step at least 1 env"));
         }
+        if self.num_envs > MAX_NUM_ENVS {
+            return Err(Error::parameter(
+                "num_envs",
+                format!(
+                    "{} exceeds the limit of {MAX_NUM_ENVS} envs stepped in lockstep per seed",
+                    self.num_envs
+                ),
+            ));
+        }
         if self.eval.interval > 0 && self.eval.episodes == 0 {
             return Err(Error::parameter(
                 "eval.episodes",
                 "0 with evaluation on; use >= 1 or eval.interval = 0",
             ));
         }
-        self.dqn.validate()?;
-        self.rnd.validate()?;
-        self.igoal.validate()
+        if self.eval.episodes > MAX_EVAL_EPISODES {
+            return Err(Error::parameter(
+                "eval.episodes",
+                format!(
+                    "{} exceeds the limit of {MAX_EVAL_EPISODES} test episodes per evaluation",
+                    self.eval.episodes
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Settings that are valid but make a run silently useless: no gradient step, no
+    /// evaluation, no snapshot for IGOAL to face. `igoal train` prints each on stderr as a
+    /// `warning:` line; nothing here changes what the run does.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut warnings = Vec::new();
+        // Env steps the run takes: whole lockstep steps of num_envs envs until `steps`.
+        let collected = self
+            .steps
+            .div_ceil(self.num_envs.max(1) as u64)
+            .saturating_mul(self.num_envs as u64);
+        let dqn = &self.dqn;
+        let untrained = "no gradient step is ever taken and the network stays as initialised";
+        if dqn.gradient_steps == 0 {
+            warnings.push(format!("dqn.gradient_steps = 0: {untrained}"));
+        } else if dqn.learning_starts > collected {
+            warnings.push(format!(
+                "dqn.learning_starts = {} is more than the {collected} env steps each seed \
+                 takes: {untrained}; lower it or raise steps",
+                dqn.learning_starts
+            ));
+        } else if dqn.batch_size as u64 > collected.min(dqn.buffer_size as u64) {
+            warnings.push(format!(
+                "dqn.batch_size = {} is more than the {} transitions the replay can hold by \
+                 the end ({collected} env steps, buffer_size {}): {untrained}; lower it",
+                dqn.batch_size,
+                collected.min(dqn.buffer_size as u64),
+                dqn.buffer_size
+            ));
+        }
+        let nothing = "no success curve, no figures, and final success NaN";
+        if self.eval.interval == 0 {
+            warnings.push(format!("eval.interval = 0: no evaluation, so {nothing}"));
+        } else if self.eval.interval > self.steps {
+            warnings.push(format!(
+                "eval.interval = {} is more than steps = {}: the run never evaluates, so \
+                 {nothing}; use eval.interval <= steps",
+                self.eval.interval, self.steps
+            ));
+        }
+        if self.algo == Algo::Igoal && self.igoal.interval > self.steps {
+            warnings.push(format!(
+                "igoal.interval = {} is more than steps = {}: no snapshot is ever taken, so \
+                 the agent trains against a random adversary throughout",
+                self.igoal.interval, self.steps
+            ));
+        }
+        warnings
     }
 
     /// Refuses adversaries a run cannot build: a bare `policy` (no network named), a
@@ -255,6 +397,23 @@ impl RunConfig {
         let Some(file) = &self.env_options.low_level else {
             return Ok(());
         };
+        #[cfg(feature = "python")]
+        let is_language = |id: &EnvId| *id == EnvId::ClevrLanguage;
+        #[cfg(not(feature = "python"))]
+        let is_language = |_: &EnvId| false;
+        if let Ok(id) = registry::parse(&self.env)
+            && !is_language(&id)
+        {
+            return Err(Error::parameter(
+                "env_options.low_level (--low-level)",
+                format!(
+                    "`{}` has no low level: only clevr-play:language carries out its pushes \
+                     with a low-level CLEVR-Play policy; drop the low level, or train env \
+                     clevr-play:language",
+                    self.env
+                ),
+            ));
+        }
         if file.as_os_str() == HELD_OUT {
             if held_out {
                 return Ok(());
@@ -532,6 +691,49 @@ fn run_in(
             write_status(out, "running")?;
         }
     }
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_and_write(config, &adversaries, out, progress, on_eval, stage)
+    }));
+    // Whatever stops a run that wrote `running` (a seed's error, a full disk, a panic) is
+    // recorded in its status file, so the folder never claims a run is going on. An
+    // interruption wrote its own status (how to resume); writing this is best effort: the
+    // disk may be what failed.
+    if let Some(out) = out.filter(|_| stage != Stage::Reload) {
+        let reason = match &result {
+            Ok(Ok(_)) | Ok(Err(Error::Interrupted { .. })) => None,
+            Ok(Err(error)) => Some(error.to_string()),
+            Err(panic) => Some(format!("panicked: {}", panic_message(panic.as_ref()))),
+        };
+        if let Some(reason) = reason {
+            let _ = write_status(out, &format!("failed: {}", one_line_text(&reason)));
+        }
+    }
+    result.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+}
+
+/// A panic's message, where it has one.
+fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|text| text.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
+}
+
+/// `text` on one line (a status file holds one).
+fn one_line_text(text: &str) -> String {
+    text.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// [`run_in`]'s training and writing, once the folder is prepared.
+fn train_and_write(
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    stage: Stage,
+) -> Result<RunSummary> {
     let started = Instant::now();
     let total = config.steps * config.seeds as u64;
     let done = AtomicU64::new(0);
@@ -545,7 +747,7 @@ fn run_in(
     let runs: Result<Vec<SeedRun>> = seeds
         .par_iter()
         .map(|&seed| {
-            train_seed(config, &adversaries, seed, out, stage, &tick, &|point| {
+            train_seed(config, adversaries, seed, out, stage, &tick, &|point| {
                 on_eval(seed, point)
             })
         })
@@ -928,6 +1130,64 @@ fn train_seed(
         EnvId::ClevrPlay => train_with!(registry::make_clevr_play),
         #[cfg(feature = "python")]
         EnvId::ClevrLanguage => train_with!(policy::make_clevr_language),
+    }
+}
+
+/// The lock file of a folder `igoal train` writes (a run's or an experiment's).
+pub const TRAIN_LOCK_FILE: &str = "train.lock";
+
+/// The exclusive right to train into a folder, held until dropped or the process dies:
+/// an OS lock (`flock` on Linux, through [`std::fs::File::try_lock`]) on
+/// `<out>/train.lock`, which also holds the holder's pid. A second `igoal train` on the
+/// same `--out` is refused, naming that pid, as a second sweep on a store is.
+pub struct TrainLock {
+    _file: std::fs::File,
+}
+
+impl TrainLock {
+    /// Takes the lock of `out` (created if needed); an error naming the holder if another
+    /// process has it, or if `out` exists and is not a folder.
+    pub fn acquire(out: &Path) -> Result<TrainLock> {
+        use std::io::Write as _;
+        if out.exists() && !out.is_dir() {
+            return Err(Error::parameter(
+                "--out",
+                format!(
+                    "{} exists and is not a folder; a run's --out is a folder (config.toml, \
+                     CSVs, figures, snapshots/): name a new or existing folder",
+                    out.display()
+                ),
+            ));
+        }
+        std::fs::create_dir_all(out).map_err(|error| Error::io(out, error))?;
+        let path = out.join(TRAIN_LOCK_FILE);
+        let mut file = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create(true)
+            .truncate(false)
+            .open(&path)
+            .map_err(|error| Error::io(&path, error))?;
+        match file.try_lock() {
+            Ok(()) => {}
+            Err(std::fs::TryLockError::WouldBlock) => {
+                let holder = match std::fs::read_to_string(&path) {
+                    Ok(text) if !text.trim().is_empty() => format!("pid {}", text.trim()),
+                    _ => "pid unknown".into(),
+                };
+                return Err(Error::Message(format!(
+                    "{} is being trained into by another igoal process ({holder}; it holds \
+                     {}): wait for it to finish, or choose another --out",
+                    out.display(),
+                    path.display()
+                )));
+            }
+            Err(std::fs::TryLockError::Error(error)) => return Err(Error::io(&path, error)),
+        }
+        file.set_len(0)
+            .and_then(|()| writeln!(file, "{}", std::process::id()))
+            .map_err(|error| Error::io(&path, error))?;
+        Ok(TrainLock { _file: file })
     }
 }
 
@@ -1574,6 +1834,8 @@ pub fn run_experiment(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<ExperimentSummary> {
     experiment.validate()?;
+    // One process at a time trains into a folder; held until this returns (or it dies).
+    let _lock = out.map(TrainLock::acquire).transpose()?;
     let started = Instant::now();
     if !experiment.multi {
         let variant = &experiment.variants[0];

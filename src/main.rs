@@ -102,7 +102,7 @@ fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
     let sets = reproduce::plan(&args.name)?;
     reproduce::preflight(&sets)?;
     let started = std::time::Instant::now();
-    let pool = rayon_pool(args.threads.unwrap_or_else(available_threads).max(1))?;
+    let pool = rayon_pool(args.threads.unwrap_or_else(available_threads))?;
     let bar = env_steps_bar(1, args.json);
     let mut summaries = Vec::new();
     for (index, part) in sets.iter().enumerate() {
@@ -303,23 +303,23 @@ struct TrainArgs {
     /// Algorithm: her, eher, cher-rnd, igoal.
     #[arg(long)]
     algo: Option<Algo>,
-    /// Number of seeds (trained in parallel).
-    #[arg(long)]
+    /// Number of seeds (trained in parallel; at most 4096).
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<usize>)]
     seeds: Option<usize>,
     /// First seed.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     first_seed: Option<u64>,
     /// Env steps per seed.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     steps: Option<u64>,
-    /// Envs stepped in lockstep per seed.
-    #[arg(long)]
+    /// Envs stepped in lockstep per seed (at most 65536).
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<usize>)]
     num_envs: Option<usize>,
     /// Env steps per round of gradient steps.
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     train_freq: Option<u64>,
-    /// Hidden layer widths, e.g. 64,64.
-    #[arg(long, value_delimiter = ',')]
+    /// Hidden layer widths, e.g. 64,64 (at most 16 layers of 16384 units, 2^26 parameters).
+    #[arg(long, value_delimiter = ',', allow_negative_numbers = true, value_parser = whole::<usize>)]
     hidden: Option<Vec<usize>>,
     /// A dueling head on the Q-network (Q = V + A - mean A).
     #[arg(long)]
@@ -334,25 +334,30 @@ struct TrainArgs {
     /// Adversary of the test episodes (the same choices).
     #[arg(long)]
     eval_adversary: Option<Adversary>,
+    /// The competent adversary's target on DigitFlip: farthest or halfway (training and
+    /// test envs).
+    #[arg(long)]
+    anti_goal: Option<AntiGoal>,
     #[command(flatten)]
     low_level: LowLevelArg,
     /// IGOAL (--algo igoal): latest (the paper), pool or control.
     #[arg(long)]
     igoal_mode: Option<igoal::algo::IgoalMode>,
     /// IGOAL: env steps h between snapshots of the agent (default 4000).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     igoal_interval: Option<u64>,
     /// IGOAL: relabelling of the IGOAL agent: eher (default), her, cher-rnd.
     #[arg(long)]
     igoal_base: Option<Algo>,
     /// Env steps between evaluations (0: none).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     eval_interval: Option<u64>,
-    /// Test episodes per evaluation.
-    #[arg(long)]
+    /// Test episodes per evaluation (at most 65536).
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<usize>)]
     eval_episodes: Option<usize>,
-    /// Rayon threads (seeds run in parallel); default: all cores.
-    #[arg(long)]
+    /// Rayon threads (seeds run in parallel; 1 to 256, or to the core count where more);
+    /// default: all cores.
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<usize>)]
     threads: Option<usize>,
     /// Run folder (an experiment's: a run folder per variant inside). A folder holding an
     /// incomplete run (killed, interrupted, failed) resumes it from its checkpoints if the
@@ -364,7 +369,7 @@ struct TrainArgs {
     #[arg(long, value_name = "DIR", conflicts_with_all = ["config", "preset", "out"])]
     resume: Option<std::path::PathBuf>,
     /// Env steps between checkpoints of each seed (0: none; default 250000).
-    #[arg(long)]
+    #[arg(long, allow_negative_numbers = true, value_parser = whole::<u64>)]
     checkpoint_interval: Option<u64>,
     /// Print the summary as JSON.
     #[arg(long)]
@@ -414,6 +419,7 @@ impl TrainArgs {
                 config.dqn.dueling = true;
             }
             set!(config.env_options.adversary, self.adversary);
+            set!(config.env_options.anti_goal, self.anti_goal);
             set!(config.eval.adversary, self.eval_adversary);
             if let Some(file) = &self.low_level.low_level {
                 config.env_options.low_level = Some(file.clone());
@@ -425,16 +431,101 @@ impl TrainArgs {
             set!(config.eval.episodes, self.eval_episodes);
             set!(config.checkpoint_interval, self.checkpoint_interval);
         });
+        self.refuse_unused_flags(&experiment)?;
         experiment.validate()?;
         Ok(experiment)
     }
+
+    /// Refuses a flag that no variant of `experiment` reads (`--mu` with HER, `--igoal-*`
+    /// without IGOAL): it would be accepted and silently do nothing. A flag some variant
+    /// reads applies to every variant, as all flags do.
+    fn refuse_unused_flags(&self, experiment: &Experiment) -> igoal::Result<()> {
+        let configs: Vec<&RunConfig> = experiment.stages().map(|(_, config)| config).collect();
+        let ranks = |algo: Algo| matches!(algo, Algo::Eher | Algo::CherRnd);
+        let uses_mu = |config: &RunConfig| {
+            ranks(config.algo) || (config.algo == Algo::Igoal && ranks(config.igoal.base))
+        };
+        let is_igoal = |config: &RunConfig| config.algo == Algo::Igoal;
+        let checks: [(&str, bool, &dyn Fn(&RunConfig) -> bool, &str); 4] = [
+            (
+                "--mu",
+                self.mu.is_some(),
+                &uses_mu,
+                "the mix-in probability of EHER and CHER-RND's ranked picks (and of IGOAL \
+                 with --igoal-base eher or cher-rnd)",
+            ),
+            (
+                "--igoal-mode",
+                self.igoal_mode.is_some(),
+                &is_igoal,
+                "an option of --algo igoal",
+            ),
+            (
+                "--igoal-interval",
+                self.igoal_interval.is_some(),
+                &is_igoal,
+                "an option of --algo igoal",
+            ),
+            (
+                "--igoal-base",
+                self.igoal_base.is_some(),
+                &is_igoal,
+                "an option of --algo igoal",
+            ),
+        ];
+        for (flag, given, used, what) in checks {
+            if given && !configs.iter().any(|config| used(config)) {
+                let algos: std::collections::BTreeSet<String> = configs
+                    .iter()
+                    .map(|config| config.algo.to_string())
+                    .collect();
+                let algos: Vec<String> = algos.into_iter().collect();
+                return Err(igoal::Error::parameter(
+                    flag,
+                    format!(
+                        "it does nothing here: it is {what}, and this run trains {}; drop it, \
+                         or choose an algorithm that reads it",
+                        algos.join(", ")
+                    ),
+                ));
+            }
+        }
+        Ok(())
+    }
+}
+
+/// A clap parser for whole numbers that names a negative one as such (clap alone says
+/// "unexpected argument '-1'").
+fn whole<T: std::str::FromStr>(text: &str) -> Result<T, String>
+where
+    T::Err: std::fmt::Display,
+{
+    if text.trim_start().starts_with('-') {
+        return Err(format!("`{text}` is negative; give a whole number >= 0"));
+    }
+    text.parse::<T>()
+        .map_err(|error| format!("`{text}` is not a whole number >= 0 ({error})"))
 }
 
 fn train(args: &TrainArgs) -> igoal::Result<()> {
     use std::sync::atomic::{AtomicUsize, Ordering};
     let experiment = args.resolve()?;
     let threads = args.threads.unwrap_or_else(available_threads);
-    let pool = rayon_pool(threads.max(1))?;
+    let pool = rayon_pool(threads)?;
+    // Valid settings that would make the run useless, said before it starts.
+    let mut warned = std::collections::BTreeSet::new();
+    for (name, config) in experiment.stages() {
+        for warning in config.warnings() {
+            let line = if experiment.multi {
+                format!("{name}: {warning}")
+            } else {
+                warning
+            };
+            if warned.insert(line.clone()) {
+                eprintln!("warning: {line}");
+            }
+        }
+    }
     // Where each stage's env steps end, to name the stage in training.
     let stages: Vec<(&str, &RunConfig)> = experiment.stages().collect();
     let ends: Vec<u64> = stages
@@ -510,10 +601,12 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             println!("  seed {seed}: final success {success:.3}");
         }
         if let Some(out) = &summary.out {
-            println!(
-                "run folder: {} (success.png, success.csv, seeds.csv, snapshots/)",
-                out.display()
-            );
+            // Only what the run wrote: without evaluations there is no curve to list.
+            let files: Vec<&str> = ["success.png", "success.csv", "seeds.csv", "snapshots/"]
+                .into_iter()
+                .filter(|name| out.join(name).exists())
+                .collect();
+            println!("run folder: {} ({})", out.display(), files.join(", "));
         }
     } else {
         println!(
@@ -679,6 +772,24 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         return sweep_on_ray(file, args, address);
     }
     let plan = sweep::Sweep::load(file)?;
+    // Valid settings that would make trials useless, said once per distinct warning.
+    let mut warnings: std::collections::BTreeMap<String, Vec<String>> = Default::default();
+    for trial in &plan.trials {
+        for warning in trial.config.warnings() {
+            warnings
+                .entry(warning)
+                .or_default()
+                .push(trial.id.to_string());
+        }
+    }
+    for (warning, ids) in warnings {
+        let more = ids.len().saturating_sub(10);
+        let mut shown = ids.into_iter().take(10).collect::<Vec<_>>().join(", ");
+        if more > 0 {
+            shown.push_str(&format!(" and {more} more"));
+        }
+        eprintln!("warning: trial(s) {shown}: {warning}");
+    }
     let options = SweepOptions {
         jobs: args.jobs,
         threads: args.threads,

@@ -162,3 +162,231 @@ fn clevr_play_without_python_names_the_feature() {
         "{stderr}"
     );
 }
+
+/// `igoal ARGS` with a 60 s limit (a hang fails the test instead of blocking it): whether
+/// it succeeded, and its stderr.
+fn igoal(args: &[&str]) -> (bool, String) {
+    use std::process::{Command, Stdio};
+    let mut child = Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let started = std::time::Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if started.elapsed() > std::time::Duration::from_secs(60) {
+            let _ = child.kill();
+            panic!("igoal {args:?} did not finish in 60 s");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    }
+    let output = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(
+        !stderr.contains("panicked"),
+        "igoal {args:?} panicked: {stderr}"
+    );
+    (output.status.success(), stderr)
+}
+
+/// `igoal train` on a tiny DigitFlip run with `args` must fail, naming every word.
+fn check_train_refused(args: &[&str], expected: &[&str]) {
+    let base = [
+        "train",
+        "--env",
+        "digitflip:4,2",
+        "--steps",
+        "64",
+        "--seeds",
+        "1",
+    ];
+    let all: Vec<&str> = base.iter().chain(args).copied().collect();
+    let (ok, stderr) = igoal(&all);
+    assert!(!ok, "igoal {all:?} was accepted");
+    for word in expected {
+        assert!(
+            stderr.contains(word),
+            "igoal {args:?}: `{word}` missing in: {stderr}"
+        );
+    }
+}
+
+#[test]
+fn sizes_past_their_limits_are_refused_before_anything_is_built() {
+    check_train_refused(&["--num-envs", "10000000"], &["num_envs", "limit of 65536"]);
+    check_train_refused(
+        &["--eval-episodes", "10000000"],
+        &["eval.episodes", "limit of 65536"],
+    );
+    check_train_refused(&["--hidden", "100000000"], &["hidden", "limit of 16384"]);
+    check_train_refused(
+        &["--hidden", "16384,16384"],
+        &["parameters", "limit of 67108864"],
+    );
+    check_train_refused(&["--seeds", "100000"], &["seeds", "limit of 4096"]);
+    check_train_refused(
+        &["--threads", "100000"],
+        &["threads", "exceeds the limit of"],
+    );
+    check_train_refused(&["--threads", "0"], &["0 threads"]);
+    check_train_refused(
+        &["--first-seed", &u64::MAX.to_string(), "--seeds", "2"],
+        &["first_seed", "wrap around"],
+    );
+    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    config.dqn.batch_size = 100_000_000;
+    let error = config.validate().unwrap_err().to_string();
+    assert!(
+        error.contains("batch_size") && error.contains("limit of 16384"),
+        "{error}"
+    );
+}
+
+#[test]
+fn negative_counts_unused_flags_and_a_low_level_on_digitflip_are_named() {
+    check_train_refused(&["--seeds", "-1"], &["--seeds", "`-1` is negative"]);
+    check_train_refused(&["--steps", "-5"], &["--steps", "`-5` is negative"]);
+    check_train_refused(
+        &["--algo", "her", "--mu", "0.5"],
+        &["--mu", "does nothing", "her"],
+    );
+    check_train_refused(
+        &["--algo", "her", "--igoal-mode", "pool"],
+        &["--igoal-mode", "does nothing", "--algo igoal"],
+    );
+    check_train_refused(
+        &["--low-level", "some.safetensors"],
+        &["`digitflip:4,2` has no low level", "clevr-play:language"],
+    );
+    // The README's `--anti-goal halfway` is a flag of train.
+    let (ok, stderr) = igoal(&[
+        "train",
+        "--env",
+        "digitflip:4,2",
+        "--steps",
+        "16",
+        "--seeds",
+        "1",
+        "--num-envs",
+        "4",
+        "--adversary",
+        "competent",
+        "--anti-goal",
+        "halfway",
+        "--eval-interval",
+        "16",
+        "--eval-episodes",
+        "4",
+    ]);
+    assert!(ok, "{stderr}");
+}
+
+#[test]
+fn useless_settings_warn_and_still_run() {
+    let (ok, stderr) = igoal(&[
+        "train",
+        "--env",
+        "digitflip:4,2",
+        "--steps",
+        "32",
+        "--seeds",
+        "1",
+        "--num-envs",
+        "4",
+        "--eval-interval",
+        "1000",
+    ]);
+    assert!(ok, "{stderr}");
+    for word in [
+        "warning: dqn.learning_starts = 1000 is more than the 32 env steps",
+        "warning: eval.interval = 1000 is more than steps = 32",
+    ] {
+        assert!(stderr.contains(word), "`{word}` missing in: {stderr}");
+    }
+    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    assert_eq!(config.warnings(), Vec::<String>::new(), "a preset warns");
+    config.dqn.gradient_steps = 0;
+    config.eval.interval = 0;
+    let warnings = config.warnings().join("\n");
+    assert!(warnings.contains("gradient_steps = 0"), "{warnings}");
+    assert!(warnings.contains("eval.interval = 0"), "{warnings}");
+    config.dqn.gradient_steps = 1;
+    config.steps = 2000;
+    config.dqn.learning_starts = 0;
+    config.dqn.batch_size = 4000;
+    assert!(
+        config.warnings()[0].contains("batch_size = 4000"),
+        "{:?}",
+        config.warnings()
+    );
+}
+
+#[cfg(unix)]
+#[test]
+fn snapshots_that_are_fifos_or_devices_are_refused_without_opening_them() {
+    let dir = std::env::temp_dir().join(format!("igoal-bad-snapshot-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let fifo = dir.join("adversary.safetensors");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success(), "mkfifo failed");
+    let fifo = fifo.to_str().unwrap();
+    for (path, kind) in [(fifo, "a FIFO"), ("/dev/zero", "a character device")] {
+        let (ok, stderr) = igoal(&["snapshot", "inspect", path]);
+        assert!(
+            !ok && stderr.contains(kind) && stderr.contains("not a regular file"),
+            "{stderr}"
+        );
+        let adversary = format!("snapshot:{path}");
+        check_train_refused(
+            &["--eval-adversary", &adversary],
+            &[kind, "not a regular file"],
+        );
+    }
+    let error = igoal::nn::load(&dir).unwrap_err().to_string();
+    assert!(error.contains("a folder"), "{error}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_second_train_on_one_out_is_refused_and_a_failed_run_says_failed() {
+    let dir = std::env::temp_dir().join(format!("igoal-train-lock-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let out = dir.join("run");
+    let lock = igoal::experiment::TrainLock::acquire(&out).unwrap();
+    let out_arg = out.to_str().unwrap();
+    check_train_refused(
+        &["--out", out_arg],
+        &[
+            "another igoal process",
+            &format!("pid {}", std::process::id()),
+        ],
+    );
+    assert!(
+        !out.join("config.toml").exists(),
+        "the refused run wrote its config"
+    );
+    drop(lock);
+    // A write error after training (seeds.csv cannot replace a folder of that name): the
+    // run folder's status says failed, not running.
+    std::fs::create_dir_all(out.join("seeds.csv/keep")).unwrap();
+    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    (config.seeds, config.steps, config.num_envs) = (1, 64, 4);
+    (config.eval.interval, config.eval.episodes) = (32, 4);
+    let error = igoal::experiment::run(&config, Some(&out), &|_, _| {}).unwrap_err();
+    let status = std::fs::read_to_string(out.join("status")).unwrap();
+    assert!(status.starts_with("failed: "), "{status}");
+    assert!(status.contains("seeds.csv"), "{status} (error: {error})");
+    // A --out that is a file is named as such.
+    std::fs::write(dir.join("file"), "x").unwrap();
+    check_train_refused(
+        &["--out", dir.join("file").to_str().unwrap()],
+        &["is not a folder"],
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

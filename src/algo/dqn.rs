@@ -56,6 +56,15 @@ impl ConfigName for LossKind {
     const PARAMETER: &'static str = "dqn.loss";
 }
 
+/// The most transitions one gradient step samples (`batch_size`).
+pub const MAX_BATCH_SIZE: usize = 1 << 14;
+
+/// The most hidden layers of a Q-network.
+pub const MAX_HIDDEN_LAYERS: usize = 16;
+
+/// The most units of one hidden layer.
+pub const MAX_HIDDEN_WIDTH: usize = 1 << 14;
+
 /// Double DQN hyperparameters. Defaults are the paper's (its appendix: stable-baselines'
 /// DQN with lr 5e-4, batch 64, gamma 0.9, replay 2e6, epsilon 1.0 x 0.993 per epoch down
 /// to 0.1, target copied every 4000 steps) and stable-baselines' own where the paper is
@@ -142,6 +151,16 @@ impl DqnConfig {
         if self.batch_size == 0 {
             return bad("batch_size", "0; use at least 1 (the paper: 64)".into());
         }
+        if self.batch_size > MAX_BATCH_SIZE {
+            return bad(
+                "batch_size",
+                format!(
+                    "{} exceeds the limit of {MAX_BATCH_SIZE} transitions per gradient step \
+                     (the paper: 64)",
+                    self.batch_size
+                ),
+            );
+        }
         if !(0.0..=1.0).contains(&self.gamma) {
             return bad("gamma", format!("{} must be in [0, 1]", self.gamma));
         }
@@ -179,6 +198,24 @@ impl DqnConfig {
             return bad(
                 "dueling",
                 "a dueling head needs at least one hidden layer to share; set hidden".into(),
+            );
+        }
+        if self.hidden.len() > MAX_HIDDEN_LAYERS {
+            return bad(
+                "hidden",
+                format!(
+                    "{} hidden layers exceed the limit of {MAX_HIDDEN_LAYERS}",
+                    self.hidden.len()
+                ),
+            );
+        }
+        if let Some(width) = self.hidden.iter().find(|&&width| width > MAX_HIDDEN_WIDTH) {
+            return bad(
+                "hidden",
+                format!(
+                    "a layer of {width} units exceeds the limit of {MAX_HIDDEN_WIDTH} per \
+                     hidden layer (the paper: 64, 64)"
+                ),
             );
         }
         if self.hidden.contains(&0) {

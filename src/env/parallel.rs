@@ -96,10 +96,32 @@ pub fn available_threads() -> usize {
     thread::available_parallelism().map_or(1, |n| n.get())
 }
 
-/// A rayon pool of `threads` threads (at least 1), or an error saying why it could not start.
+/// The fewest threads [`max_threads`] allows, whatever the machine.
+pub const MIN_THREAD_LIMIT: usize = 256;
+
+/// The most threads [`rayon_pool`] starts: [`MIN_THREAD_LIMIT`], or the machine's
+/// available parallelism where that is more. (Far more threads than cores only slow
+/// training; 100000 of them exhaust the machine.)
+pub fn max_threads() -> usize {
+    available_threads().max(MIN_THREAD_LIMIT)
+}
+
+/// A rayon pool of `threads` threads (1 to [`max_threads`]), or an error saying why it
+/// could not start.
 pub fn rayon_pool(threads: usize) -> Result<rayon::ThreadPool> {
     if threads == 0 {
         return Err(Error::parameter("threads", "0 threads; use at least 1"));
+    }
+    let limit = max_threads();
+    if threads > limit {
+        return Err(Error::parameter(
+            "threads",
+            format!(
+                "{threads} exceeds the limit of {limit} threads ({MIN_THREAD_LIMIT}, or this \
+                 machine's {} cores where more); leave --threads out to use every core",
+                available_threads()
+            ),
+        ));
     }
     rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
