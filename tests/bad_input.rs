@@ -193,16 +193,13 @@ fn igoal(args: &[&str]) -> (bool, String) {
 
 /// `igoal train` on a tiny DigitFlip run with `args` must fail, naming every word.
 fn check_train_refused(args: &[&str], expected: &[&str]) {
-    let base = [
-        "train",
-        "--env",
-        "digitflip:4,2",
-        "--steps",
-        "64",
-        "--seeds",
-        "1",
-    ];
-    let all: Vec<&str> = base.iter().chain(args).copied().collect();
+    let mut all = vec!["train", "--env", "digitflip:4,2"];
+    for (flag, value) in [("--steps", "64"), ("--seeds", "1")] {
+        if !args.contains(&flag) {
+            all.extend([flag, value]);
+        }
+    }
+    all.extend(args);
     let (ok, stderr) = igoal(&all);
     assert!(!ok, "igoal {all:?} was accepted");
     for word in expected {
