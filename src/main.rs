@@ -446,7 +446,9 @@ impl TrainArgs {
             ranks(config.algo) || (config.algo == Algo::Igoal && ranks(config.igoal.base))
         };
         let is_igoal = |config: &RunConfig| config.algo == Algo::Igoal;
-        let checks: [(&str, bool, &dyn Fn(&RunConfig) -> bool, &str); 4] = [
+        // (flag, given, whether a config reads it, what it is).
+        type Check<'a> = (&'a str, bool, &'a dyn Fn(&RunConfig) -> bool, &'a str);
+        let checks: [Check; 4] = [
             (
                 "--mu",
                 self.mu.is_some(),

@@ -618,8 +618,7 @@ fn a_sweep_out_that_is_a_file_and_too_many_trials_are_named_errors() {
     let file = dir.join("not-a-folder");
     std::fs::write(&file, "keep me").unwrap();
     let error = sweep::run_sweep(&parse(TINY), &file, &SweepOptions::default(), &|_| {})
-        .err()
-        .expect("a file as --out was accepted")
+        .expect_err("a file as --out was accepted")
         .to_string();
     assert!(
         error.contains("is not a folder") && error.contains("not-a-folder"),
@@ -633,8 +632,7 @@ fn a_sweep_out_that_is_a_file_and_too_many_trials_are_named_errors() {
         "{TINY}\n[random]\nsamples = 100000000\n\"dqn.gamma\" = {{ uniform = [0.8, 0.9] }}\n"
     );
     let error = Sweep::from_toml(&huge, "huge.toml", Path::new("."))
-        .err()
-        .expect("10^8 trials were accepted")
+        .expect_err("10^8 trials were accepted")
         .to_string();
     assert!(
         error.contains(&format!("more than {} trials", sweep::MAX_TRIALS))
