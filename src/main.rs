@@ -161,7 +161,7 @@ fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
 
 #[derive(Args)]
 struct CeilingArgs {
-    /// A DigitFlip id: digitflip:N,R or easy, medium, hard.
+    /// A DigitFlip id: digitflip:N,R, or digitflip:easy, digitflip:medium, digitflip:hard.
     env: String,
     /// Adversary acting after the agent: none, random, competent.
     #[arg(long, default_value = "none")]
