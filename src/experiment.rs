@@ -473,6 +473,32 @@ impl RunConfig {
 /// `pool:@held-out`, resolved to `<out>/held-out/snapshots` when those have been trained.
 pub const HELD_OUT: &str = "@held-out";
 
+/// Refuses held-out agents below `bar` before any variant faces them, naming each one
+/// short of it (its seed and final success) and what would move it.
+fn check_competent(
+    seeds: &[u64],
+    final_success: &[f64],
+    bar: f64,
+    config: &RunConfig,
+) -> Result<()> {
+    let short: Vec<String> = seeds
+        .iter()
+        .zip(final_success)
+        .filter(|(_, success)| !(**success >= bar))
+        .map(|(seed, success)| format!("seed {seed}: {success:.3}"))
+        .collect();
+    if short.is_empty() {
+        return Ok(());
+    }
+    Err(Error::Message(format!(
+        "[held_out]: {} of {} held-out agents end below min_success = {bar} against their test          adversary ({}), so they are not competent adversaries: the variants would face          weaker ones than the experiment claims. Train them longer (held_out.steps, now {})          or lower held_out.min_success; the held-out runs are kept in held-out/",
+        short.len(),
+        seeds.len(),
+        short.join(", "),
+        config.steps
+    )))
+}
+
 fn is_held_out(adversary: &Adversary) -> bool {
     matches!(adversary, Adversary::Pool(dir) if dir.as_os_str() == HELD_OUT)
 }
@@ -1284,6 +1310,11 @@ pub struct Experiment {
     /// (the paper's held-out competent adversaries). Their seeds must differ from every
     /// variant's.
     pub held_out: Option<RunConfig>,
+    /// `[held_out] min_success`: the final success (against the held-out agents' own test
+    /// adversary) every held-out agent must reach before the variants train against them;
+    /// one short of it stops the experiment, naming each agent and its figure (the paper
+    /// calls an adversary competent when it consistently succeeds against a random one).
+    pub held_out_min_success: Option<f64>,
     held_out_given: Option<toml::Table>,
     /// The keys each variant's table gave (without `name`), by name, so that
     /// [`Experiment::to_toml`] writes the variants in the file's words.
@@ -1303,6 +1334,7 @@ impl Experiment {
             multi: false,
             given: Default::default(),
             held_out: None,
+            held_out_min_success: None,
             held_out_given: None,
         }
     }
@@ -1387,11 +1419,26 @@ impl Experiment {
                 .map_err(|error| bad(format!("variant `{name}`: {}", one_line(&error))))?;
             variants.push(Variant { name, config });
         }
+        // `min_success` is the stage's bar, not a run config key.
+        let held_out_min_success = match held_out_given.as_ref().and_then(|t| t.get("min_success"))
+        {
+            None => None,
+            Some(value) => match value.as_float().or(value.as_integer().map(|v| v as f64)) {
+                Some(bar) if (0.0..=1.0).contains(&bar) => Some(bar),
+                _ => {
+                    return Err(bad(format!(
+                        "[held_out] min_success = {value} is not a success rate in [0, 1]"
+                    )));
+                }
+            },
+        };
         let held_out = match &held_out_given {
             None => None,
             Some(overrides) => {
                 let mut merged = base.clone();
-                deep_merge(&mut merged, overrides.clone());
+                let mut overrides = overrides.clone();
+                overrides.remove("min_success");
+                deep_merge(&mut merged, overrides);
                 Some(
                     toml::Value::Table(merged)
                         .try_into::<RunConfig>()
@@ -1406,6 +1453,7 @@ impl Experiment {
             multi: true,
             given,
             held_out,
+            held_out_min_success,
             held_out_given,
         })
     }
@@ -1895,6 +1943,9 @@ pub fn run_experiment(
                 })
                 .unwrap_or(0);
             best_snapshot = folder.join(final_snapshot(run.seeds[best]));
+            if let Some(bar) = experiment.held_out_min_success {
+                check_competent(&run.seeds, &run.final_success, bar, config)?;
+            }
             held_out = Some(VariantSummary::new(&variant, run)?);
             pool_dir = Some(folder.join("snapshots"));
         }

@@ -56,13 +56,13 @@ pub const SETS: &[Set] = &[
     },
     Set {
         name: "igoal",
-        about: "experiment 5: EHER without and against a random adversary, IGOAL against it, on easy DigitFlip and CLEVR-Play",
-        presets: &["igoal-easy", "clevr-igoal"],
+        about: "experiment 5: EHER without and against a random adversary, IGOAL against it, on easy DigitFlip (the default step limit and the protocol's 4x) and CLEVR-Play",
+        presets: &["igoal-easy", "igoal-easy-4x", "clevr-igoal"],
     },
     Set {
         name: "competent",
-        about: "experiment 6: EHER and IGOAL against six held-out IGOAL adversaries",
-        presets: &["igoal-competent"],
+        about: "experiment 6: EHER and IGOAL against six held-out IGOAL adversaries (the default step limit, and the protocol's 4x with held-out agents of at least 0.95)",
+        presets: &["igoal-competent", "igoal-competent-4x"],
     },
     Set {
         name: "control",
@@ -173,6 +173,8 @@ pub fn smoke(experiment: &mut Experiment) {
         config.eval.episodes = 8;
         config.igoal.interval = 32;
     });
+    // 64 steps train no competent adversary: a smoke run checks the plumbing, not the bar.
+    experiment.held_out_min_success = None;
 }
 
 /// Checks, before anything trains, that every preset of `parts` can run here: its

@@ -419,6 +419,67 @@ fn held_out_pool_shares_no_seed_with_the_agents_it_tests() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `[held_out] min_success`: held-out agents short of the bar stop the experiment before
+/// any variant trains, naming each one; a bar they meet lets it go on.
+#[test]
+fn held_out_agents_below_min_success_are_named_before_the_variants_train() {
+    let text = r#"
+        env = "digitflip:4,2"
+        seeds = 1
+        steps = 400
+        num_envs = 4
+        [eval]
+        interval = 200
+        episodes = 20
+        adversary = "pool:@held-out"
+        [dqn]
+        buffer_size = 5000
+        learning_starts = 100
+        [held_out]
+        algo = "igoal"
+        seeds = 2
+        first_seed = 100
+        min_success = 1.0
+        [held_out.igoal]
+        interval = 100
+        [held_out.eval]
+        adversary = "random"
+        [[variants]]
+        name = "EHER"
+        algo = "eher"
+    "#;
+    let experiment = Experiment::from_toml(text, "test").unwrap();
+    assert_eq!(experiment.held_out_min_success, Some(1.0));
+    experiment.validate().unwrap();
+    let dir = temp_dir("igoal-min-success");
+    let error = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {})
+        .unwrap_err()
+        .to_string();
+    assert!(
+        error.contains("min_success = 1")
+            && error.contains("seed 100")
+            && error.contains("seed 101"),
+        "{error}"
+    );
+    assert!(
+        !dir.join("eher").exists(),
+        "a variant trained against weak agents"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+    let met = Experiment::from_toml(
+        &text.replace("min_success = 1.0", "min_success = 0.0"),
+        "test",
+    )
+    .unwrap();
+    let dir = temp_dir("igoal-min-success-met");
+    let summary = experiment::run_experiment(&met, Some(&dir), &|_, _| {}).unwrap();
+    assert_eq!(summary.variants.len(), 1);
+    let _ = std::fs::remove_dir_all(&dir);
+    let bad = text.replace("min_success = 1.0", "min_success = 2");
+    let error = Experiment::from_toml(&bad, "test").unwrap_err().to_string();
+    assert!(error.contains("min_success = 2"), "{error}");
+}
+
 #[test]
 fn snapshot_inspect_prints_the_typed_metadata() {
     let dir = temp_dir("igoal-inspect");
