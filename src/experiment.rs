@@ -484,7 +484,7 @@ fn check_competent(
     let short: Vec<String> = seeds
         .iter()
         .zip(final_success)
-        .filter(|(_, success)| !(**success >= bar))
+        .filter(|(_, success)| success.is_nan() || **success < bar)
         .map(|(seed, success)| format!("seed {seed}: {success:.3}"))
         .collect();
     if short.is_empty() {

@@ -10,9 +10,9 @@ use std::path::PathBuf;
 
 use igoal::algo::FrozenPolicy;
 use igoal::algo::policy::{PolicyMeta, load_policy as load_snapshot};
+use igoal::config_enum::ConfigName;
 use igoal::env::registry::{self, AnyEnv, EnvOptions};
 use igoal::env::{BatchEnv, Encoding, RowCodec};
-use igoal::config_enum::ConfigName;
 use igoal::nn::{Mlp, argmax_rows};
 use numpy::prelude::*;
 use numpy::{PyArray1, PyArray2, PyReadonlyArray2};

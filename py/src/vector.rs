@@ -16,9 +16,9 @@ use std::sync::Mutex;
 
 use crate::clevr_play_not_offered;
 use igoal::algo::policy::install_adversary;
+use igoal::config_enum::ConfigName;
 use igoal::env::registry::{self, AnyEnv, EnvId, EnvOptions};
 use igoal::env::{Adversary, AntiGoal, BatchEnv, EncodedLen, Encoding, EnvSpec, RowCodec};
-use igoal::config_enum::ConfigName;
 use numpy::ndarray::{ArrayView1, ArrayView2, ShapeBuilder};
 use numpy::prelude::*;
 use numpy::{Element, PyArray1, PyArray2, PyReadonlyArray1, PyReadonlyArray2};
