@@ -254,7 +254,7 @@ pub fn load(path: impl AsRef<Path>) -> Result<(Mlp, SnapshotMeta), NnError> {
     if !metadata.is_file() {
         return Err(NnError::NotAFile {
             path: path.to_path_buf(),
-            kind: file_kind(metadata.file_type()),
+            kind: crate::atomic_file::file_kind(metadata.file_type()),
         });
     }
     let bytes = std::fs::read(path).map_err(|source| NnError::Io {
@@ -290,31 +290,6 @@ pub fn load_expect(
         });
     }
     Ok((network, meta))
-}
-
-/// What a path that is not a regular file is, in words.
-fn file_kind(file_type: std::fs::FileType) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt as _;
-        if file_type.is_fifo() {
-            return "a FIFO";
-        }
-        if file_type.is_char_device() {
-            return "a character device";
-        }
-        if file_type.is_block_device() {
-            return "a block device";
-        }
-        if file_type.is_socket() {
-            return "a socket";
-        }
-    }
-    if file_type.is_dir() {
-        "a folder"
-    } else {
-        "not a regular file"
-    }
 }
 
 fn weight_name(layer: usize) -> String {

@@ -241,33 +241,6 @@ impl Page {
     }
 }
 
-/// What an existing path is, in words, when it is not a regular file.
-fn kind_of(file_type: std::fs::FileType) -> &'static str {
-    #[cfg(unix)]
-    {
-        use std::os::unix::fs::FileTypeExt as _;
-        if file_type.is_fifo() {
-            return "a FIFO";
-        }
-        if file_type.is_char_device() {
-            return "a character device";
-        }
-        if file_type.is_block_device() {
-            return "a block device";
-        }
-        if file_type.is_socket() {
-            return "a socket";
-        }
-    }
-    if file_type.is_dir() {
-        "a folder"
-    } else if file_type.is_symlink() {
-        "a symbolic link"
-    } else {
-        "not a regular file"
-    }
-}
-
 /// Refuses `path` unless it is absent, or a regular file whose first bytes hold one of
 /// `markers` (a report this writer wrote).
 fn check_replaceable(path: &Path, markers: &[&str]) -> Result<(), ReportError> {
@@ -289,7 +262,7 @@ fn check_replaceable(path: &Path, markers: &[&str]) -> Result<(), ReportError> {
         return Err(refuse(format!(
             "exists and is {}; igoal report replaces only a report it wrote, so it leaves this \
              alone: choose another --out",
-            kind_of(metadata.file_type())
+            crate::atomic_file::file_kind(metadata.file_type())
         )));
     }
     let mut head = Vec::with_capacity(MARKER_WINDOW);
@@ -329,7 +302,7 @@ fn check_figures_folder(folder: &Path) -> Result<(), ReportError> {
     if !metadata.file_type().is_dir() {
         return Err(refuse(format!(
             "exists and is {}, where the report's figures folder goes; choose another --out",
-            kind_of(metadata.file_type())
+            crate::atomic_file::file_kind(metadata.file_type())
         )));
     }
     for entry in std::fs::read_dir(folder).map_err(io)? {
