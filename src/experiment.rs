@@ -491,7 +491,10 @@ fn check_competent(
         return Ok(());
     }
     Err(Error::Message(format!(
-        "[held_out]: {} of {} held-out agents end below min_success = {bar} against their test          adversary ({}), so they are not competent adversaries: the variants would face          weaker ones than the experiment claims. Train them longer (held_out.steps, now {})          or lower held_out.min_success; the held-out runs are kept in held-out/",
+        "[held_out]: {} of {} held-out agents end below min_success = {bar} against their test \
+         adversary ({}), so they are not competent adversaries: the variants would face \
+         weaker ones than the experiment claims. Train them longer (held_out.steps, now {}) \
+         or lower held_out.min_success; the held-out runs are kept in held-out/",
         short.len(),
         seeds.len(),
         short.join(", "),
