@@ -496,7 +496,9 @@ fn reproduce_groups_split_the_sets_by_env_family() {
             "eher-easy",
             "eher-hard",
             "igoal-easy",
+            "igoal-easy-4x",
             "igoal-competent",
+            "igoal-competent-4x",
             "igoal-control"
         ]
     );
