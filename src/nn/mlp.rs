@@ -851,11 +851,6 @@ impl Workspace {
         });
     }
 
-    /// Whether the first layer runs over sparse rows.
-    pub fn sparse_input(&self) -> bool {
-        self.sparse.is_some()
-    }
-
     /// Rows the last forward pass computed.
     pub fn batch(&self) -> usize {
         self.batch
@@ -938,11 +933,6 @@ impl InferenceWorkspace {
         if on != self.sparse.is_some() {
             self.sparse = on.then(FirstLayer::default);
         }
-    }
-
-    /// Whether the first layer runs over sparse rows.
-    pub fn sparse_input(&self) -> bool {
-        self.sparse.is_some()
     }
 
     /// Each buffer grows on its own need: a narrow network at a large batch can need more

@@ -479,11 +479,6 @@ impl FirstLayer {
         self.rows.reserve(rows, width);
     }
 
-    /// The index list of the last product.
-    pub fn rows(&self) -> &SparseRows {
-        &self.rows
-    }
-
     /// `out [rows, outputs] = input · W[.., columns]ᵀ`, `W` the first layer of `network`
     /// and `input` a block of columns of dense rows, plus the layer's bias and through the
     /// ReLU when `with_bias_relu` is `Some(relu)` (`Some(false)`: bias only; `None`: the bare
