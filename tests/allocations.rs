@@ -14,8 +14,8 @@ use igoal::env::parallel::Team;
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig, Encoding};
 use igoal::replay::{
-    HindsightSampler, LearnerBatch, MixIn, RankedSelector, RelabelConfig, ReplayBuffer,
-    ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+    HindsightSampler, LearnerBatch, MixIn, RankedSelector, RelabelConfig, RelabelTiming,
+    ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, StorageRelabeller, UniformSelector,
 };
 use igoal::rng::{Stream, StreamKey};
 use igoal::with_discrete_env;
@@ -299,6 +299,103 @@ fn storing_sampling_and_updating_allocate_nothing() {
                 "{algo:?}: {stats:?}"
             );
         }
+    }
+}
+
+/// Storage-time relabelling (`relabel.when = "episode-end"`) as the trainer runs it: push a
+/// step, store its finished episodes with HER's or Algorithm 1's copies (evicting whole
+/// episodes from a full ring), sample a batch, update.
+#[test]
+fn storing_copies_at_episode_end_and_sampling_them_allocate_nothing() {
+    let _turn = serial();
+    warm_global_pool();
+    let num_envs = 32;
+    let mut env = DigitFlip::new(DigitFlipConfig::new(9, 4), num_envs).unwrap();
+    let spec = env.spec().clone();
+    let capacity = 20_000;
+    let replay = ReplayConfig {
+        capacity,
+        ..ReplayConfig::default()
+    };
+    let config = DqnConfig {
+        relabel: RelabelConfig {
+            mu: MixIn::Constant(0.5),
+            when: RelabelTiming::EpisodeEnd,
+            ..RelabelConfig::default()
+        },
+        ..DqnConfig::default()
+    };
+    let (k, mu, batch_size) = (config.relabel.k, config.relabel.mu, config.batch_size);
+    for ranked in [false, true] {
+        env.reset(1);
+        let mut buffer = ReplayBuffer::for_env(&env, &replay).unwrap();
+        let mut writer = ReplayWriter::for_env(&env);
+        let chunk = buffer.max_episode_len().max(64);
+        let mut stored =
+            StorageRelabeller::new(config.relabel, capacity, chunk, batch_size).unwrap();
+        let input = QInput {
+            lens: spec.one_hot,
+            sparse: true,
+        };
+        let mut agent = QAgent::new(&config, input, spec.num_actions, num_envs, 3).unwrap();
+        agent.reserve_pair_scoring(chunk, chunk * buffer.max_episode_len());
+        let mut selector = RankedSelector::new(&buffer, Encoding::OneHot, chunk, k, mu).unwrap();
+        let mut batch = LearnerBatch::new(&buffer, Encoding::OneHot, batch_size).unwrap();
+        let mut states = vec![0u8; num_envs * spec.state_len];
+        let mut goals = vec![0u8; num_envs * spec.goal_len];
+        let mut actions = vec![0u32; num_envs];
+        let mut stream = Stream::new(StreamKey::new(&[5]));
+        let mut allocations = 0;
+        for step in 0..400 {
+            env.write_states(&mut states);
+            env.write_goals(&mut goals);
+            actions
+                .iter_mut()
+                .for_each(|action| *action = stream.below(2) as u32);
+            env.step(&actions).unwrap();
+            let (result, allocated) = counting(|| {
+                let from = buffer.next_episode_id();
+                writer.push_env_step(&mut buffer, &env, &states, &goals, &actions)?;
+                if ranked {
+                    let mut context = SelectContext {
+                        progress: 0.5,
+                        scorer: Some(&mut agent),
+                    };
+                    stored.store_episodes(
+                        &mut buffer,
+                        from,
+                        &mut stream,
+                        &mut selector,
+                        &mut context,
+                    )?;
+                } else {
+                    stored.store_episodes(
+                        &mut buffer,
+                        from,
+                        &mut stream,
+                        &mut UniformSelector,
+                        &mut SelectContext::unscored(),
+                    )?;
+                }
+                if stored.len() >= batch_size {
+                    stored.sample(&buffer, &mut stream, &mut batch)?;
+                    agent.update(&config, &batch, step)?;
+                }
+                Ok::<_, igoal::Error>(())
+            });
+            result.unwrap();
+            if step >= 60 {
+                allocations += allocated;
+            }
+        }
+        assert!(
+            buffer.episodes_added() as usize > buffer.num_episodes() && stored.len() > capacity / 2,
+            "nothing was evicted"
+        );
+        assert_eq!(
+            allocations, 0,
+            "ranked {ranked}: {allocations} allocations storing, sampling and updating"
+        );
     }
 }
 

@@ -195,11 +195,17 @@ fn a_killed_run_resumes_to_the_same_bytes_with_one_and_two_threads() {
 }
 
 #[test]
-fn igoal_and_cher_rnd_resume_exactly() {
+fn igoal_cher_rnd_and_episode_end_relabelling_resume_exactly() {
     let igoal = CONFIG.replace("algo = \"eher\"", "algo = \"igoal\"")
         + "\n[igoal]\ninterval = 300\nmode = \"pool\"\n";
     let cher = CONFIG.replace("algo = \"eher\"", "algo = \"cher-rnd\"");
-    for (name, config) in [("igoal", igoal), ("cher", cher)] {
+    // Storage-time EHER: the stored copies (a ring that wraps at 1000) are in the
+    // checkpoint too.
+    let stored = CONFIG.replace(
+        "[dqn]\n",
+        "[dqn]\nrelabel.when = \"episode-end\"\nterminal = \"stable-baselines\"\n",
+    );
+    for (name, config) in [("igoal", igoal), ("cher", cher), ("episode-end", stored)] {
         let reference = reference(&format!("{name}-reference"), &config);
         let dir = case(&format!("{name}-resumed"), &config);
         abort_in_write(&dir, 2, 3);

@@ -10,8 +10,8 @@ use igoal::env::{BatchEnv, DigitFlip, DigitFlipConfig, EncodedLen, Encoding, Env
 use igoal::nn::{Head, Mlp};
 use igoal::replay::{
     CandidateBatch, EpisodeId, GoalChoice, GoalSelector, GoalStrategy, MixIn, PairBatch, Ramp,
-    RankedSelector, RelabelConfig, ReplayBuffer, ReplayConfig, ReplayWriter, SampledTransitions,
-    SelectContext,
+    RankedSelector, RelabelConfig, RelabelTiming, ReplayBuffer, ReplayConfig, ReplayWriter,
+    SampledTransitions, SelectContext, StorageRelabeller,
 };
 use igoal::rng::{Stream, StreamKey};
 
@@ -573,6 +573,7 @@ fn batched_algorithm_1_ranks_every_pick_like_the_scalar_reference_at_mu_0() {
         strategy: GoalStrategy::Future,
         k: 4,
         mu: MixIn::Constant(0.0),
+        ..RelabelConfig::default()
     };
     let tally = compare_with_algorithm_1(&buffer, &mut agent, &config, relabel, 0.0, 256, 8, 2);
     assert_eq!(tally.trained_ranked, tally.relabelled as u64, "{tally:?}");
@@ -595,6 +596,7 @@ fn batched_algorithm_1_equals_the_scalar_reference_with_mixed_picks() {
             strategy: GoalStrategy::Future,
             k,
             mu,
+            ..RelabelConfig::default()
         };
         let tally =
             compare_with_algorithm_1(&buffer, &mut agent, &config, relabel, progress, 256, 8, 4);
@@ -607,6 +609,135 @@ fn batched_algorithm_1_equals_the_scalar_reference_with_mixed_picks() {
             "mu {mu} at {progress}: ranked fraction {fraction}, {tally:?}"
         );
     }
+}
+
+/// Storage-time EHER (`relabel.when = "episode-end"`): each transition is stored with all
+/// of Algorithm 1's `min(k, m)` picks, made with the network of that moment from the
+/// stream in transition order; a literal Algorithm 1 over scalar TD errors, drawing the same
+/// numbers, picks the same goals in the same order.
+#[test]
+fn episode_end_algorithm_1_stores_every_pick_the_scalar_reference_makes() {
+    let (mut buffer, spec) = rollout(5, 3, 16, 400, 9);
+    let (mut agent, config) = agent(&spec, vec![64, 64], spec.one_hot, 10);
+    let (k, mu) = (4usize, 0.5);
+    let relabel = RelabelConfig {
+        strategy: GoalStrategy::Future,
+        k: k as u32,
+        mu: MixIn::Constant(mu),
+        when: RelabelTiming::EpisodeEnd,
+    };
+    let next = buffer.next_episode_id().0;
+    let from = EpisodeId(next - 80);
+    // Chunks of 64 transitions: episodes span chunks, and the stream must not notice.
+    let mut stored = StorageRelabeller::new(relabel, 1_000_000, 64, 64).unwrap();
+    let mut selector =
+        RankedSelector::new(&buffer, Encoding::OneHot, 64, relabel.k, relabel.mu).unwrap();
+    let mut stream = Stream::new(StreamKey::new(&[11]));
+    let mut reference = stream.clone();
+    {
+        let mut context = SelectContext {
+            progress: 0.0,
+            scorer: Some(&mut agent),
+        };
+        stored
+            .store_episodes(&mut buffer, from, &mut stream, &mut selector, &mut context)
+            .unwrap();
+    }
+    let stats = selector.take_stats();
+    let entries: Vec<_> = stored.entries().collect();
+    let mut cursor = 0;
+    let (mut exact, mut near_ties, mut copies) = (0usize, 0usize, 0u64);
+    for id in from.0..next {
+        let episode = EpisodeId(id);
+        let len = buffer.episode_len(episode).unwrap();
+        for t in 0..len {
+            let m = (len - t) as usize;
+            assert_eq!(entries[cursor], (episode, t, GoalChoice::Original));
+            cursor += 1;
+            // The draws of AllPicks: min(k, m) picks, each a uniform `u`, then for a
+            // uniform pick its index among the candidates left.
+            let picks: Vec<Pick> = (0..m.min(k))
+                .map(|p| {
+                    if uniform_f64(&mut reference) >= mu {
+                        Pick::Ranked
+                    } else {
+                        Pick::Uniform(reference.below((m - p) as u64) as usize)
+                    }
+                })
+                .collect();
+            let pairs: Vec<ScalarPair> = (t + 1..=len)
+                .map(|goal| {
+                    scalar_pair(
+                        &buffer,
+                        &agent,
+                        Encoding::OneHot,
+                        config.gamma,
+                        episode,
+                        t,
+                        goal,
+                    )
+                })
+                .collect();
+            let tds: Vec<f32> = pairs.iter().map(|pair| pair.td).collect();
+            // Algorithm 1 exactly (ties to the earlier step), noting near ties between
+            // different goals, which float rounding may break either way.
+            let mut taken = vec![false; m];
+            let mut expected = Vec::new();
+            let mut near_tie = false;
+            for &pick in &picks {
+                let chosen = match pick {
+                    Pick::Ranked => {
+                        let left: Vec<usize> = (0..m).filter(|&c| !taken[c]).collect();
+                        let best = *left
+                            .iter()
+                            .reduce(|a, b| if tds[*b] > tds[*a] { b } else { a })
+                            .unwrap();
+                        near_tie |= left.iter().any(|&c| {
+                            pairs[c].goal != pairs[best].goal
+                                && (tds[best] - tds[c]).abs() <= TIE_TOLERANCE
+                        });
+                        best
+                    }
+                    Pick::Uniform(n) => (0..m).filter(|&c| !taken[c]).nth(n).unwrap(),
+                };
+                taken[chosen] = true;
+                expected.push(GoalChoice::AchievedAt(t + 1 + chosen as u32));
+            }
+            let got: Vec<GoalChoice> = entries[cursor..cursor + picks.len()]
+                .iter()
+                .map(|&(e, step, choice)| {
+                    assert_eq!((e, step), (episode, t));
+                    choice
+                })
+                .collect();
+            cursor += picks.len();
+            copies += picks.len() as u64;
+            if near_tie {
+                near_ties += 1;
+                let mut distinct = got.clone();
+                distinct.sort_by_key(|c| format!("{c:?}"));
+                distinct.dedup();
+                assert_eq!(distinct.len(), got.len(), "episode {id} step {t}: {got:?}");
+            } else {
+                assert_eq!(
+                    got, expected,
+                    "episode {id} step {t}: TD errors {tds:?}, picks {picks:?}"
+                );
+                exact += 1;
+            }
+        }
+    }
+    assert_eq!(cursor, entries.len(), "entries past the new episodes");
+    assert_eq!(stats.picks, copies);
+    assert_eq!(
+        stream.next_u64(),
+        reference.next_u64(),
+        "the selector drew a different number of values"
+    );
+    assert!(
+        exact > 1000 && exact as f64 >= 0.95 * (exact + near_ties) as f64,
+        "{exact} exact, {near_ties} near ties"
+    );
 }
 
 /// Near ties must be rare: most transitions are compared exactly.
@@ -628,6 +759,7 @@ fn batched_algorithm_1_at_mu_1_is_hers_uniform_distribution() {
         strategy: GoalStrategy::Future,
         k: 4,
         mu: MixIn::Constant(1.0),
+        ..RelabelConfig::default()
     };
     let tally = compare_with_algorithm_1(&buffer, &mut agent, &config, relabel, 0.0, 256, 100, 6);
     assert_eq!(tally.trained_ranked, 0);

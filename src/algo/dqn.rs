@@ -26,7 +26,7 @@ use crate::nn::{
     Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
     combine_dueling,
 };
-use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
+use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig, TerminalRule};
 use crate::rng::StreamKey;
 
 config_enum! {
@@ -209,8 +209,13 @@ pub struct DqnConfig {
     pub loss: LossKind,
     /// Global gradient norm bound; `None` disables clipping.
     pub max_grad_norm: Option<f32>,
-    /// Hindsight relabelling strategy and k.
+    /// Hindsight relabelling: strategy, k, mix-in, and when goals are chosen.
     pub relabel: RelabelConfig,
+    /// Which learner rows are terminal: `"goal-reached"` (the default) or
+    /// `"stable-baselines"` (see [`TerminalRule`]). Left out of a written config at its
+    /// default, so configs (and their hashes) from before it read the same.
+    #[serde(skip_serializing_if = "TerminalRule::is_goal_reached")]
+    pub terminal: TerminalRule,
     /// The first layer over sparse rows: `"auto"`, `true`, `false`. Left out of a written
     /// config while `"auto"`, so configs (and their hashes) from before it read the same.
     #[serde(skip_serializing_if = "SparseInput::is_auto")]
@@ -240,6 +245,7 @@ impl Default for DqnConfig {
             loss: LossKind::Huber,
             max_grad_norm: Some(10.0),
             relabel: RelabelConfig::default(),
+            terminal: TerminalRule::GoalReached,
             sparse_input: SparseInput::Auto,
         }
     }

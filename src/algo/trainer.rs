@@ -59,8 +59,9 @@ use crate::env::{BatchEnv, Encoding, EnvSpec, RowCodec, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::Mlp;
 use crate::replay::{
-    GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PairScorer, PickStats, RankedSelector,
-    ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext, UniformSelector,
+    EpisodeId, GoalChoice, HindsightSampler, LearnerBatch, PairBatch, PairScorer, PickStats,
+    RankedSelector, RelabelTiming, ReplayBuffer, ReplayConfig, ReplayWriter, SelectContext,
+    StorageRelabeller, UniformSelector,
 };
 use crate::rng::{Stream, StreamKey};
 
@@ -159,6 +160,44 @@ impl<E: RowElement> Relabelling<E> {
             }
             Relabelling::NoveltyRanked(selector, rnd) => {
                 sample_ranked(sampler, buffer, stream, selector, &mut **rnd, progress, out)
+            }
+        }
+    }
+
+    /// Storage-time relabelling: stores the episodes from `from` on with the copies this
+    /// relabelling picks (HER: uniform; EHER, CHER-RND: Algorithm 1 with the networks as
+    /// they are now).
+    #[allow(clippy::too_many_arguments)]
+    fn store(
+        &mut self,
+        stored: &mut StorageRelabeller,
+        buffer: &mut ReplayBuffer<E>,
+        from: EpisodeId,
+        stream: &mut Stream,
+        agent: &mut QAgent,
+        progress: f64,
+    ) -> Result<()> {
+        match self {
+            Relabelling::Uniform => stored.store_episodes(
+                buffer,
+                from,
+                stream,
+                &mut UniformSelector,
+                &mut SelectContext::unscored(),
+            ),
+            Relabelling::TdRanked(selector) => {
+                let mut context = SelectContext {
+                    progress,
+                    scorer: Some(agent as &mut dyn PairScorer<E>),
+                };
+                stored.store_episodes(buffer, from, stream, selector, &mut context)
+            }
+            Relabelling::NoveltyRanked(selector, rnd) => {
+                let mut context = SelectContext {
+                    progress,
+                    scorer: Some(&mut **rnd as &mut dyn PairScorer<E>),
+                };
+                stored.store_episodes(buffer, from, stream, selector, &mut context)
             }
         }
     }
@@ -344,6 +383,9 @@ pub struct Trainer<B: BatchEnv> {
     buffer: ReplayBuffer<B::Element>,
     writer: ReplayWriter<B::Element>,
     sampler: HindsightSampler,
+    /// Storage-time relabelling's stored copies (`relabel.when = "episode-end"`); batches
+    /// are then drawn from them instead of through `sampler`.
+    stored: Option<StorageRelabeller>,
     batch: LearnerBatch<B::Element>,
     relabelling: Relabelling<B::Element>,
     evaluator: Evaluator<B::Element>,
@@ -424,18 +466,45 @@ impl<B: BatchEnv> Trainer<B> {
             &env,
             &ReplayConfig {
                 capacity: dqn.buffer_size,
+                terminal: dqn.terminal,
                 ..ReplayConfig::default()
             },
         )?;
-        let max_pairs = dqn.batch_size.max(PROBE_TRANSITIONS) * buffer.max_episode_len();
-        agent.reserve_pair_scoring(dqn.batch_size.max(PROBE_TRANSITIONS), max_pairs);
+        // Storage-time relabelling chooses the copies of up to `chunk` new transitions at a
+        // time (one longest episode, at least 64), with a selector of that size.
+        let chunk = buffer.max_episode_len().max(64);
+        let (stored, select_batch) = match dqn.relabel.when {
+            RelabelTiming::Sample => (None, dqn.batch_size),
+            RelabelTiming::EpisodeEnd => {
+                let stored =
+                    StorageRelabeller::new(dqn.relabel, dqn.buffer_size, chunk, dqn.batch_size)?;
+                let need = num_envs * buffer.max_episode_len() * stored.copies_per_transition();
+                if dqn.buffer_size < need {
+                    return Err(Error::parameter(
+                        "buffer_size",
+                        format!(
+                            "{} stored copies cannot hold one step of {num_envs} envs' \
+                             episodes with their relabelled copies (relabel.when = \
+                             \"episode-end\" stores up to {} copies of each transition); use \
+                             at least {need}",
+                            dqn.buffer_size,
+                            stored.copies_per_transition()
+                        ),
+                    ));
+                }
+                (Some(stored), chunk)
+            }
+        };
+        let scored = dqn.batch_size.max(PROBE_TRANSITIONS).max(select_batch);
+        agent.reserve_pair_scoring(scored, scored * buffer.max_episode_len());
         let seed = config.seed;
         env.reset(seed);
         Ok(Trainer {
             writer: ReplayWriter::for_env(&env),
             sampler: HindsightSampler::new(dqn.relabel, dqn.batch_size)?,
             batch: LearnerBatch::new(&buffer, dqn.encoding, dqn.batch_size)?,
-            relabelling: Relabelling::new(&config, &buffer, dqn.batch_size)?,
+            relabelling: Relabelling::new(&config, &buffer, select_batch)?,
+            stored,
             probe: TdProbe::new(&config, &buffer)?,
             evaluator: Evaluator::new(&eval_env, dqn.encoding),
             explore: Stream::new(StreamKey::new(&[seed, EXPLORE_TAG])),
@@ -485,6 +554,7 @@ impl<B: BatchEnv> Trainer<B> {
             }
         }
         env.step(&self.actions)?;
+        let first_new = self.buffer.next_episode_id();
         self.writer.push_env_step(
             &mut self.buffer,
             env,
@@ -492,6 +562,17 @@ impl<B: BatchEnv> Trainer<B> {
             &self.goals,
             &self.actions,
         )?;
+        if let Some(stored) = &mut self.stored {
+            let progress = self.steps as f64 / self.config.steps.max(1) as f64;
+            self.relabelling.store(
+                stored,
+                &mut self.buffer,
+                first_new,
+                &mut self.replay_stream,
+                &mut self.agent,
+                progress,
+            )?;
+        }
         self.episodes += env
             .terminated()
             .iter()
@@ -502,7 +583,11 @@ impl<B: BatchEnv> Trainer<B> {
 
         // Learn: `gradient_steps` updates per `train_freq` env steps once learning starts.
         let (train_freq, gradient_steps) = (config.train_freq, config.gradient_steps);
-        if self.steps >= config.learning_starts && self.buffer.len() >= config.batch_size {
+        let stored = match &self.stored {
+            Some(stored) => stored.len(),
+            None => self.buffer.len(),
+        };
+        if self.steps >= config.learning_starts && stored >= config.batch_size {
             self.pending += num_envs as u64;
             while self.pending >= train_freq {
                 self.pending -= train_freq;
@@ -522,14 +607,19 @@ impl<B: BatchEnv> Trainer<B> {
     /// One gradient step: sample with the run's relabelling, update, follow with the target.
     fn update(&mut self) -> Result<()> {
         let progress = self.progress();
-        self.relabelling.sample(
-            &mut self.sampler,
-            &self.buffer,
-            &mut self.replay_stream,
-            &mut self.agent,
-            progress,
-            &mut self.batch,
-        )?;
+        match &mut self.stored {
+            Some(stored) => {
+                stored.sample(&self.buffer, &mut self.replay_stream, &mut self.batch)?
+            }
+            None => self.relabelling.sample(
+                &mut self.sampler,
+                &self.buffer,
+                &mut self.replay_stream,
+                &mut self.agent,
+                progress,
+                &mut self.batch,
+            )?,
+        }
         let td = self
             .agent
             .update(&self.config.dqn, &self.batch, self.steps)?;
@@ -635,6 +725,9 @@ impl<B: BatchEnv> Trainer<B> {
         self.relabelling.save_state(out);
         self.writer.save_state(out);
         self.buffer.save_state(out);
+        if let Some(stored) = &self.stored {
+            stored.save_state(out);
+        }
         self.env.save_state(out)?;
         // The evaluation envs restart from the test seed at every evaluation; only an
         // installed test adversary's draws carry over.
@@ -701,6 +794,9 @@ impl<B: BatchEnv> Trainer<B> {
         self.relabelling.restore_state(input)?;
         self.writer.restore_state(input)?;
         self.buffer.restore_state(input)?;
+        if let Some(stored) = &mut self.stored {
+            stored.restore_state(input)?;
+        }
         self.env.restore_state(input)?;
         self.eval_env.restore_state(input)
     }

@@ -37,6 +37,8 @@ pub struct LearnerBatch<E: RowElement> {
     pub(super) goal_states: Vec<E>,
     pub(super) original: Vec<bool>,
     pub(super) slots: Vec<u32>,
+    /// Whether each row is its episode's last transition.
+    pub(super) last: Vec<bool>,
 }
 
 impl<E: RowElement> LearnerBatch<E> {
@@ -69,6 +71,7 @@ impl<E: RowElement> LearnerBatch<E> {
             goal_states: vec![E::default(); capacity * state_len],
             original: vec![false; capacity],
             slots: vec![0; capacity],
+            last: vec![false; capacity],
         })
     }
 

@@ -22,9 +22,9 @@
 //! ends the episode), so the per-transition terminated flag of the original goal is one
 //! flag per episode, [`ReplayBuffer::terminated`].
 
-use super::ReplayConfig;
 use super::batch::{LearnerBatch, PairBatch};
 use super::relabel::{CandidateBatch, GoalChoice};
+use super::{ReplayConfig, TerminalRule};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::encode::{copy_row, rows_equal};
 use crate::env::{BatchEnv, Encoding, RowCodec, RowElement};
@@ -99,7 +99,26 @@ impl SampledTransitions {
         &self.episode_len
     }
 
-    fn clear(&mut self) {
+    /// Appends transition `step` of `episode`, stored in `slot` with `episode_len`
+    /// transitions; `false` when full.
+    pub(super) fn push(
+        &mut self,
+        episode: EpisodeId,
+        step: u32,
+        slot: u32,
+        episode_len: u32,
+    ) -> bool {
+        if self.episode.len() == self.capacity {
+            return false;
+        }
+        self.episode.push(episode);
+        self.step.push(step);
+        self.slot.push(slot);
+        self.episode_len.push(episode_len);
+        true
+    }
+
+    pub(super) fn clear(&mut self) {
         self.episode.clear();
         self.step.clear();
         self.slot.clear();
@@ -116,6 +135,7 @@ pub struct ReplayBuffer<E: RowElement> {
     max_episode_len: usize,
     capacity: usize,
     episode_capacity: usize,
+    terminal: TerminalRule,
 
     states: Vec<E>,
     actions: Vec<u32>,
@@ -180,6 +200,7 @@ impl<E: RowElement> ReplayBuffer<E> {
             max_episode_len,
             capacity,
             episode_capacity,
+            terminal: config.terminal,
             states: vec![E::default(); capacity * state_len],
             actions: vec![0; capacity],
             transition_slot: vec![0; capacity],
@@ -229,6 +250,11 @@ impl<E: RowElement> ReplayBuffer<E> {
     /// Episode slots.
     pub fn episode_capacity(&self) -> usize {
         self.episode_capacity
+    }
+
+    /// Which rows of the batches it fills are terminal.
+    pub fn terminal_rule(&self) -> TerminalRule {
+        self.terminal
     }
 
     /// Stored transitions.
@@ -327,7 +353,7 @@ impl<E: RowElement> ReplayBuffer<E> {
     }
 
     #[inline]
-    fn slot(&self, episode: EpisodeId) -> usize {
+    pub(super) fn slot(&self, episode: EpisodeId) -> usize {
         (episode.0 % self.episode_capacity as u64) as usize
     }
 
@@ -424,7 +450,7 @@ impl<E: RowElement> ReplayBuffer<E> {
         Ok(id)
     }
 
-    fn evict_oldest(&mut self) {
+    pub(super) fn evict_oldest(&mut self) {
         debug_assert!(self.next_episode > self.oldest_episode);
         let slot = self.slot(EpisodeId(self.oldest_episode));
         let len = self.episode_len[slot] as usize;
@@ -793,8 +819,10 @@ impl<E: RowElement> ReplayBuffer<E> {
             &out.goals[..total * goal_len],
             &mut out.rewards[..total],
         );
+        // Every pair is a relabelled goal.
+        let relabelled_terminal = self.terminal == TerminalRule::GoalReached;
         for (terminated, &reward) in out.terminated[..total].iter_mut().zip(&out.rewards) {
-            *terminated = reward == 0.0;
+            *terminated = relabelled_terminal && reward == 0.0;
         }
         let input_len = out.input_len;
         codec.encode(
@@ -870,6 +898,7 @@ impl<E: RowElement> ReplayBuffer<E> {
             );
             out.original[row] = choice == GoalChoice::Original;
             out.slots[row] = slot;
+            out.last[row] = step + 1 == len;
         }
         let state_rows = ..rows * state_len;
         let goal_rows = ..rows * goal_len;
@@ -890,8 +919,19 @@ impl<E: RowElement> ReplayBuffer<E> {
             &out.goals[goal_rows],
             &mut out.rewards[..rows],
         );
-        for (terminated, &reward) in out.terminated[..rows].iter_mut().zip(&out.rewards) {
-            *terminated = reward == 0.0;
+        match self.terminal {
+            TerminalRule::GoalReached => {
+                for (terminated, &reward) in out.terminated[..rows].iter_mut().zip(&out.rewards) {
+                    *terminated = reward == 0.0;
+                }
+            }
+            TerminalRule::StableBaselines => {
+                let flags = out.original.iter().zip(&out.last);
+                for (terminated, (&original, &last)) in out.terminated[..rows].iter_mut().zip(flags)
+                {
+                    *terminated = original && last;
+                }
+            }
         }
         let encoding: Encoding = out.encoding;
         // `[s; s']`: the s' rows start right after the `rows` s rows (see LearnerBatch).

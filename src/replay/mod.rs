@@ -65,6 +65,7 @@ mod batch;
 mod buffer;
 mod ranked;
 mod relabel;
+mod stored;
 mod writer;
 
 #[cfg(test)]
@@ -74,11 +75,13 @@ pub use batch::{LearnerBatch, PairBatch};
 pub use buffer::{EpisodeId, EpisodeRows, ReplayBuffer, SampledTransitions};
 pub use ranked::{MixIn, PairScorer, PickStats, Ramp, RankedSelector};
 pub use relabel::{
-    CandidateBatch, GoalChoice, GoalSelector, GoalStrategy, HindsightSampler, RelabelConfig,
-    SelectContext, UniformSelector,
+    CandidateBatch, CopyList, CopySelector, GoalChoice, GoalSelector, GoalStrategy,
+    HindsightSampler, RelabelConfig, RelabelTiming, SelectContext, UniformSelector,
 };
+pub use stored::StorageRelabeller;
 pub use writer::{ReplayWriter, StepOutcome};
 
+use crate::config_enum::{ConfigName, config_enum};
 use crate::error::{Error, Result};
 
 /// The paper's replay size, in transitions.
@@ -95,6 +98,36 @@ pub struct ReplayConfig {
     /// columns (goal row, final row, start, length: about 30 bytes for DigitFlip(9, 4)) at
     /// the price of evicting early when episodes are short.
     pub max_episodes: Option<usize>,
+    /// Which rows of a learner batch are terminal (no bootstrapping past them).
+    pub terminal: TerminalRule,
+}
+
+config_enum! {
+    /// Which transitions of a learner batch are terminal, so that their target does not
+    /// bootstrap from the next state.
+    #[names = "kebab-case"]
+    #[derive(Default, Hash)]
+    pub enum TerminalRule {
+        /// A transition is terminal when it reaches the goal it is trained with (reward 0),
+        /// original or relabelled; a step limit never is: learners bootstrap through
+        /// truncation.
+        #[default]
+        GoalReached,
+        /// stable-baselines 2's rule: a transition under its original goal is terminal when
+        /// its episode ended there (by success or by the step limit: the env's `done`),
+        /// and a relabelled copy never is (its HER stores copies with `done = False`).
+        StableBaselines,
+    }
+}
+
+impl ConfigName for TerminalRule {
+    const PARAMETER: &'static str = "dqn.terminal";
+}
+
+impl TerminalRule {
+    pub fn is_goal_reached(&self) -> bool {
+        *self == TerminalRule::GoalReached
+    }
 }
 
 impl Default for ReplayConfig {
@@ -102,6 +135,7 @@ impl Default for ReplayConfig {
         ReplayConfig {
             capacity: DEFAULT_CAPACITY,
             max_episodes: None,
+            terminal: TerminalRule::GoalReached,
         }
     }
 }

@@ -31,7 +31,9 @@ use std::fmt;
 
 use super::batch::PairBatch;
 use super::buffer::{ReplayBuffer, SampledTransitions};
-use super::relabel::{CandidateBatch, GoalChoice, GoalSelector, SelectContext, stream_f64};
+use super::relabel::{
+    CandidateBatch, CopyList, CopySelector, GoalChoice, GoalSelector, SelectContext, stream_f64,
+};
 use crate::config_enum::{ConfigName, config_enum};
 use crate::env::{Encoding, RowElement};
 use crate::error::{Error, Result};
@@ -241,15 +243,31 @@ impl<E: RowElement> RankedSelector<E> {
     }
 }
 
-impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
-    fn select(
+/// Which of Algorithm 1's picks a ranked selector outputs.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Output {
+    /// The `(j + 1)`-th pick, `j` uniform in `0..min(k, m)`: one trained goal per
+    /// transition (sampling time).
+    DrawnPick,
+    /// All `min(k, m)` picks: the copies stored at episode end.
+    AllPicks,
+}
+
+impl<E: RowElement> RankedSelector<E> {
+    /// Algorithm 1 over `candidates`: decides the picks from the stream, scores what needs
+    /// scores in one batch, then replays each transition's picks, handing `emit` every pick
+    /// `output` asks for as `(transition, choice)` in transition order (and each
+    /// transition's picks in pick order).
+    #[allow(clippy::too_many_arguments)]
+    fn run(
         &mut self,
         buffer: &ReplayBuffer<E>,
         transitions: &SampledTransitions,
         candidates: &CandidateBatch,
         stream: &mut Stream,
         context: &mut SelectContext<'_, E>,
-        choices: &mut [GoalChoice],
+        output: Output,
+        mut emit: impl FnMut(usize, GoalChoice) -> Result<()>,
     ) -> Result<()> {
         let count = candidates.len();
         if count > self.trained_pick.len() {
@@ -273,7 +291,10 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
                 self.scored.push(candidates.episodes()[transition], 0..0);
                 continue;
             }
-            let trained = stream.below(m.min(k) as u64) as usize;
+            let trained = match output {
+                Output::DrawnPick => stream.below(m.min(k) as u64) as usize,
+                Output::AllPicks => m.min(k) - 1,
+            };
             self.trained_pick[transition] = trained as u32;
             let mut any_ranked = false;
             for pick in 0..=trained {
@@ -314,11 +335,10 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
         }
 
         // 3. Replay each transition's picks: a ranked one takes the best score left.
-        for (transition, choice) in choices.iter_mut().enumerate().take(count) {
+        for transition in 0..count {
             let steps = candidates.steps(transition);
             let m = steps.len();
             if m == 0 {
-                *choice = GoalChoice::Original;
                 continue;
             }
             // This transition's candidates' scores (candidates sharing a row share a score).
@@ -330,22 +350,101 @@ impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
             self.taken.clear();
             self.taken.resize(m, false);
             let trained = self.trained_pick[transition] as usize;
-            let mut chosen = 0usize;
             for pick in 0..=trained {
                 let Pick { ranked, among_left } = self.picks[transition * k + pick];
-                chosen = if ranked {
+                let chosen = if ranked {
                     best_left(scores, &self.taken)
                 } else {
                     nth_left(&self.taken, among_left as usize)
                 };
                 self.taken[chosen] = true;
+                if output == Output::AllPicks || pick == trained {
+                    self.stats.picks += 1;
+                    self.stats.ranked += ranked as u64;
+                    emit(
+                        transition,
+                        GoalChoice::AchievedAt(steps.start + chosen as u32),
+                    )?;
+                }
             }
-            let trained_ranked = self.picks[transition * k + trained].ranked;
-            self.stats.picks += 1;
-            self.stats.ranked += trained_ranked as u64;
-            *choice = GoalChoice::AchievedAt(steps.start + chosen as u32);
         }
         self.stats.scored_pairs += total as u64;
+        Ok(())
+    }
+}
+
+impl<E: RowElement> GoalSelector<E> for RankedSelector<E> {
+    fn select(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        context: &mut SelectContext<'_, E>,
+        choices: &mut [GoalChoice],
+    ) -> Result<()> {
+        let count = candidates.len().min(choices.len());
+        choices[..count].fill(GoalChoice::Original);
+        self.run(
+            buffer,
+            transitions,
+            candidates,
+            stream,
+            context,
+            Output::DrawnPick,
+            |transition, choice| {
+                choices[transition] = choice;
+                Ok(())
+            },
+        )
+    }
+}
+
+impl<E: RowElement> CopySelector<E> for RankedSelector<E> {
+    /// Algorithm 1's `min(k, m)` picks of each transition, in pick order. The list's `k`
+    /// must be the selector's own.
+    fn select_copies(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        context: &mut SelectContext<'_, E>,
+        out: &mut CopyList,
+    ) -> Result<()> {
+        if out.k() != self.k {
+            return Err(Error::parameter(
+                "relabelling k",
+                format!(
+                    "{} copies asked of a ranked selector built for k = {}; build both \
+                     with the relabelling's k",
+                    out.k(),
+                    self.k
+                ),
+            ));
+        }
+        out.clear();
+        let mut written = 0usize;
+        self.run(
+            buffer,
+            transitions,
+            candidates,
+            stream,
+            context,
+            Output::AllPicks,
+            |transition, choice| {
+                // Close the transitions before this one (those without picks included).
+                while written < transition {
+                    out.end_transition();
+                    written += 1;
+                }
+                out.push_copy(choice)
+            },
+        )?;
+        while written < candidates.len() {
+            out.end_transition();
+            written += 1;
+        }
         Ok(())
     }
 }

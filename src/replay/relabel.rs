@@ -6,11 +6,16 @@
 //! |---|---|
 //! | `future` | achieved goals of `s_{t+1} ..= s_T` |
 //! | `final` | the achieved goal of `s_T` |
+//! | `future-excluding-final` | achieved goals of `s_{t+1} ..= s_{T-1}` (stable-baselines 2's `future`: none for the last transition) |
 //! | `episode` | achieved goals of `s_1 ..= s_T` |
 //! | `none` | none: every transition keeps its original goal |
 //!
-//! A transition is relabelled with probability `k / (k + 1)` (HER's k = 4 gives 0.8, SB3's
-//! `her_ratio`); the others get an empty candidate range and keep their original goal.
+//! When relabelling happens ([`RelabelTiming`]): at sampling time (`when = "sample"`, the
+//! default), a sampled transition is relabelled with probability `k / (k + 1)` (HER's k = 4
+//! gives 0.8, SB3's `her_ratio`) and the others get an empty candidate range and keep their
+//! original goal; at episode end (`when = "episode-end"`, stable-baselines 2's HER), each
+//! transition is stored with its original goal and up to `k` relabelled copies
+//! ([`CopySelector`], [`super::StorageRelabeller`]).
 
 use std::ops::Range;
 
@@ -30,6 +35,10 @@ config_enum! {
         /// Goals achieved later in the same episode (HER's best strategy).
         #[default]
         Future,
+        /// Goals achieved later in the episode but before its last state: stable-baselines
+        /// 2's `future` (its HER samples the observations of the transitions after `t`, so
+        /// the final state's goal is never a candidate and the last transition has none).
+        FutureExcludingFinal,
         /// The goal achieved at the end of the episode.
         Final,
         /// Goals achieved anywhere in the episode.
@@ -49,10 +58,38 @@ impl GoalStrategy {
     pub fn candidate_steps(self, step: u32, episode_len: u32) -> Range<u32> {
         match self {
             GoalStrategy::Future => step + 1..episode_len + 1,
+            GoalStrategy::FutureExcludingFinal => step + 1..episode_len.max(step + 1),
             GoalStrategy::Final => episode_len..episode_len + 1,
             GoalStrategy::Episode => 1..episode_len + 1,
             GoalStrategy::None => 0..0,
         }
+    }
+}
+
+config_enum! {
+    /// When relabelled goals are chosen.
+    #[names = "kebab-case"]
+    #[derive(Default, Hash)]
+    pub enum RelabelTiming {
+        /// When a learner batch is sampled: each sampled transition is relabelled with
+        /// probability `k / (k + 1)`, with goals ranked by the networks of that moment.
+        #[default]
+        Sample,
+        /// When an episode ends: every transition is stored with its original goal and up
+        /// to `k` relabelled copies chosen then (stable-baselines 2's HER; EHER's Algorithm
+        /// 1 with the networks of that moment), and batches are drawn uniformly from the
+        /// stored copies.
+        EpisodeEnd,
+    }
+}
+
+impl ConfigName for RelabelTiming {
+    const PARAMETER: &'static str = "relabel.when";
+}
+
+impl RelabelTiming {
+    pub fn is_sample(&self) -> bool {
+        *self == RelabelTiming::Sample
     }
 }
 
@@ -61,11 +98,17 @@ impl GoalStrategy {
 #[serde(default, deny_unknown_fields)]
 pub struct RelabelConfig {
     pub strategy: GoalStrategy,
-    /// Relabelled goals per original goal: a transition is relabelled with probability
-    /// `k / (k + 1)`. HER's default is 4. EHER and CHER-RND make up to `k` picks (Algorithm 1).
+    /// Relabelled goals per original goal: at sampling time a transition is relabelled with
+    /// probability `k / (k + 1)`; at episode end it is stored with `k` relabelled copies.
+    /// HER's default is 4. EHER and CHER-RND make up to `k` picks (Algorithm 1).
     pub k: u32,
     /// EHER's and CHER-RND's mix-in probability `mu(t)` (see [`MixIn`]); HER ignores it.
     pub mu: MixIn,
+    /// When goals are chosen: `"sample"` (the default) or `"episode-end"`. Left out of a
+    /// written config while `"sample"`, so configs (and their hashes) from before it read
+    /// the same.
+    #[serde(skip_serializing_if = "RelabelTiming::is_sample")]
+    pub when: RelabelTiming,
 }
 
 impl Default for RelabelConfig {
@@ -74,6 +117,7 @@ impl Default for RelabelConfig {
             strategy: GoalStrategy::Future,
             k: 4,
             mu: MixIn::default(),
+            when: RelabelTiming::Sample,
         }
     }
 }
@@ -307,6 +351,127 @@ impl<E: RowElement> GoalSelector<E> for UniformSelector {
             } else {
                 GoalChoice::AchievedAt(steps.start + stream.below(steps.len() as u64) as u32)
             };
+        }
+        Ok(())
+    }
+}
+
+/// The relabelled copies stored with a batch of transitions at episode end: transition `i`'s
+/// copies are `choices()[offsets()[i]..offsets()[i + 1]]`, each an
+/// [`GoalChoice::AchievedAt`] in its candidate range. Sized once; refilled in place.
+#[derive(Clone, Debug)]
+pub struct CopyList {
+    k: u32,
+    capacity: usize,
+    pub(super) offsets: Vec<usize>,
+    pub(super) choices: Vec<GoalChoice>,
+}
+
+impl CopyList {
+    /// Room for the copies of `transitions` transitions, `k` each at most.
+    pub fn with_capacity(transitions: usize, k: u32) -> Self {
+        let capacity = transitions * k as usize;
+        let mut offsets = Vec::with_capacity(transitions + 1);
+        offsets.push(0);
+        CopyList {
+            k,
+            capacity,
+            offsets,
+            choices: Vec::with_capacity(capacity),
+        }
+    }
+
+    /// Transitions covered.
+    pub fn len(&self) -> usize {
+        self.offsets.len() - 1
+    }
+
+    /// The most copies of one transition: the relabelling's `k`.
+    pub fn k(&self) -> u32 {
+        self.k
+    }
+
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// `len() + 1` prefix sums of the copy counts.
+    pub fn offsets(&self) -> &[usize] {
+        &self.offsets
+    }
+
+    /// Every copy, transition after transition.
+    pub fn choices(&self) -> &[GoalChoice] {
+        &self.choices
+    }
+
+    /// The copies of transition `transition`.
+    pub fn copies(&self, transition: usize) -> &[GoalChoice] {
+        &self.choices[self.offsets[transition]..self.offsets[transition + 1]]
+    }
+
+    pub(super) fn clear(&mut self) {
+        self.offsets.truncate(1);
+        self.choices.clear();
+    }
+
+    /// Appends one copy to the transition being written.
+    pub(super) fn push_copy(&mut self, choice: GoalChoice) -> Result<()> {
+        if self.choices.len() == self.capacity {
+            return Err(Error::Message(format!(
+                "a copy selector made more than the {} copies its list holds (k per \
+                 transition)",
+                self.capacity
+            )));
+        }
+        self.choices.push(choice);
+        Ok(())
+    }
+
+    /// Closes the transition being written.
+    pub(super) fn end_transition(&mut self) {
+        self.offsets.push(self.choices.len());
+    }
+}
+
+/// Picks the relabelled copies stored with each transition when its episode ends
+/// ([`RelabelTiming::EpisodeEnd`]): HER's `k` uniform candidates (independent draws, as
+/// stable-baselines 2's HER makes them), Algorithm 1's `min(k, m)` picks for EHER and
+/// CHER-RND. A transition with no candidates gets no copies.
+pub trait CopySelector<E: RowElement> {
+    /// Writes each transition's copies into `out` (cleared first), in transition order, at
+    /// most [`CopyList::k`] each.
+    fn select_copies(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        context: &mut SelectContext<'_, E>,
+        out: &mut CopyList,
+    ) -> Result<()>;
+}
+
+impl<E: RowElement> CopySelector<E> for UniformSelector {
+    fn select_copies(
+        &mut self,
+        _buffer: &ReplayBuffer<E>,
+        _transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        _context: &mut SelectContext<'_, E>,
+        out: &mut CopyList,
+    ) -> Result<()> {
+        out.clear();
+        for transition in 0..candidates.len() {
+            let steps = candidates.steps(transition);
+            if !steps.is_empty() {
+                for _ in 0..out.k() {
+                    let step = steps.start + stream.below(steps.len() as u64) as u32;
+                    out.push_copy(GoalChoice::AchievedAt(step))?;
+                }
+            }
+            out.end_transition();
         }
         Ok(())
     }

@@ -50,6 +50,18 @@ fn run(
     replay: &ReplayConfig,
     seed: u64,
 ) -> Run {
+    run_with(config, num_envs, steps, replay, seed, &mut |_, _| Ok(()))
+}
+
+/// [`run`], calling `after_push(buffer, first new episode)` after every step's push.
+fn run_with(
+    config: DigitFlipConfig,
+    num_envs: usize,
+    steps: usize,
+    replay: &ReplayConfig,
+    seed: u64,
+    after_push: &mut dyn FnMut(&mut ReplayBuffer<u8>, EpisodeId) -> Result<()>,
+) -> Run {
     let mut env = DigitFlip::new(config, num_envs).unwrap();
     env.reset(seed);
     let mut buffer = ReplayBuffer::for_env(&env, replay).unwrap();
@@ -96,6 +108,7 @@ fn run(
             .push_env_step(&mut buffer, &env, &states, &goals, &actions)
             .unwrap();
         assert_eq!(added as u64, done);
+        after_push(&mut buffer, EpisodeId(first_id)).unwrap();
     }
     Run {
         env,
@@ -289,6 +302,7 @@ fn candidate_ranges_follow_the_strategy() {
         .unwrap();
     for strategy in [
         GoalStrategy::Future,
+        GoalStrategy::FutureExcludingFinal,
         GoalStrategy::Final,
         GoalStrategy::Episode,
         GoalStrategy::None,
@@ -310,16 +324,24 @@ fn candidate_ranges_follow_the_strategy() {
             let len = run.buffer.episode_len(transitions.episodes()[i]).unwrap();
             assert_eq!(len, transitions.episode_lengths()[i]);
             let steps = candidates.steps(i);
-            if steps.is_empty() {
-                // Not chosen for relabelling (probability 1 / (k + 1)), or strategy none.
+            let expected = match strategy {
+                GoalStrategy::Future => t + 1..len + 1,
+                // stable-baselines 2: s_{t+1} ..= s_{T-1}, none for the last transition.
+                GoalStrategy::FutureExcludingFinal if t + 1 == len => 0..0,
+                GoalStrategy::FutureExcludingFinal => t + 1..len,
+                GoalStrategy::Final => len..len + 1,
+                GoalStrategy::Episode => 1..len + 1,
+                GoalStrategy::None => 0..0,
+            };
+            if expected.is_empty() {
+                assert!(
+                    steps.is_empty(),
+                    "{strategy}: {steps:?} at step {t} of {len}"
+                );
+            } else if steps.is_empty() {
+                // Not chosen for relabelling (probability 1 / (k + 1)).
                 empty += 1;
             } else {
-                let expected = match strategy {
-                    GoalStrategy::Future => t + 1..len + 1,
-                    GoalStrategy::Final => len..len + 1,
-                    GoalStrategy::Episode => 1..len + 1,
-                    GoalStrategy::None => unreachable!(),
-                };
                 assert_eq!(steps, expected, "{strategy}");
             }
             assert_eq!(candidates.pairs(i).len(), steps.len());
@@ -328,7 +350,7 @@ fn candidate_ranges_follow_the_strategy() {
         }
         assert_eq!(candidates.total(), total);
         match strategy {
-            GoalStrategy::None => assert_eq!(empty, transitions.len()),
+            GoalStrategy::None => assert_eq!(total, 0),
             _ => assert!(empty <= 2, "{strategy}: {empty}"),
         }
     }
@@ -533,6 +555,7 @@ fn tiny_buffer(capacity: usize, max_episodes: Option<usize>) -> ReplayBuffer<u8>
     let config = ReplayConfig {
         capacity,
         max_episodes,
+        ..ReplayConfig::default()
     };
     ReplayBuffer::new(&config, env.codec().clone(), 2, 4).unwrap()
 }
@@ -624,6 +647,7 @@ fn a_long_run_keeps_only_the_most_recent_whole_episodes() {
     let replay = ReplayConfig {
         capacity: 500,
         max_episodes: None,
+        ..ReplayConfig::default()
     };
     let run = run(DigitFlipConfig::new(4, 2), 16, 400, &replay, 21);
     let buffer = &run.buffer;
@@ -705,21 +729,24 @@ fn bad_configurations_are_clear_errors() {
     assert!(
         message(ReplayConfig {
             capacity: 0,
-            max_episodes: None
+            max_episodes: None,
+            ..ReplayConfig::default()
         })
         .contains("capacity")
     );
     assert!(
         message(ReplayConfig {
             capacity: 10,
-            max_episodes: None
+            max_episodes: None,
+            ..ReplayConfig::default()
         })
         .contains("at least 16")
     );
     assert!(
         message(ReplayConfig {
             capacity: 100,
-            max_episodes: Some(0)
+            max_episodes: Some(0),
+            ..ReplayConfig::default()
         })
         .contains("max_episodes")
     );
@@ -915,4 +942,235 @@ fn memory_of_a_full_digit_flip_9_4_buffer() {
     );
     assert_eq!(buffer.num_episodes(), buffer.capacity());
     assert!(worst < 150 * 1024, "VmRSS {worst} KiB");
+}
+
+// ---------------------------------------------------------------------------------------
+// Storage-time relabelling and the terminal rule
+// ---------------------------------------------------------------------------------------
+
+/// A run whose episodes are stored with HER's copies by a [`StorageRelabeller`] of
+/// `capacity` copies, choosing from `stream`.
+fn storing_run(capacity: usize, relabel: RelabelConfig, seed: u64) -> (Run, StorageRelabeller) {
+    let mut stored = StorageRelabeller::new(relabel, capacity, 64, 256).unwrap();
+    let mut stream = Stream::new(StreamKey::new(&[seed, 0x5708]));
+    let run = run_with(
+        DigitFlipConfig::new(4, 2),
+        16,
+        300,
+        &ReplayConfig::default(),
+        seed,
+        &mut |buffer, from| {
+            stored.store_episodes(
+                buffer,
+                from,
+                &mut stream,
+                &mut UniformSelector,
+                &mut SelectContext::unscored(),
+            )
+        },
+    );
+    (run, stored)
+}
+
+#[test]
+fn episode_end_relabelling_stores_each_transition_then_k_uniform_candidates() {
+    let relabel = RelabelConfig {
+        k: 3,
+        when: RelabelTiming::EpisodeEnd,
+        ..RelabelConfig::default()
+    };
+    let (run, stored) = storing_run(1_000_000, relabel, 4);
+    // Replay the choices from the same stream, transition after transition: k independent
+    // uniform candidates among s_{t+1} ..= s_T (with replacement, as stable-baselines 2).
+    let mut reference = Stream::new(StreamKey::new(&[4, 0x5708]));
+    let mut entries = stored.entries();
+    let mut counts = [0usize; 2];
+    let mut ids: Vec<u64> = run.episodes.keys().copied().collect();
+    ids.sort();
+    for id in ids {
+        let len = run.episodes[&id].actions.len() as u32;
+        for t in 0..len {
+            assert_eq!(
+                entries.next(),
+                Some((EpisodeId(id), t, GoalChoice::Original))
+            );
+            counts[0] += 1;
+            for _ in 0..3 {
+                let goal = t + 1 + reference.below((len - t) as u64) as u32;
+                let entry = entries.next();
+                assert_eq!(
+                    entry,
+                    Some((EpisodeId(id), t, GoalChoice::AchievedAt(goal)))
+                );
+                counts[1] += 1;
+            }
+        }
+    }
+    assert_eq!(entries.next(), None);
+    assert_eq!(stored.len(), counts[0] + counts[1]);
+    assert_eq!(counts[0], run.buffer.len());
+    assert_eq!(counts[1], 3 * counts[0]);
+}
+
+#[test]
+fn stored_copies_fill_the_rows_sampling_time_relabelling_gives_for_the_same_goal() {
+    let relabel = RelabelConfig {
+        when: RelabelTiming::EpisodeEnd,
+        ..RelabelConfig::default()
+    };
+    let (run, mut stored) = storing_run(1_000_000, relabel, 5);
+    let mut batch = LearnerBatch::new(&run.buffer, Encoding::OneHot, 256).unwrap();
+    let mut stream = Stream::new(StreamKey::new(&[6]));
+    let mut relabelled = 0;
+    for _ in 0..8 {
+        stored.sample(&run.buffer, &mut stream, &mut batch).unwrap();
+        let (transitions, choices) = (stored.transitions(), stored.choices());
+        // s_t, s_{t+1}, action, reward, terminal and encodings against the recording.
+        check_rows(&run, transitions, &batch);
+        let goal_len = run.buffer.goal_len();
+        for (i, &choice) in choices.iter().enumerate() {
+            let record = run.recorded(transitions.episodes()[i]);
+            let goal = match choice {
+                GoalChoice::Original => record.goal.clone(),
+                GoalChoice::AchievedAt(step) => {
+                    relabelled += 1;
+                    let state = row(&record.states, step as usize, run.state_len());
+                    achieved(run.codec(), state)
+                }
+            };
+            assert_eq!(row(batch.goals(), i, goal_len), goal);
+            assert_eq!(
+                batch.kept_original_goal()[i],
+                choice == GoalChoice::Original
+            );
+        }
+        // The same transitions and goals through sampling time's fill: the same rows.
+        let mut direct = LearnerBatch::new(&run.buffer, Encoding::OneHot, 256).unwrap();
+        run.buffer
+            .fill_batch(transitions, choices, &mut direct)
+            .unwrap();
+        assert_eq!(direct.obs_goal(), batch.obs_goal());
+        assert_eq!(direct.next_obs_goal(), batch.next_obs_goal());
+        assert_eq!(direct.rewards(), batch.rewards());
+        assert_eq!(direct.terminated(), batch.terminated());
+    }
+    // k = 4 copies per transition (every transition has a future candidate): 0.8 of them.
+    let fraction = relabelled as f64 / (8 * 256) as f64;
+    assert!((fraction - 0.8).abs() < 0.04, "{fraction}");
+}
+
+#[test]
+fn a_full_ring_of_copies_evicts_whole_oldest_episodes_from_ring_and_buffer() {
+    let relabel = RelabelConfig {
+        when: RelabelTiming::EpisodeEnd,
+        ..RelabelConfig::default()
+    };
+    // (4, 2): episodes of at most 16 transitions, 16 envs: 1280 copies per step at most.
+    let (run, stored) = storing_run(3000, relabel, 7);
+    assert!(run.buffer.episodes_added() > 200);
+    assert!(
+        stored.len() <= 3000 && stored.len() > 3000 - 1280,
+        "{}",
+        stored.len()
+    );
+    let entries: Vec<_> = stored.entries().collect();
+    // Whole episodes, in order, exactly the buffer's, each transition's copies together.
+    let oldest = run.buffer.oldest_episode().unwrap();
+    assert_eq!(entries[0].0, oldest);
+    assert_eq!(entries[0].1, 0);
+    for pair in entries.windows(2) {
+        let ((a, t, _), (b, u, choice)) = (pair[0], pair[1]);
+        assert!(b == a && u >= t || b.0 == a.0 + 1 && u == 0, "{:?}", pair);
+        assert!(u == t || choice == GoalChoice::Original, "{:?}", pair);
+    }
+    assert_eq!(
+        entries.last().unwrap().0.0 + 1,
+        run.buffer.next_episode_id().0
+    );
+    let originals = entries
+        .iter()
+        .filter(|e| e.2 == GoalChoice::Original)
+        .count();
+    assert_eq!(originals, run.buffer.len());
+}
+
+#[test]
+fn a_ring_too_small_for_one_steps_episodes_names_the_capacity_to_use() {
+    let relabel = RelabelConfig {
+        when: RelabelTiming::EpisodeEnd,
+        ..RelabelConfig::default()
+    };
+    let mut env = DigitFlip::new(DigitFlipConfig::new(4, 2), 16).unwrap();
+    env.reset(1);
+    let mut buffer = ReplayBuffer::for_env(&env, &ReplayConfig::default()).unwrap();
+    let mut writer = ReplayWriter::for_env(&env);
+    let mut stored = StorageRelabeller::new(relabel, 100, 64, 32).unwrap();
+    let spec = env.spec().clone();
+    let (mut states, mut goals) = (
+        vec![0u8; 16 * spec.state_len],
+        vec![0u8; 16 * spec.goal_len],
+    );
+    let actions = vec![0u32; 16];
+    let mut stream = Stream::new(StreamKey::new(&[1]));
+    let mut error = None;
+    for _ in 0..40 {
+        env.write_states(&mut states);
+        env.write_goals(&mut goals);
+        env.step(&actions).unwrap();
+        let from = buffer.next_episode_id();
+        writer
+            .push_env_step(&mut buffer, &env, &states, &goals, &actions)
+            .unwrap();
+        let stored_now = stored.store_episodes(
+            &mut buffer,
+            from,
+            &mut stream,
+            &mut UniformSelector,
+            &mut SelectContext::unscored(),
+        );
+        if let Err(e) = stored_now {
+            error = Some(e.to_string());
+            break;
+        }
+    }
+    let error = error.expect("100 copies cannot hold 16 episodes of 16 transitions x 5");
+    assert!(error.contains("use a buffer_size of at least"), "{error}");
+}
+
+#[test]
+fn the_stable_baselines_terminal_rule_ends_original_episodes_and_never_copies() {
+    let replay = ReplayConfig {
+        terminal: TerminalRule::StableBaselines,
+        ..ReplayConfig::default()
+    };
+    let run = run(DigitFlipConfig::new(4, 2), 16, 300, &replay, 8);
+    let mut sampler = HindsightSampler::new(RelabelConfig::default(), 1024).unwrap();
+    let mut batch = LearnerBatch::new(&run.buffer, Encoding::OneHot, 1024).unwrap();
+    let mut stream = Stream::new(StreamKey::new(&[9]));
+    sampler
+        .sample(&run.buffer, &mut stream, &mut UniformSelector, &mut batch)
+        .unwrap();
+    let transitions = sampler.transitions();
+    let (mut last_original, mut relabelled_success) = (0, 0);
+    for i in 0..transitions.len() {
+        let record = run.recorded(transitions.episodes()[i]);
+        let last = transitions.steps()[i] as usize + 1 == record.actions.len();
+        let original = batch.kept_original_goal()[i];
+        // Rewards do not change with the rule.
+        let goal = row(batch.goals(), i, run.buffer.goal_len());
+        let next = row(
+            &record.states,
+            transitions.steps()[i] as usize + 1,
+            run.state_len(),
+        );
+        let success = achieved(run.codec(), next) == goal;
+        assert_eq!(batch.rewards()[i], if success { 0.0 } else { -1.0 });
+        assert_eq!(batch.terminated()[i], original && last, "row {i}");
+        last_original += (original && last) as usize;
+        relabelled_success += (!original && success) as usize;
+    }
+    assert!(
+        last_original > 5 && relabelled_success > 50,
+        "{last_original} {relabelled_success}"
+    );
 }
