@@ -25,6 +25,10 @@
 //!    the rewards under the chosen goals in one batched `compute_reward` call; `terminated`
 //!    is `reward == 0`. Truncation is never terminal: learners bootstrap through it.
 //!
+//! With storage-time relabelling (`when = "episode-end"`, [`StorageRelabeller`]) steps 2 and
+//! 3 run once, when an episode ends, for every one of its transitions ([`CopySelector`]),
+//! and a batch is drawn uniformly from the stored copies into the same step 4.
+//!
 //! Nothing allocates after construction: the buffer, the writer's staging, the sampler's
 //! index arrays and the [`LearnerBatch`] are all sized up front, and every call that would
 //! exceed a size is an error instead.

@@ -19,6 +19,9 @@
 //!    else *uniform*, and then one more draw `below(m - p)` names it among the candidates
 //!    left, in step order.
 //!
+//! At episode end ([`CopySelector`], storage-time relabelling) no `j` is drawn: all
+//! `min(k, m)` picks are output, in pick order, each drawn as in step 2.
+//!
 //! So the stream is consumed identically whatever the scores are, and a transition whose
 //! `j + 1` picks are all uniform is not scored at all (with `mu = 0.5` and `k = 4` that skips
 //! about a third of the relabelled transitions; with `mu = 1`, which is HER's distribution,
