@@ -66,8 +66,8 @@ pub const SETS: &[Set] = &[
     },
     Set {
         name: "control",
-        about: "experiment 7: IGOAL, IGOAL using a control agent, EHER",
-        presets: &["igoal-control"],
+        about: "experiment 7: IGOAL, IGOAL using a control agent, EHER (the default step limit and the protocol's 4x)",
+        presets: &["igoal-control", "igoal-control-4x"],
     },
     Set {
         name: "language",

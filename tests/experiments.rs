@@ -499,7 +499,8 @@ fn reproduce_groups_split_the_sets_by_env_family() {
             "igoal-easy-4x",
             "igoal-competent",
             "igoal-competent-4x",
-            "igoal-control"
+            "igoal-control",
+            "igoal-control-4x"
         ]
     );
     let clevr = names("clevr-play");
