@@ -228,6 +228,32 @@ fn igoal_and_cher_rnd_resume_exactly() {
     }
 }
 
+/// stable-baselines 2's network and schedule: a dueling head with a separate value stream
+/// (its blocks in the Adam moments and the checkpointed networks, its snapshots loaded
+/// back as IGOAL's pool adversaries) and epsilon decayed per env step.
+#[test]
+fn a_separate_value_stream_and_per_step_epsilon_resume_exactly() {
+    let config = CONFIG
+        .replace("algo = \"eher\"", "algo = \"igoal\"")
+        .replace(
+            "hidden = [32]",
+            "hidden = [16, 8]\ndueling = true\nvalue_stream = \"separate\"\nepsilon_per = \"step\"",
+        )
+        + "\n[igoal]\ninterval = 300\nmode = \"pool\"\n";
+    let reference = reference("separate-reference", &config);
+    let dir = case("separate-resumed", &config);
+    abort_in_write(&dir, 2, 3);
+    resume(&dir, 2);
+    assert_same_outputs(&reference, &dir);
+    let written = std::fs::read_to_string(reference.join("run/config.toml")).unwrap();
+    assert!(
+        written.contains("value_stream = \"separate\"") && written.contains("epsilon_per"),
+        "{written}"
+    );
+    let _ = std::fs::remove_dir_all(&reference);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 /// CLEVR-Play on the C engine: the kernel keeps nothing between calls, so positions,
 /// velocities and the Rust columns restore the physics exactly. IGOAL, so a policy
 /// adversary's state and the snapshots it acts from are in the checkpoint too.

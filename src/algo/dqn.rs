@@ -23,8 +23,8 @@ use crate::env::{EncodedLen, Encoding, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::sparse::{DenseBlock, FirstLayer};
 use crate::nn::{
-    Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, Workspace, argmax_rows,
-    combine_dueling,
+    Adam, AdamConfig, Gradients, Head, InferenceWorkspace, Loss, Mlp, ValueStream, Workspace,
+    argmax_rows, combine_dueling,
 };
 use crate::replay::{LearnerBatch, PairBatch, PairScorer, RelabelConfig};
 use crate::rng::StreamKey;
@@ -47,6 +47,36 @@ config_enum! {
         Huber,
         Mse,
     }
+}
+
+config_enum! {
+    /// What advances the epsilon schedule by one epoch (`dqn.epsilon_per`).
+    #[names = "lowercase"]
+    #[derive(Default)]
+    pub enum EpsilonPer {
+        /// One epoch per `cycles_per_epoch` cycles, a cycle being one completed episode per
+        /// env of the batch (`episodes / (num_envs x cycles_per_epoch)`): the default.
+        #[default]
+        Cycle,
+        /// One epoch per `cycles_per_epoch` completed episodes of any env
+        /// (`episodes / cycles_per_epoch`): a batch of 16 envs decays 16 times as fast as
+        /// under `cycle`.
+        Episode,
+        /// One epoch per env step, summed over the envs of the batch (stable-baselines'
+        /// per-step schedule; 0.993 per step reaches 0.1 after 328 steps).
+        /// `cycles_per_epoch` does not apply.
+        Step,
+    }
+}
+
+impl EpsilonPer {
+    fn is_cycle(&self) -> bool {
+        *self == EpsilonPer::Cycle
+    }
+}
+
+impl ConfigName for EpsilonPer {
+    const PARAMETER: &'static str = "dqn.epsilon_per";
 }
 
 impl ConfigName for TargetUpdate {
@@ -179,6 +209,11 @@ pub struct DqnConfig {
     /// A dueling head, `Q = V + A - mean A` (Wang et al. 2016), on the last hidden layer:
     /// stable-baselines' DQN policy has one by default.
     pub dueling: bool,
+    /// With `dueling`: `"shared"` (the default: `V` and `A` on one last layer over the
+    /// shared hidden layers) or `"separate"` (stable-baselines 2: `V` has its own MLP of
+    /// the same hidden widths). Left out of a written config while `"shared"`.
+    #[serde(skip_serializing_if = "ValueStream::is_shared")]
+    pub value_stream: ValueStream,
     /// How compact rows become network inputs.
     pub encoding: Encoding,
     pub learning_rate: f32,
@@ -206,6 +241,10 @@ pub struct DqnConfig {
     /// DigitFlip, the paper's 50 on CLEVR-Play.
     pub cycles_per_epoch: u64,
     pub epsilon_min: f32,
+    /// What one epoch of the epsilon schedule counts: `"cycle"` (the default), `"episode"`
+    /// or `"step"` (see [`EpsilonPer`]). Left out of a written config while `"cycle"`.
+    #[serde(skip_serializing_if = "EpsilonPer::is_cycle")]
+    pub epsilon_per: EpsilonPer,
     pub loss: LossKind,
     /// Global gradient norm bound; `None` disables clipping.
     pub max_grad_norm: Option<f32>,
@@ -222,6 +261,7 @@ impl Default for DqnConfig {
         DqnConfig {
             hidden: vec![64, 64],
             dueling: false,
+            value_stream: ValueStream::Shared,
             encoding: Encoding::OneHot,
             learning_rate: 5e-4,
             batch_size: 64,
@@ -237,6 +277,7 @@ impl Default for DqnConfig {
             epsilon_decay: 0.993,
             epsilon_min: 0.1,
             cycles_per_epoch: 1,
+            epsilon_per: EpsilonPer::Cycle,
             loss: LossKind::Huber,
             max_grad_norm: Some(10.0),
             relabel: RelabelConfig::default(),
@@ -306,6 +347,14 @@ impl DqnConfig {
                 "a dueling head needs at least one hidden layer to share; set hidden".into(),
             );
         }
+        if self.value_stream == ValueStream::Separate && !self.dueling {
+            return bad(
+                "value_stream",
+                "\"separate\" is a dueling head's separate state-value stream; set \
+                 dueling = true or value_stream = \"shared\""
+                    .into(),
+            );
+        }
         if self.hidden.len() > MAX_HIDDEN_LAYERS {
             return bad(
                 "hidden",
@@ -338,9 +387,16 @@ impl DqnConfig {
         self.relabel.validate()
     }
 
-    /// Epsilon after `episodes` completed episodes over a batch of `num_envs` envs.
-    pub fn epsilon_after(&self, episodes: u64, num_envs: usize) -> f32 {
-        self.epsilon(episodes / (num_envs as u64 * self.cycles_per_epoch))
+    /// Epsilon after `episodes` completed episodes and `steps` env steps (summed over the
+    /// envs) over a batch of `num_envs` envs: the epoch [`epsilon_per`](Self::epsilon_per)
+    /// counts.
+    pub fn epsilon_after(&self, episodes: u64, steps: u64, num_envs: usize) -> f32 {
+        let epoch = match self.epsilon_per {
+            EpsilonPer::Cycle => episodes / (num_envs as u64 * self.cycles_per_epoch),
+            EpsilonPer::Episode => episodes / self.cycles_per_epoch,
+            EpsilonPer::Step => steps,
+        };
+        self.epsilon(epoch)
     }
 
     /// Epsilon after `epoch` completed epochs.
@@ -402,12 +458,12 @@ impl QAgent {
         let mut sizes = vec![input_len];
         sizes.extend_from_slice(&config.hidden);
         sizes.push(num_actions);
-        let head = if config.dueling {
-            Head::Dueling
-        } else {
-            Head::Plain
+        let network_seed = StreamKey::new(&[seed, NETWORK_TAG]).0;
+        let online = match (config.dueling, config.value_stream) {
+            (true, ValueStream::Separate) => Mlp::dueling_separate(&sizes, network_seed)?,
+            (true, ValueStream::Shared) => Mlp::with_head(&sizes, network_seed, Head::Dueling)?,
+            (false, _) => Mlp::with_head(&sizes, network_seed, Head::Plain)?,
         };
-        let online = Mlp::with_head(&sizes, StreamKey::new(&[seed, NETWORK_TAG]).0, head)?;
         let target = online.clone();
         let batch = config.batch_size;
         let adam = Adam::new(
@@ -966,5 +1022,140 @@ mod tests {
             "mean |TD| {mean_td} != {}",
             td_sum / rows as f32
         );
+    }
+
+    #[test]
+    fn epsilon_counts_cycles_episodes_or_steps() {
+        let cycle = DqnConfig::default();
+        let decay = |epoch: u64| cycle.epsilon(epoch);
+        assert_eq!(cycle.epsilon_per, EpsilonPer::Cycle);
+        // 40 episodes over 16 envs: two whole cycles, whatever the step count.
+        assert_eq!(cycle.epsilon_after(40, 0, 16), decay(2));
+        assert_eq!(cycle.epsilon_after(40, 9999, 16), decay(2));
+        assert_eq!(cycle.epsilon_after(15, 0, 16), 1.0);
+        let per_episode = DqnConfig {
+            epsilon_per: EpsilonPer::Episode,
+            ..DqnConfig::default()
+        };
+        assert_eq!(per_episode.epsilon_after(40, 0, 16), decay(40));
+        let two_per_epoch = DqnConfig {
+            cycles_per_epoch: 2,
+            ..per_episode.clone()
+        };
+        assert_eq!(two_per_epoch.epsilon_after(41, 0, 16), decay(20));
+        let per_step = DqnConfig {
+            epsilon_per: EpsilonPer::Step,
+            cycles_per_epoch: 50,
+            ..DqnConfig::default()
+        };
+        assert_eq!(per_step.epsilon_after(0, 100, 16), decay(100));
+        assert!(per_step.epsilon_after(3, 327, 16) > 0.1);
+        assert_eq!(per_step.epsilon_after(3, 328, 16), 0.1);
+    }
+
+    #[test]
+    fn defaults_of_the_new_fields_are_left_out_of_written_configs() {
+        let written = toml::to_string(&DqnConfig::default()).unwrap();
+        assert!(!written.contains("epsilon_per"), "{written}");
+        assert!(!written.contains("value_stream"), "{written}");
+        let changed = DqnConfig {
+            dueling: true,
+            value_stream: ValueStream::Separate,
+            epsilon_per: EpsilonPer::Step,
+            ..DqnConfig::default()
+        };
+        let written = toml::to_string(&changed).unwrap();
+        assert!(written.contains("epsilon_per = \"step\""), "{written}");
+        assert!(written.contains("value_stream = \"separate\""), "{written}");
+        assert_eq!(toml::from_str::<DqnConfig>(&written).unwrap(), changed);
+        changed.validate().unwrap();
+        let error = DqnConfig {
+            dueling: false,
+            ..changed
+        }
+        .validate()
+        .unwrap_err()
+        .to_string();
+        assert!(
+            error.contains("value_stream") && error.contains("dueling = true"),
+            "{error}"
+        );
+        let error = toml::from_str::<DqnConfig>("epsilon_per = \"epoch\"")
+            .unwrap_err()
+            .to_string();
+        assert!(error.contains("dqn.epsilon_per"), "{error}");
+    }
+
+    /// A Q-agent with a separate value stream trains (through `update`, with clipping and
+    /// Adam) without its streams ever reading each other.
+    #[test]
+    fn a_separate_value_stream_agent_keeps_its_blocks() {
+        let config = DqnConfig {
+            hidden: vec![8, 6],
+            dueling: true,
+            value_stream: ValueStream::Separate,
+            batch_size: 16,
+            ..DqnConfig::default()
+        };
+        let env = BitFlip::new(
+            BitFlipConfig {
+                n: 4,
+                max_steps: Some(4),
+            },
+            1,
+        )
+        .unwrap();
+        let lens = env.spec().encoded_len(Encoding::OneHot);
+        let mut agent = QAgent::new(&config, QInput { lens, sparse: true }, 4, 1, 3).unwrap();
+        assert_eq!(agent.online.layer_sizes(), &[lens.input(), 16, 12, 4]);
+        assert_eq!(agent.online.value_stream(), ValueStream::Separate);
+        let mut buffer = ReplayBuffer::for_env(
+            &env,
+            &ReplayConfig {
+                capacity: 64,
+                ..ReplayConfig::default()
+            },
+        )
+        .unwrap();
+        let states: Vec<u8> =
+            [0u8, 0, 0, 0, 1, 0, 0, 0, 1, 1, 0, 0, 1, 1, 1, 0, 1, 1, 1, 1].to_vec();
+        for _ in 0..8 {
+            buffer
+                .add_episode(EpisodeRows {
+                    states: &states,
+                    actions: &[0, 1, 2, 3],
+                    goal: &[1, 1, 1, 1],
+                    terminated: true,
+                })
+                .unwrap();
+        }
+        let mut sampler = HindsightSampler::new(config.relabel, 16).unwrap();
+        let mut batch = LearnerBatch::new(&buffer, Encoding::OneHot, 16).unwrap();
+        let mut stream = Stream::new(StreamKey::new(&[1]));
+        let before = agent.online.clone();
+        for step in 0..200 {
+            sampler
+                .sample(&buffer, &mut stream, &mut UniformSelector, &mut batch)
+                .unwrap();
+            agent.update(&config, &batch, step).unwrap();
+        }
+        assert_ne!(agent.online.parameters(), before.parameters());
+        // Stored [in, 16, 12, 5]: advantage units first, value units second.
+        let (w1, w2) = (agent.online.weight(1), agent.online.weight(2));
+        for row in 0..12 {
+            let off = if row < 6 { 8..16 } else { 0..8 };
+            assert!(
+                w1[row * 16..][off].iter().all(|&w| w == 0.0),
+                "layer 1 row {row}"
+            );
+        }
+        for row in 0..5 {
+            let off = if row == 0 { 0..6 } else { 6..12 };
+            assert!(
+                w2[row * 12..][off].iter().all(|&w| w == 0.0),
+                "layer 2 row {row}"
+            );
+        }
+        assert!(w1[..8].iter().any(|&w| w != 0.0));
     }
 }

@@ -20,7 +20,8 @@ pub mod policy;
 pub mod rnd;
 pub mod trainer;
 
-pub use dqn::{DqnConfig, LossKind, QAgent, QInput, SparseInput, TargetUpdate};
+pub use crate::nn::ValueStream;
+pub use dqn::{DqnConfig, EpsilonPer, LossKind, QAgent, QInput, SparseInput, TargetUpdate};
 pub use eval::{EvalConfig, EvalPoint};
 pub use igoal::{IgoalConfig, IgoalMode, IgoalTrainer, TakenSnapshot};
 pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};

@@ -478,7 +478,7 @@ impl<B: BatchEnv> Trainer<B> {
             .encode(&self.states, &self.goals, config.encoding, &mut self.inputs);
         self.agent
             .act_greedy(&self.inputs, num_envs, &mut self.actions);
-        let epsilon = config.epsilon_after(self.episodes, num_envs);
+        let epsilon = config.epsilon_after(self.episodes, self.steps, num_envs);
         for action in self.actions.iter_mut() {
             if self.explore.next_f32() < epsilon {
                 *action = self.explore.below(num_actions as u64) as u32;

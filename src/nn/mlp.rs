@@ -17,6 +17,19 @@
 //! `Q_a = V + A_a - mean_a' A_a'`, `[batch, n]`. [`Mlp::layer_sizes`] and
 //! [`Mlp::output_size`] describe that logical network (ending in `n`);
 //! [`Mlp::weight`], [`Mlp::bias`], [`Mlp::parameters`] and [`Gradients`] the stored one.
+//!
+//! Separate value stream ([`ValueStream::Separate`], [`Mlp::dueling_separate`]):
+//! stable-baselines 2's dueling policy, whose advantages and state value are two MLPs of
+//! the same hidden widths `[h1, .., hk]` from the input, is stored as one dueling network
+//! of doubled widths `[in, 2 h1, .., 2 hk, n]`. Every hidden layer's units are the
+//! advantage block (the first half) then the value block (the second half). The first
+//! layer is full (both streams read the input); every later layer is block-diagonal: the
+//! advantage units read only the advantage block, the value units only the value block,
+//! the last layer's `V` row only the value block and its `A` rows only the advantage
+//! block. The weights off the blocks start at exactly zero and [`Mlp::backward`] zeroes
+//! their gradients, so clipping, Adam, copies and Polyak averaging keep them at zero: the
+//! forward pass, the workspaces, the sparse first layer and snapshots are those of a plain
+//! dueling network, and compute exactly the two towers.
 
 use faer::linalg::matmul::matmul;
 use faer::{Accum, MatMut, MatRef, Par};
@@ -58,6 +71,34 @@ config_enum! {
 
 impl ConfigName for Head {
     const PARAMETER: &'static str = "head";
+}
+
+config_enum! {
+    /// Where a dueling head's state value comes from (`dqn.value_stream`; snapshots store
+    /// `separate` under the `value_stream` key and nothing for `shared`).
+    #[names = "lowercase"]
+    #[derive(Default, Hash)]
+    pub enum ValueStream {
+        /// `V` and the advantages are one last layer over shared hidden layers (and every
+        /// plain network).
+        #[default]
+        Shared,
+        /// `V` and the advantages each have their own MLP of the configured hidden widths
+        /// from the input (stable-baselines 2's dueling policy), stored block-diagonally
+        /// (see the module doc).
+        Separate,
+    }
+}
+
+impl ConfigName for ValueStream {
+    const PARAMETER: &'static str = "dqn.value_stream";
+}
+
+impl ValueStream {
+    /// Whether this is the default, [`ValueStream::Shared`] (configs leave it out then).
+    pub fn is_shared(&self) -> bool {
+        *self == ValueStream::Shared
+    }
 }
 
 impl Head {
@@ -116,6 +157,8 @@ pub struct Mlp {
     /// Logical sizes: the last is the number of Q-values, whatever the head.
     layer_sizes: Vec<usize>,
     head: Head,
+    /// [`ValueStream::Separate`]: the layers after the first are block-diagonal.
+    value_stream: ValueStream,
     /// Stored shapes: a dueling head's last layer has one more output.
     layers: Vec<LayerShape>,
     parameters: Vec<f32>,
@@ -130,6 +173,7 @@ impl PartialEq for Mlp {
     fn eq(&self, other: &Self) -> bool {
         self.layer_sizes == other.layer_sizes
             && self.head == other.head
+            && self.value_stream == other.value_stream
             && self.layers == other.layers
             && self.parameters == other.parameters
     }
@@ -169,6 +213,135 @@ impl Mlp {
     /// `nn.Linear` value and advantage layers would).
     pub fn with_head(layer_sizes: &[usize], seed: u64, head: Head) -> Result<Self, NnError> {
         Self::build(layer_sizes, seed, Initialization::PyTorchDefault, head)
+    }
+
+    /// stable-baselines 2's dueling network with a separate state-value stream: for
+    /// `layer_sizes = [in, h1, .., hk, n]` (at least one hidden layer), an advantage MLP
+    /// `[in, h1, .., hk, n]` and a value MLP `[in, h1, .., hk, 1]`, `Q = V + A - mean A`,
+    /// stored as the dueling network `[in, 2 h1, .., 2 hk, n]` whose layers after the first
+    /// are block-diagonal (see the module doc). [`layer_sizes`](Self::layer_sizes) is the
+    /// stored, doubled one.
+    ///
+    /// PyTorch's default initialization on each block with the block's own fan-in (`in`
+    /// for the first layer, `h_l` after it), as each stream's own `nn.Linear` layers would
+    /// be; the weights off the blocks are exactly zero.
+    pub fn dueling_separate(layer_sizes: &[usize], seed: u64) -> Result<Self, NnError> {
+        let invalid = |reason: &str| NnError::InvalidArchitecture {
+            layer_sizes: layer_sizes.to_vec(),
+            reason: reason.into(),
+        };
+        if layer_sizes.len() < 3 {
+            return Err(invalid(
+                "a separate value stream needs at least one hidden layer",
+            ));
+        }
+        let last = layer_sizes.len() - 1;
+        let mut stored = layer_sizes.to_vec();
+        for width in &mut stored[1..last] {
+            *width = width
+                .checked_mul(2)
+                .ok_or_else(|| invalid("doubled hidden widths overflow usize"))?;
+        }
+        let mut network = Self::zeros(&stored, Head::Dueling)?;
+        network.value_stream = ValueStream::Separate;
+        let mut generator = Stream::splitmix64(seed);
+        for (index, layer) in network.layers.clone().into_iter().enumerate() {
+            let fan_in = if index == 0 {
+                layer.inputs
+            } else {
+                layer.inputs / 2
+            };
+            let bound = 1.0 / (fan_in as f32).sqrt();
+            for weight in &mut network.parameters[layer.weight_range()] {
+                *weight = generator.next_symmetric_f32(bound);
+            }
+            for bias in &mut network.parameters[layer.bias_range()] {
+                *bias = generator.next_symmetric_f32(bound);
+            }
+        }
+        let mut parameters = core::mem::take(&mut network.parameters);
+        network.zero_off_blocks(&mut parameters);
+        network.parameters = parameters;
+        Ok(network)
+    }
+
+    /// Where `V` comes from: [`ValueStream::Separate`] for [`Mlp::dueling_separate`]'s
+    /// networks, [`ValueStream::Shared`] for every other.
+    pub fn value_stream(&self) -> ValueStream {
+        self.value_stream
+    }
+
+    /// Declares a loaded network (a snapshot's) a separate-stream one: refuses a network
+    /// that cannot be one (not dueling, no hidden layer, an odd hidden width) or whose
+    /// weights off the blocks are not exactly zero, so a mismatch is an error and not a
+    /// network that trains its streams into each other.
+    pub(super) fn set_value_stream(&mut self, value_stream: ValueStream) -> Result<(), String> {
+        if value_stream == ValueStream::Shared {
+            self.value_stream = value_stream;
+            return Ok(());
+        }
+        let last = self.layer_sizes.len() - 1;
+        if self.head != Head::Dueling || last < 2 {
+            return Err(format!(
+                "a separate value stream needs a dueling head and a hidden layer; this network \
+                 is {:?} with a {} head",
+                self.layer_sizes, self.head
+            ));
+        }
+        if let Some(width) = self.layer_sizes[1..last]
+            .iter()
+            .find(|&&width| width % 2 == 1)
+        {
+            return Err(format!(
+                "a separate value stream stores two blocks per hidden layer, but {:?} has a \
+                 hidden layer of odd width {width}",
+                self.layer_sizes
+            ));
+        }
+        self.value_stream = value_stream;
+        let mut masked = self.parameters.clone();
+        self.zero_off_blocks(&mut masked);
+        if let Some(index) = masked
+            .iter()
+            .zip(&self.parameters)
+            .position(|(masked, value)| masked != value)
+        {
+            self.value_stream = ValueStream::Shared;
+            return Err(format!(
+                "parameter {index} is {} but lies off the blocks of a separate value stream, \
+                 where it must be 0: the weights are not a separate-stream network's",
+                self.parameters[index]
+            ));
+        }
+        Ok(())
+    }
+
+    /// Sets the entries off the blocks of a separate value stream to zero in `values`, a
+    /// flat vector in the parameter layout (the parameters or their gradients); nothing
+    /// for a shared stream.
+    fn zero_off_blocks(&self, values: &mut [f32]) {
+        if self.value_stream == ValueStream::Shared {
+            return;
+        }
+        let last = self.layers.len() - 1;
+        for (index, layer) in self.layers.iter().enumerate().skip(1) {
+            let half_in = layer.inputs / 2;
+            let weight = &mut values[layer.weight_range()];
+            for (row, weights) in weight.chunks_exact_mut(layer.inputs).enumerate() {
+                // Advantage units read the first half, value units the second.
+                let value_unit = if index == last {
+                    row == 0
+                } else {
+                    row >= layer.outputs / 2
+                };
+                let off = if value_unit {
+                    &mut weights[..half_in]
+                } else {
+                    &mut weights[half_in..]
+                };
+                off.fill(0.0);
+            }
+        }
     }
 
     fn build(
@@ -242,6 +415,7 @@ impl Mlp {
         Ok(Self {
             layer_sizes: layer_sizes.to_vec(),
             head,
+            value_stream: ValueStream::Shared,
             layers,
             parameters: vec![0.0; offset],
             generation: next_generation(),
@@ -382,6 +556,15 @@ impl Mlp {
     }
 
     fn check_same_architecture(&self, other: &Mlp) -> Result<(), NnError> {
+        if self.value_stream != other.value_stream {
+            return Err(NnError::InvalidArgument {
+                name: "value_stream",
+                reason: format!(
+                    "a network with a {} value stream cannot follow one with a {} value stream",
+                    self.value_stream, other.value_stream
+                ),
+            });
+        }
         if self.layer_sizes == other.layer_sizes && self.head == other.head {
             Ok(())
         } else {
@@ -555,7 +738,9 @@ impl Mlp {
     /// d loss / d Q, turned into d loss / d `[V, A]` as `dV = sum_a dQ_a` and
     /// `dA_a = dQ_a - mean_a' dQ_a'` before the last layer.
     ///
-    /// **Overwrites** `gradients` (no accumulation, no need to zero them first).
+    /// **Overwrites** `gradients` (no accumulation, no need to zero them first). For a
+    /// separate value stream the gradients off the blocks are zero (the weights there are
+    /// not parameters of either stream).
     ///
     /// # Panics
     /// If `input` is not `batch` input rows, `output_gradient` is not a whole number of
@@ -673,6 +858,7 @@ impl Mlp {
             }
             core::mem::swap(&mut current, &mut next);
         }
+        self.zero_off_blocks(&mut gradients.values);
     }
 
     fn check_workspace(&self, workspace: &Workspace) {
@@ -1594,5 +1780,205 @@ mod tests {
         network.forward_into(&input[..15], 3, &mut workspace);
         network.backward(&input[..15], &mut workspace, &output_gradient, &mut alone);
         assert_eq!(stacked, alone);
+    }
+
+    // ---- Separate value stream ------------------------------------------------------
+
+    /// One dense layer in `f64`: `[rows, inputs] -> [rows, outputs]`, ReLU when `relu`.
+    fn dense(input: &[f64], weight: &[f64], bias: &[f64], relu: bool) -> Vec<f64> {
+        let (outputs, inputs) = (bias.len(), weight.len() / bias.len());
+        input
+            .chunks_exact(inputs)
+            .flat_map(|row| {
+                (0..outputs).map(move |unit| {
+                    let sum = bias[unit]
+                        + (0..inputs)
+                            .map(|feature| weight[unit * inputs + feature] * row[feature])
+                            .sum::<f64>();
+                    if relu { sum.max(0.0) } else { sum }
+                })
+            })
+            .collect()
+    }
+
+    /// Rows `rows` and columns `columns` of a `[.., width]` row-major matrix, in `f64`.
+    fn block(
+        matrix: &[f32],
+        width: usize,
+        rows: core::ops::Range<usize>,
+        columns: core::ops::Range<usize>,
+    ) -> Vec<f64> {
+        rows.flat_map(|row| {
+            columns
+                .clone()
+                .map(move |column| f64::from(matrix[row * width + column]))
+        })
+        .collect()
+    }
+
+    /// `[5, 6, 4, 3]` as two towers: the advantage MLP `5 -> 6 -> 4 -> 3` and the value MLP
+    /// `5 -> 6 -> 4 -> 1`, written out here from the stored blocks, then
+    /// `Q = V + A - mean A`.
+    fn two_towers(network: &Mlp, input: &[f64]) -> Vec<f64> {
+        let to_f64 = |values: &[f32]| values.iter().map(|&v| f64::from(v)).collect::<Vec<_>>();
+        let (w0, b0) = (network.weight(0), to_f64(network.bias(0)));
+        let (w1, b1) = (network.weight(1), to_f64(network.bias(1)));
+        let (w2, b2) = (network.weight(2), to_f64(network.bias(2)));
+        let advantage = {
+            let h = dense(input, &block(w0, 5, 0..6, 0..5), &b0[..6], true);
+            let h = dense(&h, &block(w1, 12, 0..4, 0..6), &b1[..4], true);
+            dense(&h, &block(w2, 8, 1..4, 0..4), &b2[1..], false)
+        };
+        let value = {
+            let h = dense(input, &block(w0, 5, 6..12, 0..5), &b0[6..], true);
+            let h = dense(&h, &block(w1, 12, 4..8, 6..12), &b1[4..], true);
+            dense(&h, &block(w2, 8, 0..1, 4..8), &b2[..1], false)
+        };
+        advantage
+            .chunks_exact(3)
+            .zip(&value)
+            .flat_map(|(a, &v)| {
+                let mean = a.iter().sum::<f64>() / 3.0;
+                a.iter().map(move |&a| v + a - mean)
+            })
+            .collect()
+    }
+
+    /// Every stored weight off the blocks of `[5, 6, 4, 3]`'s separate streams.
+    fn off_block_weights(network: &Mlp) -> Vec<f32> {
+        let (w1, w2) = (network.weight(1), network.weight(2));
+        let mut off = block(w1, 12, 0..4, 6..12);
+        off.extend(block(w1, 12, 4..8, 0..6));
+        off.extend(block(w2, 8, 0..1, 0..4));
+        off.extend(block(w2, 8, 1..4, 4..8));
+        off.into_iter().map(|value| value as f32).collect()
+    }
+
+    #[test]
+    fn separate_value_stream_forward_is_the_two_towers() {
+        let network = Mlp::dueling_separate(&[5, 6, 4, 3], 21).unwrap();
+        assert_eq!(network.layer_sizes(), &[5, 12, 8, 3]);
+        assert_eq!(network.head(), Head::Dueling);
+        assert_eq!(network.value_stream(), ValueStream::Separate);
+        assert!(off_block_weights(&network).iter().all(|&w| w == 0.0));
+        // Each block is drawn with its own fan-in: layer 1's blocks read 6 units, not 12.
+        let on_block = block(network.weight(1), 12, 0..4, 0..6);
+        let bound = 1.0 / 6f64.sqrt();
+        assert!(on_block.iter().all(|w| w.abs() <= bound));
+        assert!(on_block.iter().any(|w| w.abs() > 1.0 / 12f64.sqrt()));
+        let input = sample_input(7, 5, 3);
+        let q = network.predict(&input, 7);
+        let input64: Vec<f64> = input.iter().map(|&v| f64::from(v)).collect();
+        let expected = two_towers(&network, &input64);
+        assert_eq!(q.len(), expected.len());
+        for (index, (&q, &expected)) in q.iter().zip(&expected).enumerate() {
+            assert!(
+                (f64::from(q) - expected).abs() < 1e-5,
+                "{index}: {q} vs {expected}"
+            );
+        }
+        assert!(
+            Mlp::dueling_separate(&[5, 3], 0).is_err(),
+            "no hidden layer"
+        );
+    }
+
+    /// The gradient of `sum_i c_i Q_i` against central finite differences of the two-tower
+    /// computation on every parameter of either stream; the weights off the blocks are no
+    /// stream's parameters and get exactly zero.
+    #[test]
+    fn separate_value_stream_gradients_match_finite_differences() {
+        let network = Mlp::dueling_separate(&[5, 6, 4, 3], 8).unwrap();
+        let (rows, input) = (4, sample_input(4, 5, 9));
+        let coefficients = sample_input(rows, 3, 10);
+        let mut workspace = Workspace::new(&network, rows);
+        let mut gradients = Gradients::new(&network);
+        network.forward_into(&input, rows, &mut workspace);
+        network.backward(&input, &mut workspace, &coefficients, &mut gradients);
+        let input64: Vec<f64> = input.iter().map(|&v| f64::from(v)).collect();
+        let objective = |network: &Mlp| -> f64 {
+            two_towers(network, &input64)
+                .iter()
+                .zip(&coefficients)
+                .map(|(q, &c)| q * f64::from(c))
+                .sum()
+        };
+        let mut ones = vec![1.0; network.parameters().len()];
+        network.zero_off_blocks(&mut ones);
+        let mut checked = 0;
+        for (index, &on_block) in ones.iter().enumerate() {
+            let gradient = f64::from(gradients.as_slice()[index]);
+            if on_block == 0.0 {
+                assert_eq!(gradient, 0.0, "off-block parameter {index}");
+                continue;
+            }
+            let mut plus = network.clone();
+            let mut minus = network.clone();
+            let value = network.parameters()[index];
+            plus.parameters_mut()[index] = value + 1e-3;
+            minus.parameters_mut()[index] = value - 1e-3;
+            let step = f64::from(plus.parameters()[index]) - f64::from(minus.parameters()[index]);
+            let numeric = (objective(&plus) - objective(&minus)) / step;
+            assert!(
+                (numeric - gradient).abs() < 1e-3 * (1.0 + numeric.abs()),
+                "parameter {index}: backward {gradient} vs finite differences {numeric}"
+            );
+            checked += 1;
+        }
+        assert!(checked > 100, "{checked} parameters checked");
+    }
+
+    /// Adam with clipping and Polyak averaging over a few hundred steps of a regression:
+    /// the on-block weights move, the off-block ones stay exactly zero (a zero gradient
+    /// keeps Adam's moments at zero, and its step is `0 / (0 + epsilon)`).
+    #[test]
+    fn separate_value_stream_off_block_weights_stay_zero_through_training() {
+        let mut network = Mlp::dueling_separate(&[5, 6, 4, 3], 4).unwrap();
+        let initial = network.clone();
+        let mut target = network.clone();
+        let mut adam = super::super::Adam::new(&network, super::super::AdamConfig::default());
+        let rows = 16;
+        let mut workspace = Workspace::new(&network, rows);
+        let mut gradients = Gradients::new(&network);
+        let mut q_gradient = vec![0.0; rows * 3];
+        for step in 0..300 {
+            let input = sample_input(rows, 5, 100 + step);
+            let targets = sample_input(rows, 3, 1000 + step);
+            let q = network.forward_into(&input, rows, &mut workspace).to_vec();
+            super::super::Loss::default().evaluate(&q, &targets, &mut q_gradient);
+            network.backward(&input, &mut workspace, &q_gradient, &mut gradients);
+            gradients.clip_to_global_norm(0.5);
+            adam.step(&mut network, &gradients);
+            target.polyak(&network, 0.05).unwrap();
+        }
+        assert!(off_block_weights(&network).iter().all(|&w| w == 0.0));
+        assert!(off_block_weights(&target).iter().all(|&w| w == 0.0));
+        let moved = network
+            .parameters()
+            .iter()
+            .zip(initial.parameters())
+            .filter(|(now, before)| now != before)
+            .count();
+        assert!(moved > 100, "only {moved} of 148 on-block parameters moved");
+        let mut loaded = network.clone();
+        loaded.value_stream = ValueStream::Shared;
+        loaded.set_value_stream(ValueStream::Separate).unwrap();
+        assert_eq!(loaded, network);
+    }
+
+    #[test]
+    fn a_network_with_weights_off_the_blocks_is_no_separate_stream() {
+        let mut full = Mlp::with_head(&[5, 12, 8, 3], 1, Head::Dueling).unwrap();
+        let error = full.set_value_stream(ValueStream::Separate).unwrap_err();
+        assert!(error.contains("off the blocks"), "{error}");
+        assert_eq!(full.value_stream(), ValueStream::Shared);
+        let mut plain = Mlp::new(&[5, 12, 3], 1).unwrap();
+        assert!(plain.set_value_stream(ValueStream::Separate).is_err());
+        let mut odd = Mlp::with_head(&[5, 7, 3], 1, Head::Dueling).unwrap();
+        let error = odd.set_value_stream(ValueStream::Separate).unwrap_err();
+        assert!(error.contains("odd width 7"), "{error}");
+        let shared = Mlp::with_head(&[5, 12, 8, 3], 1, Head::Dueling).unwrap();
+        let mut separate = Mlp::dueling_separate(&[5, 6, 4, 3], 1).unwrap();
+        assert!(separate.copy_from(&shared).is_err());
     }
 }

@@ -91,7 +91,7 @@ use std::path::PathBuf;
 pub use adam::{Adam, AdamConfig};
 pub use loss::Loss;
 pub use mlp::{
-    Gradients, Head, InferenceWorkspace, Initialization, Mlp, Workspace, argmax_rows,
+    Gradients, Head, InferenceWorkspace, Initialization, Mlp, ValueStream, Workspace, argmax_rows,
     combine_dueling,
 };
 pub use snapshot::{SnapshotExpectation, SnapshotMeta, load, load_expect, save};

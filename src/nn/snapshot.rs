@@ -22,11 +22,17 @@
 //! | `activation`     | `relu` (hidden layers; the output is linear)   |
 //! | `layer_sizes`    | JSON array, e.g. `[45,64,64,2]`                |
 //! | `head`           | `plain` or `dueling`; absent reads as `plain`  |
+//! | `value_stream`   | `separate`, only then; absent reads as `shared`|
 //! | `env_id`         | environment registry id                        |
 //! | `training_step`  | decimal `u64`                                  |
 //! | `config_hash`    | free string                                    |
 //! | `extra.{key}`    | one per entry of [`SnapshotMeta::extras`]      |
 //! | `checksum_crc32` | CRC-32 (IEEE) of the tensor data, 8 hex digits |
+//!
+//! A separate value stream ([`ValueStream::Separate`]) is stored as the dueling network of
+//! doubled hidden widths it is, so a reader that ignores `value_stream` computes its
+//! Q-values exactly; loading one checks that the weights off its blocks are zero and
+//! gives back a network that trains as two streams.
 //!
 //! Loading checks `checksum_crc32` against the data after every other check, so weights
 //! changed after saving (a flipped byte that is still a finite number) are an
@@ -42,7 +48,7 @@ use std::path::Path;
 
 use safetensors::tensor::{Dtype, Metadata, SafeTensorError, SafeTensors, TensorInfo};
 
-use super::{Head, Mlp, NnError};
+use super::{Head, Mlp, NnError, ValueStream};
 use crate::config_enum::ConfigName;
 use strum::VariantNames;
 
@@ -69,6 +75,9 @@ pub struct SnapshotMeta {
     /// The network's head; must equal the saved network's. Files without the `head` key
     /// (older snapshots) read as [`Head::Plain`].
     pub head: Head,
+    /// Where a dueling head's `V` comes from; must equal the saved network's. Written only
+    /// when [`ValueStream::Separate`]; files without the key read as shared.
+    pub value_stream: ValueStream,
     /// Registry id of the environment the network was trained on.
     pub env_id: String,
     /// Training step at which the snapshot was taken.
@@ -90,6 +99,7 @@ impl SnapshotMeta {
         Self {
             layer_sizes: network.layer_sizes().to_vec(),
             head: network.head(),
+            value_stream: network.value_stream(),
             env_id: env_id.into(),
             training_step,
             config_hash: config_hash.into(),
@@ -108,6 +118,9 @@ impl SnapshotMeta {
             serde_json::to_string(&self.layer_sizes).expect("a list of integers serializes"),
         );
         header.insert("head".into(), self.head.name().into());
+        if !self.value_stream.is_shared() {
+            header.insert("value_stream".into(), self.value_stream.name().into());
+        }
         header.insert("env_id".into(), self.env_id.clone());
         header.insert("training_step".into(), self.training_step.to_string());
         header.insert("config_hash".into(), self.config_hash.clone());
@@ -165,6 +178,18 @@ impl SnapshotMeta {
                 )
             })?,
         };
+        let value_stream = match header.get("value_stream") {
+            None => ValueStream::Shared,
+            Some(name) => name.parse::<ValueStream>().map_err(|_| {
+                invalid(
+                    "value_stream",
+                    format!(
+                        "is {name:?}; expected one of {}",
+                        ValueStream::VARIANTS.join(", ")
+                    ),
+                )
+            })?,
+        };
         let training_step = get("training_step")?.parse::<u64>().map_err(|error| {
             invalid(
                 "training_step",
@@ -181,6 +206,7 @@ impl SnapshotMeta {
         Ok(Self {
             layer_sizes,
             head,
+            value_stream,
             env_id: get("env_id")?.clone(),
             training_step,
             config_hash: get("config_hash")?.clone(),
@@ -223,6 +249,17 @@ pub fn save(path: impl AsRef<Path>, network: &Mlp, meta: &SnapshotMeta) -> Resul
                 "meta says {} but the network's head is {}; build the meta with SnapshotMeta::for_network",
                 meta.head,
                 network.head()
+            ),
+        });
+    }
+    if meta.value_stream != network.value_stream() {
+        return Err(NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "value_stream".into(),
+            reason: format!(
+                "meta says {} but the network's value stream is {}; build the meta with SnapshotMeta::for_network",
+                meta.value_stream,
+                network.value_stream()
             ),
         });
     }
@@ -450,6 +487,13 @@ fn decode(path: &Path, bytes: &[u8]) -> Result<(Mlp, SnapshotMeta), NnError> {
             }
         }
     }
+    network
+        .set_value_stream(meta.value_stream)
+        .map_err(|reason| NnError::InvalidMetadata {
+            path: path.to_path_buf(),
+            key: "value_stream".into(),
+            reason,
+        })?;
     Ok((network, meta))
 }
 
@@ -1051,6 +1095,91 @@ mod tests {
         meta.layer_sizes = vec![5, 3];
         let error = save(directory.join("agent.safetensors"), &network, &meta).unwrap_err();
         assert!(matches!(error, NnError::InvalidMetadata { .. }), "{error}");
+        std::fs::remove_dir_all(&directory).unwrap();
+    }
+
+    /// A separate value stream round-trips (same Q-values, a network that still trains as
+    /// two streams) and says so in the header; a shared network's file says nothing, so
+    /// its bytes are those of before the key existed.
+    #[test]
+    fn separate_value_stream_round_trip_and_mismatches() {
+        let directory = scratch_directory("separate");
+        let path = directory.join("separate.safetensors");
+        let network = Mlp::dueling_separate(&[5, 6, 4, 3], 12).unwrap();
+        let meta = SnapshotMeta::for_network(&network, "DigitFlip-5-3", 4000, "abc123");
+        assert_eq!(meta.value_stream, ValueStream::Separate);
+        save(&path, &network, &meta).unwrap();
+        let bytes = std::fs::read(&path).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        let header = header.metadata().as_ref().unwrap();
+        assert_eq!(header["value_stream"], "separate");
+        assert_eq!(header["layer_sizes"], "[5,12,8,3]");
+        let (loaded, loaded_meta) = load(&path).unwrap();
+        assert_eq!(loaded_meta, meta);
+        assert_eq!(loaded, network);
+        assert_eq!(loaded.value_stream(), ValueStream::Separate);
+        let input: Vec<f32> = (0..40).map(|index| (index as f32 * 0.37).sin()).collect();
+        let bits = |values: &[f32]| -> Vec<u32> { values.iter().map(|v| v.to_bits()).collect() };
+        assert_eq!(
+            bits(&loaded.predict(&input, 8)),
+            bits(&network.predict(&input, 8))
+        );
+
+        let (shared, shared_meta) = dueling_sample();
+        let shared_path = directory.join("shared.safetensors");
+        save(&shared_path, &shared, &shared_meta).unwrap();
+        let bytes = std::fs::read(&shared_path).unwrap();
+        let (_, header) = SafeTensors::read_metadata(&bytes).unwrap();
+        assert!(
+            !header
+                .metadata()
+                .as_ref()
+                .unwrap()
+                .contains_key("value_stream")
+        );
+        assert_eq!(
+            load(&shared_path).unwrap().0.value_stream(),
+            ValueStream::Shared
+        );
+
+        // The meta must describe the network.
+        let error = save(
+            &path,
+            &shared,
+            &SnapshotMeta {
+                value_stream: ValueStream::Separate,
+                ..shared_meta
+            },
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(error.contains("value_stream"), "{error}");
+
+        // A full dueling network of the doubled widths claiming a separate value stream.
+        let full = Mlp::with_head(&[5, 12, 8, 3], 3, Head::Dueling).unwrap();
+        let full_meta = SnapshotMeta::for_network(&full, "DigitFlip-5-3", 4000, "abc123");
+        let mut claimed = full_meta.clone();
+        claimed.value_stream = ValueStream::Separate;
+        let forged = directory.join("forged.safetensors");
+        std::fs::write(
+            &forged,
+            custom_file(tensors_of(&full, &full_meta), Some(claimed.to_header())),
+        )
+        .unwrap();
+        let error = load(&forged).unwrap_err().to_string();
+        assert!(
+            error.contains("value_stream") && error.contains("off the blocks"),
+            "{error}"
+        );
+        let mut header = full_meta.to_header();
+        header.insert("value_stream".into(), "twin".into());
+        std::fs::write(
+            &forged,
+            custom_file(tensors_of(&full, &full_meta), Some(header)),
+        )
+        .unwrap();
+        let error = load(&forged).unwrap_err().to_string();
+        assert!(error.contains("shared, separate"), "{error}");
         std::fs::remove_dir_all(&directory).unwrap();
     }
 }
