@@ -797,14 +797,20 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
 #[derive(Args)]
 struct SweepArgs {
     /// The sweep file: `base` (a preset or a run config file), run config keys over it,
-    /// [grid] (dotted keys to lists) and [random] (dotted keys to distributions, `samples`,
-    /// `seed`); see sweeps/example.toml. Not needed with --status.
+    /// [[points]] (named sets of keys, one trial each), [grid] (dotted keys to lists) and
+    /// [random] (dotted keys to distributions, `samples`, `seed`); see sweeps/example.toml
+    /// and sweeps/hard-ablation.toml. Not needed with --status.
     #[arg(required_unless_present = "status")]
     file: Option<std::path::PathBuf>,
     /// Output folder: the store DIR/sweep.sqlite and a run folder per trial,
-    /// DIR/trials/<id>/. Run the same command again to resume a stopped sweep.
-    #[arg(long)]
-    out: std::path::PathBuf,
+    /// DIR/trials/<id>/. Run the same command again to resume a stopped sweep. Not needed
+    /// with --list.
+    #[arg(long, required_unless_present = "list")]
+    out: Option<std::path::PathBuf>,
+    /// List the trials FILE resolves to (id, point, grid and random keys, env steps) after
+    /// validating every trial's config, and train nothing.
+    #[arg(long, conflicts_with_all = ["status", "ray"])]
+    list: bool,
     /// Trials trained at once (each trains its seeds in parallel); results do not depend
     /// on it.
     #[arg(long, default_value_t = 1)]
@@ -835,7 +841,12 @@ struct SweepArgs {
 /// `igoal sweep FILE --ray ADDRESS`: `igoal.tune.sweep` in the venv's Python, then the
 /// store's summary.
 #[cfg(feature = "sweep")]
-fn sweep_on_ray(file: &std::path::Path, args: &SweepArgs, address: &str) -> igoal::Result<()> {
+fn sweep_on_ray(
+    file: &std::path::Path,
+    out: &std::path::Path,
+    args: &SweepArgs,
+    address: &str,
+) -> igoal::Result<()> {
     let python = igoal::venv::venv_path(None).join("bin").join("python");
     if !python.is_file() {
         return Err(igoal::Error::Setup {
@@ -853,7 +864,7 @@ fn sweep_on_ray(file: &std::path::Path, args: &SweepArgs, address: &str) -> igoa
     let exit = std::process::Command::new(&python)
         .args(["-c", code])
         .arg(file)
-        .arg(&args.out)
+        .arg(out)
         .arg(address)
         .arg(if args.retry_failed { "1" } else { "0" })
         // Ray's and Tune's messages go to stderr: stdout is the summary (JSON with --json).
@@ -867,13 +878,13 @@ fn sweep_on_ray(file: &std::path::Path, args: &SweepArgs, address: &str) -> igoa
             python.display()
         )));
     }
-    let status = igoal::sweep::status(&args.out, args.top)?;
+    let status = igoal::sweep::status(out, args.top)?;
     if args.json {
         print_json(&status);
     } else {
         print_sweep_status(&status);
     }
-    failed_trials(&status.failed, &args.out)
+    failed_trials(&status.failed, out)
 }
 
 /// An error listing the failed trials of a sweep, if any.
@@ -896,9 +907,23 @@ fn failed_trials(failed: &[igoal::sweep::TrialBrief], out: &std::path::Path) -> 
 fn sweep(args: &SweepArgs) -> igoal::Result<()> {
     use igoal::sweep::{self, Event, SweepOptions};
     use std::sync::atomic::{AtomicU64, Ordering};
+    if args.list {
+        let file = args
+            .file
+            .as_ref()
+            .expect("clap requires FILE without --status");
+        let plan = sweep::Sweep::load(file)?;
+        plan.validate()?;
+        print_sweep_trials(&plan);
+        return Ok(());
+    }
+    let out = args
+        .out
+        .as_ref()
+        .expect("clap requires --out without --list");
     let file = match (&args.file, args.status) {
         (_, true) => {
-            let status = sweep::status(&args.out, args.top)?;
+            let status = sweep::status(out, args.top)?;
             if args.json {
                 print_json(&status);
             } else {
@@ -910,7 +935,7 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         (None, false) => unreachable!("clap requires FILE without --status"),
     };
     if let Some(address) = &args.ray {
-        return sweep_on_ray(file, args, address);
+        return sweep_on_ray(file, out, args, address);
     }
     let plan = sweep::Sweep::load(file)?;
     // Valid settings that would make trials useless, said once per distinct warning.
@@ -940,7 +965,7 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
     let bar = env_steps_bar(0, args.json);
     // The trial counts last shown, packed, so the message is rebuilt only when they change.
     let shown = AtomicU64::new(u64::MAX);
-    let outcome = sweep::run_sweep(&plan, &args.out, &options, &|event| match event {
+    let outcome = sweep::run_sweep(&plan, out, &options, &|event| match event {
         Event::Notice(text) => bar.suspend(|| eprintln!("{text}")),
         Event::Progress(progress) => {
             bar.set_length(progress.steps_total);
@@ -973,7 +998,44 @@ fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         );
         print_sweep_status(&outcome.status);
     }
-    failed_trials(&outcome.status.failed, &args.out)
+    failed_trials(&outcome.status.failed, out)
+}
+
+/// `igoal sweep FILE --list`: one line per trial, a point's own keys after its name.
+#[cfg(feature = "sweep")]
+fn print_sweep_trials(plan: &igoal::sweep::Sweep) {
+    println!(
+        "{}: {} trial(s) over base {}, {} env steps in all",
+        plan.file,
+        plan.trials.len(),
+        plan.base,
+        plan.total_steps()
+    );
+    for trial in &plan.trials {
+        let keys = plan
+            .points
+            .iter()
+            .find(|point| Some(&point.name) == trial.point.as_ref())
+            .map(|point| {
+                let keys: Vec<String> = point
+                    .overrides
+                    .iter()
+                    .map(|(key, value)| format!("{key}={value}"))
+                    .collect();
+                if keys.is_empty() {
+                    "  (the base)".to_string()
+                } else {
+                    format!("  {}", keys.join(" "))
+                }
+            })
+            .unwrap_or_default();
+        println!(
+            "  trial {:<4} {}{keys}  ({} env steps)",
+            trial.id,
+            trial.label(),
+            igoal::sweep::trial_steps(&trial.config)
+        );
+    }
 }
 
 #[cfg(feature = "sweep")]

@@ -641,3 +641,149 @@ fn a_sweep_out_that_is_a_file_and_too_many_trials_are_named_errors() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `[[points]]`: named sets of keys, dotted or nested, one trial each, crossed with the
+/// grid (point, then grid); the name labels the trial, the store and `--status`.
+#[test]
+fn points_cross_the_grid_and_name_their_trials() {
+    let points = r#"
+[[points]]
+name = "base"
+
+[[points]]
+name = "dueling"
+"dqn.dueling" = true
+
+[[points]]
+name = "one env, batch 32"
+num_envs = 1
+[points.dqn]
+batch_size = 32
+"#;
+    let sweep = parse(&format!(
+        "{TINY}{points}\n[grid]\n\"dqn.learning_rate\" = [3e-4, 1e-3]\n"
+    ));
+    assert_eq!(sweep.points.len(), 3);
+    assert_eq!(sweep.trials.len(), 6);
+    let summary: Vec<(Option<&str>, bool, usize, usize, f32)> = sweep
+        .trials
+        .iter()
+        .map(|trial| {
+            let config = &trial.config;
+            (
+                trial.point.as_deref(),
+                config.dqn.dueling,
+                config.num_envs,
+                config.dqn.batch_size,
+                config.dqn.learning_rate,
+            )
+        })
+        .collect();
+    let base_batch = sweep.trials[0].config.dqn.batch_size;
+    assert_eq!(
+        summary,
+        [
+            (Some("base"), false, 4, base_batch, 3e-4),
+            (Some("base"), false, 4, base_batch, 1e-3),
+            (Some("dueling"), true, 4, base_batch, 3e-4),
+            (Some("dueling"), true, 4, base_batch, 1e-3),
+            (Some("one env, batch 32"), false, 1, 32, 3e-4),
+            (Some("one env, batch 32"), false, 1, 32, 1e-3),
+        ]
+    );
+    assert_eq!(
+        sweep.trials[5].label(),
+        "[one env, batch 32] dqn.learning_rate=0.001"
+    );
+    assert_eq!(
+        sweep.trials[2].overrides_json(),
+        r#"{"dqn.learning_rate":0.0003,"point":"dueling"}"#
+    );
+
+    // Points alone, trained: the store and --status name them.
+    let dir = temp_dir("points");
+    let text = format!("{TINY}{points}").replace("steps = 600", "steps = 200");
+    let file = write_sweep(&dir, &text);
+    let listed = cli(&["sweep", file.to_str().unwrap(), "--list"])
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&listed.stdout);
+    assert!(listed.status.success(), "{stdout}");
+    assert!(stdout.contains("3 trial(s)"), "{stdout}");
+    assert!(stdout.contains("[base]  (the base)"), "{stdout}");
+    assert!(
+        stdout.contains("[one env, batch 32]  dqn.batch_size=32 num_envs=1"),
+        "{stdout}"
+    );
+    assert!(!dir.join("out").exists(), "--list trains nothing");
+    let sweep = Sweep::load(&file).unwrap();
+    run_in(&sweep, &dir.join("out"), 1);
+    let stored: Vec<String> = trials(&dir.join("out"))
+        .into_iter()
+        .map(|record| record.overrides)
+        .collect();
+    assert_eq!(
+        stored,
+        [
+            r#"{"point":"base"}"#,
+            r#"{"point":"dueling"}"#,
+            r#"{"point":"one env, batch 32"}"#
+        ]
+    );
+    let status = cli(&[
+        "sweep",
+        "--status",
+        "--out",
+        dir.join("out").to_str().unwrap(),
+    ])
+    .output()
+    .unwrap();
+    let stdout = String::from_utf8_lossy(&status.stdout);
+    assert!(stdout.contains("[one env, batch 32]"), "{stdout}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn malformed_points_are_named_errors() {
+    let cases: &[(&str, &[&str])] = &[
+        (
+            "[[points]]\nname = \"a\"\n[[points]]\nname = \"a\"",
+            &["bad.toml", "entries 0 and 1", "\"a\"", "unique"],
+        ),
+        (
+            "[[points]]\nname = \"\"",
+            &["bad.toml", "entry 0", "empty `name`"],
+        ),
+        (
+            "[[points]]\nsteps = 100",
+            &["bad.toml", "entry 0", "no `name`"],
+        ),
+        (
+            "[[points]]\nname = 3",
+            &["bad.toml", "`name` must be a string"],
+        ),
+        (
+            "[[points]]\nname = \"typo\"\n\"dqn.lerning_rate\" = 1e-3",
+            &["bad.toml", "point \"typo\"", "dqn.lerning_rate"],
+        ),
+        (
+            "[[points]]\nname = \"typo\"\n[points.dqn]\nduelling = true",
+            &["bad.toml", "point \"typo\"", "dqn.duelling"],
+        ),
+        (
+            "[[points]]\nname = \"b\"\n\"dqn.gamma\" = 0.8\n[grid]\n\"dqn.gamma\" = [0.9]",
+            &["bad.toml", "point \"b\"", "dqn.gamma", "sweeps"],
+        ),
+        ("points = 3", &["bad.toml", "`points`", "[[points]]"]),
+        ("points = [3]", &["bad.toml", "entry 0", "table"]),
+    ];
+    for (text, wanted) in cases {
+        let error = Sweep::from_toml(text, "bad.toml", Path::new("."))
+            .err()
+            .unwrap_or_else(|| panic!("accepted: {text}"))
+            .to_string();
+        for piece in *wanted {
+            assert!(error.contains(piece), "{text:?}: {error:?} lacks {piece:?}");
+        }
+    }
+}

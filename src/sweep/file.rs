@@ -1,5 +1,5 @@
-//! Sweep files: a base run config, run config keys over it, a `[grid]` and a `[random]`
-//! table, resolved into [`Trial`]s (one run config each).
+//! Sweep files: a base run config, run config keys over it, named `[[points]]`, a `[grid]`
+//! and a `[random]` table, resolved into [`Trial`]s (one run config each).
 
 use std::path::{Path, PathBuf};
 
@@ -79,22 +79,40 @@ pub struct Random {
     pub keys: Vec<(String, Distribution)>,
 }
 
+/// One `[[points]]` entry: a named set of run config keys over the base (one factor of an
+/// ablation, say).
+#[derive(Clone, Debug, PartialEq)]
+pub struct Point {
+    /// Its `name`: unique in the file, not empty.
+    pub name: String,
+    /// Its other keys, dotted, in alphabetical order.
+    pub overrides: Vec<(String, toml::Value)>,
+}
+
+/// The key of a trial's point name in the store's overrides JSON (no run config key is
+/// called that).
+pub const POINT_KEY: &str = "point";
+
 /// One resolved run of a sweep: the base with its overrides merged over it.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Trial {
-    /// `0..trials`, in the order grid point (the `[grid]` keys in alphabetical order, the
-    /// last fastest), then sample.
+    /// `0..trials`, in the order point (as listed in the file), then grid point (the
+    /// `[grid]` keys in alphabetical order, the last fastest), then sample.
     pub id: usize,
+    /// The name of its `[[points]]` entry, if the file has points.
+    pub point: Option<String>,
     /// The `[grid]` keys, then the `[random]` keys (each in alphabetical order), with this
-    /// trial's values.
+    /// trial's values. The point's own keys are in [`Sweep::points`].
     pub overrides: Vec<(String, toml::Value)>,
+    /// The base, then the point's keys, then the grid's, then the random draws.
     pub config: RunConfig,
 }
 
 impl Trial {
-    /// The overrides as a JSON object (what the store keeps).
+    /// The overrides as a JSON object (what the store keeps), the point's name under
+    /// [`POINT_KEY`].
     pub fn overrides_json(&self) -> String {
-        let map: serde_json::Map<String, serde_json::Value> = self
+        let mut map: serde_json::Map<String, serde_json::Value> = self
             .overrides
             .iter()
             .map(|(key, value)| {
@@ -102,19 +120,27 @@ impl Trial {
                 (key.clone(), value)
             })
             .collect();
+        if let Some(point) = &self.point {
+            map.insert(POINT_KEY.into(), point.clone().into());
+        }
         serde_json::Value::Object(map).to_string()
     }
 
-    /// `key=value ...` (TOML values), or `(base)` for a trial without overrides.
+    /// `[point] key=value ...` (TOML values), or `(base)` for a trial without overrides.
     pub fn label(&self) -> String {
-        if self.overrides.is_empty() {
+        let parts: Vec<String> = self
+            .point
+            .iter()
+            .map(|point| format!("[{point}]"))
+            .chain(
+                self.overrides
+                    .iter()
+                    .map(|(key, value)| format!("{key}={value}")),
+            )
+            .collect();
+        if parts.is_empty() {
             return "(base)".into();
         }
-        let parts: Vec<String> = self
-            .overrides
-            .iter()
-            .map(|(key, value)| format!("{key}={value}"))
-            .collect();
         parts.join(" ")
     }
 
@@ -134,6 +160,8 @@ pub struct Sweep {
     pub hash: String,
     /// What `base` named (`(defaults)` without one).
     pub base: String,
+    /// The `[[points]]`, in file order.
+    pub points: Vec<Point>,
     pub grid: Vec<(String, Vec<toml::Value>)>,
     pub random: Option<Random>,
     pub trials: Vec<Trial>,
@@ -167,6 +195,17 @@ impl Sweep {
                 )));
             }
         };
+        let points = match table.remove("points") {
+            None => Vec::new(),
+            Some(toml::Value::Array(points)) => parse_points(points).map_err(bad)?,
+            Some(other) => {
+                return Err(bad(format!(
+                    "`points` must be an array of tables, each written [[points]] with a \
+                     `name` (found {})",
+                    other.type_str()
+                )));
+            }
+        };
         let grid = match table.remove("grid") {
             None => Vec::new(),
             Some(toml::Value::Table(grid)) => parse_grid(&grid).map_err(bad)?,
@@ -191,17 +230,19 @@ impl Sweep {
             )
             .collect();
         check_overlaps(&swept).map_err(bad)?;
+        check_points_against_sweep(&points, &swept).map_err(bad)?;
         let mut config = base;
         for (key, value) in fixed {
             config =
                 set_key(&config, &key, value).map_err(|error| bad(format!("`{key}`: {error}")))?;
         }
-        let trials = make_trials(&config, &grid, random.as_ref()).map_err(bad)?;
+        let trials = make_trials(&config, &points, &grid, random.as_ref()).map_err(bad)?;
         Ok(Sweep {
             file: origin.to_string(),
             text: text.to_string(),
             hash: text_hash(text),
             base: base_name,
+            points,
             grid,
             random,
             trials,
@@ -300,6 +341,75 @@ fn flatten(
             value => out.push((key, value.clone())),
         }
     }
+}
+
+/// `[[points]]`: each a table with a `name` (unique, not empty) and run config keys,
+/// dotted (`"dqn.dueling" = true`) or nested (`[points.dqn]`).
+fn parse_points(points: Vec<toml::Value>) -> Result<Vec<Point>, String> {
+    let mut parsed: Vec<Point> = Vec::with_capacity(points.len());
+    for (index, point) in points.into_iter().enumerate() {
+        let toml::Value::Table(mut table) = point else {
+            return Err(format!(
+                "`points` entry {index} must be a table, written [[points]] (found {})",
+                point.type_str()
+            ));
+        };
+        let name = match table.remove("name") {
+            Some(toml::Value::String(name)) if !name.trim().is_empty() => name,
+            Some(toml::Value::String(_)) => {
+                return Err(format!(
+                    "`points` entry {index} has an empty `name`; name each point (it labels \
+                     the trial)"
+                ));
+            }
+            Some(other) => {
+                return Err(format!(
+                    "`points` entry {index}: `name` must be a string (found {})",
+                    other.type_str()
+                ));
+            }
+            None => {
+                return Err(format!(
+                    "`points` entry {index} has no `name`; add name = \"...\" (it labels the \
+                     trial)"
+                ));
+            }
+        };
+        if let Some(earlier) = parsed.iter().position(|point| point.name == name) {
+            return Err(format!(
+                "`points` entries {earlier} and {index} are both named {name:?}; point names \
+                 must be unique"
+            ));
+        }
+        let mut overrides = Vec::new();
+        flatten(&table, "", &|_| false, &mut overrides);
+        overrides.sort_by(|a, b| a.0.cmp(&b.0));
+        let keys: Vec<&str> = overrides.iter().map(|(key, _)| key.as_str()).collect();
+        check_overlaps(&keys).map_err(|error| format!("point {name:?}: {error}"))?;
+        parsed.push(Point { name, overrides });
+    }
+    Ok(parsed)
+}
+
+/// Refuses a point key that `[grid]` or `[random]` also sweeps (one of them would
+/// silently win).
+fn check_points_against_sweep(points: &[Point], swept: &[&str]) -> Result<(), String> {
+    let inside = |a: &str, b: &str| a == b || b.starts_with(&format!("{a}."));
+    for point in points {
+        for (key, _) in &point.overrides {
+            if let Some(other) = swept
+                .iter()
+                .find(|other| inside(key, other) || inside(other, key))
+            {
+                return Err(format!(
+                    "point {:?} sets `{key}`, which [grid] or [random] sweeps as `{other}`; \
+                     set it in one place",
+                    point.name
+                ));
+            }
+        }
+    }
+    Ok(())
 }
 
 fn parse_grid(grid: &toml::Table) -> Result<Vec<(String, Vec<toml::Value>)>, String> {
@@ -473,21 +583,30 @@ fn set_key(config: &RunConfig, key: &str, value: toml::Value) -> Result<RunConfi
     experiment::merge_config(config, &crate::overrides::dotted_table(key, value))
 }
 
-/// The most trials one sweep may resolve to (grid points times random samples).
+/// The most trials one sweep may resolve to (points times grid points times random
+/// samples).
 pub const MAX_TRIALS: usize = 10_000;
 
-/// The grid's cartesian product (the keys in alphabetical order, the last fastest) times
-/// the random draws.
+/// The points (in file order), each crossed with the grid's cartesian product (the keys in
+/// alphabetical order, the last fastest), each crossed with the random draws.
 fn make_trials(
     base: &RunConfig,
+    points: &[Point],
     grid: &[(String, Vec<toml::Value>)],
     random: Option<&Random>,
 ) -> Result<Vec<Trial>, String> {
     let samples = random.map_or(1, |random| random.samples);
+    if points.len() > MAX_TRIALS {
+        return Err(format!(
+            "the sweep has {} points, more than the limit of {MAX_TRIALS} trials",
+            points.len()
+        ));
+    }
+    let point_count = points.len().max(1);
     // The trial count is bounded before anything is allocated for it.
     let within = grid
         .iter()
-        .try_fold(samples, |count, (_, values)| {
+        .try_fold(samples * point_count, |count, (_, values)| {
             count.checked_mul(values.len())
         })
         .is_some_and(|count| count <= MAX_TRIALS);
@@ -498,7 +617,8 @@ fn make_trials(
             .collect();
         return Err(format!(
             "the sweep resolves to more than {MAX_TRIALS} trials, the limit (grid values {}, \
-             times {samples} random samples); sweep fewer values or draw fewer samples",
+             times {samples} random samples, times {point_count} points); sweep fewer values \
+             or draw fewer samples",
             if sizes.is_empty() {
                 "none".to_string()
             } else {
@@ -506,7 +626,20 @@ fn make_trials(
             }
         ));
     }
-    let points: usize = grid.iter().map(|(_, values)| values.len()).product();
+    // Each point applied once: an error names the point and the key.
+    let mut point_bases = Vec::with_capacity(point_count);
+    for point in points {
+        let mut config = base.clone();
+        for (key, value) in &point.overrides {
+            config = set_key(&config, key, value.clone())
+                .map_err(|error| format!("point {:?}: `{key}`: {error}", point.name))?;
+        }
+        point_bases.push((Some(point.name.clone()), config));
+    }
+    if points.is_empty() {
+        point_bases.push((None, base.clone()));
+    }
+    let grid_points: usize = grid.iter().map(|(_, values)| values.len()).product();
     // Each grid value applied once: an error names the key and the value.
     for (key, values) in grid {
         for value in values {
@@ -526,10 +659,14 @@ fn make_trials(
                 .collect()
         })
         .unwrap_or_default();
-    let mut trials = Vec::with_capacity(points * samples);
-    for point in 0..points {
+    let mut trials = Vec::with_capacity(point_count * grid_points * samples);
+    for (point, grid_point) in point_bases
+        .iter()
+        .flat_map(|point| (0..grid_points).map(move |grid_point| (point, grid_point)))
+    {
+        let (name, point_base) = point;
         let mut overrides = Vec::new();
-        let mut rest = point;
+        let mut rest = grid_point;
         for (key, values) in grid.iter().rev() {
             overrides.push((key.clone(), values[rest % values.len()].clone()));
             rest /= values.len();
@@ -543,13 +680,14 @@ fn make_trials(
                 }
             }
             let id = trials.len();
-            let mut config = base.clone();
+            let mut config = point_base.clone();
             for (key, value) in &overrides {
                 config = set_key(&config, key, value.clone())
                     .map_err(|error| format!("trial {id}: `{key}` = {value}: {error}"))?;
             }
             trials.push(Trial {
                 id,
+                point: name.clone(),
                 overrides,
                 config,
             });

@@ -53,7 +53,10 @@ use std::sync::Mutex;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 use std::time::{Duration, Instant};
 
-pub use file::{Bounds, Distribution, MAX_TRIALS, Random, Sweep, Trial, text_hash, trial_steps};
+pub use file::{
+    Bounds, Distribution, MAX_TRIALS, POINT_KEY, Point, Random, Sweep, Trial, text_hash,
+    trial_steps,
+};
 pub use store::{
     EvalRow, SCHEMA, SCHEMA_VERSION, STORE_FILE, Store, StoredSweep, TrialRecord, TrialStatus,
 };
@@ -198,14 +201,25 @@ pub struct TrialBrief {
 }
 
 impl TrialBrief {
-    /// `key=value ...`, or `(base)`.
+    /// `[point] key=value ...` (the point's name first, as [`Trial::label`]), or `(base)`.
     pub fn label(&self) -> String {
         match &self.overrides {
-            serde_json::Value::Object(map) if !map.is_empty() => map
-                .iter()
-                .map(|(key, value)| format!("{key}={value}"))
-                .collect::<Vec<_>>()
-                .join(" "),
+            serde_json::Value::Object(map) if !map.is_empty() => {
+                let point = match map.get(file::POINT_KEY) {
+                    Some(serde_json::Value::String(point)) => Some(format!("[{point}]")),
+                    _ => None,
+                };
+                let named = point.is_some();
+                point
+                    .into_iter()
+                    .chain(
+                        map.iter()
+                            .filter(|(key, _)| !named || *key != file::POINT_KEY)
+                            .map(|(key, value)| format!("{key}={value}")),
+                    )
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            }
             _ => "(base)".into(),
         }
     }
