@@ -355,7 +355,20 @@ fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         .collect();
     let overrides = |json: &str| match serde_json::from_str::<Value>(json) {
         Ok(Value::Object(map)) if !map.is_empty() => {
-            let keys: Vec<String> = map.iter().map(|(k, v)| format!("{k} = {v}")).collect();
+            // A `[[points]]` trial's name first, then the grid and random keys.
+            let point = match map.get("point") {
+                Some(Value::String(point)) => Some(point.clone()),
+                _ => None,
+            };
+            let named = point.is_some();
+            let keys: Vec<String> = point
+                .into_iter()
+                .chain(
+                    map.iter()
+                        .filter(|(k, _)| !named || k.as_str() != "point")
+                        .map(|(k, v)| format!("{k} = {v}")),
+                )
+                .collect();
             keys.join(", ")
         }
         _ => "(base)".into(),

@@ -1300,6 +1300,7 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
             "meta": meta,
             "layer_sizes": layers,
             "head": head,
+            "value_stream": network.value_stream().name(),
             "parameters": parameters,
         }));
         return Ok(());
@@ -1311,7 +1312,15 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
         ("encoding", meta.encoding.name().to_string()),
         (
             "layer sizes",
-            format!("{layers:?} ({head} head, {parameters} parameters)"),
+            match network.value_stream() {
+                igoal::nn::ValueStream::Shared => {
+                    format!("{layers:?} ({head} head, {parameters} parameters)")
+                }
+                igoal::nn::ValueStream::Separate => format!(
+                    "{layers:?} ({head} head, a separate value stream: two towers of half \
+                     these hidden widths, {parameters} parameters stored)"
+                ),
+            },
         ),
         ("algo", meta.algo.name().to_string()),
         ("training step", meta.training_step.to_string()),
