@@ -3,7 +3,7 @@
 //!
 //! # What is counted
 //!
-//! Exactly what the env counts (`src/env/digit_flip.rs`, the step kernel):
+//! Exactly what the env counts (`src/env/digit_flip/kernel.rs`, the step kernel):
 //!
 //! - reset: digits `v`, agent cursor `p`, adversary cursor `q` uniform and independent, the
 //!   goal `g` uniform and redrawn until `g != v` (so the start is never the goal);

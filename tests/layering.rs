@@ -112,3 +112,91 @@ fn the_check_sees_a_reach_upwards() {
     );
     assert_eq!(named, [(1, "algo".to_string()), (3, "env".to_string())]);
 }
+
+/// The envs of `src/env/` (a folder or a file each) and the other envs each may name. Every
+/// env shares the contract (`env/mod.rs`) and the machinery beside it (`adversary.rs`,
+/// `parallel.rs`, `encode.rs`, `registry.rs`'s batch-size check); one env reaches into
+/// another only where this list says so. Keep in step with ARCHITECTURE.md's "Layers".
+const ENVS: &[(&str, &[&str])] = &[
+    ("digit_flip", &[]),
+    ("bit_flip", &[]),
+    ("clevr_play", &[]),
+    // The high level drives CLEVR-Play's physics and reuses its layout draw and rows.
+    ("clevr_language", &["clevr_play"]),
+];
+
+/// Parts of `src/env/` that every env uses and that name no env: the policy-adversary
+/// machinery, the chunking, the encodings.
+const SHARED: &[&str] = &["adversary.rs", "parallel.rs", "encode.rs"];
+
+/// The env modules `text` names as a path segment (`digit_flip::`, `::clevr_play`), outside
+/// comments, with their line numbers.
+fn named_envs(text: &str) -> Vec<(usize, &'static str)> {
+    let mut named = Vec::new();
+    for (number, line) in text.lines().enumerate() {
+        let code = line.split("//").next().unwrap_or("");
+        for &(env, _) in ENVS {
+            let path = |at: usize| {
+                let before = code[..at].chars().next_back();
+                let after = code[at + env.len()..].chars().next();
+                let word =
+                    |c: Option<char>| c.is_some_and(|c| c.is_ascii_alphanumeric() || c == '_');
+                !word(before)
+                    && !word(after)
+                    && (code[..at].ends_with("::") || code[at + env.len()..].starts_with("::"))
+            };
+            if code.match_indices(env).any(|(at, _)| path(at)) {
+                named.push((number + 1, env));
+            }
+        }
+    }
+    named
+}
+
+#[test]
+fn envs_name_only_the_envs_listed_for_them() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src/env");
+    let mut breaches = Vec::new();
+    let mut check = |part: String, allowed: &[&str]| {
+        let (folder, file) = (src.join(&part), src.join(format!("{part}.rs")));
+        let path = if folder.is_dir() { folder } else { file };
+        assert!(
+            path.exists(),
+            "{} is gone: update ENVS or SHARED",
+            path.display()
+        );
+        let own = part.trim_end_matches(".rs");
+        let mut files = Vec::new();
+        rust_files(&path, &mut files);
+        for file in files {
+            let text = std::fs::read_to_string(&file).unwrap();
+            for (line, env) in named_envs(&text) {
+                if env != own && !allowed.contains(&env) {
+                    breaches.push(format!(
+                        "{}:{line} names env {env}; {part} may name only {allowed:?}",
+                        file.strip_prefix(&src).unwrap().display()
+                    ));
+                }
+            }
+        }
+    };
+    for (env, allowed) in ENVS {
+        check(env.to_string(), allowed);
+    }
+    for shared in SHARED {
+        check(shared.trim_end_matches(".rs").to_string(), &[]);
+    }
+    assert!(
+        breaches.is_empty(),
+        "env layering (ARCHITECTURE.md, Layers) broken:\n{}",
+        breaches.join("\n")
+    );
+}
+
+#[test]
+fn the_env_check_sees_a_reach_across() {
+    let named = named_envs(
+        "use super::clevr_play::{X}; // digit_flip::Y in a comment\nlet bit_flip = 1;\nlet x = crate::env::digit_flip::Z;",
+    );
+    assert_eq!(named, [(1, "clevr_play"), (3, "digit_flip")]);
+}

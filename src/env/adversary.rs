@@ -12,7 +12,7 @@ use std::fmt;
 use std::path::PathBuf;
 use std::str::FromStr;
 
-use super::{RowCodec, RowElement};
+use super::{EnvSpec, RowCodec, RowElement, check_batch_actions};
 use crate::config_enum::{ConfigName, config_enum};
 use crate::error::{Error, Result};
 
@@ -193,4 +193,125 @@ pub trait AdversaryPolicy<E: RowElement>: Send + Sync {
     fn restore_state(&mut self, _input: &mut crate::checkpoint::Decoder) -> Result<()> {
         Ok(())
     }
+}
+
+// ---------------------------------------------------------------------------------------
+// The policy-adversary machinery every env with a `policy` adversary shares
+// ---------------------------------------------------------------------------------------
+
+/// What one pass of an env's kernel over its columns does with the adversary. A step is
+/// one [`Full`](Pass::Full) pass, or, where the adversary's move needs something from
+/// outside the pass (a policy's actions, a second physics call), an
+/// [`AfterAgent`](Pass::AfterAgent) pass and an [`AfterAdversary`](Pass::AfterAdversary)
+/// pass around it.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(super) enum Pass {
+    /// The whole step in one pass: the agent's move, a built-in adversary's move where the
+    /// kernel computes it (DigitFlip), step bookkeeping and resets.
+    Full,
+    /// The step up to and including the agent's move and its success (DigitFlip: into
+    /// `terminated`; CLEVR-Play: into `won`, with the winners' final states and a built-in
+    /// adversary's actions).
+    AfterAgent,
+    /// The rest of the step after the adversary's move (or from its given actions, where
+    /// the agent did not win): rewards, step bookkeeping and resets.
+    AfterAdversary,
+}
+
+/// An installed [`AdversaryPolicy`] with the buffers it acts through: one mirrored state
+/// row, goal row (the anti-goal), active flag and action per env, allocated once.
+pub(super) struct PolicySlot<E: RowElement> {
+    policy: Box<dyn AdversaryPolicy<E>>,
+    states: Vec<E>,
+    goals: Vec<E>,
+    active: Vec<bool>,
+    actions: Vec<u32>,
+}
+
+impl<E: RowElement> PolicySlot<E> {
+    /// The slot `set_adversary_policy` installs for a batch of `num_envs` envs of `spec`;
+    /// refused unless the batch was built with adversary `policy`.
+    pub(super) fn install(
+        spec: &EnvSpec,
+        num_envs: usize,
+        policy: Box<dyn AdversaryPolicy<E>>,
+    ) -> Result<Self> {
+        if spec.adversary != AdversaryKind::Policy {
+            return Err(Error::parameter(
+                "adversary",
+                format!(
+                    "{} was built with adversary `{}`; build it with adversary `policy` to \
+                     install a policy",
+                    spec.id, spec.adversary
+                ),
+            ));
+        }
+        Ok(PolicySlot {
+            policy,
+            states: vec![E::default(); num_envs * spec.state_len],
+            goals: vec![E::default(); num_envs * spec.goal_len],
+            active: vec![false; num_envs],
+            actions: vec![0; num_envs],
+        })
+    }
+
+    /// The mirrored state and goal rows, for the env to write before [`act`](Self::act).
+    pub(super) fn rows_mut(&mut self) -> (&mut [E], &mut [E]) {
+        (&mut self.states, &mut self.goals)
+    }
+
+    /// Marks the envs whose adversary acts this step: those whose agent did not just win.
+    pub(super) fn set_active(&mut self, won: &[bool]) {
+        for (active, &won) in self.active.iter_mut().zip(won) {
+            *active = !won;
+        }
+    }
+
+    /// Asks the policy for one action per env on the mirrored rows and checks those of the
+    /// active envs against `spec`'s action count.
+    pub(super) fn act(
+        &mut self,
+        spec: &EnvSpec,
+        episodes: &[u32],
+        codec: &dyn RowCodec<E>,
+    ) -> Result<()> {
+        let batch = MirroredBatch {
+            states: &self.states,
+            goals: &self.goals,
+            active: &self.active,
+            episodes,
+            codec,
+        };
+        self.policy.act(&batch, &mut self.actions)?;
+        check_batch_actions(
+            spec,
+            self.active.len(),
+            &self.actions,
+            "adversary policy actions",
+            Some(&self.active),
+        )
+    }
+
+    /// The actions of the last [`act`](Self::act) (those of inactive envs are not checked).
+    pub(super) fn actions(&self) -> &[u32] {
+        &self.actions
+    }
+
+    /// Saves the policy's state into a checkpoint (see [`AdversaryPolicy::save_state`]).
+    pub(super) fn save_state(&self, out: &mut crate::checkpoint::Encoder) {
+        self.policy.save_state(out);
+    }
+
+    /// Restores what [`save_state`](Self::save_state) saved.
+    pub(super) fn restore_state(&mut self, input: &mut crate::checkpoint::Decoder) -> Result<()> {
+        self.policy.restore_state(input)
+    }
+}
+
+/// The error of stepping a batch built with adversary `policy` before one is installed.
+pub(super) fn missing_policy(id: &str) -> Error {
+    Error::Message(format!(
+        "{id}: adversary kind `policy` needs a policy installed with set_adversary_policy \
+         before stepping"
+    ))
 }

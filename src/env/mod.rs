@@ -375,3 +375,18 @@ pub(crate) fn check_actions(
         num_actions,
     })
 }
+
+/// [`check_actions`] for a batch of `num_envs` envs of `spec`: one action per env, each below
+/// `spec.num_actions`; an error names the env id and `what` the actions are.
+pub(crate) fn check_batch_actions(
+    spec: &EnvSpec,
+    num_envs: usize,
+    actions: &[u32],
+    what: &str,
+    active: Option<&[bool]>,
+) -> Result<()> {
+    crate::error::Error::check_len(what, num_envs, actions.len())?;
+    check_actions(actions, spec.num_actions, active, || {
+        format!("{} ({what})", spec.id)
+    })
+}

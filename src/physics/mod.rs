@@ -18,7 +18,7 @@
 //! naming the backend, the lockstep step and the env ids.
 //!
 //! Invariant: this module knows nothing of goals, rewards or adversaries; it moves state
-//! arrays through a kernel. `env/clevr_play.rs` owns the env semantics.
+//! arrays through a kernel. `env/clevr_play/` owns the env semantics.
 
 pub mod kernel;
 pub mod python;

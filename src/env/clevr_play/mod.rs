@@ -40,18 +40,31 @@
 //! Allocation: on the Rust side, after construction, only the one rayon job per lockstep
 //! step that draws the next resets beside the kernel call (`tests/allocations.rs` counts
 //! it); the kernel's Python code may allocate temporaries.
+//!
+//! Here: the config, spec, codec and the batch around the kernel calls; `kernel.rs` holds
+//! the Rust passes between them (episode draws, resets, rewards, built-in adversaries),
+//! `scripted.rs` the greedy policy. A policy adversary acts through `super::adversary`'s
+//! `PolicySlot`.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+mod kernel;
+mod scripted;
 
-use super::adversary::{AdversaryKind, AdversaryPolicy, AntiGoal, MirroredBatch};
-use super::encode::{Encoding, debug_check_rows};
-use super::parallel::{
-    SplitColumns, done_envs, for_each_chunk, for_each_chunk_upto, for_each_row_chunk, split_column,
+pub use kernel::{action_toward, anti_goal_of, draw_episode, random_adversary_action};
+pub use scripted::ScriptedGreedy;
+
+use super::adversary::{
+    AdversaryKind, AdversaryPolicy, AntiGoal, Pass, PolicySlot, missing_policy,
 };
-use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, StepSlices, check_actions};
+use super::encode::{Encoding, debug_check_rows};
+use super::parallel::{for_each_chunk, for_each_chunk_upto, for_each_row_chunk};
+use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, check_batch_actions};
 use crate::error::{Error, Result};
 use crate::physics::{self, KernelConfig, NQ, NUM_ACTIONS, NV, PhysicsKernel, StateArrays};
-use crate::rng::{StreamKey, episode_key, uniform_below};
+use crate::rng::StreamKey;
+use kernel::{
+    Ahead, AheadColumns, Columns, KernelParams, after_agent, draw_ahead, finish_step, reset_all,
+    write_state_row,
+};
 
 /// The registry id.
 pub const ID: &str = super::registry::CLEVR_PLAY_ID;
@@ -310,192 +323,9 @@ struct Batch {
     /// Whether the agent's move of the current step reached the goal (adversary steps only;
     /// such envs saved their final state before the adversary's move).
     won: Vec<bool>,
-    policy: Option<PolicySlot>,
+    policy: Option<PolicySlot<f32>>,
     /// Each env's next episode, drawn ahead while the kernel runs.
     ahead: Ahead,
-}
-
-/// Each env's next episode start, drawn ahead of time: a layout is a function of (seed,
-/// env, episode) only, and drawing one (a few hundred rejected candidates) costs several
-/// microseconds. Drawn on the rayon pool while the stepping thread waits for the kernel (on
-/// a GPU, tens of milliseconds per step with idle CPU cores), an auto-reset is then a copy.
-struct Ahead {
-    /// Positions of the next episode's start, `N x NQ` (its velocities are zero).
-    qpos: Vec<f64>,
-    /// The next episode's goal, `N x 2`.
-    goal: Vec<f32>,
-    /// Which episode each row holds; [`Ahead::NONE`] where none.
-    episode: Vec<u32>,
-}
-
-impl Ahead {
-    const NONE: u32 = u32::MAX;
-
-    fn new(num_envs: usize) -> Self {
-        Ahead {
-            qpos: vec![0.0; num_envs * NQ],
-            goal: vec![0.0; num_envs * GOAL_LEN],
-            episode: vec![Self::NONE; num_envs],
-        }
-    }
-}
-
-/// The rows of [`Ahead`] for a contiguous range of envs, with their current episodes.
-struct AheadColumns<'a> {
-    qpos: &'a mut [f64],
-    goal: &'a mut [f32],
-    episode: &'a mut [u32],
-    current: &'a [u32],
-}
-
-impl SplitColumns for AheadColumns<'_> {
-    fn num_envs(&self) -> usize {
-        self.episode.len()
-    }
-
-    fn split_at(self, mid: usize) -> (Self, Self) {
-        let (qpos_l, qpos_r) = split_column(self.qpos, mid, NQ);
-        let (goal_l, goal_r) = split_column(self.goal, mid, GOAL_LEN);
-        let (episode_l, episode_r) = self.episode.split_at_mut(mid);
-        let (current_l, current_r) = self.current.split_at(mid);
-        (
-            AheadColumns {
-                qpos: qpos_l,
-                goal: goal_l,
-                episode: episode_l,
-                current: current_l,
-            },
-            AheadColumns {
-                qpos: qpos_r,
-                goal: goal_r,
-                episode: episode_r,
-                current: current_r,
-            },
-        )
-    }
-}
-
-/// Draws the next episode of every env of the chunk whose row does not hold it yet, until
-/// `stop` is set.
-fn draw_ahead(
-    params: &KernelParams,
-    columns: AheadColumns<'_>,
-    first_env: usize,
-    stop: &AtomicBool,
-) {
-    let mut qvel = [0.0; NV];
-    for index in 0..columns.episode.len() {
-        if stop.load(Ordering::Relaxed) {
-            return;
-        }
-        let next = columns.current[index].wrapping_add(1);
-        if columns.episode[index] == next {
-            continue;
-        }
-        draw_episode(
-            episode_key(params.seed_key, (first_env + index) as u64, next),
-            params.success_radius,
-            &mut columns.qpos[index * NQ..(index + 1) * NQ],
-            &mut qvel,
-            &mut columns.goal[index * GOAL_LEN..(index + 1) * GOAL_LEN],
-        );
-        columns.episode[index] = next;
-    }
-}
-
-struct PolicySlot {
-    policy: Box<dyn AdversaryPolicy<f32>>,
-    states: Vec<f32>,
-    goals: Vec<f32>,
-    active: Vec<bool>,
-    actions: Vec<u32>,
-}
-
-/// What a pass over the columns does after a kernel call.
-#[derive(Clone, Copy, PartialEq, Eq)]
-enum Pass {
-    /// The whole step in one pass (no adversary): rewards, step bookkeeping and resets
-    /// after the agent's move.
-    Full,
-    /// With an adversary, after the agent's move: success (`won`), final states of the
-    /// winners, and the built-in adversary's actions into the kernel's action vector.
-    AfterAgent,
-    /// After the adversary's move: rewards, step bookkeeping and resets.
-    AfterAdversary,
-}
-
-/// Everything a pass reads but does not write.
-#[derive(Clone, Copy)]
-struct KernelParams {
-    max_steps: u32,
-    success_radius: f32,
-    seed_key: StreamKey,
-    adversary: AdversaryKind,
-}
-
-/// Mutable column slices of a contiguous range of envs.
-struct Columns<'a> {
-    qpos: &'a mut [f64],
-    qvel: &'a mut [f64],
-    /// The kernel's action vector: what its next call applies.
-    actions: &'a mut [i64],
-    goal: &'a mut [f32],
-    anti_goal: &'a mut [f32],
-    stream: &'a mut [u64],
-    record: StepSlices<'a, f32>,
-    won: &'a mut [bool],
-    /// [`Ahead`]'s rows, read by auto-resets.
-    ahead_qpos: &'a [f64],
-    ahead_goal: &'a [f32],
-    ahead_episode: &'a [u32],
-}
-
-impl SplitColumns for Columns<'_> {
-    fn num_envs(&self) -> usize {
-        self.record.steps.len()
-    }
-
-    fn split_at(self, mid: usize) -> (Self, Self) {
-        let (qpos_l, qpos_r) = split_column(self.qpos, mid, NQ);
-        let (qvel_l, qvel_r) = split_column(self.qvel, mid, NV);
-        let (actions_l, actions_r) = self.actions.split_at_mut(mid);
-        let (goal_l, goal_r) = split_column(self.goal, mid, GOAL_LEN);
-        let (anti_l, anti_r) = split_column(self.anti_goal, mid, GOAL_LEN);
-        let (stream_l, stream_r) = self.stream.split_at_mut(mid);
-        let (record_l, record_r) = self.record.split_at(mid);
-        let (won_l, won_r) = self.won.split_at_mut(mid);
-        let (ahead_qpos_l, ahead_qpos_r) = self.ahead_qpos.split_at(mid * NQ);
-        let (ahead_goal_l, ahead_goal_r) = self.ahead_goal.split_at(mid * GOAL_LEN);
-        let (ahead_episode_l, ahead_episode_r) = self.ahead_episode.split_at(mid);
-        (
-            Columns {
-                qpos: qpos_l,
-                qvel: qvel_l,
-                actions: actions_l,
-                goal: goal_l,
-                anti_goal: anti_l,
-                stream: stream_l,
-                record: record_l,
-                won: won_l,
-                ahead_qpos: ahead_qpos_l,
-                ahead_goal: ahead_goal_l,
-                ahead_episode: ahead_episode_l,
-            },
-            Columns {
-                qpos: qpos_r,
-                qvel: qvel_r,
-                actions: actions_r,
-                goal: goal_r,
-                anti_goal: anti_r,
-                stream: stream_r,
-                record: record_r,
-                won: won_r,
-                ahead_qpos: ahead_qpos_r,
-                ahead_goal: ahead_goal_r,
-                ahead_episode: ahead_episode_r,
-            },
-        )
-    }
 }
 
 impl ClevrPlay {
@@ -604,10 +434,6 @@ impl ClevrPlay {
         }
     }
 
-    fn validate_actions(&self, actions: &[u32], what: &str, active: Option<&[bool]>) -> Result<()> {
-        validate_actions(&self.spec.id, self.num_envs, actions, what, active)
-    }
-
     /// One lockstep step. The interpreter is attached once ([`PhysicsKernel::attached`]):
     /// the kernel calls run attached, the Rust passes between them detached (other Python
     /// threads, e.g. JAX's, run meanwhile), and the next episodes are drawn ahead on the
@@ -615,7 +441,7 @@ impl ClevrPlay {
     fn step_batch(&mut self, actions: &[u32]) -> Result<()> {
         let params = self.params();
         let step = self.lockstep_step;
-        let (batch, codec, id) = (&mut self.batch, &self.codec, self.spec.id.as_str());
+        let (batch, codec, spec) = (&mut self.batch, &self.codec, &self.spec);
         // One core stays with the stepping thread: the kernel's own host work (input checks,
         // copies, launches) is the step's critical path.
         let helpers = rayon::current_num_threads().saturating_sub(1).max(1);
@@ -634,7 +460,7 @@ impl ClevrPlay {
             } else {
                 kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AfterAgent));
                 if params.adversary == AdversaryKind::Policy {
-                    kernel.detached(|arrays| batch.policy_actions(arrays, codec, id))?;
+                    kernel.detached(|arrays| batch.policy_actions(arrays, codec, spec))?;
                 }
                 kernel.move_envs(step)?;
                 kernel.detached(|arrays| batch.run_pass(arrays, &params, Pass::AfterAdversary));
@@ -687,58 +513,27 @@ impl Batch {
         &mut self,
         arrays: StateArrays<'_>,
         codec: &ClevrPlayCodec,
-        id: &str,
+        spec: &EnvSpec,
     ) -> Result<()> {
         let Some(mut slot) = self.policy.take() else {
-            return Err(missing_policy(id));
+            return Err(missing_policy(&spec.id));
         };
-        write_states(arrays.qpos, arrays.qvel, &mut slot.states);
-        slot.goals.copy_from_slice(&self.anti_goal);
-        for (active, &won) in slot.active.iter_mut().zip(&self.won) {
-            *active = !won;
-        }
-        let batch = MirroredBatch {
-            states: &slot.states,
-            goals: &slot.goals,
-            active: &slot.active,
-            episodes: &self.record.episode,
-            codec,
-        };
-        let acted = slot.policy.act(&batch, &mut slot.actions);
-        let checked = acted.and_then(|()| {
-            validate_actions(
-                id,
-                arrays.actions.len(),
-                &slot.actions,
-                "adversary policy actions",
-                Some(&slot.active),
-            )
-        });
+        let (states, goals) = slot.rows_mut();
+        write_states(arrays.qpos, arrays.qvel, states);
+        goals.copy_from_slice(&self.anti_goal);
+        slot.set_active(&self.won);
+        let checked = slot.act(spec, &self.record.episode, codec);
         if checked.is_ok() {
-            for ((slot_action, &action), &active) in arrays
-                .actions
-                .iter_mut()
-                .zip(&slot.actions)
-                .zip(&slot.active)
+            // The adversary acts where the agent did not win (`slot.set_active` above).
+            for ((slot_action, &action), &won) in
+                arrays.actions.iter_mut().zip(slot.actions()).zip(&self.won)
             {
-                *slot_action = if active { action as i64 } else { NO_MOVE };
+                *slot_action = if won { NO_MOVE } else { action as i64 };
             }
         }
         self.policy = Some(slot);
         checked
     }
-}
-
-/// Checks `num_envs` actions of batch `id` (only the `active` ones, when given).
-fn validate_actions(
-    id: &str,
-    num_envs: usize,
-    actions: &[u32],
-    what: &str,
-    active: Option<&[bool]>,
-) -> Result<()> {
-    Error::check_len(what, num_envs, actions.len())?;
-    check_actions(actions, NUM_ACTIONS, active, || format!("{id} ({what})"))
 }
 
 /// Copies `actions` into the kernel's action vector (in parallel for large batches).
@@ -762,267 +557,6 @@ fn write_states(qpos: &[f64], qvel: &[f64], out: &mut [f32]) {
             );
         }
     });
-}
-
-fn missing_policy(id: &str) -> Error {
-    Error::Message(format!(
-        "{id}: adversary kind `policy` needs a policy installed with set_adversary_policy \
-         before stepping"
-    ))
-}
-
-// ---------------------------------------------------------------------------------------
-// Reset
-// ---------------------------------------------------------------------------------------
-
-/// The arena corner farthest from `goal`.
-#[inline]
-pub fn anti_goal_of(goal: [f32; 2]) -> [f32; 2] {
-    let middle_x = (ARENA_X.0 + ARENA_X.1) / 2.0;
-    let middle_y = (ARENA_Y.0 + ARENA_Y.1) / 2.0;
-    let x = if goal[0] as f64 >= middle_x {
-        ARENA_X.0
-    } else {
-        ARENA_X.1
-    };
-    let y = if goal[1] as f64 >= middle_y {
-        ARENA_Y.0
-    } else {
-        ARENA_Y.1
-    };
-    [x as f32, y as f32]
-}
-
-/// Draws the episode of stream `key` into one env's rows: the object layout (whole layout
-/// redrawn until every pair of centres is at least [`MIN_OBJECT_SEPARATION`] apart), the
-/// player (redrawn until clear of every object), zero velocities, and the goal (redrawn
-/// while the player already reaches it).
-pub fn draw_episode(
-    key: StreamKey,
-    success_radius: f32,
-    qpos: &mut [f64],
-    qvel: &mut [f64],
-    goal: &mut [f32],
-) {
-    let mut counter = 0u64;
-    let mut uniform = |(low, high): (f64, f64)| {
-        let value = key.draw_f64(counter);
-        counter += 1;
-        low + (high - low) * value
-    };
-    let mut objects = [(0.0f64, 0.0f64); NUM_OBJECTS];
-    let min_sq = MIN_OBJECT_SEPARATION * MIN_OBJECT_SEPARATION;
-    // Rejection of the whole layout, stopping a doomed draw at its first conflict: the
-    // accepted layouts have exactly the distribution of drawing all five and checking after
-    // (about 0.6% of layouts pass, so this saves most of the work).
-    'layout: loop {
-        for index in 0..NUM_OBJECTS {
-            let candidate = (uniform(OBJECT_SPAWN_X), uniform(OBJECT_SPAWN_Y));
-            for other in &objects[..index] {
-                if distance_sq(candidate, *other) < min_sq {
-                    continue 'layout;
-                }
-            }
-            objects[index] = candidate;
-        }
-        break;
-    }
-    let clearance_sq = PLAYER_CLEARANCE * PLAYER_CLEARANCE;
-    let player = loop {
-        let candidate = (uniform(ARENA_X), uniform(ARENA_Y));
-        if objects
-            .iter()
-            .all(|&object| distance_sq(candidate, object) >= clearance_sq)
-        {
-            break candidate;
-        }
-    };
-    let player_f32 = [player.0 as f32, player.1 as f32];
-    let target = loop {
-        let candidate = [uniform(ARENA_X) as f32, uniform(ARENA_Y) as f32];
-        if !reached(player_f32, candidate, success_radius) {
-            break candidate;
-        }
-    };
-    qpos[0] = player.0;
-    qpos[1] = player.1;
-    for (slot, object) in qpos[2..].chunks_exact_mut(2).zip(&objects) {
-        slot[0] = object.0;
-        slot[1] = object.1;
-    }
-    qvel.fill(0.0);
-    goal.copy_from_slice(&target);
-}
-
-#[inline(always)]
-fn distance_sq(a: (f64, f64), b: (f64, f64)) -> f64 {
-    let (dx, dy) = (a.0 - b.0, a.1 - b.1);
-    dx * dx + dy * dy
-}
-
-/// Starts episode `episode` of the env at `index` (batch index `env`) of a chunk.
-fn start_episode(
-    params: &KernelParams,
-    columns: &mut Columns<'_>,
-    index: usize,
-    env: usize,
-    episode: u32,
-) {
-    let key = episode_key(params.seed_key, env as u64, episode);
-    let goal = &mut columns.goal[index * GOAL_LEN..(index + 1) * GOAL_LEN];
-    let qpos = &mut columns.qpos[index * NQ..(index + 1) * NQ];
-    let qvel = &mut columns.qvel[index * NV..(index + 1) * NV];
-    if columns.ahead_episode[index] == episode {
-        qpos.copy_from_slice(&columns.ahead_qpos[index * NQ..(index + 1) * NQ]);
-        qvel.fill(0.0);
-        goal.copy_from_slice(&columns.ahead_goal[index * GOAL_LEN..(index + 1) * GOAL_LEN]);
-    } else {
-        draw_episode(key, params.success_radius, qpos, qvel, goal);
-    }
-    let anti = anti_goal_of([goal[0], goal[1]]);
-    columns.anti_goal[index * GOAL_LEN..(index + 1) * GOAL_LEN].copy_from_slice(&anti);
-    columns.record.episode[index] = episode;
-    columns.record.steps[index] = 0;
-    columns.stream[index] = key.0;
-    columns.won[index] = false;
-}
-
-fn reset_all(env: &mut ClevrPlay) {
-    let params = env.params();
-    env.lockstep_step = 0;
-    let columns = env.batch.columns(env.kernel.arrays_mut());
-    for_each_chunk(columns, 0, &|mut chunk, first| {
-        for index in 0..chunk.record.steps.len() {
-            start_episode(&params, &mut chunk, index, first + index, 0);
-        }
-        chunk.record.reward.fill(0.0);
-        chunk.record.terminated.fill(false);
-        chunk.record.truncated.fill(false);
-    });
-}
-
-/// Writes one env's state row (`qpos` then `qvel`, as `f32`).
-#[inline]
-fn write_state_row(qpos: &[f64], qvel: &[f64], row: &mut [f32]) {
-    for (slot, &value) in row.iter_mut().zip(qpos.iter().chain(qvel)) {
-        *slot = value as f32;
-    }
-}
-
-/// Saves the final state of every done env of the chunk (unless it was saved before the
-/// adversary's move) and starts its next episode.
-fn reset_done(params: &KernelParams, mut columns: Columns<'_>, first_env: usize) {
-    let terminated = std::mem::take(&mut columns.record.terminated);
-    let truncated = std::mem::take(&mut columns.record.truncated);
-    for index in done_envs(terminated, truncated) {
-        if !columns.won[index] {
-            write_state_row(
-                &columns.qpos[index * NQ..(index + 1) * NQ],
-                &columns.qvel[index * NV..(index + 1) * NV],
-                &mut columns.record.final_states[index * STATE_LEN..(index + 1) * STATE_LEN],
-            );
-        }
-        let episode = columns.record.episode[index] + 1;
-        start_episode(params, &mut columns, index, first_env + index, episode);
-    }
-}
-
-// ---------------------------------------------------------------------------------------
-// Step
-// ---------------------------------------------------------------------------------------
-
-#[inline(always)]
-fn player_of(qpos: &[f64], index: usize) -> [f32; 2] {
-    [qpos[index * NQ] as f32, qpos[index * NQ + 1] as f32]
-}
-
-/// Rewards, step counts, termination, truncation and auto-reset after the step's last
-/// kernel call. `won` (set by [`after_agent`]) counts as success.
-fn finish_step(params: &KernelParams, columns: Columns<'_>, first_env: usize) {
-    let len = columns.record.steps.len();
-    let mut any_done = false;
-    for index in 0..len {
-        let goal = [columns.goal[index * 2], columns.goal[index * 2 + 1]];
-        let success = columns.won[index]
-            | reached(player_of(columns.qpos, index), goal, params.success_radius);
-        let steps = columns.record.steps[index] + 1;
-        columns.record.steps[index] = steps;
-        let cut = !success & (steps >= params.max_steps);
-        columns.record.reward[index] = if success { 0.0 } else { -1.0 };
-        columns.record.terminated[index] = success;
-        columns.record.truncated[index] = cut;
-        any_done |= success | cut;
-    }
-    if any_done {
-        reset_done(params, columns, first_env);
-    }
-}
-
-/// After the agent's move with an adversary: who won, their final states, and the
-/// built-in adversary's actions (no move where the agent won).
-fn after_agent(params: &KernelParams, columns: Columns<'_>, _first_env: usize) {
-    let len = columns.record.steps.len();
-    for index in 0..len {
-        let goal = [columns.goal[index * 2], columns.goal[index * 2 + 1]];
-        let player = player_of(columns.qpos, index);
-        let won = reached(player, goal, params.success_radius);
-        columns.won[index] = won;
-        if won {
-            write_state_row(
-                &columns.qpos[index * NQ..(index + 1) * NQ],
-                &columns.qvel[index * NV..(index + 1) * NV],
-                &mut columns.record.final_states[index * STATE_LEN..(index + 1) * STATE_LEN],
-            );
-        }
-        let action = match params.adversary {
-            AdversaryKind::Random => {
-                random_adversary_action(columns.stream[index], columns.record.steps[index])
-            }
-            AdversaryKind::Competent => {
-                let target = [
-                    columns.anti_goal[index * 2],
-                    columns.anti_goal[index * 2 + 1],
-                ];
-                action_toward(
-                    (columns.qpos[index * NQ], columns.qpos[index * NQ + 1]),
-                    (target[0] as f64, target[1] as f64),
-                )
-            }
-            // The policy's actions are written after this pass.
-            _ => ZERO_ACTION,
-        };
-        columns.actions[index] = if won { NO_MOVE } else { action as i64 };
-    }
-}
-
-/// The random adversary's action at agent step `step` (0-based) of the episode whose stream
-/// key is `stream`: uniform over the 9 actions.
-#[inline(always)]
-pub fn random_adversary_action(stream: u64, step: u32) -> u32 {
-    uniform_below(
-        StreamKey(stream).draw(ADVERSARY_COUNTER_BASE + step as u64),
-        NUM_ACTIONS as u64,
-    ) as u32
-}
-
-/// The compass action whose direction best aligns with the way from `from` to `to` (the
-/// first of equals), or the zero action when they coincide.
-#[inline]
-pub fn action_toward(from: (f64, f64), to: (f64, f64)) -> u32 {
-    let (dx, dy) = (to.0 - from.0, to.1 - from.1);
-    if dx * dx + dy * dy < 1e-12 {
-        return ZERO_ACTION;
-    }
-    let mut best = 0;
-    let mut best_dot = f64::NEG_INFINITY;
-    for (action, &(ux, uy)) in ACTION_DIRECTIONS[..8].iter().enumerate() {
-        let dot = ux * dx + uy * dy;
-        if dot > best_dot {
-            best = action as u32;
-            best_dot = dot;
-        }
-    }
-    best
 }
 
 impl BatchEnv for ClevrPlay {
@@ -1049,7 +583,7 @@ impl BatchEnv for ClevrPlay {
     }
 
     fn step(&mut self, actions: &[u32]) -> Result<()> {
-        self.validate_actions(actions, "agent actions", None)?;
+        check_batch_actions(&self.spec, self.num_envs, actions, "agent actions", None)?;
         if self.config.adversary == AdversaryKind::Policy && self.batch.policy.is_none() {
             return Err(missing_policy(&self.spec.id));
         }
@@ -1086,7 +620,7 @@ impl BatchEnv for ClevrPlay {
         out.slice(&self.batch.won);
         super::save_record(&self.batch.record, out);
         if let Some(slot) = &self.batch.policy {
-            slot.policy.save_state(out);
+            slot.save_state(out);
         }
         Ok(())
     }
@@ -1104,7 +638,7 @@ impl BatchEnv for ClevrPlay {
         input.fill("won flags", &mut self.batch.won)?;
         super::restore_record(&mut self.batch.record, input)?;
         if let Some(slot) = &mut self.batch.policy {
-            slot.policy.restore_state(input)?;
+            slot.restore_state(input)?;
         }
         self.batch.ahead.episode.fill(Ahead::NONE);
         Ok(())
@@ -1119,24 +653,7 @@ impl BatchEnv for ClevrPlay {
     }
 
     fn set_adversary_policy(&mut self, policy: Box<dyn AdversaryPolicy<f32>>) -> Result<()> {
-        if self.config.adversary != AdversaryKind::Policy {
-            return Err(Error::parameter(
-                "adversary",
-                format!(
-                    "{} was built with adversary `{}`; build it with adversary `policy` to \
-                     install a policy",
-                    self.spec.id, self.config.adversary
-                ),
-            ));
-        }
-        let n = self.num_envs;
-        self.batch.policy = Some(PolicySlot {
-            policy,
-            states: vec![0.0; n * STATE_LEN],
-            goals: vec![0.0; n * GOAL_LEN],
-            active: vec![false; n],
-            actions: vec![0; n],
-        });
+        self.batch.policy = Some(PolicySlot::install(&self.spec, self.num_envs, policy)?);
         Ok(())
     }
 }
@@ -1155,89 +672,5 @@ pub fn check_anti_goal(anti_goal: AntiGoal) -> Result<()> {
             "the `halfway` anti-goal is DigitFlip's; CLEVR-Play's anti-goal is the farthest \
              arena corner (use farthest)",
         )),
-    }
-}
-
-/// The greedy policy: the compass action toward the goal from the player's position. A
-/// baseline for the agent, and, acting on the mirrored rows (goal = anti-goal), exactly the
-/// competent adversary: the tests use it to check mirroring.
-#[derive(Clone, Copy, Debug, Default)]
-pub struct ScriptedGreedy;
-
-impl ScriptedGreedy {
-    /// One action per (state, goal) row pair.
-    pub fn act_rows(&self, states: &[f32], goals: &[f32], actions: &mut [u32]) {
-        for ((state, goal), action) in states
-            .chunks_exact(STATE_LEN)
-            .zip(goals.chunks_exact(GOAL_LEN))
-            .zip(actions.iter_mut())
-        {
-            *action = action_toward(
-                (state[0] as f64, state[1] as f64),
-                (goal[0] as f64, goal[1] as f64),
-            );
-        }
-    }
-}
-
-impl AdversaryPolicy<f32> for ScriptedGreedy {
-    fn act(&mut self, batch: &MirroredBatch<'_, f32>, actions: &mut [u32]) -> Result<()> {
-        self.act_rows(batch.states, batch.goals, actions);
-        Ok(())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn layouts_keep_their_distances() {
-        let seed = StreamKey::new(&[3, STREAM_TAG]);
-        let (mut qpos, mut qvel, mut goal) = ([0.0; NQ], [1.0; NV], [0.0f32; 2]);
-        for env in 0..2000u64 {
-            draw_episode(
-                episode_key(seed, env, 0),
-                0.1,
-                &mut qpos,
-                &mut qvel,
-                &mut goal,
-            );
-            let point = |i: usize| (qpos[2 * i], qpos[2 * i + 1]);
-            for i in 1..=NUM_OBJECTS {
-                let (x, y) = point(i);
-                assert!((-0.5..0.5).contains(&x) && (-0.3..0.5).contains(&y));
-                assert!(distance_sq(point(0), point(i)).sqrt() >= PLAYER_CLEARANCE);
-                for j in 1..i {
-                    assert!(distance_sq(point(i), point(j)).sqrt() >= MIN_OBJECT_SEPARATION);
-                }
-            }
-            assert!(qvel.iter().all(|&v| v == 0.0));
-            assert!(!reached([qpos[0] as f32, qpos[1] as f32], goal, 0.1));
-        }
-    }
-
-    #[test]
-    fn anti_goal_is_the_farthest_corner() {
-        assert_eq!(anti_goal_of([0.5, 0.6]), [-0.6, -0.3]);
-        assert_eq!(anti_goal_of([-0.5, -0.2]), [0.6, 0.7]);
-        // The farthest point of a box from any point of it is a corner: check by brute force.
-        for goal in [[0.1f32, 0.3], [-0.59, 0.69], [0.0, 0.2]] {
-            let anti = anti_goal_of(goal);
-            let d = |p: [f32; 2]| (p[0] - goal[0]).hypot(p[1] - goal[1]);
-            for x in [-0.6f32, 0.6] {
-                for y in [-0.3f32, 0.7] {
-                    assert!(d(anti) >= d([x, y]) - 1e-6, "{goal:?}: {anti:?} vs {x},{y}");
-                }
-            }
-        }
-    }
-
-    #[test]
-    fn action_toward_picks_the_aligned_direction() {
-        assert_eq!(action_toward((0.0, 0.0), (0.0, 1.0)), 0);
-        assert_eq!(action_toward((0.0, 0.0), (1.0, 1.1)), 1);
-        assert_eq!(action_toward((0.0, 0.0), (-1.0, 0.1)), 6);
-        assert_eq!(action_toward((0.2, 0.2), (0.2, 0.2)), ZERO_ACTION);
     }
 }
