@@ -1,4 +1,4 @@
-//! Writes `$OUT_DIR/presets.rs`, the table of presets `experiment.rs` embeds: every
+//! Writes `$OUT_DIR/presets.rs`, the table of presets `src/run/presets.rs` embeds: every
 //! `presets/*.toml` (`src/preset_files.rs`, which the tests also call), so adding a preset is
 //! adding its file.
 //!

@@ -172,7 +172,7 @@ pub fn bench_train(
 ) -> Result<Vec<TrainBenchReport>> {
     use crate::algo::{Algo, SparseInput};
     use crate::env::Adversary;
-    use crate::experiment::{self, RunConfig};
+    use crate::run::{self, RunConfig};
     if rounds == 0 {
         return Err(Error::parameter("rounds", "0; time at least 1 run"));
     }
@@ -190,7 +190,7 @@ pub fn bench_train(
             })
             .collect()
     };
-    let base = experiment::preset("throughput")?;
+    let base = run::preset("throughput")?;
     let variants: [(&str, u64, Vec<usize>); 3] = [
         ("[64,64], 1 update / 4 steps", 4, vec![64, 64]),
         ("[64,64], 1 update / step", 1, vec![64, 64]),
@@ -226,7 +226,7 @@ pub fn bench_train(
                 config.algo = *algo;
                 config.env_options.adversary = adversary.clone();
                 config.dqn.sparse_input = *layer;
-                let summary = pool.install(|| experiment::run(&config, None, &|_, _| {}))?;
+                let summary = pool.install(|| run::run(&config, None, &|_, _| {}))?;
                 let run = &summary.runs[0];
                 runs[index].push((run.seconds, run.env_steps, run.gradient_steps));
             }
@@ -292,7 +292,7 @@ pub fn bench_train(
 #[cfg(feature = "python")]
 fn physics_rates(
     env: Option<&str>,
-    base: &crate::experiment::RunConfig,
+    base: &crate::run::RunConfig,
     steps: u64,
 ) -> Result<Option<(f64, f64)>> {
     let Some(id) = env else { return Ok(None) };
@@ -315,7 +315,7 @@ fn physics_rates(
 #[cfg(not(feature = "python"))]
 fn physics_rates(
     _env: Option<&str>,
-    _base: &crate::experiment::RunConfig,
+    _base: &crate::run::RunConfig,
     _steps: u64,
 ) -> Result<Option<(f64, f64)>> {
     Ok(None)

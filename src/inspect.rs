@@ -18,8 +18,8 @@ use serde_json::Value;
 
 use crate::algo::Algo;
 use crate::error::{Error, Result};
-use crate::experiment::{RunConfig, SUCCESS_THRESHOLD};
 use crate::report::{Curve, Page, percentile_linear, read_curve_csv};
+use crate::run::{RunConfig, SUCCESS_THRESHOLD};
 
 /// How many sweep trials the page calls best (with their configs and curves).
 pub const BEST_TRIALS: usize = 3;

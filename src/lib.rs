@@ -1,9 +1,12 @@
 //! igoal: batched goal-conditioned reinforcement learning in the presence of an adversary.
 //!
 //! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
-//! - [`experiment`]: multi-seed runs, presets and run folders (CSV, figures, snapshots).
+//! - [`run`]: run configs, presets, multi-seed runs, run folders (CSV, figures, snapshots,
+//!   resume) and experiments (variants, held-out stages); the TOML merge behind `--set`.
 //! - [`inspect`]: `igoal report`: a run, experiment, reproduce or sweep folder as one
 //!   self-contained HTML page and a Markdown twin.
+//! - `render` (feature `python`): `igoal render clevr-play`, CLEVR-Play's top-down scene
+//!   after a reset or a snapshot's greedy episode.
 //! - [`reproduce`]: the paper's experiment sets as one command each (`igoal reproduce`).
 //! - [`env`]: the lockstep structure-of-arrays env engine (DigitFlip, BitFlip, CLEVR-Play)
 //!   with its adversary slot, registry and observation encoders.
@@ -23,7 +26,6 @@
 //! - [`bench`]: the throughput measurements behind `igoal bench`.
 //! - [`config_enum`]: `config_enum!` and `ConfigName`, the one spelling of every config
 //!   enum's names (CLI, TOML, errors).
-//! - [`overrides`]: `igoal train --set dotted.key=value` over the run config.
 //! - [`preset_files`]: `presets/*.toml` read into the embedded preset table (`build.rs`).
 //!
 //! ARCHITECTURE.md at the repository root is the map.
@@ -36,17 +38,18 @@ pub mod checkpoint;
 pub mod config_enum;
 pub mod env;
 pub mod error;
-pub mod experiment;
 pub mod inspect;
 pub mod nn;
-pub mod overrides;
 #[cfg(feature = "python")]
 pub mod physics;
 pub mod preset_files;
+#[cfg(feature = "python")]
+pub mod render;
 pub mod replay;
 pub mod report;
 pub mod reproduce;
 pub mod rng;
+pub mod run;
 #[cfg(feature = "sweep")]
 pub mod sweep;
 pub mod venv;

@@ -9,7 +9,7 @@ use igoal::config_enum::ConfigName;
 use igoal::env::parallel::{available_threads, rayon_pool};
 use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{Adversary, AdversaryKind, AntiGoal};
-use igoal::experiment::{self, Experiment, RunConfig};
+use igoal::run::{self, Experiment, RunConfig};
 
 #[derive(Parser)]
 #[command(
@@ -403,8 +403,8 @@ struct TrainArgs {
     #[arg(
         long,
         conflicts_with = "config",
-        help = experiment::PRESET_SHORT_HELP,
-        long_help = experiment::PRESET_HELP
+        help = run::PRESET_SHORT_HELP,
+        long_help = run::PRESET_HELP
     )]
     preset: Option<String>,
     /// Sets any run config key, dotted, to a TOML value (a bare word is a string); repeatable:
@@ -498,14 +498,7 @@ impl TrainArgs {
     /// the flags applied to every variant after merging.
     fn resolve(&self) -> igoal::Result<Experiment> {
         // A resumed folder's own config: an experiment's, else its run's.
-        let resumed = self.resume.as_ref().map(|dir| {
-            let experiment = dir.join("experiment.toml");
-            if experiment.exists() {
-                experiment
-            } else {
-                dir.join("config.toml")
-            }
-        });
+        let resumed = self.resume.as_deref().map(run::folder::config_file);
         let mut experiment = match (resumed.as_ref().or(self.config.as_ref()), &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,
@@ -520,23 +513,9 @@ impl TrainArgs {
         let assignments = self
             .set
             .iter()
-            .map(|text| igoal::overrides::Assignment::parse(text))
+            .map(|text| run::merge::Assignment::parse(text))
             .collect::<igoal::Result<Vec<_>>>()?;
-        let failed = std::cell::RefCell::new(None);
-        if !assignments.is_empty() {
-            igoal::overrides::apply(&experiment.base, &assignments)?;
-            experiment.edit(
-                |config| match igoal::overrides::apply(config, &assignments) {
-                    Ok(set) => *config = set,
-                    Err(error) => {
-                        failed.borrow_mut().get_or_insert(error);
-                    }
-                },
-            );
-        }
-        if let Some(error) = failed.into_inner() {
-            return Err(error);
-        }
+        run::merge::apply_to_experiment(&mut experiment, &assignments)?;
         experiment.edit(|config| {
             macro_rules! set {
                 ($field:expr, $value:expr) => {
@@ -692,7 +671,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     };
     let out = args.resume.as_deref().or(args.out.as_deref());
     if let (Some(out), false) = (out, experiment.multi)
-        && let Some(plan) = experiment::describe_resume(out)?
+        && let Some(plan) = run::describe_resume(out)?
     {
         eprintln!("{plan}");
     }
@@ -702,7 +681,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
     bar.set_message(message(0));
     let shown = AtomicUsize::new(0);
     let summary = pool.install(|| {
-        experiment::run_experiment(&experiment, out, &|done, _| {
+        run::run_experiment(&experiment, out, &|done, _| {
             let index = ends
                 .iter()
                 .position(|&end| done < end)
@@ -719,7 +698,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             return Err(igoal::Error::Message(format!(
                 "stopped by {signal} (a seed at {env_steps} env steps); every seed wrote its \
                  checkpoint in {}; resume with `igoal train --resume {}`",
-                out.join(experiment::CHECKPOINT_DIR).display(),
+                out.join(run::CHECKPOINT_DIR).display(),
                 out.display()
             )));
         }
@@ -763,7 +742,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             .max()
             .unwrap_or(0);
         for variant in summary.held_out.iter().chain(&summary.variants) {
-            let threshold = experiment::SUCCESS_THRESHOLD;
+            let threshold = run::SUCCESS_THRESHOLD;
             let reached = match variant.steps_to_0_9 {
                 Some(step) => format!("median success reaches {threshold} at step {step}"),
                 None => format!("median success never reaches {threshold}"),
@@ -781,7 +760,7 @@ fn train(args: &TrainArgs) -> igoal::Result<()> {
             let folders: Vec<String> = summary
                 .variants
                 .iter()
-                .map(|variant| experiment::slug(&variant.name))
+                .map(|variant| run::slug(&variant.name))
                 .collect();
             println!(
                 "experiment folder: {} (success.png, success.csv, td_error.png, summary.json, experiment.toml; a run folder per variant: {})",
@@ -1044,7 +1023,7 @@ struct BenchEnvArgs {
     json: bool,
 }
 
-fn run(cli: Cli) -> igoal::Result<()> {
+fn dispatch(cli: Cli) -> igoal::Result<()> {
     match cli.command {
         Command::Envs { json } => {
             let entries = registry::entries();
@@ -1267,96 +1246,19 @@ fn inspect_snapshot(file: &std::path::Path, json: bool) -> igoal::Result<()> {
 }
 
 #[cfg(feature = "python")]
-/// `igoal render clevr-play`: one env reset with the seed (and, with a snapshot, stepped
-/// greedily), drawn from its state rows and goal: one picture (PNG or SVG) of the end, or
-/// with a `.gif` out, one frame per step.
+/// `igoal render clevr-play`: the picture or GIF ([`igoal::render::clevr_play`]), then the
+/// language goals that hold at the end.
 fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
-    use igoal::env::clevr_play::{GOAL_LEN, STATE_LEN};
-    use igoal::env::{BatchEnv, RowCodec, language};
-    use igoal::report::Figure as _;
-    let extension = args.out.extension().and_then(|e| e.to_str());
-    if !matches!(extension, Some("png" | "svg" | "gif")) {
-        return Err(igoal::Error::parameter(
-            "--out",
-            format!("{}: write a .png, .svg or .gif file", args.out.display()),
-        ));
-    }
-    let gif = extension == Some("gif");
-    if gif && args.snapshot.is_none() {
-        return Err(igoal::Error::parameter(
-            "--out",
-            format!(
-                "{}: a GIF animates an episode; give --snapshot FILE (a policy trained on \
-                 clevr-play) or write a .png / .svg of the reset",
-                args.out.display()
-            ),
-        ));
-    }
-    let mut env = registry::make_clevr_play("clevr-play", 1, &args.env.options())?;
-    env.reset(args.seed);
-    let (mut state, mut goal) = ([0f32; STATE_LEN], [0f32; GOAL_LEN]);
-    env.write_states(&mut state);
-    env.write_goals(&mut goal);
-    // Every state of the episode, the reset's first.
-    let mut states = vec![state];
-    let mut outcome = "not done";
-    if let Some(file) = &args.snapshot {
-        let policy = igoal::algo::policy::FrozenPolicy::load(file, env.spec())?;
-        let mut workspace = igoal::nn::InferenceWorkspace::new(policy.network(), 1);
-        let mut input = vec![0f32; env.spec().encoded_len(policy.encoding()).input()];
-        let mut action = [0u32];
-        for _ in 0..args.steps.unwrap_or(u32::MAX) {
-            env.codec()
-                .encode(&state, &goal, policy.encoding(), &mut input);
-            policy.act(&input, 1, &mut workspace, &mut action);
-            env.step(&action)?;
-            let done = env.terminated()[0] || env.truncated()[0];
-            if done {
-                state.copy_from_slice(env.final_states());
-                outcome = if env.terminated()[0] {
-                    "reached"
-                } else {
-                    "truncated"
-                };
-            } else {
-                env.write_states(&mut state);
-            }
-            states.push(state);
-            if done {
-                break;
-            }
-        }
-    }
-    let success_radius = env.config().success_radius;
-    let title = |steps: usize| match &args.snapshot {
-        None => format!("CLEVR-Play, seed {}, after reset", args.seed),
-        Some(_) if steps + 1 < states.len() => {
-            format!("CLEVR-Play, seed {}: greedy step {steps}", args.seed)
-        }
-        Some(_) => format!(
-            "CLEVR-Play, seed {}: {steps} greedy steps ({outcome})",
-            args.seed
-        ),
-    };
-    let scene =
-        |upto: usize| clevr_play_scene(&states[..=upto], &goal, success_radius, title(upto));
-    let last = states.len() - 1;
-    if gif {
-        let frames: Vec<_> = (0..=last)
-            .map(|upto| {
-                let mut frame = scene(upto);
-                (frame.width, frame.height) = (800, 500);
-                frame
-            })
-            .collect();
-        igoal::report::SceneFigure::write_gif(&frames, 200, &args.out)?;
-    } else if extension == Some("svg") {
-        scene(last).write_svg(&args.out)?;
-    } else {
-        scene(last).write_png(&args.out)?;
-    }
+    let rendered = igoal::render::clevr_play(&igoal::render::ClevrPlayRequest {
+        seed: args.seed,
+        out: &args.out,
+        snapshot: args.snapshot.as_deref(),
+        steps: args.steps,
+        options: args.env.options(),
+    })?;
+    let last = rendered.states.len() - 1;
     let when = if last > 0 { " at the end" } else { "" };
-    let frames = if gif {
+    let frames = if rendered.gif {
         format!(" ({} frames)", last + 1)
     } else {
         String::new()
@@ -1365,92 +1267,12 @@ fn render_clevr_play(args: &RenderClevrPlayArgs) -> igoal::Result<()> {
         "wrote {}{frames}; language goals that hold{when}:",
         args.out.display()
     );
-    for triple in language::row_mask(&states[last]).iter() {
+    for triple in igoal::env::language::row_mask(&rendered.states[last]).iter() {
         println!("  {:<24} {}", triple.to_string(), triple.text());
     }
     Ok(())
 }
 
-#[cfg(feature = "python")]
-/// The top-down picture of CLEVR-Play after `states` (the reset's state first, the current
-/// one last): the spheres where they are (faint where they started, if they moved), the
-/// player and its path, the goal, and the language goals that hold.
-fn clevr_play_scene(
-    states: &[[f32; igoal::env::clevr_play::STATE_LEN]],
-    goal: &[f32],
-    success_radius: f32,
-    title: String,
-) -> igoal::report::SceneFigure {
-    use igoal::env::clevr_play::{ARENA_X, ARENA_Y, OBJECT_RADIUS, PLAYER_RADIUS};
-    use igoal::env::language;
-    use igoal::report::{Bounds, Color, Disc, DiscLabel, GoalMark, SceneFigure, ScenePath};
-    let (start, state) = (&states[0], &states[states.len() - 1]);
-    let walls = Bounds::new(ARENA_X, ARENA_Y).grown(OBJECT_RADIUS);
-    let mut figure = SceneFigure::new(title, walls);
-    figure.arena = Some((
-        Bounds::new(ARENA_X, ARENA_Y),
-        "sphere centres and goals stay in".into(),
-    ));
-    let at = |row: &[f32], offset: usize| [row[offset] as f64, row[offset + 1] as f64];
-    for sphere in language::Color::ALL {
-        let [r, g, b] = sphere.rgb();
-        let (from, to) = (at(start, sphere.offset()), at(state, sphere.offset()));
-        if (from[0] - to[0]).hypot(from[1] - to[1]) > 1e-3 {
-            let mut ghost = Disc::new("", from, OBJECT_RADIUS, Color::rgb(r, g, b));
-            ghost.opacity = 0.3;
-            figure.discs.push(ghost);
-        }
-        figure.discs.push(Disc::new(
-            sphere.name(),
-            to,
-            OBJECT_RADIUS,
-            Color::rgb(r, g, b),
-        ));
-    }
-    let mut player = Disc::new(
-        format!("player (r = {PLAYER_RADIUS} m)"),
-        at(state, 0),
-        PLAYER_RADIUS,
-        Color::rgb(45, 45, 45),
-    );
-    player.label_at = DiscLabel::Legend;
-    figure.discs.push(player);
-    figure.goal = Some(GoalMark {
-        label: format!("goal, success radius {success_radius} m"),
-        center: [goal[0] as f64, goal[1] as f64],
-        radius: success_radius as f64,
-        color: Color::rgb(255, 128, 0),
-    });
-    if states.len() > 1 {
-        figure.paths.push(ScenePath {
-            label: "player path".into(),
-            points: states.iter().map(|row| at(row, 0)).collect(),
-            color: Color::rgb(45, 45, 45),
-        });
-    }
-    // The language goals that hold now, a line per subject.
-    let holds = language::row_mask(state);
-    let when = if states.len() > 1 { " now" } else { "" };
-    figure.notes.push(format!("spheres: r = {OBJECT_RADIUS} m"));
-    figure
-        .notes
-        .push(format!("{} language goals hold{when}:", holds.len()));
-    for subject in language::Color::ALL {
-        let facts: Vec<String> = holds
-            .iter()
-            .filter(|triple| triple.subject() == subject)
-            .map(|triple| format!("{} {}", triple.relation(), triple.anchor()))
-            .collect();
-        if !facts.is_empty() {
-            figure
-                .notes
-                .push(format!("  {subject}: {}", facts.join(", ")));
-        }
-    }
-    figure
-}
-
-/// Runs kernels/setup_venv.sh with the venv location igoal looks in.
 /// Runs kernels/setup_venv.sh with the venv location igoal looks in and the interpreter this
 /// build links (`PYO3_PYTHON`), so that the venv's Python is the embedded one.
 #[cfg(feature = "python")]
@@ -1529,7 +1351,7 @@ fn short_dtype(dtype: &str) -> &str {
 }
 
 fn main() -> ExitCode {
-    match run(Cli::parse()) {
+    match dispatch(Cli::parse()) {
         Ok(()) => ExitCode::SUCCESS,
         Err(error) => {
             eprintln!("error: {error}");

@@ -1,6 +1,6 @@
 //! The presets folder read into the table the crate embeds: `build.rs` includes this file
 //! (`#[path]`) and writes [`generate`]'s output to `$OUT_DIR/presets.rs`, which
-//! `experiment.rs` includes, so a preset is one file in `presets/` and nothing else names
+//! `src/run/presets.rs` includes, so a preset is one file in `presets/` and nothing else names
 //! it. Only `std` here: the build script compiles this module on its own.
 //!
 //! A preset is `presets/NAME.toml` (NAME: lower-case letters, digits and `-`). Its

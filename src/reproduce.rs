@@ -19,8 +19,8 @@ use std::time::Instant;
 use rayon::prelude::*;
 
 use crate::error::{Error, Result};
-use crate::experiment::{self, Experiment, RunConfig, run_experiment};
 use crate::report::{Figure as _, Heatmap, digitflip_log10_state_space, write_atomic};
+use crate::run::{self, Experiment, RunConfig, run_experiment};
 
 /// One experiment set of the paper.
 #[derive(Clone, Copy, Debug)]
@@ -285,7 +285,7 @@ pub fn difficulty_map(
         )));
     }
     std::fs::create_dir_all(out).map_err(|error| Error::io(out, error))?;
-    let mut base: RunConfig = experiment::preset("her-easy")?;
+    let mut base: RunConfig = run::preset("her-easy")?;
     base.algo = crate::algo::Algo::Her;
     (base.seeds, base.steps, base.eval.episodes) = match smoke_budget {
         false => (5, 30_000, 1000),
@@ -312,7 +312,7 @@ pub fn difficulty_map(
                 ..base.clone()
             };
             let reported = AtomicU64::new(0);
-            let summary = experiment::run(&config, None, &|cell_done, _| {
+            let summary = run::run(&config, None, &|cell_done, _| {
                 // Reports of one cell may arrive out of order: count only its growth.
                 let grown =
                     cell_done.saturating_sub(reported.fetch_max(cell_done, Ordering::Relaxed));

@@ -147,7 +147,7 @@ fn clevr_play_without_python_names_the_feature() {
         let error = registry::spec(id, &none).unwrap_err().to_string();
         assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
     }
-    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    let mut config = igoal::run::preset("her-easy").unwrap();
     config.env = "clevr-play".into();
     let error = config.validate().unwrap_err().to_string();
     assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
@@ -232,7 +232,7 @@ fn sizes_past_their_limits_are_refused_before_anything_is_built() {
         &["--first-seed", &u64::MAX.to_string(), "--seeds", "2"],
         &["first_seed", "wrap around"],
     );
-    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    let mut config = igoal::run::preset("her-easy").unwrap();
     config.dqn.batch_size = 100_000_000;
     let error = config.validate().unwrap_err().to_string();
     assert!(
@@ -302,7 +302,7 @@ fn useless_settings_warn_and_still_run() {
     ] {
         assert!(stderr.contains(word), "`{word}` missing in: {stderr}");
     }
-    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    let mut config = igoal::run::preset("her-easy").unwrap();
     assert_eq!(config.warnings(), Vec::<String>::new(), "a preset warns");
     config.dqn.gradient_steps = 0;
     config.eval.interval = 0;
@@ -355,7 +355,7 @@ fn a_second_train_on_one_out_is_refused_and_a_failed_run_says_failed() {
     let dir = std::env::temp_dir().join(format!("igoal-train-lock-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let out = dir.join("run");
-    let lock = igoal::experiment::TrainLock::acquire(&out).unwrap();
+    let lock = igoal::run::TrainLock::acquire(&out).unwrap();
     let out_arg = out.to_str().unwrap();
     check_train_refused(
         &["--out", out_arg],
@@ -372,10 +372,10 @@ fn a_second_train_on_one_out_is_refused_and_a_failed_run_says_failed() {
     // A write error after training (seeds.csv cannot replace a folder of that name): the
     // run folder's status says failed, not running.
     std::fs::create_dir_all(out.join("seeds.csv/keep")).unwrap();
-    let mut config = igoal::experiment::preset("her-easy").unwrap();
+    let mut config = igoal::run::preset("her-easy").unwrap();
     (config.seeds, config.steps, config.num_envs) = (1, 64, 4);
     (config.eval.interval, config.eval.episodes) = (32, 4);
-    let error = igoal::experiment::run(&config, Some(&out), &|_, _| {}).unwrap_err();
+    let error = igoal::run::run(&config, Some(&out), &|_, _| {}).unwrap_err();
     let status = std::fs::read_to_string(out.join("status")).unwrap();
     assert!(status.starts_with("failed: "), "{status}");
     assert!(status.contains("seeds.csv"), "{status} (error: {error})");

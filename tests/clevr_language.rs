@@ -291,14 +291,14 @@ fn the_low_level_can_be_a_snapshot() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("low.safetensors");
-    let mut config = igoal::experiment::RunConfig::for_env("clevr-play");
+    let mut config = igoal::run::RunConfig::for_env("clevr-play");
     config.seeds = 1;
     config.steps = 200;
     config.num_envs = 4;
     config.eval.interval = 0;
     config.dqn.learning_starts = 100;
     let out = dir.join("run");
-    let summary = igoal::experiment::run(&config, Some(&out), &|_, _| {}).unwrap();
+    let summary = igoal::run::run(&config, Some(&out), &|_, _| {}).unwrap();
     std::fs::copy(out.join(&summary.snapshots[0]), &file).unwrap();
     let options = EnvOptions {
         low_level: Some(file.clone()),
@@ -315,10 +315,10 @@ fn the_low_level_can_be_a_snapshot() {
         .unwrap()
         .to_string();
     assert!(error.contains("only clevr-play:language"), "{error}");
-    let digit = igoal::experiment::RunConfig::for_env("digitflip:3,1");
+    let digit = igoal::run::RunConfig::for_env("digitflip:3,1");
     let digit_out = dir.join("digit");
-    let summary = igoal::experiment::run(
-        &igoal::experiment::RunConfig {
+    let summary = igoal::run::run(
+        &igoal::run::RunConfig {
             steps: 50,
             seeds: 1,
             eval: igoal::algo::EvalConfig {
@@ -374,7 +374,7 @@ fn the_clevr_language_preset_parses_and_runs_one_evaluation() {
     // The smoke budget of `igoal reproduce --smoke`: the low level (the [held_out] stage)
     // trains 64 steps, then the high level 64 steps with one evaluation, its pushes carried
     // out by the low level's snapshot.
-    let mut experiment = igoal::experiment::Experiment::preset("clevr-language").unwrap();
+    let mut experiment = igoal::run::Experiment::preset("clevr-language").unwrap();
     let variant = &experiment.variants[0].config;
     assert_eq!(
         (variant.env.as_str(), variant.seeds),
@@ -385,7 +385,7 @@ fn the_clevr_language_preset_parses_and_runs_one_evaluation() {
     igoal::reproduce::smoke(&mut experiment);
     let dir = std::env::temp_dir().join(format!("igoal-language-preset-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let summary = igoal::experiment::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
+    let summary = igoal::run::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
     let run = &summary.variants[0];
     assert_eq!(run.run.runs.len(), 1);
     assert_eq!(run.run.runs[0].evals.len(), 1, "one evaluation");

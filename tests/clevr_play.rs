@@ -777,8 +777,8 @@ fn mjx_agrees_with_mujoco_step_by_step() {
 }
 
 /// A CLEVR-Play run config on the paper's CLEVR-Play settings, 16 envs, one seed.
-fn learning_config(algo: igoal::algo::Algo, steps: u64) -> igoal::experiment::RunConfig {
-    let mut config = igoal::experiment::RunConfig::for_env("clevr-play");
+fn learning_config(algo: igoal::algo::Algo, steps: u64) -> igoal::run::RunConfig {
+    let mut config = igoal::run::RunConfig::for_env("clevr-play");
     config.algo = algo;
     config.seeds = 1;
     config.steps = steps;
@@ -794,7 +794,7 @@ fn the_low_level_learns_on_a_tiny_budget() {
     // Measured: seed 0 reaches about 0.95 after 6000 env steps on 16 envs (the presets'
     // median passes 0.9 near 5000); the threshold leaves room for nothing but a real bug.
     let config = learning_config(igoal::algo::Algo::Her, 6000);
-    let summary = igoal::experiment::run(&config, None, &|_, _| {}).unwrap();
+    let summary = igoal::run::run(&config, None, &|_, _| {}).unwrap();
     let success = summary.final_success[0];
     assert!(
         success >= 0.8,
@@ -811,7 +811,7 @@ fn eher_cher_rnd_and_igoal_train_on_clevr_play() {
         if algo == Algo::Igoal {
             config.eval.adversary = igoal::env::Adversary::Random;
         }
-        let summary = igoal::experiment::run(&config, None, &|_, _| {}).unwrap();
+        let summary = igoal::run::run(&config, None, &|_, _| {}).unwrap();
         let run = &summary.runs[0];
         assert_eq!(run.evals.len(), 1, "{algo}");
         assert!(run.gradient_steps > 0, "{algo}");

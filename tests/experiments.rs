@@ -5,8 +5,8 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use igoal::algo::Algo;
-use igoal::experiment::{self, Experiment, RunConfig};
 use igoal::replay::{MixIn, Ramp};
+use igoal::run::{self, Experiment, RunConfig};
 
 /// tests/learning.rs's `quick` as a file: 2 seeds, 2000 steps, 4 envs.
 const QUICK: &str = r#"
@@ -60,7 +60,7 @@ fn two_variants_write_their_folders_and_one_figure() {
     let experiment = parse(&format!("{QUICK}{TWO}"));
     assert!(experiment.multi);
     let seen = Mutex::new(Vec::new());
-    let summary = experiment::run_experiment(&experiment, Some(&dir), &|done, total| {
+    let summary = run::run_experiment(&experiment, Some(&dir), &|done, total| {
         seen.lock().unwrap().push((done, total))
     })
     .unwrap();
@@ -169,17 +169,17 @@ fn two_variants_write_their_folders_and_one_figure() {
     assert_eq!(again.base, experiment.base);
 
     // A second run into the complete folder is refused before anything trains.
-    let error = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {})
+    let error = run::run_experiment(&experiment, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(error.contains("holds a complete experiment"), "{error}");
     // So is a single run into it, and an experiment over a folder that holds a run.
     let single = parse(QUICK);
-    let error = experiment::run_experiment(&single, Some(&dir), &|_, _| {})
+    let error = run::run_experiment(&single, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(error.contains("experiment.toml exists"), "{error}");
-    let error = experiment::run_experiment(&experiment, Some(&dir.join("her")), &|_, _| {})
+    let error = run::run_experiment(&experiment, Some(&dir.join("her")), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(error.contains("config.toml exists"), "{error}");
@@ -196,7 +196,7 @@ fn a_file_without_variants_keeps_the_run_layout() {
         experiment.variants[0].config,
         RunConfig::from_toml(QUICK, "test.toml").unwrap()
     );
-    let summary = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
+    let summary = run::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
     for file in [
         "config.toml",
         "seeds.csv",
@@ -340,7 +340,7 @@ fn bad_experiments_are_named_errors() {
     // Without variants, the run config's own messages.
     assert!(error_of("stepz = 1\n").contains("unknown field `stepz`"));
     // A one-run reader refuses an experiment preset by name.
-    let error = experiment::preset("mixin-medium").unwrap_err().to_string();
+    let error = run::preset("mixin-medium").unwrap_err().to_string();
     assert!(
         error.contains("6 variants") && error.contains("mu = 1 (HER)"),
         "{error}"

@@ -15,8 +15,8 @@ use igoal::env::{
     Adversary, AdversaryKind, AdversaryPolicy, AntiGoal, BatchEnv, DigitFlip, DigitFlipConfig,
     Encoding, MirroredBatch,
 };
-use igoal::experiment::{self, Experiment, RunConfig};
 use igoal::nn::{InferenceWorkspace, Mlp};
+use igoal::run::{self, Experiment, RunConfig};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("igoal-{name}-{}", std::process::id()));
@@ -45,13 +45,12 @@ fn quick(algo: Algo, steps: u64) -> RunConfig {
     config
 }
 
-fn run_on(threads: usize, config: &RunConfig, out: Option<&Path>) -> experiment::RunSummary {
+fn run_on(threads: usize, config: &RunConfig, out: Option<&Path>) -> run::RunSummary {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
-    pool.install(|| experiment::run(config, out, &|_, _| {}))
-        .unwrap()
+    pool.install(|| run::run(config, out, &|_, _| {})).unwrap()
 }
 
 #[test]
@@ -400,7 +399,7 @@ fn held_out_pool_shares_no_seed_with_the_agents_it_tests() {
     let experiment = Experiment::from_toml(&disjoint, "test").unwrap();
     experiment.validate().unwrap();
     let dir = temp_dir("igoal-held-out");
-    let summary = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
+    let summary = run::run_experiment(&experiment, Some(&dir), &|_, _| {}).unwrap();
     assert_eq!(summary.variants.len(), 1);
     let held_out = dir.join("held-out");
     let files = policy::pool_files(&held_out.join("snapshots")).unwrap();
@@ -452,7 +451,7 @@ fn held_out_agents_below_min_success_are_named_before_the_variants_train() {
     assert_eq!(experiment.held_out_min_success, Some(1.0));
     experiment.validate().unwrap();
     let dir = temp_dir("igoal-min-success");
-    let error = experiment::run_experiment(&experiment, Some(&dir), &|_, _| {})
+    let error = run::run_experiment(&experiment, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(
@@ -472,7 +471,7 @@ fn held_out_agents_below_min_success_are_named_before_the_variants_train() {
     )
     .unwrap();
     let dir = temp_dir("igoal-min-success-met");
-    let summary = experiment::run_experiment(&met, Some(&dir), &|_, _| {}).unwrap();
+    let summary = run::run_experiment(&met, Some(&dir), &|_, _| {}).unwrap();
     assert_eq!(summary.variants.len(), 1);
     let _ = std::fs::remove_dir_all(&dir);
     let bad = text.replace("min_success = 1.0", "min_success = 2");

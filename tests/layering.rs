@@ -1,6 +1,7 @@
 //! The layering ARCHITECTURE.md states ("Layers"), held over the source: each lower folder
 //! or file names (as `crate::X` in code, comments aside) only the modules listed for it, so
-//! nothing below reaches up to `algo`, `experiment`, `sweep` or the CLI.
+//! nothing below reaches up to `algo`, `run`, `sweep` or the CLI, and `run` reaches up to none
+//! of `sweep`, `reproduce`, `inspect`, `bench`, `render` or the CLI.
 
 use std::path::{Path, PathBuf};
 
@@ -31,6 +32,13 @@ const LAYERS: &[(&str, &[&str])] = &[
     (
         "replay",
         &["checkpoint", "config_enum", "env", "error", "rng"],
+    ),
+    // Run configs, seeds, run folders and experiments: over the learners, under every
+    // command that runs them (sweep, reproduce, bench, the CLI) and every reader of their
+    // folders (inspect).
+    (
+        "run",
+        &["algo", "checkpoint", "env", "error", "report", "rng"],
     ),
 ];
 
@@ -108,7 +116,7 @@ fn lower_layers_name_only_the_modules_below_them() {
 #[test]
 fn the_check_sees_a_reach_upwards() {
     let named = named_modules(
-        "use crate::algo::Algo; // crate::sweep in a comment\n/// [`crate::experiment`]\nlet x = $crate::env::X; notcrate::y",
+        "use crate::algo::Algo; // crate::sweep in a comment\n/// [`crate::run`]\nlet x = $crate::env::X; notcrate::y",
     );
     assert_eq!(named, [(1, "algo".to_string()), (3, "env".to_string())]);
 }

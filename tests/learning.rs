@@ -4,8 +4,8 @@
 use igoal::algo::{Algo, DqnConfig};
 use igoal::config_enum::ConfigName;
 use igoal::env::Adversary;
-use igoal::experiment::{self, RunConfig};
 use igoal::nn;
+use igoal::run::{self, RunConfig};
 
 fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
     let mut config = RunConfig {
@@ -27,13 +27,12 @@ fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
     config
 }
 
-fn run_on(threads: usize, config: &RunConfig) -> experiment::RunSummary {
+fn run_on(threads: usize, config: &RunConfig) -> run::RunSummary {
     let pool = rayon::ThreadPoolBuilder::new()
         .num_threads(threads)
         .build()
         .unwrap();
-    pool.install(|| experiment::run(config, None, &|_, _| {}))
-        .unwrap()
+    pool.install(|| run::run(config, None, &|_, _| {})).unwrap()
 }
 
 #[test]
@@ -146,7 +145,7 @@ fn run_folder_and_snapshot_round_trip() {
     let dir = std::env::temp_dir().join(format!("igoal-run-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     let config = quick("digitflip:4,2", 2, 2000);
-    let summary = experiment::run(&config, Some(&dir), &|_, _| {}).unwrap();
+    let summary = run::run(&config, Some(&dir), &|_, _| {}).unwrap();
     for file in [
         "config.toml",
         "seeds.csv",
@@ -172,7 +171,7 @@ fn run_folder_and_snapshot_round_trip() {
         summary.runs[0].network.predict(&input, 3)
     );
     // A second run into the same folder is refused rather than overwriting it.
-    let error = experiment::run(&config, Some(&dir), &|_, _| {})
+    let error = run::run(&config, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(error.contains("holds a complete run"), "{error}");
@@ -219,20 +218,20 @@ fn bad_configs_are_named_errors() {
     check("[rnd]\noutput = 0", "rnd");
     check("[dqn.relabel]\nk = 0", "k = 0");
     assert!(
-        experiment::preset("nope")
+        run::preset("nope")
             .unwrap_err()
             .to_string()
             .contains("her-easy")
     );
     // Every preset parses and validates, as a run or as an experiment.
     for (name, _) in presets_of_this_build() {
-        let preset = experiment::Experiment::preset(name)
-            .unwrap_or_else(|error| panic!("preset {name}: {error}"));
+        let preset =
+            run::Experiment::preset(name).unwrap_or_else(|error| panic!("preset {name}: {error}"));
         preset
             .validate()
             .unwrap_or_else(|error| panic!("preset {name}: {error}"));
         if !preset.multi {
-            experiment::preset(name).unwrap().validate().unwrap();
+            run::preset(name).unwrap().validate().unwrap();
         }
     }
 }
@@ -240,7 +239,7 @@ fn bad_configs_are_named_errors() {
 /// The presets, without CLEVR-Play's in a build without the `python` feature (where its
 /// ids are a named error: `bad_input` checks that).
 fn presets_of_this_build() -> impl Iterator<Item = &'static (&'static str, &'static str)> {
-    experiment::PRESETS
+    run::PRESETS
         .iter()
         .filter(|(name, _)| cfg!(feature = "python") || !name.starts_with("clevr-"))
 }
@@ -250,9 +249,9 @@ fn every_preset_runs_one_evaluation_on_a_tiny_budget() {
     let dir = std::env::temp_dir().join(format!("igoal-presets-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
     for (name, _) in presets_of_this_build() {
-        let mut preset = experiment::Experiment::preset(name).unwrap();
+        let mut preset = run::Experiment::preset(name).unwrap();
         igoal::reproduce::smoke(&mut preset);
-        let summary = experiment::run_experiment(&preset, Some(&dir.join(name)), &|_, _| {})
+        let summary = run::run_experiment(&preset, Some(&dir.join(name)), &|_, _| {})
             .unwrap_or_else(|error| panic!("preset {name}: {error}"));
         for variant in &summary.variants {
             assert_eq!(
@@ -273,7 +272,7 @@ fn run_observed_reports_every_evaluation_and_can_stop_a_seed() {
 
     let config = quick("digitflip:4,2", 2, 2000);
     let seen = Mutex::new(Vec::new());
-    let summary = experiment::run_observed(&config, None, &|_, _| {}, &|seed, point| {
+    let summary = run::run_observed(&config, None, &|_, _| {}, &|seed, point| {
         seen.lock().unwrap().push((seed, *point));
         ControlFlow::Continue(())
     })
@@ -292,8 +291,7 @@ fn run_observed_reports_every_evaluation_and_can_stop_a_seed() {
 
     // Breaking at the first evaluation stops each seed there.
     let stopped =
-        experiment::run_observed(&config, None, &|_, _| {}, &|_, _| ControlFlow::Break(()))
-            .unwrap();
+        run::run_observed(&config, None, &|_, _| {}, &|_, _| ControlFlow::Break(())).unwrap();
     for run in &stopped.runs {
         assert_eq!(run.evals.len(), 1, "seed {} went on after Break", run.seed);
         assert_eq!(run.env_steps, config.eval.interval);
@@ -357,7 +355,7 @@ fn a_diverged_seed_stops_naming_the_step_and_keeps_its_last_good_network() {
     config.dqn.learning_rate = 1e30;
     config.dqn.max_grad_norm = None;
     config.validate().unwrap();
-    let error = experiment::run(&config, Some(&dir), &|_, _| {})
+    let error = run::run(&config, Some(&dir), &|_, _| {})
         .unwrap_err()
         .to_string();
     assert!(

@@ -4,9 +4,9 @@
 use std::path::PathBuf;
 
 use igoal::algo::Algo;
-use igoal::experiment::{Experiment, PRESETS, RunConfig};
-use igoal::overrides::{Assignment, apply};
 use igoal::replay::{MixIn, Ramp};
+use igoal::run::merge::{Assignment, apply};
+use igoal::run::{Experiment, PRESETS, RunConfig};
 
 fn set(config: &RunConfig, texts: &[&str]) -> igoal::Result<RunConfig> {
     let assignments = texts

@@ -4,8 +4,8 @@
 
 use std::path::{Path, PathBuf};
 
-use igoal::experiment::{self, Experiment, PRESET_ABOUT, PRESETS};
 use igoal::preset_files;
+use igoal::run::{self, Experiment, PRESET_ABOUT, PRESETS};
 
 fn presets_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("presets")
@@ -47,10 +47,10 @@ fn the_embedded_presets_are_the_files_in_presets() {
     // The help and an unknown name's error list every file.
     for (name, about) in PRESET_ABOUT {
         assert!(
-            experiment::PRESET_HELP.contains(&format!("{name}: {about}")),
+            run::PRESET_HELP.contains(&format!("{name}: {about}")),
             "{name}"
         );
-        assert!(experiment::PRESET_SHORT_HELP.contains(name), "{name}");
+        assert!(run::PRESET_SHORT_HELP.contains(name), "{name}");
     }
     let error = Experiment::preset("no-such-preset")
         .unwrap_err()

@@ -12,7 +12,7 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use super::common::TINY;
-use igoal::experiment::{self, RunConfig};
+use igoal::run::{self, RunConfig};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("igoal-report-{name}-{}", std::process::id()));
@@ -171,15 +171,15 @@ fn table_after(dom: &str, heading: &str) -> Vec<Vec<String>> {
 fn tiny_run() -> RunConfig {
     let mut keys: toml::Table = TINY.parse().unwrap();
     let base = keys.remove("base").unwrap();
-    let base = experiment::preset(base.as_str().unwrap()).unwrap();
-    experiment::merge_config(&base, &keys).unwrap()
+    let base = run::preset(base.as_str().unwrap()).unwrap();
+    run::merge_config(&base, &keys).unwrap()
 }
 
 #[test]
 fn a_run_report_shows_its_figures_and_final_success_in_a_browser() {
     let dir = temp_dir("run");
     let run = dir.join("run");
-    experiment::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
+    run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
     let figures = ["success.png", "td_error.png"];
     let figures = figures.iter().filter(|f| run.join(f).is_file()).count();
     assert!(figures >= 1, "the run drew no figure");
@@ -326,7 +326,7 @@ fn report_to(folder: &Path, out: &Path) -> Result<String, String> {
 fn a_report_replaces_only_its_own_files() {
     let dir = temp_dir("replace");
     let run = dir.join("run");
-    experiment::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
+    run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
     let inputs: Vec<(PathBuf, Vec<u8>)> = ["seeds.csv", "config.toml", "summary.json", "status"]
         .iter()
         .map(|name| (run.join(name), std::fs::read(run.join(name)).unwrap()))

@@ -6,8 +6,8 @@ use proptest::prelude::*;
 use igoal::algo::{Algo, IgoalMode, LossKind, TargetUpdate};
 use igoal::config_enum::ConfigName;
 use igoal::env::{Adversary, AntiGoal, Encoding};
-use igoal::experiment::{self, RunConfig};
 use igoal::replay::{GoalStrategy, MixIn, Ramp};
+use igoal::run::{self, RunConfig};
 
 /// One random config on a tiny budget (the knobs a sweep turns).
 #[allow(clippy::too_many_arguments)]
@@ -125,7 +125,7 @@ proptest! {
         }
         let outcome = std::panic::catch_unwind(|| {
             let pool = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
-            pool.install(|| experiment::run(&config, None, &|_, _| {}))
+            pool.install(|| run::run(&config, None, &|_, _| {}))
         });
         match outcome {
             Err(_) => prop_assert!(false, "panicked on a validated config:\n{}", config.to_toml()),

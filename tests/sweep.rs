@@ -566,11 +566,7 @@ fn the_evals_table_has_a_column_per_seed_metric() {
         .collect::<rusqlite::Result<_>>()
         .unwrap();
     let mut expected = vec!["trial".to_string(), "seed".into(), "step".into()];
-    expected.extend(
-        igoal::experiment::SEED_METRICS
-            .iter()
-            .map(|m| m.to_string()),
-    );
+    expected.extend(igoal::run::SEED_METRICS.iter().map(|m| m.to_string()));
     assert_eq!(columns, expected);
 }
 

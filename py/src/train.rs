@@ -1,4 +1,4 @@
-//! `train`: a whole multi-seed run ([`igoal::experiment::run_observed`]) from Python, with
+//! `train`: a whole multi-seed run ([`igoal::run::run_observed`]) from Python, with
 //! each evaluation handed to a Python callback as soon as it is made.
 //!
 //! Threads: the run goes on a scoped thread of its own (its seeds on rayon workers) while the
@@ -15,7 +15,7 @@ use std::sync::{Mutex, mpsc};
 use std::time::Duration;
 
 use igoal::algo::EvalPoint;
-use igoal::experiment::{self, RunConfig, RunSummary};
+use igoal::run::{self, RunConfig, RunSummary};
 use numpy::PyArray1;
 use pyo3::exceptions::PyValueError;
 use pyo3::prelude::*;
@@ -29,7 +29,7 @@ pub fn resolve(config: &str, format: &str) -> PyResult<RunConfig> {
         "json" => serde_json::from_str(config)
             .map_err(|error| PyValueError::new_err(format!("run config: {error}"))),
         "toml" => RunConfig::from_toml(config, "run config").map_err(to_py),
-        "preset" => experiment::preset(config).map_err(to_py),
+        "preset" => run::preset(config).map_err(to_py),
         other => Err(PyValueError::new_err(format!(
             "config format `{other}` is not one of json, toml, preset"
         ))),
@@ -53,7 +53,7 @@ pub fn config_toml(config: &str, format: &str) -> PyResult<String> {
 /// The preset names.
 #[pyfunction]
 pub fn presets() -> Vec<&'static str> {
-    experiment::PRESETS.iter().map(|(name, _)| *name).collect()
+    run::PRESETS.iter().map(|(name, _)| *name).collect()
 }
 
 enum Message {
@@ -103,7 +103,7 @@ pub fn train<'py>(
         let done = sender.clone();
         let (config, out, stop, sender) = (&config, out.as_deref(), &stop, &sender);
         scope.spawn(move || {
-            let result = experiment::run_observed(config, out, &|_, _| {}, &|seed, point| {
+            let result = run::run_observed(config, out, &|_, _| {}, &|seed, point| {
                 if stop.load(Ordering::Relaxed) {
                     return ControlFlow::Break(());
                 }

@@ -56,7 +56,7 @@ pub struct EvalPoint {
 }
 
 impl EvalPoint {
-    /// The metrics after `step`, in the order of `experiment::SEED_METRICS` (the CSV
+    /// The metrics after `step`, in the order of `crate::run::SEED_METRICS` (the CSV
     /// columns and the sweep store's): success rate, mean success length, mean, chosen and
     /// candidate TD error, ranked fraction.
     pub fn metrics(&self) -> [f64; 6] {

@@ -4,8 +4,8 @@
 use std::path::{Path, PathBuf};
 
 use crate::error::{Error, Result};
-use crate::experiment::{self, Experiment, PRESETS, RunConfig};
 use crate::rng::{StreamKey, uniform_below};
+use crate::run::{self as experiment, Experiment, PRESETS, RunConfig};
 
 /// The keys of `[random]` that are not dotted run config keys.
 const RANDOM_KEYS: [&str; 2] = ["samples", "seed"];
@@ -470,7 +470,7 @@ fn set_key(config: &RunConfig, key: &str, value: toml::Value) -> Result<RunConfi
     if parts.iter().any(|part| part.is_empty()) {
         return Err("a dotted key has an empty part".into());
     }
-    experiment::merge_config(config, &crate::overrides::dotted_table(key, value))
+    experiment::merge_config(config, &crate::run::merge::dotted_table(key, value))
 }
 
 /// The most trials one sweep may resolve to (grid points times random samples).

@@ -61,7 +61,7 @@ pub use store::{
 use crate::config_enum::ConfigName;
 use crate::env::parallel::rayon_pool;
 use crate::error::{Error, Result};
-use crate::experiment::{self, RunSummary, metric_values};
+use crate::run::{self as experiment, RunSummary, metric_values};
 
 /// The lock file inside a sweep's output folder.
 pub const LOCK_FILE: &str = "sweep.lock";

@@ -10,7 +10,7 @@ use rusqlite::{Connection, OpenFlags, OptionalExtension, TransactionBehavior, pa
 use super::file::Sweep;
 use crate::config_enum::{ConfigName, config_enum};
 use crate::error::{Error, Result};
-use crate::experiment::SEED_METRICS;
+use crate::run::SEED_METRICS;
 
 /// The store's tables (`src/sweep/schema.sql`; the Python door reads the same file).
 pub const SCHEMA: &str = include_str!("schema.sql");

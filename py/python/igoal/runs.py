@@ -165,7 +165,7 @@ def _table(columns: list[str], rows: list[dict[str, Any]], pandas: bool) -> Any:
 
 
 def _slug(name: str) -> str:
-    # The core's `experiment::slug`: lowercase ASCII letters and digits, runs of anything else
+    # The core's `run::slug`: lowercase ASCII letters and digits, runs of anything else
     # one `-`, none at either end (`EHER (mu = 0.5)` -> `eher-mu-0-5`).
     out, dash = [], False
     for char in name:

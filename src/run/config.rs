@@ -1,0 +1,446 @@
+//! The run config: [`RunConfig`], everything that defines a run (TOML in and out), its
+//! defaults per env, the fixed limits on its sizes, and its validation.
+
+use std::path::Path;
+
+use crate::algo::policy;
+use crate::algo::{Algo, DqnConfig, EvalConfig, IgoalConfig, RndConfig, TrainerConfig};
+use crate::env::Adversary;
+use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::error::{Error, Result};
+
+/// Everything that defines a run.
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RunConfig {
+    /// Registry id of the training env, e.g. `digitflip:5,3`.
+    pub env: String,
+    /// Adversary, anti-goal and step limit of the training env.
+    pub env_options: EnvOptions,
+    pub algo: Algo,
+    /// Number of seeds, trained in parallel.
+    pub seeds: usize,
+    /// Seeds are `first_seed .. first_seed + seeds`.
+    pub first_seed: u64,
+    /// Env steps per seed.
+    pub steps: u64,
+    /// Envs stepped in lockstep per seed.
+    pub num_envs: usize,
+    pub dqn: DqnConfig,
+    /// CHER-RND's networks.
+    pub rnd: RndConfig,
+    /// IGOAL's mode, snapshot interval h and base algo.
+    pub igoal: IgoalConfig,
+    pub eval: EvalConfig,
+    /// Env steps between checkpoints of each seed (0: none), in a run with an output
+    /// folder. The default, 250000, is under a minute of training on every preset of the
+    /// dev box; a checkpoint is also written on SIGINT/SIGTERM.
+    pub checkpoint_interval: u64,
+}
+
+impl Default for RunConfig {
+    fn default() -> Self {
+        RunConfig {
+            env: "digitflip:5,3".into(),
+            env_options: EnvOptions::default(),
+            algo: Algo::Her,
+            seeds: 6,
+            first_seed: 0,
+            steps: 40_000,
+            num_envs: 16,
+            dqn: DqnConfig::default(),
+            rnd: RndConfig::default(),
+            igoal: IgoalConfig::default(),
+            eval: EvalConfig::default(),
+            checkpoint_interval: DEFAULT_CHECKPOINT_INTERVAL,
+        }
+    }
+}
+
+/// The most seeds one run trains.
+pub const MAX_SEEDS: usize = 4096;
+
+/// The most envs a seed steps in lockstep (`num_envs`).
+pub const MAX_NUM_ENVS: usize = 1 << 16;
+
+/// The most test episodes per evaluation (`eval.episodes`).
+pub const MAX_EVAL_EPISODES: usize = 1 << 16;
+
+/// The most parameters (weights and biases) a Q-network may have: 2^26, 256 MiB of f32 per
+/// copy (training keeps about five: online, target, gradients and Adam's two moments).
+pub const MAX_PARAMETERS: u64 = 1 << 26;
+
+/// Refuses a Q-network over [`MAX_PARAMETERS`] for the env's input and action counts.
+fn check_parameters(dqn: &DqnConfig, spec: &crate::env::EnvSpec) -> Result<()> {
+    let outputs = spec.num_actions as u64 + u64::from(dqn.dueling);
+    let widths: Vec<u64> = std::iter::once(spec.encoded_len(dqn.encoding).input() as u64)
+        .chain(dqn.hidden.iter().map(|&width| width as u64))
+        .chain(std::iter::once(outputs))
+        .collect();
+    let count = widths.windows(2).try_fold(0u64, |count, pair| {
+        pair[0]
+            .checked_mul(pair[1])
+            .and_then(|weights| weights.checked_add(pair[1]))
+            .and_then(|layer| count.checked_add(layer))
+    });
+    match count {
+        Some(count) if count <= MAX_PARAMETERS => Ok(()),
+        count => Err(Error::parameter(
+            "dqn.hidden",
+            format!(
+                "{:?} on {} ({} inputs, {} outputs) needs {} parameters, over the limit of \
+                 {MAX_PARAMETERS}; use narrower or fewer hidden layers",
+                dqn.hidden,
+                spec.id,
+                widths[0],
+                outputs,
+                count.map_or("more than 2^64".to_string(), |count| count.to_string())
+            ),
+        )),
+    }
+}
+
+/// [`RunConfig::checkpoint_interval`]'s default.
+pub const DEFAULT_CHECKPOINT_INTERVAL: u64 = 250_000;
+
+impl RunConfig {
+    /// The defaults for training on `env`: [`RunConfig::default`] with `env` set, and for
+    /// CLEVR-Play the paper's CLEVR-Play settings: Polyak averaging of the target network
+    /// after every update with tau = 0.05, and 50 cycles per epoch of the epsilon schedule.
+    /// Observations are the raw f32 physics state (CLEVR-Play has no one-hot form), not
+    /// normalised: the paper's stable-baselines DQN does not normalise them.
+    pub fn for_env(env: &str) -> RunConfig {
+        let config = RunConfig {
+            env: env.to_string(),
+            ..RunConfig::default()
+        };
+        #[cfg(feature = "python")]
+        if registry::parse(env).is_ok_and(|id| id == EnvId::ClevrPlay) {
+            return RunConfig {
+                dqn: DqnConfig {
+                    target_update: crate::algo::TargetUpdate::Polyak,
+                    tau: 0.05,
+                    cycles_per_epoch: 50,
+                    encoding: crate::env::Encoding::Raw,
+                    ..config.dqn
+                },
+                ..config
+            };
+        }
+        config
+    }
+
+    /// Parses a TOML config; unknown keys are errors naming the key.
+    pub fn from_toml(text: &str, origin: &str) -> Result<Self> {
+        toml::from_str(text).map_err(|error| Error::Message(format!("{origin}: {error}")))
+    }
+
+    pub fn load(path: &Path) -> Result<Self> {
+        let text = std::fs::read_to_string(path).map_err(|error| Error::io(path, error))?;
+        Self::from_toml(&text, &path.display().to_string())
+    }
+
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("run configs serialise")
+    }
+
+    /// A short stable hash of the resolved config, stored in snapshots.
+    pub fn hash(&self) -> String {
+        let key =
+            crate::rng::StreamKey::new(&self.to_toml().bytes().map(u64::from).collect::<Vec<_>>());
+        format!("{:016x}", key.0)
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        self.validate_in(false)
+    }
+
+    /// [`validate`](Self::validate); `held_out` says whether an experiment's held-out pool
+    /// will exist (then `pool:@held-out` is not checked on disk yet).
+    pub(super) fn validate_in(&self, held_out: bool) -> Result<()> {
+        // Sizes first: nothing below may allocate for a size past its limit.
+        self.check_limits()?;
+        self.dqn.validate()?;
+        self.check_adversaries(held_out)?;
+        self.check_low_level(held_out)?;
+        // Building one env of each checks the id and every env option; their specs must
+        // agree, or the trained network could not act in the test episodes.
+        let train = registry::spec(&self.env, &self.train_options())?;
+        let eval = registry::spec(&self.env, &self.eval_options())?;
+        crate::algo::trainer::check_specs_match(&train, &eval, &self.dqn)?;
+        check_parameters(&self.dqn, &train)?;
+        // Snapshots and pools must exist and fit the env's rows (a held-out pool is
+        // checked when it has been trained).
+        for (adversary, spec) in [
+            (&self.env_options.adversary, &train),
+            (&self.eval.adversary, &eval),
+        ] {
+            if !is_held_out(adversary) {
+                policy::check_adversary(adversary, spec)?;
+            }
+        }
+        self.rnd.validate()?;
+        self.igoal.validate()
+    }
+
+    /// The fixed bounds on seeds, envs and test episodes ([`MAX_SEEDS`], [`MAX_NUM_ENVS`],
+    /// [`MAX_EVAL_EPISODES`]), checked before anything is built.
+    fn check_limits(&self) -> Result<()> {
+        if self.seeds == 0 {
+            return Err(Error::parameter("seeds", "0; train at least 1 seed"));
+        }
+        if self.seeds > MAX_SEEDS {
+            return Err(Error::parameter(
+                "seeds",
+                format!(
+                    "{} exceeds the limit of {MAX_SEEDS} seeds per run; split them over runs \
+                     with first_seed",
+                    self.seeds
+                ),
+            ));
+        }
+        if self.first_seed.checked_add(self.seeds as u64).is_none() {
+            return Err(Error::parameter(
+                "first_seed",
+                format!(
+                    "{} with {} seeds runs past the largest seed {} (seeds would wrap around \
+                     to 0); use first_seed <= {}",
+                    self.first_seed,
+                    self.seeds,
+                    u64::MAX,
+                    u64::MAX - self.seeds as u64
+                ),
+            ));
+        }
+        if self.steps == 0 {
+            return Err(Error::parameter("steps", "0; train at least 1 env step"));
+        }
+        if self.num_envs == 0 {
+            return Err(Error::parameter("num_envs", "0; step at least 1 env"));
+        }
+        if self.num_envs > MAX_NUM_ENVS {
+            return Err(Error::parameter(
+                "num_envs",
+                format!(
+                    "{} exceeds the limit of {MAX_NUM_ENVS} envs stepped in lockstep per seed",
+                    self.num_envs
+                ),
+            ));
+        }
+        if self.eval.interval > 0 && self.eval.episodes == 0 {
+            return Err(Error::parameter(
+                "eval.episodes",
+                "0 with evaluation on; use >= 1 or eval.interval = 0",
+            ));
+        }
+        if self.eval.episodes > MAX_EVAL_EPISODES {
+            return Err(Error::parameter(
+                "eval.episodes",
+                format!(
+                    "{} exceeds the limit of {MAX_EVAL_EPISODES} test episodes per evaluation",
+                    self.eval.episodes
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Settings that are valid but make a run silently useless: no gradient step, no
+    /// evaluation, no snapshot for IGOAL to face. `igoal train` prints each on stderr as a
+    /// `warning:` line; nothing here changes what the run does.
+    pub fn warnings(&self) -> Vec<String> {
+        let mut warnings = Vec::new();
+        // Env steps the run takes: whole lockstep steps of num_envs envs until `steps`.
+        let collected = self
+            .steps
+            .div_ceil(self.num_envs.max(1) as u64)
+            .saturating_mul(self.num_envs as u64);
+        let dqn = &self.dqn;
+        let untrained = "no gradient step is ever taken and the network stays as initialised";
+        if dqn.gradient_steps == 0 {
+            warnings.push(format!("dqn.gradient_steps = 0: {untrained}"));
+        } else if dqn.learning_starts > collected {
+            warnings.push(format!(
+                "dqn.learning_starts = {} is more than the {collected} env steps each seed \
+                 takes: {untrained}; lower it or raise steps",
+                dqn.learning_starts
+            ));
+        } else if dqn.batch_size as u64 > collected.min(dqn.buffer_size as u64) {
+            warnings.push(format!(
+                "dqn.batch_size = {} is more than the {} transitions the replay can hold by \
+                 the end ({collected} env steps, buffer_size {}): {untrained}; lower it",
+                dqn.batch_size,
+                collected.min(dqn.buffer_size as u64),
+                dqn.buffer_size
+            ));
+        }
+        let nothing = "no success curve, no figures, and final success NaN";
+        if self.eval.interval == 0 {
+            warnings.push(format!("eval.interval = 0: no evaluation, so {nothing}"));
+        } else if self.eval.interval > self.steps {
+            warnings.push(format!(
+                "eval.interval = {} is more than steps = {}: the run never evaluates, so \
+                 {nothing}; use eval.interval <= steps",
+                self.eval.interval, self.steps
+            ));
+        }
+        if self.algo == Algo::Igoal && self.igoal.interval > self.steps {
+            warnings.push(format!(
+                "igoal.interval = {} is more than steps = {}: no snapshot is ever taken, so \
+                 the agent trains against a random adversary throughout",
+                self.igoal.interval, self.steps
+            ));
+        }
+        warnings
+    }
+
+    /// Refuses adversaries a run cannot build: a bare `policy` (no network named), a
+    /// held-out pool where `held_out` says there is none, and a training adversary beside
+    /// IGOAL's own.
+    fn check_adversaries(&self, held_out: bool) -> Result<()> {
+        for (key, adversary) in [
+            ("env_options.adversary", &self.env_options.adversary),
+            ("eval.adversary", &self.eval.adversary),
+        ] {
+            if is_held_out(adversary) && !held_out {
+                return Err(Error::parameter(
+                    key,
+                    format!(
+                        "`{adversary}` names an experiment's held-out pool, and this config has \
+                         none: add a [held_out] table to the experiment, or name a folder"
+                    ),
+                ));
+            }
+            if *adversary == Adversary::Policy {
+                return Err(Error::parameter(
+                    key,
+                    "`policy` names no network; use snapshot:FILE or pool:DIR",
+                ));
+            }
+        }
+        if self.algo == Algo::Igoal && self.env_options.adversary != Adversary::None {
+            return Err(Error::parameter(
+                "env_options.adversary",
+                format!(
+                    "`{}` with algo igoal, which trains against its own snapshots (random for \
+                     the first igoal.interval steps); leave it unset and choose the test \
+                     adversary with eval.adversary",
+                    self.env_options.adversary
+                ),
+            ));
+        }
+        Ok(())
+    }
+
+    /// Refuses a `low_level = "@held-out"` without a held-out stage, and (in a build with
+    /// CLEVR-Play) a low-level snapshot that does not load as a CLEVR-Play network.
+    fn check_low_level(&self, held_out: bool) -> Result<()> {
+        let Some(file) = &self.env_options.low_level else {
+            return Ok(());
+        };
+        #[cfg(feature = "python")]
+        let is_language = |id: &EnvId| *id == EnvId::ClevrLanguage;
+        #[cfg(not(feature = "python"))]
+        let is_language = |_: &EnvId| false;
+        if let Ok(id) = registry::parse(&self.env)
+            && !is_language(&id)
+        {
+            return Err(Error::parameter(
+                "env_options.low_level (--low-level)",
+                format!(
+                    "`{}` has no low level: only clevr-play:language carries out its pushes \
+                     with a low-level CLEVR-Play policy; drop the low level, or train env \
+                     clevr-play:language",
+                    self.env
+                ),
+            ));
+        }
+        if file.as_os_str() == HELD_OUT {
+            if held_out {
+                return Ok(());
+            }
+            return Err(Error::parameter(
+                "env_options.low_level",
+                "`@held-out` names an experiment's [held_out] stage, and this config has \
+                 none: add a [held_out] table that trains clevr-play, or name a snapshot file",
+            ));
+        }
+        #[cfg(feature = "python")]
+        policy::load_low_level(file)?;
+        Ok(())
+    }
+
+    /// The training env's options: IGOAL's envs take a policy adversary (its snapshots).
+    pub(super) fn train_options(&self) -> EnvOptions {
+        match self.algo {
+            Algo::Igoal => EnvOptions {
+                adversary: Adversary::Policy,
+                ..self.env_options.clone()
+            },
+            _ => self.env_options.clone(),
+        }
+    }
+
+    /// The training adversary as snapshot metadata records it.
+    pub(super) fn adversary_label(&self) -> String {
+        match self.algo {
+            Algo::Igoal => self.igoal.adversary_label(),
+            _ => self.env_options.adversary.to_string(),
+        }
+    }
+
+    /// The trainer config of one seed.
+    pub fn trainer_config(&self, seed: u64) -> TrainerConfig {
+        TrainerConfig {
+            algo: self.algo,
+            dqn: self.dqn.clone(),
+            rnd: self.rnd.clone(),
+            eval: self.eval.clone(),
+            igoal: self.igoal.clone(),
+            steps: self.steps,
+            seed,
+        }
+    }
+
+    pub(super) fn eval_options(&self) -> EnvOptions {
+        EnvOptions {
+            adversary: self.eval.adversary.clone(),
+            ..self.env_options.clone()
+        }
+    }
+}
+
+/// The pool folder an experiment's variants name to face its held-out agents:
+/// `pool:@held-out`, resolved to `<out>/held-out/snapshots` when those have been trained.
+pub const HELD_OUT: &str = "@held-out";
+
+fn is_held_out(adversary: &Adversary) -> bool {
+    matches!(adversary, Adversary::Pool(dir) if dir.as_os_str() == HELD_OUT)
+}
+
+impl RunConfig {
+    /// Every `pool:@held-out` replaced by `pool:DIR`, and a `low_level = "@held-out"` by
+    /// `low_level`, the held-out stage's best seed's final snapshot.
+    pub(super) fn with_held_out(&self, dir: &Path, low_level: &Path) -> RunConfig {
+        let mut config = self.clone();
+        if let Some(file) = &mut config.env_options.low_level
+            && file.as_os_str() == HELD_OUT
+        {
+            *file = low_level.to_path_buf();
+        }
+        for adversary in [
+            &mut config.env_options.adversary,
+            &mut config.eval.adversary,
+        ] {
+            if is_held_out(adversary) {
+                *adversary = Adversary::Pool(dir.to_path_buf());
+            }
+        }
+        config
+    }
+
+    /// The seeds this config trains.
+    pub(super) fn seed_range(&self) -> std::ops::Range<u64> {
+        self.first_seed..self.first_seed + self.seeds as u64
+    }
+}

@@ -1,0 +1,66 @@
+//! Multi-seed training runs: one resolved [`RunConfig`], seeds trained in parallel (rayon
+//! across seeds; each seed deterministic on its own), and a run folder a researcher can
+//! read and plot:
+//!
+//! | file | contents |
+//! |---|---|
+//! | `config.toml` | the resolved config (rerun with `igoal train --config`) |
+//! | `seeds.csv` | `seed,step,` then [`SEED_METRICS`]: success rate, mean successful episode length, TD errors (training batches, probe's chosen goals, probe's candidates), fraction of ranked picks |
+//! | `success.csv` | the paper's columns `episode,median,lq,uq` (episode = training step) |
+//! | `success.svg`, `success.png` | median success rate with the inter-quartile band |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
+//! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
+//! | `summary.json` | final success per seed, median, timings |
+//! | `status` | `running`, `complete`, `failed: ...` or `interrupted: ...` |
+//! | `checkpoints/seed-K.ckpt` | each seed's training state ([`crate::checkpoint`]), while the run is incomplete |
+//!
+//! An [`Experiment`] compares variants of a base config in one figure (the paper's HER vs
+//! EHER vs CHER-RND, EHER's mix-in schedules). Its file is a run config (the base) plus
+//! `[[variants]]` tables, each a `name` (the legend label) and any run config keys as
+//! overrides, merged deeply over the base (`dqn.relabel.mu = 0.0` keeps the base's
+//! `dqn.target_update_interval`). [`run_experiment`] trains the variants one after
+//! another, each into a complete run folder `<out>/<slug of name>/` as above, then writes
+//! in `<out>`:
+//!
+//! | file | contents |
+//! |---|---|
+//! | `experiment.toml` | the resolved base, then each variant's name and keys (rerun with `igoal train --config`) |
+//! | `success.svg`, `success.png` | one median line and inter-quartile band per variant, the names in the legend |
+//! | `success.csv` | `variant,episode,median,lq,uq` (variant = the folder's slug) |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidates' TD error (`candidate_td_error`, the paper's TD-error figure); variants without one are left out |
+//! | `summary.json` | per variant: name, algo, median and quartiles of the final success, steps until the median curve first reaches 0.9, folder |
+//!
+//! A file without `[[variants]]` is one variant named after its algo and runs exactly as
+//! [`run`] does: the run folder is `<out>` itself.
+//!
+//! The module, a file per job:
+//!
+//! - [`config`]: [`RunConfig`], its defaults per env, its limits and its validation.
+//! - [`presets`]: the embedded `presets/*.toml` ([`PRESETS`], [`preset`]).
+//! - [`merge`]: the deep TOML merge that variants, sweeps and `igoal train --set` share.
+//! - [`folder`]: the run folder's status, checkpoint and snapshot paths, resume checks and
+//!   the train lock.
+//! - [`seeds`]: the parallel seed runner ([`run`]) and the run folder's outputs.
+//! - [`experiment`]: variants, the held-out stage and their summaries ([`run_experiment`]).
+
+pub mod config;
+pub mod experiment;
+pub mod folder;
+pub mod merge;
+pub mod presets;
+pub mod seeds;
+
+pub use config::{
+    DEFAULT_CHECKPOINT_INTERVAL, HELD_OUT, MAX_EVAL_EPISODES, MAX_NUM_ENVS, MAX_PARAMETERS,
+    MAX_SEEDS, RunConfig,
+};
+pub use experiment::{
+    Experiment, ExperimentSummary, SUCCESS_THRESHOLD, Variant, VariantSummary, run_experiment, slug,
+};
+pub use folder::{
+    CHECKPOINT_DIR, RunFolder, STATUS_FILE, TRAIN_LOCK_FILE, TrainLock, checkpoint_file,
+    describe_resume,
+};
+pub use merge::merge_config;
+pub use presets::{PRESET_ABOUT, PRESET_HELP, PRESET_SHORT_HELP, PRESETS, preset};
+pub use seeds::{RunSummary, SEED_METRICS, metric_values, run, run_observed};

@@ -1,0 +1,428 @@
+//! A run's seeds trained in parallel (rayon across seeds; each seed deterministic on its
+//! own) and what a run folder gets from them: `seeds.csv`, the success and TD-error curves
+//! and figures, the snapshots and `summary.json` (the table in [`crate::run`]).
+
+use std::ops::ControlFlow;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicU64, Ordering};
+use std::time::Instant;
+
+use rayon::prelude::*;
+
+use super::RunConfig;
+use super::folder::{self, Stage, checkpoint_file, final_snapshot, taken_snapshot};
+use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
+use crate::algo::{Algo, EvalPoint, SeedRun, trainer};
+use crate::checkpoint;
+use crate::env::BatchEnv;
+use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::error::{Error, Result};
+use crate::report::{
+    Curve, Figure as _, LineFigure, LongTable, Series, percentile_linear, write_atomic,
+    write_curve_csv,
+};
+
+/// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).
+pub const SEED_METRICS: [&str; 6] = [
+    "success_rate",
+    "mean_success_length",
+    "mean_td_error",
+    "chosen_td_error",
+    "candidate_td_error",
+    "ranked_fraction",
+];
+
+/// The [`SEED_METRICS`] of one evaluation, in order.
+pub fn metric_values(point: &EvalPoint) -> Vec<f64> {
+    point.metrics().to_vec()
+}
+
+/// The result of a run.
+#[derive(Clone, Debug, serde::Serialize)]
+pub struct RunSummary {
+    pub env: String,
+    pub algo: Algo,
+    /// The adversary of the training env (`igoal:latest` for IGOAL) and of every
+    /// evaluation.
+    pub train_adversary: String,
+    pub test_adversary: String,
+    pub seeds: Vec<u64>,
+    /// Final success rate of each seed.
+    pub final_success: Vec<f64>,
+    pub median_final_success: f64,
+    /// Env steps per second per seed (learning included).
+    pub env_steps_per_second: Vec<f64>,
+    pub gradient_steps: Vec<u64>,
+    pub seconds: f64,
+    pub out: Option<PathBuf>,
+    /// Per seed, why it stopped before its planned steps (`null` when it did not).
+    pub errors: Vec<Option<String>>,
+    /// The snapshot files of the run folder, relative to it: each seed's final network,
+    /// then IGOAL's snapshots taken during training (`snapshots/seed-K/step-T.safetensors`).
+    pub snapshots: Vec<PathBuf>,
+    #[serde(skip)]
+    pub runs: Vec<SeedRun>,
+}
+
+impl RunSummary {
+    /// The median success curve over seeds.
+    pub fn success_curve(&self) -> Result<Curve> {
+        Ok(self.table()?.curve("success_rate")?)
+    }
+
+    pub(super) fn table(&self) -> Result<LongTable> {
+        let mut table = LongTable::new(&SEED_METRICS)?;
+        for run in &self.runs {
+            for point in &run.evals {
+                table.push(run.seed, point.step, metric_values(point))?;
+            }
+        }
+        Ok(table)
+    }
+}
+
+/// Trains every seed of `config` and, with `out`, writes the run folder (checkpointing every
+/// `checkpoint_interval` env steps). An incomplete run folder of the same config resumes
+/// from its checkpoints; a complete one, or one of another config, is refused.
+/// `progress(done, total)` receives env steps over all seeds.
+pub fn run(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+) -> Result<RunSummary> {
+    run_observed(config, out, progress, &|_, _| ControlFlow::Continue(()))
+}
+
+/// [`run`], calling `on_eval(seed, point)` after each evaluation of each seed, from the
+/// rayon worker training that seed (so it must not block on, or call into, anything that
+/// needs the calling thread). `ControlFlow::Break` stops that seed early.
+pub fn run_observed(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+) -> Result<RunSummary> {
+    run_in(config, out, progress, on_eval, Stage::Run)
+}
+
+/// [`run_observed`] with `out` treated as `stage` says: a run of its own, or a stage of an
+/// experiment (trained, or reloaded from its final checkpoints).
+pub(super) fn run_in(
+    config: &RunConfig,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    stage: Stage,
+) -> Result<RunSummary> {
+    config.validate()?;
+    // Snapshots and pools are read once here, and every seed's envs share their networks.
+    let adversaries = RunAdversaries::load(config)?;
+    if let Some(out) = out {
+        folder::open(out, config, stage)?;
+    }
+    let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+        train_and_write(config, &adversaries, out, progress, on_eval, stage)
+    }));
+    if let Some(out) = out.filter(|_| stage != Stage::Reload) {
+        folder::record_failure(out, &result);
+    }
+    result.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
+}
+
+/// [`run_in`]'s training and writing, once the folder is prepared.
+fn train_and_write(
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+    out: Option<&Path>,
+    progress: &(dyn Fn(u64, u64) + Sync),
+    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    stage: Stage,
+) -> Result<RunSummary> {
+    let started = Instant::now();
+    let total = config.steps * config.seeds as u64;
+    let done = AtomicU64::new(0);
+    let tick = |steps: u64| {
+        let now = done.fetch_add(steps, Ordering::Relaxed) + steps;
+        progress(now.min(total), total);
+    };
+    let seeds: Vec<u64> = (0..config.seeds as u64)
+        .map(|k| config.first_seed + k)
+        .collect();
+    let runs: Result<Vec<SeedRun>> = seeds
+        .par_iter()
+        .map(|&seed| {
+            train_seed(config, adversaries, seed, out, stage, &tick, &|point| {
+                on_eval(seed, point)
+            })
+        })
+        .collect();
+    let runs = match (runs, out) {
+        (Ok(runs), _) => runs,
+        (Err(error), None) => return Err(error),
+        (Err(error), Some(out)) => {
+            folder::record_stop(out, &error)?;
+            return Err(error);
+        }
+    };
+
+    let final_success: Vec<f64> = runs
+        .iter()
+        .map(|run| {
+            run.evals
+                .last()
+                .map_or(f64::NAN, |point| point.success_rate)
+        })
+        .collect();
+    let mut sorted: Vec<f64> = final_success
+        .iter()
+        .copied()
+        .filter(|x| x.is_finite())
+        .collect();
+    sorted.sort_by(f64::total_cmp);
+    let median_final_success = if sorted.is_empty() {
+        f64::NAN
+    } else {
+        percentile_linear(&sorted, 0.5)
+    };
+    let summary = RunSummary {
+        env: config.env.clone(),
+        algo: config.algo,
+        train_adversary: config.adversary_label(),
+        test_adversary: config.eval.adversary.to_string(),
+        final_success,
+        median_final_success,
+        env_steps_per_second: runs
+            .iter()
+            .map(|run| run.env_steps as f64 / run.seconds)
+            .collect(),
+        gradient_steps: runs.iter().map(|run| run.gradient_steps).collect(),
+        seconds: started.elapsed().as_secs_f64(),
+        seeds,
+        out: out.map(Path::to_path_buf),
+        errors: runs.iter().map(|run| run.error.clone()).collect(),
+        snapshots: match out {
+            Some(_) => runs
+                .iter()
+                .flat_map(|run| {
+                    std::iter::once(final_snapshot(run.seed)).chain(
+                        run.snapshots
+                            .iter()
+                            .map(|taken| taken_snapshot(run.seed, taken.step)),
+                    )
+                })
+                .collect(),
+            None => Vec::new(),
+        },
+        runs,
+    };
+    if stage == Stage::Reload {
+        return Ok(summary);
+    }
+    let written = out.map(|out| write_outputs(config, &summary, out));
+    // A seed that stopped early (a diverged loss, a failing kernel) fails the run, after its
+    // evaluations and its last good network are written beside the other seeds'.
+    if let Some(run) = summary.runs.iter().find(|run| run.error.is_some()) {
+        let error = run.error.as_deref().unwrap_or_default();
+        let kept = match (out, &written) {
+            (Some(out), Some(Ok(()))) => format!(
+                "; {} keeps every seed's evaluations so far and its last good network",
+                out.display()
+            ),
+            (_, Some(Err(write_error))) => {
+                format!("; writing the run folder failed too: {write_error}")
+            }
+            _ => String::new(),
+        };
+        return Err(Error::Message(format!(
+            "seed {} stopped: {error}{kept}",
+            run.seed
+        )));
+    }
+    written.transpose()?;
+    if let Some(out) = out {
+        folder::complete(out, stage)?;
+    }
+    Ok(summary)
+}
+
+/// A run's snapshot and pool adversaries (training and test), loaded once for all seeds.
+struct RunAdversaries {
+    /// `None` for built-in kinds and for IGOAL, whose driver installs its own.
+    train: Option<LoadedAdversary>,
+    eval: Option<LoadedAdversary>,
+}
+
+impl RunAdversaries {
+    fn load(config: &RunConfig) -> Result<Self> {
+        let train = match config.algo {
+            Algo::Igoal => None,
+            _ => {
+                let spec = registry::spec(&config.env, &config.train_options())?;
+                LoadedAdversary::load(&config.env_options.adversary, &spec)?
+            }
+        };
+        let spec = registry::spec(&config.env, &config.eval_options())?;
+        let eval = LoadedAdversary::load(&config.eval.adversary, &spec)?;
+        Ok(RunAdversaries { train, eval })
+    }
+}
+
+/// Trains one seed: builds its training and evaluation envs of the family the id names,
+/// then runs the one generic loop on them. Algorithms are the trainer's concern, not this
+/// dispatch's.
+fn train_seed(
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+    seed: u64,
+    out: Option<&Path>,
+    stage: Stage,
+    tick: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+) -> Result<SeedRun> {
+    #[allow(clippy::too_many_arguments)]
+    fn on<B: BatchEnv>(
+        make: fn(&str, usize, &EnvOptions) -> Result<B>,
+        config: &RunConfig,
+        adversaries: &RunAdversaries,
+        seed: u64,
+        out: Option<&Path>,
+        stage: Stage,
+        tick: &(dyn Fn(u64) + Sync),
+        on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
+    ) -> Result<SeedRun> {
+        let train_options = config.train_options();
+        let make_env = || {
+            let mut env = make(&config.env, config.num_envs, &train_options)?;
+            if let Some(adversary) = &adversaries.train {
+                adversary.install(&mut env, seed)?;
+            }
+            Ok(env)
+        };
+        let mut eval_env = make(
+            &config.env,
+            config.eval.episodes.max(1),
+            &config.eval_options(),
+        )?;
+        // The test adversary's draws are the test episodes': the same for every evaluation.
+        if let Some(adversary) = &adversaries.eval {
+            adversary.install(&mut eval_env, config.eval.seed)?;
+        }
+        let Some(out) = out else {
+            return trainer::train_observed(
+                config.trainer_config(seed),
+                &make_env,
+                eval_env,
+                tick,
+                on_eval,
+            );
+        };
+        let path = checkpoint_file(out, seed);
+        let hash = config.hash();
+        let resume = match checkpoint::read(&path, &config.env, &hash) {
+            Ok((header, payload)) if header.seed == seed => Some(payload),
+            Ok((header, _)) => {
+                return Err(Error::Checkpoint {
+                    path,
+                    problem: format!("it holds seed {}, not seed {seed}", header.seed),
+                });
+            }
+            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
+            Err(error) => return Err(error),
+        };
+        let save = |env_steps: u64, payload: &[u8]| {
+            let header = checkpoint::Header {
+                env_id: config.env.clone(),
+                config_hash: hash.clone(),
+                seed,
+                env_steps,
+            };
+            checkpoint::write(&path, &header, payload)
+        };
+        let checkpoints = trainer::Checkpoints {
+            interval: config.checkpoint_interval,
+            save: Some(&save),
+            resume,
+            path: Some(&path),
+            at_end: stage == Stage::Part,
+        };
+        trainer::train_checkpointed(
+            config.trainer_config(seed),
+            &make_env,
+            eval_env,
+            tick,
+            on_eval,
+            &checkpoints,
+        )
+    }
+    // One generic call per env family: only the constructor differs.
+    macro_rules! train_with {
+        ($make:expr) => {
+            on($make, config, adversaries, seed, out, stage, tick, on_eval)
+        };
+    }
+    match registry::parse(&config.env)? {
+        EnvId::DigitFlip { .. } => train_with!(registry::make_digit_flip),
+        EnvId::BitFlip { .. } => train_with!(registry::make_bit_flip),
+        #[cfg(feature = "python")]
+        EnvId::ClevrPlay => train_with!(registry::make_clevr_play),
+        #[cfg(feature = "python")]
+        EnvId::ClevrLanguage => train_with!(policy::make_clevr_language),
+    }
+}
+
+fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result<()> {
+    let table = summary.table()?;
+    table.write_csv(&out.join("seeds.csv"))?;
+    let label = format!("{} on {}", config.algo.label(), config.env);
+    if !table.rows().is_empty() {
+        let success = table.curve("success_rate")?;
+        write_curve_csv(&out.join("success.csv"), &success)?;
+        LineFigure::success_rate(format!("{label}, {} seeds", config.seeds))
+            .with_series(Series::new(config.algo.label(), success))
+            .write(&out.join("success"))?;
+        // TD errors are undefined before learning starts; plot the points where every seed has one.
+        let td_points: Vec<Vec<(u64, f64)>> = summary
+            .runs
+            .iter()
+            .map(|run| {
+                run.evals
+                    .iter()
+                    .filter(|p| p.mean_td_error.is_finite())
+                    .map(|p| (p.step, p.mean_td_error))
+                    .collect()
+            })
+            .collect();
+        if td_points.iter().all(|points| !points.is_empty()) {
+            let td = Curve::aggregate(&td_points)?;
+            write_curve_csv(&out.join("td_error.csv"), &td)?;
+            LineFigure::new(
+                format!("{label}: mean TD error"),
+                "Number of Training Steps",
+                "Mean |TD error|",
+            )
+            .with_series(Series::new(config.algo.label(), td))
+            .write(&out.join("td_error"))?;
+        }
+    }
+    let meta = |seed: u64, training_step: u64| PolicyMeta {
+        env_id: config.env.clone(),
+        adversary: config.adversary_label(),
+        encoding: config.dqn.encoding,
+        algo: config.algo,
+        training_step,
+        seed,
+        config_hash: config.hash(),
+        parent_run: Some(out.display().to_string()),
+    };
+    for run in &summary.runs {
+        let path = out.join(final_snapshot(run.seed));
+        policy::save_policy(&path, &run.network, &meta(run.seed, run.env_steps))?;
+        for taken in &run.snapshots {
+            let path = out.join(taken_snapshot(run.seed, taken.step));
+            policy::save_policy(&path, &taken.network, &meta(run.seed, taken.step))?;
+        }
+    }
+    let json = serde_json::to_string_pretty(summary).expect("summaries serialise");
+    write_atomic(&out.join("summary.json"), json.as_bytes())?;
+    Ok(())
+}
