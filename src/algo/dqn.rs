@@ -238,7 +238,8 @@ pub struct DqnConfig {
     pub epsilon_decay: f32,
     /// Cycles per epoch of the epsilon schedule, a cycle being one completed episode per
     /// env of the batch (the lockstep counterpart of the baselines' rollout cycle): 1 on
-    /// DigitFlip, the paper's 50 on CLEVR-Play.
+    /// DigitFlip, the paper's 50 on CLEVR-Play. Under `epsilon_per = "episode"` it counts
+    /// episodes of any env instead; under `"step"` it does not apply.
     pub cycles_per_epoch: u64,
     pub epsilon_min: f32,
     /// What one epoch of the epsilon schedule counts: `"cycle"` (the default), `"episode"`
