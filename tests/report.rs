@@ -211,14 +211,23 @@ fn a_reproduce_report_shows_every_set_in_a_browser() {
     }
     // The map's four heatmaps, then each preset's figures that exist.
     let mut figures = 4;
-    for folder in ["her-hard/her-hard", "control/igoal-control"] {
+    for folder in [
+        "her-hard/her-hard",
+        "control/igoal-control",
+        "control/igoal-control-4x",
+    ] {
         for stem in ["success", "td_error"] {
             figures += out.join(folder).join(format!("{stem}.png")).is_file() as usize;
         }
     }
     let html = dir.join("page/reproduce.html");
     let source = write_report(&out, &html, figures);
-    for text in ["difficulty-map", "her-hard", "igoal-control"] {
+    for text in [
+        "difficulty-map",
+        "her-hard",
+        "igoal-control",
+        "igoal-control-4x",
+    ] {
         assert!(source.contains(text), "no {text} section");
     }
     if let Some(dom) = check_in_browser(&html, figures) {
