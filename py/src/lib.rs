@@ -5,6 +5,7 @@
 //! - [`train`]: whole training runs with a per-evaluation callback;
 //! - [`policy`]: snapshots loaded as greedy policies;
 //! - [`bench`]: the env and physics-bridge throughput benchmarks;
+//! - [`ceiling`]: DigitFlip's exact success ceilings (`igoal ceiling`);
 //! - [`sweep`]: sweep files resolved into trials (for `igoal.tune.sweep`);
 //! - [`language`]: CLEVR-Play's language goals (triples, text, the relation predicate).
 //!
@@ -33,6 +34,7 @@ pub(crate) fn clevr_play_not_offered() -> pyo3::PyErr {
 }
 
 mod bench;
+mod ceiling;
 mod error;
 mod language;
 mod policy;
@@ -52,6 +54,9 @@ mod _native {
 
     #[pymodule_export]
     use crate::bench::{bench_env, bench_physics};
+
+    #[pymodule_export]
+    use crate::ceiling::ceiling;
 
     #[pymodule_export]
     use crate::train::{config_json, config_toml, presets, train};

@@ -7,6 +7,8 @@
 - ``load_policy``: a trained snapshot as a greedy policy.
 - ``bench_env``, ``bench_physics``: the ``igoal bench`` throughput benchmarks, run in this
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
+- ``ceiling``: DigitFlip's exact success ceilings (the best success rate of any policy, and
+  the greedy solver's), as ``igoal ceiling --json`` reports them.
 - ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store; ``load_run``: a
   run or experiment folder (config, status, summary, ``seeds.csv``, variants). DataFrames
   with pandas (``pip install igoal[pandas]``), else lists of dicts with a warning.
@@ -23,6 +25,7 @@
 from igoal import _native, language
 from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
+from igoal.ceilings import ceiling
 from igoal.registration import register_envs
 from igoal.runs import Run, load_run
 from igoal.sweep import SweepData, load_sweep
@@ -43,6 +46,7 @@ __all__ = [
     "_native",
     "bench_env",
     "bench_physics",
+    "ceiling",
     "config_toml",
     "language",
     "load_policy",

@@ -1,7 +1,7 @@
 """Type stubs for igoal (the Python door of the igoal Rust core)."""
 
 import os
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any, Literal, NamedTuple, TypedDict
 
@@ -141,6 +141,38 @@ def bench_env(
 def bench_physics(
     backend: str, num_envs: int, steps: int, rounds: int = 3, threads: int = 1
 ) -> dict[str, Any]: ...
+
+class CeilingEstimateDict(TypedDict):
+    episodes: int
+    successes: int
+    success_steps: int
+
+class CeilingDict(TypedDict):
+    env: str
+    adversary: str
+    anti_goal: str | None
+    max_steps: int
+    default_max_steps: int
+    multiplier: float
+    method: Literal["exact", "monte-carlo"]
+    states: int
+    optimum: float | None
+    optimum_mean_length: float | None
+    greedy: float
+    greedy_mean_length: float | None
+    greedy_ci95: list[float] | None
+    estimate: CeilingEstimateDict | None
+
+def ceiling(
+    env: str,
+    adversary: Adversary = "none",
+    anti_goal: AntiGoal = "farthest",
+    max_steps: int | Sequence[int] | None = None,
+    limit_multiplier: float | Sequence[float] | None = None,
+    method: Literal["auto", "exact", "monte-carlo"] = "auto",
+    episodes: int = 100_000,
+    seed: int = 0,
+) -> list[CeilingDict]: ...
 def load_policy(path: str | os.PathLike[str]) -> Policy: ...
 def preset(name: str) -> dict[str, Any]: ...
 def presets() -> list[str]: ...
