@@ -13,16 +13,8 @@ use crate::error::to_py;
 /// `limit_multiplier` are the CLI's comma-separated lists (at most one of them; neither:
 /// the env's default limit).
 #[pyfunction]
-#[pyo3(signature = (
-    env,
-    adversary = "none",
-    anti_goal = "farthest",
-    max_steps = None,
-    limit_multiplier = None,
-    method = "auto",
-    episodes = DEFAULT_EPISODES,
-    seed = 0,
-))]
+#[pyo3(signature = (env, adversary = "none", anti_goal = "farthest", max_steps = None,
+    limit_multiplier = None, method = "auto", episodes = DEFAULT_EPISODES, seed = 0))]
 #[allow(clippy::too_many_arguments)]
 pub fn ceiling(
     py: Python<'_>,
