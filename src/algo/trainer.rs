@@ -186,17 +186,11 @@ impl<E: RowElement> Relabelling<E> {
                 &mut SelectContext::unscored(),
             ),
             Relabelling::TdRanked(selector) => {
-                let mut context = SelectContext {
-                    progress,
-                    scorer: Some(agent as &mut dyn PairScorer<E>),
-                };
+                let mut context = SelectContext::scored(progress, agent);
                 stored.store_episodes(buffer, from, stream, selector, &mut context)
             }
             Relabelling::NoveltyRanked(selector, rnd) => {
-                let mut context = SelectContext {
-                    progress,
-                    scorer: Some(&mut **rnd as &mut dyn PairScorer<E>),
-                };
+                let mut context = SelectContext::scored(progress, &mut **rnd);
                 stored.store_episodes(buffer, from, stream, selector, &mut context)
             }
         }
@@ -273,10 +267,7 @@ fn sample_ranked<E: RowElement>(
     progress: f64,
     out: &mut LearnerBatch<E>,
 ) -> Result<()> {
-    let mut context = SelectContext {
-        progress,
-        scorer: Some(scorer),
-    };
+    let mut context = SelectContext::scored(progress, scorer);
     sampler.sample_with(buffer, stream, selector, &mut context, out)
 }
 
@@ -470,28 +461,19 @@ impl<B: BatchEnv> Trainer<B> {
                 ..ReplayConfig::default()
             },
         )?;
-        // Storage-time relabelling chooses the copies of up to `chunk` new transitions at a
-        // time (one longest episode, at least 64), with a selector of that size.
-        let chunk = buffer.max_episode_len().max(64);
+        // Storage-time relabelling chooses the copies of a chunk of new transitions at a
+        // time, with a selector of that size.
         let (stored, select_batch) = match dqn.relabel.when {
             RelabelTiming::Sample => (None, dqn.batch_size),
             RelabelTiming::EpisodeEnd => {
-                let stored =
-                    StorageRelabeller::new(dqn.relabel, dqn.buffer_size, chunk, dqn.batch_size)?;
-                let need = num_envs * buffer.max_episode_len() * stored.copies_per_transition();
-                if dqn.buffer_size < need {
-                    return Err(Error::parameter(
-                        "buffer_size",
-                        format!(
-                            "{} stored copies cannot hold one step of {num_envs} envs' \
-                             episodes with their relabelled copies (relabel.when = \
-                             \"episode-end\" stores up to {} copies of each transition); use \
-                             at least {need}",
-                            dqn.buffer_size,
-                            stored.copies_per_transition()
-                        ),
-                    ));
-                }
+                let stored = StorageRelabeller::for_lockstep(
+                    dqn.relabel,
+                    dqn.buffer_size,
+                    &buffer,
+                    num_envs,
+                    dqn.batch_size,
+                )?;
+                let chunk = stored.chunk();
                 (Some(stored), chunk)
             }
         };
@@ -535,6 +517,8 @@ impl<B: BatchEnv> Trainer<B> {
     /// One lockstep step of every training env, then the gradient steps it is owed and the
     /// target update. Returns the env steps taken (the batch size).
     pub fn step(&mut self) -> Result<u64> {
+        // Before this step's env steps: where storage-time copies are ranked.
+        let progress = self.progress();
         let config = &self.config.dqn;
         let env = &mut self.env;
         let spec = env.spec();
@@ -563,7 +547,6 @@ impl<B: BatchEnv> Trainer<B> {
             &self.actions,
         )?;
         if let Some(stored) = &mut self.stored {
-            let progress = self.steps as f64 / self.config.steps.max(1) as f64;
             self.relabelling.store(
                 stored,
                 &mut self.buffer,

@@ -302,12 +302,20 @@ pub struct SelectContext<'a, E: RowElement> {
     pub scorer: Option<&'a mut dyn PairScorer<E>>,
 }
 
-impl<E: RowElement> SelectContext<'_, E> {
+impl<'a, E: RowElement> SelectContext<'a, E> {
     /// No schedule, no scorer: what HER needs.
     pub fn unscored() -> Self {
         SelectContext {
             progress: 0.0,
             scorer: None,
+        }
+    }
+
+    /// At `progress` of the run, scoring with `scorer`: what the ranked selectors need.
+    pub fn scored(progress: f64, scorer: &'a mut dyn PairScorer<E>) -> Self {
+        SelectContext {
+            progress,
+            scorer: Some(scorer),
         }
     }
 }

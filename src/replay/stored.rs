@@ -90,6 +90,30 @@ impl StorageRelabeller {
         })
     }
 
+    /// A relabeller for `num_envs` lockstep envs writing into `buffer`: chunks of one longest
+    /// episode's transitions (at least 64), and a ring of `capacity` copies, which must hold
+    /// the episodes one step can end with all their copies (else the error names the
+    /// capacity to use).
+    pub fn for_lockstep<E: RowElement>(
+        relabel: RelabelConfig,
+        capacity: usize,
+        buffer: &ReplayBuffer<E>,
+        num_envs: usize,
+        batch_size: usize,
+    ) -> Result<Self> {
+        let chunk = buffer.max_episode_len().max(64);
+        let relabeller = StorageRelabeller::new(relabel, capacity, chunk, batch_size)?;
+        if capacity < relabeller.room_for(buffer, num_envs as u64) {
+            return Err(relabeller.too_small(buffer, num_envs as u64));
+        }
+        Ok(relabeller)
+    }
+
+    /// Transitions whose copies are chosen together (the selector's batch).
+    pub fn chunk(&self) -> usize {
+        self.chunk.capacity()
+    }
+
     /// The stored copies that batches are drawn from.
     pub fn len(&self) -> usize {
         self.stored
@@ -278,12 +302,17 @@ impl StorageRelabeller {
         Ok(())
     }
 
+    /// The most entries `episodes` new episodes of `buffer`'s env can need.
+    fn room_for<E: RowElement>(&self, buffer: &ReplayBuffer<E>, episodes: u64) -> usize {
+        episodes as usize * buffer.max_episode_len() * self.copies_per_transition()
+    }
+
     fn too_small<E: RowElement>(&self, buffer: &ReplayBuffer<E>, new_episodes: u64) -> Error {
-        let need = new_episodes as usize * buffer.max_episode_len() * self.copies_per_transition();
+        let need = self.room_for(buffer, new_episodes);
         Error::parameter(
             "replay capacity",
             format!(
-                "{} stored copies cannot hold the {new_episodes} episodes one step ended with \
+                "{} stored copies cannot hold the {new_episodes} episodes one step can end with \
                  their relabelled copies (storage-time relabelling stores up to {} copies of \
                  each transition); use a buffer_size of at least {need}",
                 self.capacity,
