@@ -336,9 +336,10 @@ struct CeilingArgs {
     /// or clevr-play (Monte Carlo of its scripted controller).
     env: String,
     /// Adversary acting after the agent: none, random, competent, snapshot:FILE (a frozen
-    /// network acting greedily; a bare FILE.safetensors too), pool:DIR (one drawn per episode).
+    /// network acting greedily; a bare FILE.safetensors too), pool:DIR (one drawn per episode),
+    /// worst (whichever action leaves the agent least: the game's minimax value, exact DP only).
     #[arg(long, default_value = "none", value_parser = igoal::ceiling::parse_adversary)]
-    adversary: Adversary,
+    adversary: igoal::ceiling::Opponent,
     /// Competent adversary's target (and the goal a snapshot adversary reads): farthest or
     /// halfway.
     #[arg(long, default_value = "farthest")]
@@ -396,7 +397,10 @@ fn ceiling(args: &CeilingArgs) -> igoal::Result<()> {
             args.episodes
         ),
         Method::MonteCarlo => {
-            let learned = matches!(args.adversary, Adversary::Snapshot(_) | Adversary::Pool(_));
+            let learned = matches!(
+                args.adversary,
+                igoal::ceiling::Opponent::Env(Adversary::Snapshot(_) | Adversary::Pool(_))
+            );
             format!(
                 "Monte Carlo of the greedy solver in the env, {} episodes per limit, 95% \
                  Wilson interval (a lower bound: no exact optimum; {} DP states per layer, \

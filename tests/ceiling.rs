@@ -350,6 +350,17 @@ fn bad_ceiling_requests_are_named_errors() {
         (
             Request {
                 method: MethodChoice::MonteCarlo,
+                ..Request::new("digitflip:5,3", ceiling::Opponent::Worst)
+            },
+            &["worst case", "asked for by Monte Carlo", "--method exact"],
+        ),
+        (
+            Request::new("digitflip:12,4", ceiling::Opponent::Worst),
+            &["worst case", "above the bound"],
+        ),
+        (
+            Request {
+                method: MethodChoice::MonteCarlo,
                 episodes: 0,
                 ..request("digitflip:5,3", Adversary::Random, Limits::Default)
             },
@@ -413,7 +424,18 @@ const INPUTS_3_2: usize = 24;
 
 /// An independent full-state DP against an adversary that always flips at its cursor:
 /// every (g, v, p, q) with digits as vectors, the best of FLIP and MOVE each layer.
-fn always_flip_optimum(n: usize, r: u32, limit: u32) -> f64 {
+/// How the adversary of [`full_state_optimum`] answers each agent step.
+#[derive(Clone, Copy)]
+enum Answer {
+    /// FLIP at its cursor, always (an always-FLIP snapshot).
+    Flip,
+    /// FLIP or MOVE, whichever leaves the agent less (the worst case).
+    Worst,
+}
+
+/// The best success rate under the reset distribution by a DP over the full state
+/// `(v, g, p, q)`, written apart from the tool's relative-digit reduction.
+fn full_state_optimum(n: usize, r: u32, limit: u32, answer: Answer) -> f64 {
     let values = r as usize + 1;
     let digits = values.pow(n as u32);
     let decode = |code: usize| -> Vec<usize> {
@@ -446,16 +468,23 @@ fn always_flip_optimum(n: usize, r: u32, limit: u32) -> f64 {
                             } else {
                                 cursor = (p + 1) % n;
                             }
-                            let outcome = if encode(&state) == g {
-                                1.0
-                            } else {
-                                state[q] = (state[q] + 1) % values;
-                                let after = encode(&state);
+                            if encode(&state) == g {
+                                best = 1.0;
+                                continue;
+                            }
+                            let then = |state: &[usize], q: usize| -> f64 {
+                                let after = encode(state);
                                 if after == g {
                                     1.0
                                 } else {
                                     value[index(after, cursor, q)]
                                 }
+                            };
+                            let mut flipped = state.clone();
+                            flipped[q] = (flipped[q] + 1) % values;
+                            let outcome = match answer {
+                                Answer::Flip => then(&flipped, q),
+                                Answer::Worst => then(&flipped, q).min(then(&state, (q + 1) % n)),
                             };
                             best = best.max(outcome);
                         }
@@ -475,6 +504,42 @@ fn always_flip_optimum(n: usize, r: u32, limit: u32) -> f64 {
         }
     }
     total / starts as f64
+}
+
+#[test]
+fn the_worst_case_is_an_independent_full_state_minimax() {
+    for (n, r, steps) in [
+        (1, 2, &[1u32, 2, 5][..]),
+        (3, 1, &[1, 3, 8]),
+        (3, 2, &[2, 6, 12]),
+    ] {
+        let env = format!("digitflip:{n},{r}");
+        let worst = ceiling::ceilings(&Request {
+            limits: Limits::Steps(steps.to_vec()),
+            ..Request::new(&env, ceiling::Opponent::Worst)
+        })
+        .unwrap();
+        for (ceiling, &limit) in worst.iter().zip(steps) {
+            let expected = full_state_optimum(n, r, limit, Answer::Worst);
+            let optimum = ceiling.optimum.unwrap();
+            assert!(
+                (optimum - expected).abs() < 1e-12,
+                "{env} at {limit}: the tool's worst case {optimum} against the full-state \
+                 minimax {expected}"
+            );
+            assert_eq!(ceiling.adversary, "worst");
+            // No adversary of the same actions leaves any policy less, and the greedy
+            // solver is one policy.
+            for adversary in [Adversary::Random, Adversary::Competent] {
+                let other = exact(&env, adversary, &[limit])[0].optimum.unwrap();
+                assert!(
+                    optimum <= other + 1e-12,
+                    "{env} at {limit}: {optimum} > {other}"
+                );
+            }
+            assert!(ceiling.greedy <= optimum + 1e-12);
+        }
+    }
 }
 
 fn snapshot_request(env: &str, adversary: Adversary, steps: &[u32]) -> Request {
@@ -523,7 +588,7 @@ fn a_snapshot_that_always_moves_or_always_flips_has_the_scripted_ceiling() {
     ))
     .unwrap();
     for ceiling in &flipping {
-        let expected = always_flip_optimum(3, 2, ceiling.max_steps);
+        let expected = full_state_optimum(3, 2, ceiling.max_steps, Answer::Flip);
         let optimum = ceiling.optimum.unwrap();
         assert!(
             (optimum - expected).abs() < 1e-12,
@@ -742,11 +807,15 @@ fn snapshot_adversaries_that_cannot_be_evaluated_are_named() {
     // A bare file name is a snapshot, as the CLI takes it.
     assert_eq!(
         ceiling::parse_adversary("runs/a/seed-0.safetensors").unwrap(),
-        Adversary::Snapshot("runs/a/seed-0.safetensors".into())
+        Adversary::Snapshot("runs/a/seed-0.safetensors".into()).into()
     );
     assert_eq!(
         ceiling::parse_adversary("pool:held-out").unwrap(),
-        Adversary::Pool("held-out".into())
+        Adversary::Pool("held-out".into()).into()
+    );
+    assert_eq!(
+        ceiling::parse_adversary("worst").unwrap(),
+        ceiling::Opponent::Worst
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -852,6 +921,10 @@ fn clevr_play_ceiling_is_the_scripted_controllers_rollout() {
         (
             request("clevr-play", Adversary::None, Limits::Steps(vec![0])),
             "step limit of 0",
+        ),
+        (
+            Request::new("clevr-play", ceiling::Opponent::Worst),
+            "no worst case",
         ),
     ] {
         let error = ceiling::ceilings(&bad).unwrap_err().to_string();

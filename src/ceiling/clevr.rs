@@ -18,7 +18,7 @@ use crate::algo::policy::LoadedAdversary;
 use crate::config_enum::ConfigName;
 use crate::env::clevr_play::{self, DEFAULT_MAX_STEPS, ScriptedGreedy};
 use crate::env::registry::{self, EnvOptions};
-use crate::env::{Adversary, AdversaryKind, BatchEnv};
+use crate::env::{AdversaryKind, BatchEnv};
 use crate::error::{Error, Result};
 
 /// Envs per Monte Carlo batch.
@@ -36,24 +36,24 @@ pub(super) fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
              monte-carlo (Monte Carlo of the scripted controller)",
         ));
     }
-    if request.adversary == Adversary::Policy {
+    let Some(adversary) = super::env_adversary(request)? else {
         return Err(Error::parameter(
             "ceiling adversary",
-            "`policy` names no network and cannot be evaluated; use none, random, competent, \
-             snapshot:FILE or pool:DIR",
+            "clevr-play has a continuous state and no DP, so no worst case; use none, random, \
+             competent, snapshot:FILE or pool:DIR (Monte Carlo of the scripted controller)",
         ));
-    }
+    };
     clevr_play::check_anti_goal(request.anti_goal)?;
     let limits = step_limits(&request.limits, DEFAULT_MAX_STEPS)?;
     check_episodes(request)?;
     let options = |max_steps: u32| EnvOptions {
-        adversary: request.adversary.clone(),
+        adversary: adversary.clone(),
         anti_goal: request.anti_goal,
         max_steps: Some(max_steps),
         ..EnvOptions::default()
     };
     let spec = registry::spec(clevr_play::ID, &options(DEFAULT_MAX_STEPS))?;
-    let loaded = LoadedAdversary::load(&request.adversary, &spec)?;
+    let loaded = LoadedAdversary::load(adversary, &spec)?;
     limits
         .iter()
         .map(|&max_steps| {

@@ -145,13 +145,41 @@ pub enum Limits {
     Multipliers(Vec<f64>),
 }
 
+/// The adversary `igoal ceiling` evaluates against: one a run can train or test with
+/// (`none`, `random`, `competent`, `snapshot:FILE`, `pool:DIR`), or `worst`, the
+/// adversary of the worst case (exact DP only; no run can face it: it acts on the DP's own
+/// values).
+#[derive(Clone, Debug, PartialEq)]
+pub enum Opponent {
+    Env(Adversary),
+    /// After each agent step, FLIP or MOVE, whichever leaves the agent's best success
+    /// probability lower: the optimum against it is the game's minimax value, what no
+    /// adversary of the same actions can push any policy below.
+    Worst,
+}
+
+impl From<Adversary> for Opponent {
+    fn from(adversary: Adversary) -> Self {
+        Opponent::Env(adversary)
+    }
+}
+
+impl std::fmt::Display for Opponent {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Opponent::Env(adversary) => adversary.fmt(f),
+            Opponent::Worst => f.write_str("worst"),
+        }
+    }
+}
+
 /// What to evaluate.
 #[derive(Clone, Debug)]
 pub struct Request {
     /// A DigitFlip id (`digitflip:N,R`, `easy`, `medium`, `hard`) or `clevr-play`.
     pub env: String,
-    /// `none`, `random`, `competent`, `snapshot:FILE` or `pool:DIR` (not `policy`).
-    pub adversary: Adversary,
+    /// `none`, `random`, `competent`, `snapshot:FILE`, `pool:DIR` (not `policy`) or `worst`.
+    pub adversary: Opponent,
     /// The competent adversary's target, and the goal a snapshot or pool adversary reads.
     pub anti_goal: AntiGoal,
     pub limits: Limits,
@@ -163,10 +191,10 @@ pub struct Request {
 }
 
 impl Request {
-    pub fn new(env: &str, adversary: Adversary) -> Self {
+    pub fn new(env: &str, adversary: impl Into<Opponent>) -> Self {
         Request {
             env: env.to_string(),
-            adversary,
+            adversary: adversary.into(),
             anti_goal: AntiGoal::Farthest,
             limits: Limits::Default,
             method: MethodChoice::Auto,
@@ -246,6 +274,10 @@ enum Model {
     Competent {
         rest: u64,
     },
+    /// The worst case: the adversary sees the state after the agent's step and takes
+    /// whichever of FLIP and MOVE leaves the lower success probability (ties: FLIP), so
+    /// the optimum is the game's minimax value.
+    Worst,
 }
 
 /// Index arithmetic of the DP state `offset * digits + dcode`, `dcode = sum d'_i V^i`.
@@ -367,6 +399,13 @@ impl Board {
                 let flip = self.digit(dcode, offset) != rest;
                 let (a, b) = self.adversary(dcode, offset, flip);
                 self.then(a, b, previous)
+            }
+            Model::Worst => {
+                let (a, b) = self.adversary(dcode, offset, true);
+                let flipped = self.then(a, b, previous);
+                let (a, b) = self.adversary(dcode, offset, false);
+                let moved = self.then(a, b, previous);
+                if flipped.0 <= moved.0 { flipped } else { moved }
             }
         }
     }
@@ -569,14 +608,9 @@ fn check_episodes(request: &Request) -> Result<()> {
 }
 
 fn check(request: &Request, n: usize, r: u32) -> Result<Checked> {
-    if request.adversary == Adversary::Policy {
-        return Err(Error::parameter(
-            "ceiling adversary",
-            "`policy` names no network and cannot be evaluated; use none, random, competent, \
-             snapshot:FILE or pool:DIR",
-        ));
-    }
-    let kind = request.adversary.kind();
+    let adversary = env_adversary(request)?;
+    // The worst case acts with the adversary's cursor and actions, as the random one does.
+    let kind = adversary.map_or(AdversaryKind::Random, Adversary::kind);
     let mut config = DigitFlipConfig::new(n, r);
     config.adversary = kind;
     config.anti_goal = request.anti_goal;
@@ -585,14 +619,15 @@ fn check(request: &Request, n: usize, r: u32) -> Result<Checked> {
         .map_err(|error| Error::env_id(&request.env, error.to_string()))?;
     let limits = step_limits(&request.limits, DigitFlipConfig::default_max_steps(n, r))?;
     check_episodes(request)?;
-    let adversary = match kind {
-        AdversaryKind::Policy => {
+    let adversary = match (adversary, kind) {
+        (None, _) => Evaluated::Scripted(Model::Worst),
+        (Some(adversary), AdversaryKind::Policy) => {
             let spec = DigitFlip::new(config.clone(), 1)?.spec().clone();
-            let loaded = LoadedAdversary::load(&request.adversary, &spec)?
+            let loaded = LoadedAdversary::load(adversary, &spec)?
                 .expect("snapshots and pools load networks");
             Evaluated::Learned(loaded)
         }
-        kind => Evaluated::Scripted(model(kind, request.anti_goal, r)),
+        (Some(_), kind) => Evaluated::Scripted(model(kind, request.anti_goal, r)),
     };
     Ok(Checked {
         adversary,
@@ -602,13 +637,30 @@ fn check(request: &Request, n: usize, r: u32) -> Result<Checked> {
 }
 
 /// The adversary `igoal ceiling --adversary` names: what a run config takes (`none`,
-/// `random`, `competent`, `snapshot:FILE`, `pool:DIR`), and a bare `FILE.safetensors` as
-/// `snapshot:FILE`.
-pub fn parse_adversary(text: &str) -> Result<Adversary> {
-    if !text.contains(':') && text.ends_with(".safetensors") {
-        return Ok(Adversary::Snapshot(text.into()));
+/// `random`, `competent`, `snapshot:FILE`, `pool:DIR`), a bare `FILE.safetensors` as
+/// `snapshot:FILE`, and `worst`.
+pub fn parse_adversary(text: &str) -> Result<Opponent> {
+    if text == "worst" {
+        return Ok(Opponent::Worst);
     }
-    text.parse()
+    if !text.contains(':') && text.ends_with(".safetensors") {
+        return Ok(Adversary::Snapshot(text.into()).into());
+    }
+    Ok(Opponent::Env(text.parse()?))
+}
+
+/// The request's env adversary (`None` for the worst case), refusing `policy`, which names
+/// no network.
+fn env_adversary(request: &Request) -> Result<Option<&Adversary>> {
+    match &request.adversary {
+        Opponent::Env(Adversary::Policy) => Err(Error::parameter(
+            "ceiling adversary",
+            "`policy` names no network and cannot be evaluated; use none, random, competent, \
+             snapshot:FILE, pool:DIR or worst",
+        )),
+        Opponent::Env(adversary) => Ok(Some(adversary)),
+        Opponent::Worst => Ok(None),
+    }
 }
 
 /// `states` as the messages write it.
@@ -680,6 +732,24 @@ pub fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
         }
         MethodChoice::MonteCarlo => false,
     };
+    if !exact && request.adversary == Opponent::Worst {
+        return Err(Error::parameter(
+            "ceiling adversary",
+            format!(
+                "the worst case acts on the exact DP's values, and {} {}; use --method \
+                 exact on a board within the bound (states per layer: (r + 1)^n n)",
+                config.id(),
+                if states <= bound {
+                    "was asked for by Monte Carlo".to_string()
+                } else {
+                    format!(
+                        "has {} DP states per layer, above the bound {bound}",
+                        count(states)
+                    )
+                }
+            ),
+        ));
+    }
     let default = DigitFlipConfig::default_max_steps(n, r);
     let note = match (&checked.adversary, exact) {
         (Evaluated::Learned(_), true) if members > Some(1) => Some(format!(
