@@ -153,8 +153,9 @@ pub enum Limits {
 pub enum Opponent {
     Env(Adversary),
     /// After each agent step, FLIP or MOVE, whichever leaves the agent's best success
-    /// probability lower: the optimum against it is the game's minimax value, what no
-    /// adversary of the same actions can push any policy below.
+    /// probability lower: the optimum against it is the game's minimax value, what the best
+    /// policy keeps against any adversary of the same actions and the most any policy gets
+    /// against a perfect one.
     Worst,
 }
 

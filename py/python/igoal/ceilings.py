@@ -31,7 +31,9 @@ def ceiling(
     ``halfway``, also the goal a network adversary reads), ``snapshot:FILE`` (or a bare
     ``FILE.safetensors``: a frozen network acting greedily, the DP over the full state up
     to 2^26 starts) or ``pool:DIR`` (one member drawn per episode; the optimum is then the
-    mean of the members' optima, an upper bound, as ``note`` says). ``env`` may also be
+    mean of the members' optima, an upper bound, as ``note`` says) or ``worst`` (the
+    adversary that answers each step with whichever action leaves the agent least: the
+    optimum is the game's minimax value; exact DP only). ``env`` may also be
     ``clevr-play``: Monte Carlo of its scripted controller (a lower bound; no optimum).
     Step limits: ``max_steps`` (one or several), or ``limit_multiplier``
     (multiples of the env's default limit, ``n (r + 1) + n`` or CLEVR-Play's 50, rounded
