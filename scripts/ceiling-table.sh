@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # The step-limit ceiling table of docs/experiments.md: `igoal ceiling` on DigitFlip easy
-# (5,3), medium (9,3) and hard (9,4) against no, the random and the competent adversary, at
+# (5,3), medium (9,3) and hard (9,4) against no, the random, the competent and the worst-case
+# adversary (the minimax value), at
 # 1, 1.5, 2, 3 and 4 times the default step limit (rounded up), as a Markdown table.
 # IGOAL=path/to/igoal picks the binary (default: target/release/igoal; build it with
 # `cargo build --release`). About 6.5 CPU-minutes (1.1 GB of memory), most of it (9,4).
@@ -9,7 +10,7 @@ cd "$(dirname "$0")/.."
 igoal="${IGOAL:-target/release/igoal}"
 multipliers="1,1.5,2,3,4"
 for env in easy medium hard; do
-    for adversary in none random competent; do
+    for adversary in none random competent worst; do
         "$igoal" ceiling "digitflip:$env" --adversary "$adversary" \
             --limit-multiplier "$multipliers" --json
     done
