@@ -22,6 +22,11 @@
   ``igoal.tune.sweep``: an ``igoal sweep`` file run on Ray into the same store.
 """
 
+# Before the extension loads: refuse a CPU without AVX2 with an ImportError, not SIGILL.
+from igoal import _cpu
+
+_cpu.check()
+
 from igoal import _native, language
 from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
