@@ -36,5 +36,6 @@ if [ -z "${IGOAL_BIN:-}" ] && [ -x "$bin" ]; then
     export IGOAL_BIN="$bin"
 fi
 # -rs prints why a test was skipped (the Ray sweep is opt-in: IGOAL_TEST_RAY=1; SB3's tests:
-# IGOAL_TEST_SB3=1, which py/setup_venv.sh reads).
+# IGOAL_TEST_SB3=1, which py/setup_venv.sh reads; the prebuilt wheel's: IGOAL_TEST_WHEEL=1
+# after bash py/build_wheel.sh, as .ci/run does).
 "$venv/bin/python" -m pytest -q -rs py/tests
