@@ -11,7 +11,8 @@
 #   Ubuntu 18.04+) instead of this machine's glibc. Linked natively here (Debian 12, glibc
 #   2.36) it would need glibc 2.35 (hypot) and be tagged manylinux_2_35. maturin's auditwheel
 #   check then verifies the tag (symbol versions, and that the only libraries needed are
-#   the manylinux policy's: libc, libm, libgcc_s, ld-linux).
+#   the manylinux policy's: the extension needs only libc, libm, libpthread, libdl and
+#   ld-linux).
 # - libpython: not linked. The extension depends on the root crate without `embed`
 #   (py/Cargo.toml), and pyo3's `extension-module` leaves the Python symbols to the
 #   interpreter that imports it, so any CPython 3.11 build loads it (static or shared
