@@ -22,13 +22,15 @@
 #   older one with an ImportError naming what is missing, instead of crashing on an illegal
 #   instruction.
 # - Python: CPython 3.11 only (cp311 tag; pyo3 without abi3). For another version set
-#   IGOAL_WHEEL_PYTHON to that interpreter.
+#   IGOAL_WHEEL_PYTHON to that interpreter and IGOAL_WHEEL_VENV to another build venv.
 #
 # Needs (on the build machine only): Rust >= 1.95 and the Python it builds for, with its
 # venv module. The build tools (maturin, ziglang; py/requirements-wheel.txt) go into a venv
-# of their own, ${IGOAL_WHEEL_VENV:-py/target/wheel-venv}, made once. Cargo's output goes to
-# py/target (shared with `maturin develop`). IGOAL_WHEEL_NATIVE=1 links with this machine's
-# C compiler instead of zig (a wheel for glibc >= this machine's, as tagged).
+# of their own, ${IGOAL_WHEEL_VENV:-py/target/wheel-venv}, made once with that Python. Cargo's
+# output goes to py/target/x86_64-unknown-linux-gnu (zig builds with an explicit --target, so
+# nothing is shared with `maturin develop`'s py/target/release). IGOAL_WHEEL_NATIVE=1 links
+# with this machine's C compiler instead of zig (a wheel for glibc >= this machine's, as
+# tagged by maturin).
 set -euo pipefail
 
 here="$(cd "$(dirname "${BASH_SOURCE[0]}")" && pwd)"
@@ -37,6 +39,8 @@ repo="$(cd "$here/.." && pwd)"
 source "$repo/scripts/pyo3_python.sh"
 py="${IGOAL_WHEEL_PYTHON:-$(pyo3_python)}"
 venv="${IGOAL_WHEEL_VENV:-$here/target/wheel-venv}"
+# The wheel is built for the build venv's interpreter, which is $py's version.
+check_venv_python "$venv" "$py" "$(python_version "$py")" "build_wheel"
 dist="$here/dist"
 
 if [ -n "${RUSTFLAGS:-}${CARGO_ENCODED_RUSTFLAGS:-}" ]; then
@@ -58,7 +62,7 @@ if [ ! -f "$stamp" ] || [ "$(cat "$stamp")" != "$want" ]; then
   echo "$want" > "$stamp"
 fi
 
-args=(build --release --out "$dist" --interpreter "$py")
+args=(build --release --out "$dist" --interpreter "$venv/bin/python")
 if [ "${IGOAL_WHEEL_NATIVE:-0}" = "1" ]; then
   # maturin picks the oldest manylinux tag the linked symbols allow, and fails if none does.
   args+=(--auditwheel check)
