@@ -484,3 +484,57 @@ fn markdown_escapes_every_string() {
     }
     assert!(!markdown.contains("<script>") && !markdown.contains("<b>"));
 }
+
+/// A table sorts by the clicked header in a real browser: numbers numerically (an IQR
+/// `2 to 3` by its first), unknown cells (`-`, `NaN`, `not reached`) last both ways, in
+/// their order; a text column as text. The page's own script does it (a test script
+/// appended to a copy only clicks and records the order).
+#[test]
+fn tables_sort_by_a_clicked_header_in_a_browser() {
+    let dir = temp_dir("sort");
+    let mut page = igoal::report::Page::new("sorting");
+    let rows = [
+        ("a", "0.5"),
+        ("b", "-"),
+        ("c", "0.25"),
+        ("d", "10"),
+        ("e", "NaN"),
+        ("f", "2 to 3"),
+        ("g", "not reached"),
+    ];
+    let rows = rows.iter().map(|(a, b)| vec![a.to_string(), b.to_string()]);
+    page.table(&["name", "value"], rows.collect());
+    let html = dir.join("sort.html");
+    page.write(&html).unwrap();
+    let source = std::fs::read_to_string(&html).unwrap();
+    assert!(
+        !source.contains("<script src") && !source.contains("http"),
+        "an external script"
+    );
+    let clicks = "<script>addEventListener('load',()=>{\
+        const order=()=>[...document.querySelectorAll('tbody tr')].map(r=>r.cells[0].textContent).join('');\
+        const th=document.querySelectorAll('thead th');\
+        th[1].click();document.body.dataset.up=order();\
+        th[1].click();document.body.dataset.down=order();\
+        th[0].click();th[0].click();document.body.dataset.text=order();})</script>";
+    let clicked = dir.join("clicked.html");
+    std::fs::write(
+        &clicked,
+        source.replace("</body>", &format!("{clicks}</body>")),
+    )
+    .unwrap();
+    let Some(chromium) = browser() else {
+        return;
+    };
+    let dom = load(&chromium, &clicked);
+    let body = &dom[dom.find("<body").expect("a body")..];
+    let body = &body[..body.find('>').unwrap()];
+    for expected in [
+        "data-up=\"cafdbeg\"",
+        "data-down=\"dfacbeg\"",
+        "data-text=\"gfedcba\"",
+    ] {
+        assert!(body.contains(expected), "{expected} not in {body}");
+    }
+    std::fs::remove_dir_all(&dir).unwrap();
+}

@@ -11,6 +11,11 @@
 //!
 //! A tiny inline script marks, on load, how many of the page's images decoded: `<body
 //! data-images="N" data-images-loaded="K">`, which a headless browser's `--dump-dom` shows.
+//! Another sorts a table by the column whose header is clicked (again: the other way):
+//! numerically when every known cell of the column starts with a number (an IQR `0.9 to
+//! 1.0` by its first), else as text; an unknown cell (empty, `-`, `NaN`, `missing ...`,
+//! `not reached`, `unknown`) always last, and equal cells keep their order. Both are plain
+//! inline JavaScript: the page still loads nothing.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -24,6 +29,12 @@ enum Block {
     Heading(u8, String),
     Text(String),
     Table(Vec<String>, Vec<Vec<String>>),
+    /// A table under a summary line, collapsed in HTML.
+    Details(String, Vec<String>, Vec<Vec<String>>),
+    /// Named values (the provenance header).
+    Facts(Vec<(String, String)>),
+    /// The table of contents: every heading of levels 2 and 3 on the page, linked.
+    Contents,
     Figure(String, Vec<u8>),
     Code(String, String),
 }
@@ -57,11 +68,31 @@ font-size:.92rem}th,td{border:1px solid #ccc;padding:.3rem .6rem;text-align:left
 vertical-align:top}th{background:#f2f2f2}tr:nth-child(even) td{background:#fafafa}\
 figure{margin:1rem 0}img{max-width:100%;height:auto;border:1px solid #eee}figcaption{\
 color:#555;font-size:.9rem}pre{background:#f6f8fa;padding:.8rem;overflow-x:auto;\
-font-size:.85rem}summary{cursor:pointer;color:#0645ad}";
+font-size:.85rem}summary{cursor:pointer;color:#0645ad}thead th{cursor:pointer;\
+user-select:none}th[aria-sort=ascending]::after{content:\" \\25B2\"}\
+th[aria-sort=descending]::after{content:\" \\25BC\"}dl{display:grid;\
+grid-template-columns:max-content auto;gap:.15rem 1rem;font-size:.92rem}dt{color:#555}\
+dd{margin:0}nav li{margin:.1rem 0}nav .sub{margin-left:1.5rem}";
 
 const ONLOAD: &str = "addEventListener('load',()=>{const i=[...document.images];\
 document.body.dataset.images=i.length;document.body.dataset.imagesLoaded=\
 i.filter(x=>x.complete&&x.naturalWidth>0).length})";
+
+/// Sorts a table by the clicked header's column (see the module docs).
+const SORT: &str = "document.addEventListener('click',e=>{const th=e.target.closest('thead th');\
+if(!th)return;const table=th.closest('table'),body=table.tBodies[0];if(!body)return;\
+const heads=[...th.parentNode.children],col=heads.indexOf(th);\
+const up=th.getAttribute('aria-sort')!=='ascending';\
+heads.forEach(h=>h.removeAttribute('aria-sort'));\
+th.setAttribute('aria-sort',up?'ascending':'descending');\
+const rows=[...body.rows].map((r,i)=>{const t=(r.cells[col]?r.cells[col].textContent:'').trim();\
+const n=/^[-+]?(\\d|\\.\\d)/.test(t)?parseFloat(t):NaN;\
+const unknown=t===''||t==='-'||/^(nan|missing|not reached|unknown)/i.test(t);\
+return{r,i,t,n,unknown}});\
+const numeric=rows.every(x=>x.unknown||!isNaN(x.n));\
+rows.sort((a,b)=>{if(a.unknown!==b.unknown)return a.unknown?1:-1;if(a.unknown)return a.i-b.i;\
+const c=numeric?a.n-b.n:a.t.localeCompare(b.t,undefined,{numeric:true});\
+return(up?c:-c)||a.i-b.i});rows.forEach(x=>body.appendChild(x.r))})";
 
 impl Page {
     pub fn new(title: impl Into<String>) -> Self {
@@ -108,34 +139,104 @@ impl Page {
         self.blocks.iter().filter(is_figure).count()
     }
 
+    /// A table under a summary line, collapsed in HTML (`<details>`): a per-seed table.
+    pub fn details_table(
+        &mut self,
+        summary: impl Into<String>,
+        header: &[&str],
+        rows: Vec<Vec<String>>,
+    ) {
+        let header = header.iter().map(|h| h.to_string()).collect();
+        self.blocks
+            .push(Block::Details(summary.into(), header, rows));
+    }
+
+    /// Named values, one a line (a provenance header).
+    pub fn facts(&mut self, facts: Vec<(String, String)>) {
+        self.blocks.push(Block::Facts(facts));
+    }
+
+    /// A table of contents here: every heading of levels 2 and 3 on the page (those added
+    /// later too), each linked to its heading.
+    pub fn contents(&mut self) {
+        self.blocks.push(Block::Contents);
+    }
+
+    /// The headings of levels 2 and 3, with their anchors (`s-K`, K counting every heading).
+    fn outline(&self) -> Vec<(u8, String, String)> {
+        let headings = self.blocks.iter().filter_map(|block| match block {
+            Block::Heading(level, text) => Some((*level, text)),
+            _ => None,
+        });
+        let anchored = headings.enumerate();
+        anchored
+            .filter(|(_, (level, _))| *level <= 3)
+            .map(|(k, (level, text))| (level, text.clone(), format!("s-{}", k + 1)))
+            .collect()
+    }
+
     /// The HTML document.
     pub fn to_html(&self) -> String {
         let mut out = format!(
             "<!DOCTYPE html>\n<html lang=\"en\"><head><meta charset=\"utf-8\">\
-             {HTML_MARKER}<title>{}</title><style>{STYLE}</style><script>{ONLOAD}</script></head>\n\
-             <body>\n<h1>{0}</h1>\n",
+             {HTML_MARKER}<title>{}</title><style>{STYLE}</style><script>{ONLOAD}\n{SORT}\
+             </script></head>\n<body>\n<h1>{0}</h1>\n",
             escape(&self.title)
         );
+        let table = |out: &mut String, header: &[String], rows: &[Vec<String>]| {
+            out.push_str("<table><thead><tr>");
+            for cell in header {
+                let _ = write!(out, "<th>{}</th>", escape(cell));
+            }
+            out.push_str("</tr></thead><tbody>\n");
+            for row in rows {
+                out.push_str("<tr>");
+                for cell in row {
+                    let _ = write!(out, "<td>{}</td>", escape(cell));
+                }
+                out.push_str("</tr>\n");
+            }
+            out.push_str("</tbody></table>\n");
+        };
+        let mut headings = 0;
         for block in &self.blocks {
             let _ = match block {
                 Block::Heading(level, text) => {
-                    writeln!(out, "<h{level}>{}</h{level}>", escape(text))
+                    headings += 1;
+                    writeln!(
+                        out,
+                        "<h{level} id=\"s-{headings}\">{}</h{level}>",
+                        escape(text)
+                    )
                 }
                 Block::Text(text) => writeln!(out, "<p>{}</p>", escape(text)),
                 Block::Table(header, rows) => {
-                    out.push_str("<table><thead><tr>");
-                    for cell in header {
-                        let _ = write!(out, "<th>{}</th>", escape(cell));
+                    table(&mut out, header, rows);
+                    Ok(())
+                }
+                Block::Details(summary, header, rows) => {
+                    let _ = write!(out, "<details><summary>{}</summary>", escape(summary));
+                    table(&mut out, header, rows);
+                    writeln!(out, "</details>")
+                }
+                Block::Facts(facts) => {
+                    out.push_str("<dl class=\"provenance\">");
+                    for (name, value) in facts {
+                        let _ = write!(out, "<dt>{}</dt><dd>{}</dd>", escape(name), escape(value));
                     }
-                    out.push_str("</tr></thead><tbody>\n");
-                    for row in rows {
-                        out.push_str("<tr>");
-                        for cell in row {
-                            let _ = write!(out, "<td>{}</td>", escape(cell));
-                        }
-                        out.push_str("</tr>\n");
+                    writeln!(out, "</dl>")
+                }
+                Block::Contents => {
+                    out.push_str("<nav><h2>Contents</h2><ul>\n");
+                    for (level, text, anchor) in self.outline() {
+                        let class = if level > 2 { " class=\"sub\"" } else { "" };
+                        let _ = writeln!(
+                            out,
+                            "<li{class}><a href=\"#{anchor}\">{}</a></li>",
+                            escape(&text)
+                        );
                     }
-                    writeln!(out, "</tbody></table>")
+                    writeln!(out, "</ul></nav>")
                 }
                 Block::Figure(caption, png) => writeln!(
                     out,
@@ -175,14 +276,27 @@ impl Page {
                 }
                 Block::Text(text) => writeln!(out, "\n{}", markdown_escape(text, true)),
                 Block::Table(header, rows) => {
-                    let line = |cells: &[String]| {
-                        let cells: Vec<String> = cells.iter().map(|c| cell(c)).collect();
-                        format!("| {} |\n", cells.join(" | "))
-                    };
                     out.push('\n');
-                    out.push_str(&line(header));
-                    out.push_str(&line(&vec!["---".to_string(); header.len()]));
-                    rows.iter().for_each(|row| out.push_str(&line(row)));
+                    out.push_str(&markdown_table(header, rows));
+                    Ok(())
+                }
+                Block::Details(summary, header, rows) => {
+                    let table = markdown_table(header, rows);
+                    write!(out, "\n{}:\n\n{table}", cell(summary))
+                }
+                Block::Facts(facts) => {
+                    out.push('\n');
+                    for (name, value) in facts {
+                        let _ = writeln!(out, "- {}: {}", cell(name), cell(value));
+                    }
+                    Ok(())
+                }
+                Block::Contents => {
+                    out.push_str("\nContents:\n\n");
+                    for (level, text, _) in self.outline() {
+                        let indent = if level > 2 { "  " } else { "" };
+                        let _ = writeln!(out, "{indent}- {}", cell(&text));
+                    }
                     Ok(())
                 }
                 Block::Figure(caption, png) => {
@@ -331,6 +445,21 @@ fn check_figures_folder(folder: &Path) -> Result<(), ReportError> {
         }
     }
     Ok(())
+}
+
+/// A Markdown table, every cell escaped (see [`Page::to_markdown`]).
+fn markdown_table(header: &[String], rows: &[Vec<String>]) -> String {
+    let line = |cells: &[String]| {
+        let cells: Vec<String> = cells
+            .iter()
+            .map(|c| markdown_escape(&one_line(c), false))
+            .collect();
+        format!("| {} |\n", cells.join(" | "))
+    };
+    let mut out = line(header);
+    out.push_str(&line(&vec!["---".to_string(); header.len()]));
+    rows.iter().for_each(|row| out.push_str(&line(row)));
+    out
 }
 
 /// `text` with its line breaks as spaces (a heading, a table cell, a caption: one line).
