@@ -9,6 +9,10 @@
 //! interpreter for the crate (`IGOAL_PYTHON`, `IGOAL_PYTHON_VERSION`): `igoal setup` makes
 //! the kernels' venv with it, and the bridge names it when a venv was made with another.
 //! Without the feature no Python is looked for.
+//!
+//! Records the commit it builds for reports' provenance (`IGOAL_GIT_COMMIT`: the short hash,
+//! ` (dirty)` when tracked files had changes, or `unknown` outside a git checkout), rerun
+//! when git's HEAD or index changes (a commit, a checkout, an add).
 
 #[path = "src/preset_files.rs"]
 mod preset_files;
@@ -24,6 +28,8 @@ fn main() {
     std::fs::write(out.join("presets.rs"), source)
         .unwrap_or_else(|error| panic!("writing {}: {error}", out.join("presets.rs").display()));
 
+    git_commit();
+
     #[cfg(feature = "python")]
     {
         pyo3_build_config::add_libpython_rpath_link_args();
@@ -35,5 +41,34 @@ fn main() {
         );
         let executable = config.executable().unwrap_or("python3");
         println!("cargo:rustc-env=IGOAL_PYTHON={executable}");
+    }
+}
+
+/// `git ARGS` in the crate's folder: its trimmed stdout, or `None` (no git, not a checkout).
+fn git(args: &[&str]) -> Option<String> {
+    let output = std::process::Command::new("git").args(args).output().ok()?;
+    let text = String::from_utf8(output.stdout).ok()?;
+    output.status.success().then(|| text.trim().to_string())
+}
+
+/// Sets `IGOAL_GIT_COMMIT` (see the module docs).
+fn git_commit() {
+    let commit = git(&["rev-parse", "--short=12", "HEAD"]).filter(|hash| !hash.is_empty());
+    let value = match commit {
+        Some(hash) => {
+            let dirty = git(&["status", "--porcelain", "--untracked-files=no"])
+                .is_some_and(|changes| !changes.is_empty());
+            format!("{hash}{}", if dirty { " (dirty)" } else { "" })
+        }
+        None => "unknown".into(),
+    };
+    println!("cargo:rustc-env=IGOAL_GIT_COMMIT={value}");
+    for file in ["HEAD", "index"] {
+        if let Some(path) = git(&["rev-parse", "--git-path", file]) {
+            let path = std::path::Path::new(&path);
+            if path.is_file() {
+                println!("cargo:rerun-if-changed={}", path.display());
+            }
+        }
     }
 }

@@ -152,10 +152,16 @@ fn check_in_browser(html: &Path, figures: usize) -> Option<String> {
     Some(dom)
 }
 
-/// The rows of the first table after `heading` in `dom`, as their cells' text.
+/// The rows of the first table after `heading` in `dom` (text inside a heading or a table
+/// header, not the table of contents' link to it), as their cells' text.
 fn table_after(dom: &str, heading: &str) -> Vec<Vec<String>> {
     let start = dom
-        .find(heading)
+        .match_indices(heading)
+        .map(|(at, _)| at)
+        .find(|&at| {
+            let tag = &dom[dom[..at].rfind('<').unwrap()..];
+            tag.starts_with("<h") || tag.starts_with("<th")
+        })
         .unwrap_or_else(|| panic!("no `{heading}`"));
     let table = &dom[start..];
     let table = &table[table.find("<tbody>").unwrap()..table.find("</tbody>").unwrap()];
@@ -191,10 +197,34 @@ fn a_run_report_shows_its_figures_and_final_success_in_a_browser() {
         source.contains("digitflip:4,2") && source.contains("seeds = 2"),
         "the config"
     );
+    // Provenance: the run recorded what started it; the page says it, and who made the page.
+    let recorded = igoal::run::provenance::read(&run).expect("provenance.json");
+    assert_eq!(recorded.starts.len(), 1, "{recorded:?}");
+    assert!(recorded.starts[0].machine.cores >= 1);
+    for expected in [
+        "<dt>report made</dt>",
+        "<dt>command</dt>",
+        "<dt>machine</dt>",
+        "<dt>wall time</dt>",
+        format!("igoal {}, commit ", env!("CARGO_PKG_VERSION")).as_str(),
+        recorded.starts[0].started.as_str(),
+        // The report's own figure and its caption.
+        "median success rate over seeds",
+        "the band is the inter-quartile range",
+        "training TD error (mean |TD error| of the training batches",
+        "<th>env steps to 0.9</th>",
+        // The per-seed table, collapsed.
+        "<details><summary>Run: per seed (seeds.csv; steps are env steps)</summary><table>",
+    ] {
+        assert!(source.contains(expected), "`{expected}` not on the page");
+    }
     if let Some(dom) = check_in_browser(&html, figures) {
         let rows = table_after(&dom, "median final success");
         assert_eq!(rows.len(), 1, "{rows:?}");
         assert_eq!(rows[0][..2], ["HER", "2"], "{rows:?}");
+        let seeds = table_after(&dom, "final mean successful episode length");
+        let ids: Vec<&str> = seeds.iter().map(|row| row[0].as_str()).collect();
+        assert_eq!(ids, ["0", "1"], "{seeds:?}");
     }
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -232,6 +262,30 @@ fn a_reproduce_report_shows_every_set_in_a_browser() {
     ] {
         assert!(source.contains(text), "no {text} section");
     }
+    // The sets in the paper's order, each in the table of contents; the control set's
+    // presets in its order (igoal-control before igoal-control-4x).
+    let headings = [
+        ">1. difficulty-map</h2>",
+        ">2. her-hard</h2>",
+        ">7. control</h2>",
+        ">Experiment: control/igoal-control (igoal-control)</h3>",
+        ">Experiment: control/igoal-control-4x (igoal-control-4x)</h3>",
+    ];
+    let at: Vec<usize> = headings
+        .iter()
+        .map(|h| source.find(h).unwrap_or_else(|| panic!("no {h}")))
+        .collect();
+    assert!(at.windows(2).all(|w| w[0] < w[1]), "out of order: {at:?}");
+    let contents = &source[source.find("<nav>").expect("contents")..];
+    let contents = &contents[..contents.find("</nav>").unwrap()];
+    for set in ["1. difficulty-map", "2. her-hard", "7. control"] {
+        assert!(contents.contains(&format!("\">{set}</a>")), "{contents}");
+    }
+    // Each variant's legend entry names what it sets.
+    assert!(
+        source.contains("Lines: IGOAL: algo = igoal, igoal.mode = latest; IGOAL using control agent: algo = igoal, igoal.mode = control"),
+        "the legend"
+    );
     if let Some(dom) = check_in_browser(&html, figures) {
         let rows = table_after(&dom, "between-seed variance");
         assert_eq!(rows.len(), 63, "difficulty-map rows");
@@ -278,15 +332,39 @@ fn a_sweep_report_lists_every_trial_and_shows_the_best_in_a_browser() {
         source.contains("the sweep file (tiny.toml)"),
         "the sweep file"
     );
+    for expected in [
+        "<th>dqn.learning_rate</th><th>dqn.target_update_interval</th>",
+        "Lines: trial ",
+        ": dqn.learning_rate = ",
+    ] {
+        assert!(source.contains(expected), "`{expected}` not on the page");
+    }
     if let Some(dom) = check_in_browser(&html, 1) {
         let every = table_after(&dom, "Every trial");
         let ids: Vec<String> = every.iter().map(|row| row[0].clone()).collect();
         let expected: Vec<String> = trials.iter().map(|t| t.id.to_string()).collect();
         assert_eq!(ids, expected, "every trial, by id");
-        assert!(every.iter().all(|row| row[6] == "done"), "{every:?}");
+        assert!(every.iter().all(|row| row[7] == "done"), "{every:?}");
+        // A column per swept key, each trial's value in it.
+        let mut swept: Vec<(String, String)> = every
+            .iter()
+            .map(|row| (row[1].clone(), row[2].clone()))
+            .collect();
+        swept.sort();
+        let expected = [
+            ("0.0005", "1000"),
+            ("0.0005", "250"),
+            ("0.002", "1000"),
+            ("0.002", "250"),
+        ];
+        let expected: Vec<(String, String)> = expected
+            .iter()
+            .map(|(a, b)| (a.to_string(), b.to_string()))
+            .collect();
+        assert_eq!(swept, expected, "{every:?}");
         let best = table_after(&dom, "Best trials");
         assert_eq!(best.len(), BEST_TRIALS.min(trials.len()), "{best:?}");
-        let medians: Vec<f64> = best.iter().map(|row| row[3].parse().unwrap()).collect();
+        let medians: Vec<f64> = best.iter().map(|row| row[4].parse().unwrap()).collect();
         assert!(
             medians.windows(2).all(|w| w[0] >= w[1]),
             "best first: {medians:?}"
@@ -419,6 +497,8 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     std::fs::remove_file(run.join("success.csv")).unwrap();
     let png = std::fs::read(run.join("success.png")).unwrap();
     std::fs::write(run.join("success.png"), &png[..png.len() / 2]).unwrap();
+    // Without its CSV the report shows the PNG training drew, checked whole first.
+    std::fs::remove_file(run.join("td_error.csv")).unwrap();
     std::fs::remove_file(run.join("td_error.png")).unwrap();
     let page = igoal::inspect::page(&run).unwrap();
     assert_eq!(page.figures(), 0, "neither figure is embedded");
@@ -434,8 +514,10 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     ] {
         assert!(html.contains(expected), "`{expected}` not on the page");
     }
+    // The per-seed table (collapsed, after it) reads seeds.csv, which is still there.
+    let final_success = &html[..html.find("<details>").unwrap()];
     assert!(
-        !html.contains("not reached"),
+        !final_success.contains("not reached"),
         "an unknown value said `not reached`"
     );
     // A flipped byte inside the PNG fails its chunk's CRC.

@@ -244,8 +244,9 @@ def _without_timings(value):
 def _folder_bytes(root: Path) -> dict[str, object]:
     """Every file under ``root`` by its relative path: its bytes, a summary.json's JSON
     without its timings, metrics.jsonl's lines without their wall times; lock files (a pid)
-    left out, and a TensorBoard event file only as present (its name and records carry
-    the wall clock and the pid)."""
+    left out, and a TensorBoard event file and provenance.json only as present (the event
+    file's name and records carry the wall clock and the pid, provenance.json the command
+    line and the clock)."""
     files = {}
     for path in sorted(root.rglob("*")):
         if not path.is_file() or path.name == "train.lock":
@@ -256,6 +257,8 @@ def _folder_bytes(root: Path) -> dict[str, object]:
         elif path.name == "metrics.jsonl":
             lines = [json.loads(line) for line in path.read_text().splitlines()]
             files[name] = [{k: v for k, v in line.items() if k != "wall_time"} for line in lines]
+        elif path.name == "provenance.json":
+            files[name] = True
         elif path.name.startswith("events.out.tfevents."):
             files[str(path.parent.relative_to(root)) + "/events.out.tfevents"] = True
         else:

@@ -671,6 +671,7 @@ fn open_experiment(experiment: &Experiment, out: &Path, folders: &[PathBuf]) -> 
         )?;
     }
     write_status(out, "running")?;
+    super::provenance::record_start(out)?;
     Ok(resuming)
 }
 

@@ -56,6 +56,7 @@ pub(super) fn open(out: &Path, config: &RunConfig, stage: Stage) -> Result<()> {
     }
     if stage != Stage::Reload {
         write_status(out, "running")?;
+        super::provenance::record_start(out)?;
     }
     Ok(())
 }

@@ -6,12 +6,13 @@
 //! |---|---|
 //! | `config.toml` | the resolved config (rerun with `igoal train --config`) |
 //! | `seeds.csv` | `seed,step,` then [`SEED_METRICS`]: success rate, mean successful episode length, TD errors (training batches, probe's chosen goals, probe's candidates), fraction of ranked picks |
-//! | `success.csv` | the paper's columns `episode,median,lq,uq` (episode = training step) |
+//! | `success.csv` | the paper's columns `episode,median,lq,uq` (`episode` holds env steps: the paper's column name) |
 //! | `success.svg`, `success.png` | median success rate with the inter-quartile band |
-//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the mean TD error |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the training TD error (`mean_td_error`: the mean absolute TD error of the training batches since the previous evaluation) |
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
 //! | `status` | `running`, `complete`, `failed: ...` or `interrupted: ...` |
+//! | `provenance.json` | each start or resume of training into it: command line, igoal version and git commit, UTC time, machine ([`provenance`]) |
 //! | `checkpoints/seed-K.ckpt` | each seed's training state ([`crate::checkpoint`]), while the run is incomplete |
 //! | `metrics.jsonl` | written while the run runs: a JSON line per seed and evaluation (`seed`, `step`, the `seeds.csv` metrics, `wall_time`), flushed as each is made ([`metrics`]) |
 //! | `events.out.tfevents.*` | TensorBoard's event file, written as evaluations are made: each seed's metrics (`success_rate/seed_K`, ...) and their median over seeds (`success_rate/median`, ...) |
@@ -28,9 +29,10 @@
 //! |---|---|
 //! | `experiment.toml` | the resolved base, then each variant's name and keys (rerun with `igoal train --config`) |
 //! | `success.svg`, `success.png` | one median line and inter-quartile band per variant, the names in the legend |
-//! | `success.csv` | `variant,episode,median,lq,uq` (variant = the folder's slug) |
-//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidates' TD error (`candidate_td_error`, the paper's TD-error figure); variants without one are left out |
+//! | `success.csv` | `variant,episode,median,lq,uq` (variant = the folder's slug, episode = env steps) |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidate TD error (`candidate_td_error`: the mean absolute online TD error over every candidate goal of a probe batch, the paper's TD-error figure; not the run folders' training TD error); variants without one are left out |
 //! | `summary.json` | per variant: name, algo, median and quartiles of the final success, steps until the median curve first reaches 0.9, folder |
+//! | `provenance.json` | as a run folder's: each start or resume of the experiment |
 //!
 //! A file without `[[variants]]` is one variant named after its algo and runs exactly as
 //! [`run`] does: the run folder is `<out>` itself.
@@ -43,6 +45,7 @@
 //! - [`folder`]: the run folder's status, checkpoint and snapshot paths, resume checks and
 //!   the train lock.
 //! - [`seeds`]: the parallel seed runner ([`run`]) and the run folder's outputs.
+//! - [`provenance`]: `provenance.json`, what started training into a folder.
 //! - [`metrics`]: the live `metrics.jsonl` and TensorBoard event files, and what of them a
 //!   resumed run keeps.
 //! - [`experiment`]: variants, the held-out stage and their summaries ([`run_experiment`]).
@@ -54,6 +57,7 @@ pub mod folder;
 pub mod merge;
 pub mod metrics;
 pub mod presets;
+pub mod provenance;
 pub mod seeds;
 
 pub use config::{

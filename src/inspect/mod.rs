@@ -2,21 +2,38 @@
 //!
 //! | Folder | Recognised by | The page shows |
 //! |---|---|---|
-//! | sweep (`igoal sweep --out`) | `sweep.sqlite` | the best trials' curves, the best trials with their configs, every trial, the sweep file |
-//! | experiment (`[[variants]]`) | `experiment.toml` | the combined figures, final success per variant, `experiment.toml` and each variant's `config.toml` |
-//! | run (`igoal train --out`) | `config.toml` and `summary.json` | its figures, final success, `config.toml` |
-//! | run still running (or stopped) | `config.toml` and `metrics.jsonl`, no `summary.json` | headed `running (as of step N)` (or where it stopped): the success so far drawn from `metrics.jsonl`, `config.toml` |
+//! | sweep (`igoal sweep --out`) | `sweep.sqlite` | the best trials' curves, the best trials with their configs, every trial (a column per swept key), the sweep file |
+//! | experiment (`[[variants]]`) | `experiment.toml` | provenance, the combined figures (legends name what each variant sets), final success per variant, per-seed tables, `experiment.toml` and each variant's `config.toml` |
+//! | run (`igoal train --out`) | `config.toml` and `summary.json` | provenance, its figures, final success, the per-seed table, `config.toml` |
+//! | run still running (or stopped) | `config.toml` and `metrics.jsonl`, no `summary.json` | headed `running (as of step N)` (or where it stopped): the success so far drawn from `metrics.jsonl`, per seed, `config.toml` |
 //! | difficulty map | `difficulty.csv` | the four heatmaps, every cell's final success, the config |
-//! | reproduce (`igoal reproduce --out`) | sub-folders (two levels deep) that are any of these | a section per sub-folder |
+//! | reproduce (`igoal reproduce --out`) | sub-folders (two levels deep) that are any of these | a table of contents, then a section per set in the paper's order ([`crate::reproduce::SETS`], numbered as docs/experiments.md's overview), its presets in the set's order |
 //!
-//! Final success is the last evaluation of each seed: its median and inter-quartile range
-//! over seeds (numpy's linear method), and the first evaluation step at which the median
-//! success curve reaches [`SUCCESS_THRESHOLD`].
+//! Every page opens with which igoal made it and when; each run or experiment section with
+//! its provenance ([`provenance`]). Final success is the last evaluation of each seed: its
+//! median and inter-quartile range over seeds (numpy's linear method), and the first
+//! evaluation step at which the median success curve reaches [`SUCCESS_THRESHOLD`]. Steps
+//! are env steps everywhere (`success.csv`'s `episode` column holds them: the paper's
+//! name). The figures are the report's own, drawn from the CSVs ([`figures`]).
+//!
+//! The TD-error figures name what they show, as the folders hold it: a run folder's
+//! `td_error.*` is the **training TD error** (`seeds.csv`'s `mean_td_error`: the mean
+//! absolute TD error of the training batches since the previous evaluation); an experiment
+//! folder's `td_error.*` is the **candidate TD error** (`candidate_td_error`: the mean
+//! absolute online TD error over every candidate goal of a probe batch, the paper's
+//! TD-error figure). Each is the median over seeds with its inter-quartile band.
+
+mod figures;
+mod provenance;
+mod sweep;
+mod tables;
 
 use std::path::{Path, PathBuf};
 
 use serde_json::Value;
 
+use self::figures::{Plot, plot};
+use self::sweep::sweep;
 use crate::algo::AlgoName;
 use crate::error::{Error, Result};
 use crate::report::{Curve, Page, percentile_linear, read_curve_csv};
@@ -30,8 +47,18 @@ const FINAL_HEADER: [&str; 5] = [
     "seeds",
     "median final success",
     "IQR",
-    "steps to 0.9",
+    "env steps to 0.9",
 ];
+
+/// The y-axis of the report's success figures.
+const SUCCESS_AXIS: &str = "Median success rate";
+
+/// How the report names what a run folder's and an experiment folder's `td_error.*` hold
+/// (see the module docs).
+const TRAINING_TD: &str = "training TD error (mean |TD error| of the training batches since \
+                           the previous evaluation)";
+const CANDIDATE_TD: &str = "candidate TD error (mean |TD error| over every candidate goal of \
+                            a probe batch, the paper's TD-error figure)";
 
 /// The page of `dir` (see the module docs); an error naming what was expected when `dir`
 /// is none of those folders.
@@ -48,7 +75,9 @@ pub fn page(dir: &Path) -> Result<Page> {
         |name| name.to_string_lossy().into_owned(),
     );
     let mut page = Page::new(format!("igoal report: {name}"));
-    if !section(&mut page, dir, "", 2, 2)? {
+    provenance::page_header(&mut page);
+    let mut body = Page::new("");
+    if !section(&mut body, dir, "", 2, 2)? {
         return Err(Error::Message(format!(
             "{} is not a run, experiment, reproduce or sweep folder: expected sweep.sqlite (igoal \
              sweep --out), experiment.toml (an experiment's folder), config.toml with \
@@ -57,7 +86,49 @@ pub fn page(dir: &Path) -> Result<Page> {
             dir.display()
         )));
     }
+    if !is_leaf(dir) {
+        page.contents();
+    }
+    page.append(body);
     Ok(page)
+}
+
+/// Whether `dir` is one folder of results (not a folder of them).
+fn is_leaf(dir: &Path) -> bool {
+    [
+        "sweep.sqlite",
+        "experiment.toml",
+        "difficulty.csv",
+        "config.toml",
+    ]
+    .iter()
+    .any(|file| dir.join(file).is_file())
+}
+
+/// `folders` of `dir` in the paper's order where `dir` is a reproduce folder (`top`) or one
+/// of its sets: the sets as [`crate::reproduce::SETS`] lists them, a set's presets in its
+/// order; any other folder after them, by name.
+fn paper_order(dir: &Path, top: bool, mut folders: Vec<PathBuf>) -> Vec<PathBuf> {
+    use crate::reproduce::SETS;
+    let name_of = |path: &Path| {
+        path.file_name()
+            .unwrap_or_default()
+            .to_string_lossy()
+            .into_owned()
+    };
+    let order: Vec<&str> = match top {
+        true => SETS.iter().map(|set| set.name).collect(),
+        false => SETS
+            .iter()
+            .find(|set| set.name == name_of(dir))
+            .map(|set| set.presets.to_vec())
+            .unwrap_or_default(),
+    };
+    folders.sort_by_key(|path| {
+        let name = name_of(path);
+        order.iter().position(|n| *n == name).unwrap_or(order.len())
+    });
+    folders
 }
 
 /// Adds the section of `dir` (named `label` in headings and captions) and returns whether
@@ -80,7 +151,7 @@ fn section(page: &mut Page, dir: &Path, label: &str, level: u8, depth: usize) ->
         run(page, dir, &at("Run"), level)?;
     } else if depth > 0 {
         let mut found = false;
-        for sub in sub_folders(dir)? {
+        for sub in paper_order(dir, label.is_empty(), sub_folders(dir)?) {
             let name = sub.file_name().unwrap_or_default().to_string_lossy();
             let label = if label.is_empty() {
                 name.into_owned()
@@ -88,7 +159,21 @@ fn section(page: &mut Page, dir: &Path, label: &str, level: u8, depth: usize) ->
                 format!("{label}/{name}")
             };
             let mut inner = Page::new("");
-            if section(&mut inner, &sub, &label, level, depth - 1)? {
+            // A set of a reproduce folder: headed by its number in the paper's order.
+            let set = crate::reproduce::SETS
+                .iter()
+                .position(|set| set.name == label)
+                .filter(|_| !is_leaf(&sub) || sub.join("difficulty.csv").is_file());
+            let inner_level = match set {
+                Some(index) => {
+                    let set = &crate::reproduce::SETS[index];
+                    inner.heading(level, format!("{}. {}", index + 1, set.name));
+                    inner.text(format!("Set `{}`: {}.", set.name, set.about));
+                    level + 1
+                }
+                None => level,
+            };
+            if section(&mut inner, &sub, &label, inner_level, depth - 1)? {
                 page.append(inner);
                 found = true;
             }
@@ -122,81 +207,6 @@ fn read(path: &Path) -> Result<String> {
 fn read_json(path: &Path) -> Result<Value> {
     serde_json::from_str(&read(path)?)
         .map_err(|error| Error::Message(format!("{}: not valid JSON: {error}", path.display())))
-}
-
-/// Adds `<dir>/<stem>.png` as a figure when the file exists and is a whole PNG. A damaged
-/// one (truncated, a flipped byte) is left out and the page says so, as it does for a
-/// missing one when `expected` (the folder's data says the run drew it).
-fn figure(page: &mut Page, dir: &Path, stem: &str, caption: String, expected: bool) -> Result<()> {
-    let path = dir.join(format!("{stem}.png"));
-    if !path.is_file() {
-        if expected {
-            page.text(format!(
-                "Figure missing: {} does not exist, so \"{caption}\" is not shown (the file \
-                 was removed, or the run stopped before drawing it).",
-                path.display()
-            ));
-        }
-        return Ok(());
-    }
-    let bytes = std::fs::read(&path).map_err(|error| Error::io(&path, error))?;
-    match check_png(&bytes) {
-        Ok(()) => page.figure(caption, bytes),
-        Err(problem) => page.text(format!(
-            "Figure damaged: {} is not a whole PNG ({problem}), so \"{caption}\" is not \
-             shown.",
-            path.display()
-        )),
-    }
-    Ok(())
-}
-
-/// Whether `bytes` are a whole PNG file: the signature, then chunks whose CRCs hold, the
-/// last an `IEND` that ends the file. Reads nothing past `bytes` and allocates nothing.
-fn check_png(bytes: &[u8]) -> std::result::Result<(), String> {
-    const SIGNATURE: &[u8; 8] = b"\x89PNG\r\n\x1a\n";
-    if bytes.len() < 8 || &bytes[..8] != SIGNATURE {
-        return Err(format!("{} bytes without the PNG signature", bytes.len()));
-    }
-    let mut at = 8;
-    let mut chunks = 0;
-    loop {
-        let Some(head) = bytes.get(at..at + 8) else {
-            return Err(format!(
-                "it ends after {chunks} chunks at byte {at} of {}, before the IEND chunk \
-                 (the file is truncated)",
-                bytes.len()
-            ));
-        };
-        let length = u32::from_be_bytes(head[..4].try_into().expect("4 bytes")) as usize;
-        let kind = &head[4..8];
-        let end = (at + 8)
-            .checked_add(length)
-            .and_then(|end| end.checked_add(4));
-        let Some(chunk) = end.and_then(|end| bytes.get(at + 4..end)) else {
-            return Err(format!(
-                "chunk {chunks} ({}) is cut short at byte {} (the file is truncated)",
-                String::from_utf8_lossy(kind),
-                bytes.len()
-            ));
-        };
-        let (body, stored) = chunk.split_at(chunk.len() - 4);
-        let stored = u32::from_be_bytes(stored.try_into().expect("4 bytes"));
-        if crc32fast::hash(body) != stored {
-            return Err(format!(
-                "chunk {chunks} ({}) fails its CRC (the file is damaged)",
-                String::from_utf8_lossy(kind)
-            ));
-        }
-        at += 12 + length;
-        chunks += 1;
-        if kind == b"IEND" {
-            return match at == bytes.len() {
-                true => Ok(()),
-                false => Err(format!("{} bytes follow the IEND chunk", bytes.len() - at)),
-            };
-        }
-    }
 }
 
 /// Median and quartiles of the finite values (NaN for none).
@@ -284,6 +294,7 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     let algo = algo.map_or_else(|_| text(&summary["algo"]), |algo| algo.label().into());
     let env = text(&summary["env"]);
     page.heading(level, format!("{label} ({algo} on {env})"));
+    provenance::section(page, dir, summary["seconds"].as_f64());
     // An unknown value is `missing`, never `not reached`.
     let curve = dir.join("success.csv");
     let steps = match curve.is_file() {
@@ -314,20 +325,25 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     // A run with evaluations draws its figures (its seeds.csv says whether it has any).
     let evaluated =
         has_rows(&dir.join("seeds.csv")) || finals.iter().any(|success| success.is_finite());
-    figure(
-        page,
-        dir,
-        "success",
-        format!("{label}: success rate (median and IQR over seeds)"),
-        evaluated,
-    )?;
-    figure(
-        page,
-        dir,
-        "td_error",
-        format!("{label}: mean TD error"),
-        evaluated,
-    )?;
+    let seeds = crate::report::counted(finals.len() as u64, "seed", "seeds");
+    let name = |_: &str| Some(algo.clone());
+    let success = Plot {
+        stem: "success",
+        title: format!("{algo} on {env}, {seeds}"),
+        y_label: SUCCESS_AXIS,
+        caption: format!("{label}: median success rate over seeds (success.csv)"),
+        rate: true,
+    };
+    plot(page, dir, success, &name, evaluated)?;
+    let td = Plot {
+        stem: "td_error",
+        title: format!("{algo} on {env}: training TD error"),
+        y_label: "Median training |TD error|",
+        caption: format!("{label}: {TRAINING_TD}, median over seeds (td_error.csv)"),
+        rate: false,
+    };
+    plot(page, dir, td, &name, evaluated)?;
+    tables::run_per_seed(page, dir, label);
     page.code(
         format!("{label}: config.toml"),
         read(&dir.join("config.toml"))?,
@@ -403,12 +419,31 @@ fn running_run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<bo
             config.env,
             series.len()
         );
-        let figure = LineFigure::success_rate(title).with_series(Series::new(algo, curve));
+        let mut figure = LineFigure::success_rate(title).with_series(Series::new(algo, curve));
+        figure.x_label = figures::X_LABEL.into();
+        figure.y_label = SUCCESS_AXIS.into();
         page.figure(
-            format!("{label}: success rate so far (median and IQR over seeds)"),
+            format!(
+                "{label}: median success rate over seeds so far (metrics.jsonl); {}",
+                figures::BAND
+            ),
             figure.to_png()?,
         );
     }
+    let evals: Vec<tables::SeedEval> = lines
+        .iter()
+        .map(|line| tables::SeedEval {
+            seed: line.seed,
+            step: line.step,
+            success_rate: line.success_rate.unwrap_or(f64::NAN),
+            success_length: line.mean_success_length.unwrap_or(f64::NAN),
+        })
+        .collect();
+    tables::per_seed(
+        page,
+        format!("{label}: per seed so far (metrics.jsonl; steps are env steps)"),
+        &evals,
+    );
     page.code(
         format!("{label}: config.toml"),
         read(&dir.join("config.toml"))?,
@@ -433,6 +468,13 @@ fn experiment(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()>
     }
     let summary = read_json(&dir.join("summary.json"))?;
     page.heading(level, format!("{label} ({})", text(&summary["name"])));
+    provenance::section(page, dir, summary["seconds"].as_f64());
+    let experiment_toml = read(&dir.join("experiment.toml"))?;
+    let parameters = tables::variant_parameters(&experiment_toml);
+    let sets = |name: &str| {
+        let found = parameters.iter().find(|(n, _)| n == name);
+        found.map_or_else(String::new, |(_, keys)| keys.clone())
+    };
     let variants = summary["variants"].as_array().cloned().unwrap_or_default();
     let held_out = summary.get("held_out").filter(|v| !v.is_null()).cloned();
     let rows = variants.iter().chain(&held_out).map(|variant| {
@@ -451,28 +493,63 @@ fn experiment(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()>
                 .map_or_else(|| format!("missing ({steps})"), |s| s.to_string()),
             None => "missing (not in summary.json)".into(),
         };
-        final_row(&text(&variant["name"]), seeds, stats, steps)
+        let name = text(&variant["name"]);
+        let mut row = final_row(&name, seeds, stats, steps);
+        row.insert(1, sets(&name));
+        row
     });
-    page.table(&FINAL_HEADER, rows.collect());
-    let evaluated = has_rows(&dir.join("success.csv"));
-    figure(
+    let mut header = FINAL_HEADER.to_vec();
+    header.insert(1, "what it sets");
+    page.table(&header, rows.collect());
+    // The legend: each variant's name and what it sets, by the CSVs' folder slugs.
+    let legend = |folder: &str| {
+        let variant = variants
+            .iter()
+            .chain(&held_out)
+            .map(|variant| text(&variant["name"]))
+            .find(|name| crate::run::experiment::slug(name) == folder);
+        Some(match variant {
+            Some(name) if !sets(&name).is_empty() => format!("{name}: {}", sets(&name)),
+            Some(name) => name,
+            None => folder.to_string(),
+        })
+    };
+    let name = text(&summary["name"]);
+    let success = Plot {
+        stem: "success",
+        title: format!("{name}: success rate per variant"),
+        y_label: SUCCESS_AXIS,
+        caption: format!(
+            "{label}: median success rate over seeds per variant (success.csv), each legend \
+             entry the variant's name and what it sets"
+        ),
+        rate: true,
+    };
+    plot(
         page,
         dir,
-        "success",
-        format!("{label}: success rate per variant (median and IQR)"),
-        evaluated,
+        success,
+        &legend,
+        has_rows(&dir.join("success.csv")),
     )?;
-    figure(
-        page,
-        dir,
-        "td_error",
-        format!("{label}: TD error of the candidate goals"),
-        has_rows(&dir.join("td_error.csv")),
-    )?;
-    page.code(
-        format!("{label}: experiment.toml"),
-        read(&dir.join("experiment.toml"))?,
-    );
+    let td = Plot {
+        stem: "td_error",
+        title: format!("{name}: candidate TD error"),
+        y_label: "Median candidate |TD error|",
+        caption: format!("{label}: {CANDIDATE_TD}, median over seeds per variant (td_error.csv)"),
+        rate: false,
+    };
+    plot(page, dir, td, &legend, has_rows(&dir.join("td_error.csv")))?;
+    for variant in variants.iter().chain(&held_out) {
+        let name = text(&variant["name"]);
+        let folder = variant["folder"]
+            .as_str()
+            .and_then(|folder| Path::new(folder).file_name().map(|f| dir.join(f)))
+            .filter(|folder| folder.is_dir())
+            .unwrap_or_else(|| dir.join(crate::run::experiment::slug(&name)));
+        tables::run_per_seed(page, &folder, &format!("{label}: {name}"));
+    }
+    page.code(format!("{label}: experiment.toml"), experiment_toml);
     for sub in sub_folders(dir)? {
         let config = sub.join("config.toml");
         if config.is_file() {
@@ -491,6 +568,7 @@ fn unfinished_experiment(page: &mut Page, dir: &Path, label: &str, level: u8) ->
         level,
         format!("{label}: not finished (status: {})", status.trim()),
     );
+    provenance::section(page, dir, None);
     page.text(
         "The experiment writes its combined figures and summary when every variant is done; \
          here is each variant's folder as it stands.",
@@ -518,7 +596,7 @@ fn difficulty_map(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result
         ("success_length", "mean successful episode length"),
     ];
     for (stem, what) in figures {
-        figure(page, dir, stem, format!("{label}: {what}"), true)?;
+        figures::embed(page, dir, stem, format!("{label}: {what}"), true)?;
     }
     let cells = summary["cells"].as_array().cloned().unwrap_or_default();
     let rows = cells.iter().map(|cell| {
@@ -535,171 +613,5 @@ fn difficulty_map(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result
     let config = serde_json::from_value::<RunConfig>(summary["config"].clone());
     let config = config.map_or_else(|_| summary["config"].to_string(), |c| c.to_toml());
     page.code(format!("{label}: config of every cell (env aside)"), config);
-    Ok(())
-}
-
-#[cfg(not(feature = "sweep"))]
-fn sweep(_: &mut Page, dir: &Path, _: &str, _: u8) -> Result<()> {
-    Err(Error::Message(format!(
-        "{} is a sweep folder; reading its store needs the `sweep` feature (a default \
-         feature: build without --no-default-features, or with --features sweep)",
-        dir.display()
-    )))
-}
-
-/// Per seed, its `(step, success rate)` points.
-#[cfg(feature = "sweep")]
-type Seeds = Vec<Vec<(u64, f64)>>;
-
-#[cfg(feature = "sweep")]
-fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
-    use crate::report::{Figure as _, LineFigure};
-    use crate::sweep::Store;
-    // The best trials as `igoal sweep --status` ranks them.
-    let status = crate::sweep::status(dir, BEST_TRIALS)?;
-    let store = Store::open(dir)?;
-    let (trials, evals) = (store.trials()?, store.evals(None)?);
-    let file = status.file.as_str();
-    page.heading(level, format!("{label} ({file})"));
-    // Per trial: each seed's success curve, in step order (the store's order).
-    let curves: Vec<(Seeds, Option<Curve>)> = trials
-        .iter()
-        .map(|trial| {
-            let mut seeds: Vec<(u64, Vec<(u64, f64)>)> = Vec::new();
-            for row in evals.iter().filter(|row| row.trial == trial.id) {
-                let success = row.metrics[0].unwrap_or(f64::NAN);
-                match seeds.last_mut() {
-                    Some((seed, points)) if *seed == row.seed => points.push((row.step, success)),
-                    _ => seeds.push((row.seed, vec![(row.step, success)])),
-                }
-            }
-            let seeds: Vec<Vec<(u64, f64)>> = seeds.into_iter().map(|(_, p)| p).collect();
-            let curve = (!seeds.is_empty())
-                .then(|| Curve::aggregate(&seeds).ok())
-                .flatten();
-            (seeds, curve)
-        })
-        .collect();
-    let overrides = |json: &str| match serde_json::from_str::<Value>(json) {
-        Ok(Value::Object(map)) if !map.is_empty() => {
-            // A `[[points]]` trial's name first, then the grid and random keys.
-            let point = match map.get("point") {
-                Some(Value::String(point)) => Some(point.clone()),
-                _ => None,
-            };
-            let named = point.is_some();
-            let keys: Vec<String> = point
-                .into_iter()
-                .chain(
-                    map.iter()
-                        .filter(|(k, _)| !named || k.as_str() != "point")
-                        .map(|(k, v)| format!("{k} = {v}")),
-                )
-                .collect();
-            keys.join(", ")
-        }
-        _ => "(base)".into(),
-    };
-    let row = |index: usize| {
-        let (seeds, curve) = &curves[index];
-        let finals = seeds.iter().filter_map(|points| points.last().map(|p| p.1));
-        // A trial without evaluation rows has no curve: its steps are unknown.
-        let steps = curve
-            .as_ref()
-            .map_or_else(|| "-".into(), |curve| steps_text(steps_to_threshold(curve)));
-        let mut row = final_row(
-            &trials[index].id.to_string(),
-            seeds.len(),
-            quartiles(finals),
-            steps,
-        );
-        row.insert(1, overrides(&trials[index].overrides));
-        row
-    };
-    let best: Vec<usize> = status
-        .best
-        .iter()
-        .filter_map(|brief| trials.iter().position(|trial| trial.id == brief.id))
-        .collect();
-    let counts: Vec<String> = status
-        .counts
-        .iter()
-        .map(|(k, n)| format!("{n} {k}"))
-        .collect();
-    page.text(format!(
-        "{} ({}); the best are the done trials with the highest median final success \
-         (ties by trial id).",
-        crate::report::counted(status.trials as u64, "trial", "trials"),
-        counts.join(", ")
-    ));
-    if let Some(active) = &status.active {
-        page.text(format!(
-            "A sweep is writing this store now ({active}): these are the trials so far."
-        ));
-    }
-    if let Some(interrupted) = &status.interrupted {
-        page.text(format!(
-            "The sweep that was writing this store was {interrupted}."
-        ));
-    }
-    if !status.missing.is_empty() {
-        let ids: Vec<String> = status.missing.iter().map(|t| t.id.to_string()).collect();
-        page.text(format!(
-            "Missing: trial(s) {} are done in the store, but their run folders are gone or \
-             incomplete (removed by hand?); their rows below come from the store, and the \
-             same sweep command trains them again.",
-            ids.join(", ")
-        ));
-    }
-    let mut figure = LineFigure::success_rate(format!("{file}: the best trials"));
-    for &index in &best {
-        if let Some(curve) = &curves[index].1 {
-            figure.push(format!("trial {}", trials[index].id), curve.clone());
-        }
-    }
-    if !figure.series.is_empty() {
-        let caption = format!("{label}: success rate of the best trials (median and IQR)");
-        page.figure(caption, figure.to_png()?);
-    }
-    let header = [
-        "trial",
-        "overrides",
-        "seeds",
-        "median final success",
-        "IQR",
-        "steps to 0.9",
-    ];
-    page.heading(level + 1, "Best trials");
-    page.table(&header, best.iter().map(|&i| row(i)).collect());
-    for &index in &best {
-        page.code(
-            format!("trial {}: config", trials[index].id),
-            &trials[index].config,
-        );
-    }
-    page.heading(level + 1, "Every trial");
-    let mut header = header.to_vec();
-    header.extend(["status", "seconds", "folder", "error"]);
-    let rows = (0..trials.len()).map(|index| {
-        let trial = &trials[index];
-        let mut row = row(index);
-        let missing = status.missing.iter().any(|brief| brief.id == trial.id);
-        row.push(match missing {
-            true => format!("{} (folder missing)", trial.status),
-            false => trial.status.to_string(),
-        });
-        row.push(
-            trial
-                .seconds
-                .map_or_else(|| "-".into(), |s| format!("{s:.1}")),
-        );
-        row.push(trial.folder.display().to_string());
-        row.push(trial.error.clone().unwrap_or_default());
-        row
-    });
-    page.table(&header, rows.collect());
-    if let Some(stored) = store.stored_sweep()? {
-        page.code(format!("the sweep file ({})", stored.file), stored.text);
-    }
     Ok(())
 }
