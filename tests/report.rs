@@ -514,8 +514,9 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     ] {
         assert!(html.contains(expected), "`{expected}` not on the page");
     }
-    // The per-seed table (collapsed, after it) reads seeds.csv, which is still there.
-    let final_success = &html[..html.find("<details>").unwrap()];
+    // The per-seed table (collapsed, after it) reads seeds.csv, which is still there; the
+    // head's sorting script names `not reached` as an unknown cell.
+    let final_success = &html[html.find("<body>").unwrap()..html.find("<details>").unwrap()];
     assert!(
         !final_success.contains("not reached"),
         "an unknown value said `not reached`"

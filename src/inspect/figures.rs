@@ -39,11 +39,13 @@ pub fn plot(
     expected: bool,
 ) -> Result<()> {
     let csv = dir.join(format!("{}.csv", plot.stem));
-    let series = csv
-        .is_file()
-        .then(|| read_curves(&csv).ok())
-        .flatten()
-        .unwrap_or_default();
+    let (series, why) = match csv.is_file() {
+        true => match read_curves(&csv) {
+            Ok(series) => (series, "it has no point to draw"),
+            Err(_) => (Vec::new(), "it is unreadable"),
+        },
+        false => (Vec::new(), "it is missing"),
+    };
     let mut figure = LineFigure::new(plot.title, X_LABEL, plot.y_label);
     if plot.rate {
         figure.y_range = Some((0.0, 1.0));
@@ -53,20 +55,32 @@ pub fn plot(
             figure.push(label, curve);
         }
     }
+    let stem = plot.stem;
     let lines: Vec<&str> = figure.series.iter().map(|s| s.label.as_str()).collect();
-    let caption = match lines.is_empty() {
-        true => format!("{}; {BAND}", plot.caption),
-        false => format!("{}; {BAND}. Lines: {}.", plot.caption, lines.join("; ")),
+    let drawn = match lines.is_empty() {
+        true => format!("{} (drawn from {stem}.csv); {BAND}", plot.caption),
+        false => format!(
+            "{} (drawn from {stem}.csv); {BAND}. Lines: {}.",
+            plot.caption,
+            lines.join("; ")
+        ),
+    };
+    let copied = |why: &str| {
+        format!(
+            "{} ({stem}.png as training drew it: {stem}.csv, which the report draws from, \
+             {why}); {BAND}",
+            plot.caption
+        )
     };
     match figure.series.is_empty() {
-        true => embed(page, dir, plot.stem, caption, expected),
+        true => embed(page, dir, stem, copied(why), expected),
         false => match figure.to_png() {
             Ok(png) => {
-                page.figure(caption, png);
+                page.figure(drawn, png);
                 Ok(())
             }
             // No finite point to draw: as for a missing CSV.
-            Err(_) => embed(page, dir, plot.stem, caption, expected),
+            Err(_) => embed(page, dir, stem, copied("has no finite point"), expected),
         },
     }
 }

@@ -329,9 +329,9 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     let name = |_: &str| Some(algo.clone());
     let success = Plot {
         stem: "success",
-        title: format!("{algo} on {env}, {seeds}"),
+        title: format!("{algo} on {env}, {seeds}: median, IQR band"),
         y_label: SUCCESS_AXIS,
-        caption: format!("{label}: median success rate over seeds (success.csv)"),
+        caption: format!("{label}: median success rate over seeds"),
         rate: true,
     };
     plot(page, dir, success, &name, evaluated)?;
@@ -339,7 +339,7 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         stem: "td_error",
         title: format!("{algo} on {env}: training TD error"),
         y_label: "Median training |TD error|",
-        caption: format!("{label}: {TRAINING_TD}, median over seeds (td_error.csv)"),
+        caption: format!("{label}: {TRAINING_TD}, median over seeds"),
         rate: false,
     };
     plot(page, dir, td, &name, evaluated)?;
@@ -517,11 +517,11 @@ fn experiment(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()>
     let name = text(&summary["name"]);
     let success = Plot {
         stem: "success",
-        title: format!("{name}: success rate per variant"),
+        title: format!("{name}: success rate per variant (median, IQR band)"),
         y_label: SUCCESS_AXIS,
         caption: format!(
-            "{label}: median success rate over seeds per variant (success.csv), each legend \
-             entry the variant's name and what it sets"
+            "{label}: median success rate over seeds per variant, each legend entry the \
+             variant's name and what it sets"
         ),
         rate: true,
     };
@@ -536,7 +536,7 @@ fn experiment(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()>
         stem: "td_error",
         title: format!("{name}: candidate TD error"),
         y_label: "Median candidate |TD error|",
-        caption: format!("{label}: {CANDIDATE_TD}, median over seeds per variant (td_error.csv)"),
+        caption: format!("{label}: {CANDIDATE_TD}, median over seeds per variant"),
         rate: false,
     };
     plot(page, dir, td, &legend, has_rows(&dir.join("td_error.csv")))?;

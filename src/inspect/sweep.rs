@@ -5,11 +5,15 @@
 
 use std::path::Path;
 
+#[cfg(feature = "sweep")]
 use serde_json::Value;
 
+#[cfg(feature = "sweep")]
 use super::{BEST_TRIALS, final_row, quartiles, steps_text, steps_to_threshold};
 use crate::error::Result;
-use crate::report::{Curve, Page};
+#[cfg(feature = "sweep")]
+use crate::report::Curve;
+use crate::report::Page;
 
 #[cfg(not(feature = "sweep"))]
 pub fn sweep(_: &mut Page, dir: &Path, _: &str, _: u8) -> Result<()> {
@@ -26,6 +30,7 @@ type Seeds = Vec<Vec<(u64, f64)>>;
 
 /// A trial's swept values, key by key: its overrides (JSON) as `(key, value)` pairs, a
 /// `[[points]]` trial's `point` name first; values as TOML would write them, strings bare.
+#[cfg(feature = "sweep")]
 pub fn swept_values(overrides: &str) -> Vec<(String, String)> {
     let Ok(Value::Object(map)) = serde_json::from_str::<Value>(overrides) else {
         return Vec::new();
@@ -43,6 +48,7 @@ pub fn swept_values(overrides: &str) -> Vec<(String, String)> {
 }
 
 /// The swept keys over every trial, in order of first appearance (`point` first).
+#[cfg(feature = "sweep")]
 pub fn swept_keys(trials: &[Vec<(String, String)>]) -> Vec<String> {
     let mut keys: Vec<String> = Vec::new();
     for (key, _) in trials.iter().flatten() {
@@ -213,7 +219,7 @@ pub fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> 
     Ok(())
 }
 
-#[cfg(test)]
+#[cfg(all(test, feature = "sweep"))]
 mod tests {
     use super::*;
 

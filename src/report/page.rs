@@ -295,7 +295,9 @@ impl Page {
                     out.push_str("\nContents:\n\n");
                     for (level, text, _) in self.outline() {
                         let indent = if level > 2 { "  " } else { "" };
-                        let _ = writeln!(out, "{indent}- {}", cell(&text));
+                        // Block escaping: a `1. set` stays text, not a nested list.
+                        let text = markdown_escape(&one_line(&text), true);
+                        let _ = writeln!(out, "{indent}- {text}");
                     }
                     Ok(())
                 }
@@ -578,5 +580,38 @@ mod tests {
         );
         assert_eq!(files, vec![("figure-1.png".to_string(), &[1u8, 2, 3][..])]);
         assert_eq!(page.figures(), 1);
+    }
+
+    #[test]
+    fn contents_link_every_heading_and_details_collapse_a_table() {
+        let mut page = Page::new("r");
+        page.facts(vec![("made".into(), "today".into())]);
+        page.contents();
+        page.heading(2, "1. set");
+        page.heading(3, "Experiment <x>");
+        page.heading(4, "too deep");
+        page.details_table("per seed", &["seed"], vec![vec!["0".into()]]);
+        let html = page.to_html();
+        let nav = &html[html.find("<nav>").unwrap()..html.find("</nav>").unwrap()];
+        assert!(nav.contains("<li><a href=\"#s-1\">1. set</a></li>"), "{nav}");
+        assert!(
+            nav.contains("<li class=\"sub\"><a href=\"#s-2\">Experiment &lt;x&gt;</a></li>"),
+            "{nav}"
+        );
+        assert!(!nav.contains("too deep"), "{nav}");
+        assert!(html.contains("<h3 id=\"s-2\">Experiment &lt;x&gt;</h3>"), "{html}");
+        assert!(html.contains("<dt>made</dt><dd>today</dd>"), "{html}");
+        assert!(
+            html.contains("<details><summary>per seed</summary><table><thead><tr><th>seed</th>"),
+            "{html}"
+        );
+        let (markdown, _) = page.to_markdown("f");
+        for expected in [
+            "- made: today\n",
+            "Contents:\n\n- 1\\. set\n  - Experiment \\<x\\>\n",
+            "per seed:\n\n| seed |\n| --- |\n| 0 |\n",
+        ] {
+            assert!(markdown.contains(expected), "{expected:?} not in {markdown}");
+        }
     }
 }
