@@ -168,7 +168,7 @@ fn section(page: &mut Page, dir: &Path, label: &str, level: u8, depth: usize) ->
                 Some(index) => {
                     let set = &crate::reproduce::SETS[index];
                     inner.heading(level, format!("{}. {}", index + 1, set.name));
-                    inner.text(format!("Set `{}`: {}.", set.name, set.about));
+                    inner.text(format!("igoal reproduce {}: {}.", set.name, set.about));
                     level + 1
                 }
                 None => level,
@@ -342,7 +342,9 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         caption: format!("{label}: {TRAINING_TD}, median over seeds"),
         rate: false,
     };
-    plot(page, dir, td, &name, evaluated)?;
+    // Training draws it once a TD error was measured (not before learning starts).
+    let measured = tables::has_finite(&dir.join("seeds.csv"), "mean_td_error");
+    plot(page, dir, td, &name, measured)?;
     tables::run_per_seed(page, dir, label);
     page.code(
         format!("{label}: config.toml"),

@@ -58,6 +58,23 @@ pub fn read_seeds_csv(path: &Path) -> Result<Vec<SeedEval>, String> {
     Ok(evals)
 }
 
+/// Whether the CSV at `path` has a finite value in its column `name` (a run that measured
+/// a TD error before it stopped).
+pub fn has_finite(path: &Path, name: &str) -> bool {
+    let Ok(text) = std::fs::read_to_string(path) else {
+        return false;
+    };
+    let mut lines = text.lines();
+    let header = lines.next().unwrap_or("");
+    let Some(at) = header.split(',').position(|h| h.trim() == name) else {
+        return false;
+    };
+    lines.any(|line| {
+        let field = line.split(',').nth(at).unwrap_or("");
+        field.trim().parse::<f64>().is_ok_and(f64::is_finite)
+    })
+}
+
 /// Adds the per-seed table of `evals` (collapsed): each seed's last evaluation's success
 /// and mean successful episode length, the first step its success reached
 /// [`SUCCESS_THRESHOLD`], and how many evaluations it has.

@@ -593,13 +593,19 @@ mod tests {
         page.details_table("per seed", &["seed"], vec![vec!["0".into()]]);
         let html = page.to_html();
         let nav = &html[html.find("<nav>").unwrap()..html.find("</nav>").unwrap()];
-        assert!(nav.contains("<li><a href=\"#s-1\">1. set</a></li>"), "{nav}");
+        assert!(
+            nav.contains("<li><a href=\"#s-1\">1. set</a></li>"),
+            "{nav}"
+        );
         assert!(
             nav.contains("<li class=\"sub\"><a href=\"#s-2\">Experiment &lt;x&gt;</a></li>"),
             "{nav}"
         );
         assert!(!nav.contains("too deep"), "{nav}");
-        assert!(html.contains("<h3 id=\"s-2\">Experiment &lt;x&gt;</h3>"), "{html}");
+        assert!(
+            html.contains("<h3 id=\"s-2\">Experiment &lt;x&gt;</h3>"),
+            "{html}"
+        );
         assert!(html.contains("<dt>made</dt><dd>today</dd>"), "{html}");
         assert!(
             html.contains("<details><summary>per seed</summary><table><thead><tr><th>seed</th>"),
@@ -611,7 +617,10 @@ mod tests {
             "Contents:\n\n- 1\\. set\n  - Experiment \\<x\\>\n",
             "per seed:\n\n| seed |\n| --- |\n| 0 |\n",
         ] {
-            assert!(markdown.contains(expected), "{expected:?} not in {markdown}");
+            assert!(
+                markdown.contains(expected),
+                "{expected:?} not in {markdown}"
+            );
         }
     }
 }
