@@ -218,9 +218,9 @@ fn the_env_check_sees_a_reach_across() {
 }
 
 /// Inside `src/algo/`, the sibling modules each file may name (as `super::X` or
-/// `crate::algo::X`, or through an item `algo/mod.rs` re-exports from X). The learner's
-/// loop knows no adversary source: IGOAL's driver (`igoal.rs`) depends on the trainer and
-/// drives it through the trainer's `Drive`, never the other way round. Keep in step with
+/// `crate::algo::X`, or through an item `algo/mod.rs` re-exports from X). The learner knows
+/// no adversary source and no loop around it: `driver.rs` runs a `Drive` (a trainer, or
+/// IGOAL's driver around trainers, `igoal.rs`), never the other way round. Keep in step with
 /// ARCHITECTURE.md's "Layers".
 const ALGO: &[(&str, &[&str])] = &[
     ("dqn.rs", &[]),
@@ -228,7 +228,9 @@ const ALGO: &[(&str, &[&str])] = &[
     ("policy.rs", &[]),
     ("rnd.rs", &["dqn"]),
     ("trainer.rs", &["dqn", "eval", "rnd"]),
-    ("igoal.rs", &["eval", "policy", "trainer"]),
+    // The loop over a trainer or a driver around trainers, checkpoints and stop requests.
+    ("driver.rs", &["eval", "trainer"]),
+    ("igoal.rs", &["driver", "eval", "policy", "trainer"]),
 ];
 
 /// `text` without its `//` comments.

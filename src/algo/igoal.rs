@@ -24,8 +24,9 @@
 use std::sync::Arc;
 
 use super::EvalPoint;
+use super::driver::Drive;
 use super::policy::{Draw, FrozenPolicy, PolicyPool, PoolAdversary};
-use super::trainer::{Drive, SeedRun, TakenSnapshot, Trainer, TrainerConfig};
+use super::trainer::{SeedRun, TakenSnapshot, Trainer, TrainerConfig};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{BatchEnv, IgoalMode};
 use crate::error::{Error, Result};

@@ -16,6 +16,7 @@
 //! configs, legends and snapshot metadata spell such a pair (`igoal` for self-play).
 
 pub mod dqn;
+pub mod driver;
 pub mod eval;
 pub mod igoal;
 pub mod policy;
@@ -27,14 +28,12 @@ pub mod trainer;
 pub use crate::env::IgoalMode;
 pub use crate::nn::ValueStream;
 pub use dqn::{DqnConfig, EpsilonPer, LossKind, QAgent, QInput, SparseInput, TargetUpdate};
+pub use driver::{Checkpoints, Drive, drive, train, train_checkpointed, train_observed};
 pub use eval::{EvalConfig, EvalCounts, EvalPoint, Evaluator};
 pub use igoal::{IgoalTrainer, SelfPlay};
 pub use policy::{Draw, FrozenPolicy, PolicyMeta, PolicyPool, PoolAdversary};
 pub use rnd::{Rnd, RndConfig};
-pub use trainer::{
-    Checkpoints, Drive, SeedRun, TakenSnapshot, Trainer, TrainerConfig, drive, train,
-    train_checkpointed, train_observed,
-};
+pub use trainer::{SeedRun, TakenSnapshot, Trainer, TrainerConfig};
 
 use crate::config_enum::{ConfigName, config_enum, not_one_of};
 use crate::error::Error;

@@ -13,7 +13,7 @@ use super::RunConfig;
 use super::folder::{self, Stage, checkpoint_file, final_snapshot, taken_snapshot};
 use super::metrics::MetricsLog;
 use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
-use crate::algo::{AlgoName, EvalPoint, IgoalTrainer, SeedRun, Trainer, trainer};
+use crate::algo::{AlgoName, EvalPoint, IgoalTrainer, SeedRun, Trainer, driver};
 use crate::checkpoint;
 use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvOptions};
@@ -358,7 +358,7 @@ fn train_seed(
             config.eval.seed,
         )?;
         let Some(out) = out else {
-            let checkpoints = trainer::Checkpoints::default();
+            let checkpoints = driver::Checkpoints::default();
             return drive(
                 config,
                 seed,
@@ -391,7 +391,7 @@ fn train_seed(
             };
             checkpoint::write(&path, &header, payload)
         };
-        let checkpoints = trainer::Checkpoints {
+        let checkpoints = driver::Checkpoints {
             interval: config.checkpoint_interval,
             save: Some(&save),
             resume,
@@ -434,17 +434,17 @@ fn drive<B: BatchEnv>(
     eval_env: B,
     tick: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
-    checkpoints: &trainer::Checkpoints,
+    checkpoints: &driver::Checkpoints,
 ) -> Result<SeedRun> {
     let trainer_config = config.trainer_config(seed);
     match config.self_play() {
-        Some(self_play) => trainer::drive(
+        Some(self_play) => driver::drive(
             IgoalTrainer::new(trainer_config, self_play, make_env, eval_env)?,
             tick,
             on_eval,
             checkpoints,
         ),
-        None => trainer::drive(
+        None => driver::drive(
             Trainer::new(trainer_config, make_env()?, eval_env)?,
             tick,
             on_eval,
