@@ -10,10 +10,8 @@
 //! result depends on the seed and the episode count, not on the thread count (the env's
 //! own guarantee).
 
-use super::{
-    Ceiling, Estimate, Method, MethodChoice, Request, Z95, check_episodes, first_episodes,
-    step_limits,
-};
+use super::monte_carlo::first_episodes;
+use super::{Ceiling, Estimate, Method, MethodChoice, Request, Z95, check_episodes, step_limits};
 use crate::algo::policy::LoadedAdversary;
 use crate::config_enum::ConfigName;
 use crate::env::clevr_play::{self, DEFAULT_MAX_STEPS, ScriptedGreedy};
