@@ -55,7 +55,9 @@ mod env_step {
             for num_envs in [1024usize, 4096, 65536] {
                 for threads in [1usize, 2] {
                     let team = Team::new(threads).unwrap();
-                    let mut any = registry::make(id, num_envs, &EnvOptions::default()).unwrap();
+                    let mut any =
+                        registry::make(&id.parse().unwrap(), num_envs, &EnvOptions::default())
+                            .unwrap();
                     group.throughput(Throughput::Elements(num_envs as u64));
                     let name = format!("{id}/threads={threads}");
                     group.bench_function(BenchmarkId::new(name, num_envs), |b| {
@@ -94,8 +96,12 @@ mod learning {
     /// (elements: gradient steps), MLP [64, 64] and [256, 256], batch 64.
     pub fn bench(c: &mut Criterion) {
         let mut group = c.benchmark_group("learning");
-        let mut env =
-            registry::make_digit_flip("digitflip:5,3", 64, &EnvOptions::default()).unwrap();
+        let mut env = registry::make_digit_flip(
+            &"digitflip:5,3".parse().unwrap(),
+            64,
+            &EnvOptions::default(),
+        )
+        .unwrap();
         env.reset(1);
         let spec = env.spec().clone();
         let input = spec.one_hot.input();
@@ -176,8 +182,12 @@ mod relabel_rank {
     /// (`W_g g`, then layers 2 and 3 for `s` and `s'`), plus `2 obs_len h1` per transition.
     pub fn bench(c: &mut Criterion) {
         let mut group = c.benchmark_group("relabel_rank");
-        let mut env =
-            registry::make_digit_flip("digitflip:9,4", 64, &EnvOptions::default()).unwrap();
+        let mut env = registry::make_digit_flip(
+            &"digitflip:9,4".parse().unwrap(),
+            64,
+            &EnvOptions::default(),
+        )
+        .unwrap();
         env.reset(5);
         let spec = env.spec().clone();
         let buffer = super::random_play_replay(&mut env, 9);
@@ -285,7 +295,9 @@ mod physics_bridge {
                 backend: Some("mujoco".into()),
                 ..EnvOptions::default()
             };
-            let mut env = registry::make_clevr_play("clevr-play", num_envs, &options).unwrap();
+            let mut env =
+                registry::make_clevr_play(&"clevr-play".parse().unwrap(), num_envs, &options)
+                    .unwrap();
             let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
             env.reset(1);
             group.throughput(Throughput::Elements(num_envs as u64));

@@ -4,7 +4,7 @@ use std::time::Instant;
 
 use crate::env::BatchEnv;
 use crate::env::parallel::{Team, rayon_pool};
-use crate::env::registry::{self, EnvOptions};
+use crate::env::registry::{self, EnvId, EnvOptions};
 use crate::error::{Error, Result};
 use crate::rng::{StreamKey, uniform_below};
 use crate::with_env;
@@ -46,7 +46,7 @@ pub struct EnvBenchReport {
 /// on a [`Team`] of `threads` threads and reports env-steps/s (one env-step = one env of the
 /// batch advanced by one agent action, adversary move and auto-reset included).
 pub fn bench_env(
-    id: &str,
+    id: &EnvId,
     options: &EnvOptions,
     num_envs: usize,
     steps: usize,
@@ -165,7 +165,7 @@ impl TrainTimeSplit {
 /// the dense one.
 pub fn bench_train(
     steps: u64,
-    env: Option<&str>,
+    env: Option<&EnvId>,
     algo: crate::algo::AlgoName,
     rounds: usize,
     first_layers: &[crate::algo::SparseInput],
@@ -215,7 +215,7 @@ pub fn bench_train(
     for (label, train_freq, hidden) in variants {
         let mut config: RunConfig = base.clone();
         if let Some(env) = env {
-            config.env = env.to_string();
+            config.env = env.clone();
         }
         config.steps = steps;
         config.dqn.train_freq = train_freq;
@@ -264,7 +264,7 @@ pub fn bench_train(
                     true => "igoal".into(),
                     false => adversary.to_string(),
                 },
-                env: config.env.clone(),
+                env: config.env.to_string(),
                 hidden: hidden.clone(),
                 batch_size: config.dqn.batch_size,
                 train_freq,
@@ -291,12 +291,12 @@ pub fn bench_train(
 /// about a tenth of the training's env steps, best of 3 rounds.
 #[cfg(feature = "python")]
 fn physics_rates(
-    env: Option<&str>,
+    env: Option<&EnvId>,
     base: &crate::run::RunConfig,
     steps: u64,
 ) -> Result<Option<(f64, f64)>> {
     let Some(id) = env else { return Ok(None) };
-    if registry::parse(id)? != registry::EnvId::ClevrPlay {
+    if id.kind() != registry::EnvKind::ClevrPlay {
         return Ok(None);
     }
     let backend = registry::clevr_play_config(&base.env_options)?
@@ -314,7 +314,7 @@ fn physics_rates(
 
 #[cfg(not(feature = "python"))]
 fn physics_rates(
-    _env: Option<&str>,
+    _env: Option<&EnvId>,
     _base: &crate::run::RunConfig,
     _steps: u64,
 ) -> Result<Option<(f64, f64)>> {
@@ -359,7 +359,8 @@ pub fn bench_physics_bridge(
         backend: Some(backend.to_string()),
         ..EnvOptions::default()
     };
-    let mut env = registry::make_clevr_play("clevr-play", num_envs, &options)?;
+    let mut env =
+        registry::make_clevr_play(&registry::EnvKind::ClevrPlay.into(), num_envs, &options)?;
     let actions = random_actions(num_envs, env.spec().num_actions, ACTION_BATCHES, 1);
     env.reset(1);
     // Warm both (caches, thread pools, MJX compilation).

@@ -55,7 +55,8 @@ pub fn clevr_play(args: &ClevrPlayRequest) -> Result<Rendered> {
             ),
         ));
     }
-    let mut env = registry::make_clevr_play("clevr-play", 1, &args.options)?;
+    let mut env =
+        registry::make_clevr_play(&registry::EnvKind::ClevrPlay.into(), 1, &args.options)?;
     env.reset(args.seed);
     let (mut state, mut goal) = ([0f32; STATE_LEN], [0f32; GOAL_LEN]);
     env.write_states(&mut state);

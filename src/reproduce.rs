@@ -30,6 +30,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::env::registry::EnvKind;
 use crate::error::{Error, Result};
 use crate::report::{Figure as _, Heatmap, counted, digitflip_log10_state_space, write_atomic};
 use crate::run::{self, Experiment, RunConfig, RunFolder, TrainLock, run_experiment};
@@ -148,6 +149,7 @@ pub fn plan(name: &str) -> Result<Vec<Part>> {
                 let on_clevr = Experiment::preset(preset)?
                     .base
                     .env
+                    .as_str()
                     .starts_with("clevr-play");
                 if on_clevr == clevr {
                     kept.push(preset);
@@ -206,9 +208,14 @@ pub fn preflight(parts: &[Part]) -> Result<()> {
             };
             let experiment = Experiment::preset(name)?;
             experiment.validate().map_err(cannot)?;
-            if !physics_ready && experiment.base.env.starts_with("clevr-play") {
+            if !physics_ready && experiment.base.env.as_str().starts_with("clevr-play") {
                 let options = crate::env::registry::EnvOptions::default();
-                crate::env::registry::make("clevr-play", 1, &options).map_err(cannot)?;
+                crate::env::registry::make(
+                    &crate::env::registry::EnvKind::ClevrPlay.into(),
+                    1,
+                    &options,
+                )
+                .map_err(cannot)?;
                 physics_ready = true;
             }
         }
@@ -614,7 +621,7 @@ fn map_cell(
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<Cell> {
     let config = RunConfig {
-        env: format!("digitflip:{n},{r}"),
+        env: EnvKind::DigitFlip { n, r: r as u32 }.into(),
         ..base.clone()
     };
     let summary = run::run(&config, None, progress)

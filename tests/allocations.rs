@@ -134,7 +134,7 @@ fn check_steps(threads: Threads, install: &dyn Fn(&mut (dyn FnMut() + Send))) {
             adversary: adversary.into(),
             ..EnvOptions::default()
         };
-        let mut env = registry::make(id, 5000, &options).unwrap();
+        let mut env = registry::make(&id.parse().unwrap(), 5000, &options).unwrap();
         let actions: Vec<Vec<u32>> = (0..4)
             .map(|k| (0..5000u32).map(|i| (i * 7 + k) % 2).collect())
             .collect();
@@ -406,7 +406,12 @@ fn a_pool_adversary_acts_without_allocating() {
     use igoal::nn::Mlp;
     let _turn = serial();
     let num_envs = 512;
-    let env = registry::make_digit_flip("digitflip:5,3", num_envs, &EnvOptions::default()).unwrap();
+    let env = registry::make_digit_flip(
+        &"digitflip:5,3".parse().unwrap(),
+        num_envs,
+        &EnvOptions::default(),
+    )
+    .unwrap();
     let codec = env.codec();
     let input = codec.encoded_len(Encoding::OneHot).input();
     let (mut states, mut goals) = (
@@ -505,7 +510,7 @@ fn clevr_play_language_batches_and_steps_allocate_only_the_draw_ahead_job() {
     // small allocation of rayon's per lockstep step, nothing else. The high level's kernel
     // calls (25 per push) have nothing beside them and allocate nothing.
     for (id, per_step) in [("clevr-play", 1), ("clevr-play:language", 0)] {
-        let mut env = registry::make(id, 64, &EnvOptions::default()).unwrap();
+        let mut env = registry::make(&id.parse().unwrap(), 64, &EnvOptions::default()).unwrap();
         let num_actions = env.spec().num_actions as u32;
         let actions: Vec<Vec<u32>> = (0..4)
             .map(|k| (0..64u32).map(|i| (i * 7 + k) % num_actions).collect())

@@ -5,7 +5,7 @@ use igoal::env::{Adversary, AdversaryKind, BatchEnv, DigitFlip, DigitFlipConfig}
 
 /// `(id, options, words the error must contain)`.
 fn check_id(id: &str, options: &EnvOptions, expected: &[&str]) {
-    let error = match registry::make(id, 4, options) {
+    let error = match registry::parse(id).and_then(|id| registry::make(&id, 4, options)) {
         Ok(_) => panic!("{id} was accepted"),
         Err(error) => error.to_string(),
     };
@@ -45,17 +45,23 @@ fn invalid_ids_and_parameters() {
 #[test]
 fn impossible_batch_sizes() {
     for (num_envs, expected) in [(0usize, "at least 1"), (1 << 40, "exceeds the limit")] {
-        let error = registry::make("digitflip:4,2", num_envs, &EnvOptions::default())
-            .err()
-            .unwrap_or_else(|| panic!("{num_envs} envs accepted"))
-            .to_string();
+        let error = registry::make(
+            &"digitflip:4,2".parse().unwrap(),
+            num_envs,
+            &EnvOptions::default(),
+        )
+        .err()
+        .unwrap_or_else(|| panic!("{num_envs} envs accepted"))
+        .to_string();
         assert!(error.contains(expected), "{error}");
     }
 }
 
 #[test]
 fn out_of_range_actions_are_refused_and_change_nothing() {
-    let mut env = registry::make_digit_flip("digitflip:4,2", 8, &EnvOptions::default()).unwrap();
+    let mut env =
+        registry::make_digit_flip(&"digitflip:4,2".parse().unwrap(), 8, &EnvOptions::default())
+            .unwrap();
     env.reset(2);
     let mut before = vec![0u8; 8 * 5];
     env.write_states(&mut before);
@@ -75,7 +81,8 @@ fn out_of_range_actions_are_refused_and_change_nothing() {
         "{error}"
     );
 
-    let mut bits = registry::make_bit_flip("bitflip:8", 4, &EnvOptions::default()).unwrap();
+    let mut bits =
+        registry::make_bit_flip(&"bitflip:8".parse().unwrap(), 4, &EnvOptions::default()).unwrap();
     let error = bits.step(&[0, 8, 0, 0]).unwrap_err().to_string();
     assert!(
         error.contains("action 8") && error.contains("8 actions"),
@@ -144,11 +151,14 @@ fn clevr_play_without_python_names_the_feature() {
     let none = EnvOptions::default();
     for id in ["clevr-play", " CLEVR-Play", "clevr-play:1"] {
         check_id(id, &none, &wanted);
-        let error = registry::spec(id, &none).unwrap_err().to_string();
+        let error = registry::parse(id)
+            .and_then(|id| registry::spec(&id, &none))
+            .unwrap_err()
+            .to_string();
         assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
     }
     let mut config = igoal::run::preset("her-easy").unwrap();
-    config.env = "clevr-play".into();
+    config.env = "clevr-play".parse().unwrap();
     let error = config.validate().unwrap_err().to_string();
     assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
     let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))

@@ -23,7 +23,7 @@ const Z999: f64 = 3.290_526_731_491_926;
 fn request(env: &str, adversary: Adversary, limits: Limits) -> Request {
     Request {
         limits,
-        ..Request::new(env, adversary)
+        ..Request::new(&env.parse().unwrap(), adversary)
     }
 }
 
@@ -795,7 +795,9 @@ fn clevr_play_ceiling_is_the_scripted_controllers_rollout() {
             adversary: Adversary::Random,
             ..EnvOptions::default()
         };
-        let mut env = registry::make_clevr_play("clevr-play", episodes as usize, &options).unwrap();
+        let mut env =
+            registry::make_clevr_play(&"clevr-play".parse().unwrap(), episodes as usize, &options)
+                .unwrap();
         env.reset(seed);
         let n = env.num_envs();
         let spec = env.spec().clone();

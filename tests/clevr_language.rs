@@ -5,7 +5,7 @@
 //! move the sphere they name, the low level driven by a snapshot, and bad input.
 //!
 //! ```text
-//! let mut env = registry::make_clevr_language("clevr-play:language", 16, &EnvOptions::default())?;
+//! let mut env = registry::make_clevr_language(&"clevr-play:language".parse().unwrap(), 16, &EnvOptions::default())?;
 //! env.step(&[8 * 1 + 2; 16])?;   // every env pushes the blue sphere east
 //! ```
 //!
@@ -291,7 +291,7 @@ fn the_low_level_can_be_a_snapshot() {
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir).unwrap();
     let file = dir.join("low.safetensors");
-    let mut config = igoal::run::RunConfig::for_env("clevr-play");
+    let mut config = igoal::run::RunConfig::for_env(&"clevr-play".parse().unwrap());
     config.seeds = 1;
     config.steps = 200;
     config.num_envs = 4;
@@ -304,18 +304,22 @@ fn the_low_level_can_be_a_snapshot() {
         low_level: Some(file.clone()),
         ..EnvOptions::default()
     };
-    let mut bare = registry::make_clevr_language(registry::CLEVR_LANGUAGE_ID, 4, &options).unwrap();
+    let mut bare =
+        registry::make_clevr_language(&registry::CLEVR_LANGUAGE_ID.parse().unwrap(), 4, &options)
+            .unwrap();
     let error = bare.step(&[0; 4]).unwrap_err().to_string();
     assert!(error.contains("set_low_level"), "{error}");
-    let mut env = policy::make_clevr_language(registry::CLEVR_LANGUAGE_ID, 4, &options).unwrap();
+    let mut env =
+        policy::make_clevr_language(&registry::CLEVR_LANGUAGE_ID.parse().unwrap(), 4, &options)
+            .unwrap();
     env.step(&[0, 9, 18, 39]).unwrap();
     // Other envs refuse the option; a snapshot of another env is refused by name.
-    let error = registry::make("clevr-play", 4, &options)
+    let error = registry::make(&"clevr-play".parse().unwrap(), 4, &options)
         .err()
         .unwrap()
         .to_string();
     assert!(error.contains("only clevr-play:language"), "{error}");
-    let digit = igoal::run::RunConfig::for_env("digitflip:3,1");
+    let digit = igoal::run::RunConfig::for_env(&"digitflip:3,1".parse().unwrap());
     let digit_out = dir.join("digit");
     let summary = igoal::run::run(
         &igoal::run::RunConfig {
@@ -335,10 +339,11 @@ fn the_low_level_can_be_a_snapshot() {
         low_level: Some(digit_out.join(&summary.snapshots[0])),
         ..EnvOptions::default()
     };
-    let error = policy::make_clevr_language(registry::CLEVR_LANGUAGE_ID, 4, &wrong)
-        .err()
-        .unwrap()
-        .to_string();
+    let error =
+        policy::make_clevr_language(&registry::CLEVR_LANGUAGE_ID.parse().unwrap(), 4, &wrong)
+            .err()
+            .unwrap()
+            .to_string();
     assert!(error.contains("trained on clevr-play"), "{error}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -354,7 +359,7 @@ fn bad_actions_and_options_are_errors() {
         adversary: igoal::env::Adversary::Random,
         ..EnvOptions::default()
     };
-    let error = registry::make(registry::CLEVR_LANGUAGE_ID, 4, &adversary)
+    let error = registry::make(&registry::CLEVR_LANGUAGE_ID.parse().unwrap(), 4, &adversary)
         .err()
         .unwrap()
         .to_string();

@@ -7,7 +7,7 @@
 //! well under a few seconds.
 //!
 //! ```text
-//! let mut env = registry::make_clevr_play("clevr-play", 64, &EnvOptions::default())?;
+//! let mut env = registry::make_clevr_play(&"clevr-play".parse().unwrap(), 64, &EnvOptions::default())?;
 //! env.step(&[8; 64])?;                  // one kernel call for the whole batch
 //! ```
 
@@ -477,7 +477,8 @@ fn bad_actions_and_options_are_errors() {
         ("clevr-play", with(None, AntiGoal::Halfway), "farthest"),
     ];
     for (id, options, needle) in cases {
-        let error = registry::make(id, 4, &options)
+        let error = registry::parse(id)
+            .and_then(|id| registry::make(&id, 4, &options))
             .err()
             .unwrap_or_else(|| panic!("{id} {options:?} built"));
         assert!(
@@ -488,7 +489,7 @@ fn bad_actions_and_options_are_errors() {
     // EnvOptions stays serde-compatible: old files without `backend` still load.
     let options: EnvOptions = serde_json::from_str(r#"{"adversary": "random"}"#).unwrap();
     assert_eq!(options.backend, None);
-    assert!(registry::make("clevr-play", 4, &options).is_ok());
+    assert!(registry::make(&"clevr-play".parse().unwrap(), 4, &options).is_ok());
 }
 
 // ---------------------------------------------------------------------------------------
@@ -723,7 +724,7 @@ fn the_gpu_backend_without_a_gpu_is_a_clear_error() {
         backend: Some("warp".into()),
         ..EnvOptions::default()
     };
-    match registry::make_clevr_play("clevr-play", 16, &options) {
+    match registry::make_clevr_play(&"clevr-play".parse().unwrap(), 16, &options) {
         Ok(mut env) => {
             eprintln!("warp: a CUDA GPU is present; stepping it");
             for step in 0..5 {
@@ -778,7 +779,7 @@ fn mjx_agrees_with_mujoco_step_by_step() {
 
 /// A CLEVR-Play run config on the paper's CLEVR-Play settings, 16 envs, one seed.
 fn learning_config(algo: igoal::algo::Algo, steps: u64) -> igoal::run::RunConfig {
-    let mut config = igoal::run::RunConfig::for_env("clevr-play");
+    let mut config = igoal::run::RunConfig::for_env(&"clevr-play".parse().unwrap());
     config.algo = algo;
     config.seeds = 1;
     config.steps = steps;

@@ -109,7 +109,7 @@ pub fn record_id(
     steps: usize,
     threads: Threads,
 ) -> Trajectory {
-    let mut env = registry::make(id, num_envs, options).unwrap();
+    let mut env = registry::make(&id.parse().unwrap(), num_envs, options).unwrap();
     run_on(
         threads,
         || with_discrete_env!(&mut env, env => record(env, seed, steps), _ => not_discrete(id)),
@@ -124,7 +124,9 @@ pub fn not_discrete(id: &str) -> ! {
 }
 
 pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> AnyEnv {
-    registry::make(id, num_envs, options).unwrap_or_else(|error| panic!("{id}: {error}"))
+    registry::parse(id)
+        .and_then(|parsed| registry::make(&parsed, num_envs, options))
+        .unwrap_or_else(|error| panic!("{id}: {error}"))
 }
 
 /// A sweep file's base and run config keys for trials (or runs) of a few hundred env steps:

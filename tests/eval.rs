@@ -34,7 +34,7 @@ fn json(output: &Output) -> serde_json::Value {
 /// One seed of DigitFlip(4, 2) on 8 envs: `steps` env steps, evaluated every `interval`.
 fn small(steps: u64, interval: u64) -> RunConfig {
     let mut config = RunConfig {
-        env: "digitflip:4,2".into(),
+        env: "digitflip:4,2".parse().unwrap(),
         seeds: 1,
         steps,
         num_envs: 8,

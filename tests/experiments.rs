@@ -380,7 +380,7 @@ fn presets_hold_the_papers_variants() {
             .unwrap()
             .variants
             .into_iter()
-            .map(|v| (v.config.env.clone(), v.config.algo))
+            .map(|v| (v.config.env.to_string(), v.config.algo))
             .collect()
     };
     let on = |env: &str, list: &[Algo]| -> Vec<(String, Algo)> {

@@ -607,7 +607,8 @@ fn interrupted() -> &'static Interrupted {
             "{stopped:?}"
         );
         let path = igoal::run::checkpoint_file(&folder, 0);
-        let (header, payload) = checkpoint::read(&path, &config.env, &config.hash()).unwrap();
+        let (header, payload) =
+            checkpoint::read(&path, config.env.as_str(), &config.hash()).unwrap();
         Interrupted {
             folder,
             config,

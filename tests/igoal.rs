@@ -27,7 +27,7 @@ fn temp_dir(name: &str) -> PathBuf {
 
 fn quick(algo: Algo, steps: u64) -> RunConfig {
     let mut config = RunConfig {
-        env: "digitflip:4,2".into(),
+        env: "digitflip:4,2".parse().unwrap(),
         algo,
         seeds: 2,
         steps,
@@ -138,7 +138,8 @@ fn actions_of(
     grow_at: &[usize],
     episode_of: impl Fn(usize, usize) -> u32,
 ) -> Vec<Vec<u32>> {
-    let env = registry::make_bit_flip("bitflip:8", 16, &EnvOptions::default()).unwrap();
+    let env =
+        registry::make_bit_flip(&"bitflip:8".parse().unwrap(), 16, &EnvOptions::default()).unwrap();
     let codec = env.codec();
     let (states, goals) = (vec![0u8; 16 * 8], vec![1u8; 16 * 8]);
     let active = vec![true; 16];
@@ -215,8 +216,10 @@ fn igoal_latest_snapshots_every_h_steps() {
         adversary: Adversary::Policy,
         ..EnvOptions::default()
     };
-    let make = || registry::make_digit_flip("digitflip:4,2", 8, &options);
-    let eval_env = registry::make_digit_flip("digitflip:4,2", 8, &EnvOptions::default()).unwrap();
+    let make = || registry::make_digit_flip(&"digitflip:4,2".parse().unwrap(), 8, &options);
+    let eval_env =
+        registry::make_digit_flip(&"digitflip:4,2".parse().unwrap(), 8, &EnvOptions::default())
+            .unwrap();
     let mut config = TrainerConfig {
         algo: Algo::Eher,
         dqn: DqnConfig {
@@ -366,7 +369,7 @@ fn snapshot_round_trip_is_bit_exact_and_bad_files_are_named() {
         got.iter().map(|q| q.to_bits()).collect::<Vec<_>>()
     );
     // Used with another env: named both.
-    let spec = registry::spec("digitflip:5,3", &EnvOptions::default()).unwrap();
+    let spec = registry::spec(&"digitflip:5,3".parse().unwrap(), &EnvOptions::default()).unwrap();
     let error = FrozenPolicy::load(&path, &spec).unwrap_err().to_string();
     assert!(
         error.contains("digitflip:4,2") && error.contains("digitflip:5,3"),

@@ -66,7 +66,9 @@ fn png_size(path: &Path) -> (u32, u32) {
 
 /// The state row env 0 of a fresh one-env batch starts in after `reset(seed)`.
 fn reset_row(seed: u64) -> Vec<f32> {
-    let mut env = registry::make_clevr_play("clevr-play", 1, &EnvOptions::default()).unwrap();
+    let mut env =
+        registry::make_clevr_play(&"clevr-play".parse().unwrap(), 1, &EnvOptions::default())
+            .unwrap();
     env.reset(seed);
     let mut row = vec![0f32; STATE_LEN];
     env.write_states(&mut row);

@@ -9,7 +9,7 @@ use igoal::run::{self, RunConfig};
 
 fn quick(env: &str, seeds: usize, steps: u64) -> RunConfig {
     let mut config = RunConfig {
-        env: env.into(),
+        env: env.parse().unwrap(),
         seeds,
         steps,
         num_envs: 4,

@@ -196,7 +196,7 @@ fn a_resumed_run_keeps_only_what_its_checkpoints_cover() {
 /// not a trainer's, so loading it fails after the metrics were cut back).
 fn write_checkpoint_at(config: &RunConfig, path: &Path, seed: u64, env_steps: u64) {
     let header = igoal::checkpoint::Header {
-        env_id: config.env.clone(),
+        env_id: config.env.to_string(),
         config_hash: config.hash(),
         seed,
         env_steps,

@@ -41,7 +41,8 @@ fn config(
             "bitflip:3",
             "bitflip:70",
         ][env]
-            .into(),
+            .parse()
+            .unwrap(),
         algo: AlgoName::all()[algo].relabelling().unwrap_or_default(),
         seeds,
         steps,

@@ -34,8 +34,9 @@ pub fn bench_env(
     if let Some(kind) = adversary {
         options.adversary = kind.parse().map_err(to_py)?;
     }
+    let id = igoal::env::registry::parse(env_id).map_err(to_py)?;
     let report = py
-        .detach(|| igoal::bench::bench_env(env_id, &options, num_envs, steps, threads))
+        .detach(|| igoal::bench::bench_env(&id, &options, num_envs, steps, threads))
         .map_err(to_py)?;
     Ok(serde_json::to_string(&report).expect("reports serialise"))
 }

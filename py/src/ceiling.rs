@@ -48,7 +48,7 @@ pub fn ceiling(
         episodes,
         seed,
         ..Request::new(
-            env,
+            &igoal::env::registry::parse(env).map_err(to_py)?,
             igoal::ceiling::parse_adversary(adversary).map_err(to_py)?,
         )
     };

@@ -225,7 +225,9 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
         .detach(|| load_snapshot(&path))
         .map_err(crate::error::to_py)?;
     let env =
-        registry::make(&meta.env_id, 1, &EnvOptions::default()).map_err(crate::error::to_py)?;
+        registry::parse(&meta.env_id)
+            .and_then(|id| registry::make(&id, 1, &EnvOptions::default()))
+            .map_err(crate::error::to_py)?;
     if matches!(env, AnyEnv::ClevrPlay(_)) {
         return Err(crate::clevr_play_not_offered());
     }

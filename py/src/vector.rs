@@ -17,7 +17,7 @@ use std::sync::Mutex;
 use crate::clevr_play_not_offered;
 use igoal::algo::policy::install_adversary;
 use igoal::config_enum::ConfigName;
-use igoal::env::registry::{self, AnyEnv, EnvId, EnvOptions};
+use igoal::env::registry::{self, AnyEnv, EnvKind, EnvOptions};
 use igoal::env::{Adversary, AntiGoal, BatchEnv, EncodedLen, Encoding, EnvSpec, RowCodec};
 use numpy::ndarray::{ArrayView1, ArrayView2, ShapeBuilder};
 use numpy::prelude::*;
@@ -172,17 +172,11 @@ fn parse_option<T: std::str::FromStr<Err = igoal::Error>>(text: &str) -> PyResul
     text.parse().map_err(to_py)
 }
 
-/// Largest value of each element of the compact state and goal rows.
-fn row_highs(id: &str, spec: &EnvSpec) -> PyResult<(Vec<u8>, Vec<u8>)> {
-    match registry::parse(id).map_err(to_py)? {
-        EnvId::DigitFlip { n, r } => {
-            let mut state = vec![r as u8; n];
-            state.resize(spec.state_len, (n - 1) as u8);
-            Ok((state, vec![r as u8; n]))
-        }
-        EnvId::BitFlip { n } => Ok((vec![1; n], vec![1; n])),
-        EnvId::ClevrPlay | EnvId::ClevrLanguage => Err(clevr_play_not_offered()),
-    }
+/// Largest value of each element of the compact state and goal rows, from the spec's
+/// per-element bounds (the discrete envs' rows are `u8`, their bounds whole numbers).
+fn row_highs(spec: &EnvSpec) -> (Vec<u8>, Vec<u8>) {
+    let highs = |bounds: &[(f32, f32)]| bounds.iter().map(|&(_, high)| high as u8).collect();
+    (highs(&spec.state_bounds), highs(&spec.goal_bounds))
 }
 
 impl VecEnvCore {
@@ -279,23 +273,21 @@ impl VecEnvCore {
             backend: None,
             low_level: None,
         };
-        if matches!(
-            registry::parse(env_id).map_err(to_py)?,
-            EnvId::ClevrPlay | EnvId::ClevrLanguage
-        ) {
+        let id = registry::parse(env_id).map_err(to_py)?;
+        if matches!(id.kind(), EnvKind::ClevrPlay | EnvKind::ClevrLanguage) {
             return Err(clevr_play_not_offered());
         }
         let encoding = encoding.map(parse_option::<Encoding>).transpose()?;
         let env = py
             .detach(|| {
-                let mut env = registry::make(env_id, num_envs, &options)?;
+                let mut env = registry::make(&id, num_envs, &options)?;
                 // Pool draws are keyed by (seed 0, env, episode): the same on every run.
                 igoal::with_env!(&mut env, env => install_adversary(env, &options.adversary, 0))?;
                 Ok::<_, igoal::Error>(env)
             })
             .map_err(to_py)?;
         let spec = env.spec().clone();
-        let (state_high, goal_high) = row_highs(env_id, &spec)?;
+        let (state_high, goal_high) = row_highs(&spec);
         let input_len = encoding.map_or(0, |encoding| spec.encoded_len(encoding).input());
         let (state_len, goal_len) = (spec.state_len, spec.goal_len);
         let mut core = Core {

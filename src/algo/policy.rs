@@ -68,7 +68,7 @@ impl FrozenPolicy {
             origin: path.display().to_string(),
         };
         let same_env = match (registry::parse(&meta.env_id), registry::parse(&spec.id)) {
-            (Ok(saved), Ok(used)) => saved == used,
+            (Ok(saved), Ok(used)) => saved.kind() == used.kind(),
             _ => meta.env_id == spec.id,
         };
         if !same_env {
@@ -460,7 +460,7 @@ pub fn install_adversary<B: BatchEnv>(env: &mut B, adversary: &Adversary, seed: 
 /// `low_level`, the batch drives the low level with its scripted controller.
 #[cfg(feature = "python")]
 pub fn make_clevr_language(
-    id: &str,
+    id: &registry::EnvId,
     num_envs: usize,
     options: &registry::EnvOptions,
 ) -> Result<crate::env::ClevrLanguage> {

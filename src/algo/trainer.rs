@@ -25,8 +25,8 @@
 //! use igoal::env::registry;
 //!
 //! let options = Default::default();
-//! let env = registry::make_digit_flip("digitflip:4,2", 8, &options)?;
-//! let eval_env = registry::make_digit_flip("digitflip:4,2", 20, &options)?;
+//! let env = registry::make_digit_flip(&"digitflip:4,2".parse()?, 8, &options)?;
+//! let eval_env = registry::make_digit_flip(&"digitflip:4,2".parse()?, 20, &options)?;
 //! let config = TrainerConfig {
 //!     algo: Algo::Eher,
 //!     dqn: DqnConfig { buffer_size: 10_000, learning_starts: 200, ..DqnConfig::default() },

@@ -50,7 +50,7 @@ pub(super) fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
         max_steps: Some(max_steps),
         ..EnvOptions::default()
     };
-    let spec = registry::spec(clevr_play::ID, &options(DEFAULT_MAX_STEPS))?;
+    let spec = registry::spec(&request.env, &options(DEFAULT_MAX_STEPS))?;
     let loaded = LoadedAdversary::load(&request.adversary, &spec)?;
     limits
         .iter()
@@ -110,7 +110,7 @@ pub fn scripted_monte_carlo(
         let reuse = matches!(&env, Some(env) if BatchEnv::num_envs(env) == num_envs);
         if !reuse {
             env = Some(registry::make_clevr_play(
-                clevr_play::ID,
+                &registry::EnvKind::ClevrPlay.into(),
                 num_envs,
                 options,
             )?);

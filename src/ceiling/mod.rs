@@ -79,7 +79,7 @@ use crate::config_enum::{ConfigName, config_enum};
 use crate::env::BatchEnv;
 use crate::env::adversary::{Adversary, AdversaryKind, AntiGoal};
 use crate::env::digit_flip::{DigitFlip, DigitFlipConfig};
-use crate::env::registry::{self, EnvId};
+use crate::env::registry::{EnvId, EnvKind};
 use crate::error::{Error, Result};
 
 /// Largest DP layer (states) solved exactly; larger boards fall back to Monte Carlo.
@@ -137,7 +137,7 @@ pub enum Limits {
 #[derive(Clone, Debug)]
 pub struct Request {
     /// A DigitFlip id (`digitflip:N,R`, `easy`, `medium`, `hard`) or `clevr-play`.
-    pub env: String,
+    pub env: EnvId,
     /// `none`, `random`, `competent`, `snapshot:FILE` or `pool:DIR` (not `policy`).
     pub adversary: Adversary,
     /// The competent adversary's target, and the goal a snapshot or pool adversary reads.
@@ -151,9 +151,9 @@ pub struct Request {
 }
 
 impl Request {
-    pub fn new(env: &str, adversary: Adversary) -> Self {
+    pub fn new(env: &EnvId, adversary: Adversary) -> Self {
         Request {
-            env: env.to_string(),
+            env: env.clone(),
             adversary,
             anti_goal: AntiGoal::Farthest,
             limits: Limits::Default,
@@ -304,7 +304,7 @@ fn check(request: &Request, n: usize, r: u32) -> Result<Checked> {
     config.anti_goal = request.anti_goal;
     config
         .validate()
-        .map_err(|error| Error::env_id(&request.env, error.to_string()))?;
+        .map_err(|error| Error::env_id(request.env.as_str(), error.to_string()))?;
     let limits = step_limits(&request.limits, DigitFlipConfig::default_max_steps(n, r))?;
     check_episodes(request)?;
     let adversary = match kind {
@@ -344,22 +344,28 @@ fn count(states: u64) -> String {
 
 /// The ceilings a request asks for, one per step limit, in the order given.
 pub fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
-    let (n, r) = match registry::parse(&request.env)? {
-        EnvId::DigitFlip { n, r } => (n, r),
+    let (n, r) = match request.env.kind() {
+        EnvKind::DigitFlip { n, r } => (n, r),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => return clevr::ceilings(request),
+        EnvKind::ClevrPlay => return clevr::ceilings(request),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => {
+        EnvKind::ClevrLanguage => {
             return Err(Error::env_id(
-                &request.env,
+                request.env.as_str(),
                 "`igoal ceiling` evaluates clevr-play (the low level, by Monte Carlo of its \
                  scripted controller) but not clevr-play:language, which has no scripted \
                  high-level policy; use clevr-play",
             ));
         }
-        _ => {
+        #[cfg(not(feature = "python"))]
+        EnvKind::ClevrPlay | EnvKind::ClevrLanguage => {
+            return Err(crate::env::registry::clevr_play_needs_python(
+                request.env.as_str(),
+            ));
+        }
+        EnvKind::BitFlip { .. } => {
             return Err(Error::env_id(
-                &request.env,
+                request.env.as_str(),
                 "`igoal ceiling` evaluates DigitFlip (digitflip:N,R or easy, medium, hard) \
                  and clevr-play only; other envs have no ceiling here",
             ));

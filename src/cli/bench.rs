@@ -4,6 +4,7 @@ use clap::{Args, Subcommand};
 use igoal::algo::AlgoName;
 #[cfg(feature = "python")]
 use igoal::env::parallel::available_threads;
+use igoal::env::registry;
 
 use super::{EnvOptionArgs, print_json};
 
@@ -100,8 +101,9 @@ pub(crate) fn run(what: BenchCommand) -> igoal::Result<()> {
                 "both" => vec![SparseInput::Off, SparseInput::On],
                 one => vec![one.parse::<SparseInput>()?],
             };
+            let env = env.as_deref().map(registry::parse).transpose()?;
             let reports =
-                igoal::bench::bench_train(steps, env.as_deref(), algo, rounds, &first_layers)?;
+                igoal::bench::bench_train(steps, env.as_ref(), algo, rounds, &first_layers)?;
             if json {
                 print_json(&reports);
             } else {
@@ -178,7 +180,7 @@ pub(crate) fn run(what: BenchCommand) -> igoal::Result<()> {
         }
         BenchCommand::Env(args) => {
             let report = igoal::bench::bench_env(
-                &args.id,
+                &registry::parse(&args.id)?,
                 &args.env.options(),
                 args.envs,
                 args.steps,

@@ -1,6 +1,7 @@
 //! `igoal ceiling`: DigitFlip's exact success ceiling (and CLEVR-Play's Monte Carlo one) as a table.
 
 use clap::Args;
+use igoal::env::registry;
 use igoal::env::{Adversary, AntiGoal};
 
 use super::print_json;
@@ -51,7 +52,7 @@ pub(crate) fn ceiling(args: &CeilingArgs) -> igoal::Result<()> {
         method: args.method,
         episodes: args.episodes,
         seed: args.seed,
-        ..Request::new(&args.env, args.adversary.clone())
+        ..Request::new(&registry::parse(&args.env)?, args.adversary.clone())
     };
     let ceilings = igoal::ceiling::ceilings(&request)?;
     if args.json {

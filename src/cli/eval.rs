@@ -1,7 +1,7 @@
 //! `igoal eval`: a snapshot evaluated greedily on an env against an adversary.
 
 use clap::Args;
-use igoal::env::registry::EnvOptions;
+use igoal::env::registry::{self, EnvOptions};
 use igoal::env::{Adversary, AntiGoal};
 use igoal::run;
 
@@ -42,8 +42,8 @@ pub(crate) struct EvalArgs {
 /// `igoal eval`: [`run::evaluate_snapshot`] and its report.
 pub(crate) fn eval(args: &EvalArgs) -> igoal::Result<()> {
     let env = match &args.env {
-        Some(env) => env.clone(),
-        None => igoal::algo::policy::load_policy(&args.snapshot)?.1.env_id,
+        Some(env) => registry::parse(env)?,
+        None => registry::parse(&igoal::algo::policy::load_policy(&args.snapshot)?.1.env_id)?,
     };
     let request = run::SnapshotEvalRequest {
         options: EnvOptions {

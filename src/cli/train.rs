@@ -3,6 +3,7 @@
 use clap::Args;
 use igoal::algo::{Algo, AlgoName};
 use igoal::env::parallel::{available_threads, rayon_pool};
+use igoal::env::registry;
 use igoal::env::{Adversary, AntiGoal};
 use igoal::run::{self, Experiment, RunConfig};
 
@@ -116,13 +117,15 @@ impl TrainArgs {
     fn resolve(&self) -> igoal::Result<Experiment> {
         // A resumed folder's own config: an experiment's, else its run's.
         let resumed = self.resume.as_deref().map(run::folder::config_file);
+        // The id is parsed once, here; a bad one is the registry's error naming it.
+        let env = self.env.as_deref().map(registry::parse).transpose()?;
         let mut experiment = match (resumed.as_ref().or(self.config.as_ref()), &self.preset) {
             (Some(path), _) => Experiment::load(path)?,
             (None, Some(name)) => Experiment::preset(name)?,
             // Without a file, the env's own defaults (CLEVR-Play: the paper's settings there).
             (None, None) => Experiment::single(
                 "train",
-                RunConfig::for_env(self.env.as_deref().unwrap_or(&RunConfig::default().env)),
+                RunConfig::for_env(env.as_ref().unwrap_or(&RunConfig::default().env)),
             ),
         };
         // --set first (each key checked on the base config, so an error names it once),
@@ -142,7 +145,7 @@ impl TrainArgs {
                     }
                 };
             }
-            set!(config.env, self.env);
+            set!(config.env, env);
             set!(config.seeds, self.seeds);
             set!(config.first_seed, self.first_seed);
             set!(config.steps, self.steps);

@@ -204,6 +204,8 @@ impl BitFlip {
             one_hot: codec.encoded_len(Encoding::OneHot),
             raw: codec.encoded_len(Encoding::Raw),
             adversary: AdversaryKind::None,
+            state_bounds: vec![(0.0, 1.0); config.n],
+            goal_bounds: vec![(0.0, 1.0); config.n],
         };
         let mut env = BitFlip {
             spec,

@@ -187,6 +187,9 @@ impl ClevrLanguageConfig {
             one_hot: lens,
             raw: lens,
             adversary: AdversaryKind::None,
+            // Physics state and the goal's f32 words: no bound to declare.
+            state_bounds: vec![(f32::NEG_INFINITY, f32::INFINITY); STATE_LEN],
+            goal_bounds: vec![(f32::NEG_INFINITY, f32::INFINITY); GOAL_LEN],
         }
     }
 }

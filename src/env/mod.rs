@@ -22,7 +22,7 @@
 //!
 //! ```
 //! use igoal::env::{registry, BatchEnv};
-//! let mut env = registry::make_digit_flip("digitflip:4,2", 8, &Default::default()).unwrap();
+//! let mut env = registry::make_digit_flip(&"digitflip:4,2".parse().unwrap(), 8, &Default::default()).unwrap();
 //! env.reset(7);
 //! let actions = vec![0u32; 8];
 //! env.step(&actions).unwrap();
@@ -109,6 +109,14 @@ pub struct EnvSpec {
     pub raw: EncodedLen,
     /// Which adversary acts after the agent.
     pub adversary: AdversaryKind,
+    /// Per-element inclusive bounds `(low, high)` of a compact state row (`state_len`
+    /// pairs), infinite where a value is unbounded: what an observation space declares (the
+    /// Python door's gymnasium spaces read them). Not in `igoal envs --json`.
+    #[serde(skip)]
+    pub state_bounds: Vec<(f32, f32)>,
+    /// The same for a goal row (`goal_len` pairs).
+    #[serde(skip)]
+    pub goal_bounds: Vec<(f32, f32)>,
 }
 
 impl EnvSpec {

@@ -12,8 +12,10 @@
 //! Options that are not part of the id (adversary, anti-goal, step limit, physics backend,
 //! the high level's low-level policy) come in [`EnvOptions`].
 //!
-//! Built without the `python` feature, igoal has no CLEVR-Play: its ids parse to
-//! [`clevr_play_needs_python`]'s error, and nothing here names its types.
+//! An id is parsed once into an [`EnvId`] (its [`EnvKind`] and its text) where a config,
+//! request or flag is read; the builders take that. Built without the `python` feature,
+//! igoal has no CLEVR-Play: its ids still parse (configs that name it read as before), building or
+//! specifying one is [`clevr_play_needs_python`]'s error, and nothing here names its types.
 
 use super::adversary::{Adversary, AdversaryKind, AntiGoal};
 use super::bit_flip::{BitFlip, BitFlipConfig};
@@ -49,9 +51,9 @@ pub struct EnvOptions {
     pub low_level: Option<std::path::PathBuf>,
 }
 
-/// A parsed env id.
-#[derive(Clone, Debug, PartialEq, Eq)]
-pub enum EnvId {
+/// What an env id names: the family and its parameters.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum EnvKind {
     DigitFlip {
         n: usize,
         r: u32,
@@ -59,10 +61,101 @@ pub enum EnvId {
     BitFlip {
         n: usize,
     },
-    #[cfg(feature = "python")]
+    /// CLEVR-Play's low level. An id in every build: a build without the `python` feature
+    /// reads configs that name it and refuses to build it ([`clevr_play_needs_python`]).
     ClevrPlay,
-    #[cfg(feature = "python")]
+    /// CLEVR-Play's high level (the same in a build without `python`).
     ClevrLanguage,
+}
+
+/// A parsed env id: what it names ([`EnvKind`]) and the text it was written as, parsed once
+/// where a config, a request or a flag is read ([`parse`], `FromStr`, serde), and taken by
+/// [`spec`], [`make`] and the `make_*` builders instead of a string.
+///
+/// It reads and writes as its text, unchanged (`digitflip:easy` stays `digitflip:easy`), so
+/// configs, their hashes and every file that names the env are the same bytes as when the
+/// id was a string. A malformed id is [`parse`]'s error naming the problem and the valid
+/// ids.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct EnvId {
+    text: String,
+    kind: EnvKind,
+}
+
+impl EnvId {
+    /// What the id names.
+    pub fn kind(&self) -> EnvKind {
+        self.kind
+    }
+
+    /// The id as it was written.
+    pub fn as_str(&self) -> &str {
+        &self.text
+    }
+}
+
+/// An id written in its canonical form (`digitflip:N,R`, `bitflip:N`, `clevr-play`,
+/// `clevr-play:language`).
+impl From<EnvKind> for EnvId {
+    fn from(kind: EnvKind) -> Self {
+        let text = match kind {
+            EnvKind::DigitFlip { n, r } => format!("digitflip:{n},{r}"),
+            EnvKind::BitFlip { n } => format!("bitflip:{n}"),
+            EnvKind::ClevrPlay => CLEVR_PLAY_ID.to_string(),
+            EnvKind::ClevrLanguage => CLEVR_LANGUAGE_ID.to_string(),
+        };
+        EnvId { text, kind }
+    }
+}
+
+impl std::str::FromStr for EnvId {
+    type Err = Error;
+
+    fn from_str(id: &str) -> Result<Self> {
+        parse(id)
+    }
+}
+
+impl std::fmt::Display for EnvId {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str(&self.text)
+    }
+}
+
+impl AsRef<str> for EnvId {
+    fn as_ref(&self) -> &str {
+        &self.text
+    }
+}
+
+impl PartialEq<str> for EnvId {
+    fn eq(&self, other: &str) -> bool {
+        self.text == other
+    }
+}
+
+impl PartialEq<&str> for EnvId {
+    fn eq(&self, other: &&str) -> bool {
+        self.text == *other
+    }
+}
+
+impl serde::Serialize for EnvId {
+    fn serialize<S: serde::Serializer>(
+        &self,
+        serializer: S,
+    ) -> std::result::Result<S::Ok, S::Error> {
+        serializer.serialize_str(&self.text)
+    }
+}
+
+impl<'de> serde::Deserialize<'de> for EnvId {
+    fn deserialize<D: serde::Deserializer<'de>>(
+        deserializer: D,
+    ) -> std::result::Result<Self, D::Error> {
+        let text = String::deserialize(deserializer)?;
+        parse(&text).map_err(serde::de::Error::custom)
+    }
 }
 
 /// CLEVR-Play's id, `clevr-play` (also the family of `clevr-play:...`).
@@ -89,19 +182,25 @@ fn parse_number<T: std::str::FromStr>(id: &str, text: &str, what: &str) -> Resul
         .map_err(|_| Error::env_id(id, format!("{what} `{text}` is not a non-negative integer")))
 }
 
-/// Parses an id without building anything.
+/// Parses an id without building anything: the one place an id's text is read.
 pub fn parse(id: &str) -> Result<EnvId> {
+    Ok(EnvId {
+        text: id.to_string(),
+        kind: parse_kind(id)?,
+    })
+}
+
+/// What `id` names, or the error naming what is wrong with it.
+fn parse_kind(id: &str) -> Result<EnvKind> {
+    if id.trim().eq_ignore_ascii_case(CLEVR_PLAY_ID) {
+        return Ok(EnvKind::ClevrPlay);
+    }
+    if id.trim().eq_ignore_ascii_case(CLEVR_LANGUAGE_ID) {
+        return Ok(EnvKind::ClevrLanguage);
+    }
     let family = id.split(':').next().unwrap_or_default().trim();
     if !cfg!(feature = "python") && family.eq_ignore_ascii_case(CLEVR_PLAY_ID) {
         return Err(clevr_play_needs_python(id));
-    }
-    #[cfg(feature = "python")]
-    if id.trim().eq_ignore_ascii_case(clevr_play::ID) {
-        return Ok(EnvId::ClevrPlay);
-    }
-    #[cfg(feature = "python")]
-    if id.trim().eq_ignore_ascii_case(CLEVR_LANGUAGE_ID) {
-        return Ok(EnvId::ClevrLanguage);
     }
     let Some((family, params)) = id.split_once(':') else {
         return Err(Error::env_id(
@@ -115,7 +214,7 @@ pub fn parse(id: &str) -> Result<EnvId> {
                 .iter()
                 .find(|(name, _, _)| *name == params.trim())
             {
-                return Ok(EnvId::DigitFlip { n, r });
+                return Ok(EnvKind::DigitFlip { n, r });
             }
             let Some((n, r)) = params.split_once(',') else {
                 return Err(Error::env_id(
@@ -123,12 +222,12 @@ pub fn parse(id: &str) -> Result<EnvId> {
                     "DigitFlip takes `digitflip:N,R` (or easy, medium, hard)",
                 ));
             };
-            Ok(EnvId::DigitFlip {
+            Ok(EnvKind::DigitFlip {
                 n: parse_number(id, n, "n")?,
                 r: parse_number(id, r, "r")?,
             })
         }
-        "bitflip" => Ok(EnvId::BitFlip {
+        "bitflip" => Ok(EnvKind::BitFlip {
             n: parse_number(id, params, "n")?,
         }),
         "clevr-play" => Err(Error::env_id(
@@ -234,11 +333,11 @@ impl AnyEnv {
 
 /// Refuses a physics backend for an env that has no physics, and a low-level policy for an
 /// env that is not a high level.
-fn no_backend(id: &str, options: &EnvOptions) -> Result<()> {
-    no_low_level(id, options)?;
+fn no_backend(id: &EnvId, options: &EnvOptions) -> Result<()> {
+    no_low_level(id.as_str(), options)?;
     match &options.backend {
         Some(backend) => Err(Error::env_id(
-            id,
+            id.as_str(),
             format!("only clevr-play has a physics backend (asked for `{backend}`)"),
         )),
         None => Ok(()),
@@ -280,10 +379,10 @@ pub fn clevr_play_config(options: &EnvOptions) -> Result<ClevrPlayConfig> {
 
 /// Builds a CLEVR-Play batch (typed): starts the physics kernel in the embedded Python.
 #[cfg(feature = "python")]
-pub fn make_clevr_play(id: &str, num_envs: usize, options: &EnvOptions) -> Result<ClevrPlay> {
-    match parse(id)? {
-        EnvId::ClevrPlay => ClevrPlay::new(clevr_play_config(options)?, num_envs),
-        _ => Err(Error::env_id(id, "not a CLEVR-Play id")),
+pub fn make_clevr_play(id: &EnvId, num_envs: usize, options: &EnvOptions) -> Result<ClevrPlay> {
+    match id.kind() {
+        EnvKind::ClevrPlay => ClevrPlay::new(clevr_play_config(options)?, num_envs),
+        _ => Err(Error::env_id(id.as_str(), "not a CLEVR-Play id")),
     }
 }
 
@@ -326,20 +425,20 @@ pub fn clevr_language_config(options: &EnvOptions) -> Result<ClevrLanguageConfig
 /// policy must be installed before stepping (`algo::policy::make_clevr_language` does both).
 #[cfg(feature = "python")]
 pub fn make_clevr_language(
-    id: &str,
+    id: &EnvId,
     num_envs: usize,
     options: &EnvOptions,
 ) -> Result<ClevrLanguage> {
-    match parse(id)? {
-        EnvId::ClevrLanguage => ClevrLanguage::new(clevr_language_config(options)?, num_envs),
-        _ => Err(Error::env_id(id, "not the clevr-play:language id")),
+    match id.kind() {
+        EnvKind::ClevrLanguage => ClevrLanguage::new(clevr_language_config(options)?, num_envs),
+        _ => Err(Error::env_id(id.as_str(), "not the clevr-play:language id")),
     }
 }
 
 /// The DigitFlip config for an id and options.
-pub fn digit_flip_config(id: &str, options: &EnvOptions) -> Result<DigitFlipConfig> {
-    match parse(id)? {
-        EnvId::DigitFlip { n, r } => {
+pub fn digit_flip_config(id: &EnvId, options: &EnvOptions) -> Result<DigitFlipConfig> {
+    match id.kind() {
+        EnvKind::DigitFlip { n, r } => {
             no_backend(id, options)?;
             let config = DigitFlipConfig {
                 n,
@@ -350,26 +449,26 @@ pub fn digit_flip_config(id: &str, options: &EnvOptions) -> Result<DigitFlipConf
             };
             config
                 .validate()
-                .map_err(|error| Error::env_id(id, error.to_string()))?;
+                .map_err(|error| Error::env_id(id.as_str(), error.to_string()))?;
             Ok(config)
         }
-        _ => Err(Error::env_id(id, "not a DigitFlip id")),
+        _ => Err(Error::env_id(id.as_str(), "not a DigitFlip id")),
     }
 }
 
 /// Builds a DigitFlip batch (typed, for learners and tests).
-pub fn make_digit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<DigitFlip> {
+pub fn make_digit_flip(id: &EnvId, num_envs: usize, options: &EnvOptions) -> Result<DigitFlip> {
     DigitFlip::new(digit_flip_config(id, options)?, num_envs)
 }
 
 /// Builds a BitFlip batch (typed).
-pub fn make_bit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<BitFlip> {
-    match parse(id)? {
-        EnvId::BitFlip { n } => {
+pub fn make_bit_flip(id: &EnvId, num_envs: usize, options: &EnvOptions) -> Result<BitFlip> {
+    match id.kind() {
+        EnvKind::BitFlip { n } => {
             no_backend(id, options)?;
             if options.adversary.kind() != AdversaryKind::None {
                 return Err(Error::env_id(
-                    id,
+                    id.as_str(),
                     format!(
                         "BitFlip has no adversary slot (asked for `{}`); use adversary none",
                         options.adversary
@@ -382,35 +481,37 @@ pub fn make_bit_flip(id: &str, num_envs: usize, options: &EnvOptions) -> Result<
             };
             config
                 .validate()
-                .map_err(|error| Error::env_id(id, error.to_string()))?;
+                .map_err(|error| Error::env_id(id.as_str(), error.to_string()))?;
             BitFlip::new(config, num_envs)
         }
-        _ => Err(Error::env_id(id, "not a BitFlip id")),
+        _ => Err(Error::env_id(id.as_str(), "not a BitFlip id")),
     }
 }
 
 /// Builds a batch of any registered env.
-pub fn make(id: &str, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
-    match parse(id)? {
-        EnvId::DigitFlip { .. } => make_digit_flip(id, num_envs, options).map(AnyEnv::DigitFlip),
-        EnvId::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
+pub fn make(id: &EnvId, num_envs: usize, options: &EnvOptions) -> Result<AnyEnv> {
+    match id.kind() {
+        EnvKind::DigitFlip { .. } => make_digit_flip(id, num_envs, options).map(AnyEnv::DigitFlip),
+        EnvKind::BitFlip { .. } => make_bit_flip(id, num_envs, options).map(AnyEnv::BitFlip),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => make_clevr_play(id, num_envs, options).map(AnyEnv::ClevrPlay),
+        EnvKind::ClevrPlay => make_clevr_play(id, num_envs, options).map(AnyEnv::ClevrPlay),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => {
+        EnvKind::ClevrLanguage => {
             make_clevr_language(id, num_envs, options).map(AnyEnv::ClevrLanguage)
         }
+        #[cfg(not(feature = "python"))]
+        EnvKind::ClevrPlay | EnvKind::ClevrLanguage => Err(clevr_play_needs_python(id.as_str())),
     }
 }
 
 /// The spec a batch of `id` with `options` would have, with every option checked; starts no
 /// physics (CLEVR-Play's spec comes from its config).
-pub fn spec(id: &str, options: &EnvOptions) -> Result<EnvSpec> {
-    match parse(id)? {
+pub fn spec(id: &EnvId, options: &EnvOptions) -> Result<EnvSpec> {
+    match id.kind() {
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => Ok(clevr_play_config(options)?.spec()),
+        EnvKind::ClevrPlay => Ok(clevr_play_config(options)?.spec()),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => Ok(clevr_language_config(options)?.spec()),
+        EnvKind::ClevrLanguage => Ok(clevr_language_config(options)?.spec()),
         _ => make(id, 1, options).map(|env| env.spec().clone()),
     }
 }
@@ -446,7 +547,9 @@ pub fn entries() -> Vec<Entry> {
     let mut entries: Vec<Entry> = ids
         .into_iter()
         .map(|(id, summary)| {
-            let env = make(&id, 1, &EnvOptions::default()).expect("registry entries are valid");
+            let env = parse(&id)
+                .and_then(|id| make(&id, 1, &EnvOptions::default()))
+                .expect("registry entries are valid");
             Entry {
                 spec: env.spec().clone(),
                 id,
@@ -477,17 +580,70 @@ mod tests {
     #[test]
     fn parses_ids() {
         assert_eq!(
-            parse("digitflip:9,4").unwrap(),
-            EnvId::DigitFlip { n: 9, r: 4 }
+            parse("digitflip:9,4").unwrap().kind(),
+            EnvKind::DigitFlip { n: 9, r: 4 }
         );
         assert_eq!(
-            parse("digitflip:hard").unwrap(),
-            EnvId::DigitFlip { n: 9, r: 4 }
+            parse("digitflip:hard").unwrap().kind(),
+            EnvKind::DigitFlip { n: 9, r: 4 }
         );
-        assert_eq!(parse("bitflip:50").unwrap(), EnvId::BitFlip { n: 50 });
+        assert_eq!(
+            parse("bitflip:50").unwrap().kind(),
+            EnvKind::BitFlip { n: 50 }
+        );
         #[cfg(feature = "python")]
-        assert_eq!(parse("clevr-play").unwrap(), EnvId::ClevrPlay);
+        assert_eq!(parse("clevr-play").unwrap().kind(), EnvKind::ClevrPlay);
         #[cfg(feature = "python")]
-        assert_eq!(parse("clevr-play:language").unwrap(), EnvId::ClevrLanguage);
+        assert_eq!(
+            parse("clevr-play:language").unwrap().kind(),
+            EnvKind::ClevrLanguage
+        );
+    }
+
+    #[test]
+    fn specs_carry_per_element_bounds() {
+        let highs = |bounds: &[(f32, f32)]| -> Vec<f32> {
+            assert!(bounds.iter().all(|&(low, high)| low <= high));
+            bounds.iter().map(|&(_, high)| high).collect()
+        };
+        let digits = spec(&parse("digitflip:5,3").unwrap(), &EnvOptions::default()).unwrap();
+        assert_eq!(
+            highs(&digits.state_bounds),
+            [3.0, 3.0, 3.0, 3.0, 3.0, 4.0, 4.0]
+        );
+        assert_eq!(highs(&digits.goal_bounds), [3.0; 5]);
+        let bits = spec(&parse("bitflip:8").unwrap(), &EnvOptions::default()).unwrap();
+        assert_eq!(highs(&bits.state_bounds), [1.0; 8]);
+        for entry in entries() {
+            assert_eq!(
+                entry.spec.state_bounds.len(),
+                entry.spec.state_len,
+                "{}",
+                entry.id
+            );
+            assert_eq!(
+                entry.spec.goal_bounds.len(),
+                entry.spec.goal_len,
+                "{}",
+                entry.id
+            );
+        }
+    }
+
+    #[test]
+    fn an_id_keeps_its_text() {
+        let id = parse("digitflip:easy").unwrap();
+        assert_eq!(id.as_str(), "digitflip:easy");
+        assert_eq!(id.kind(), EnvKind::DigitFlip { n: 5, r: 3 });
+        let toml = toml::to_string(&std::collections::BTreeMap::from([("env", &id)])).unwrap();
+        assert_eq!(toml, "env = \"digitflip:easy\"\n");
+        let back: std::collections::BTreeMap<String, EnvId> = toml::from_str(&toml).unwrap();
+        assert_eq!(back["env"], id);
+        assert_eq!(EnvId::from(EnvKind::BitFlip { n: 8 }).as_str(), "bitflip:8");
+        let error =
+            toml::from_str::<std::collections::BTreeMap<String, EnvId>>("env = \"chess:8\"")
+                .unwrap_err()
+                .to_string();
+        assert!(error.contains("unknown env family `chess`"), "{error}");
     }
 }

@@ -44,7 +44,7 @@
 //! };
 //! use igoal::rng::{Stream, StreamKey};
 //!
-//! let mut env = registry::make_digit_flip("digitflip:4,2", 8, &Default::default()).unwrap();
+//! let mut env = registry::make_digit_flip(&"digitflip:4,2".parse().unwrap(), 8, &Default::default()).unwrap();
 //! env.reset(7);
 //! let config = ReplayConfig { capacity: 10_000, ..Default::default() };
 //! let mut buffer = ReplayBuffer::for_env(&env, &config).unwrap();

@@ -14,7 +14,7 @@ use std::path::Path;
 
 use crate::algo::policy;
 use crate::algo::{Algo, AlgoName, DqnConfig, EvalConfig, RndConfig, SelfPlay, TrainerConfig};
-use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::env::{Adversary, IgoalMode};
 use crate::error::{Error, Result};
 
@@ -23,8 +23,9 @@ use crate::error::{Error, Result};
 #[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(try_from = "ConfigFile", into = "ConfigFile")]
 pub struct RunConfig {
-    /// Registry id of the training env, e.g. `digitflip:5,3`.
-    pub env: String,
+    /// Registry id of the training env, e.g. `digitflip:5,3`: parsed when the config is
+    /// read, written back as it was spelled.
+    pub env: EnvId,
     /// Adversary (IGOAL's self-play: `igoal:MODE`), anti-goal and step limit of the
     /// training env.
     pub env_options: EnvOptions,
@@ -53,7 +54,7 @@ pub struct RunConfig {
 impl Default for RunConfig {
     fn default() -> Self {
         RunConfig {
-            env: "digitflip:5,3".into(),
+            env: EnvKind::DigitFlip { n: 5, r: 3 }.into(),
             env_options: EnvOptions::default(),
             algo: Algo::Her,
             seeds: 6,
@@ -142,7 +143,7 @@ impl Default for IgoalTable {
 #[derive(serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
 struct ConfigFile {
-    env: String,
+    env: EnvId,
     env_options: EnvOptions,
     algo: AlgoName,
     seeds: usize,
@@ -282,13 +283,13 @@ impl RunConfig {
     /// after every update with tau = 0.05, and 50 cycles per epoch of the epsilon schedule.
     /// Observations are the raw f32 physics state (CLEVR-Play has no one-hot form), not
     /// normalised: the paper's stable-baselines DQN does not normalise them.
-    pub fn for_env(env: &str) -> RunConfig {
+    pub fn for_env(env: &EnvId) -> RunConfig {
         let config = RunConfig {
-            env: env.to_string(),
+            env: env.clone(),
             ..RunConfig::default()
         };
         #[cfg(feature = "python")]
-        if registry::parse(env).is_ok_and(|id| id == EnvId::ClevrPlay) {
+        if env.kind() == EnvKind::ClevrPlay {
             return RunConfig {
                 dqn: DqnConfig {
                     target_update: crate::algo::TargetUpdate::Polyak,
@@ -516,12 +517,10 @@ impl RunConfig {
             return Ok(());
         };
         #[cfg(feature = "python")]
-        let is_language = |id: &EnvId| *id == EnvId::ClevrLanguage;
+        let is_language = |id: &EnvId| id.kind() == EnvKind::ClevrLanguage;
         #[cfg(not(feature = "python"))]
         let is_language = |_: &EnvId| false;
-        if let Ok(id) = registry::parse(&self.env)
-            && !is_language(&id)
-        {
+        if !is_language(&self.env) {
             return Err(Error::parameter(
                 "env_options.low_level (--low-level)",
                 format!(

@@ -16,7 +16,7 @@ use crate::algo::policy::{self, FrozenPolicy, LoadedAdversary, PolicyMeta};
 use crate::algo::trainer::sparse_first_layer;
 use crate::algo::{EvalConfig, EvalCounts, SparseInput};
 use crate::env::BatchEnv;
-use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::error::{Error, Result};
 
 /// z of the two-sided 95% interval reported with the success rate.
@@ -28,7 +28,7 @@ const Z95: f64 = 1.959_963_984_540_054;
 pub struct SnapshotEvalRequest {
     pub snapshot: PathBuf,
     /// Registry id, e.g. `digitflip:5,3`.
-    pub env: String,
+    pub env: EnvId,
     pub options: EnvOptions,
     pub episodes: usize,
     /// Seed of the test episodes; a run's is `eval.seed` ([`EvalConfig::default`]'s unless
@@ -38,10 +38,10 @@ pub struct SnapshotEvalRequest {
 
 impl SnapshotEvalRequest {
     /// A request for `episodes` test episodes of `env` with the run's default test seed.
-    pub fn new(snapshot: impl Into<PathBuf>, env: &str, episodes: usize) -> Self {
+    pub fn new(snapshot: impl Into<PathBuf>, env: &EnvId, episodes: usize) -> Self {
         SnapshotEvalRequest {
             snapshot: snapshot.into(),
-            env: env.to_string(),
+            env: env.clone(),
             options: EnvOptions::default(),
             episodes,
             seed: EvalConfig::default().seed,
@@ -113,7 +113,7 @@ pub fn evaluate_snapshot(request: &SnapshotEvalRequest) -> Result<SnapshotEval> 
     // One generic call per env family, as a run's seeds are built: only the constructor
     // differs.
     fn on<B: BatchEnv>(
-        make: fn(&str, usize, &EnvOptions) -> Result<B>,
+        make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
         request: &SnapshotEvalRequest,
         adversary: Option<&LoadedAdversary>,
         policy: &FrozenPolicy,
@@ -135,18 +135,22 @@ pub fn evaluate_snapshot(request: &SnapshotEvalRequest) -> Result<SnapshotEval> 
             on($make, request, adversary.as_ref(), &frozen, sparse)
         };
     }
-    let counts = match registry::parse(&request.env)? {
-        EnvId::DigitFlip { .. } => evaluate_with!(registry::make_digit_flip),
-        EnvId::BitFlip { .. } => evaluate_with!(registry::make_bit_flip),
+    let counts = match request.env.kind() {
+        EnvKind::DigitFlip { .. } => evaluate_with!(registry::make_digit_flip),
+        EnvKind::BitFlip { .. } => evaluate_with!(registry::make_bit_flip),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => evaluate_with!(registry::make_clevr_play),
+        EnvKind::ClevrPlay => evaluate_with!(registry::make_clevr_play),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => evaluate_with!(policy::make_clevr_language),
+        EnvKind::ClevrLanguage => evaluate_with!(policy::make_clevr_language),
+        #[cfg(not(feature = "python"))]
+        EnvKind::ClevrPlay | EnvKind::ClevrLanguage => {
+            Err(registry::clevr_play_needs_python(request.env.as_str()))
+        }
     }?;
     let length = counts.mean_success_length();
     Ok(SnapshotEval {
         snapshot: request.snapshot.clone(),
-        env: request.env.clone(),
+        env: request.env.to_string(),
         adversary: request.options.adversary.to_string(),
         max_steps: spec.max_steps,
         seed: request.seed,

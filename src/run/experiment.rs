@@ -458,7 +458,7 @@ impl VariantSummary {
         Ok(VariantSummary {
             name: variant.name.clone(),
             algo: variant.config.algo_name(),
-            env: variant.config.env.clone(),
+            env: variant.config.env.to_string(),
             seeds: variant.config.seeds,
             steps: variant.config.steps,
             final_success: run.final_success.clone(),

@@ -252,7 +252,7 @@ pub fn describe_resume(out: &Path) -> Result<Option<String>> {
     );
     for seed in config.seed_range() {
         let path = checkpoint_file(out, seed);
-        let line = match checkpoint::read(&path, &config.env, &config.hash()) {
+        let line = match checkpoint::read(&path, config.env.as_str(), &config.hash()) {
             Ok((header, _)) => format!(
                 "seed {seed} continues from its checkpoint at {} env steps",
                 header.env_steps

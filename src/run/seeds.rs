@@ -16,7 +16,7 @@ use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
 use crate::algo::{AlgoName, EvalPoint, IgoalTrainer, SeedRun, Trainer, driver};
 use crate::checkpoint;
 use crate::env::BatchEnv;
-use crate::env::registry::{self, EnvId, EnvOptions};
+use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::error::{Error, Result};
 use crate::report::{
     Curve, Figure as _, LineFigure, LongTable, Series, counted, percentile_linear, write_atomic,
@@ -205,7 +205,7 @@ fn train_and_write(
         percentile_linear(&sorted, 0.5)
     };
     let summary = RunSummary {
-        env: config.env.clone(),
+        env: config.env.to_string(),
         algo: config.algo_name(),
         train_adversary: config.env_options.adversary.to_string(),
         test_adversary: config.eval.adversary.to_string(),
@@ -276,7 +276,7 @@ fn train_and_write(
 fn checkpointed_steps(config: &RunConfig, out: &Path, seed: u64) -> Result<Option<u64>> {
     match checkpoint::read_header(&checkpoint_file(out, seed)) {
         Ok(header) => Ok((header.seed == seed
-            && header.env_id == config.env
+            && config.env == header.env_id.as_str()
             && header.config_hash == config.hash())
         .then_some(header.env_steps)),
         Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => Ok(None),
@@ -304,8 +304,8 @@ impl RunAdversaries {
 /// The evaluation batch of a run (and of `igoal eval`): one env per test episode (at least
 /// one) built with `options`, the test adversary's networks installed from the test `seed`.
 pub(super) fn eval_batch<B: BatchEnv>(
-    make: fn(&str, usize, &EnvOptions) -> Result<B>,
-    env: &str,
+    make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
+    env: &EnvId,
     episodes: usize,
     options: &EnvOptions,
     adversary: Option<&LoadedAdversary>,
@@ -333,7 +333,7 @@ fn train_seed(
 ) -> Result<SeedRun> {
     #[allow(clippy::too_many_arguments)]
     fn on<B: BatchEnv>(
-        make: fn(&str, usize, &EnvOptions) -> Result<B>,
+        make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
         config: &RunConfig,
         adversaries: &RunAdversaries,
         seed: u64,
@@ -371,7 +371,7 @@ fn train_seed(
         };
         let path = checkpoint_file(out, seed);
         let hash = config.hash();
-        let resume = match checkpoint::read(&path, &config.env, &hash) {
+        let resume = match checkpoint::read(&path, config.env.as_str(), &hash) {
             Ok((header, payload)) if header.seed == seed => Some(payload),
             Ok((header, _)) => {
                 return Err(Error::Checkpoint {
@@ -384,7 +384,7 @@ fn train_seed(
         };
         let save = |env_steps: u64, payload: &[u8]| {
             let header = checkpoint::Header {
-                env_id: config.env.clone(),
+                env_id: config.env.to_string(),
                 config_hash: hash.clone(),
                 seed,
                 env_steps,
@@ -414,13 +414,17 @@ fn train_seed(
             on($make, config, adversaries, seed, out, stage, tick, on_eval)
         };
     }
-    match registry::parse(&config.env)? {
-        EnvId::DigitFlip { .. } => train_with!(registry::make_digit_flip),
-        EnvId::BitFlip { .. } => train_with!(registry::make_bit_flip),
+    match config.env.kind() {
+        EnvKind::DigitFlip { .. } => train_with!(registry::make_digit_flip),
+        EnvKind::BitFlip { .. } => train_with!(registry::make_bit_flip),
         #[cfg(feature = "python")]
-        EnvId::ClevrPlay => train_with!(registry::make_clevr_play),
+        EnvKind::ClevrPlay => train_with!(registry::make_clevr_play),
         #[cfg(feature = "python")]
-        EnvId::ClevrLanguage => train_with!(policy::make_clevr_language),
+        EnvKind::ClevrLanguage => train_with!(policy::make_clevr_language),
+        #[cfg(not(feature = "python"))]
+        EnvKind::ClevrPlay | EnvKind::ClevrLanguage => {
+            Err(registry::clevr_play_needs_python(config.env.as_str()))
+        }
     }
 }
 
@@ -492,7 +496,7 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
         }
     }
     let meta = |seed: u64, training_step: u64| PolicyMeta {
-        env_id: config.env.clone(),
+        env_id: config.env.to_string(),
         adversary: config.env_options.adversary.to_string(),
         encoding: config.dqn.encoding,
         algo: config.algo_name(),

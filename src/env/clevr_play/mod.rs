@@ -212,6 +212,9 @@ impl ClevrPlayConfig {
             one_hot: lens,
             raw: lens,
             adversary: self.adversary,
+            // Positions and velocities: no bound the physics guarantees.
+            state_bounds: vec![(f32::NEG_INFINITY, f32::INFINITY); STATE_LEN],
+            goal_bounds: vec![(f32::NEG_INFINITY, f32::INFINITY); GOAL_LEN],
         }
     }
 }

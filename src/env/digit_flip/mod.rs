@@ -314,6 +314,18 @@ impl DigitFlip {
             one_hot: codec.encoded_len(Encoding::OneHot),
             raw: codec.encoded_len(Encoding::Raw),
             adversary: config.adversary,
+            // Digits `0..=r`, then the agent's and the adversary's cursors `0..n`.
+            state_bounds: (0..codec.state_len())
+                .map(|index| {
+                    let high = if index < config.n {
+                        config.r
+                    } else {
+                        config.n as u32 - 1
+                    };
+                    (0.0, high as f32)
+                })
+                .collect(),
+            goal_bounds: vec![(0.0, config.r as f32); config.n],
         };
         let word_count = packing.words * num_envs;
         let words = if narrow {
