@@ -338,3 +338,32 @@ fn the_algo_check_sees_a_sibling_through_a_group_or_a_re_export() {
     assert_eq!(names_after(&code, "crate::algo::"), ["IgoalTrainer"]);
     assert!(names_after("notsuper::x", "super::").is_empty());
 }
+
+/// The command line is the top: `main.rs` and `src/cli/` are the binary crate, which reaches
+/// the library as `igoal::`; no library file names `cli` (as a module path) or declares it,
+/// and every subcommand module is declared from `cli/mod.rs`, never from the library.
+#[test]
+fn the_cli_is_the_top_and_the_library_never_names_it() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut breaches = Vec::new();
+    for file in &files {
+        let relative = file.strip_prefix(&src).unwrap();
+        if relative == Path::new("main.rs") || relative.starts_with("cli") {
+            continue;
+        }
+        let code = code_of(&std::fs::read_to_string(file).unwrap());
+        let named = code.contains("cli::") || code.contains("mod cli");
+        if named {
+            breaches.push(relative.display().to_string());
+        }
+    }
+    assert!(
+        breaches.is_empty(),
+        "library files name the CLI: {breaches:?}"
+    );
+    let main = code_of(&std::fs::read_to_string(src.join("main.rs")).unwrap());
+    assert!(main.contains("mod cli;"), "main.rs declares the cli modules");
+    assert!(src.join("cli/mod.rs").is_file());
+}
