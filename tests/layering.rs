@@ -364,6 +364,9 @@ fn the_cli_is_the_top_and_the_library_never_names_it() {
         "library files name the CLI: {breaches:?}"
     );
     let main = code_of(&std::fs::read_to_string(src.join("main.rs")).unwrap());
-    assert!(main.contains("mod cli;"), "main.rs declares the cli modules");
+    assert!(
+        main.contains("mod cli;"),
+        "main.rs declares the cli modules"
+    );
     assert!(src.join("cli/mod.rs").is_file());
 }
