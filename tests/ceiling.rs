@@ -23,7 +23,7 @@ const Z999: f64 = 3.290_526_731_491_926;
 fn request(env: &str, adversary: Adversary, limits: Limits) -> Request {
     Request {
         limits,
-        ..Request::new(env, adversary)
+        ..Request::new(&env.parse().unwrap(), adversary)
     }
 }
 
@@ -350,12 +350,12 @@ fn bad_ceiling_requests_are_named_errors() {
         (
             Request {
                 method: MethodChoice::MonteCarlo,
-                ..Request::new("digitflip:5,3", ceiling::Opponent::Worst)
+                ..Request::new(&"digitflip:5,3".parse().unwrap(), ceiling::Opponent::Worst)
             },
             &["worst case", "asked for by Monte Carlo", "--method exact"],
         ),
         (
-            Request::new("digitflip:12,4", ceiling::Opponent::Worst),
+            Request::new(&"digitflip:12,4".parse().unwrap(), ceiling::Opponent::Worst),
             &["worst case", "above the bound"],
         ),
         (
@@ -516,7 +516,7 @@ fn the_worst_case_is_an_independent_full_state_minimax() {
         let env = format!("digitflip:{n},{r}");
         let worst = ceiling::ceilings(&Request {
             limits: Limits::Steps(steps.to_vec()),
-            ..Request::new(&env, ceiling::Opponent::Worst)
+            ..Request::new(&env.parse().unwrap(), ceiling::Opponent::Worst)
         })
         .unwrap();
         for (ceiling, &limit) in worst.iter().zip(steps) {
@@ -864,7 +864,9 @@ fn clevr_play_ceiling_is_the_scripted_controllers_rollout() {
             adversary: Adversary::Random,
             ..EnvOptions::default()
         };
-        let mut env = registry::make_clevr_play("clevr-play", episodes as usize, &options).unwrap();
+        let mut env =
+            registry::make_clevr_play(&"clevr-play".parse().unwrap(), episodes as usize, &options)
+                .unwrap();
         env.reset(seed);
         let n = env.num_envs();
         let spec = env.spec().clone();
@@ -923,7 +925,7 @@ fn clevr_play_ceiling_is_the_scripted_controllers_rollout() {
             "step limit of 0",
         ),
         (
-            Request::new("clevr-play", ceiling::Opponent::Worst),
+            Request::new(&"clevr-play".parse().unwrap(), ceiling::Opponent::Worst),
             "no worst case",
         ),
     ] {

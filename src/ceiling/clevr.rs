@@ -10,10 +10,8 @@
 //! result depends on the seed and the episode count, not on the thread count (the env's
 //! own guarantee).
 
-use super::{
-    Ceiling, Estimate, Method, MethodChoice, Request, Z95, check_episodes, first_episodes,
-    step_limits,
-};
+use super::monte_carlo::first_episodes;
+use super::{Ceiling, Estimate, Method, MethodChoice, Request, Z95, check_episodes, step_limits};
 use crate::algo::policy::LoadedAdversary;
 use crate::config_enum::ConfigName;
 use crate::env::clevr_play::{self, DEFAULT_MAX_STEPS, ScriptedGreedy};
@@ -52,7 +50,7 @@ pub(super) fn ceilings(request: &Request) -> Result<Vec<Ceiling>> {
         max_steps: Some(max_steps),
         ..EnvOptions::default()
     };
-    let spec = registry::spec(clevr_play::ID, &options(DEFAULT_MAX_STEPS))?;
+    let spec = registry::spec(&request.env, &options(DEFAULT_MAX_STEPS))?;
     let loaded = LoadedAdversary::load(adversary, &spec)?;
     limits
         .iter()
@@ -112,7 +110,7 @@ pub fn scripted_monte_carlo(
         let reuse = matches!(&env, Some(env) if BatchEnv::num_envs(env) == num_envs);
         if !reuse {
             env = Some(registry::make_clevr_play(
-                clevr_play::ID,
+                &registry::EnvKind::ClevrPlay.into(),
                 num_envs,
                 options,
             )?);
