@@ -636,11 +636,9 @@ proptest! {
 
     /// A damaged payload with a checksum that matches (so only the trainer's own checks
     /// stand between it and training): restoring it is a named error or a run that
-    /// completes, never a panic. Ignored for now: it finds panics (src/replay/buffer.rs:610,
-    /// src/algo/dqn.rs:832, src/nn/loss.rs:111) because the trainer's restore does not yet
-    /// check restored values against the config; run it with `--ignored`.
+    /// completes, never a panic: every `restore_state` checks what it read against the
+    /// config and the shapes it was built with before anything indexes with it.
     #[test]
-    #[ignore = "finds panics: restore_state does not validate restored values yet (issue 23)"]
     fn a_trainer_restores_damaged_payloads_or_names_the_damage(damage in damage()) {
         let run = interrupted();
         let case = scratch("restore").join("case");

@@ -192,6 +192,30 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         if let Some(control) = &mut self.control {
             control.restore_state(input)?;
         }
+        // [`step`](Self::step) snapshots the source whenever its env steps reach the next
+        // snapshot, then moves that past them by whole intervals.
+        let source = self.control.as_ref().unwrap_or(&self.agent).env_steps();
+        let interval = self.config.interval;
+        let mut previous = 0;
+        for (index, taken) in self.snapshots.iter().enumerate() {
+            if taken.step < previous.max(interval) || taken.step > source {
+                return Err(Error::Message(format!(
+                    "IGOAL snapshot {index} is of env step {}, not after the snapshot at \
+                     {previous} and within the {source} env steps trained",
+                    taken.step
+                )));
+            }
+            previous = taken.step.saturating_add(1);
+        }
+        let next = self.next_snapshot;
+        if interval > 0
+            && (next % interval != 0 || next <= source || next > source.saturating_add(interval))
+        {
+            return Err(Error::Message(format!(
+                "the next IGOAL snapshot is due at env step {next}, not the first multiple of \
+                 the interval {interval} after the {source} env steps trained"
+            )));
+        }
         Ok(())
     }
 

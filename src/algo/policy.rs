@@ -327,6 +327,19 @@ impl<E: RowElement> AdversaryPolicy<E> for PoolAdversary<E> {
                 drawn.len()
             )));
         }
+        // The pool only grows and is whole again when this runs (IGOAL pushes its restored
+        // snapshots first), so every drawn member is one of it, or random.
+        let members = self.pool.len();
+        if let Some(env) = self
+            .member
+            .iter()
+            .position(|&member| member != RANDOM && member as usize >= members)
+        {
+            return Err(Error::Message(format!(
+                "env {env} faces adversary member {}, of a pool of {members}",
+                self.member[env]
+            )));
+        }
         self.drawn_for = drawn
             .into_iter()
             .map(|episode| u32::try_from(episode).ok())

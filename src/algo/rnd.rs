@@ -155,7 +155,17 @@ impl Rnd {
         input.fill("RND sums", &mut self.sum_mean)?;
         input.fill("RND squares", &mut self.sum_squares)?;
         input.fill("RND means", &mut self.mean)?;
-        input.fill("RND inverse deviations", &mut self.inverse_std)
+        input.fill("RND inverse deviations", &mut self.inverse_std)?;
+        // Every observed row counts once and each batch of rows takes one Adam step.
+        let steps = self.adam.steps_taken();
+        if !(self.count >= 0.0 && self.count.fract() == 0.0 && steps as f64 <= self.count) {
+            return Err(Error::Message(format!(
+                "RND counted {} input rows and took {steps} optimiser steps; the count must \
+                 be a whole number of rows, at least one per step",
+                self.count
+            )));
+        }
+        Ok(())
     }
 
     fn input_len(&self) -> usize {

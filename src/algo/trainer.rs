@@ -752,6 +752,42 @@ impl<B: BatchEnv> Trainer<B> {
             explore,
             replay,
         ] = counters;
+        // What stepping keeps true of the counters, checked before any is used: a damaged
+        // `pending` would run that many gradient steps, a damaged `steps` would misalign
+        // every schedule.
+        let dqn = &self.config.dqn;
+        let num_envs = self.env.num_envs() as u64;
+        let interval = dqn.target_update_interval;
+        let counter_problem = if steps % num_envs.max(1) != 0 {
+            Some(format!(
+                "{steps} env steps are not a multiple of the {num_envs} lockstep envs"
+            ))
+        } else if episodes > steps {
+            Some(format!("{episodes} episodes in {steps} env steps"))
+        } else if pending >= dqn.train_freq {
+            Some(format!(
+                "{pending} env steps pending a gradient step, with train_freq = {}",
+                dqn.train_freq
+            ))
+        } else if td_count > updates {
+            Some(format!(
+                "{td_count} TD errors summed over {updates} gradient steps"
+            ))
+        } else if interval > 0
+            && (next_target_copy % interval != 0
+                || next_target_copy < interval
+                || next_target_copy > steps.saturating_add(interval))
+        {
+            Some(format!(
+                "the next target copy is due at env step {next_target_copy}, not a multiple \
+                 of target_update_interval = {interval} within one interval of {steps}"
+            ))
+        } else {
+            None
+        };
+        if let Some(problem) = counter_problem {
+            return Err(Error::Message(format!("the trainer's counters: {problem}")));
+        }
         self.steps = steps;
         self.episodes = episodes;
         self.updates = updates;
@@ -776,15 +812,40 @@ impl<B: BatchEnv> Trainer<B> {
             for value in &mut values {
                 *value = input.value("evaluation metric")?;
             }
+            let previous = self.evals.last().map_or(0, |point| point.step);
+            if step < previous || step > steps {
+                return Err(Error::Message(format!(
+                    "evaluation {} is at env step {step}, after the evaluation at {previous} \
+                     and within the {steps} env steps trained",
+                    self.evals.len()
+                )));
+            }
             self.evals.push(EvalPoint::from_metrics(step, values));
         }
+        // Every interval evaluation advances the next one by the interval.
+        let interval = self.config.eval.interval;
+        let expected = (count.checked_add(1)).and_then(|due| due.checked_mul(interval));
+        if expected != Some(next_eval) {
+            return Err(Error::Message(format!(
+                "the next evaluation is due at env step {next_eval} after {count} evaluations \
+                 every {interval} env steps"
+            )));
+        }
         self.agent.restore_state(input)?;
+        let adam_steps = self.agent.adam().steps_taken();
+        if adam_steps > updates {
+            return Err(Error::Message(format!(
+                "the optimiser took {adam_steps} steps in {updates} gradient steps"
+            )));
+        }
         input.fill("evaluated network", self.evaluated.parameters_mut())?;
         self.relabelling.restore_state(input)?;
-        self.writer.restore_state(input)?;
+        let num_actions = self.env.spec().num_actions;
+        self.writer
+            .restore_state(input, self.buffer.codec(), num_actions)?;
         self.buffer.restore_state(input)?;
         if let Some(stored) = &mut self.stored {
-            stored.restore_state(input)?;
+            stored.restore_state(input, &self.buffer)?;
         }
         self.env.restore_state(input)?;
         self.eval_env.restore_state(input)

@@ -126,6 +126,16 @@ impl RowCodec<u8> for BitFlipCodec {
             *reward = if a == d { 0.0 } else { -1.0 };
         }
     }
+
+    fn state_row_problem(&self, row: &[u8]) -> Option<String> {
+        row.iter()
+            .find(|&&bit| bit > 1)
+            .map(|bit| format!("bit value {bit} is neither 0 nor 1"))
+    }
+
+    fn goal_row_problem(&self, row: &[u8]) -> Option<String> {
+        self.state_row_problem(row)
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -486,7 +496,22 @@ impl BatchEnv for BitFlip {
         self.seed = input.u64("seed")?;
         input.fill("bits", &mut self.bits)?;
         input.fill("goals", &mut self.goal)?;
-        super::restore_record(&mut self.record, input)
+        // Bits past `n` in an env's last word would make its goal unreachable.
+        let n = self.config.n;
+        let used = n - (self.words - 1) * 64;
+        let spare = if used == 64 { 0 } else { u64::MAX << used };
+        for (what, column) in [("bits", &self.bits), ("goals", &self.goal)] {
+            let last_words = column.iter().skip(self.words - 1).step_by(self.words);
+            if let Some(env) = last_words
+                .map(|word| word & spare)
+                .position(|word| word != 0)
+            {
+                return Err(Error::Message(format!(
+                    "BitFlip env {env}'s {what} have bits set past its n = {n}"
+                )));
+            }
+        }
+        super::restore_record(&mut self.record, input, self.spec.max_steps)
     }
 }
 

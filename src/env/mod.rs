@@ -146,6 +146,19 @@ pub trait RowCodec<E: RowElement>: Send + Sync {
     /// The env's reward for reaching `achieved` when `desired` was the goal, one per row:
     /// 0 on success, -1 otherwise for every env here.
     fn compute_reward(&self, achieved: &[E], desired: &[E], out: &mut [f32]);
+
+    /// What is wrong with a state row that no env of this codec can be in (a digit past
+    /// `r`, a cursor past `n`), for checks of rows read back from a checkpoint before
+    /// anything indexes with them; `None` for a possible row. The default accepts every
+    /// row (codecs whose [`encode`](Self::encode) takes any value).
+    fn state_row_problem(&self, _row: &[E]) -> Option<String> {
+        None
+    }
+
+    /// [`state_row_problem`](Self::state_row_problem) for a goal row.
+    fn goal_row_problem(&self, _row: &[E]) -> Option<String> {
+        None
+    }
 }
 
 /// What every env records per env and step, whatever its dynamics: the last step's
@@ -331,10 +344,13 @@ pub(crate) fn save_record<E: RowElement>(
     out.slice(&record.final_states);
 }
 
-/// Restores what [`save_record`] saved.
+/// Restores what [`save_record`] saved, checking the counters before a step uses them:
+/// each env's episode steps below `max_steps` (an episode at the limit has been reset) and
+/// its episode counter below `u32::MAX` (the next reset must not overflow it).
 pub(crate) fn restore_record<E: RowElement>(
     record: &mut StepRecord<E>,
     input: &mut crate::checkpoint::Decoder,
+    max_steps: u32,
 ) -> Result<()> {
     input.section("step record")?;
     input.fill("rewards", &mut record.reward)?;
@@ -342,7 +358,24 @@ pub(crate) fn restore_record<E: RowElement>(
     input.fill("truncated flags", &mut record.truncated)?;
     input.fill("episode steps", &mut record.steps)?;
     input.fill("episode counters", &mut record.episode)?;
-    input.fill("final states", &mut record.final_states)
+    input.fill("final states", &mut record.final_states)?;
+    if let Some(env) = record.steps.iter().position(|&steps| steps >= max_steps) {
+        return Err(crate::error::Error::Message(format!(
+            "env {env} is at step {} of an episode, at or past the step limit {max_steps}",
+            record.steps[env]
+        )));
+    }
+    if let Some(env) = record
+        .episode
+        .iter()
+        .position(|&episode| episode == u32::MAX)
+    {
+        return Err(crate::error::Error::Message(format!(
+            "env {env}'s episode counter is {}, the largest it can hold",
+            u32::MAX
+        )));
+    }
+    Ok(())
 }
 
 /// Checks one batch of actions before anything is stepped: every action (of the envs where

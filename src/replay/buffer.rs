@@ -528,7 +528,81 @@ impl<E: RowElement> ReplayBuffer<E> {
         input.fill(
             "replay final states",
             &mut self.episode_final[..episodes * self.state_len],
-        )
+        )?;
+        self.check_restored()
+    }
+
+    /// Checks a restored ring against the invariants [`add_episode`](Self::add_episode)
+    /// keeps, before anything reads it: the live episodes, oldest first, have lengths in
+    /// `1..=max_episode_len`, start where the previous one ended (the first at the oldest
+    /// position), own every transition slot they cover and add up to the stored count;
+    /// their actions are below the env's action count and their rows are rows of the
+    /// env's codec. A damaged checkpoint that passed its checksum would otherwise index out
+    /// of bounds when sampled.
+    fn check_restored(&self) -> Result<()> {
+        let bad = |problem: String| Err(Error::Message(format!("the replay buffer: {problem}")));
+        let mut position = self.oldest_position;
+        let mut covered = 0usize;
+        for id in self.oldest_episode..self.next_episode {
+            let slot = self.slot(EpisodeId(id));
+            let len = self.episode_len[slot] as usize;
+            let start = self.episode_start[slot] as usize;
+            if len == 0 || len > self.max_episode_len {
+                return bad(format!(
+                    "episode {id} has {len} transitions; episodes have 1..={}",
+                    self.max_episode_len
+                ));
+            }
+            if start != position {
+                return bad(format!(
+                    "episode {id} starts at transition slot {start}, where the episode \
+                     before it ends at {position}"
+                ));
+            }
+            covered += len;
+            if covered > self.stored {
+                return bad(format!(
+                    "episodes {}..={id} hold more than the {} stored transitions",
+                    self.oldest_episode, self.stored
+                ));
+            }
+            for step in 0..len {
+                if self.transition_slot[position] as usize != slot {
+                    return bad(format!(
+                        "transition slot {position} (step {step} of episode {id}) names \
+                         episode slot {}, not {slot}",
+                        self.transition_slot[position]
+                    ));
+                }
+                let action = self.actions[position];
+                if action as usize >= self.num_actions {
+                    return bad(format!(
+                        "step {step} of episode {id} took action {action}; the env has {} \
+                         actions",
+                        self.num_actions
+                    ));
+                }
+                let row = &self.states[position * self.state_len..(position + 1) * self.state_len];
+                if let Some(problem) = self.codec.state_row_problem(row) {
+                    return bad(format!("state {step} of episode {id}: {problem}"));
+                }
+                position = (position + 1) % self.capacity;
+            }
+            let final_row = &self.episode_final[slot * self.state_len..(slot + 1) * self.state_len];
+            if let Some(problem) = self.codec.state_row_problem(final_row) {
+                return bad(format!("the final state of episode {id}: {problem}"));
+            }
+            if let Some(problem) = self.codec.goal_row_problem(self.goal_of(slot as u32)) {
+                return bad(format!("the goal of episode {id}: {problem}"));
+            }
+        }
+        if covered != self.stored {
+            return bad(format!(
+                "episodes {}..{} hold {covered} transitions, the buffer says {} are stored",
+                self.oldest_episode, self.next_episode, self.stored
+            ));
+        }
+        Ok(())
     }
 
     /// Transition slots written so far: all of them once the ring has wrapped.

@@ -386,7 +386,15 @@ impl StorageRelabeller {
 
     /// Restores what [`save_state`](Self::save_state) saved onto a relabeller built from the
     /// same config.
-    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+    ///
+    /// The copies are checked against `buffer` (restored first): their episodes in
+    /// increasing order and added to it, and the step and goal of each copy whose episode
+    /// it still holds inside that episode.
+    pub fn restore_state<E: RowElement>(
+        &mut self,
+        input: &mut Decoder,
+        buffer: &ReplayBuffer<E>,
+    ) -> Result<()> {
         input.section("stored copies")?;
         let stored = input.u64("stored copies")? as usize;
         if stored > self.capacity {
@@ -399,7 +407,32 @@ impl StorageRelabeller {
         self.stored = stored;
         input.fill("stored copy episodes", &mut self.episode[..stored])?;
         input.fill("stored copy steps", &mut self.step[..stored])?;
-        input.fill("stored copy goals", &mut self.goal[..stored])
+        input.fill("stored copy goals", &mut self.goal[..stored])?;
+        let next = buffer.next_episode_id().0;
+        let mut previous = 0;
+        for index in 0..stored {
+            let (episode, step, goal) = (self.episode[index], self.step[index], self.goal[index]);
+            let problem = if episode < previous || episode >= next {
+                Some(format!(
+                    "names episode {episode}, after episode {previous} and of the {next} \
+                     episodes added to the replay buffer"
+                ))
+            } else {
+                buffer.episode_len(EpisodeId(episode)).and_then(|len| {
+                    (step >= len || goal > len).then(|| {
+                        format!(
+                            "is step {step} with the goal of step {goal} of episode {episode}, \
+                             which has {len} transitions"
+                        )
+                    })
+                })
+            };
+            if let Some(problem) = problem {
+                return Err(Error::Message(format!("stored copy {index} {problem}")));
+            }
+            previous = episode;
+        }
+        Ok(())
     }
 }
 

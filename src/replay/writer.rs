@@ -4,7 +4,7 @@
 
 use super::buffer::{EpisodeRows, ReplayBuffer};
 use crate::checkpoint::{Decoder, Encoder};
-use crate::env::{BatchEnv, RowElement};
+use crate::env::{BatchEnv, RowCodec, RowElement};
 use crate::error::{Error, Result};
 
 /// What a lockstep step reported, as slices of the batch (the env's own columns).
@@ -84,13 +84,62 @@ impl<E: RowElement> ReplayWriter<E> {
         out.slice(&self.lengths);
     }
 
-    /// Restores the staged episodes onto a writer for the same env and batch.
-    pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
+    /// Restores the staged episodes onto a writer for the same env and batch, and checks
+    /// them before any is committed: each env's staged length is below the step limit (an
+    /// episode at the limit has ended), and its staged actions and rows are ones the env
+    /// (`codec`, `num_actions`) can produce.
+    pub fn restore_state(
+        &mut self,
+        input: &mut Decoder,
+        codec: &dyn RowCodec<E>,
+        num_actions: usize,
+    ) -> Result<()> {
         input.section("replay writer")?;
         input.fill("staged states", &mut self.states)?;
         input.fill("staged actions", &mut self.actions)?;
         input.fill("staged goals", &mut self.goals)?;
-        input.fill("staged lengths", &mut self.lengths)
+        input.fill("staged lengths", &mut self.lengths)?;
+        let bad = |env: usize, problem: String| {
+            Err(Error::Message(format!(
+                "the replay writer's staged episode of env {env}: {problem}"
+            )))
+        };
+        let rows_per_env = (self.max_episode_len + 1) * self.state_len;
+        for (env, &len) in self.lengths.iter().enumerate() {
+            let len = len as usize;
+            if len >= self.max_episode_len {
+                return bad(
+                    env,
+                    format!(
+                        "{len} transitions staged; an episode ends at the env's step limit {}",
+                        self.max_episode_len
+                    ),
+                );
+            }
+            let actions = &self.actions[env * self.max_episode_len..][..len];
+            if let Some(step) = actions.iter().position(|&a| a as usize >= num_actions) {
+                return bad(
+                    env,
+                    format!(
+                        "step {step} took action {}; the env has {num_actions} actions",
+                        actions[step]
+                    ),
+                );
+            }
+            if len > 0 {
+                let states = &self.states[env * rows_per_env..][..len * self.state_len];
+                for (step, row) in states.chunks_exact(self.state_len).enumerate() {
+                    if let Some(problem) = codec.state_row_problem(row) {
+                        return bad(env, format!("state {step}: {problem}"));
+                    }
+                }
+                let goal = &self.goals[env * self.goal_len..(env + 1) * self.goal_len];
+                if let Some(problem) = codec.goal_row_problem(goal) {
+                    return bad(env, format!("the goal: {problem}"));
+                }
+            }
+        }
+        Ok(())
     }
 
     /// [`push_step`](Self::push_step) with the outcome read from `env` right after its step.

@@ -639,7 +639,7 @@ impl BatchEnv for ClevrPlay {
         input.fill("anti-goals", &mut self.batch.anti_goal)?;
         input.fill("episode streams", &mut self.batch.stream)?;
         input.fill("won flags", &mut self.batch.won)?;
-        super::restore_record(&mut self.batch.record, input)?;
+        super::restore_record(&mut self.batch.record, input, self.spec.max_steps)?;
         if let Some(slot) = &mut self.batch.policy {
             slot.restore_state(input)?;
         }

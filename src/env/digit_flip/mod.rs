@@ -230,6 +230,23 @@ impl RowCodec<u8> for DigitFlipCodec {
             *reward = if a == d { 0.0 } else { -1.0 };
         }
     }
+
+    fn state_row_problem(&self, row: &[u8]) -> Option<String> {
+        let n = self.n;
+        if let Some(problem) = self.goal_row_problem(&row[..n]) {
+            return Some(problem);
+        }
+        row[n..]
+            .iter()
+            .find(|&&cursor| cursor as usize >= n)
+            .map(|cursor| format!("cursor {cursor} is past the board's n = {n} digits"))
+    }
+
+    fn goal_row_problem(&self, row: &[u8]) -> Option<String> {
+        row.iter()
+            .find(|&&digit| u32::from(digit) > self.r)
+            .map(|digit| format!("digit {digit} is larger than r = {}", self.r))
+    }
 }
 
 // ---------------------------------------------------------------------------------------
@@ -499,6 +516,30 @@ impl DigitFlip {
     }
 }
 
+/// What is wrong with a packed column restored from a checkpoint (`None` when every env's
+/// board is `n` digits in `0..=r`, and with `exact` no other bit set).
+fn packed_problem<W: Word>(packing: &Packing, r: u32, column: &[W], exact: bool) -> Option<String> {
+    let mut digits = vec![0u8; packing.n];
+    let mut repacked = vec![W::default(); packing.words];
+    for (env, words) in column.chunks_exact(packing.words).enumerate() {
+        packing.unpack(words, &mut digits);
+        if let Some(digit) = digits.iter().find(|&&digit| u32::from(digit) > r) {
+            return Some(format!("env {env} has digit {digit}, larger than r = {r}"));
+        }
+        repacked.fill(W::default());
+        for (position, &digit) in digits.iter().enumerate() {
+            packing.set_digit(&mut repacked, position, u64::from(digit));
+        }
+        if exact && repacked.as_slice() != words {
+            return Some(format!(
+                "env {env} has bits set outside its {} digits",
+                packing.n
+            ));
+        }
+    }
+    None
+}
+
 impl BatchEnv for DigitFlip {
     type Element = u8;
     type Codec = DigitFlipCodec;
@@ -582,7 +623,32 @@ impl BatchEnv for DigitFlip {
         input.fill("cursors", &mut self.cursor)?;
         input.fill("adversary cursors", &mut self.adversary_cursor)?;
         input.fill("episode streams", &mut self.stream)?;
-        super::restore_record(&mut self.record, input)?;
+        // Checked before a step reads them: packed boards of digits in `0..=r` with no
+        // bit set outside them (anti-goals map the unused fields of a word too), and
+        // cursors on the board.
+        let (packing, r, n) = (self.packing, self.config.r, self.config.n);
+        let boards = with_words!(&self.words, packed => [
+            ("digits", packed_problem(&packing, r, &packed.digits, true)),
+            ("goals", packed_problem(&packing, r, &packed.goal, true)),
+            ("anti-goals", packed_problem(&packing, r, &packed.anti_goal, false)),
+        ]);
+        for (what, problem) in boards {
+            if let Some(problem) = problem {
+                return Err(Error::Message(format!("DigitFlip's {what}: {problem}")));
+            }
+        }
+        for (what, cursors) in [
+            ("cursor", &self.cursor),
+            ("adversary cursor", &self.adversary_cursor),
+        ] {
+            if let Some(env) = cursors.iter().position(|&cursor| cursor as usize >= n) {
+                return Err(Error::Message(format!(
+                    "DigitFlip env {env}'s {what} is {}, past the board's n = {n} digits",
+                    cursors[env]
+                )));
+            }
+        }
+        super::restore_record(&mut self.record, input, self.spec.max_steps)?;
         if let Some(slot) = &mut self.policy {
             slot.restore_state(input)?;
         }
