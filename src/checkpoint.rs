@@ -195,6 +195,11 @@ impl<'a> Decoder<'a> {
         Ok(bytes.chunks_exact(T::SIZE).map(T::get).collect())
     }
 
+    /// The bytes not read yet.
+    pub fn remaining(&self) -> &'a [u8] {
+        &self.bytes[self.at..]
+    }
+
     /// An error unless every byte was read.
     pub fn finish(&self) -> Result<()> {
         if self.at != self.bytes.len() {

@@ -30,6 +30,7 @@ mod parallel;
 mod presets;
 mod relabel;
 mod report;
+mod restore;
 mod robustness;
 #[cfg(feature = "sweep")]
 mod sweep;
