@@ -8,7 +8,7 @@
 use std::path::{Path, PathBuf};
 
 use igoal::report::events::{self, Scalar};
-use igoal::run::{self, METRICS_FILE, RunConfig, SEED_METRICS, TrainLock};
+use igoal::run::{self, METRICS_FILE, MetricsLine, RunConfig, SEED_METRICS, TrainLock};
 
 fn temp_dir(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("igoal-metrics-{name}-{}", std::process::id()));
@@ -92,7 +92,7 @@ fn metrics_lines_and_event_scalars_are_the_csvs() {
     assert_eq!(lines.len(), rows.len());
     assert_eq!(rows.len(), 3 * 8);
     for (line, (seed, step, values)) in lines.iter().zip(&rows) {
-        assert_eq!((line.seed, line.step), (*seed, *step));
+        assert_eq!((line.seed, line.point.step), (*seed, *step));
         for (name, (got, want)) in SEED_METRICS.iter().zip(line.metrics().iter().zip(values)) {
             assert!(
                 same(*got, *want),
@@ -103,8 +103,8 @@ fn metrics_lines_and_event_scalars_are_the_csvs() {
         assert!(wall_time >= before - 1.0, "{wall_time} before the run");
     }
     assert!(
-        lines.iter().any(|line| line.mean_td_error.is_none())
-            && lines.iter().any(|line| line.mean_td_error.is_some()),
+        lines.iter().any(|line| line.point.mean_td_error.is_nan())
+            && lines.iter().any(|line| !line.point.mean_td_error.is_nan()),
         "the TD error is undefined before learning and defined after"
     );
     let text = std::fs::read_to_string(out.join(METRICS_FILE)).unwrap();
@@ -130,7 +130,9 @@ fn metrics_lines_and_event_scalars_are_the_csvs() {
     assert_eq!(want.len(), 8);
     assert_eq!(series(&scalars, "success_rate/median"), want);
     for scalar in scalars.iter().filter(|s| s.tag.ends_with("/seed_1")) {
-        let line = lines.iter().find(|l| l.seed == 1 && l.step == scalar.step);
+        let line = lines
+            .iter()
+            .find(|l| l.seed == 1 && l.point.step == scalar.step);
         assert_eq!(Some(scalar.wall_time), line.and_then(|l| l.wall_time));
     }
     // The TD error's median exists once every seed has one.
@@ -157,8 +159,8 @@ fn a_resumed_run_keeps_only_what_its_checkpoints_cover() {
     let lines = run::read_metrics(&reference.join(METRICS_FILE)).unwrap();
     let mut killed: Vec<String> = lines
         .iter()
-        .filter(|l| (l.seed == 0 && l.step <= 700) || l.seed == 1 || l.step <= 200)
-        .map(|l| serde_json::to_string(l).unwrap())
+        .filter(|l| (l.seed == 0 && l.point.step <= 700) || l.seed == 1 || l.point.step <= 200)
+        .map(|l| l.to_json_line().trim_end().to_owned())
         .collect();
     killed.push(killed[0].clone());
     killed.push("{\"seed\":1,\"st".into());
@@ -174,7 +176,7 @@ fn a_resumed_run_keeps_only_what_its_checkpoints_cover() {
     let kept: Vec<(u64, u64)> = run::read_metrics(&out.join(METRICS_FILE))
         .unwrap()
         .iter()
-        .map(|l| (l.seed, l.step))
+        .map(|l| (l.seed, l.point.step))
         .collect();
     let want: Vec<(u64, u64)> = [0, 1]
         .into_iter()
@@ -224,8 +226,8 @@ fn report_renders_a_running_run_from_its_metrics() {
     let lines = run::read_metrics(&out.join(METRICS_FILE)).unwrap();
     let text: String = lines
         .iter()
-        .filter(|l| l.step <= 400)
-        .map(|l| serde_json::to_string(l).unwrap() + "\n")
+        .filter(|l| l.point.step <= 400)
+        .map(MetricsLine::to_json_line)
         .collect();
     std::fs::write(out.join(METRICS_FILE), text).unwrap();
 

@@ -359,7 +359,7 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
 /// it has no evaluation yet.
 fn running_run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<bool> {
     let lines = crate::run::read_metrics(&dir.join(crate::run::METRICS_FILE))?;
-    let Some(as_of) = lines.iter().map(|line| line.step).max() else {
+    let Some(as_of) = lines.iter().map(|line| line.point.step).max() else {
         return Ok(false);
     };
     let config = RunConfig::load(&dir.join("config.toml"))?;
@@ -383,7 +383,7 @@ fn running_run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<bo
     // Each seed's success rates by step, seeds in order.
     let mut seeds: Vec<(u64, Vec<(u64, f64)>)> = Vec::new();
     for line in &lines {
-        let point = (line.step, line.success_rate.unwrap_or(f64::NAN));
+        let point = (line.point.step, line.point.success_rate);
         match seeds.iter_mut().find(|(seed, _)| *seed == line.seed) {
             Some((_, points)) => points.push(point),
             None => seeds.push((line.seed, vec![point])),

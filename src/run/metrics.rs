@@ -39,18 +39,17 @@ use crate::report::{percentile_linear, write_atomic};
 pub const METRICS_FILE: &str = "metrics.jsonl";
 
 /// One line of `metrics.jsonl`: one evaluation of one seed. The metric fields are
-/// [`SEED_METRICS`], in order, `null` where undefined (NaN in `seeds.csv`).
-#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
+/// [`SEED_METRICS`], in order, `null` where undefined (NaN in `seeds.csv` and in `point`).
+///
+/// The line is its [`EvalPoint`]: [`to_json_line`](Self::to_json_line) and
+/// [`from_json_line`](Self::from_json_line) are the one conversion between the two (each
+/// metric named by [`SEED_METRICS`], NaN and infinities written as `null`, `null` read as
+/// NaN), so no field list is kept twice.
+#[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MetricsLine {
     pub seed: u64,
-    /// Env steps the seed had trained when it was evaluated.
-    pub step: u64,
-    pub success_rate: Option<f64>,
-    pub mean_success_length: Option<f64>,
-    pub mean_td_error: Option<f64>,
-    pub chosen_td_error: Option<f64>,
-    pub candidate_td_error: Option<f64>,
-    pub ranked_fraction: Option<f64>,
+    /// The evaluation: env steps the seed had trained, and the metrics.
+    pub point: EvalPoint,
     /// When the evaluation finished, in seconds since the Unix epoch (`null` where not
     /// known): the one field that differs between two runs of a config.
     pub wall_time: Option<f64>,
@@ -58,37 +57,49 @@ pub struct MetricsLine {
 
 impl MetricsLine {
     pub fn new(seed: u64, point: &EvalPoint, wall_time: Option<f64>) -> Self {
-        let [a, b, c, d, e, f] = point.metrics().map(|x| x.is_finite().then_some(x));
         MetricsLine {
             seed,
-            step: point.step,
-            success_rate: a,
-            mean_success_length: b,
-            mean_td_error: c,
-            chosen_td_error: d,
-            candidate_td_error: e,
-            ranked_fraction: f,
+            point: *point,
             wall_time,
         }
     }
 
     /// The [`SEED_METRICS`] values, NaN where `null`.
     pub fn metrics(&self) -> [f64; 6] {
-        [
-            self.success_rate,
-            self.mean_success_length,
-            self.mean_td_error,
-            self.chosen_td_error,
-            self.candidate_td_error,
-            self.ranked_fraction,
-        ]
-        .map(|x| x.unwrap_or(f64::NAN))
+        self.point.metrics()
     }
 
-    fn to_json_line(&self) -> String {
-        let mut line = serde_json::to_string(self).expect("metrics lines serialise");
+    /// The line's JSON object and a newline: `seed`, `step`, the metrics, `wall_time`.
+    pub fn to_json_line(&self) -> String {
+        let number = |value: f64| {
+            if value.is_finite() {
+                serde_json::to_string(&value).expect("finite numbers serialise")
+            } else {
+                "null".to_owned()
+            }
+        };
+        let mut line = format!(r#"{{"seed":{},"step":{}"#, self.seed, self.point.step);
+        for (name, value) in SEED_METRICS.iter().zip(self.metrics()) {
+            line.push_str(&format!(r#","{name}":{}"#, number(value)));
+        }
+        let wall_time = self.wall_time.map_or(f64::NAN, |time| time);
+        line.push_str(&format!(r#","wall_time":{}}}"#, number(wall_time)));
         line.push('\n');
         line
+    }
+
+    /// A line [`to_json_line`](Self::to_json_line) wrote (`None` for one that is not a
+    /// JSON object with a `seed` and a `step`); a metric that is `null` or missing is NaN.
+    pub fn from_json_line(line: &str) -> Option<Self> {
+        let object: serde_json::Map<String, serde_json::Value> = serde_json::from_str(line).ok()?;
+        let count = |name: &str| object.get(name).and_then(serde_json::Value::as_u64);
+        let number = |name: &str| object.get(name).and_then(serde_json::Value::as_f64);
+        let values = SEED_METRICS.map(|name| number(name).unwrap_or(f64::NAN));
+        Some(MetricsLine {
+            seed: count("seed")?,
+            point: EvalPoint::from_metrics(count("step")?, values),
+            wall_time: number("wall_time"),
+        })
     }
 }
 
@@ -102,7 +113,7 @@ pub fn read_metrics(path: &Path) -> Result<Vec<MetricsLine>> {
     };
     Ok(text
         .lines()
-        .filter_map(|line| serde_json::from_str(line).ok())
+        .filter_map(MetricsLine::from_json_line)
         .collect())
 }
 
@@ -143,8 +154,10 @@ impl MetricsLog {
         let path = out.join(METRICS_FILE);
         let mut kept: BTreeMap<(u64, u64), MetricsLine> = BTreeMap::new();
         for line in read_metrics(&path)? {
-            if seeds.contains(&line.seed) && covered(line.seed).is_some_and(|s| line.step <= s) {
-                kept.insert((line.seed, line.step), line);
+            if seeds.contains(&line.seed)
+                && covered(line.seed).is_some_and(|s| line.point.step <= s)
+            {
+                kept.insert((line.seed, line.point.step), line);
             }
         }
         let text: String = kept.values().map(MetricsLine::to_json_line).collect();
@@ -167,7 +180,7 @@ impl MetricsLog {
         };
         // Steps in order, so the medians of the kept lines come out in order too.
         let mut by_step: Vec<&MetricsLine> = kept.values().collect();
-        by_step.sort_by_key(|line| (line.step, line.seed));
+        by_step.sort_by_key(|line| (line.point.step, line.seed));
         for line in by_step {
             inner.add_events(seeds.len(), line)?;
         }
@@ -225,17 +238,17 @@ impl Inner {
     /// the medians over seeds; notes its wall time.
     fn add_events(&mut self, seeds: usize, line: &MetricsLine) -> Result<()> {
         self.wall_times
-            .insert((line.seed, line.step), line.wall_time);
+            .insert((line.seed, line.point.step), line.wall_time);
         let wall_time = line.wall_time.unwrap_or_else(now);
         let metrics = line.metrics();
         let scalars = finite_scalars(&format!("seed_{}", line.seed), metrics);
-        self.events.scalars(line.step, wall_time, &scalars)?;
-        let at_step = self.pending.entry(line.step).or_default();
+        self.events.scalars(line.point.step, wall_time, &scalars)?;
+        let at_step = self.pending.entry(line.point.step).or_default();
         at_step.push(metrics);
         if at_step.len() < seeds {
             return Ok(());
         }
-        let at_step = self.pending.remove(&line.step).unwrap_or_default();
+        let at_step = self.pending.remove(&line.point.step).unwrap_or_default();
         let medians: [f64; 6] = std::array::from_fn(|metric| {
             let mut column: Vec<f64> = at_step.iter().map(|values| values[metric]).collect();
             if column.iter().any(|x| !x.is_finite()) {
@@ -245,7 +258,7 @@ impl Inner {
             percentile_linear(&column, 0.5)
         });
         let scalars = finite_scalars("median", medians);
-        self.events.scalars(line.step, wall_time, &scalars)?;
+        self.events.scalars(line.point.step, wall_time, &scalars)?;
         Ok(())
     }
 }
