@@ -162,7 +162,7 @@ fn the_long_csv_has_its_bytes_series_and_curves() {
     t.push(2, 0, vec![0.5, 3.0, 0.0]).unwrap();
     t.push(2, 4000, vec![1.0, 2.25, 123456.789]).unwrap();
     let expected = "seed,step,success_rate,mean_success_length,mean_td_error\n\
-                    1,4000,0.30000000000000004,7.5,0.000000001\n1,0,0,NaN,0.125\n\
+                    1,4000,0.3,7.5,0.000000001\n1,0,0,NaN,0.125\n\
                     2,0,0.5,3,0\n2,4000,1,2.25,123456.789\n";
     assert_eq!(t.to_csv_string(), expected);
     let series = t.series("success_rate").unwrap();
@@ -196,7 +196,20 @@ fn the_curve_csv_round_trips() {
         text.starts_with("episode,median,lq,uq\n0,0.1,0.05,"),
         "{text}"
     );
-    assert_eq!(read_curve_csv(&p).unwrap().points, c.points);
+    // Read back as written: each value to 13 significant digits (0.15000000000000002 is
+    // written 0.15), and so within 1e-12 of itself.
+    let rounded: Vec<_> = c
+        .points
+        .iter()
+        .map(|point| CurvePoint {
+            median: igoal::number::rounded(point.median),
+            lq: igoal::number::rounded(point.lq),
+            uq: igoal::number::rounded(point.uq),
+            ..*point
+        })
+        .collect();
+    assert_eq!(c.points[0].uq, 0.15000000000000002);
+    assert_eq!(read_curve_csv(&p).unwrap().points, rounded);
     std::fs::remove_dir_all(&d).unwrap();
 }
 

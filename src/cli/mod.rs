@@ -105,6 +105,6 @@ fn env_steps_bar(length: u64, json: bool) -> indicatif::ProgressBar {
 fn print_json(value: &impl serde::Serialize) {
     println!(
         "{}",
-        serde_json::to_string_pretty(value).expect("igoal's reports serialise")
+        igoal::number::to_json_pretty(value)
     );
 }

@@ -1,8 +1,10 @@
 //! CSV files: the per-seed long table and the paper's aggregate curve table.
 //!
-//! Numbers are written with Rust's shortest round-trip formatting (`{}` for `f64`), so a
-//! file read back gives bit-identical values; NaN is written as `NaN`. No field is ever
-//! quoted (metric names may not contain `,`, `"`, or line breaks).
+//! Numbers are written by [`crate::number::csv`]: rounded to 13 significant digits, then
+//! the shortest decimal of that (`{}` for `f64`), so float noise such as
+//! `0.9624999999999999` reads `0.9625` and a file read back is within 5e-13 of the values;
+//! NaN is written as `NaN`. No field is ever quoted (metric names may not contain `,`,
+//! `"`, or line breaks).
 
 use std::fmt::Write as _;
 use std::path::Path;
@@ -108,8 +110,8 @@ impl LongTable {
         let mut s = format!("seed,step,{}\n", self.metrics.join(","));
         for row in &self.rows {
             let _ = write!(s, "{},{}", row.seed, row.step);
-            for v in &row.values {
-                let _ = write!(s, ",{v}");
+            for &v in &row.values {
+                let _ = write!(s, ",{}", crate::number::csv(v));
             }
             s.push('\n');
         }
@@ -127,7 +129,8 @@ impl LongTable {
 pub fn write_curve_csv(path: &Path, curve: &Curve) -> Result<(), ReportError> {
     let mut s = String::from("episode,median,lq,uq\n");
     for p in &curve.points {
-        let _ = writeln!(s, "{},{},{},{}", p.step, p.median, p.lq, p.uq);
+        let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::number::csv);
+        let _ = writeln!(s, "{},{median},{lq},{uq}", p.step);
     }
     write_atomic(path, s.as_bytes())
 }

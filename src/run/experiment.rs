@@ -498,11 +498,11 @@ impl ExperimentSummary {
     /// [`RunSummary`], as before experiments.
     pub fn to_json(&self) -> String {
         let json = if self.multi {
-            serde_json::to_string_pretty(self)
+            crate::number::to_json_pretty(self)
         } else {
-            serde_json::to_string_pretty(&self.variants[0].run)
+            crate::number::to_json_pretty(&self.variants[0].run)
         };
-        json.expect("summaries serialise")
+        json
     }
 }
 
@@ -891,7 +891,8 @@ fn write_experiment_outputs(
             };
             let folder = slug(&variant.name);
             for p in &curve.points {
-                let _ = writeln!(csv, "{folder},{},{},{},{}", p.step, p.median, p.lq, p.uq);
+                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::number::csv);
+                let _ = writeln!(csv, "{folder},{},{median},{lq},{uq}", p.step);
             }
             figure.push(variant.name.clone(), curve);
         }

@@ -73,7 +73,7 @@ impl MetricsLine {
     pub fn to_json_line(&self) -> String {
         let number = |value: f64| {
             if value.is_finite() {
-                serde_json::to_string(&value).expect("finite numbers serialise")
+                crate::number::to_json(&value)
             } else {
                 "null".to_owned()
             }
@@ -82,8 +82,9 @@ impl MetricsLine {
         for (name, value) in SEED_METRICS.iter().zip(self.metrics()) {
             line.push_str(&format!(r#","{name}":{}"#, number(value)));
         }
-        let wall_time = self.wall_time.map_or(f64::NAN, |time| time);
-        line.push_str(&format!(r#","wall_time":{}}}"#, number(wall_time)));
+        // A time, not a metric: written to the bit (the event files carry the same value).
+        let wall_time = serde_json::to_string(&self.wall_time).expect("times serialise");
+        line.push_str(&format!(r#","wall_time":{wall_time}}}"#));
         line.push('\n');
         line
     }

@@ -349,11 +349,12 @@ impl Store {
             let mut insert = transaction.prepare(&sql)?;
             for (row, (seed, step)) in rows.iter().zip(checked) {
                 let mut values: Vec<&dyn rusqlite::ToSql> = vec![&id, &seed, &step];
-                values.extend(
-                    row.metrics
-                        .iter()
-                        .map(|value| value as &dyn rusqlite::ToSql),
-                );
+                let rounded: Vec<Option<f64>> = row
+                    .metrics
+                    .iter()
+                    .map(|value| value.map(crate::number::rounded))
+                    .collect();
+                values.extend(rounded.iter().map(|value| value as &dyn rusqlite::ToSql));
                 insert.execute(values.as_slice())?;
             }
             transaction.execute(
@@ -376,9 +377,9 @@ impl Store {
     }
 }
 
-/// NaN as SQL NULL.
+/// NaN as SQL NULL; a metric [`crate::number::rounded`] as every file writes it.
 pub(crate) fn finite(value: f64) -> Option<f64> {
-    (!value.is_nan()).then_some(value)
+    (!value.is_nan()).then(|| crate::number::rounded(value))
 }
 
 fn db_error(path: &Path, error: rusqlite::Error) -> Error {
