@@ -40,7 +40,6 @@ pub mod env;
 pub mod error;
 pub mod inspect;
 pub mod nn;
-pub mod number;
 #[cfg(feature = "python")]
 pub mod physics;
 pub mod preset_files;

@@ -715,7 +715,7 @@ type HeatmapSpec = (
 
 /// `difficulty.csv`, the four heatmaps and `summary.json`.
 fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> {
-    // One row per cell; numbers as `crate::number::csv` writes them, NaN as `NaN`.
+    // One row per cell; numbers as `crate::report::number::csv` writes them, NaN as `NaN`.
     let mut csv =
         String::from("n,r,seeds,mean_success,variance,mean_success_length,log10_state_space\n");
     for cell in cells {
@@ -724,10 +724,10 @@ fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> 
             cell.n,
             cell.r,
             cell.final_success.len(),
-            crate::number::csv(cell.mean_success),
-            crate::number::csv(cell.variance),
-            crate::number::csv(cell.mean_success_length),
-            crate::number::csv(cell.log10_state_space)
+            crate::report::number::csv(cell.mean_success),
+            crate::report::number::csv(cell.variance),
+            crate::report::number::csv(cell.mean_success_length),
+            crate::report::number::csv(cell.log10_state_space)
         ));
     }
     write_atomic(&out.join("difficulty.csv"), csv.as_bytes())?;
@@ -786,7 +786,7 @@ fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> 
         "config": base,
         "cells": cells,
     });
-    let text = crate::number::to_json_pretty(&json);
+    let text = crate::report::number::to_json_pretty(&json);
     write_atomic(&out.join("summary.json"), text.as_bytes())?;
     Ok(())
 }

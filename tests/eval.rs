@@ -166,7 +166,11 @@ fn igoal_eval_reproduces_the_runs_final_evaluation() {
             assert_eq!(report["adversary"], *adversary);
             assert_eq!(report["trained"]["training_step"], 1000);
             let successes = report["successes"].as_u64().unwrap();
-            assert_eq!(successes as f64 / 30.0, rate);
+            // The report's numbers are written to 13 significant digits.
+            assert_eq!(
+                igoal::report::number::rounded(successes as f64 / 30.0),
+                rate
+            );
             let [low, high] = [0, 1].map(|k| report["success_rate_ci95"][k].as_f64().unwrap());
             assert!(low <= rate && rate <= high && 0.0 <= low && high <= 1.0);
             // The run's last row of this seed holds the same success rate and length.

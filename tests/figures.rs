@@ -202,9 +202,9 @@ fn the_curve_csv_round_trips() {
         .points
         .iter()
         .map(|point| CurvePoint {
-            median: igoal::number::rounded(point.median),
-            lq: igoal::number::rounded(point.lq),
-            uq: igoal::number::rounded(point.uq),
+            median: igoal::report::number::rounded(point.median),
+            lq: igoal::report::number::rounded(point.lq),
+            uq: igoal::report::number::rounded(point.uq),
             ..*point
         })
         .collect();

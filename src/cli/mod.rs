@@ -105,6 +105,6 @@ fn env_steps_bar(length: u64, json: bool) -> indicatif::ProgressBar {
 fn print_json(value: &impl serde::Serialize) {
     println!(
         "{}",
-        igoal::number::to_json_pretty(value)
+        igoal::report::number::to_json_pretty(value)
     );
 }

@@ -1,6 +1,6 @@
 //! CSV files: the per-seed long table and the paper's aggregate curve table.
 //!
-//! Numbers are written by [`crate::number::csv`]: rounded to 13 significant digits, then
+//! Numbers are written by [`super::number::csv`]: rounded to 13 significant digits, then
 //! the shortest decimal of that (`{}` for `f64`), so float noise such as
 //! `0.9624999999999999` reads `0.9625` and a file read back is within 5e-13 of the values;
 //! NaN is written as `NaN`. No field is ever quoted (metric names may not contain `,`,
@@ -111,7 +111,7 @@ impl LongTable {
         for row in &self.rows {
             let _ = write!(s, "{},{}", row.seed, row.step);
             for &v in &row.values {
-                let _ = write!(s, ",{}", crate::number::csv(v));
+                let _ = write!(s, ",{}", super::number::csv(v));
             }
             s.push('\n');
         }
@@ -129,7 +129,7 @@ impl LongTable {
 pub fn write_curve_csv(path: &Path, curve: &Curve) -> Result<(), ReportError> {
     let mut s = String::from("episode,median,lq,uq\n");
     for p in &curve.points {
-        let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::number::csv);
+        let [median, lq, uq] = [p.median, p.lq, p.uq].map(super::number::csv);
         let _ = writeln!(s, "{},{median},{lq},{uq}", p.step);
     }
     write_atomic(path, s.as_bytes())

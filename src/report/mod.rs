@@ -39,6 +39,7 @@ mod figure;
 mod heatmap;
 mod io;
 mod line;
+pub mod number;
 mod page;
 mod scene;
 

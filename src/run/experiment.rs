@@ -498,9 +498,9 @@ impl ExperimentSummary {
     /// [`RunSummary`], as before experiments.
     pub fn to_json(&self) -> String {
         let json = if self.multi {
-            crate::number::to_json_pretty(self)
+            crate::report::number::to_json_pretty(self)
         } else {
-            crate::number::to_json_pretty(&self.variants[0].run)
+            crate::report::number::to_json_pretty(&self.variants[0].run)
         };
         json
     }
@@ -891,7 +891,7 @@ fn write_experiment_outputs(
             };
             let folder = slug(&variant.name);
             for p in &curve.points {
-                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::number::csv);
+                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::report::number::csv);
                 let _ = writeln!(csv, "{folder},{},{median},{lq},{uq}", p.step);
             }
             figure.push(variant.name.clone(), curve);

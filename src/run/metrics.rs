@@ -73,7 +73,7 @@ impl MetricsLine {
     pub fn to_json_line(&self) -> String {
         let number = |value: f64| {
             if value.is_finite() {
-                crate::number::to_json(&value)
+                crate::report::number::to_json(&value)
             } else {
                 "null".to_owned()
             }

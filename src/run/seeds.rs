@@ -513,7 +513,7 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             policy::save_policy(&path, &taken.network, &meta(run.seed, taken.step))?;
         }
     }
-    let json = crate::number::to_json_pretty(summary);
+    let json = crate::report::number::to_json_pretty(summary);
     write_atomic(&out.join("summary.json"), json.as_bytes())?;
     Ok(())
 }
