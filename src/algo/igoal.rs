@@ -209,7 +209,9 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         }
         let next = self.next_snapshot;
         if interval > 0
-            && (next % interval != 0 || next <= source || next > source.saturating_add(interval))
+            && (!next.is_multiple_of(interval)
+                || next <= source
+                || next > source.saturating_add(interval))
         {
             return Err(Error::Message(format!(
                 "the next IGOAL snapshot is due at env step {next}, not the first multiple of \

@@ -497,12 +497,11 @@ impl ExperimentSummary {
     /// What `summary.json` holds: this summary, or without `[[variants]]` the one run's
     /// [`RunSummary`], as before experiments.
     pub fn to_json(&self) -> String {
-        let json = if self.multi {
+        if self.multi {
             crate::report::number::to_json_pretty(self)
         } else {
             crate::report::number::to_json_pretty(&self.variants[0].run)
-        };
-        json
+        }
     }
 }
 
