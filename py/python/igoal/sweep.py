@@ -191,9 +191,17 @@ class SweepLock:
         self.release()
 
 
+def rounded(value: float) -> float:
+    """igoal's number rule (src/report/number.rs): a non-whole value to 13 significant
+    digits, whole numbers, NaN and infinities as they are; the CLI's store keeps metrics so."""
+    if not math.isfinite(value) or value == int(value):
+        return value
+    return float(f"{value:.12e}")
+
+
 def _finite(value: float | None) -> float | None:
-    """NaN as SQL NULL, as the store keeps it."""
-    return None if value is None or math.isnan(value) else float(value)
+    """NaN as SQL NULL, a metric rounded (``rounded``), as the store keeps it."""
+    return None if value is None or math.isnan(value) else rounded(float(value))
 
 
 def median_final_success(rows: Iterable[Sequence[Any]]) -> float | None:
@@ -413,7 +421,7 @@ class StoreWriter:
             (
                 "UPDATE trials SET status = 'done', error = NULL, finished = ?, seconds = ?, "
                 "median_final_success = ? WHERE id = ?",
-                (time.time(), seconds, median_final_success(rows), id),
+                (time.time(), seconds, _finite(median_final_success(rows)), id),
             )
         )
         self._write(statements)
