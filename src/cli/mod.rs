@@ -103,8 +103,5 @@ fn env_steps_bar(length: u64, json: bool) -> indicatif::ProgressBar {
 
 /// Prints a report as pretty JSON (the `--json` flag of every command).
 fn print_json(value: &impl serde::Serialize) {
-    println!(
-        "{}",
-        igoal::report::number::to_json_pretty(value)
-    );
+    println!("{}", igoal::report::number::to_json_pretty(value));
 }

@@ -436,9 +436,9 @@ fn running_run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<bo
         .iter()
         .map(|line| tables::SeedEval {
             seed: line.seed,
-            step: line.step,
-            success_rate: line.success_rate.unwrap_or(f64::NAN),
-            success_length: line.mean_success_length.unwrap_or(f64::NAN),
+            step: line.point.step,
+            success_rate: line.point.success_rate,
+            success_length: line.point.mean_success_length,
         })
         .collect();
     tables::per_seed(
