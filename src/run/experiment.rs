@@ -497,12 +497,11 @@ impl ExperimentSummary {
     /// What `summary.json` holds: this summary, or without `[[variants]]` the one run's
     /// [`RunSummary`], as before experiments.
     pub fn to_json(&self) -> String {
-        let json = if self.multi {
-            serde_json::to_string_pretty(self)
+        if self.multi {
+            crate::report::number::to_json_pretty(self)
         } else {
-            serde_json::to_string_pretty(&self.variants[0].run)
-        };
-        json.expect("summaries serialise")
+            crate::report::number::to_json_pretty(&self.variants[0].run)
+        }
     }
 }
 
@@ -891,7 +890,8 @@ fn write_experiment_outputs(
             };
             let folder = slug(&variant.name);
             for p in &curve.points {
-                let _ = writeln!(csv, "{folder},{},{},{},{}", p.step, p.median, p.lq, p.uq);
+                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::report::number::csv);
+                let _ = writeln!(csv, "{folder},{},{median},{lq},{uq}", p.step);
             }
             figure.push(variant.name.clone(), curve);
         }
