@@ -224,10 +224,9 @@ pub fn load_policy(py: Python<'_>, path: PathBuf) -> PyResult<Policy> {
     let (network, meta) = py
         .detach(|| load_snapshot(&path))
         .map_err(crate::error::to_py)?;
-    let env =
-        registry::parse(&meta.env_id)
-            .and_then(|id| registry::make(&id, 1, &EnvOptions::default()))
-            .map_err(crate::error::to_py)?;
+    let env = registry::parse(&meta.env_id)
+        .and_then(|id| registry::make(&id, 1, &EnvOptions::default()))
+        .map_err(crate::error::to_py)?;
     if matches!(env, AnyEnv::ClevrPlay(_)) {
         return Err(crate::clevr_play_not_offered());
     }
