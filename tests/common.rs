@@ -146,3 +146,30 @@ hidden = [32]
 interval = 200
 episodes = 20
 "#;
+
+/// Steps `env` `steps` lockstep steps with uniformly random actions from `stream`, pushing
+/// each into `buffer` through `writer` (as the crate doc of `igoal::replay` fills one).
+pub fn fill_randomly(
+    env: &mut igoal::env::DigitFlip,
+    buffer: &mut igoal::replay::ReplayBuffer<u8>,
+    writer: &mut igoal::replay::ReplayWriter<u8>,
+    steps: usize,
+    stream: &mut igoal::rng::Stream,
+) {
+    let spec = env.spec().clone();
+    let num_envs = env.num_envs();
+    let mut states = vec![0u8; num_envs * spec.state_len];
+    let mut goals = vec![0u8; num_envs * spec.goal_len];
+    let mut actions = vec![0u32; num_envs];
+    for _ in 0..steps {
+        env.write_states(&mut states);
+        env.write_goals(&mut goals);
+        for action in &mut actions {
+            *action = stream.below(spec.num_actions as u64) as u32;
+        }
+        env.step(&actions).unwrap();
+        writer
+            .push_env_step(buffer, env, &states, &goals, &actions)
+            .unwrap();
+    }
+}

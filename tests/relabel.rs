@@ -15,6 +15,8 @@ use igoal::replay::{
 };
 use igoal::rng::{Stream, StreamKey};
 
+use super::common::fill_randomly;
+
 // ---------------------------------------------------------------------------------------
 // Fixtures
 // ---------------------------------------------------------------------------------------
@@ -40,21 +42,8 @@ fn rollout(
     )
     .unwrap();
     let mut writer = ReplayWriter::for_env(&env);
-    let mut states = vec![0u8; num_envs * spec.state_len];
-    let mut goals = vec![0u8; num_envs * spec.goal_len];
-    let mut actions = vec![0u32; num_envs];
     let mut stream = Stream::new(StreamKey::new(&[seed, 0xA11]));
-    for _ in 0..steps {
-        env.write_states(&mut states);
-        env.write_goals(&mut goals);
-        for action in &mut actions {
-            *action = stream.below(spec.num_actions as u64) as u32;
-        }
-        env.step(&actions).unwrap();
-        writer
-            .push_env_step(&mut buffer, &env, &states, &goals, &actions)
-            .unwrap();
-    }
+    fill_randomly(&mut env, &mut buffer, &mut writer, steps, &mut stream);
     assert!(
         buffer.num_episodes() > 100,
         "{} episodes",

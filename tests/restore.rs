@@ -8,6 +8,8 @@ use igoal::env::{BatchEnv, DigitFlip, DigitFlipConfig};
 use igoal::replay::{ReplayBuffer, ReplayConfig, ReplayWriter};
 use igoal::rng::{Stream, StreamKey};
 
+use super::common::fill_randomly;
+
 const N: usize = 4;
 const R: u32 = 2;
 const NUM_ENVS: usize = 3;
@@ -32,22 +34,8 @@ fn played(steps: usize) -> (DigitFlip, ReplayBuffer<u8>, ReplayWriter<u8>) {
     let mut env = env();
     let mut buffer = buffer(&env);
     let mut writer = ReplayWriter::for_env(&env);
-    let spec = env.spec().clone();
-    let mut states = vec![0u8; NUM_ENVS * spec.state_len];
-    let mut goals = vec![0u8; NUM_ENVS * spec.goal_len];
-    let mut actions = vec![0u32; NUM_ENVS];
     let mut stream = Stream::new(StreamKey::new(&[3, 0x5E57]));
-    for _ in 0..steps {
-        env.write_states(&mut states);
-        env.write_goals(&mut goals);
-        for action in &mut actions {
-            *action = stream.below(spec.num_actions as u64) as u32;
-        }
-        env.step(&actions).unwrap();
-        writer
-            .push_env_step(&mut buffer, &env, &states, &goals, &actions)
-            .unwrap();
-    }
+    fill_randomly(&mut env, &mut buffer, &mut writer, steps, &mut stream);
     (env, buffer, writer)
 }
 
