@@ -10,8 +10,10 @@
 //! - one step: the agent's FLIP (`v[p] += 1 mod (r + 1)`) or MOVE (`p += 1 mod n`); if then
 //!   `v == g` the step succeeds and the adversary does not act; otherwise the adversary acts
 //!   at `q` (random: a fair coin between FLIP and MOVE, drawn per step whatever the state;
-//!   competent: FLIP unless `v[q]` already is the anti-goal digit, else MOVE) and the step
-//!   succeeds if its move completes the goal;
+//!   competent: FLIP unless `v[q]` already is the anti-goal digit, else MOVE; worst, which
+//!   no run can face: whichever leaves the agent the lower success probability, so the
+//!   optimum is the game's minimax value) and the step succeeds if its move completes the
+//!   goal;
 //! - truncation after `max_steps` agent steps without success: a success on the last step
 //!   counts.
 //!
