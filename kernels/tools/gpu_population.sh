@@ -1,0 +1,32 @@
+#!/usr/bin/env bash
+# The population learner (`learner = "jax"`) on the device machine's GPU against faer on its
+# host cores, through the Python door on the device's own CPython 3.12 (JAX with CUDA
+# preinstalled there). Needs `.whl/gpu-py/` (built here by kernels/tools/build_gpu_py.sh,
+# git-ignored, carried by `run`).
+#
+#   bash kernels/tools/gpu_population.sh [CASE ...]     # CASE: PRESET:LEARNER:SEEDS, default below
+#
+# Prints the card, JAX and the commit, then one RESULT line per case (wall time, median final
+# success, medians and IQRs at every evaluation). Results: benches/runs/*-population-*.txt.
+set -u
+export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:---xla_gpu_deterministic_ops=true}"
+export XLA_PYTHON_CLIENT_PREALLOCATE=false
+OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
+W=$PWD/.whl/gpu-py
+python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site $W/whl/*.whl 2>&1 | tail -2
+export PYTHONPATH=/tmp/site:$W/pkg:$PWD/kernels
+{
+  date -u; echo "nproc $(nproc)"; echo "commit $(cat $W/commit)"
+  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
+  python3 -c "import sys, jax, igoal; print(sys.version.split()[0], 'jax', jax.__version__, jax.devices(), 'igoal', igoal.__version__)"
+} 2>&1 | tee "$OUT/env.txt"
+cases=("$@")
+[ ${#cases[@]} -eq 0 ] && cases=(her-easy:jax:6 her-easy:faer:6 her-easy:jax:1 her-easy:jax:64 her-easy:jax:256)
+for case in "${cases[@]}"; do
+  IFS=: read -r preset learner seeds rest <<< "$case"
+  start=$(date +%s)
+  echo "=== $case start $(date -u +%T)"
+  timeout -k 5 ${CASE_TIMEOUT:-280} python3 $PWD/kernels/tools/gpu_population_case.py \
+    "$preset" "$learner" "$seeds" $rest 2>&1 | grep -v "^$" | tail -5 | tee -a "$OUT/population.txt"
+  echo "=== $case rc=${PIPESTATUS[0]} wall $(( $(date +%s) - start )) s" | tee -a "$OUT/population.txt"
+done
