@@ -2,7 +2,7 @@
 # Builds, on this machine, what the device machine needs to run igoal's Python door on its own
 # CPython 3.12 (which has JAX with CUDA preinstalled): the `igoal` extension compiled for 3.12
 # through a PYO3_CONFIG_FILE (so no Python 3.12 is needed here; pyo3's `extension-module`
-# links no libpython), the igoal package beside it, and the pure-Python wheels igoal imports
+# links no libpython), the igoal package and the kernels beside it, and the pure-Python wheels igoal imports
 # that the device lacks (gymnasium, farama-notifications, cloudpickle). Output: the
 # git-ignored `.whl/gpu-py/` (about 10 MB), which `run` carries; kernels/tools/gpu_population.sh
 # uses it there.
@@ -41,5 +41,12 @@ strip --strip-debug -o "$out/pkg/igoal/_native.cpython-312-x86_64-linux-gnu.so" 
 python3 -m pip download --quiet --disable-pip-version-check --no-deps --only-binary=:all: \
   --python-version 3.12 --platform manylinux_2_28_x86_64 --dest "$out/whl" \
   "gymnasium>=1.1,<2" farama-notifications cloudpickle
+# The kernels as of this build too (the population learner's JAX side), so the bundle is one
+# commit's, whatever tree `run` carries beside it.
+rm -rf "$out/kernels"
+mkdir -p "$out/kernels"
+cp -r "$repo/kernels/igoal_kernels" "$out/kernels/"
+find "$out/kernels" -name __pycache__ -prune -exec rm -rf {} +
 git -C "$repo" rev-parse --short HEAD > "$out/commit"
+git -C "$repo" status --short --untracked-files=no | sed 's/^/modified: /' >> "$out/commit"
 du -sh "$out"

@@ -14,9 +14,9 @@ export XLA_PYTHON_CLIENT_PREALLOCATE=false
 OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
 W=$PWD/.whl/gpu-py
 python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site $W/whl/*.whl 2>&1 | tail -2
-export PYTHONPATH=/tmp/site:$W/pkg:$PWD/kernels
+export PYTHONPATH=/tmp/site:$W/pkg:$W/kernels
 {
-  date -u; echo "nproc $(nproc)"; echo "commit $(cat $W/commit)"
+  date -u; echo "nproc $(nproc)"; echo "build: $(cat $W/commit)"
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   python3 -c "import sys, jax, igoal; print(sys.version.split()[0], 'jax', jax.__version__, jax.devices(), 'igoal', igoal.__version__)"
 } 2>&1 | tee "$OUT/env.txt"
