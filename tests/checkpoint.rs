@@ -32,11 +32,11 @@ episodes = 10
 const OUTPUTS: [&str; 9] = [
     "seeds.csv",
     "success.csv",
-    "td_error.csv",
+    "training_td_error.csv",
     "success.svg",
     "success.png",
-    "td_error.svg",
-    "td_error.png",
+    "training_td_error.svg",
+    "training_td_error.png",
     "snapshots/seed-0.safetensors",
     "snapshots/seed-1.safetensors",
 ];

@@ -218,7 +218,7 @@ fn report_renders_a_running_run_from_its_metrics() {
         "seeds.csv",
         "success.csv",
         "success.png",
-        "td_error.png",
+        "training_td_error.png",
     ] {
         std::fs::remove_file(out.join(file)).unwrap();
     }

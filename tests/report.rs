@@ -188,7 +188,7 @@ fn a_run_report_shows_its_figures_and_final_success_in_a_browser() {
     let dir = temp_dir("run");
     let run = dir.join("run");
     run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
-    let figures = ["success.png", "td_error.png"];
+    let figures = ["success.png", "training_td_error.png"];
     let figures = figures.iter().filter(|f| run.join(f).is_file()).count();
     assert!(figures >= 1, "the run drew no figure");
     let html = dir.join("page/run.html");
@@ -248,7 +248,8 @@ fn a_reproduce_report_shows_every_set_in_a_browser() {
         "control/igoal-control",
         "control/igoal-control-4x",
     ] {
-        for stem in ["success", "td_error"] {
+        // A run folder's training TD error, an experiment folder's candidate TD error.
+        for stem in ["success", "training_td_error", "td_error"] {
             figures += out.join(folder).join(format!("{stem}.png")).is_file() as usize;
         }
     }
@@ -498,8 +499,8 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     let png = std::fs::read(run.join("success.png")).unwrap();
     std::fs::write(run.join("success.png"), &png[..png.len() / 2]).unwrap();
     // Without its CSV the report shows the PNG training drew, checked whole first.
-    std::fs::remove_file(run.join("td_error.csv")).unwrap();
-    std::fs::remove_file(run.join("td_error.png")).unwrap();
+    std::fs::remove_file(run.join("training_td_error.csv")).unwrap();
+    std::fs::remove_file(run.join("training_td_error.png")).unwrap();
     let page = igoal::inspect::page(&run).unwrap();
     assert_eq!(page.figures(), 0, "neither figure is embedded");
     let html = page.to_html();
@@ -510,7 +511,7 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
         "success.png is not a whole PNG",
         "truncated",
         "Figure missing:",
-        "td_error.png does not exist",
+        "training_td_error.png does not exist",
     ] {
         assert!(html.contains(expected), "`{expected}` not on the page");
     }
@@ -539,6 +540,41 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
 
 /// The Markdown twin escapes every string as the HTML page does: a name or an error
 /// shows literally, never as emphasis, a link, raw HTML, a heading or a broken table.
+/// Run folders written before the training TD error was named `training_td_error.*` hold
+/// it as `td_error.*`: the report still draws it from there, as the training TD error.
+#[test]
+fn a_report_draws_an_old_run_folders_td_error_as_the_training_td_error() {
+    let dir = temp_dir("old-names");
+    let run = dir.join("run");
+    run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
+    let new = igoal::inspect::page(&run).unwrap();
+    assert_eq!(new.figures(), 2, "the tiny run draws two figures");
+    assert!(new.to_html().contains("(drawn from training_td_error.csv)"));
+    for ext in ["csv", "svg", "png"] {
+        std::fs::rename(
+            run.join(format!("training_td_error.{ext}")),
+            run.join(format!("td_error.{ext}")),
+        )
+        .unwrap();
+    }
+    let old = igoal::inspect::page(&run).unwrap();
+    assert_eq!(old.figures(), 2, "the old name's figure is drawn too");
+    let html = old.to_html();
+    for expected in [
+        "training TD error (mean |TD error| of the training batches",
+        "(drawn from td_error.csv)",
+    ] {
+        assert!(html.contains(expected), "`{expected}` not on the page");
+    }
+    assert!(!html.contains("Figure missing:"), "{html}");
+    // Without the old CSV, the old PNG as training drew it.
+    std::fs::remove_file(run.join("td_error.csv")).unwrap();
+    let png = igoal::inspect::page(&run).unwrap();
+    assert_eq!(png.figures(), 2);
+    assert!(png.to_html().contains("(td_error.png as training drew it"));
+    std::fs::remove_dir_all(&dir).unwrap();
+}
+
 #[test]
 fn markdown_escapes_every_string() {
     let mut page = igoal::report::Page::new("run *a* <script>");

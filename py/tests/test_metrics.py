@@ -103,8 +103,8 @@ def test_event_scalars_are_the_csvs(run_folder):
         curve = [(int(row["episode"]), _f32(float(row["median"]))) for row in csv.DictReader(file)]
     medians = [(event.step, event.value) for event in accumulator.Scalars("success_rate/median")]
     assert medians == curve and len(curve) == 6
-    # td_error.csv's median where every seed has a TD error.
-    with (run_folder / "td_error.csv").open() as file:
+    # training_td_error.csv's median where every seed has a TD error.
+    with (run_folder / "training_td_error.csv").open() as file:
         td = [(int(row["episode"]), _f32(float(row["median"]))) for row in csv.DictReader(file)]
     got = [(event.step, event.value) for event in accumulator.Scalars("mean_td_error/median")]
     assert got == td and 0 < len(td) < 6

@@ -366,10 +366,16 @@ pub(crate) fn train(args: &TrainArgs) -> igoal::Result<()> {
         }
         if let Some(out) = &summary.out {
             // Only what the run wrote: without evaluations there is no curve to list.
-            let files: Vec<&str> = ["success.png", "success.csv", "seeds.csv", "snapshots/"]
-                .into_iter()
-                .filter(|name| out.join(name).exists())
-                .collect();
+            let files: Vec<&str> = [
+                "success.png",
+                "success.csv",
+                "training_td_error.png",
+                "seeds.csv",
+                "snapshots/",
+            ]
+            .into_iter()
+            .filter(|name| out.join(name).exists())
+            .collect();
             println!("run folder: {} ({})", out.display(), files.join(", "));
         }
     } else {
@@ -407,7 +413,7 @@ pub(crate) fn train(args: &TrainArgs) -> igoal::Result<()> {
                 .map(|variant| run::slug(&variant.name))
                 .collect();
             println!(
-                "experiment folder: {} (success.png, success.csv, td_error.png, summary.json, experiment.toml; a run folder per variant: {})",
+                "experiment folder: {} (success.png, success.csv, td_error.png (candidate TD error), summary.json, experiment.toml; a run folder per variant: {})",
                 out.display(),
                 folders.join(", ")
             );

@@ -1,9 +1,9 @@
-//! The report's figures: drawn by the report from a folder's curve CSVs (`success.csv`,
-//! `td_error.csv`; an experiment's with its `variant` column), its y-axis saying what the
-//! line is (the median over seeds) and its caption that the band is the inter-quartile
-//! range; a folder whose CSV is missing or unreadable shows the PNG that training drew
-//! instead (checked whole first), captioned the same. The run folders' own figures are
-//! never redrawn.
+//! The report's figures: drawn by the report from a folder's curve CSVs (`success.csv`; a
+//! run's `training_td_error.csv`, an experiment's `td_error.csv`; an experiment's with its
+//! `variant` column), its y-axis saying what the line is (the median over seeds) and its
+//! caption that the band is the inter-quartile range; a folder whose CSV is missing or
+//! unreadable shows the PNG that training drew instead (checked whole first), captioned the
+//! same. The run folders' own figures are never redrawn.
 
 use std::path::Path;
 

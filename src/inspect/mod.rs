@@ -17,11 +17,13 @@
 //! name). The figures are the report's own, drawn from the CSVs ([`figures`]).
 //!
 //! The TD-error figures name what they show, as the folders hold it: a run folder's
-//! `td_error.*` is the **training TD error** (`seeds.csv`'s `mean_td_error`: the mean
-//! absolute TD error of the training batches since the previous evaluation); an experiment
-//! folder's `td_error.*` is the **candidate TD error** (`candidate_td_error`: the mean
-//! absolute online TD error over every candidate goal of a probe batch, the paper's
-//! TD-error figure). Each is the median over seeds with its inter-quartile band.
+//! `training_td_error.*` is the **training TD error** (`seeds.csv`'s `mean_td_error`: the
+//! mean absolute TD error of the training batches since the previous evaluation); an
+//! experiment folder's `td_error.*` is the **candidate TD error** (`candidate_td_error`: the
+//! mean absolute online TD error over every candidate goal of a probe batch, the paper's
+//! TD-error figure). Each is the median over seeds with its inter-quartile band. Run folders
+//! written before the training TD error had its own name hold it as `td_error.*`; the report
+//! still draws it from there ([`training_td_stem`]).
 
 mod figures;
 mod provenance;
@@ -53,8 +55,8 @@ const FINAL_HEADER: [&str; 5] = [
 /// The y-axis of the report's success figures.
 const SUCCESS_AXIS: &str = "Median success rate";
 
-/// How the report names what a run folder's and an experiment folder's `td_error.*` hold
-/// (see the module docs).
+/// How the report names what a run folder's `training_td_error.*` and an experiment
+/// folder's `td_error.*` hold (see the module docs).
 const TRAINING_TD: &str = "training TD error (mean |TD error| of the training batches since \
                            the previous evaluation)";
 const CANDIDATE_TD: &str = "candidate TD error (mean |TD error| over every candidate goal of \
@@ -336,7 +338,7 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
     };
     plot(page, dir, success, &name, evaluated)?;
     let td = Plot {
-        stem: "td_error",
+        stem: training_td_stem(dir),
         title: format!("{algo} on {env}: training TD error"),
         y_label: "Median training |TD error|",
         caption: format!("{label}: {TRAINING_TD}, median over seeds"),
@@ -351,6 +353,21 @@ fn run(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
         read(&dir.join("config.toml"))?,
     );
     Ok(())
+}
+
+/// The file stem of a run folder's training TD error: `training_td_error`, or, for an old
+/// run folder written before that name (one with `td_error.csv` or `td_error.png` and no
+/// `training_td_error.*`), the fallback `td_error`, which held the training TD error there.
+fn training_td_stem(dir: &Path) -> &'static str {
+    let has = |stem: &str| {
+        ["csv", "png"]
+            .iter()
+            .any(|ext| dir.join(format!("{stem}.{ext}")).is_file())
+    };
+    match !has("training_td_error") && has("td_error") {
+        true => "td_error",
+        false => "training_td_error",
+    }
 }
 
 /// The section of a run that has not finished, drawn from its `metrics.jsonl` (the

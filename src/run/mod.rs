@@ -8,7 +8,7 @@
 //! | `seeds.csv` | `seed,step,` then [`SEED_METRICS`]: success rate, mean successful episode length, TD errors (training batches, probe's chosen goals, probe's candidates), fraction of ranked picks |
 //! | `success.csv` | the paper's columns `episode,median,lq,uq` (`episode` holds env steps: the paper's column name) |
 //! | `success.svg`, `success.png` | median success rate with the inter-quartile band |
-//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the training TD error (`mean_td_error`: the mean absolute TD error of the training batches since the previous evaluation) |
+//! | `training_td_error.csv`, `training_td_error.svg`, `training_td_error.png` | the same for the training TD error (`mean_td_error`: the mean absolute TD error of the training batches since the previous evaluation) |
 //! | `snapshots/seed-K.safetensors` | each seed's final Q-network with metadata |
 //! | `summary.json` | final success per seed, median, timings |
 //! | `status` | `running`, `complete`, `failed: ...` or `interrupted: ...` |
@@ -30,7 +30,7 @@
 //! | `experiment.toml` | the resolved base, then each variant's name and keys (rerun with `igoal train --config`) |
 //! | `success.svg`, `success.png` | one median line and inter-quartile band per variant, the names in the legend |
 //! | `success.csv` | `variant,episode,median,lq,uq` (variant = the folder's slug, episode = env steps) |
-//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidate TD error (`candidate_td_error`: the mean absolute online TD error over every candidate goal of a probe batch, the paper's TD-error figure; not the run folders' training TD error); variants without one are left out |
+//! | `td_error.csv`, `td_error.svg`, `td_error.png` | the same for the candidate TD error (`candidate_td_error`: the mean absolute online TD error over every candidate goal of a probe batch, the paper's TD-error figure; not the run folders' `training_td_error.*`); variants without one are left out |
 //! | `summary.json` | per variant: name, algo, median and quartiles of the final success, steps until the median curve first reaches 0.9, folder |
 //! | `provenance.json` | as a run folder's: each start or resume of the experiment |
 //!

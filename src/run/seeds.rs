@@ -485,14 +485,14 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             .collect();
         if td_points.iter().all(|points| !points.is_empty()) {
             let td = Curve::aggregate(&td_points)?;
-            write_curve_csv(&out.join("td_error.csv"), &td)?;
+            write_curve_csv(&out.join("training_td_error.csv"), &td)?;
             LineFigure::new(
                 format!("{label}: mean TD error"),
                 "Number of Training Steps",
                 "Mean |TD error|",
             )
             .with_series(Series::new(name, td))
-            .write(&out.join("td_error"))?;
+            .write(&out.join("training_td_error"))?;
         }
     }
     let meta = |seed: u64, training_step: u64| PolicyMeta {
