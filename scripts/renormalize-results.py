@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Rewrites the committed CSV and JSON files under results/ with igoal's number rule
-(src/report/number.rs): every non-whole number rounded to 13 significant digits and written as
+(src/output/number.rs): every non-whole number rounded to 13 significant digits and written as
 the shortest decimal of that, in the style igoal writes the file with (Rust's `{}` for
 CSV fields, serde_json's for JSON). Whole numbers, NaN, infinities, strings and layout
 are left byte for byte; a number the rule does not change keeps its text.
@@ -28,7 +28,7 @@ CSV_NUMBER = re.compile(NUMBER + r"\Z")
 
 
 def rounded(value):
-    """src/report/number.rs's `rounded`: whole numbers, NaN and infinities unchanged."""
+    """src/output/number.rs's `rounded`: whole numbers, NaN and infinities unchanged."""
     if not math.isfinite(value) or value == int(value):
         return value
     return float(f"{value:.{SIGNIFICANT_DIGITS - 1}e}")

@@ -4,8 +4,8 @@
 //! leaves the old file or the new one, never half of one; on an error the temporary file is
 //! removed and the old file is untouched. Missing parent directories are created.
 //!
-//! Snapshots (`nn`), reports (`report`) and checkpoints (`checkpoint`) all write through
-//! here. It depends on nothing else in the crate, so those modules may use it.
+//! Snapshots (`nn`), CSVs and figures (`output`, `figures`), report pages (`report`) and
+//! checkpoints (`checkpoint`) all write through here. It depends on nothing else in the crate, so those modules may use it.
 
 use std::fs::File;
 use std::io::{self, BufWriter, Write};

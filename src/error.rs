@@ -48,7 +48,7 @@ pub enum Error {
 
     /// A figure or CSV problem (the message names the file).
     #[error(transparent)]
-    Report(#[from] crate::report::ReportError),
+    Report(#[from] crate::output::ReportError),
     /// The Python side of a physics env is not installed (no venv, or a package missing from
     /// it). The message names what is missing; the fix is always the setup command.
     #[error(

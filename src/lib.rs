@@ -3,7 +3,7 @@
 //! - [`algo`]: Double DQN with hindsight relabelling, evaluation.
 //! - [`run`]: run configs, presets, multi-seed runs, run folders (CSV, figures, snapshots,
 //!   resume) and experiments (variants, held-out stages); the TOML merge behind `--set`.
-//! - [`inspect`]: `igoal report`: a run, experiment, reproduce or sweep folder as one
+//! - [`report`]: `igoal report`: a run, experiment, reproduce or sweep folder as one
 //!   self-contained HTML page and a Markdown twin.
 //! - `render` (feature `python`): `igoal render clevr-play`, CLEVR-Play's top-down scene
 //!   after a reset or a snapshot's greedy episode.
@@ -16,8 +16,11 @@
 //! - [`replay`]: the episode replay buffer and hindsight goal selection.
 //! - [`nn`]: small faer MLPs (forward, backward, Adam, Huber/MSE, clipping, target updates)
 //!   and safetensors snapshots with metadata.
-//! - [`report`]: learning-curve aggregation (median and inter-quartile range), CSV, and
-//!   SVG/PNG figures in the paper's style.
+//! - [`figures`]: SVG/PNG figures in the paper's style (line figures with inter-quartile
+//!   bands, heatmaps, scenes), text in an embedded font.
+//! - [`output`]: what runs write besides figures: learning-curve aggregation (median and
+//!   inter-quartile range), CSVs, the number rule of every CSV and JSON file, TensorBoard
+//!   event files, the atomic writer.
 //! - [`sweep`]: hyperparameter sweeps (grid and random draws over a base config) into a
 //!   resumable SQLite store. Without the feature `sweep` (no SQLite) only sweep files are
 //!   parsed into trials: what the Python door needs to run them on Ray.
@@ -38,8 +41,9 @@ pub mod checkpoint;
 pub mod config_enum;
 pub mod env;
 pub mod error;
-pub mod inspect;
+pub mod figures;
 pub mod nn;
+pub mod output;
 #[cfg(feature = "python")]
 pub mod physics;
 pub mod preset_files;

@@ -1,6 +1,6 @@
 //! `igoal render`: pictures of an env from its state rows alone. CLEVR-Play's top-down
 //! scene (spheres, player and path, goal, the language goals that hold) after a reset or a
-//! greedy episode of a snapshot, as PNG, SVG or an animated GIF (`report::SceneFigure`).
+//! greedy episode of a snapshot, as PNG, SVG or an animated GIF (`figures::SceneFigure`).
 
 use std::path::Path;
 
@@ -10,10 +10,10 @@ use crate::env::clevr_play::{ARENA_X, ARENA_Y, GOAL_LEN, OBJECT_RADIUS, PLAYER_R
 use crate::env::registry::{self, EnvOptions};
 use crate::env::{BatchEnv, RowCodec, language};
 use crate::error::{Error, Result};
-use crate::nn::InferenceWorkspace;
-use crate::report::{
+use crate::figures::{
     Bounds, Color, Disc, DiscLabel, Figure as _, GoalMark, SceneFigure, ScenePath,
 };
+use crate::nn::InferenceWorkspace;
 
 /// What `igoal render clevr-play` draws: the env reset with `seed`, with `options`, and with
 /// a snapshot stepped greedily from there (at most `steps` steps, else until the episode

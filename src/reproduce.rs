@@ -32,7 +32,8 @@ use rayon::prelude::*;
 
 use crate::env::registry::EnvKind;
 use crate::error::{Error, Result};
-use crate::report::{Figure as _, Heatmap, counted, digitflip_log10_state_space, write_atomic};
+use crate::figures::{Figure as _, Heatmap, digitflip_log10_state_space};
+use crate::output::{counted, write_atomic};
 use crate::run::{self, Experiment, RunConfig, RunFolder, TrainLock, run_experiment};
 
 /// One experiment set of the paper.
@@ -715,7 +716,7 @@ type HeatmapSpec = (
 
 /// `difficulty.csv`, the four heatmaps and `summary.json`.
 fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> {
-    // One row per cell; numbers as `crate::report::number::csv` writes them, NaN as `NaN`.
+    // One row per cell; numbers as `crate::output::number::csv` writes them, NaN as `NaN`.
     let mut csv =
         String::from("n,r,seeds,mean_success,variance,mean_success_length,log10_state_space\n");
     for cell in cells {
@@ -724,10 +725,10 @@ fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> 
             cell.n,
             cell.r,
             cell.final_success.len(),
-            crate::report::number::csv(cell.mean_success),
-            crate::report::number::csv(cell.variance),
-            crate::report::number::csv(cell.mean_success_length),
-            crate::report::number::csv(cell.log10_state_space)
+            crate::output::number::csv(cell.mean_success),
+            crate::output::number::csv(cell.variance),
+            crate::output::number::csv(cell.mean_success_length),
+            crate::output::number::csv(cell.log10_state_space)
         ));
     }
     write_atomic(&out.join("difficulty.csv"), csv.as_bytes())?;
@@ -786,7 +787,7 @@ fn write_difficulty(out: &Path, cells: &[Cell], base: &RunConfig) -> Result<()> 
         "config": base,
         "cells": cells,
     });
-    let text = crate::report::number::to_json_pretty(&json);
+    let text = crate::output::number::to_json_pretty(&json);
     write_atomic(&out.join("summary.json"), text.as_bytes())?;
     Ok(())
 }

@@ -168,7 +168,7 @@ fn igoal_eval_reproduces_the_runs_final_evaluation() {
             let successes = report["successes"].as_u64().unwrap();
             // The report's numbers are written to 13 significant digits.
             assert_eq!(
-                igoal::report::number::rounded(successes as f64 / 30.0),
+                igoal::output::number::rounded(successes as f64 / 30.0),
                 rate
             );
             let [low, high] = [0, 1].map(|k| report["success_rate_ci95"][k].as_f64().unwrap());

@@ -1,13 +1,16 @@
-//! The report module at its boundary: curve aggregation against numpy's quartiles, the
+//! The `output` and `figures` modules at their boundary: curve aggregation against numpy's quartiles, the
 //! CSV files byte for byte, and the figures (line figures, heatmaps, scenes) read back
 //! from their SVG (elements, texts, colours) and PNG (decoded size).
 
 use std::path::PathBuf;
 
-use igoal::report::{
-    Bounds, Color, Curve, CurvePoint, Disc, DiscLabel, Figure, GoalMark, Heatmap, LineFigure,
-    LongTable, PAPER_COLORS, PAPER_METRICS, ReportError, SceneFigure, Series,
-    digitflip_log10_state_space, percentile_linear, read_curve_csv, write_curve_csv,
+use igoal::figures::{
+    Bounds, Color, Disc, DiscLabel, Figure, GoalMark, Heatmap, LineFigure, PAPER_COLORS,
+    SceneFigure, Series, digitflip_log10_state_space,
+};
+use igoal::output::{
+    Curve, CurvePoint, LongTable, PAPER_METRICS, ReportError, percentile_linear, read_curve_csv,
+    write_curve_csv,
 };
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -202,9 +205,9 @@ fn the_curve_csv_round_trips() {
         .points
         .iter()
         .map(|point| CurvePoint {
-            median: igoal::report::number::rounded(point.median),
-            lq: igoal::report::number::rounded(point.lq),
-            uq: igoal::report::number::rounded(point.uq),
+            median: igoal::output::number::rounded(point.median),
+            lq: igoal::output::number::rounded(point.lq),
+            uq: igoal::output::number::rounded(point.uq),
             ..*point
         })
         .collect();

@@ -1,7 +1,8 @@
 //! The layering ARCHITECTURE.md states ("Layers"), held over the source: each lower folder
 //! or file names (as `crate::X` in code, comments aside) only the modules listed for it, so
 //! nothing below reaches up to `algo`, `run`, `sweep` or the CLI, and `run` reaches up to none
-//! of `sweep`, `reproduce`, `inspect`, `bench`, `render` or the CLI.
+//! of `sweep`, `reproduce`, `report`, `bench`, `render` or the CLI; `report` (the page
+//! builder of `igoal report`) names only what it reads, and only the CLI names it.
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +15,10 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("venv.rs", &[]),
     ("preset_files.rs", &[]),
     ("checkpoint.rs", &["atomic_file", "error"]),
-    ("report", &["atomic_file"]),
+    // What runs write (CSVs, numbers, event files, the atomic writer), then the drawing
+    // code over it.
+    ("output", &["atomic_file"]),
+    ("figures", &["output"]),
     ("nn", &["atomic_file", "config_enum", "rng"]),
     ("physics", &["config_enum", "env", "error", "venv"]),
     (
@@ -44,8 +48,24 @@ const LAYERS: &[(&str, &[&str])] = &[
             "checkpoint",
             "env",
             "error",
-            "report",
+            "figures",
+            "output",
             "rng",
+        ],
+    ),
+    // `igoal report`'s page builder: over the folders it reads (run folders, reproduce's
+    // sets, sweep stores) and the figures it draws; under the CLI alone.
+    (
+        "report",
+        &[
+            "algo",
+            "atomic_file",
+            "error",
+            "figures",
+            "output",
+            "reproduce",
+            "run",
+            "sweep",
         ],
     ),
 ];
@@ -118,6 +138,32 @@ fn lower_layers_name_only_the_modules_below_them() {
         breaches.is_empty(),
         "layering (ARCHITECTURE.md, Layers) broken:\n{}",
         breaches.join("\n")
+    );
+}
+
+/// The page builder is the top of the library: no library file outside `src/report/` names
+/// it (as `crate::report`); the CLI reaches it as `igoal::report`.
+#[test]
+fn only_the_cli_names_the_report_page_builder() {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    let mut breaches = Vec::new();
+    for file in &files {
+        let relative = file.strip_prefix(&src).unwrap();
+        if relative.starts_with("report") {
+            continue;
+        }
+        let text = std::fs::read_to_string(file).unwrap();
+        for (line, name) in named_modules(&text) {
+            if name == "report" {
+                breaches.push(format!("{}:{line}", relative.display()));
+            }
+        }
+    }
+    assert!(
+        breaches.is_empty(),
+        "library files name crate::report (the page builder; only the CLI may): {breaches:?}"
     );
 }
 

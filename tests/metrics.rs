@@ -7,7 +7,7 @@
 
 use std::path::{Path, PathBuf};
 
-use igoal::report::events::{self, Scalar};
+use igoal::output::events::{self, Scalar};
 use igoal::run::{self, METRICS_FILE, MetricsLine, RunConfig, SEED_METRICS, TrainLock};
 
 fn temp_dir(name: &str) -> PathBuf {
@@ -55,7 +55,7 @@ fn seeds_csv(dir: &Path) -> Vec<(u64, u64, Vec<f64>)> {
 
 /// `success.csv`'s (episode, median) pairs.
 fn success_medians(dir: &Path) -> Vec<(u64, f64)> {
-    let curve = igoal::report::read_curve_csv(&dir.join("success.csv")).unwrap();
+    let curve = igoal::output::read_curve_csv(&dir.join("success.csv")).unwrap();
     curve.points.iter().map(|p| (p.step, p.median)).collect()
 }
 
@@ -231,10 +231,10 @@ fn report_renders_a_running_run_from_its_metrics() {
         .collect();
     std::fs::write(out.join(METRICS_FILE), text).unwrap();
 
-    let markdown = |dir: &Path| igoal::inspect::page(dir).unwrap().to_markdown("figures").0;
+    let markdown = |dir: &Path| igoal::report::page(dir).unwrap().to_markdown("figures").0;
     {
         let _lock = TrainLock::acquire(&out).unwrap();
-        let page = igoal::inspect::page(&out).unwrap();
+        let page = igoal::report::page(&out).unwrap();
         assert_eq!(page.figures(), 1, "the success curve so far");
         let text = markdown(&out);
         assert!(text.contains("running (as of step 400)"), "{text}");
@@ -250,7 +250,7 @@ fn report_renders_a_running_run_from_its_metrics() {
     assert!(markdown(&out).contains("(status: interrupted: by SIGINT)"));
     // Without an evaluation yet the page says the run has not finished, as before.
     std::fs::write(out.join(METRICS_FILE), "").unwrap();
-    let error = igoal::inspect::page(&out).err().unwrap().to_string();
+    let error = igoal::report::page(&out).err().unwrap().to_string();
     assert!(error.contains("no summary.json"), "{error}");
     let _ = std::fs::remove_dir_all(&dir);
 }

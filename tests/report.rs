@@ -306,7 +306,7 @@ fn a_reproduce_report_shows_every_set_in_a_browser() {
 #[cfg(feature = "sweep")]
 #[test]
 fn a_sweep_report_lists_every_trial_and_shows_the_best_in_a_browser() {
-    use igoal::inspect::BEST_TRIALS;
+    use igoal::report::BEST_TRIALS;
     use igoal::sweep::{self, Store, Sweep, SweepOptions};
     let dir = temp_dir("sweep");
     let grid =
@@ -493,7 +493,7 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     let dir = temp_dir("damaged");
     let run = dir.join("run");
     run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
-    let whole = igoal::inspect::page(&run).unwrap();
+    let whole = igoal::report::page(&run).unwrap();
     assert!(whole.figures() == 2, "the tiny run draws two figures");
     std::fs::remove_file(run.join("success.csv")).unwrap();
     let png = std::fs::read(run.join("success.png")).unwrap();
@@ -501,7 +501,7 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     // Without its CSV the report shows the PNG training drew, checked whole first.
     std::fs::remove_file(run.join("training_td_error.csv")).unwrap();
     std::fs::remove_file(run.join("training_td_error.png")).unwrap();
-    let page = igoal::inspect::page(&run).unwrap();
+    let page = igoal::report::page(&run).unwrap();
     assert_eq!(page.figures(), 0, "neither figure is embedded");
     let html = page.to_html();
     for expected in [
@@ -526,14 +526,14 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     let mut flipped = png.clone();
     flipped[png.len() / 2] ^= 0x40;
     std::fs::write(run.join("success.png"), &flipped).unwrap();
-    let html = igoal::inspect::page(&run).unwrap().to_html();
+    let html = igoal::report::page(&run).unwrap().to_html();
     assert!(
         html.contains("Figure damaged:")
             && (html.contains("fails its CRC") || html.contains("truncated")),
         "a damaged figure embedded"
     );
     // The Markdown twin says the same.
-    let (markdown, _) = igoal::inspect::page(&run).unwrap().to_markdown("f");
+    let (markdown, _) = igoal::report::page(&run).unwrap().to_markdown("f");
     assert!(markdown.contains("missing (no success.csv)"), "{markdown}");
     std::fs::remove_dir_all(&dir).unwrap();
 }
@@ -547,7 +547,7 @@ fn a_report_draws_an_old_run_folders_td_error_as_the_training_td_error() {
     let dir = temp_dir("old-names");
     let run = dir.join("run");
     run::run(&tiny_run(), Some(&run), &|_, _| {}).unwrap();
-    let new = igoal::inspect::page(&run).unwrap();
+    let new = igoal::report::page(&run).unwrap();
     assert_eq!(new.figures(), 2, "the tiny run draws two figures");
     assert!(new.to_html().contains("(drawn from training_td_error.csv)"));
     for ext in ["csv", "svg", "png"] {
@@ -557,7 +557,7 @@ fn a_report_draws_an_old_run_folders_td_error_as_the_training_td_error() {
         )
         .unwrap();
     }
-    let old = igoal::inspect::page(&run).unwrap();
+    let old = igoal::report::page(&run).unwrap();
     assert_eq!(old.figures(), 2, "the old name's figure is drawn too");
     let html = old.to_html();
     for expected in [
@@ -569,7 +569,7 @@ fn a_report_draws_an_old_run_folders_td_error_as_the_training_td_error() {
     assert!(!html.contains("Figure missing:"), "{html}");
     // Without the old CSV, the old PNG as training drew it.
     std::fs::remove_file(run.join("td_error.csv")).unwrap();
-    let png = igoal::inspect::page(&run).unwrap();
+    let png = igoal::report::page(&run).unwrap();
     assert_eq!(png.figures(), 2);
     assert!(png.to_html().contains("(td_error.png as training drew it"));
     std::fs::remove_dir_all(&dir).unwrap();

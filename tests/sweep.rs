@@ -871,7 +871,7 @@ fn a_done_trial_whose_folder_was_removed_is_named_and_trained_again() {
         printed.contains("missing: trial(s) 1 are done in the store"),
         "{printed}"
     );
-    let html = igoal::inspect::page(&out).unwrap().to_html();
+    let html = igoal::report::page(&out).unwrap().to_html();
     assert!(
         html.contains("Missing: trial(s) 1") && html.contains("done (folder missing)"),
         "the report does not name the missing trial"

@@ -38,7 +38,7 @@ pub fn bench_env(
     let report = py
         .detach(|| igoal::bench::bench_env(&id, &options, num_envs, steps, threads))
         .map_err(to_py)?;
-    Ok(igoal::report::number::to_json(&report))
+    Ok(igoal::output::number::to_json(&report))
 }
 
 /// CLEVR-Play's bridge against the same kernel driven from a Python loop, as
@@ -61,5 +61,5 @@ pub fn bench_physics(
             })
         })
         .map_err(to_py)?;
-    Ok(igoal::report::number::to_json(&report))
+    Ok(igoal::output::number::to_json(&report))
 }

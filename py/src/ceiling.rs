@@ -55,5 +55,5 @@ pub fn ceiling(
     let ceilings = py
         .detach(|| igoal::ceiling::ceilings(&request))
         .map_err(to_py)?;
-    Ok(igoal::report::number::to_json(&ceilings))
+    Ok(igoal::output::number::to_json(&ceilings))
 }

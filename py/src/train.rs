@@ -163,7 +163,7 @@ fn result_dict<'py>(
     let result = PyDict::new(py);
     let config_json = serde_json::to_string(config).expect("run configs serialise");
     result.set_item("config", json.call_method1("loads", (config_json,))?)?;
-    let summary_json = igoal::report::number::to_json(summary);
+    let summary_json = igoal::output::number::to_json(summary);
     result.set_item("summary", json.call_method1("loads", (summary_json,))?)?;
     let seeds = PyList::empty(py);
     for run in &summary.runs {

@@ -78,7 +78,7 @@ pub(crate) fn eval(args: &EvalArgs) -> igoal::Result<()> {
         report.adversary,
         report.success_rate,
         report.successes,
-        igoal::report::counted(report.episodes, "episode", "episodes"),
+        igoal::output::counted(report.episodes, "episode", "episodes"),
         report.seed,
         report.max_steps
     );

@@ -26,7 +26,7 @@ pub(crate) fn report(
     folder: &std::path::Path,
     out: Option<std::path::PathBuf>,
 ) -> igoal::Result<()> {
-    let page = igoal::inspect::page(folder)?;
+    let page = igoal::report::page(folder)?;
     let out = out.unwrap_or_else(|| folder.join("report.html"));
     let (html, markdown) = page.write(&out)?;
     println!("{}\n{}", html.display(), markdown.display());
@@ -103,5 +103,5 @@ fn env_steps_bar(length: u64, json: bool) -> indicatif::ProgressBar {
 
 /// Prints a report as pretty JSON (the `--json` flag of every command).
 fn print_json(value: &impl serde::Serialize) {
-    println!("{}", igoal::report::number::to_json_pretty(value));
+    println!("{}", igoal::output::number::to_json_pretty(value));
 }

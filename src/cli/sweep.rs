@@ -255,7 +255,7 @@ fn print_sweep_status(status: &igoal::sweep::SweepStatus) {
         "sweep {} ({}): {}: {}",
         status.file,
         status.store.display(),
-        igoal::report::counted(status.trials as u64, "trial", "trials"),
+        igoal::output::counted(status.trials as u64, "trial", "trials"),
         counts.join(", ")
     );
     match &status.active {

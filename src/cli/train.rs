@@ -300,7 +300,7 @@ pub(crate) fn train(args: &TrainArgs) -> igoal::Result<()> {
         .collect();
     let message = |index: usize| {
         let (name, config) = stages[index];
-        let seeds = igoal::report::counted(config.seeds as u64, "seed", "seeds");
+        let seeds = igoal::output::counted(config.seeds as u64, "seed", "seeds");
         let what = format!("{} {} x{seeds}", config.algo_name(), config.env);
         if experiment.multi {
             format!(
@@ -357,7 +357,7 @@ pub(crate) fn train(args: &TrainArgs) -> igoal::Result<()> {
             summary.algo,
             summary.env,
             summary.median_final_success,
-            igoal::report::counted(summary.seeds.len() as u64, "seed", "seeds"),
+            igoal::output::counted(summary.seeds.len() as u64, "seed", "seeds"),
             summary.seconds,
             summary.env_steps_per_second.iter().sum::<f64>() / summary.seeds.len() as f64
         );
@@ -403,7 +403,7 @@ pub(crate) fn train(args: &TrainArgs) -> igoal::Result<()> {
                 variant.median_final_success,
                 variant.final_success_lq,
                 variant.final_success_uq,
-                igoal::report::counted(variant.seeds as u64, "seed", "seeds"),
+                igoal::output::counted(variant.seeds as u64, "seed", "seeds"),
             );
         }
         if let Some(out) = &summary.out {

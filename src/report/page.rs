@@ -20,8 +20,7 @@
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 
-use super::error::ReportError;
-use super::io::write_atomic;
+use crate::output::{ReportError, write_atomic};
 
 /// One block of a [`Page`], in order.
 #[derive(Clone, Debug)]

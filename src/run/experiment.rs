@@ -19,7 +19,8 @@ use super::presets::preset_text;
 use super::seeds::{RunSummary, run, run_in};
 use crate::algo::{AlgoName, EvalPoint};
 use crate::error::{Error, Result};
-use crate::report::{Curve, Figure as _, LineFigure, percentile_linear, write_atomic};
+use crate::figures::{Figure as _, LineFigure};
+use crate::output::{Curve, percentile_linear, write_atomic};
 
 /// The success rate that [`VariantSummary::steps_to_0_9`] waits for.
 pub const SUCCESS_THRESHOLD: f64 = 0.9;
@@ -498,9 +499,9 @@ impl ExperimentSummary {
     /// [`RunSummary`], as before experiments.
     pub fn to_json(&self) -> String {
         if self.multi {
-            crate::report::number::to_json_pretty(self)
+            crate::output::number::to_json_pretty(self)
         } else {
-            crate::report::number::to_json_pretty(&self.variants[0].run)
+            crate::output::number::to_json_pretty(&self.variants[0].run)
         }
     }
 }
@@ -863,7 +864,7 @@ fn write_experiment_outputs(
         .iter()
         .all(|v| v.config.seeds == first.seeds)
     {
-        let seeds = crate::report::counted(first.seeds as u64, "seed", "seeds");
+        let seeds = crate::output::counted(first.seeds as u64, "seed", "seeds");
         let _ = write!(title, ", {seeds}");
     }
     let figures = [
@@ -890,7 +891,7 @@ fn write_experiment_outputs(
             };
             let folder = slug(&variant.name);
             for p in &curve.points {
-                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::report::number::csv);
+                let [median, lq, uq] = [p.median, p.lq, p.uq].map(crate::output::number::csv);
                 let _ = writeln!(csv, "{folder},{},{median},{lq},{uq}", p.step);
             }
             figure.push(variant.name.clone(), curve);

@@ -9,7 +9,7 @@ use super::merge::{config_table, differing_keys};
 use super::{Experiment, RunConfig};
 use crate::checkpoint;
 use crate::error::{Error, Result};
-use crate::report::write_atomic;
+use crate::output::write_atomic;
 
 /// How a run treats its folder ([`open`], [`complete`]).
 #[derive(Clone, Copy, PartialEq, Eq)]

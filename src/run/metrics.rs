@@ -6,7 +6,7 @@
 //!   appended and flushed as each evaluation finishes, in the order they finish. When the run
 //!   ends the file is rewritten in `seeds.csv`'s order (seed, then step), so its bytes are a
 //!   function of the config alone, `wall_time` aside.
-//! - TensorBoard event files (`events.out.tfevents.*`, see [`crate::report::events`]) in the
+//! - TensorBoard event files (`events.out.tfevents.*`, see [`crate::output::events`]) in the
 //!   run folder itself, so `tensorboard --logdir runs/` names each run by its folder (an
 //!   experiment's variants as `EXPERIMENT/VARIANT`, a sweep's trials by their folders):
 //!   `METRIC/seed_K` for each seed's finite values and `METRIC/median` once every seed has
@@ -32,8 +32,8 @@ use std::time::{SystemTime, UNIX_EPOCH};
 use super::seeds::SEED_METRICS;
 use crate::algo::{EvalPoint, SeedRun};
 use crate::error::{Error, Result};
-use crate::report::events::{self, EventWriter};
-use crate::report::{percentile_linear, write_atomic};
+use crate::output::events::{self, EventWriter};
+use crate::output::{percentile_linear, write_atomic};
 
 /// The live metrics file of a run folder.
 pub const METRICS_FILE: &str = "metrics.jsonl";
@@ -73,7 +73,7 @@ impl MetricsLine {
     pub fn to_json_line(&self) -> String {
         let number = |value: f64| {
             if value.is_finite() {
-                crate::report::number::to_json(&value)
+                crate::output::number::to_json(&value)
             } else {
                 "null".to_owned()
             }

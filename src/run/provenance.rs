@@ -9,7 +9,7 @@ use std::path::Path;
 use serde::{Deserialize, Serialize};
 
 use crate::error::Result;
-use crate::report::write_atomic;
+use crate::output::write_atomic;
 
 /// The file's name in a run or experiment folder.
 pub const PROVENANCE_FILE: &str = "provenance.json";

@@ -18,10 +18,8 @@ use crate::checkpoint;
 use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::error::{Error, Result};
-use crate::report::{
-    Curve, Figure as _, LineFigure, LongTable, Series, counted, percentile_linear, write_atomic,
-    write_curve_csv,
-};
+use crate::figures::{Figure as _, LineFigure, Series};
+use crate::output::{Curve, LongTable, counted, percentile_linear, write_atomic, write_curve_csv};
 
 /// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).
 pub const SEED_METRICS: [&str; 6] = [
@@ -513,7 +511,7 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             policy::save_policy(&path, &taken.network, &meta(run.seed, taken.step))?;
         }
     }
-    let json = crate::report::number::to_json_pretty(summary);
+    let json = crate::output::number::to_json_pretty(summary);
     write_atomic(&out.join("summary.json"), json.as_bytes())?;
     Ok(())
 }

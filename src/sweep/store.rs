@@ -352,7 +352,7 @@ impl Store {
                 let rounded: Vec<Option<f64>> = row
                     .metrics
                     .iter()
-                    .map(|value| value.map(crate::report::number::rounded))
+                    .map(|value| value.map(crate::output::number::rounded))
                     .collect();
                 values.extend(rounded.iter().map(|value| value as &dyn rusqlite::ToSql));
                 insert.execute(values.as_slice())?;
@@ -377,9 +377,9 @@ impl Store {
     }
 }
 
-/// NaN as SQL NULL; a metric [`crate::report::number::rounded`] as every file writes it.
+/// NaN as SQL NULL; a metric [`crate::output::number::rounded`] as every file writes it.
 pub(crate) fn finite(value: f64) -> Option<f64> {
-    (!value.is_nan()).then(|| crate::report::number::rounded(value))
+    (!value.is_nan()).then(|| crate::output::number::rounded(value))
 }
 
 fn db_error(path: &Path, error: rusqlite::Error) -> Error {

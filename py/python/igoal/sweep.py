@@ -192,7 +192,7 @@ class SweepLock:
 
 
 def rounded(value: float) -> float:
-    """igoal's number rule (src/report/number.rs): a non-whole value to 13 significant
+    """igoal's number rule (src/output/number.rs): a non-whole value to 13 significant
     digits, whole numbers, NaN and infinities as they are; the CLI's store keeps metrics so."""
     if not math.isfinite(value) or value == int(value):
         return value

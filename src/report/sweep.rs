@@ -12,7 +12,7 @@ use serde_json::Value;
 use super::{BEST_TRIALS, final_row, quartiles, steps_text, steps_to_threshold};
 use crate::error::Result;
 #[cfg(feature = "sweep")]
-use crate::report::Curve;
+use crate::output::Curve;
 use crate::report::Page;
 
 #[cfg(not(feature = "sweep"))]
@@ -62,7 +62,7 @@ pub fn swept_keys(trials: &[Vec<(String, String)>]) -> Vec<String> {
 
 #[cfg(feature = "sweep")]
 pub fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> {
-    use crate::report::{Figure as _, LineFigure};
+    use crate::figures::{Figure as _, LineFigure};
     use crate::sweep::Store;
     // The best trials as `igoal sweep --status` ranks them.
     let status = crate::sweep::status(dir, BEST_TRIALS)?;
@@ -138,7 +138,7 @@ pub fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> 
     page.text(format!(
         "{} ({}); the best are the done trials with the highest median final success \
          (ties by trial id). The swept keys: {}.",
-        crate::report::counted(status.trials as u64, "trial", "trials"),
+        crate::output::counted(status.trials as u64, "trial", "trials"),
         counts.join(", "),
         match keys.is_empty() {
             true => "none".to_string(),
@@ -165,7 +165,7 @@ pub fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> 
         ));
     }
     let mut figure = LineFigure::success_rate(format!("{file}: the best trials"));
-    figure.x_label = super::figures::X_LABEL.into();
+    figure.x_label = super::plots::X_LABEL.into();
     figure.y_label = "Median success rate".into();
     for &index in &best {
         if let Some(curve) = &curves[index].1 {
@@ -177,7 +177,7 @@ pub fn sweep(page: &mut Page, dir: &Path, label: &str, level: u8) -> Result<()> 
         let caption = format!(
             "{label}: median success rate of the best trials over their seeds; {}. Lines: \
              {}.",
-            super::figures::BAND,
+            super::plots::BAND,
             lines.join("; ")
         );
         page.figure(caption, figure.to_png()?);

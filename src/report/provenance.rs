@@ -38,7 +38,7 @@ pub fn section(page: &mut Page, dir: &Path, seconds: Option<f64>) {
                 format!(
                     "{}, {}, {}",
                     machine.cpu,
-                    crate::report::counted(machine.cores as u64, "core", "cores"),
+                    crate::output::counted(machine.cores as u64, "core", "cores"),
                     machine.os
                 ),
             ));

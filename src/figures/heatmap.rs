@@ -6,12 +6,12 @@ use plotters::coord::types::RangedCoordf64;
 use plotters::prelude::{ChartBuilder, DrawingArea, DrawingBackend, Ranged, Rectangle, Text};
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, label_areas, plot_area,
     text_width,
 };
 use super::line::fmt_tick;
+use crate::output::ReportError;
 
 /// Width of the colour bar.
 const BAR_W: i32 = 18;

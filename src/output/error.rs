@@ -1,4 +1,4 @@
-//! The error type of the report module.
+//! The error type of igoal's outputs: CSVs, figures and report pages.
 
 use std::path::PathBuf;
 
@@ -40,7 +40,7 @@ pub enum ReportError {
     #[error("invalid figure: {0}")]
     Figure(String),
     /// A report path igoal will not write: not an `.html` file, or an existing file or
-    /// folder that is not a report `igoal report` wrote (see [`super::Page::write`]).
+    /// folder that is not a report `igoal report` wrote (see `igoal::report::Page::write`).
     #[error("{}: {reason}", path.display())]
     Refused { path: PathBuf, reason: String },
     /// Rasterising or PNG encoding failed (`path` is empty when rendering to memory).
@@ -49,13 +49,13 @@ pub enum ReportError {
 }
 
 impl ReportError {
-    pub(super) fn render(path: &std::path::Path, msg: String) -> Self {
+    pub(crate) fn render(path: &std::path::Path, msg: String) -> Self {
         let path = path.to_path_buf();
         ReportError::Render { path, msg }
     }
 
     /// This error, naming the figure's file `path` if it is a rendering error.
-    pub(super) fn at(self, path: &std::path::Path) -> Self {
+    pub(crate) fn at(self, path: &std::path::Path) -> Self {
         match self {
             ReportError::Render { msg, .. } => ReportError::render(path, msg),
             e => e,

@@ -19,8 +19,7 @@ use plotters::style::Color as _;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 use plotters_backend::{BackendColor, BackendCoord, BackendTextStyle, DrawingErrorKind};
 
-use super::error::ReportError;
-use super::io::write_atomic;
+use crate::output::{ReportError, write_atomic};
 
 /// The embedded font (DejaVu Sans; licence in `DejaVuSans-LICENSE.txt`).
 static FONT_BYTES: &[u8] = include_bytes!("DejaVuSans.ttf");

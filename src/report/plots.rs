@@ -8,7 +8,8 @@
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::report::{Curve, CurvePoint, Figure as _, LineFigure, read_curve_csv};
+use crate::figures::{Figure as _, LineFigure};
+use crate::output::{Curve, CurvePoint, read_curve_csv};
 
 /// The x-axis of every report figure: `success.csv`'s `episode` column holds env steps.
 pub const X_LABEL: &str = "Env steps";

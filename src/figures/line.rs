@@ -7,12 +7,11 @@ use plotters::prelude::{
     Circle, DrawingArea, DrawingBackend, PathElement, Polygon, Ranged, Rectangle,
 };
 
-use super::curve::{Curve, CurvePoint};
-use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, PAPER_COLORS, draw_title, label_areas,
     legend_box, plot_area, text_width,
 };
+use crate::output::{Curve, CurvePoint, ReportError};
 
 /// One labelled curve of a [`LineFigure`]: its median line and `lq..uq` band.
 #[derive(Debug, Clone)]

@@ -9,12 +9,12 @@ use plotters::prelude::{Circle, DrawingArea, DrawingBackend, PathElement, Rectan
 use plotters::style::Color as _;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
-use super::error::ReportError;
 use super::figure::{
     Color, FONT_LABEL, FONT_TICK, FRAME, Figure, MARGIN, draw_title, label_areas, legend_box,
     plot_area, text_width,
 };
 use super::line::fmt_tick;
+use crate::output::ReportError;
 
 /// An axis-aligned box, metres.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -337,7 +337,7 @@ impl SceneFigure {
                     .map_err(|e| fail(format!("GIF encoding: {e}")))?;
             }
         }
-        super::io::write_atomic(path, &out)
+        crate::output::write_atomic(path, &out)
     }
 }
 
