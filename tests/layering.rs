@@ -85,6 +85,20 @@ fn rust_files(path: &Path, out: &mut Vec<PathBuf>) {
     }
 }
 
+/// Every Rust file under `src/`: its path relative to `src/` and its text.
+fn source_files() -> Vec<(PathBuf, String)> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    files
+        .into_iter()
+        .map(|file| {
+            let text = std::fs::read_to_string(&file).unwrap();
+            (file.strip_prefix(&src).unwrap().to_path_buf(), text)
+        })
+        .collect()
+}
+
 /// The top-level modules `text` names as `crate::X` (or `$crate::X`) outside comments, with
 /// their line numbers.
 fn named_modules(text: &str) -> Vec<(usize, String)> {
@@ -145,16 +159,11 @@ fn lower_layers_name_only_the_modules_below_them() {
 /// it (as `crate::report`); the CLI reaches it as `igoal::report`.
 #[test]
 fn only_the_cli_names_the_report_page_builder() {
-    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
     let mut breaches = Vec::new();
-    for file in &files {
-        let relative = file.strip_prefix(&src).unwrap();
+    for (relative, text) in source_files() {
         if relative.starts_with("report") {
             continue;
         }
-        let text = std::fs::read_to_string(file).unwrap();
         for (line, name) in named_modules(&text) {
             if name == "report" {
                 breaches.push(format!("{}:{line}", relative.display()));
@@ -391,15 +400,12 @@ fn the_algo_check_sees_a_sibling_through_a_group_or_a_re_export() {
 #[test]
 fn the_cli_is_the_top_and_the_library_never_names_it() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
     let mut breaches = Vec::new();
-    for file in &files {
-        let relative = file.strip_prefix(&src).unwrap();
+    for (relative, text) in source_files() {
         if relative == Path::new("main.rs") || relative.starts_with("cli") {
             continue;
         }
-        let code = code_of(&std::fs::read_to_string(file).unwrap());
+        let code = code_of(&text);
         let named = code.contains("cli::") || code.contains("mod cli");
         if named {
             breaches.push(relative.display().to_string());

@@ -538,8 +538,6 @@ fn a_report_names_deleted_csvs_and_missing_or_damaged_figures() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
-/// The Markdown twin escapes every string as the HTML page does: a name or an error
-/// shows literally, never as emphasis, a link, raw HTML, a heading or a broken table.
 /// Run folders written before the training TD error was named `training_td_error.*` hold
 /// it as `td_error.*`: the report still draws it from there, as the training TD error.
 #[test]
@@ -575,6 +573,8 @@ fn a_report_draws_an_old_run_folders_td_error_as_the_training_td_error() {
     std::fs::remove_dir_all(&dir).unwrap();
 }
 
+/// The Markdown twin escapes every string as the HTML page does: a name or an error
+/// shows literally, never as emphasis, a link, raw HTML, a heading or a broken table.
 #[test]
 fn markdown_escapes_every_string() {
     let mut page = igoal::report::Page::new("run *a* <script>");
