@@ -24,7 +24,7 @@
 //! mean absolute online TD error over every candidate goal of a probe batch, the paper's
 //! TD-error figure). Each is the median over seeds with its inter-quartile band. Run folders
 //! written before the training TD error had its own name hold it as `td_error.*`; the report
-//! still draws it from there ([`training_td_stem`]).
+//! still draws it from there (`training_td_stem`).
 
 mod page;
 mod plots;
