@@ -18,10 +18,8 @@ use crate::checkpoint;
 use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::error::{Error, Result};
-use crate::report::{
-    Curve, Figure as _, LineFigure, LongTable, Series, counted, percentile_linear, write_atomic,
-    write_curve_csv,
-};
+use crate::figures::{Figure as _, LineFigure, Series};
+use crate::output::{Curve, LongTable, counted, percentile_linear, write_atomic, write_curve_csv};
 
 /// The per-evaluation columns of `seeds.csv`, in order (see [`EvalPoint`]).
 pub const SEED_METRICS: [&str; 6] = [
@@ -485,14 +483,14 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             .collect();
         if td_points.iter().all(|points| !points.is_empty()) {
             let td = Curve::aggregate(&td_points)?;
-            write_curve_csv(&out.join("td_error.csv"), &td)?;
+            write_curve_csv(&out.join("training_td_error.csv"), &td)?;
             LineFigure::new(
                 format!("{label}: mean TD error"),
                 "Number of Training Steps",
                 "Mean |TD error|",
             )
             .with_series(Series::new(name, td))
-            .write(&out.join("td_error"))?;
+            .write(&out.join("training_td_error"))?;
         }
     }
     let meta = |seed: u64, training_step: u64| PolicyMeta {
@@ -513,7 +511,7 @@ fn write_outputs(config: &RunConfig, summary: &RunSummary, out: &Path) -> Result
             policy::save_policy(&path, &taken.network, &meta(run.seed, taken.step))?;
         }
     }
-    let json = crate::report::number::to_json_pretty(summary);
+    let json = crate::output::number::to_json_pretty(summary);
     write_atomic(&out.join("summary.json"), json.as_bytes())?;
     Ok(())
 }
