@@ -527,6 +527,43 @@ impl QAgent {
         restore_adam(&mut self.adam, input)
     }
 
+    /// Sets the networks and the optimiser's moments and step count from a learner that
+    /// trained this agent elsewhere (the JAX population): each slice of the agent's own
+    /// parameter count.
+    pub fn load_learner_state(
+        &mut self,
+        online: &[f32],
+        target: &[f32],
+        first_moment: &[f32],
+        second_moment: &[f32],
+        steps: u64,
+    ) -> Result<()> {
+        let count = self.online.parameters().len();
+        if [online, target, first_moment, second_moment]
+            .iter()
+            .any(|part| part.len() != count)
+        {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "a learner state of {}, {}, {} and {} values for a network of {count} \
+                     parameters",
+                    online.len(),
+                    target.len(),
+                    first_moment.len(),
+                    second_moment.len()
+                ),
+            ));
+        }
+        self.online.parameters_mut().copy_from_slice(online);
+        self.target.parameters_mut().copy_from_slice(target);
+        let (first, second, step) = self.adam.moments_mut();
+        first.copy_from_slice(first_moment);
+        second.copy_from_slice(second_moment);
+        *step = steps;
+        Ok(())
+    }
+
     /// Greedy actions of the online network for `rows` input rows.
     /// The optimizer: its hyperparameters, moments and step count.
     pub fn adam(&self) -> &Adam {

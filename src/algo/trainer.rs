@@ -513,27 +513,79 @@ impl<B: BatchEnv> Trainer<B> {
 
     /// One lockstep step of every training env, then the gradient steps it is owed and the
     /// target update. Returns the env steps taken (the batch size).
+    ///
+    /// The phases a population driver interleaves over many trainers
+    /// ([`act_inputs`](Self::act_inputs), [`finish_step`](Self::finish_step),
+    /// [`sample_update`](Self::sample_update), [`finish_update`](Self::finish_update),
+    /// [`target_copy_due`](Self::target_copy_due)), composed with this trainer's own
+    /// faer agent in the one order of stream draws.
     pub fn step(&mut self) -> Result<u64> {
+        let num_envs = self.env.num_envs();
+        self.act_inputs();
+        let mut actions = std::mem::take(&mut self.actions);
+        self.agent.act_greedy(&self.inputs, num_envs, &mut actions);
+        let owed = self.explore_and_step(actions)?;
+        for _ in 0..owed {
+            self.update()?;
+        }
+        if self.target_copy_due() {
+            self.agent.target.copy_from(&self.agent.online)?;
+        }
+        Ok(num_envs as u64)
+    }
+
+    /// The first phase of a step: writes the training envs' current rows and encodes them;
+    /// returns the network inputs (`num_envs` rows of the encoded input width) to act on.
+    pub fn act_inputs(&mut self) -> &[f32] {
+        let env = &mut self.env;
+        env.write_states(&mut self.states);
+        env.write_goals(&mut self.goals);
+        env.codec().encode(
+            &self.states,
+            &self.goals,
+            self.config.dqn.encoding,
+            &mut self.inputs,
+        );
+        &self.inputs
+    }
+
+    /// The second phase: with the greedy actions for [`act_inputs`](Self::act_inputs)'
+    /// rows (one per env), explores epsilon-greedily, steps the envs, stores the
+    /// transitions and counts; returns the gradient steps now owed, to be run as
+    /// [`sample_update`](Self::sample_update), a learner's update on its batch, then
+    /// [`finish_update`](Self::finish_update), each in turn.
+    pub fn finish_step(&mut self, greedy: &[u32]) -> Result<u64> {
+        if greedy.len() != self.actions.len() {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} greedy actions for {} training envs",
+                    greedy.len(),
+                    self.actions.len()
+                ),
+            ));
+        }
+        let mut actions = std::mem::take(&mut self.actions);
+        actions.copy_from_slice(greedy);
+        self.explore_and_step(actions)
+    }
+
+    /// [`finish_step`](Self::finish_step) on `actions`, the greedy ones (taken back as
+    /// the trainer's action buffer).
+    fn explore_and_step(&mut self, mut actions: Vec<u32>) -> Result<u64> {
         // Before this step's env steps: where storage-time copies are ranked.
         let progress = self.progress();
         let config = &self.config.dqn;
         let env = &mut self.env;
-        let spec = env.spec();
         let num_envs = env.num_envs();
-        let num_actions = spec.num_actions;
-        // Act: epsilon-greedy on the current rows.
-        env.write_states(&mut self.states);
-        env.write_goals(&mut self.goals);
-        env.codec()
-            .encode(&self.states, &self.goals, config.encoding, &mut self.inputs);
-        self.agent
-            .act_greedy(&self.inputs, num_envs, &mut self.actions);
+        let num_actions = env.spec().num_actions;
         let epsilon = config.epsilon_after(self.episodes, self.steps, num_envs);
-        for action in self.actions.iter_mut() {
+        for action in actions.iter_mut() {
             if self.explore.next_f32() < epsilon {
                 *action = self.explore.below(num_actions as u64) as u32;
             }
         }
+        self.actions = actions;
         env.step(&self.actions)?;
         let first_new = self.buffer.next_episode_id();
         self.writer.push_env_step(
@@ -562,30 +614,52 @@ impl<B: BatchEnv> Trainer<B> {
         self.steps += num_envs as u64;
 
         // Learn: `gradient_steps` updates per `train_freq` env steps once learning starts.
+        let config = &self.config.dqn;
         let (train_freq, gradient_steps) = (config.train_freq, config.gradient_steps);
         let stored = match &self.stored {
             Some(stored) => stored.len(),
             None => self.buffer.len(),
         };
+        let mut owed = 0;
         if self.steps >= config.learning_starts && stored >= config.batch_size {
             self.pending += num_envs as u64;
             while self.pending >= train_freq {
                 self.pending -= train_freq;
-                for _ in 0..gradient_steps {
-                    self.update()?;
-                }
+                owed += u64::from(gradient_steps);
             }
         }
+        Ok(owed)
+    }
+
+    /// The last phase of a step: whether the hard target copy is due now (once per due
+    /// step; the schedule moves on). A Polyak target follows each update instead.
+    pub fn target_copy_due(&mut self) -> bool {
         let config = &self.config.dqn;
-        if config.target_update == TargetUpdate::Hard && self.steps >= self.next_target_copy {
-            self.agent.target.copy_from(&self.agent.online)?;
+        let due = config.target_update == TargetUpdate::Hard && self.steps >= self.next_target_copy;
+        if due {
             self.next_target_copy += config.target_update_interval;
         }
-        Ok(num_envs as u64)
+        due
     }
 
     /// One gradient step: sample with the run's relabelling, update, follow with the target.
     fn update(&mut self) -> Result<()> {
+        self.sample_update()?;
+        let td = self
+            .agent
+            .update(&self.config.dqn, &self.batch, self.steps)?;
+        self.finish_update(td)?;
+        if self.config.dqn.target_update == TargetUpdate::Polyak {
+            self.agent
+                .target
+                .polyak(&self.agent.online, self.config.dqn.tau)?;
+        }
+        Ok(())
+    }
+
+    /// Samples the batch of one owed gradient step with the run's relabelling (EHER's reads
+    /// the agent's TD errors: a population driver refuses it).
+    pub fn sample_update(&mut self) -> Result<&LearnerBatch<B::Element>> {
         let progress = self.progress();
         match &mut self.stored {
             Some(stored) => {
@@ -600,19 +674,29 @@ impl<B: BatchEnv> Trainer<B> {
                 &mut self.batch,
             )?,
         }
-        let td = self
-            .agent
-            .update(&self.config.dqn, &self.batch, self.steps)?;
+        Ok(&self.batch)
+    }
+
+    /// After a learner's update on [`sample_update`](Self::sample_update)'s batch, with
+    /// its mean absolute TD error: CHER-RND's predictor trains on the batch, and the TD
+    /// sums and gradient steps count it. (A Polyak target is the learner's to follow.)
+    pub fn finish_update(&mut self, td: f32) -> Result<()> {
         self.relabelling.observe(&self.batch)?;
         self.td_sum += td as f64;
         self.td_count += 1;
         self.updates += 1;
-        if self.config.dqn.target_update == TargetUpdate::Polyak {
-            self.agent
-                .target
-                .polyak(&self.agent.online, self.config.dqn.tau)?;
-        }
         Ok(())
+    }
+
+    /// The batch of the last [`sample_update`](Self::sample_update).
+    pub fn batch(&self) -> &LearnerBatch<B::Element> {
+        &self.batch
+    }
+
+    /// The agent, for a learner that trains it elsewhere to write its state back into
+    /// (the population driver, before anything on the host reads it).
+    pub fn agent_mut(&mut self) -> &mut QAgent {
+        &mut self.agent
     }
 
     /// Env steps done over env steps planned.
