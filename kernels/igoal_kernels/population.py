@@ -4,7 +4,7 @@ P members that share one network shape (the seeds of a run, the variants of an e
 the cells of a sweep) keep their parameters stacked, ``[P, count]``, and take one gradient
 step together: a ``jax.vmap`` of one member's update, compiled once per shape. igoal's Rust
 side keeps the envs, the replay and the relabelling; it hands every member's sampled batch
-across and reads the TD errors back (``src/learner/jax.rs``).
+across and reads the TD errors back (``src/algo/population/``).
 
 The arithmetic is igoal's faer learner's (``src/algo/dqn.rs``, ``src/nn/``), so one update
 agrees with it up to float rounding:
@@ -187,8 +187,23 @@ def _member_update(shape: Shape, adam, mask, state, batch, hyper):
 
 
 @partial(jax.jit, static_argnums=(0, 1))
-def _update(shape, adam, mask, state, batch, hyper):
-    return jax.vmap(partial(_member_update, shape, adam, mask))(state, batch, hyper)
+def _update(shape, adam, mask, state, batch, hyper, chosen):
+    stepped, td = jax.vmap(partial(_member_update, shape, adam, mask))(state, batch, hyper)
+    # Members not chosen keep their state, whatever their rows held.
+    keep = chosen[:, None]
+    state = tuple(jnp.where(keep, new, old) for new, old in zip(stepped, state))
+    return state, td
+
+
+@jax.jit
+def _polyak(online, target, tau, chosen):
+    averaged = tau[:, None] * online + (1.0 - tau[:, None]) * target
+    return jnp.where(chosen[:, None], averaged, target)
+
+
+@jax.jit
+def _copy_target(online, target, chosen):
+    return jnp.where(chosen[:, None], online, target)
 
 
 @partial(jax.jit, static_argnums=(0,))
@@ -244,18 +259,30 @@ class Population:
         self.state = (self.state[0], *arrays)
         self.steps = steps.copy()
 
+    def _chosen(self, members):
+        """``members`` as ``[P]`` bools (all true for ``None``)."""
+        if members is None:
+            return np.ones(self.members, dtype=bool)
+        chosen = np.asarray(members, dtype=bool)
+        if chosen.shape != (self.members,):
+            raise ValueError(f"members {chosen}: expected {self.members} bools")
+        return chosen
+
     def _members(self, name, values, dtype):
         values = np.broadcast_to(np.asarray(values, dtype=dtype), (self.members,))
         if not np.all(np.isfinite(values) | np.isposinf(values)):
             raise ValueError(f"{name} must be finite (or inf for no bound), got {values}")
         return values
 
-    def update(self, inputs, actions, rewards, terminated, learning_rate, gamma, max_grad_norm):
+    def update(self, inputs, actions, rewards, terminated, learning_rate, gamma, max_grad_norm,
+               members=None):
         """One gradient step of every member on its own batch: ``inputs`` ``[P, 2B,
         input_len]`` (the ``s`` rows then the ``s'`` rows, goal appended, encoded),
         ``actions`` ``[P, B]``, ``rewards`` ``[P, B]``, ``terminated`` ``[P, B]``;
         ``learning_rate``, ``gamma``, ``max_grad_norm`` one per member or one for all
-        (``inf``: no clipping). Returns the mean absolute TD errors ``[P]`` (numpy)."""
+        (``inf``: no clipping). With ``members`` (``[P]`` bools) only the members where it
+        is true step; the others keep their state and step count, whatever their rows.
+        Returns the mean absolute TD errors ``[P]`` (numpy; the others' are meaningless)."""
         inputs = jnp.asarray(inputs, dtype=jnp.float32)
         p, rows2, width = inputs.shape
         if p != self.members or width != self.shape.input_len or rows2 % 2:
@@ -263,11 +290,15 @@ class Population:
                 f"inputs of shape {inputs.shape}: expected [{self.members}, 2 x batch, "
                 f"{self.shape.input_len}]"
             )
-        steps = self.steps + 1
+        chosen = self._chosen(members)
+        steps = self.steps + chosen.astype(np.int64)
         beta1, beta2, epsilon = self.adam
         lr = np.broadcast_to(np.asarray(learning_rate, dtype=np.float64), (self.members,))
-        step_size = (lr / (1.0 - beta1 ** steps.astype(np.float64))).astype(np.float32)
-        inv_root = (1.0 / np.sqrt(1.0 - beta2 ** steps.astype(np.float64))).astype(np.float32)
+        # A member that does not step (and has never stepped) gets step 1's corrections,
+        # which its discarded update ignores, rather than a division by zero.
+        corrected = np.maximum(steps, 1).astype(np.float64)
+        step_size = (lr / (1.0 - beta1 ** corrected)).astype(np.float32)
+        inv_root = (1.0 / np.sqrt(1.0 - beta2 ** corrected)).astype(np.float32)
         # One [P, 4] array: one transfer for every per-member number.
         hyper = np.stack(
             [
@@ -291,10 +322,11 @@ class Population:
             self.state,
             batch,
             hyper,
+            chosen,
         )
         td = np.asarray(td)
-        if not np.all(np.isfinite(td)):
-            bad = np.flatnonzero(~np.isfinite(td))
+        if not np.all(np.isfinite(td[chosen])):
+            bad = np.flatnonzero(~np.isfinite(td) & chosen)
             raise FloatingPointError(
                 f"training diverged: the loss of members {bad.tolist()} is not finite; lower "
                 "learning_rate or keep max_grad_norm set"
@@ -310,15 +342,16 @@ class Population:
         if members is None:
             target = online
         else:
-            chosen = jnp.asarray(np.asarray(members, dtype=bool))[:, None]
-            target = jnp.where(chosen, online, target)
+            target = _copy_target(online, target, self._chosen(members))
         self.state = (online, target, first, second)
 
-    def polyak(self, tau):
-        """``target = tau online + (1 - tau) target``, ``tau`` one per member or one."""
+    def polyak(self, tau, members=None):
+        """``target = tau online + (1 - tau) target``, ``tau`` one per member or one (of
+        every member, or of the members where ``members`` is true)."""
         online, target, first, second = self.state
-        tau = jnp.asarray(self._members("tau", tau, np.float32))[:, None]
-        self.state = (online, tau * online + (1.0 - tau) * target, first, second)
+        tau = self._members("tau", tau, np.float32)
+        chosen = self._chosen(members)
+        self.state = (online, _polyak(online, target, tau, chosen), first, second)
 
     def act(self, inputs):
         """Greedy actions ``[P, rows]`` (int32) for ``inputs`` ``[P, rows, input_len]``."""

@@ -151,3 +151,24 @@ impl ConfigName for AlgoName {
         unknown_algo::<AlgoName>(text)
     }
 }
+
+config_enum! {
+    /// Which learner trains a run's Q-networks (`learner`): the faer learner, one seed per
+    /// rayon worker (the default), or the seeds of the run as one JAX population stepped
+    /// in lockstep (`algo::population`, the `python` feature and JAX in the kernels' venv).
+    #[names = "lowercase"]
+    #[derive(Default)]
+    pub enum Learner {
+        #[default]
+        Faer,
+        Jax,
+    }
+}
+
+impl ConfigName for Learner {
+    const PARAMETER: &'static str = "learner";
+
+    fn unknown(text: &str) -> Error {
+        not_one_of::<Learner>(text)
+    }
+}

@@ -13,7 +13,10 @@
 use std::path::Path;
 
 use crate::algo::policy;
-use crate::algo::{Algo, AlgoName, DqnConfig, EvalConfig, RndConfig, SelfPlay, TrainerConfig};
+use crate::algo::{
+    Algo, AlgoName, DqnConfig, EvalConfig, Learner, RndConfig, SelfPlay, TrainerConfig,
+};
+use crate::config_enum::is_default;
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::env::{Adversary, IgoalMode};
 use crate::error::{Error, Result};
@@ -49,6 +52,11 @@ pub struct RunConfig {
     /// folder. The default, 250000, is under a minute of training on every preset of the
     /// dev box; a checkpoint is also written on SIGINT/SIGTERM.
     pub checkpoint_interval: u64,
+    /// Which learner trains the Q-networks: `faer` (the default, each seed on its own
+    /// rayon worker) or `jax` (the seeds as one population stepped in lockstep on JAX's
+    /// device, `crate::algo::population`). Written only when not the default, so configs
+    /// and their hashes read as they did before the key existed.
+    pub learner: Learner,
 }
 
 impl Default for RunConfig {
@@ -66,6 +74,7 @@ impl Default for RunConfig {
             igoal: IgoalTable::default(),
             eval: EvalConfig::default(),
             checkpoint_interval: DEFAULT_CHECKPOINT_INTERVAL,
+            learner: Learner::Faer,
         }
     }
 }
@@ -155,6 +164,8 @@ struct ConfigFile {
     igoal: IgoalFile,
     eval: EvalConfig,
     checkpoint_interval: u64,
+    #[serde(skip_serializing_if = "is_default")]
+    learner: Learner,
 }
 
 /// The `[igoal]` table as files spell it.
@@ -237,6 +248,7 @@ impl TryFrom<ConfigFile> for RunConfig {
             igoal,
             eval: file.eval,
             checkpoint_interval: file.checkpoint_interval,
+            learner: file.learner,
         })
     }
 }
@@ -273,6 +285,7 @@ impl From<RunConfig> for ConfigFile {
             },
             eval: config.eval,
             checkpoint_interval: config.checkpoint_interval,
+            learner: config.learner,
         }
     }
 }
@@ -353,11 +366,55 @@ impl RunConfig {
             }
         }
         self.rnd.validate()?;
+        self.check_learner()?;
         SelfPlay {
             mode: IgoalMode::default(),
             interval: self.igoal.interval,
         }
         .validate()
+    }
+
+    /// `learner = "jax"`'s scope: a build with the `python` feature, and no host code
+    /// that reads the agent between two updates (EHER's TD-error ranking of candidate
+    /// goals, at sampling or at storage; IGOAL's self-play snapshots), which the population
+    /// trains on JAX's device.
+    fn check_learner(&self) -> Result<()> {
+        if self.learner != Learner::Jax {
+            return Ok(());
+        }
+        const SUPPORTED: &str = "learner = \"jax\" trains her and cher-rnd (relabelled at \
+                                 sampling or at storage) against no, random, competent, \
+                                 snapshot or pool adversaries; use learner = \"faer\" for the rest";
+        if cfg!(not(feature = "python")) {
+            return Err(Error::parameter(
+                "learner",
+                "\"jax\" needs a build with the `python` feature (the default build: cargo \
+                 build --release) and JAX in the kernels' venv (bash kernels/setup_venv.sh); \
+                 this build has no Python, use learner = \"faer\"",
+            ));
+        }
+        if let Some(self_play) = self.self_play() {
+            return Err(Error::parameter(
+                "learner",
+                format!(
+                    "\"jax\" with IGOAL's self-play (igoal:{}): its snapshots read the agent \
+                     between updates, which the population does not bring back to the host yet; \
+                     {SUPPORTED}",
+                    self_play.mode
+                ),
+            ));
+        }
+        if self.algo == Algo::Eher {
+            return Err(Error::parameter(
+                "learner",
+                format!(
+                    "\"jax\" with algo = \"eher\": EHER ranks candidate goals by the agent's TD \
+                     errors between updates, which the population does not compute on JAX yet; \
+                     {SUPPORTED}"
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// The fixed bounds on seeds, envs and test episodes ([`MAX_SEEDS`], [`MAX_NUM_ENVS`],

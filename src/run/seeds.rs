@@ -13,7 +13,7 @@ use super::RunConfig;
 use super::folder::{self, Stage, checkpoint_file, final_snapshot, taken_snapshot};
 use super::metrics::MetricsLog;
 use crate::algo::policy::{self, LoadedAdversary, PolicyMeta};
-use crate::algo::{AlgoName, EvalPoint, IgoalTrainer, SeedRun, Trainer, driver};
+use crate::algo::{AlgoName, EvalPoint, IgoalTrainer, Learner, SeedRun, Trainer, driver};
 use crate::checkpoint;
 use crate::env::BatchEnv;
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
@@ -165,17 +165,23 @@ fn train_and_write(
         }
         None => None,
     };
-    let runs: Result<Vec<SeedRun>> = seeds
-        .par_iter()
-        .map(|&seed| {
-            train_seed(config, adversaries, seed, out, stage, &tick, &|point| {
-                if let Some(log) = &log {
-                    log.record(seed, point);
-                }
-                on_eval(seed, point)
+    let record = |seed: u64, point: &EvalPoint| {
+        if let Some(log) = &log {
+            log.record(seed, point);
+        }
+        on_eval(seed, point)
+    };
+    let runs: Result<Vec<SeedRun>> = match config.learner {
+        Learner::Faer => seeds
+            .par_iter()
+            .map(|&seed| {
+                train_seed(config, adversaries, seed, out, stage, &tick, &|point| {
+                    record(seed, point)
+                })
             })
-        })
-        .collect();
+            .collect(),
+        Learner::Jax => train_population(config, adversaries, &seeds, out, stage, &tick, &record),
+    };
     let runs = match (runs, out) {
         (Ok(runs), _) => runs,
         (Err(error), None) => return Err(error),
@@ -371,25 +377,9 @@ fn train_seed(
         };
         let path = checkpoint_file(out, seed);
         let hash = config.hash();
-        let resume = match checkpoint::read(&path, config.env.as_str(), &hash) {
-            Ok((header, payload)) if header.seed == seed => Some(payload),
-            Ok((header, _)) => {
-                return Err(Error::Checkpoint {
-                    path,
-                    problem: format!("it holds seed {}, not seed {seed}", header.seed),
-                });
-            }
-            Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => None,
-            Err(error) => return Err(error),
-        };
+        let resume = resume_payload(config, &path, &hash, seed)?;
         let save = |env_steps: u64, payload: &[u8]| {
-            let header = checkpoint::Header {
-                env_id: config.env.to_string(),
-                config_hash: hash.clone(),
-                seed,
-                env_steps,
-            };
-            checkpoint::write(&path, &header, payload)
+            save_payload(config, &path, &hash, seed, env_steps, payload)
         };
         let checkpoints = driver::Checkpoints {
             interval: config.checkpoint_interval,
@@ -424,6 +414,144 @@ fn train_seed(
         #[cfg(not(feature = "python"))]
         EnvKind::ClevrPlay | EnvKind::ClevrLanguage => {
             Err(registry::clevr_play_needs_python(config.env.as_str()))
+        }
+    }
+}
+
+/// Seed `seed`'s checkpoint payload in `path` to resume from (`None` without one); a
+/// checkpoint of another seed or config is refused by name.
+fn resume_payload(
+    config: &RunConfig,
+    path: &Path,
+    hash: &str,
+    seed: u64,
+) -> Result<Option<Vec<u8>>> {
+    match checkpoint::read(path, config.env.as_str(), hash) {
+        Ok((header, payload)) if header.seed == seed => Ok(Some(payload)),
+        Ok((header, _)) => Err(Error::Checkpoint {
+            path: path.to_path_buf(),
+            problem: format!("it holds seed {}, not seed {seed}", header.seed),
+        }),
+        Err(Error::Io { source, .. }) if source.kind() == std::io::ErrorKind::NotFound => Ok(None),
+        Err(error) => Err(error),
+    }
+}
+
+/// Writes seed `seed`'s checkpoint payload taken at `env_steps` to `path`.
+fn save_payload(
+    config: &RunConfig,
+    path: &Path,
+    hash: &str,
+    seed: u64,
+    env_steps: u64,
+    payload: &[u8],
+) -> Result<()> {
+    let header = checkpoint::Header {
+        env_id: config.env.to_string(),
+        config_hash: hash.to_string(),
+        seed,
+        env_steps,
+    };
+    checkpoint::write(path, &header, payload)
+}
+
+/// `learner = "jax"`: the seeds as one population stepped in lockstep in this thread
+/// ([`crate::algo::population::drive_population`]), each with the envs, checkpoints and
+/// evaluation callbacks [`train_seed`] gives one seed.
+#[allow(clippy::too_many_arguments)]
+fn train_population(
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+    seeds: &[u64],
+    out: Option<&Path>,
+    stage: Stage,
+    tick: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(u64, &EvalPoint) -> ControlFlow<()>,
+) -> Result<Vec<SeedRun>> {
+    #[cfg(not(feature = "python"))]
+    {
+        let _ = (adversaries, seeds, out, stage, tick, on_eval);
+        Err(config
+            .validate()
+            .err()
+            .unwrap_or_else(|| Error::parameter("learner", "\"jax\" needs the python feature")))
+    }
+    #[cfg(feature = "python")]
+    {
+        #[allow(clippy::too_many_arguments)]
+        fn on<B: BatchEnv>(
+            make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
+            config: &RunConfig,
+            adversaries: &RunAdversaries,
+            seeds: &[u64],
+            out: Option<&Path>,
+            stage: Stage,
+            tick: &(dyn Fn(u64) + Sync),
+            on_eval: &dyn Fn(u64, &EvalPoint) -> ControlFlow<()>,
+        ) -> Result<Vec<SeedRun>> {
+            use crate::algo::population::{Member, drive_population};
+            let hash = config.hash();
+            let paths: Vec<Option<PathBuf>> = seeds
+                .iter()
+                .map(|&seed| out.map(|out| checkpoint_file(out, seed)))
+                .collect();
+            type Save<'a> = Box<driver::SaveCheckpoint<'a>>;
+            let saves: Vec<Option<Save<'_>>> = seeds
+                .iter()
+                .zip(&paths)
+                .map(|(&seed, path)| {
+                    let hash = &hash;
+                    path.as_deref().map(|path| {
+                        Box::new(move |env_steps: u64, payload: &[u8]| {
+                            save_payload(config, path, hash, seed, env_steps, payload)
+                        }) as Save<'_>
+                    })
+                })
+                .collect();
+            let mut members = Vec::with_capacity(seeds.len());
+            for (index, &seed) in seeds.iter().enumerate() {
+                let mut env = make(&config.env, config.num_envs, &config.env_options)?;
+                if let Some(adversary) = &adversaries.train {
+                    adversary.install(&mut env, seed)?;
+                }
+                let eval_env = eval_batch(
+                    make,
+                    &config.env,
+                    config.eval.episodes,
+                    &config.eval_options(),
+                    adversaries.eval.as_ref(),
+                    config.eval.seed,
+                )?;
+                let resume = match &paths[index] {
+                    Some(path) => resume_payload(config, path, &hash, seed)?,
+                    None => None,
+                };
+                members.push(Member {
+                    trainer: Trainer::new(config.trainer_config(seed), env, eval_env)?,
+                    checkpoints: driver::Checkpoints {
+                        interval: config.checkpoint_interval,
+                        save: saves[index].as_deref(),
+                        resume,
+                        path: paths[index].as_deref(),
+                        at_end: stage == Stage::Part,
+                    },
+                });
+            }
+            let venv = crate::venv::venv_path(None);
+            drive_population(members, &venv, tick, &|index, point| {
+                on_eval(seeds[index], point)
+            })
+        }
+        macro_rules! train_with {
+            ($make:expr) => {
+                on($make, config, adversaries, seeds, out, stage, tick, on_eval)
+            };
+        }
+        match config.env.kind() {
+            EnvKind::DigitFlip { .. } => train_with!(registry::make_digit_flip),
+            EnvKind::BitFlip { .. } => train_with!(registry::make_bit_flip),
+            EnvKind::ClevrPlay => train_with!(registry::make_clevr_play),
+            EnvKind::ClevrLanguage => train_with!(policy::make_clevr_language),
         }
     }
 }

@@ -1,0 +1,395 @@
+//! The population driver: P [`Trainer`]s stepped in lockstep in one thread, their acting
+//! and learning through one [`JaxPopulation`] (see the module doc of `super`).
+//!
+//! Per lockstep step: every stepping member writes and encodes its rows
+//! ([`Trainer::act_inputs`]), one population call returns every member's greedy actions,
+//! each trainer explores with its own stream and steps its envs
+//! ([`Trainer::finish_step`]), then the gradient steps each is owed run as population
+//! updates, one per gradient step, each member's batch sampled on the host
+//! ([`Trainer::sample_update`]) and counted after ([`Trainer::finish_update`]); members
+//! owing fewer steps (a replay that filled later) sit the rest out. Hard target copies
+//! and Polyak averaging go through the population. Each member's faer agent is brought
+//! up to date from the population before anything on the host reads it: its evaluations
+//! (which stay the faer code), its checkpoints and the end of the run. A run is a pure
+//! function of its config and seeds on one backend and machine (XLA on the CPU is
+//! deterministic; on the GPU its deterministic flags are the caller's to set).
+
+use std::ops::ControlFlow;
+use std::path::Path;
+
+use super::JaxPopulation;
+use crate::algo::dqn::{DqnConfig, QAgent, TargetUpdate};
+use crate::algo::driver::Checkpoints;
+use crate::algo::eval::EvalPoint;
+use crate::algo::trainer::{SeedRun, Trainer};
+use crate::checkpoint::{Decoder, Encoder};
+use crate::env::BatchEnv;
+use crate::error::{Error, Result};
+
+/// One member of a population: its trainer and how it checkpoints.
+pub struct Member<'a, B: BatchEnv> {
+    pub trainer: Trainer<B>,
+    pub checkpoints: Checkpoints<'a>,
+}
+
+/// Where a member stands in the loop.
+struct State {
+    /// Still training (not stopped by `on_eval`, not failed).
+    active: bool,
+    failed: Option<String>,
+    /// The agent on the host is behind the population.
+    stale: bool,
+    checkpointable: bool,
+    next_checkpoint: u64,
+}
+
+/// Trains the members in lockstep through one JAX population with JAX from `venv` (see
+/// the module doc) and returns each member's run, in order. `progress(steps)` gets every
+/// member's env steps of every lockstep step; `on_eval(member, point)` each evaluation
+/// (`ControlFlow::Break` stops that member there). Checkpoints and failures are per member
+/// as [`crate::algo::driver::drive`] has them for one seed; a stop request saves every
+/// member and returns [`Error::Interrupted`]. Members must share the network shape, the
+/// lockstep env count and the batch size (named errors otherwise); their schedules may
+/// differ.
+pub fn drive_population<B: BatchEnv>(
+    mut members: Vec<Member<'_, B>>,
+    venv: &Path,
+    progress: &(dyn Fn(u64) + Sync),
+    on_eval: &dyn Fn(usize, &EvalPoint) -> ControlFlow<()>,
+) -> Result<Vec<SeedRun>> {
+    check_members(&members)?;
+    for member in &mut members {
+        if let Some(payload) = &member.checkpoints.resume {
+            let mut input = Decoder::new(payload);
+            member
+                .trainer
+                .restore_state(&mut input)
+                .and_then(|()| input.finish())
+                .map_err(|error| Error::Checkpoint {
+                    path: member.checkpoints.path.map(Into::into).unwrap_or_default(),
+                    problem: format!("it does not fit this run: {error}"),
+                })?;
+            progress(member.trainer.env_steps());
+        }
+    }
+    let mut states: Vec<State> = members
+        .iter()
+        .map(|member| {
+            let checkpoints = &member.checkpoints;
+            // An env that cannot save its state trains without checkpoints, as in `drive`.
+            let checkpointable = checkpoints.save.is_some()
+                && match member.trainer.env().save_state(&mut Encoder::new()) {
+                    Ok(()) => true,
+                    Err(error) => {
+                        eprintln!("igoal: this run writes no checkpoints: {error}");
+                        false
+                    }
+                };
+            let interval = checkpoints.interval.max(1);
+            State {
+                active: true,
+                failed: None,
+                stale: false,
+                checkpointable,
+                next_checkpoint: (member.trainer.env_steps() / interval + 1) * interval,
+            }
+        })
+        .collect();
+    // Built from the (restored) agents: networks, Adam's moments and step counts.
+    let mut population = {
+        let agents: Vec<&QAgent> = members
+            .iter()
+            .map(|member| member.trainer.agent())
+            .collect();
+        JaxPopulation::from_agents(&agents, &members[0].trainer.config().dqn, venv)?
+    };
+    let count = members.len();
+    let rows = members[0].trainer.env().num_envs();
+    let width = members[0].trainer.agent().online.input_size();
+    let mut inputs = vec![0f32; count * rows * width];
+    let stepping = |members: &[Member<'_, B>], states: &[State]| -> Vec<bool> {
+        members
+            .iter()
+            .zip(states)
+            .map(|(member, state)| state.active && !member.trainer.is_done())
+            .collect()
+    };
+    loop {
+        let step_now = stepping(&members, &states);
+        if !step_now.contains(&true) {
+            break;
+        }
+        if let Some(signal) = crate::checkpoint::stop_requested() {
+            let chosen: Vec<bool> = states.iter().map(|state| state.checkpointable).collect();
+            sync(&population, &mut members, &mut states, &chosen)?;
+            for (member, state) in members.iter().zip(&states) {
+                if state.checkpointable {
+                    save(member)?;
+                }
+            }
+            return Err(Error::Interrupted {
+                signal: signal.to_string(),
+                env_steps: members[0].trainer.env_steps(),
+            });
+        }
+        lockstep(
+            &mut population,
+            &mut members,
+            &mut states,
+            &step_now,
+            &mut inputs,
+            progress,
+        )?;
+        // Evaluations and checkpoints due now, from agents brought up to date at once.
+        let due: Vec<(bool, bool)> = members
+            .iter()
+            .zip(&states)
+            .zip(&step_now)
+            .map(|((member, state), &stepped)| {
+                let live = stepped && state.active;
+                let trainer = &member.trainer;
+                let interval = member.checkpoints.interval;
+                let checkpoint = state.checkpointable
+                    && interval > 0
+                    && trainer.env_steps() >= state.next_checkpoint
+                    && !trainer.is_done();
+                (live && trainer.eval_due(), live && checkpoint)
+            })
+            .collect();
+        let chosen: Vec<bool> = due.iter().map(|&(eval, save)| eval || save).collect();
+        sync(&population, &mut members, &mut states, &chosen)?;
+        for (index, &(eval, checkpoint)) in due.iter().enumerate() {
+            let (member, state) = (&mut members[index], &mut states[index]);
+            if eval {
+                match member.trainer.evaluate() {
+                    Ok(point) => {
+                        if on_eval(index, &point).is_break() {
+                            state.active = false;
+                            continue;
+                        }
+                    }
+                    Err(error) => {
+                        fail(state, &error);
+                        continue;
+                    }
+                }
+            }
+            if checkpoint {
+                save(member)?;
+                let interval = member.checkpoints.interval;
+                state.next_checkpoint = (member.trainer.env_steps() / interval + 1) * interval;
+            }
+        }
+    }
+    let all = vec![true; count];
+    sync(&population, &mut members, &mut states, &all)?;
+    let mut runs = Vec::with_capacity(count);
+    for (member, state) in members.into_iter().zip(states) {
+        let checkpoints = &member.checkpoints;
+        if checkpoints.at_end
+            && state.checkpointable
+            && state.failed.is_none()
+            && member.trainer.is_done()
+        {
+            save(&member)?;
+        }
+        let mut run = member.trainer.into_run();
+        run.error = state.failed;
+        runs.push(run);
+    }
+    Ok(runs)
+}
+
+/// Members the population can hold together: one lockstep env count and one batch size
+/// (the network shape [`JaxPopulation::from_agents`] checks).
+fn check_members<B: BatchEnv>(members: &[Member<'_, B>]) -> Result<()> {
+    let Some(first) = members.first() else {
+        return Err(Error::parameter(
+            "population",
+            "a population needs at least one member",
+        ));
+    };
+    let key = |member: &Member<'_, B>| {
+        let trainer = &member.trainer;
+        (trainer.env().num_envs(), trainer.config().dqn.batch_size)
+    };
+    let (num_envs, batch_size) = key(first);
+    for (index, member) in members.iter().enumerate() {
+        let (envs, batch) = key(member);
+        if (envs, batch) != (num_envs, batch_size) {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "member {index} (seed {}) steps {envs} envs with batch_size {batch}, member \
+                     0 {num_envs} with {batch_size}: a population shares num_envs and \
+                     dqn.batch_size (train such members in populations of their own)",
+                    member.trainer.config().seed
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// One lockstep step of the `stepping` members: act, step, the owed updates, the targets.
+fn lockstep<B: BatchEnv>(
+    population: &mut JaxPopulation,
+    members: &mut [Member<'_, B>],
+    states: &mut [State],
+    stepping: &[bool],
+    inputs: &mut [f32],
+    progress: &(dyn Fn(u64) + Sync),
+) -> Result<()> {
+    let count = members.len();
+    let block = inputs.len() / count;
+    let rows = members[0].trainer.env().num_envs();
+    for (index, member) in members.iter_mut().enumerate() {
+        if stepping[index] {
+            inputs[index * block..(index + 1) * block].copy_from_slice(member.trainer.act_inputs());
+        }
+    }
+    let greedy = match population.act(inputs, rows) {
+        Ok(greedy) => greedy,
+        Err(error) => {
+            fail_all(states, stepping, &error);
+            return Ok(());
+        }
+    };
+    let mut owed = vec![0u64; count];
+    for (index, member) in members.iter_mut().enumerate() {
+        if !stepping[index] {
+            continue;
+        }
+        match member
+            .trainer
+            .finish_step(&greedy[index * rows..(index + 1) * rows])
+        {
+            Ok(steps) => owed[index] = steps,
+            Err(error) => fail(&mut states[index], &error),
+        }
+        progress(rows as u64);
+    }
+    let rounds = owed.iter().copied().max().unwrap_or(0);
+    for round in 0..rounds {
+        let mut chosen: Vec<bool> = (0..count)
+            .map(|index| stepping[index] && states[index].failed.is_none() && owed[index] > round)
+            .collect();
+        for (index, member) in members.iter_mut().enumerate() {
+            if chosen[index]
+                && let Err(error) = member.trainer.sample_update()
+            {
+                fail(&mut states[index], &error);
+                chosen[index] = false;
+            }
+        }
+        if !chosen.contains(&true) {
+            break;
+        }
+        let configs: Vec<&DqnConfig> = members
+            .iter()
+            .map(|member| &member.trainer.config().dqn)
+            .collect();
+        let batches: Vec<_> = members
+            .iter()
+            .map(|member| member.trainer.batch())
+            .collect();
+        let td = match population.update_members(&configs, &batches, Some(&chosen)) {
+            Ok(td) => td,
+            Err(error) => {
+                fail_all(states, &chosen, &error);
+                return Ok(());
+            }
+        };
+        for (index, member) in members.iter_mut().enumerate() {
+            if chosen[index] {
+                states[index].stale = true;
+                if let Err(error) = member.trainer.finish_update(td[index]) {
+                    fail(&mut states[index], &error);
+                }
+            }
+        }
+        let polyak: Vec<bool> = (0..count)
+            .map(|index| {
+                chosen[index]
+                    && members[index].trainer.config().dqn.target_update == TargetUpdate::Polyak
+            })
+            .collect();
+        if polyak.contains(&true) {
+            let taus: Vec<f32> = members
+                .iter()
+                .map(|member| member.trainer.config().dqn.tau)
+                .collect();
+            if let Err(error) = population.polyak(&taus, Some(&polyak)) {
+                fail_all(states, &polyak, &error);
+                return Ok(());
+            }
+        }
+    }
+    let copy: Vec<bool> = members
+        .iter_mut()
+        .enumerate()
+        .map(|(index, member)| {
+            stepping[index] && states[index].failed.is_none() && member.trainer.target_copy_due()
+        })
+        .collect();
+    if copy.contains(&true)
+        && let Err(error) = population.sync_target_members(Some(&copy))
+    {
+        fail_all(states, &copy, &error);
+    }
+    Ok(())
+}
+
+/// Brings the chosen members' agents up to date from the population (those behind it).
+fn sync<B: BatchEnv>(
+    population: &JaxPopulation,
+    members: &mut [Member<'_, B>],
+    states: &mut [State],
+    chosen: &[bool],
+) -> Result<()> {
+    let behind: Vec<bool> = chosen
+        .iter()
+        .zip(states.iter())
+        .map(|(&chosen, state)| chosen && state.stale)
+        .collect();
+    if !behind.contains(&true) {
+        return Ok(());
+    }
+    let read = population.states(&behind)?;
+    let indices = (0..members.len()).filter(|&index| behind[index]);
+    for (index, state) in indices.zip(read) {
+        members[index].trainer.agent_mut().load_learner_state(
+            &state.online,
+            &state.target,
+            &state.first_moment,
+            &state.second_moment,
+            state.steps,
+        )?;
+        states[index].stale = false;
+    }
+    Ok(())
+}
+
+/// Saves a member's trainer through its checkpoints (its agent brought up to date).
+fn save<B: BatchEnv>(member: &Member<'_, B>) -> Result<()> {
+    let Some(save) = member.checkpoints.save else {
+        return Ok(());
+    };
+    let mut out = Encoder::new();
+    member.trainer.save_state(&mut out)?;
+    save(member.trainer.env_steps(), &out.into_bytes())
+}
+
+/// Ends a member with `error` (its run keeps the evaluations so far and the network of
+/// its last good update, which the population did not change).
+fn fail(state: &mut State, error: &Error) {
+    state.failed = Some(error.to_string());
+    state.active = false;
+}
+
+/// [`fail`] for the chosen members (a population call failed for all of them).
+fn fail_all(states: &mut [State], chosen: &[bool], error: &Error) {
+    for (state, _) in states.iter_mut().zip(chosen).filter(|(_, chosen)| **chosen) {
+        fail(state, error);
+    }
+}
