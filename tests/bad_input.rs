@@ -436,3 +436,33 @@ fn config_files_that_are_fifos_devices_or_huge_are_refused_before_reading() {
     }
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// A build without the `python` feature has no JAX population: `learner = "jax"` is an
+/// error naming the feature and the default build, from the config and from the CLI.
+#[cfg(not(feature = "python"))]
+#[test]
+fn the_jax_learner_without_python_names_the_feature() {
+    let wanted = ["learner", "`python` feature", "learner = \"faer\""];
+    let mut config = igoal::run::preset("her-easy").unwrap();
+    config.learner = igoal::algo::Learner::Jax;
+    let error = config.validate().unwrap_err().to_string();
+    assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
+    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
+        .args([
+            "train",
+            "--preset",
+            "her-easy",
+            "--set",
+            "learner=jax",
+            "--steps",
+            "16",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "it ran: {stderr}");
+    assert!(
+        wanted.iter().all(|word| stderr.contains(word)) && !stderr.contains("panicked"),
+        "{stderr}"
+    );
+}

@@ -231,6 +231,12 @@ const ALGO: &[(&str, &[&str])] = &[
     // The loop over a trainer or a driver around trainers, checkpoints and stop requests.
     ("driver.rs", &["eval", "trainer"]),
     ("igoal.rs", &["driver", "eval", "policy", "trainer"]),
+    // `learner = "jax"`: the JAX learner, and the lockstep loop over trainers through it.
+    ("population/learner.rs", &["dqn"]),
+    (
+        "population/driver.rs",
+        &["driver", "dqn", "eval", "trainer"],
+    ),
 ];
 
 /// `text` without its `//` comments.

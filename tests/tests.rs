@@ -27,6 +27,8 @@ mod learning;
 mod metrics;
 mod overrides;
 mod parallel;
+#[cfg(feature = "python")]
+mod population;
 mod presets;
 mod relabel;
 mod report;

@@ -1,0 +1,287 @@
+//! `learner = "jax"`: the seeds of a run trained as one JAX population (CPU JAX here,
+//! the kernels' venv): it learns, gives the same result for the same seeds, matches the
+//! faer learner within the seeds' spread, resumes exactly, and refuses what it does not
+//! support by name.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use igoal::algo::{Algo, DqnConfig, IgoalMode, Learner};
+use igoal::env::Adversary;
+use igoal::run::{self, RunConfig};
+
+/// HER on BitFlip(6), 4 seeds, 4 envs: about 0.97 final success in 3000 env steps on
+/// either learner (a fraction of a second on faer, seconds on CPU JAX).
+fn quick(learner: Learner, steps: u64) -> RunConfig {
+    let mut config = RunConfig {
+        env: "bitflip:6".parse().unwrap(),
+        seeds: 4,
+        steps,
+        num_envs: 4,
+        learner,
+        ..RunConfig::default()
+    };
+    config.eval.interval = steps / 3;
+    config.eval.episodes = 100;
+    config.dqn = DqnConfig {
+        buffer_size: 50_000,
+        learning_starts: 500,
+        epsilon_decay: 0.95,
+        ..DqnConfig::default()
+    };
+    config
+}
+
+fn train(config: &RunConfig) -> run::RunSummary {
+    run::run(config, None, &|_, _| {}).unwrap()
+}
+
+/// Lower quartile, median and upper quartile of the final success rates.
+fn quartiles(summary: &run::RunSummary) -> [f64; 3] {
+    let mut values = summary.final_success.clone();
+    values.sort_by(f64::total_cmp);
+    let at = |q: f64| {
+        let position = q * (values.len() - 1) as f64;
+        let (low, high) = (position.floor() as usize, position.ceil() as usize);
+        values[low] + (values[high] - values[low]) * (position - low as f64)
+    };
+    [at(0.25), at(0.5), at(0.75)]
+}
+
+#[test]
+fn a_population_learns_and_repeats_itself_and_agrees_with_faer() {
+    let config = quick(Learner::Jax, 3000);
+    let jax = train(&config);
+    let [_, median, _] = quartiles(&jax);
+    assert!(
+        median >= 0.9,
+        "the population's median final success {median} < 0.9: {:?}",
+        jax.final_success
+    );
+    assert!(jax.errors.iter().all(Option::is_none), "{:?}", jax.errors);
+    assert!(jax.gradient_steps.iter().all(|&steps| steps > 0));
+    // Same seeds, same result: every evaluation and every final network.
+    let again = train(&config);
+    for (a, b) in jax.runs.iter().zip(&again.runs) {
+        let bits = |run: &igoal::algo::SeedRun| -> Vec<(u64, Vec<u64>)> {
+            let metrics = |point: &igoal::algo::EvalPoint| {
+                point
+                    .metrics()
+                    .iter()
+                    .map(|value| value.to_bits())
+                    .collect()
+            };
+            run.evals
+                .iter()
+                .map(|point| (point.step, metrics(point)))
+                .collect()
+        };
+        assert_eq!(bits(a), bits(b), "seed {}: evaluations differ", a.seed);
+        assert_eq!(a.network.parameters(), b.network.parameters());
+    }
+    // The faer learner on the same seeds: not the same bits, the same learning (the
+    // interquartile ranges of the final success overlap).
+    let faer = train(&quick(Learner::Faer, 3000));
+    let (j, f) = (quartiles(&jax), quartiles(&faer));
+    assert!(
+        j[0] <= f[2] && f[0] <= j[2],
+        "final success quartiles: JAX {j:?} ({:?}), faer {f:?} ({:?})",
+        jax.final_success,
+        faer.final_success
+    );
+    assert_ne!(
+        jax.runs[0].network.parameters(),
+        faer.runs[0].network.parameters(),
+        "the population trained nothing of its own"
+    );
+}
+
+/// CHER-RND (its predictor trained on the host on each update's batch), a Polyak target
+/// and storage-time relabelling go through the population too.
+#[test]
+fn cher_rnd_polyak_and_storage_time_relabelling_train() {
+    let mut config = quick(Learner::Jax, 1200);
+    config.seeds = 2;
+    config.algo = Algo::CherRnd;
+    config.dqn.target_update = igoal::algo::TargetUpdate::Polyak;
+    config.dqn.tau = 0.05;
+    let summary = train(&config);
+    assert!(
+        summary.errors.iter().all(Option::is_none),
+        "{:?}",
+        summary.errors
+    );
+    assert!(summary.gradient_steps.iter().all(|&steps| steps > 0));
+    let mut stored = quick(Learner::Jax, 1200);
+    stored.seeds = 2;
+    stored.dqn.relabel.when = igoal::replay::RelabelTiming::EpisodeEnd;
+    stored.dqn.terminal = igoal::replay::TerminalRule::StableBaselines;
+    let summary = train(&stored);
+    assert!(
+        summary.errors.iter().all(Option::is_none),
+        "{:?}",
+        summary.errors
+    );
+}
+
+#[test]
+fn what_the_population_does_not_support_is_a_named_error() {
+    let refused = |config: &RunConfig, words: &[&str]| {
+        let error = config.validate().expect_err("must be refused").to_string();
+        for word in words {
+            assert!(error.contains(word), "{word:?} not in: {error}");
+        }
+        let error = run::run(config, None, &|_, _| {}).unwrap_err().to_string();
+        assert!(error.contains("learner"), "{error}");
+    };
+    let mut eher = quick(Learner::Jax, 800);
+    eher.algo = Algo::Eher;
+    refused(
+        &eher,
+        &["learner", "eher", "her and cher-rnd", "learner = \"faer\""],
+    );
+    let mut igoal = quick(Learner::Jax, 800);
+    igoal.env = "digitflip:4,2".parse().unwrap();
+    igoal.env_options.adversary = Adversary::Igoal(IgoalMode::Latest);
+    refused(
+        &igoal,
+        &["learner", "IGOAL", "igoal:latest", "learner = \"faer\""],
+    );
+    // The faer learner takes both.
+    eher.learner = Learner::Faer;
+    eher.validate().unwrap();
+    // A venv without JAX: the error names the setup script.
+    let mut config = quick(Learner::Jax, 800);
+    config.seeds = 1;
+    let empty =
+        std::env::temp_dir().join(format!("igoal-population-no-venv-{}", std::process::id()));
+    std::fs::create_dir_all(&empty).unwrap();
+    let output = cli(&empty)
+        .args([
+            "train",
+            "--env",
+            "digitflip:4,2",
+            "--steps",
+            "200",
+            "--set",
+            "learner=jax",
+        ])
+        .env("IGOAL_VENV", empty.join("nothing"))
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(!output.status.success(), "{said}");
+    assert!(
+        said.contains("learner = \"jax\"") && said.contains("kernels/setup_venv.sh"),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&empty);
+}
+
+/// The key is written only when it is not the default: every faer config hashes as before.
+#[test]
+fn the_learner_key_is_written_only_for_jax() {
+    let faer = quick(Learner::Faer, 800);
+    assert!(!faer.to_toml().contains("learner"), "{}", faer.to_toml());
+    let jax = quick(Learner::Jax, 800);
+    let text = jax.to_toml();
+    assert!(text.contains("learner = \"jax\""), "{text}");
+    assert_eq!(RunConfig::from_toml(&text, "test").unwrap(), jax);
+    assert_ne!(jax.hash(), faer.hash());
+    let error = RunConfig::from_toml("learner = \"torch\"", "test")
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("faer, jax"), "{error}");
+}
+
+fn cli(dir: &Path) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_igoal"));
+    command
+        .current_dir(dir)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .env_remove("IGOAL_TEST_ABORT_IN_CHECKPOINT");
+    command
+}
+
+const CONFIG: &str = r#"
+env = "digitflip:4,2"
+algo = "her"
+seeds = 2
+steps = 1600
+num_envs = 4
+checkpoint_interval = 400
+learner = "jax"
+
+[dqn]
+buffer_size = 1000
+learning_starts = 200
+hidden = [32]
+
+[eval]
+interval = 600
+episodes = 10
+"#;
+
+fn case(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("igoal-population-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("config.toml"), CONFIG).unwrap();
+    dir
+}
+
+fn train_cli(dir: &Path) -> Command {
+    let mut command = cli(dir);
+    command.args(["train", "--config", "config.toml", "--out", "run"]);
+    command
+}
+
+/// A population run killed inside its third checkpoint write (seed 0's second: both seeds
+/// have a checkpoint at 400 env steps) and resumed writes the files of one never stopped.
+#[test]
+fn a_killed_population_run_resumes_to_the_same_bytes() {
+    let reference = case("reference");
+    let output = train_cli(&reference).output().unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let dir = case("resumed");
+    let output = train_cli(&dir)
+        .env("IGOAL_TEST_ABORT_IN_CHECKPOINT", "3")
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && said.contains("aborting inside a checkpoint write"),
+        "{said}"
+    );
+    assert!(dir.join("run/checkpoints/seed-1.ckpt").exists());
+    let output = cli(&dir)
+        .args(["train", "--resume", "run"])
+        .output()
+        .unwrap();
+    assert!(
+        output.status.success(),
+        "{}",
+        String::from_utf8_lossy(&output.stderr)
+    );
+    for file in [
+        "seeds.csv",
+        "success.csv",
+        "td_error.csv",
+        "snapshots/seed-0.safetensors",
+        "snapshots/seed-1.safetensors",
+    ] {
+        let read = |dir: &Path| std::fs::read(dir.join("run").join(file)).unwrap();
+        assert!(
+            read(&reference) == read(&dir),
+            "{file} differs after resuming"
+        );
+    }
+    let _ = std::fs::remove_dir_all(&reference);
+    let _ = std::fs::remove_dir_all(&dir);
+}
