@@ -195,6 +195,25 @@ def _update(shape, adam, mask, state, batch, hyper, chosen):
     return state, td
 
 
+@partial(jax.jit, static_argnums=(0, 1))
+def _update_many(shape, adam, mask, state, batches, hypers, chosen, tau, polyak):
+    """``K`` rounds of :func:`_update` as one ``lax.scan``, each round's Polyak average of
+    the members where ``polyak`` is true inside it."""
+
+    def round_(state, xs):
+        batch, hyper, chosen_now = xs
+        stepped, td = jax.vmap(partial(_member_update, shape, adam, mask))(state, batch, hyper)
+        keep = chosen_now[:, None]
+        online, target, first, second = (
+            jnp.where(keep, new, old) for new, old in zip(stepped, state)
+        )
+        averaged = tau[:, None] * online + (1.0 - tau[:, None]) * target
+        target = jnp.where((chosen_now & polyak)[:, None], averaged, target)
+        return (online, target, first, second), td
+
+    return jax.lax.scan(round_, state, (batches, hypers, chosen))
+
+
 @jax.jit
 def _polyak(online, target, tau, chosen):
     averaged = tau[:, None] * online + (1.0 - tau[:, None]) * target
@@ -334,6 +353,70 @@ class Population:
         self.state = state
         self.steps = steps
         return td
+
+    def update_many(self, inputs, actions, rewards, terminated, chosen, learning_rate, gamma,
+                    max_grad_norm, tau, polyak, act_inputs=None):
+        """``K`` rounds of :meth:`update` in one compiled program: ``inputs`` ``[K, P, 2B,
+        input_len]``, ``actions``, ``rewards``, ``terminated`` ``[K, P, B]``, ``chosen``
+        ``[K, P]`` bools (the members that step in each round); after each round the
+        members where ``polyak`` (``[P]`` bools) is true and that stepped average their
+        target with ``tau`` (``[P]``). With ``act_inputs`` (``[P, rows, input_len]``) also
+        the greedy actions of the updated networks, by the program :meth:`act` runs (the
+        same bits as a call of its own): the next lockstep step's actions in the same
+        round trip. Returns the TD errors ``[K, P]`` and the actions ``[P, rows]`` (int32)
+        or ``None``."""
+        inputs = jnp.asarray(inputs, dtype=jnp.float32)
+        rounds, p, rows2, width = inputs.shape
+        if p != self.members or width != self.shape.input_len or rows2 % 2:
+            raise ValueError(
+                f"inputs of shape {inputs.shape}: expected [rounds, {self.members}, 2 x batch, "
+                f"{self.shape.input_len}]"
+            )
+        chosen = np.asarray(chosen, dtype=bool)
+        if chosen.shape != (rounds, self.members):
+            raise ValueError(f"chosen of shape {chosen.shape}: expected {(rounds, self.members)}")
+        beta1, beta2, epsilon = self.adam
+        lr = np.broadcast_to(np.asarray(learning_rate, dtype=np.float64), (self.members,))
+        # Each round's step counts, and Adam's bias corrections from them in float64.
+        steps = self.steps[None, :] + np.cumsum(chosen, axis=0, dtype=np.int64)
+        corrected = np.maximum(steps, 1).astype(np.float64)
+        hypers = np.stack(
+            [
+                np.broadcast_to(self._members("gamma", gamma, np.float32), steps.shape),
+                np.broadcast_to(self._members("max_grad_norm", max_grad_norm, np.float32),
+                                steps.shape),
+                (lr / (1.0 - beta1 ** corrected)).astype(np.float32),
+                (1.0 / np.sqrt(1.0 - beta2 ** corrected)).astype(np.float32),
+            ],
+            axis=2,
+        ).astype(np.float32)
+        batches = (
+            inputs,
+            jnp.asarray(actions, dtype=jnp.int32),
+            jnp.asarray(rewards, dtype=jnp.float32),
+            jnp.asarray(terminated, dtype=bool),
+        )
+        state, td = _update_many(
+            self.shape,
+            (np.float32(beta1), np.float32(beta2), np.float32(epsilon)),
+            self.mask,
+            self.state,
+            batches,
+            hypers,
+            chosen,
+            self._members("tau", tau, np.float32),
+            np.broadcast_to(np.asarray(polyak, dtype=bool), (self.members,)),
+        )
+        td = np.asarray(td)
+        if not np.all(np.isfinite(td[chosen])):
+            bad = np.flatnonzero(np.any(~np.isfinite(td) & chosen, axis=0))
+            raise FloatingPointError(
+                f"training diverged: the loss of members {bad.tolist()} is not finite; lower "
+                "learning_rate or keep max_grad_norm set"
+            )
+        self.state = state
+        self.steps = steps[-1].copy() if rounds else self.steps
+        return td, (None if act_inputs is None else self.act(act_inputs))
 
     def sync_target(self, members=None):
         """Copies the online parameters to the target of every member (or of the members

@@ -14,6 +14,17 @@
 //! agent ([`policy`]) into the pool its envs' adversaries act from, without touching the
 //! loop; "EHER with IGOAL" is `algo = eher` against `igoal:latest`. [`AlgoName`] is how
 //! configs, legends and snapshot metadata spell such a pair (`igoal` for self-play).
+//!
+//! The learner is a third axis ([`Learner`], the run config's `learner`): `faer`, the
+//! [`QAgent`] of each seed's [`Trainer`], or `jax`, issue 24's population learner
+//! (`population`, the `python` feature): `population::JaxPopulation` holds the Q-networks
+//! and Adam state of all seeds of a run stacked on JAX's device, and
+//! `population::drive_population` steps their trainers in lockstep through the trainer's
+//! phases ([`Trainer::act_inputs`], [`Trainer::finish_step`], [`Trainer::sample_update`],
+//! [`Trainer::observe_update`], [`Trainer::count_update`], [`Trainer::target_copy_due`]), copying each network back
+//! into its `QAgent` before the host reads it (evaluations, checkpoints, the end). Still
+//! to come: EHER's TD-error scoring and IGOAL's snapshots on the population (refused
+//! today), variants, map cells and sweep trials as populations.
 
 pub mod dqn;
 pub mod driver;

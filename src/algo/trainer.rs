@@ -681,11 +681,25 @@ impl<B: BatchEnv> Trainer<B> {
     /// its mean absolute TD error: CHER-RND's predictor trains on the batch, and the TD
     /// sums and gradient steps count it. (A Polyak target is the learner's to follow.)
     pub fn finish_update(&mut self, td: f32) -> Result<()> {
-        self.relabelling.observe(&self.batch)?;
+        self.observe_update()?;
+        self.count_update(td);
+        Ok(())
+    }
+
+    /// [`finish_update`](Self::finish_update)'s first half, which needs no TD error:
+    /// CHER-RND's predictor trains on the batch (before the next batch is sampled). A
+    /// driver that runs several sampled batches' updates in one call observes each as it is
+    /// sampled and counts them after.
+    pub fn observe_update(&mut self) -> Result<()> {
+        self.relabelling.observe(&self.batch)
+    }
+
+    /// [`finish_update`](Self::finish_update)'s second half: the update's TD error joins
+    /// the sums of the next evaluation, and the gradient step counts.
+    pub fn count_update(&mut self, td: f32) {
         self.td_sum += td as f64;
         self.td_count += 1;
         self.updates += 1;
-        Ok(())
     }
 
     /// The batch of the last [`sample_update`](Self::sample_update).

@@ -16,7 +16,6 @@ use crate::algo::policy;
 use crate::algo::{
     Algo, AlgoName, DqnConfig, EvalConfig, Learner, RndConfig, SelfPlay, TrainerConfig,
 };
-use crate::config_enum::is_default;
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::env::{Adversary, IgoalMode};
 use crate::error::{Error, Result};
@@ -164,8 +163,13 @@ struct ConfigFile {
     igoal: IgoalFile,
     eval: EvalConfig,
     checkpoint_interval: u64,
-    #[serde(skip_serializing_if = "is_default")]
+    #[serde(skip_serializing_if = "is_faer")]
     learner: Learner,
+}
+
+/// Whether `learner` is the default (then a config does not write the key).
+fn is_faer(learner: &Learner) -> bool {
+    *learner == Learner::Faer
 }
 
 /// The `[igoal]` table as files spell it.

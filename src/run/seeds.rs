@@ -537,8 +537,7 @@ fn train_population(
                     },
                 });
             }
-            let venv = crate::venv::venv_path(None);
-            drive_population(members, &venv, tick, &|index, point| {
+            drive_population(members, None, tick, &|index, point| {
                 on_eval(seeds[index], point)
             })
         }

@@ -1,14 +1,16 @@
 //! The population driver: P [`Trainer`]s stepped in lockstep in one thread, their acting
 //! and learning through one [`JaxPopulation`] (see the module doc of `super`).
 //!
-//! Per lockstep step: every stepping member writes and encodes its rows
-//! ([`Trainer::act_inputs`]), one population call returns every member's greedy actions,
-//! each trainer explores with its own stream and steps its envs
-//! ([`Trainer::finish_step`]), then the gradient steps each is owed run as population
-//! updates, one per gradient step, each member's batch sampled on the host
-//! ([`Trainer::sample_update`]) and counted after ([`Trainer::finish_update`]); members
-//! owing fewer steps (a replay that filled later) sit the rest out. Hard target copies
-//! and Polyak averaging go through the population. Each member's faer agent is brought
+//! Per lockstep step: each trainer explores with its own stream and steps its envs on
+//! the greedy actions of its rows ([`Trainer::act_inputs`], [`Trainer::finish_step`]);
+//! then every batch of the gradient steps each member is owed is sampled on the host
+//! ([`Trainer::sample_update`], [`Trainer::observe_update`]: HER's and CHER-RND's batches
+//! do not depend on the Q-network), and one population call runs them all as rounds of a
+//! `lax.scan` (Polyak averaging inside) and returns the greedy actions of the updated
+//! networks on every member's next rows: one round trip to JAX per lockstep step (two
+//! where no gradient step is owed, or after a resume: acting is then a call of its own,
+//! by the same compiled program). Members owing fewer steps (a replay that filled later)
+//! sit the rest of the rounds out. Hard target copies go through the population. Each member's faer agent is brought
 //! up to date from the population before anything on the host reads it: its evaluations
 //! (which stay the faer code), its checkpoints and the end of the run. A run is a pure
 //! function of its config and seeds on one backend and machine (XLA on the CPU is
@@ -17,8 +19,8 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
-use super::JaxPopulation;
-use crate::algo::dqn::{DqnConfig, QAgent, TargetUpdate};
+use super::{JaxPopulation, StagedBatches};
+use crate::algo::dqn::{DqnConfig, QAgent};
 use crate::algo::driver::Checkpoints;
 use crate::algo::eval::EvalPoint;
 use crate::algo::trainer::{SeedRun, Trainer};
@@ -43,8 +45,8 @@ struct State {
     next_checkpoint: u64,
 }
 
-/// Trains the members in lockstep through one JAX population with JAX from `venv` (see
-/// the module doc) and returns each member's run, in order. `progress(steps)` gets every
+/// Trains the members in lockstep through one JAX population with JAX from `venv` (the
+/// default venv, [`crate::venv::venv_path`], with `None`; see the module doc) and returns each member's run, in order. `progress(steps)` gets every
 /// member's env steps of every lockstep step; `on_eval(member, point)` each evaluation
 /// (`ControlFlow::Break` stops that member there). Checkpoints and failures are per member
 /// as [`crate::algo::driver::drive`] has them for one seed; a stop request saves every
@@ -53,7 +55,7 @@ struct State {
 /// differ.
 pub fn drive_population<B: BatchEnv>(
     mut members: Vec<Member<'_, B>>,
-    venv: &Path,
+    venv: Option<&Path>,
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(usize, &EvalPoint) -> ControlFlow<()>,
 ) -> Result<Vec<SeedRun>> {
@@ -101,12 +103,18 @@ pub fn drive_population<B: BatchEnv>(
             .iter()
             .map(|member| member.trainer.agent())
             .collect();
-        JaxPopulation::from_agents(&agents, &members[0].trainer.config().dqn, venv)?
+        let venv = crate::venv::venv_path(venv);
+        JaxPopulation::from_agents(&agents, &members[0].trainer.config().dqn, &venv)?
     };
     let count = members.len();
     let rows = members[0].trainer.env().num_envs();
     let width = members[0].trainer.agent().online.input_size();
-    let mut inputs = vec![0f32; count * rows * width];
+    let batch = members[0].trainer.config().dqn.batch_size;
+    let mut loop_state = Lockstep {
+        inputs: vec![0f32; count * rows * width],
+        staged: StagedBatches::new(count, batch, width),
+        greedy: None,
+    };
     let stepping = |members: &[Member<'_, B>], states: &[State]| -> Vec<bool> {
         members
             .iter()
@@ -137,7 +145,7 @@ pub fn drive_population<B: BatchEnv>(
             &mut members,
             &mut states,
             &step_now,
-            &mut inputs,
+            &mut loop_state,
             progress,
         )?;
         // Evaluations and checkpoints due now, from agents brought up to date at once.
@@ -231,28 +239,40 @@ fn check_members<B: BatchEnv>(members: &[Member<'_, B>]) -> Result<()> {
     Ok(())
 }
 
-/// One lockstep step of the `stepping` members: act, step, the owed updates, the targets.
+/// What the lockstep loop keeps between steps.
+struct Lockstep {
+    /// Every member's encoded rows, to act on (`members x rows x width`).
+    inputs: Vec<f32>,
+    staged: StagedBatches,
+    /// The next step's greedy actions, from the updates' call (`None`: act first).
+    greedy: Option<Vec<u32>>,
+}
+
+/// One lockstep step of the `stepping` members: act (unless the last step's updates
+/// returned the actions), step, the owed gradient steps in one call that also returns the
+/// next step's greedy actions, the hard target copies.
 fn lockstep<B: BatchEnv>(
     population: &mut JaxPopulation,
     members: &mut [Member<'_, B>],
     states: &mut [State],
     stepping: &[bool],
-    inputs: &mut [f32],
+    loop_state: &mut Lockstep,
     progress: &(dyn Fn(u64) + Sync),
 ) -> Result<()> {
     let count = members.len();
-    let block = inputs.len() / count;
+    let block = loop_state.inputs.len() / count;
     let rows = members[0].trainer.env().num_envs();
-    for (index, member) in members.iter_mut().enumerate() {
-        if stepping[index] {
-            inputs[index * block..(index + 1) * block].copy_from_slice(member.trainer.act_inputs());
-        }
-    }
-    let greedy = match population.act(inputs, rows) {
-        Ok(greedy) => greedy,
-        Err(error) => {
-            fail_all(states, stepping, &error);
-            return Ok(());
+    let greedy = match loop_state.greedy.take() {
+        Some(greedy) => greedy,
+        None => {
+            fill_inputs(members, stepping, &mut loop_state.inputs, block);
+            match population.act(&loop_state.inputs, rows) {
+                Ok(greedy) => greedy,
+                Err(error) => {
+                    fail_all(states, stepping, &error);
+                    return Ok(());
+                }
+            }
         }
     };
     let mut owed = vec![0u64; count];
@@ -269,59 +289,59 @@ fn lockstep<B: BatchEnv>(
         }
         progress(rows as u64);
     }
-    let rounds = owed.iter().copied().max().unwrap_or(0);
-    for round in 0..rounds {
-        let mut chosen: Vec<bool> = (0..count)
-            .map(|index| stepping[index] && states[index].failed.is_none() && owed[index] > round)
-            .collect();
+    let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
+    if rounds > 0 {
+        // Every owed batch sampled (and observed: CHER-RND's predictor) in the order one
+        // trainer alone would, the updates run after: HER's and CHER-RND's batches do not
+        // depend on the Q-network.
+        let mut chosen = vec![false; rounds * count];
+        loop_state.staged.set_rounds(rounds);
         for (index, member) in members.iter_mut().enumerate() {
-            if chosen[index]
-                && let Err(error) = member.trainer.sample_update()
-            {
+            if !stepping[index] || states[index].failed.is_some() {
+                continue;
+            }
+            let trainer = &mut member.trainer;
+            let staged = &mut loop_state.staged;
+            let sampled = (0..owed[index] as usize).try_for_each(|round| {
+                staged.put(round, index, trainer.sample_update()?)?;
+                chosen[round * count + index] = true;
+                trainer.observe_update()
+            });
+            if let Err(error) = sampled {
                 fail(&mut states[index], &error);
-                chosen[index] = false;
+                for round in 0..rounds {
+                    chosen[round * count + index] = false;
+                }
             }
         }
-        if !chosen.contains(&true) {
-            break;
-        }
+        // The next step's rows, for the actions of the updated networks.
+        let next: Vec<bool> = (0..count)
+            .map(|index| stepping[index] && states[index].failed.is_none())
+            .collect();
+        fill_inputs(members, &next, &mut loop_state.inputs, block);
         let configs: Vec<&DqnConfig> = members
             .iter()
             .map(|member| &member.trainer.config().dqn)
             .collect();
-        let batches: Vec<_> = members
-            .iter()
-            .map(|member| member.trainer.batch())
-            .collect();
-        let td = match population.update_members(&configs, &batches, Some(&chosen)) {
-            Ok(td) => td,
+        let act = Some((loop_state.inputs.as_slice(), rows));
+        let (td, greedy) = match population.update_many(&configs, &loop_state.staged, &chosen, act)
+        {
+            Ok(result) => result,
             Err(error) => {
-                fail_all(states, &chosen, &error);
+                let any: Vec<bool> = (0..count)
+                    .map(|index| (0..rounds).any(|round| chosen[round * count + index]))
+                    .collect();
+                fail_all(states, &any, &error);
                 return Ok(());
             }
         };
-        for (index, member) in members.iter_mut().enumerate() {
-            if chosen[index] {
-                states[index].stale = true;
-                if let Err(error) = member.trainer.finish_update(td[index]) {
-                    fail(&mut states[index], &error);
+        loop_state.greedy = greedy;
+        for round in 0..rounds {
+            for (index, member) in members.iter_mut().enumerate() {
+                if chosen[round * count + index] {
+                    states[index].stale = true;
+                    member.trainer.count_update(td[round * count + index]);
                 }
-            }
-        }
-        let polyak: Vec<bool> = (0..count)
-            .map(|index| {
-                chosen[index]
-                    && members[index].trainer.config().dqn.target_update == TargetUpdate::Polyak
-            })
-            .collect();
-        if polyak.contains(&true) {
-            let taus: Vec<f32> = members
-                .iter()
-                .map(|member| member.trainer.config().dqn.tau)
-                .collect();
-            if let Err(error) = population.polyak(&taus, Some(&polyak)) {
-                fail_all(states, &polyak, &error);
-                return Ok(());
             }
         }
     }
@@ -338,6 +358,20 @@ fn lockstep<B: BatchEnv>(
         fail_all(states, &copy, &error);
     }
     Ok(())
+}
+
+/// Writes the encoded rows of the chosen members into their blocks of `inputs`.
+fn fill_inputs<B: BatchEnv>(
+    members: &mut [Member<'_, B>],
+    chosen: &[bool],
+    inputs: &mut [f32],
+    block: usize,
+) {
+    for (index, member) in members.iter_mut().enumerate() {
+        if chosen[index] {
+            inputs[index * block..(index + 1) * block].copy_from_slice(member.trainer.act_inputs());
+        }
+    }
 }
 
 /// Brings the chosen members' agents up to date from the population (those behind it).

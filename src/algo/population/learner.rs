@@ -17,7 +17,7 @@ use std::path::Path;
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 
-use crate::algo::dqn::{DqnConfig, LossKind, QAgent};
+use crate::algo::dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
 use crate::nn::{Head, ValueStream};
@@ -36,6 +36,88 @@ pub struct MemberState {
     pub first_moment: Vec<f32>,
     pub second_moment: Vec<f32>,
     pub steps: u64,
+}
+
+/// The batches of several rounds of gradient steps for all members, staged on the host
+/// for one [`JaxPopulation::update_many`] call: round `k`, member `m`'s batch in slot
+/// `(k, m)` (a slot not filled holds whatever it held; its member does not step).
+pub struct StagedBatches {
+    rounds: usize,
+    members: usize,
+    batch: usize,
+    width: usize,
+    inputs: Vec<f32>,
+    actions: Vec<i32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+}
+
+impl StagedBatches {
+    /// Room for batches of `batch` transitions of `width` inputs for `members` members.
+    pub fn new(members: usize, batch: usize, width: usize) -> Self {
+        StagedBatches {
+            rounds: 0,
+            members,
+            batch,
+            width,
+            inputs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            terminated: Vec::new(),
+        }
+    }
+
+    /// Makes `rounds` rounds of slots (growing the buffers when needed).
+    pub fn set_rounds(&mut self, rounds: usize) {
+        self.rounds = rounds;
+        let slots = rounds * self.members;
+        let rows = slots * self.batch;
+        self.inputs.resize(2 * rows * self.width, 0.0);
+        self.actions.resize(rows, 0);
+        self.rewards.resize(rows, 0.0);
+        self.terminated.resize(rows, false);
+    }
+
+    /// Copies `batch` into slot `(round, member)`.
+    pub fn put<E: RowElement>(
+        &mut self,
+        round: usize,
+        member: usize,
+        batch: &LearnerBatch<E>,
+    ) -> Result<()> {
+        if round >= self.rounds || member >= self.members || batch.len() != self.batch {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "a batch of {} rows for round {round} of {}, member {member} of {}: slots \
+                     hold {} rows",
+                    batch.len(),
+                    self.rounds,
+                    self.members,
+                    self.batch
+                ),
+            ));
+        }
+        let slot = round * self.members + member;
+        let (rows, inputs) = (self.batch, 2 * self.batch * self.width);
+        let source = batch.obs_then_next_obs_goal();
+        if source.len() != inputs {
+            return Err(Error::parameter(
+                "population",
+                format!("a batch of {} inputs for slots of {inputs}", source.len()),
+            ));
+        }
+        self.inputs[slot * inputs..(slot + 1) * inputs].copy_from_slice(source);
+        for (to, &from) in self.actions[slot * rows..(slot + 1) * rows]
+            .iter_mut()
+            .zip(batch.actions())
+        {
+            *to = from as i32;
+        }
+        self.rewards[slot * rows..(slot + 1) * rows].copy_from_slice(batch.rewards());
+        self.terminated[slot * rows..(slot + 1) * rows].copy_from_slice(batch.terminated());
+        Ok(())
+    }
 }
 
 /// P Double DQN learners of one shape on JAX (see the module doc).
@@ -250,6 +332,111 @@ impl JaxPopulation {
                 .map_err(|error| python_error(py, "its TD errors", error.into()))?;
             let values = td.readonly().as_slice().map(<[f32]>::to_vec);
             values.map_err(|error| python_error(py, "its TD errors", error.into()))
+        })
+    }
+
+    /// `rounds` gradient steps in one call (one compiled `lax.scan`): round `k` steps the
+    /// members where `chosen[k * members + m]` is true on the batch staged for it, then
+    /// Polyak-averages the targets of those among them whose config says
+    /// `target_update = "polyak"`. With `act` (`members x rows` input rows, as for
+    /// [`act`](Self::act)) also returns the greedy actions of the updated networks, by the
+    /// program `act` runs. Returns the TD errors, `rounds x members` (meaningless where not
+    /// chosen), and the actions.
+    pub fn update_many(
+        &mut self,
+        configs: &[&DqnConfig],
+        staged: &StagedBatches,
+        chosen: &[bool],
+        act: Option<(&[f32], usize)>,
+    ) -> Result<(Vec<f32>, Option<Vec<u32>>)> {
+        let members = self.members;
+        let rounds = staged.rounds;
+        if configs.len() != members || staged.members != members {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} configs and batches staged for {} members, for {members} members",
+                    configs.len(),
+                    staged.members
+                ),
+            ));
+        }
+        if chosen.len() != rounds * members || staged.width != self.input_len {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} choices for {rounds} rounds of {members} members, rows of {} inputs for \
+                     a network of {}",
+                    chosen.len(),
+                    staged.width,
+                    self.input_len
+                ),
+            ));
+        }
+        if let Some((inputs, rows)) = act
+            && inputs.len() != members * rows * self.input_len
+        {
+            return Err(Error::parameter(
+                "population",
+                format!("{} input values to act on for {rows} rows", inputs.len()),
+            ));
+        }
+        let per_member = |pick: &dyn Fn(&DqnConfig) -> f32| -> Vec<f32> {
+            configs.iter().map(|config| pick(config)).collect()
+        };
+        let learning_rate = per_member(&|config| config.learning_rate);
+        let gamma = per_member(&|config| config.gamma);
+        let max_norm = per_member(&|config| config.max_grad_norm.unwrap_or(f32::INFINITY));
+        let tau = per_member(&|config| config.tau);
+        let polyak: Vec<bool> = configs
+            .iter()
+            .map(|config| config.target_update == TargetUpdate::Polyak)
+            .collect();
+        let (batch, width) = (staged.batch, staged.width);
+        Python::attach(|py| {
+            let call = || -> PyResult<(Vec<f32>, Option<Vec<u32>>)> {
+                let act_inputs = match act {
+                    Some((inputs, rows)) => {
+                        Some(PyArray1::from_slice(py, inputs).reshape([members, rows, width])?)
+                    }
+                    None => None,
+                };
+                let arguments = (
+                    PyArray1::from_slice(py, &staged.inputs).reshape([
+                        rounds,
+                        members,
+                        2 * batch,
+                        width,
+                    ])?,
+                    PyArray1::from_slice(py, &staged.actions).reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, &staged.rewards).reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, &staged.terminated)
+                        .reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, chosen).reshape([rounds, members])?,
+                    PyArray1::from_vec(py, learning_rate.clone()),
+                    PyArray1::from_vec(py, gamma.clone()),
+                    PyArray1::from_vec(py, max_norm.clone()),
+                    PyArray1::from_vec(py, tau.clone()),
+                    PyArray1::from_vec(py, polyak.clone()),
+                    act_inputs,
+                );
+                let result = self
+                    .population
+                    .bind(py)
+                    .call_method1("update_many", arguments)?;
+                let td = result.get_item(0)?.cast_into::<numpy::PyArray2<f32>>()?;
+                let td = td.readonly().as_slice()?.to_vec();
+                let greedy = result.get_item(1)?;
+                let greedy = if greedy.is_none() {
+                    None
+                } else {
+                    let greedy = greedy.cast_into::<numpy::PyArray2<i32>>()?;
+                    let greedy = greedy.readonly();
+                    Some(greedy.as_slice()?.iter().map(|&a| a as u32).collect())
+                };
+                Ok((td, greedy))
+            };
+            call().map_err(|error| python_error(py, "the updates", error))
         })
     }
 
@@ -596,6 +783,98 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Three rounds in one `update_many` call (a member sitting round 0 out, Polyak
+    /// targets, the greedy actions after) give what three masked `update_members` calls,
+    /// each followed by its Polyak average, and an `act` call give, up to rounding.
+    #[test]
+    fn rounds_in_one_call_are_the_rounds_one_by_one() {
+        let env = BitFlip::new(
+            BitFlipConfig {
+                n: 6,
+                max_steps: Some(4),
+            },
+            1,
+        )
+        .unwrap();
+        let venv = crate::venv::venv_path(None);
+        let configs: Vec<DqnConfig> = (0..2)
+            .map(|member| DqnConfig {
+                hidden: vec![16],
+                batch_size: ROWS,
+                target_update: TargetUpdate::Polyak,
+                tau: 0.1,
+                learning_rate: [5e-4, 1e-3][member],
+                ..DqnConfig::default()
+            })
+            .collect();
+        let lens = env.spec().encoded_len(Encoding::OneHot);
+        let input = QInput {
+            lens,
+            sparse: false,
+        };
+        let agents: Vec<QAgent> = (0..2)
+            .map(|member| QAgent::new(&configs[member], input, 6, 1, member as u64).unwrap())
+            .collect();
+        let refs: Vec<&QAgent> = agents.iter().collect();
+        let mut one_by_one = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
+        let mut fused = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
+        let buffers: Vec<ReplayBuffer<u8>> = (0..2).map(|member| replay(&env, member)).collect();
+        let mut sampler = HindsightSampler::new(configs[0].relabel, ROWS).unwrap();
+        let mut stream = Stream::new(StreamKey::new(&[9, 2]));
+        let rounds = 3;
+        let chosen = [false, true, true, true, true, true];
+        let mut staged = StagedBatches::new(2, ROWS, lens.input());
+        staged.set_rounds(rounds);
+        let config_refs: Vec<&DqnConfig> = configs.iter().collect();
+        let mut expected_td = vec![0.0; rounds * 2];
+        for round in 0..rounds {
+            let mut batches = Vec::new();
+            for (member, buffer) in buffers.iter().enumerate() {
+                let mut batch = LearnerBatch::new(buffer, Encoding::OneHot, ROWS).unwrap();
+                sampler
+                    .sample(buffer, &mut stream, &mut UniformSelector, &mut batch)
+                    .unwrap();
+                staged.put(round, member, &batch).unwrap();
+                batches.push(batch);
+            }
+            let mask = &chosen[round * 2..(round + 1) * 2];
+            let batch_refs: Vec<&LearnerBatch<u8>> = batches.iter().collect();
+            let td = one_by_one
+                .update_members(&config_refs, &batch_refs, Some(mask))
+                .unwrap();
+            one_by_one.polyak(&[0.1, 0.1], Some(mask)).unwrap();
+            expected_td[round * 2..(round + 1) * 2].copy_from_slice(&td);
+        }
+        let act: Vec<f32> = (0..2 * 3 * lens.input())
+            .map(|i| ((i * 7) % 3) as f32 * 0.5)
+            .collect();
+        let (td, greedy) = fused
+            .update_many(&config_refs, &staged, &chosen, Some((&act, 3)))
+            .unwrap();
+        // One XLA program against three: equal up to rounding (a scan compiles the round
+        // apart from the loose update), so to 1e-6, with the same step counts.
+        for (index, &stepped) in chosen.iter().enumerate() {
+            if stepped {
+                let what = format!("TD {index}");
+                close(&what, &td[index..=index], &expected_td[index..=index], 1e-6);
+            }
+        }
+        assert_eq!(greedy.unwrap(), one_by_one.act(&act, 3).unwrap());
+        for member in 0..2 {
+            let (a, b) = (
+                fused.state(member).unwrap(),
+                one_by_one.state(member).unwrap(),
+            );
+            close("online", &a.online, &b.online, 1e-6);
+            close("target", &a.target, &b.target, 1e-6);
+            close("first moment", &a.first_moment, &b.first_moment, 1e-6);
+            close("second moment", &a.second_moment, &b.second_moment, 1e-6);
+            assert_eq!(a.steps, b.steps);
+        }
+        assert_eq!(fused.state(0).unwrap().steps, 2);
+        assert_eq!(fused.state(1).unwrap().steps, 3);
     }
 
     #[test]

@@ -3,8 +3,9 @@
 //!
 //! - [`JaxPopulation`] (`learner.rs`): P learners of one network shape stacked on JAX's
 //!   default device (the GPU where there is one), one gradient step of all members per
-//!   call, greedy acting for all members in one call, hard and Polyak targets; tested equal
-//!   to the faer learner's update to 1e-5.
+//!   call (or K steps in one compiled `lax.scan`, [`JaxPopulation::update_many`]), greedy
+//!   acting for all members in one call, hard and Polyak targets; tested equal to the faer
+//!   learner's update to 1e-5.
 //! - [`drive_population`] (`driver.rs`): the [`Trainer`](super::Trainer)s of the members
 //!   stepped in lockstep in one thread through the trainer's phases, their greedy actions
 //!   and gradient steps through the population, with the evaluations, checkpoints, stop
@@ -12,10 +13,10 @@
 //!
 //! Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`): EHER's
 //! TD-error ranking of candidate goals and IGOAL's self-play snapshots, host code that
-//! reads the agent between updates; nor several gradient steps in one call.
+//! reads the agent between updates.
 
 pub mod driver;
 mod learner;
 
 pub use driver::{Member, drive_population};
-pub use learner::{JaxPopulation, MODULE, MemberState};
+pub use learner::{JaxPopulation, MODULE, MemberState, StagedBatches};
