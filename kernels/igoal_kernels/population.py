@@ -33,10 +33,18 @@ gradient bound); shapes, the head and the loss are static.
 
 from __future__ import annotations
 
+import os
 from dataclasses import dataclass
 from functools import partial
 
 import numpy as np
+
+# Same seeds, same result on the GPU too: XLA's deterministic GPU ops (scatter-free
+# selections below keep them cheap). Read when JAX starts its backend, so it takes effect
+# where this module is the first to use JAX in the process; the CPU is deterministic anyway.
+_DETERMINISTIC = "--xla_gpu_deterministic_ops=true"
+if _DETERMINISTIC not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {_DETERMINISTIC}".strip()
 
 import jax
 import jax.numpy as jnp

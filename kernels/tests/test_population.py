@@ -1,6 +1,6 @@
 """The JAX population learner's own contract (kernels/igoal_kernels/population.py). Its
 equality with igoal's faer learner is held on the Rust side
-(src/algo/population.rs: one_population_update_is_each_members_faer_update)."""
+(src/algo/population/learner.rs: one_population_update_is_each_members_faer_update)."""
 
 import numpy as np
 import pytest
@@ -75,3 +75,40 @@ def test_a_diverging_member_is_named_and_nothing_is_lost():
     after = population.parameters()
     for old, new in zip(before, after):
         np.testing.assert_array_equal(old, new)
+
+
+def test_members_not_chosen_keep_their_state_and_step_count():
+    shape = pop.Shape((4, 8, 2))
+    population = pop.Population(shape, parameters(shape, 3, 7))
+    before = population.parameters()
+    inputs, actions, rewards, terminated = batch(shape, 3, 8, 8)
+    population.update(inputs, actions, rewards, terminated, 1e-3, 0.9, 10.0,
+                      members=[True, False, True])
+    population.polyak(0.5, members=[False, False, True])
+    after = population.parameters()
+    np.testing.assert_array_equal(after[4], [1, 0, 1])
+    for old, new in zip(before[:4], after[:4]):
+        np.testing.assert_array_equal(old[1], new[1])
+    assert not np.array_equal(before[0][0], after[0][0])
+    np.testing.assert_array_equal(after[1][0], before[1][0])  # no Polyak for member 0
+    assert not np.array_equal(after[1][2], before[1][2])
+
+
+def test_rounds_in_one_call_follow_the_rounds_one_by_one():
+    shape = pop.Shape((4, 8, 2))
+    start = parameters(shape, 2, 9)
+    one_by_one, fused = pop.Population(shape, start), pop.Population(shape, start)
+    rounds = [batch(shape, 2, 8, 10 + k) for k in range(3)]
+    chosen = np.array([[False, True], [True, True], [True, False]])
+    for k, rows in enumerate(rounds):
+        one_by_one.update(*rows, 1e-3, 0.9, 10.0, members=chosen[k])
+        one_by_one.polyak(0.2, members=chosen[k])
+    stacked = [np.stack([rows[i] for rows in rounds]) for i in range(4)]
+    act = stacked[0][0][:, :5]
+    td, greedy = fused.update_many(*stacked, chosen, 1e-3, 0.9, 10.0, 0.2, True, act_inputs=act)
+    assert td.shape == (3, 2)
+    expected, got = one_by_one.parameters(), fused.parameters()
+    for old, new in zip(expected[:4], got[:4]):
+        np.testing.assert_allclose(old, new, atol=1e-6)
+    np.testing.assert_array_equal(got[4], [2, 2])
+    np.testing.assert_array_equal(greedy, fused.act(act))
