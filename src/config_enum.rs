@@ -1,9 +1,9 @@
 //! The names of config values: one spelling for the CLI, TOML and JSON, errors, snapshot
 //! metadata and the sweep store.
 //!
-//! Each config enum (algorithm, IGOAL mode, adversary kind, anti-goal, encoding, physics
-//! backend, relabelling strategy, mix-in ramp, target update, loss, trial status, network
-//! head, and CLEVR-Play's sphere colours and relations) derives
+//! Each config enum (algorithm, learner, IGOAL mode, adversary kind, anti-goal, encoding,
+//! physics backend, relabelling strategy, mix-in ramp, target update, loss, trial status,
+//! network head, and CLEVR-Play's sphere colours and relations) derives
 //! every use of its names from strum's `serialize_all` spelling: `Display`,
 //! `FromStr` (its error from [`ConfigName::unknown`], naming the parameter and listing the
 //! valid names), `&'static str` ([`ConfigName::name`]) and the variant list
@@ -151,6 +151,7 @@ mod tests {
     fn every_config_enum_spells_its_names_one_way() {
         check::<crate::algo::Algo>();
         check::<crate::algo::AlgoName>();
+        check::<crate::algo::Learner>();
         check::<crate::algo::IgoalMode>();
         check::<crate::algo::LossKind>();
         check::<crate::algo::TargetUpdate>();
