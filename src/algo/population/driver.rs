@@ -284,10 +284,12 @@ fn lockstep<B: BatchEnv>(
             .trainer
             .finish_step(&greedy[index * rows..(index + 1) * rows])
         {
-            Ok(steps) => owed[index] = steps,
+            Ok(steps) => {
+                owed[index] = steps;
+                progress(rows as u64);
+            }
             Err(error) => fail(&mut states[index], &error),
         }
-        progress(rows as u64);
     }
     let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
     if rounds > 0 {
