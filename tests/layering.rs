@@ -1,7 +1,8 @@
 //! The layering ARCHITECTURE.md states ("Layers"), held over the source: each lower folder
 //! or file names (as `crate::X` in code, comments aside) only the modules listed for it, so
 //! nothing below reaches up to `algo`, `run`, `sweep` or the CLI, and `run` reaches up to none
-//! of `sweep`, `reproduce`, `inspect`, `bench`, `render` or the CLI.
+//! of `sweep`, `reproduce`, `report`, `bench`, `render` or the CLI; `report` (the page
+//! builder of `igoal report`) names only what it reads, and only the CLI names it.
 
 use std::path::{Path, PathBuf};
 
@@ -14,7 +15,10 @@ const LAYERS: &[(&str, &[&str])] = &[
     ("venv.rs", &[]),
     ("preset_files.rs", &[]),
     ("checkpoint.rs", &["atomic_file", "error"]),
-    ("report", &["atomic_file"]),
+    // What runs write (CSVs, numbers, event files, the atomic writer), then the drawing
+    // code over it.
+    ("output", &["atomic_file"]),
+    ("figures", &["output"]),
     ("nn", &["atomic_file", "config_enum", "rng"]),
     ("physics", &["config_enum", "env", "error", "venv"]),
     (
@@ -44,8 +48,24 @@ const LAYERS: &[(&str, &[&str])] = &[
             "checkpoint",
             "env",
             "error",
-            "report",
+            "figures",
+            "output",
             "rng",
+        ],
+    ),
+    // `igoal report`'s page builder: over the folders it reads (run folders, reproduce's
+    // sets, sweep stores) and the figures it draws; under the CLI alone.
+    (
+        "report",
+        &[
+            "algo",
+            "atomic_file",
+            "error",
+            "figures",
+            "output",
+            "reproduce",
+            "run",
+            "sweep",
         ],
     ),
 ];
@@ -63,6 +83,20 @@ fn rust_files(path: &Path, out: &mut Vec<PathBuf>) {
     } else if path.extension().is_some_and(|ext| ext == "rs") {
         out.push(path.to_path_buf());
     }
+}
+
+/// Every Rust file under `src/`: its path relative to `src/` and its text.
+fn source_files() -> Vec<(PathBuf, String)> {
+    let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
+    let mut files = Vec::new();
+    rust_files(&src, &mut files);
+    files
+        .into_iter()
+        .map(|file| {
+            let text = std::fs::read_to_string(&file).unwrap();
+            (file.strip_prefix(&src).unwrap().to_path_buf(), text)
+        })
+        .collect()
 }
 
 /// The top-level modules `text` names as `crate::X` (or `$crate::X`) outside comments, with
@@ -118,6 +152,27 @@ fn lower_layers_name_only_the_modules_below_them() {
         breaches.is_empty(),
         "layering (ARCHITECTURE.md, Layers) broken:\n{}",
         breaches.join("\n")
+    );
+}
+
+/// The page builder is the top of the library: no library file outside `src/report/` names
+/// it (as `crate::report`); the CLI reaches it as `igoal::report`.
+#[test]
+fn only_the_cli_names_the_report_page_builder() {
+    let mut breaches = Vec::new();
+    for (relative, text) in source_files() {
+        if relative.starts_with("report") {
+            continue;
+        }
+        for (line, name) in named_modules(&text) {
+            if name == "report" {
+                breaches.push(format!("{}:{line}", relative.display()));
+            }
+        }
+    }
+    assert!(
+        breaches.is_empty(),
+        "library files name crate::report (the page builder; only the CLI may): {breaches:?}"
     );
 }
 
@@ -351,15 +406,12 @@ fn the_algo_check_sees_a_sibling_through_a_group_or_a_re_export() {
 #[test]
 fn the_cli_is_the_top_and_the_library_never_names_it() {
     let src = Path::new(env!("CARGO_MANIFEST_DIR")).join("src");
-    let mut files = Vec::new();
-    rust_files(&src, &mut files);
     let mut breaches = Vec::new();
-    for file in &files {
-        let relative = file.strip_prefix(&src).unwrap();
+    for (relative, text) in source_files() {
         if relative == Path::new("main.rs") || relative.starts_with("cli") {
             continue;
         }
-        let code = code_of(&std::fs::read_to_string(file).unwrap());
+        let code = code_of(&text);
         let named = code.contains("cli::") || code.contains("mod cli");
         if named {
             breaches.push(relative.display().to_string());

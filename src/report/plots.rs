@@ -1,14 +1,15 @@
-//! The report's figures: drawn by the report from a folder's curve CSVs (`success.csv`,
-//! `td_error.csv`; an experiment's with its `variant` column), its y-axis saying what the
-//! line is (the median over seeds) and its caption that the band is the inter-quartile
-//! range; a folder whose CSV is missing or unreadable shows the PNG that training drew
-//! instead (checked whole first), captioned the same. The run folders' own figures are
-//! never redrawn.
+//! The report's figures: drawn by the report from a folder's curve CSVs (`success.csv`; a
+//! run's `training_td_error.csv`, an experiment's `td_error.csv`; an experiment's with its
+//! `variant` column), its y-axis saying what the line is (the median over seeds) and its
+//! caption that the band is the inter-quartile range; a folder whose CSV is missing or
+//! unreadable shows the PNG that training drew instead (checked whole first), captioned the
+//! same. The run folders' own figures are never redrawn.
 
 use std::path::Path;
 
 use crate::error::{Error, Result};
-use crate::report::{Curve, CurvePoint, Figure as _, LineFigure, read_curve_csv};
+use crate::figures::{Figure as _, LineFigure};
+use crate::output::{Curve, CurvePoint, read_curve_csv};
 
 /// The x-axis of every report figure: `success.csv`'s `episode` column holds env steps.
 pub const X_LABEL: &str = "Env steps";
