@@ -272,7 +272,7 @@ fn a_killed_population_run_resumes_to_the_same_bytes() {
     for file in [
         "seeds.csv",
         "success.csv",
-        "td_error.csv",
+        "training_td_error.csv",
         "snapshots/seed-0.safetensors",
         "snapshots/seed-1.safetensors",
     ] {
