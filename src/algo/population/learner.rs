@@ -9,14 +9,15 @@
 //! rounding, which the tests below hold to 1e-5.
 //!
 //! Batches cross as dense `f32` rows (the encoded `[s; s']` inputs); shipping the compact
-//! rows and encoding them on the device is left for the population driver.
+//! rows and encoding them on the device is left for later. The population driver
+//! ([`super::driver`]) steps the seeds of a run through it.
 
 use std::path::Path;
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 
-use super::dqn::{DqnConfig, LossKind, QAgent};
+use crate::algo::dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
 use crate::env::RowElement;
 use crate::error::{Error, Result};
 use crate::nn::{Head, ValueStream};
@@ -35,6 +36,88 @@ pub struct MemberState {
     pub first_moment: Vec<f32>,
     pub second_moment: Vec<f32>,
     pub steps: u64,
+}
+
+/// The batches of several rounds of gradient steps for all members, staged on the host
+/// for one [`JaxPopulation::update_many`] call: round `k`, member `m`'s batch in slot
+/// `(k, m)` (a slot not filled holds whatever it held; its member does not step).
+pub struct StagedBatches {
+    rounds: usize,
+    members: usize,
+    batch: usize,
+    width: usize,
+    inputs: Vec<f32>,
+    actions: Vec<i32>,
+    rewards: Vec<f32>,
+    terminated: Vec<bool>,
+}
+
+impl StagedBatches {
+    /// Room for batches of `batch` transitions of `width` inputs for `members` members.
+    pub fn new(members: usize, batch: usize, width: usize) -> Self {
+        StagedBatches {
+            rounds: 0,
+            members,
+            batch,
+            width,
+            inputs: Vec::new(),
+            actions: Vec::new(),
+            rewards: Vec::new(),
+            terminated: Vec::new(),
+        }
+    }
+
+    /// Makes `rounds` rounds of slots (growing the buffers when needed).
+    pub fn set_rounds(&mut self, rounds: usize) {
+        self.rounds = rounds;
+        let slots = rounds * self.members;
+        let rows = slots * self.batch;
+        self.inputs.resize(2 * rows * self.width, 0.0);
+        self.actions.resize(rows, 0);
+        self.rewards.resize(rows, 0.0);
+        self.terminated.resize(rows, false);
+    }
+
+    /// Copies `batch` into slot `(round, member)`.
+    pub fn put<E: RowElement>(
+        &mut self,
+        round: usize,
+        member: usize,
+        batch: &LearnerBatch<E>,
+    ) -> Result<()> {
+        if round >= self.rounds || member >= self.members || batch.len() != self.batch {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "a batch of {} rows for round {round} of {}, member {member} of {}: slots \
+                     hold {} rows",
+                    batch.len(),
+                    self.rounds,
+                    self.members,
+                    self.batch
+                ),
+            ));
+        }
+        let slot = round * self.members + member;
+        let (rows, inputs) = (self.batch, 2 * self.batch * self.width);
+        let source = batch.obs_then_next_obs_goal();
+        if source.len() != inputs {
+            return Err(Error::parameter(
+                "population",
+                format!("a batch of {} inputs for slots of {inputs}", source.len()),
+            ));
+        }
+        self.inputs[slot * inputs..(slot + 1) * inputs].copy_from_slice(source);
+        for (to, &from) in self.actions[slot * rows..(slot + 1) * rows]
+            .iter_mut()
+            .zip(batch.actions())
+        {
+            *to = from as i32;
+        }
+        self.rewards[slot * rows..(slot + 1) * rows].copy_from_slice(batch.rewards());
+        self.terminated[slot * rows..(slot + 1) * rows].copy_from_slice(batch.terminated());
+        Ok(())
+    }
 }
 
 /// P Double DQN learners of one shape on JAX (see the module doc).
@@ -97,7 +180,13 @@ impl JaxPopulation {
         };
         let adam = *first.adam().config();
         Python::attach(|py| {
-            let module = import_module(py, venv, &[], MODULE)?;
+            let module = import_module(py, venv, &[], MODULE).map_err(|error| {
+                Error::Message(format!(
+                    "learner = \"jax\" needs JAX and the kernels' package in the venv {} \
+                     (bash kernels/setup_venv.sh makes it; IGOAL_VENV points elsewhere): {error}",
+                    venv.display()
+                ))
+            })?;
             let shape = module
                 .getattr("Shape")
                 .and_then(|shape| shape.call1((sizes.clone(), head, value_stream, loss)))
@@ -166,6 +255,19 @@ impl JaxPopulation {
         configs: &[&DqnConfig],
         batches: &[&LearnerBatch<E>],
     ) -> Result<Vec<f32>> {
+        self.update_members(configs, batches, None)
+    }
+
+    /// [`update`](Self::update) of the members where `chosen` is true (all with `None`):
+    /// the others keep their parameters, moments and step counts, whatever their batch
+    /// holds, and their TD errors are meaningless.
+    pub fn update_members<E: RowElement>(
+        &mut self,
+        configs: &[&DqnConfig],
+        batches: &[&LearnerBatch<E>],
+        chosen: Option<&[bool]>,
+    ) -> Result<Vec<f32>> {
+        self.check_mask(chosen)?;
         if batches.len() != self.members || configs.len() != self.members {
             return Err(Error::parameter(
                 "population",
@@ -216,6 +318,7 @@ impl JaxPopulation {
                     PyArray1::from_vec(py, learning_rate),
                     PyArray1::from_vec(py, gamma),
                     PyArray1::from_vec(py, max_norm),
+                    chosen.map(|chosen| PyArray1::from_vec(py, chosen.to_vec())),
                 ))
             };
             let arguments = arrays().map_err(|error| python_error(py, "the batches", error))?;
@@ -232,15 +335,191 @@ impl JaxPopulation {
         })
     }
 
+    /// `rounds` gradient steps in one call (one compiled `lax.scan`): round `k` steps the
+    /// members where `chosen[k * members + m]` is true on the batch staged for it, then
+    /// Polyak-averages the targets of those among them whose config says
+    /// `target_update = "polyak"`. With `act` (`members x rows` input rows, as for
+    /// [`act`](Self::act)) also returns the greedy actions of the updated networks, by the
+    /// program `act` runs. Returns the TD errors, `rounds x members` (meaningless where not
+    /// chosen), and the actions.
+    pub fn update_many(
+        &mut self,
+        configs: &[&DqnConfig],
+        staged: &StagedBatches,
+        chosen: &[bool],
+        act: Option<(&[f32], usize)>,
+    ) -> Result<(Vec<f32>, Option<Vec<u32>>)> {
+        let members = self.members;
+        let rounds = staged.rounds;
+        if configs.len() != members || staged.members != members {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} configs and batches staged for {} members, for {members} members",
+                    configs.len(),
+                    staged.members
+                ),
+            ));
+        }
+        if chosen.len() != rounds * members || staged.width != self.input_len {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} choices for {rounds} rounds of {members} members, rows of {} inputs for \
+                     a network of {}",
+                    chosen.len(),
+                    staged.width,
+                    self.input_len
+                ),
+            ));
+        }
+        if let Some((inputs, rows)) = act
+            && inputs.len() != members * rows * self.input_len
+        {
+            return Err(Error::parameter(
+                "population",
+                format!("{} input values to act on for {rows} rows", inputs.len()),
+            ));
+        }
+        let per_member = |pick: &dyn Fn(&DqnConfig) -> f32| -> Vec<f32> {
+            configs.iter().map(|config| pick(config)).collect()
+        };
+        let learning_rate = per_member(&|config| config.learning_rate);
+        let gamma = per_member(&|config| config.gamma);
+        let max_norm = per_member(&|config| config.max_grad_norm.unwrap_or(f32::INFINITY));
+        let tau = per_member(&|config| config.tau);
+        let polyak: Vec<bool> = configs
+            .iter()
+            .map(|config| config.target_update == TargetUpdate::Polyak)
+            .collect();
+        let (batch, width) = (staged.batch, staged.width);
+        Python::attach(|py| {
+            let call = || -> PyResult<(Vec<f32>, Option<Vec<u32>>)> {
+                let act_inputs = match act {
+                    Some((inputs, rows)) => {
+                        Some(PyArray1::from_slice(py, inputs).reshape([members, rows, width])?)
+                    }
+                    None => None,
+                };
+                let arguments = (
+                    PyArray1::from_slice(py, &staged.inputs).reshape([
+                        rounds,
+                        members,
+                        2 * batch,
+                        width,
+                    ])?,
+                    PyArray1::from_slice(py, &staged.actions).reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, &staged.rewards).reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, &staged.terminated)
+                        .reshape([rounds, members, batch])?,
+                    PyArray1::from_slice(py, chosen).reshape([rounds, members])?,
+                    PyArray1::from_vec(py, learning_rate.clone()),
+                    PyArray1::from_vec(py, gamma.clone()),
+                    PyArray1::from_vec(py, max_norm.clone()),
+                    PyArray1::from_vec(py, tau.clone()),
+                    PyArray1::from_vec(py, polyak.clone()),
+                    act_inputs,
+                );
+                let result = self
+                    .population
+                    .bind(py)
+                    .call_method1("update_many", arguments)?;
+                let td = result.get_item(0)?.cast_into::<numpy::PyArray2<f32>>()?;
+                let td = td.readonly().as_slice()?.to_vec();
+                let greedy = result.get_item(1)?;
+                let greedy = if greedy.is_none() {
+                    None
+                } else {
+                    let greedy = greedy.cast_into::<numpy::PyArray2<i32>>()?;
+                    let greedy = greedy.readonly();
+                    Some(greedy.as_slice()?.iter().map(|&a| a as u32).collect())
+                };
+                Ok((td, greedy))
+            };
+            call().map_err(|error| python_error(py, "the updates", error))
+        })
+    }
+
     /// Copies every member's online network to its target (a hard target update).
     pub fn sync_target(&mut self) -> Result<()> {
+        self.sync_target_members(None)
+    }
+
+    /// [`sync_target`](Self::sync_target) of the members where `chosen` is true (all
+    /// with `None`).
+    pub fn sync_target_members(&mut self, chosen: Option<&[bool]>) -> Result<()> {
+        self.check_mask(chosen)?;
         Python::attach(|py| {
+            let chosen = chosen.map(|chosen| PyArray1::from_vec(py, chosen.to_vec()));
             self.population
                 .bind(py)
-                .call_method0("sync_target")
+                .call_method1("sync_target", (chosen,))
                 .map(|_| ())
                 .map_err(|error| python_error(py, "the target update", error))
         })
+    }
+
+    /// Polyak-averages the target of each member where `chosen` is true (all with `None`)
+    /// towards its online network: `target = tau online + (1 - tau) target`, `taus[m]`
+    /// member `m`'s.
+    pub fn polyak(&mut self, taus: &[f32], chosen: Option<&[bool]>) -> Result<()> {
+        self.check_mask(chosen)?;
+        if taus.len() != self.members {
+            return Err(Error::parameter(
+                "population",
+                format!("{} taus for {} members: one each", taus.len(), self.members),
+            ));
+        }
+        Python::attach(|py| {
+            let taus = PyArray1::from_vec(py, taus.to_vec());
+            let chosen = chosen.map(|chosen| PyArray1::from_vec(py, chosen.to_vec()));
+            self.population
+                .bind(py)
+                .call_method1("polyak", (taus, chosen))
+                .map(|_| ())
+                .map_err(|error| python_error(py, "the Polyak target update", error))
+        })
+    }
+
+    /// The greedy actions of every member's online network on its `rows` input rows:
+    /// `inputs` holds member 0's rows, then member 1's, ... (each of the shape's input
+    /// width); the actions come back in the same order.
+    pub fn act(&self, inputs: &[f32], rows: usize) -> Result<Vec<u32>> {
+        let (members, width) = (self.members, self.input_len);
+        if inputs.len() != members * rows * width {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} input values to act on: expected {members} members x {rows} rows x \
+                     {width} inputs",
+                    inputs.len()
+                ),
+            ));
+        }
+        Python::attach(|py| {
+            let act = || -> PyResult<Vec<u32>> {
+                let inputs = PyArray1::from_slice(py, inputs).reshape([members, rows, width])?;
+                let actions = self.population.bind(py).call_method1("act", (inputs,))?;
+                let actions = actions.cast_into::<numpy::PyArray2<i32>>()?;
+                let actions = actions.readonly();
+                Ok(actions.as_slice()?.iter().map(|&a| a as u32).collect())
+            };
+            act().map_err(|error| python_error(py, "acting", error))
+        })
+    }
+
+    fn check_mask(&self, chosen: Option<&[bool]>) -> Result<()> {
+        match chosen {
+            Some(chosen) if chosen.len() != self.members => Err(Error::parameter(
+                "population",
+                format!(
+                    "{} member choices for {} members: one each",
+                    chosen.len(),
+                    self.members
+                ),
+            )),
+            _ => Ok(()),
+        }
     }
 
     /// Member `member`'s state: online and target parameters, Adam's moments and steps.
@@ -251,27 +530,48 @@ impl JaxPopulation {
                 format!("member {member} of {} members", self.members),
             ));
         }
+        let mut chosen = vec![false; self.members];
+        chosen[member] = true;
+        let mut states = self.states(&chosen)?;
+        Ok(states.swap_remove(0))
+    }
+
+    /// The states of the members where `chosen` is true, in member order, read from the
+    /// device in one transfer.
+    pub fn states(&self, chosen: &[bool]) -> Result<Vec<MemberState>> {
+        self.check_mask(Some(chosen))?;
         let count = self.count;
         Python::attach(|py| {
-            let read = || -> PyResult<MemberState> {
+            let read = || -> PyResult<Vec<MemberState>> {
                 let state = self.population.bind(py).call_method0("parameters")?;
-                let row = |index: usize| -> PyResult<Vec<f32>> {
-                    let array = state.get_item(index)?.cast_into::<numpy::PyArray2<f32>>()?;
-                    let readonly = array.readonly();
-                    let all = readonly.as_slice()?;
-                    Ok(all[member * count..(member + 1) * count].to_vec())
-                };
+                let arrays: Vec<_> = (0..4)
+                    .map(|index| -> PyResult<_> {
+                        Ok(state.get_item(index)?.cast_into::<numpy::PyArray2<f32>>()?)
+                    })
+                    .collect::<PyResult<_>>()?;
+                let readonly: Vec<_> = arrays.iter().map(|array| array.readonly()).collect();
+                let all: Vec<&[f32]> = readonly
+                    .iter()
+                    .map(|array| array.as_slice())
+                    .collect::<std::result::Result<_, _>>()?;
                 let steps = state.get_item(4)?.cast_into::<numpy::PyArray1<i64>>()?;
-                let steps = steps.readonly().as_slice()?[member] as u64;
-                Ok(MemberState {
-                    online: row(0)?,
-                    target: row(1)?,
-                    first_moment: row(2)?,
-                    second_moment: row(3)?,
-                    steps,
-                })
+                let steps = steps.readonly();
+                let steps = steps.as_slice()?;
+                let row = |index: usize, member: usize| {
+                    all[index][member * count..(member + 1) * count].to_vec()
+                };
+                Ok((0..self.members)
+                    .filter(|&member| chosen[member])
+                    .map(|member| MemberState {
+                        online: row(0, member),
+                        target: row(1, member),
+                        first_moment: row(2, member),
+                        second_moment: row(3, member),
+                        steps: steps[member] as u64,
+                    })
+                    .collect())
             };
-            read().map_err(|error| python_error(py, "reading a member's state", error))
+            read().map_err(|error| python_error(py, "reading the members' state", error))
         })
     }
 
@@ -483,6 +783,98 @@ mod tests {
                 }
             }
         }
+    }
+
+    /// Three rounds in one `update_many` call (a member sitting round 0 out, Polyak
+    /// targets, the greedy actions after) give what three masked `update_members` calls,
+    /// each followed by its Polyak average, and an `act` call give, up to rounding.
+    #[test]
+    fn rounds_in_one_call_are_the_rounds_one_by_one() {
+        let env = BitFlip::new(
+            BitFlipConfig {
+                n: 6,
+                max_steps: Some(4),
+            },
+            1,
+        )
+        .unwrap();
+        let venv = crate::venv::venv_path(None);
+        let configs: Vec<DqnConfig> = (0..2)
+            .map(|member| DqnConfig {
+                hidden: vec![16],
+                batch_size: ROWS,
+                target_update: TargetUpdate::Polyak,
+                tau: 0.1,
+                learning_rate: [5e-4, 1e-3][member],
+                ..DqnConfig::default()
+            })
+            .collect();
+        let lens = env.spec().encoded_len(Encoding::OneHot);
+        let input = QInput {
+            lens,
+            sparse: false,
+        };
+        let agents: Vec<QAgent> = (0..2)
+            .map(|member| QAgent::new(&configs[member], input, 6, 1, member as u64).unwrap())
+            .collect();
+        let refs: Vec<&QAgent> = agents.iter().collect();
+        let mut one_by_one = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
+        let mut fused = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
+        let buffers: Vec<ReplayBuffer<u8>> = (0..2).map(|member| replay(&env, member)).collect();
+        let mut sampler = HindsightSampler::new(configs[0].relabel, ROWS).unwrap();
+        let mut stream = Stream::new(StreamKey::new(&[9, 2]));
+        let rounds = 3;
+        let chosen = [false, true, true, true, true, true];
+        let mut staged = StagedBatches::new(2, ROWS, lens.input());
+        staged.set_rounds(rounds);
+        let config_refs: Vec<&DqnConfig> = configs.iter().collect();
+        let mut expected_td = vec![0.0; rounds * 2];
+        for round in 0..rounds {
+            let mut batches = Vec::new();
+            for (member, buffer) in buffers.iter().enumerate() {
+                let mut batch = LearnerBatch::new(buffer, Encoding::OneHot, ROWS).unwrap();
+                sampler
+                    .sample(buffer, &mut stream, &mut UniformSelector, &mut batch)
+                    .unwrap();
+                staged.put(round, member, &batch).unwrap();
+                batches.push(batch);
+            }
+            let mask = &chosen[round * 2..(round + 1) * 2];
+            let batch_refs: Vec<&LearnerBatch<u8>> = batches.iter().collect();
+            let td = one_by_one
+                .update_members(&config_refs, &batch_refs, Some(mask))
+                .unwrap();
+            one_by_one.polyak(&[0.1, 0.1], Some(mask)).unwrap();
+            expected_td[round * 2..(round + 1) * 2].copy_from_slice(&td);
+        }
+        let act: Vec<f32> = (0..2 * 3 * lens.input())
+            .map(|i| ((i * 7) % 3) as f32 * 0.5)
+            .collect();
+        let (td, greedy) = fused
+            .update_many(&config_refs, &staged, &chosen, Some((&act, 3)))
+            .unwrap();
+        // One XLA program against three: equal up to rounding (a scan compiles the round
+        // apart from the loose update), so to 1e-6, with the same step counts.
+        for (index, &stepped) in chosen.iter().enumerate() {
+            if stepped {
+                let what = format!("TD {index}");
+                close(&what, &td[index..=index], &expected_td[index..=index], 1e-6);
+            }
+        }
+        assert_eq!(greedy.unwrap(), one_by_one.act(&act, 3).unwrap());
+        for member in 0..2 {
+            let (a, b) = (
+                fused.state(member).unwrap(),
+                one_by_one.state(member).unwrap(),
+            );
+            close("online", &a.online, &b.online, 1e-6);
+            close("target", &a.target, &b.target, 1e-6);
+            close("first moment", &a.first_moment, &b.first_moment, 1e-6);
+            close("second moment", &a.second_moment, &b.second_moment, 1e-6);
+            assert_eq!(a.steps, b.steps);
+        }
+        assert_eq!(fused.state(0).unwrap().steps, 2);
+        assert_eq!(fused.state(1).unwrap().steps, 3);
     }
 
     #[test]
