@@ -19,6 +19,8 @@
 use std::ops::ControlFlow;
 use std::path::Path;
 
+use rayon::prelude::*;
+
 use super::{JaxPopulation, StagedBatches};
 use crate::algo::dqn::{DqnConfig, QAgent};
 use crate::algo::driver::Checkpoints;
@@ -113,6 +115,9 @@ pub fn drive_population<B: BatchEnv>(
     let mut loop_state = Lockstep {
         inputs: vec![0f32; count * rows * width],
         staged: StagedBatches::new(count, batch, width),
+        stages: (0..count)
+            .map(|_| StagedBatches::new(1, batch, width))
+            .collect(),
         greedy: None,
     };
     let stepping = |members: &[Member<'_, B>], states: &[State]| -> Vec<bool> {
@@ -244,6 +249,8 @@ struct Lockstep {
     /// Every member's encoded rows, to act on (`members x rows x width`).
     inputs: Vec<f32>,
     staged: StagedBatches,
+    /// Each member's own batches, sampled in parallel, then copied into `staged`.
+    stages: Vec<StagedBatches>,
     /// The next step's greedy actions, from the updates' call (`None`: act first).
     greedy: Option<Vec<u32>>,
 }
@@ -275,20 +282,26 @@ fn lockstep<B: BatchEnv>(
             }
         }
     };
-    let mut owed = vec![0u64; count];
-    for (index, member) in members.iter_mut().enumerate() {
-        if !stepping[index] {
-            continue;
-        }
-        match member
-            .trainer
-            .finish_step(&greedy[index * rows..(index + 1) * rows])
-        {
-            Ok(steps) => {
-                owed[index] = steps;
+    // The host's work for every member (env steps, sampling, encoding) runs on the rayon
+    // pool: each trainer draws only from its own streams, so the thread count changes
+    // nothing.
+    let stepped: Vec<Option<Result<u64>>> = trainers(members)
+        .into_par_iter()
+        .enumerate()
+        .map(|(index, trainer)| {
+            stepping[index].then(|| {
+                let steps = trainer.finish_step(&greedy[index * rows..(index + 1) * rows])?;
                 progress(rows as u64);
-            }
-            Err(error) => fail(&mut states[index], &error),
+                Ok(steps)
+            })
+        })
+        .collect();
+    let mut owed = vec![0u64; count];
+    for (index, outcome) in stepped.into_iter().enumerate() {
+        match outcome {
+            Some(Ok(steps)) => owed[index] = steps,
+            Some(Err(error)) => fail(&mut states[index], &error),
+            None => {}
         }
     }
     let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
@@ -298,22 +311,36 @@ fn lockstep<B: BatchEnv>(
         // depend on the Q-network.
         let mut chosen = vec![false; rounds * count];
         loop_state.staged.set_rounds(rounds);
-        for (index, member) in members.iter_mut().enumerate() {
-            if !stepping[index] || states[index].failed.is_some() {
-                continue;
-            }
-            let trainer = &mut member.trainer;
-            let staged = &mut loop_state.staged;
-            let sampled = (0..owed[index] as usize).try_for_each(|round| {
-                staged.put(round, index, trainer.sample_update()?)?;
-                chosen[round * count + index] = true;
-                trainer.observe_update()
-            });
-            if let Err(error) = sampled {
-                fail(&mut states[index], &error);
-                for round in 0..rounds {
-                    chosen[round * count + index] = false;
-                }
+        let sampling: Vec<bool> = (0..count)
+            .map(|index| stepping[index] && states[index].failed.is_none())
+            .collect();
+        let sampled: Vec<Option<Result<()>>> = trainers(members)
+            .into_par_iter()
+            .zip(loop_state.stages.par_iter_mut())
+            .enumerate()
+            .map(|(index, (trainer, stage))| {
+                sampling[index].then(|| {
+                    stage.set_rounds(owed[index] as usize);
+                    (0..owed[index] as usize).try_for_each(|round| {
+                        stage.put(round, 0, trainer.sample_update()?)?;
+                        trainer.observe_update()
+                    })
+                })
+            })
+            .collect();
+        for (index, outcome) in sampled.into_iter().enumerate() {
+            let taken = owed[index] as usize;
+            let put = match outcome {
+                None => continue,
+                Some(outcome) => outcome.and_then(|()| {
+                    loop_state
+                        .staged
+                        .put_member(index, &loop_state.stages[index], taken)
+                }),
+            };
+            match put {
+                Ok(()) => (0..taken).for_each(|round| chosen[round * count + index] = true),
+                Err(error) => fail(&mut states[index], &error),
             }
         }
         // The next step's rows, for the actions of the updated networks.
@@ -369,11 +396,21 @@ fn fill_inputs<B: BatchEnv>(
     inputs: &mut [f32],
     block: usize,
 ) {
-    for (index, member) in members.iter_mut().enumerate() {
-        if chosen[index] {
-            inputs[index * block..(index + 1) * block].copy_from_slice(member.trainer.act_inputs());
-        }
-    }
+    trainers(members)
+        .into_par_iter()
+        .zip(inputs.par_chunks_mut(block))
+        .enumerate()
+        .filter(|(index, _)| chosen[*index])
+        .for_each(|(_, (trainer, slot))| slot.copy_from_slice(trainer.act_inputs()));
+}
+
+/// The members' trainers, to share out over the rayon pool (a member's checkpoint
+/// callbacks stay on the driver's thread).
+fn trainers<'m, B: BatchEnv>(members: &'m mut [Member<'_, B>]) -> Vec<&'m mut Trainer<B>> {
+    members
+        .iter_mut()
+        .map(|member| &mut member.trainer)
+        .collect()
 }
 
 /// Brings the chosen members' agents up to date from the population (those behind it).

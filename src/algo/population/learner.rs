@@ -118,6 +118,47 @@ impl StagedBatches {
         self.terminated[slot * rows..(slot + 1) * rows].copy_from_slice(batch.terminated());
         Ok(())
     }
+
+    /// Copies rounds `0..rounds` of `from`'s only member (a stage of one member) into
+    /// member `member`'s slots.
+    pub fn put_member(&mut self, member: usize, from: &StagedBatches, rounds: usize) -> Result<()> {
+        if from.members != 1
+            || from.batch != self.batch
+            || from.width != self.width
+            || rounds > from.rounds
+            || rounds > self.rounds
+            || member >= self.members
+        {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{rounds} rounds of a {}-member stage ({} rows of {} inputs, {} rounds) for \
+                     member {member} of a {}-member stage ({} rows of {} inputs, {} rounds)",
+                    from.members,
+                    from.batch,
+                    from.width,
+                    from.rounds,
+                    self.members,
+                    self.batch,
+                    self.width,
+                    self.rounds
+                ),
+            ));
+        }
+        let (rows, inputs) = (self.batch, 2 * self.batch * self.width);
+        for round in 0..rounds {
+            let slot = round * self.members + member;
+            self.inputs[slot * inputs..(slot + 1) * inputs]
+                .copy_from_slice(&from.inputs[round * inputs..(round + 1) * inputs]);
+            self.actions[slot * rows..(slot + 1) * rows]
+                .copy_from_slice(&from.actions[round * rows..(round + 1) * rows]);
+            self.rewards[slot * rows..(slot + 1) * rows]
+                .copy_from_slice(&from.rewards[round * rows..(round + 1) * rows]);
+            self.terminated[slot * rows..(slot + 1) * rows]
+                .copy_from_slice(&from.terminated[round * rows..(round + 1) * rows]);
+        }
+        Ok(())
+    }
 }
 
 /// P Double DQN learners of one shape on JAX (see the module doc).
