@@ -62,7 +62,10 @@ fn a_population_learns_and_repeats_itself_and_agrees_with_faer() {
     assert!(jax.gradient_steps.iter().all(|&steps| steps > 0));
     // Same seeds, same result, whatever the thread count (the members' host work runs on
     // the rayon pool): every evaluation and every final network, again on one thread.
-    let one_thread = rayon::ThreadPoolBuilder::new().num_threads(1).build().unwrap();
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
     let again = one_thread.install(|| train(&config));
     for (a, b) in jax.runs.iter().zip(&again.runs) {
         let bits = |run: &igoal::algo::SeedRun| -> Vec<(u64, Vec<u64>)> {

@@ -1,4 +1,4 @@
-//! The population driver: P [`Trainer`]s stepped in lockstep in one thread, their acting
+//! The population driver: P [`Trainer`]s stepped in lockstep (their host work on the rayon pool), their acting
 //! and learning through one [`JaxPopulation`] (see the module doc of `super`).
 //!
 //! Per lockstep step: each trainer explores with its own stream and steps its envs on
