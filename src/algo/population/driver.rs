@@ -1,5 +1,6 @@
-//! The population driver: P [`Trainer`]s stepped in lockstep (their host work on the rayon pool), their acting
-//! and learning through one [`JaxPopulation`] (see the module doc of `super`).
+//! The population driver: P [`Trainer`]s stepped in lockstep (their host work on the
+//! rayon pool), their acting and learning through one [`JaxPopulation`] (see the module
+//! doc of `super`).
 //!
 //! Per lockstep step: each trainer explores with its own stream and steps its envs on
 //! the greedy actions of its rows ([`Trainer::act_inputs`], [`Trainer::finish_step`]);

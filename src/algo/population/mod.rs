@@ -7,8 +7,8 @@
 //!   acting for all members in one call, hard and Polyak targets; tested equal to the faer
 //!   learner's update to 1e-5.
 //! - [`drive_population`] (`driver.rs`): the [`Trainer`](super::Trainer)s of the members
-//!   stepped in lockstep (host work on the rayon pool) through the trainer's phases, their greedy actions
-//!   and gradient steps through the population, with the evaluations, checkpoints, stop
+//!   stepped in lockstep (host work on the rayon pool) through the trainer's phases,
+//!   their greedy actions and gradient steps through the population, with the evaluations, checkpoints, stop
 //!   requests and `on_eval` callbacks of [`super::driver::drive`] per member.
 //!
 //! Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`): EHER's
