@@ -244,6 +244,24 @@ def _q(shape, flat, inputs):
     return jax.vmap(partial(q_values, shape))(flat, inputs)
 
 
+def _device_batch(inputs, actions, rewards, terminated):
+    """A batch's arrays as the compiled updates take them (``inputs`` already float32)."""
+    return (
+        inputs,
+        jnp.asarray(actions, dtype=jnp.int32),
+        jnp.asarray(rewards, dtype=jnp.float32),
+        jnp.asarray(terminated, dtype=bool),
+    )
+
+
+def _diverged(members):
+    """The error for members whose loss is not finite."""
+    return FloatingPointError(
+        f"training diverged: the loss of members {members.tolist()} is not finite; lower "
+        "learning_rate or keep max_grad_norm set"
+    )
+
+
 class Population:
     """P Double DQN learners of one shape, their online and target parameters and Adam
     moments stacked on the default JAX device.
@@ -336,12 +354,7 @@ class Population:
             ],
             axis=1,
         )
-        batch = (
-            inputs,
-            jnp.asarray(actions, dtype=jnp.int32),
-            jnp.asarray(rewards, dtype=jnp.float32),
-            jnp.asarray(terminated, dtype=bool),
-        )
+        batch = _device_batch(inputs, actions, rewards, terminated)
         state, td = _update(
             self.shape,
             (np.float32(beta1), np.float32(beta2), np.float32(epsilon)),
@@ -353,11 +366,7 @@ class Population:
         )
         td = np.asarray(td)
         if not np.all(np.isfinite(td[chosen])):
-            bad = np.flatnonzero(~np.isfinite(td) & chosen)
-            raise FloatingPointError(
-                f"training diverged: the loss of members {bad.tolist()} is not finite; lower "
-                "learning_rate or keep max_grad_norm set"
-            )
+            raise _diverged(np.flatnonzero(~np.isfinite(td) & chosen))
         self.state = state
         self.steps = steps
         return td
@@ -398,12 +407,7 @@ class Population:
             ],
             axis=2,
         ).astype(np.float32)
-        batches = (
-            inputs,
-            jnp.asarray(actions, dtype=jnp.int32),
-            jnp.asarray(rewards, dtype=jnp.float32),
-            jnp.asarray(terminated, dtype=bool),
-        )
+        batches = _device_batch(inputs, actions, rewards, terminated)
         state, td = _update_many(
             self.shape,
             (np.float32(beta1), np.float32(beta2), np.float32(epsilon)),
@@ -417,11 +421,7 @@ class Population:
         )
         td = np.asarray(td)
         if not np.all(np.isfinite(td[chosen])):
-            bad = np.flatnonzero(np.any(~np.isfinite(td) & chosen, axis=0))
-            raise FloatingPointError(
-                f"training diverged: the loss of members {bad.tolist()} is not finite; lower "
-                "learning_rate or keep max_grad_norm set"
-            )
+            raise _diverged(np.flatnonzero(np.any(~np.isfinite(td) & chosen, axis=0)))
         self.state = state
         self.steps = steps[-1].copy() if rounds else self.steps
         return td, (None if act_inputs is None else self.act(act_inputs))
