@@ -453,7 +453,7 @@ fn save_payload(
     checkpoint::write(path, &header, payload)
 }
 
-/// `learner = "jax"`: the seeds as one population stepped in lockstep in this thread
+/// `learner = "jax"`: the seeds as one population stepped in lockstep from this thread
 /// ([`crate::algo::population::drive_population`]), each with the envs, checkpoints and
 /// evaluation callbacks [`train_seed`] gives one seed.
 #[allow(clippy::too_many_arguments)]
