@@ -447,22 +447,16 @@ fn the_jax_learner_without_python_names_the_feature() {
     config.learner = igoal::algo::Learner::Jax;
     let error = config.validate().unwrap_err().to_string();
     assert!(wanted.iter().all(|word| error.contains(word)), "{error}");
-    let output = std::process::Command::new(env!("CARGO_BIN_EXE_igoal"))
-        .args([
-            "train",
-            "--preset",
-            "her-easy",
-            "--set",
-            "learner=jax",
-            "--steps",
-            "16",
-        ])
-        .output()
-        .unwrap();
-    let stderr = String::from_utf8_lossy(&output.stderr);
-    assert!(!output.status.success(), "it ran: {stderr}");
-    assert!(
-        wanted.iter().all(|word| stderr.contains(word)) && !stderr.contains("panicked"),
-        "{stderr}"
-    );
+    let args = [
+        "train",
+        "--preset",
+        "her-easy",
+        "--set",
+        "learner=jax",
+        "--steps",
+        "16",
+    ];
+    let (ok, stderr) = igoal(&args);
+    assert!(!ok, "it ran: {stderr}");
+    assert!(wanted.iter().all(|word| stderr.contains(word)), "{stderr}");
 }

@@ -346,21 +346,8 @@ fn train_seed(
         tick: &(dyn Fn(u64) + Sync),
         on_eval: &dyn Fn(&EvalPoint) -> ControlFlow<()>,
     ) -> Result<SeedRun> {
-        let make_env = || {
-            let mut env = make(&config.env, config.num_envs, &config.env_options)?;
-            if let Some(adversary) = &adversaries.train {
-                adversary.install(&mut env, seed)?;
-            }
-            Ok(env)
-        };
-        let eval_env = eval_batch(
-            make,
-            &config.env,
-            config.eval.episodes,
-            &config.eval_options(),
-            adversaries.eval.as_ref(),
-            config.eval.seed,
-        )?;
+        let make_env = || train_env(make, config, adversaries, seed);
+        let eval_env = eval_env(make, config, adversaries)?;
         let Some(out) = out else {
             let checkpoints = driver::Checkpoints::default();
             return drive(
@@ -414,6 +401,36 @@ fn train_seed(
             Err(registry::clevr_play_needs_python(config.env.as_str()))
         }
     }
+}
+
+/// Seed `seed`'s training envs from `make`, with the run's training adversary installed.
+fn train_env<B: BatchEnv>(
+    make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+    seed: u64,
+) -> Result<B> {
+    let mut env = make(&config.env, config.num_envs, &config.env_options)?;
+    if let Some(adversary) = &adversaries.train {
+        adversary.install(&mut env, seed)?;
+    }
+    Ok(env)
+}
+
+/// The run's evaluation envs from `make` (the same for every seed).
+fn eval_env<B: BatchEnv>(
+    make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
+    config: &RunConfig,
+    adversaries: &RunAdversaries,
+) -> Result<B> {
+    eval_batch(
+        make,
+        &config.env,
+        config.eval.episodes,
+        &config.eval_options(),
+        adversaries.eval.as_ref(),
+        config.eval.seed,
+    )
 }
 
 /// Seed `seed`'s checkpoint payload in `path` to resume from (`None` without one); a
@@ -508,18 +525,8 @@ fn train_population(
                 .collect();
             let mut members = Vec::with_capacity(seeds.len());
             for (index, &seed) in seeds.iter().enumerate() {
-                let mut env = make(&config.env, config.num_envs, &config.env_options)?;
-                if let Some(adversary) = &adversaries.train {
-                    adversary.install(&mut env, seed)?;
-                }
-                let eval_env = eval_batch(
-                    make,
-                    &config.env,
-                    config.eval.episodes,
-                    &config.eval_options(),
-                    adversaries.eval.as_ref(),
-                    config.eval.seed,
-                )?;
+                let env = train_env(make, config, adversaries, seed)?;
+                let eval_env = eval_env(make, config, adversaries)?;
                 let resume = match &paths[index] {
                     Some(path) => resume_payload(config, path, &hash, seed)?,
                     None => None,
