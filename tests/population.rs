@@ -290,3 +290,47 @@ fn a_killed_population_run_resumes_to_the_same_bytes() {
     let _ = std::fs::remove_dir_all(&reference);
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// Compact rows, one-hot encoded on the device by DigitFlip's input layout (the default),
+/// train the bits that the encoded `[s; s']` rows do; a value of the switch other than
+/// `compact` or `encoded` is a named error.
+#[test]
+fn compact_rows_train_the_bits_of_encoded_rows() {
+    let compact = case("compact");
+    let encoded = case("encoded");
+    for (dir, rows) in [(&compact, "compact"), (&encoded, "encoded")] {
+        let output = train_cli(dir)
+            .env("IGOAL_POPULATION_ROWS", rows)
+            .output()
+            .unwrap();
+        assert!(
+            output.status.success(),
+            "{rows}: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+    }
+    for file in [
+        "success.csv",
+        "training_td_error.csv",
+        "snapshots/seed-0.safetensors",
+        "snapshots/seed-1.safetensors",
+    ] {
+        let read = |dir: &Path| std::fs::read(dir.join("run").join(file)).unwrap();
+        assert!(read(&compact) == read(&encoded), "{file} differs");
+    }
+    let wrong = case("wrong-rows");
+    let output = train_cli(&wrong)
+        .env("IGOAL_POPULATION_ROWS", "dense")
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success()
+            && said.contains("IGOAL_POPULATION_ROWS")
+            && said.contains("\"encoded\""),
+        "{said}"
+    );
+    for dir in [compact, encoded, wrong] {
+        let _ = std::fs::remove_dir_all(dir);
+    }
+}

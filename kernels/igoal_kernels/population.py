@@ -4,7 +4,8 @@ P members that share one network shape (the seeds of a run, the variants of an e
 the cells of a sweep) keep their parameters stacked, ``[P, count]``, and take one gradient
 step together: a ``jax.vmap`` of one member's update, compiled once per shape. igoal's Rust
 side keeps the envs, the replay and the relabelling; it hands every member's sampled batch
-across and reads the TD errors back (``src/algo/population/``).
+across (as compact rows, encoded here, where the env's codec has an input layout) and reads
+the TD errors back (``src/algo/population/``).
 
 The arithmetic is igoal's faer learner's (``src/algo/dqn.rs``, ``src/nn/``), so one update
 agrees with it up to float rounding:
@@ -121,6 +122,53 @@ class Shape:
         return mask
 
 
+@dataclass(frozen=True)
+class Layout:
+    """How compact ``[state | goal]`` rows encode (igoal's ``InputLayout``): element ``j``
+    of a row is a one-hot block starting at input ``offsets[j]`` (value ``v`` sets input
+    ``offsets[j] + v`` to 1) where ``one_hot[j]``, else the value itself at ``offsets[j]``;
+    the first ``state_len`` elements are the state's, the rest the goal's; rows are
+    ``width`` inputs wide. Blocks do not overlap, so :func:`encode` is exact: the codec's
+    encoding bit for bit."""
+
+    offsets: tuple[int, ...]
+    one_hot: tuple[bool, ...]
+    state_len: int
+    width: int
+
+    def __post_init__(self):
+        object.__setattr__(self, "offsets", tuple(int(offset) for offset in self.offsets))
+        object.__setattr__(self, "one_hot", tuple(bool(flag) for flag in self.one_hot))
+        if len(self.offsets) != len(self.one_hot) or not 0 <= self.state_len <= len(self.offsets):
+            raise ValueError(
+                f"a layout of {len(self.offsets)} offsets, {len(self.one_hot)} one-hot flags and "
+                f"state length {self.state_len}: one offset and one flag per element"
+            )
+        if any(offset < 0 or offset >= self.width for offset in self.offsets):
+            raise ValueError(f"offsets {list(self.offsets)} must lie in 0..{self.width}")
+
+
+def encode(layout: Layout, states, goals):
+    """Compact rows ``[..., state_len]`` and ``[..., goal_len]`` (any dtype) as the float32
+    inputs ``[..., width]`` the codec writes. Built from comparisons and one sum per input,
+    no scatter (XLA's deterministic GPU mode serialises scatters)."""
+    values = jnp.concatenate([states, goals], axis=-1).astype(jnp.float32)
+    one_hot = jnp.asarray(layout.one_hot)
+    position = jnp.asarray(layout.offsets, jnp.int32) + jnp.where(
+        one_hot, values.astype(jnp.int32), 0
+    )
+    value = jnp.where(one_hot, 1.0, values)
+    hit = position[..., :, None] == jnp.arange(layout.width, dtype=jnp.int32)
+    return jnp.sum(jnp.where(hit, value[..., :, None], 0.0), axis=-2)
+
+
+def _pair_inputs(layout: Layout, states, next_states, goals):
+    """A batch's ``[s; s']`` inputs ``[2B, width]`` from its compact rows."""
+    return jnp.concatenate(
+        [encode(layout, states, goals), encode(layout, next_states, goals)], axis=0
+    )
+
+
 def _layers(shape: Shape, flat):
     offset = 0
     layers = []
@@ -203,13 +251,21 @@ def _update(shape, adam, mask, state, batch, hyper, chosen):
     return state, td
 
 
-@partial(jax.jit, static_argnums=(0, 1))
-def _update_many(shape, adam, mask, state, batches, hypers, chosen, tau, polyak):
+@partial(jax.jit, static_argnums=(0, 1, 2))
+def _update_many(shape, adam, layout, mask, state, batches, hypers, chosen, tau, polyak):
     """``K`` rounds of :func:`_update` as one ``lax.scan``, each round's Polyak average of
-    the members where ``polyak`` is true inside it."""
+    the members where ``polyak`` is true inside it. The batches, hyperparameters and
+    choices come member-major (``[P, K, ...]``: each member's rounds are one block on the
+    host); with a ``layout`` the batches hold compact rows, encoded here round by round."""
+    rounds_first = lambda array: jnp.swapaxes(array, 0, 1)
+    batches, hypers, chosen = jax.tree_util.tree_map(rounds_first, (batches, hypers, chosen))
 
     def round_(state, xs):
         batch, hyper, chosen_now = xs
+        if layout is not None:
+            states, next_states, goals, *rest = batch
+            inputs = jax.vmap(partial(_pair_inputs, layout))(states, next_states, goals)
+            batch = (inputs, *rest)
         stepped, td = jax.vmap(partial(_member_update, shape, adam, mask))(state, batch, hyper)
         keep = chosen_now[:, None]
         online, target, first, second = (
@@ -219,7 +275,8 @@ def _update_many(shape, adam, mask, state, batches, hypers, chosen, tau, polyak)
         target = jnp.where((chosen_now & polyak)[:, None], averaged, target)
         return (online, target, first, second), td
 
-    return jax.lax.scan(round_, state, (batches, hypers, chosen))
+    state, td = jax.lax.scan(round_, state, (batches, hypers, chosen))
+    return state, rounds_first(td)
 
 
 @jax.jit
@@ -267,17 +324,22 @@ class Population:
     moments stacked on the default JAX device.
 
     ``parameters``: ``[P, count]`` float32 in igoal's layout (the target starts equal);
-    ``adam``: ``(beta1, beta2, epsilon)``, shared by all members.
+    ``adam``: ``(beta1, beta2, epsilon)``, shared by all members; ``layout``: a
+    :class:`Layout` when :meth:`update_many` takes compact rows (``None``: encoded inputs).
     """
 
-    def __init__(self, shape: Shape, parameters, adam=(0.9, 0.999, 1e-8)):
+    def __init__(self, shape: Shape, parameters, adam=(0.9, 0.999, 1e-8), layout=None):
         parameters = np.asarray(parameters, dtype=np.float32)
         if parameters.ndim != 2 or parameters.shape[1] != shape.count:
             raise ValueError(
                 f"parameters of shape {parameters.shape} do not fit {shape}: expected "
                 f"[members, {shape.count}]"
             )
+        if layout is not None and layout.width != shape.input_len:
+            raise ValueError(f"{layout} encodes rows of {layout.width} inputs, {shape} takes "
+                             f"{shape.input_len}")
         self.shape = shape
+        self.layout = layout
         self.members = parameters.shape[0]
         self.adam = tuple(float(value) for value in adam)
         self.mask = jnp.asarray(shape.mask())
@@ -371,46 +433,65 @@ class Population:
         self.steps = steps
         return td
 
-    def update_many(self, inputs, actions, rewards, terminated, chosen, learning_rate, gamma,
+    def update_many(self, rows, actions, rewards, terminated, chosen, learning_rate, gamma,
                     max_grad_norm, tau, polyak, act_inputs=None):
-        """``K`` rounds of :meth:`update` in one compiled program: ``inputs`` ``[K, P, 2B,
-        input_len]``, ``actions``, ``rewards``, ``terminated`` ``[K, P, B]``, ``chosen``
-        ``[K, P]`` bools (the members that step in each round); after each round the
-        members where ``polyak`` (``[P]`` bools) is true and that stepped average their
-        target with ``tau`` (``[P]``). With ``act_inputs`` (``[P, rows, input_len]``) also
-        the greedy actions of the updated networks, by the program :meth:`act` runs (the
-        same bits as a call of its own): the next lockstep step's actions in the same
-        round trip. Returns the TD errors ``[K, P]`` and the actions ``[P, rows]`` (int32)
-        or ``None``."""
-        inputs = jnp.asarray(inputs, dtype=jnp.float32)
-        rounds, p, rows2, width = inputs.shape
-        if p != self.members or width != self.shape.input_len or rows2 % 2:
-            raise ValueError(
-                f"inputs of shape {inputs.shape}: expected [rounds, {self.members}, 2 x batch, "
-                f"{self.shape.input_len}]"
-            )
+        """``K`` rounds of :meth:`update` in one compiled program, every array member-major
+        (member ``m``'s round ``k`` at index ``[m, k]``). ``rows``: without a layout, the
+        encoded inputs ``[P, K, 2B, input_len]``; with one (see :class:`Layout`), the
+        compact rows ``(states, next_states, goals)``, ``[P, K, B, state_len]`` twice and
+        ``[P, K, B, goal_len]``, encoded on the device. ``actions``, ``rewards``,
+        ``terminated`` ``[P, K, B]``, ``chosen`` ``[P, K]`` bools (the members that step in
+        each round); after each round the members where ``polyak`` (``[P]`` bools) is true
+        and that stepped average their target with ``tau`` (``[P]``). With ``act_inputs``
+        (``[P, rows, input_len]``) also the greedy actions of the updated networks, by the
+        program :meth:`act` runs (the same bits as a call of its own): the next lockstep
+        step's actions in the same round trip. Returns the TD errors ``[P, K]`` and the
+        actions ``[P, rows]`` (int32) or ``None``."""
+        if self.layout is None:
+            rows = (jnp.asarray(rows, dtype=jnp.float32),)
+            p, rounds, rows2, width = rows[0].shape
+            if p != self.members or width != self.shape.input_len or rows2 % 2:
+                raise ValueError(
+                    f"inputs of shape {rows[0].shape}: expected [{self.members}, rounds, 2 x "
+                    f"batch, {self.shape.input_len}]"
+                )
+        else:
+            rows = tuple(jnp.asarray(part) for part in rows)
+            goal_len = len(self.layout.offsets) - self.layout.state_len
+            lens = (self.layout.state_len, self.layout.state_len, goal_len)
+            shapes = [part.shape for part in rows]
+            if len(rows) != 3 or any(
+                len(shape) != 4 or shape[:3] != shapes[0][:3] or shape[3] != length
+                for shape, length in zip(shapes, lens)
+            ) or shapes[0][0] != self.members:
+                raise ValueError(
+                    f"compact rows of shapes {shapes}: expected states, next states and goals "
+                    f"[{self.members}, rounds, batch, n] with n = {lens}"
+                )
+            p, rounds = shapes[0][:2]
         chosen = np.asarray(chosen, dtype=bool)
-        if chosen.shape != (rounds, self.members):
-            raise ValueError(f"chosen of shape {chosen.shape}: expected {(rounds, self.members)}")
+        if chosen.shape != (self.members, rounds):
+            raise ValueError(f"chosen of shape {chosen.shape}: expected {(self.members, rounds)}")
         beta1, beta2, epsilon = self.adam
+        per_member = lambda name, values: self._members(name, values, np.float32)[:, None]
         lr = np.broadcast_to(np.asarray(learning_rate, dtype=np.float64), (self.members,))
         # Each round's step counts, and Adam's bias corrections from them in float64.
-        steps = self.steps[None, :] + np.cumsum(chosen, axis=0, dtype=np.int64)
+        steps = self.steps[:, None] + np.cumsum(chosen, axis=1, dtype=np.int64)
         corrected = np.maximum(steps, 1).astype(np.float64)
         hypers = np.stack(
             [
-                np.broadcast_to(self._members("gamma", gamma, np.float32), steps.shape),
-                np.broadcast_to(self._members("max_grad_norm", max_grad_norm, np.float32),
-                                steps.shape),
-                (lr / (1.0 - beta1 ** corrected)).astype(np.float32),
+                np.broadcast_to(per_member("gamma", gamma), steps.shape),
+                np.broadcast_to(per_member("max_grad_norm", max_grad_norm), steps.shape),
+                (lr[:, None] / (1.0 - beta1 ** corrected)).astype(np.float32),
                 (1.0 / np.sqrt(1.0 - beta2 ** corrected)).astype(np.float32),
             ],
             axis=2,
         ).astype(np.float32)
-        batches = _device_batch(inputs, actions, rewards, terminated)
+        batches = (*rows[:-1], *_device_batch(rows[-1], actions, rewards, terminated))
         state, td = _update_many(
             self.shape,
             (np.float32(beta1), np.float32(beta2), np.float32(epsilon)),
+            self.layout,
             self.mask,
             self.state,
             batches,
@@ -421,9 +502,9 @@ class Population:
         )
         td = np.asarray(td)
         if not np.all(np.isfinite(td[chosen])):
-            raise _diverged(np.flatnonzero(np.any(~np.isfinite(td) & chosen, axis=0)))
+            raise _diverged(np.flatnonzero(np.any(~np.isfinite(td) & chosen, axis=1)))
         self.state = state
-        self.steps = steps[-1].copy() if rounds else self.steps
+        self.steps = steps[:, -1].copy() if rounds else self.steps
         return td, (None if act_inputs is None else self.act(act_inputs))
 
     def sync_target(self, members=None):

@@ -103,12 +103,73 @@ def test_rounds_in_one_call_follow_the_rounds_one_by_one():
     for k, rows in enumerate(rounds):
         one_by_one.update(*rows, 1e-3, 0.9, 10.0, members=chosen[k])
         one_by_one.polyak(0.2, members=chosen[k])
-    stacked = [np.stack([rows[i] for rows in rounds]) for i in range(4)]
-    act = stacked[0][0][:, :5]
-    td, greedy = fused.update_many(*stacked, chosen, 1e-3, 0.9, 10.0, 0.2, True, act_inputs=act)
-    assert td.shape == (3, 2)
+    # Member-major: member m's round k at [m, k].
+    stacked = [np.stack([rows[i] for rows in rounds], axis=1) for i in range(4)]
+    act = stacked[0][:, 0, :5]
+    td, greedy = fused.update_many(
+        *stacked, chosen.T, 1e-3, 0.9, 10.0, 0.2, True, act_inputs=act
+    )
+    assert td.shape == (2, 3)
     expected, got = one_by_one.parameters(), fused.parameters()
     for old, new in zip(expected[:4], got[:4]):
         np.testing.assert_allclose(old, new, atol=1e-6)
     np.testing.assert_array_equal(got[4], [2, 2])
     np.testing.assert_array_equal(greedy, fused.act(act))
+
+
+# A DigitFlip(2,2)-like layout: two digits of 3 values one-hot, a raw cursor; a goal of
+# two one-hot digits. Width 3 + 3 + 1 + 3 + 3 = 13.
+LAYOUT = pop.Layout(offsets=(0, 3, 6, 7, 10), one_hot=(True, True, False, True, True),
+                    state_len=3, width=13)
+
+
+def compact_batch(members, rounds, rows, seed):
+    rng = np.random.default_rng(seed)
+    def rows_of(cursor):
+        digits = rng.integers(0, 3, (members, rounds, rows, 2))
+        if not cursor:
+            return digits.astype(np.uint8)
+        cursors = rng.integers(0, 2, (members, rounds, rows, 1))
+        return np.concatenate([digits, cursors], axis=-1).astype(np.uint8)
+    return rows_of(True), rows_of(True), rows_of(False)
+
+
+def encode_on_host(states, goals):
+    out = np.zeros((*states.shape[:-1], LAYOUT.width), np.float32)
+    for j, (offset, one_hot) in enumerate(zip(LAYOUT.offsets, LAYOUT.one_hot)):
+        values = states[..., j] if j < LAYOUT.state_len else goals[..., j - LAYOUT.state_len]
+        if one_hot:
+            np.put_along_axis(out, (offset + values[..., None]).astype(np.int64), 1.0, axis=-1)
+        else:
+            out[..., offset] = values
+    return out
+
+
+def test_compact_rows_encode_on_the_device_as_on_the_host():
+    states, _, goals = compact_batch(2, 3, 5, 7)
+    np.testing.assert_array_equal(np.asarray(pop.encode(LAYOUT, states, goals)),
+                                  encode_on_host(states, goals))
+
+
+def test_compact_rows_train_bit_for_bit_as_their_encoded_inputs():
+    shape = pop.Shape((13, 8, 3))
+    start = parameters(shape, 2, 5)
+    dense, compact = pop.Population(shape, start), pop.Population(shape, start, layout=LAYOUT)
+    states, next_states, goals = compact_batch(2, 3, 6, 8)
+    inputs = np.concatenate([encode_on_host(states, goals), encode_on_host(next_states, goals)],
+                            axis=2)
+    rng = np.random.default_rng(9)
+    actions = rng.integers(0, 3, (2, 3, 6))
+    rewards = -(rng.random((2, 3, 6)) < 0.7).astype(np.float32)
+    chosen = np.array([[True, False, True], [True, True, True]])
+    rest = (actions, rewards, rewards == 0.0, chosen, 1e-2, 0.9, 10.0, 0.1, True)
+    td_dense, _ = dense.update_many(inputs, *rest)
+    td_compact, _ = compact.update_many((states, next_states, goals), *rest)
+    np.testing.assert_array_equal(td_dense, td_compact)
+    for a, b in zip(dense.parameters(), compact.parameters()):
+        np.testing.assert_array_equal(a, b)
+    with pytest.raises(ValueError, match="compact rows of shapes"):
+        compact.update_many((states, next_states, goals[..., :1]), *rest)
+    with pytest.raises(ValueError, match="encodes rows of 13 inputs"):
+        pop.Population(pop.Shape((12, 8, 3)), parameters(pop.Shape((12, 8, 3)), 2, 5),
+                       layout=LAYOUT)

@@ -18,7 +18,7 @@
 //! and a comparison per word.
 
 use super::adversary::{AdversaryKind, AdversaryPolicy};
-use super::encode::{Encoding, debug_check_rows, write_raw};
+use super::encode::{Encoding, InputLayout, debug_check_rows, write_raw};
 use super::parallel::{
     SplitColumns, for_each_chunk, for_each_row_chunk, split_column, split_inputs,
 };
@@ -110,6 +110,10 @@ impl RowCodec<u8> for BitFlipCodec {
             write_raw(state, observation);
             write_raw(goal, goal_input);
         }
+    }
+
+    fn input_layout(&self, _encoding: Encoding) -> Option<InputLayout> {
+        Some(InputLayout::packed(self.n, &vec![None; 2 * self.n]))
     }
 
     fn achieved_goals(&self, states: &[u8], out: &mut [u8]) {

@@ -113,3 +113,161 @@ pub fn debug_check_rows(states: usize, state_len: usize, goals: usize, goal_len:
     debug_assert_eq!(goals % goal_len.max(1), 0);
     debug_assert_eq!(states / state_len.max(1), goals / goal_len.max(1));
 }
+
+/// Where each element of a compact `[state | goal]` row lands in its encoded input row,
+/// for codecs whose [`encode`](super::RowCodec::encode) is that simple: what lets a
+/// learner elsewhere (the JAX population, `src/algo/population/`) take compact rows and
+/// encode them itself, bit for bit as the codec does.
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct InputLayout {
+    /// One column per element: the state row's, then the goal row's.
+    pub columns: Vec<InputColumn>,
+    /// Elements in a state row (the rest are the goal row's).
+    pub state_len: usize,
+    /// The encoded row's width (`EncodedLen::input`).
+    pub width: usize,
+}
+
+/// How one element of a compact row is encoded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum InputColumn {
+    /// Value `v` sets input `offset + v` to 1 (a one-hot block of inputs
+    /// `offset..offset + width`).
+    OneHot { offset: usize, width: usize },
+    /// The value itself, as a float, at input `offset`.
+    Raw { offset: usize },
+}
+
+impl InputLayout {
+    /// The layout of consecutive columns from input 0: one-hot blocks of `widths[j]` for
+    /// element `j`, or a raw input where `widths[j]` is `None`.
+    pub fn packed(state_len: usize, widths: &[Option<usize>]) -> Self {
+        let mut offset = 0;
+        let columns = widths
+            .iter()
+            .map(|width| {
+                let column = match *width {
+                    Some(width) => InputColumn::OneHot { offset, width },
+                    None => InputColumn::Raw { offset },
+                };
+                offset += width.unwrap_or(1);
+                column
+            })
+            .collect();
+        InputLayout {
+            columns,
+            state_len,
+            width: offset,
+        }
+    }
+
+    /// Encodes rows by the layout: `states` and `goals` hold as many whole rows each,
+    /// `out` that many input rows of [`width`](Self::width) (the codec's own encoding,
+    /// which the codecs' tests hold it to).
+    pub fn encode<E: super::RowElement>(&self, states: &[E], goals: &[E], out: &mut [f32]) {
+        let goal_len = self.columns.len() - self.state_len;
+        out.fill(0.0);
+        let rows = states
+            .chunks_exact(self.state_len.max(1))
+            .zip(goals.chunks_exact(goal_len.max(1)))
+            .zip(out.chunks_exact_mut(self.width));
+        for ((state, goal), input) in rows {
+            for (column, value) in self.columns.iter().zip(state.iter().chain(goal)) {
+                match *column {
+                    InputColumn::OneHot { offset, .. } => input[offset + value.index()] = 1.0,
+                    InputColumn::Raw { offset } => input[offset] = value.value(),
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::env::{
+        BatchEnv, BitFlip, BitFlipConfig, DigitFlip, DigitFlipConfig, RowCodec, RowElement,
+    };
+    use crate::rng::{Stream, StreamKey};
+
+    /// The codec's own encoding of `states` and `goals` against its layout's.
+    fn assert_layout_encodes<E: RowElement, C: RowCodec<E>>(
+        codec: &C,
+        encoding: Encoding,
+        states: &[E],
+        goals: &[E],
+        what: &str,
+    ) {
+        let layout = codec
+            .input_layout(encoding)
+            .unwrap_or_else(|| panic!("{what}: a layout"));
+        let width = codec.encoded_len(encoding).input();
+        assert_eq!(layout.width, width, "{what}: width");
+        assert_eq!(layout.state_len, codec.state_len(), "{what}: state length");
+        let rows = goals.len() / codec.goal_len();
+        let (mut by_codec, mut by_layout) = (vec![7.0; rows * width], vec![7.0; rows * width]);
+        codec.encode(states, goals, encoding, &mut by_codec);
+        layout.encode(states, goals, &mut by_layout);
+        assert!(
+            by_codec == by_layout,
+            "{what}: the layout encodes otherwise"
+        );
+    }
+
+    /// Envs' states after resets and random steps, against their goals and against goals
+    /// of other envs, under every encoding: the layout is the codec's encoding exactly.
+    #[test]
+    fn input_layouts_encode_as_their_codecs() {
+        fn check<B: BatchEnv>(mut env: B, what: &str) {
+            let mut stream = Stream::new(StreamKey::new(&[3, 1]));
+            let (envs, spec) = (env.num_envs(), env.spec().clone());
+            env.reset(5);
+            for step in 0..6 {
+                let actions: Vec<u32> = (0..envs)
+                    .map(|_| stream.below(spec.num_actions as u64) as u32)
+                    .collect();
+                env.step(&actions).unwrap();
+                let mut states = vec![B::Element::default(); envs * spec.state_len];
+                let mut goals = vec![B::Element::default(); envs * spec.goal_len];
+                env.write_states(&mut states);
+                env.write_goals(&mut goals);
+                goals.rotate_left(spec.goal_len * (step % envs));
+                for encoding in [Encoding::OneHot, Encoding::Raw] {
+                    let case = format!("{what}, {encoding}, step {step}");
+                    assert_layout_encodes(env.codec(), encoding, &states, &goals, &case);
+                }
+            }
+        }
+        check(
+            DigitFlip::new(DigitFlipConfig::new(5, 3), 16).unwrap(),
+            "(5,3)",
+        );
+        check(
+            DigitFlip::new(DigitFlipConfig::new(9, 4), 16).unwrap(),
+            "(9,4)",
+        );
+        check(
+            DigitFlip::new(DigitFlipConfig::new(1, 1), 4).unwrap(),
+            "(1,1)",
+        );
+        let bits = BitFlipConfig {
+            n: 7,
+            max_steps: None,
+        };
+        check(BitFlip::new(bits, 16).unwrap(), "BitFlip(7)");
+        #[cfg(feature = "python")]
+        clevr_play_rows();
+    }
+
+    #[cfg(feature = "python")]
+    fn clevr_play_rows() {
+        let codec = crate::env::clevr_play::ClevrPlayCodec::new(0.1);
+        let mut stream = Stream::new(StreamKey::new(&[4, 1]));
+        let mut draw =
+            |len: usize| -> Vec<f32> { (0..len).map(|_| 4.0 * stream.next_f32() - 2.0).collect() };
+        let (states, goals) = (draw(8 * codec.state_len()), draw(8 * codec.goal_len()));
+        for encoding in [Encoding::OneHot, Encoding::Raw] {
+            assert_layout_encodes(&codec, encoding, &states, &goals, "CLEVR-Play");
+        }
+    }
+}

@@ -53,7 +53,7 @@ pub use clevr_language::{ClevrLanguage, ClevrLanguageConfig};
 #[cfg(feature = "python")]
 pub use clevr_play::{ClevrPlay, ClevrPlayConfig};
 pub use digit_flip::{DigitFlip, DigitFlipConfig};
-pub use encode::Encoding;
+pub use encode::{Encoding, InputColumn, InputLayout};
 
 use crate::error::Result;
 
@@ -64,14 +64,36 @@ pub trait RowElement:
 {
     /// The dtype's name as numpy spells it.
     const DTYPE: &'static str;
+
+    /// The element as an input value (a raw encoding's).
+    fn value(self) -> f32;
+
+    /// The element as a one-hot index (a discrete value's; truncated for a float).
+    fn index(self) -> usize;
 }
 
 impl RowElement for u8 {
     const DTYPE: &'static str = "uint8";
+
+    fn value(self) -> f32 {
+        f32::from(self)
+    }
+
+    fn index(self) -> usize {
+        usize::from(self)
+    }
 }
 
 impl RowElement for f32 {
     const DTYPE: &'static str = "float32";
+
+    fn value(self) -> f32 {
+        self
+    }
+
+    fn index(self) -> usize {
+        self as usize
+    }
 }
 
 /// Lengths of a network input produced by one [`Encoding`].
@@ -139,6 +161,13 @@ pub trait RowCodec<E: RowElement>: Send + Sync {
     /// (state, goal) pair. `states` holds whole state rows, `goals` whole goal rows, as many
     /// of each; `out` exactly that many input rows.
     fn encode(&self, states: &[E], goals: &[E], encoding: Encoding, out: &mut [f32]);
+
+    /// Where [`encode`](Self::encode) puts each element of a row under `encoding`, for a
+    /// codec whose encoding is element by element (`None`, the default, for one that is
+    /// not: CLEVR-Play's language goals become one triple's one-hot).
+    fn input_layout(&self, _encoding: Encoding) -> Option<InputLayout> {
+        None
+    }
 
     /// Writes the goal each state achieves (one goal row per state row).
     fn achieved_goals(&self, states: &[E], out: &mut [E]);

@@ -503,7 +503,10 @@ fn train_population(
             stage: Stage,
             tick: &(dyn Fn(u64) + Sync),
             on_eval: &dyn Fn(u64, &EvalPoint) -> ControlFlow<()>,
-        ) -> Result<Vec<SeedRun>> {
+        ) -> Result<Vec<SeedRun>>
+        where
+            B::Element: numpy::Element,
+        {
             use crate::algo::population::{Member, drive_population};
             let hash = config.hash();
             let paths: Vec<Option<PathBuf>> = seeds

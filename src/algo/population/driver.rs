@@ -28,7 +28,7 @@ use crate::algo::driver::Checkpoints;
 use crate::algo::eval::EvalPoint;
 use crate::algo::trainer::{SeedRun, Trainer};
 use crate::checkpoint::{Decoder, Encoder};
-use crate::env::BatchEnv;
+use crate::env::{BatchEnv, RowCodec, RowElement};
 use crate::error::{Error, Result};
 
 /// One member of a population: its trainer and how it checkpoints.
@@ -61,7 +61,10 @@ pub fn drive_population<B: BatchEnv>(
     venv: Option<&Path>,
     progress: &(dyn Fn(u64) + Sync),
     on_eval: &dyn Fn(usize, &EvalPoint) -> ControlFlow<()>,
-) -> Result<Vec<SeedRun>> {
+) -> Result<Vec<SeedRun>>
+where
+    B::Element: numpy::Element,
+{
     check_members(&members)?;
     for member in &mut members {
         if let Some(payload) = &member.checkpoints.resume {
@@ -101,24 +104,31 @@ pub fn drive_population<B: BatchEnv>(
         })
         .collect();
     // Built from the (restored) agents: networks, Adam's moments and step counts.
+    let dqn = &members[0].trainer.config().dqn;
+    let layout = match std::env::var(ROWS_VARIABLE).as_deref() {
+        Ok("encoded") => None,
+        Ok("compact") | Err(_) => members[0].trainer.env().codec().input_layout(dqn.encoding),
+        Ok(other) => {
+            return Err(Error::parameter(
+                ROWS_VARIABLE,
+                format!("{other:?}: set it to \"compact\" (the default) or \"encoded\""),
+            ));
+        }
+    };
     let mut population = {
         let agents: Vec<&QAgent> = members
             .iter()
             .map(|member| member.trainer.agent())
             .collect();
         let venv = crate::venv::venv_path(venv);
-        JaxPopulation::from_agents(&agents, &members[0].trainer.config().dqn, &venv)?
+        JaxPopulation::from_agents(&agents, dqn, layout.as_ref(), &venv)?
     };
     let count = members.len();
     let rows = members[0].trainer.env().num_envs();
     let width = members[0].trainer.agent().online.input_size();
-    let batch = members[0].trainer.config().dqn.batch_size;
     let mut loop_state = Lockstep {
         inputs: vec![0f32; count * rows * width],
-        staged: StagedBatches::new(count, batch, width),
-        stages: (0..count)
-            .map(|_| StagedBatches::new(1, batch, width))
-            .collect(),
+        staged: StagedBatches::new(count, dqn.batch_size, width, layout.as_ref()),
         greedy: None,
     };
     let stepping = |members: &[Member<'_, B>], states: &[State]| -> Vec<bool> {
@@ -245,13 +255,17 @@ fn check_members<B: BatchEnv>(members: &[Member<'_, B>]) -> Result<()> {
     Ok(())
 }
 
+/// The environment variable that picks how batches cross to the population: `compact`
+/// rows encoded on the device where the env's codec has an input layout (the default), or
+/// `encoded` rows, the `[s; s']` floats (for measuring what the compact rows save).
+pub const ROWS_VARIABLE: &str = "IGOAL_POPULATION_ROWS";
+
 /// What the lockstep loop keeps between steps.
-struct Lockstep {
+struct Lockstep<E: RowElement> {
     /// Every member's encoded rows, to act on (`members x rows x width`).
     inputs: Vec<f32>,
-    staged: StagedBatches,
-    /// Each member's own batches, sampled in parallel, then copied into `staged`.
-    stages: Vec<StagedBatches>,
+    /// Every member's owed batches, each member filling its own slots.
+    staged: StagedBatches<E>,
     /// The next step's greedy actions, from the updates' call (`None`: act first).
     greedy: Option<Vec<u32>>,
 }
@@ -264,9 +278,12 @@ fn lockstep<B: BatchEnv>(
     members: &mut [Member<'_, B>],
     states: &mut [State],
     stepping: &[bool],
-    loop_state: &mut Lockstep,
+    loop_state: &mut Lockstep<B::Element>,
     progress: &(dyn Fn(u64) + Sync),
-) -> Result<()> {
+) -> Result<()>
+where
+    B::Element: numpy::Element,
+{
     let count = members.len();
     let block = loop_state.inputs.len() / count;
     let rows = members[0].trainer.env().num_envs();
@@ -310,38 +327,29 @@ fn lockstep<B: BatchEnv>(
         // Every owed batch sampled (and observed: CHER-RND's predictor) in the order one
         // trainer alone would, the updates run after: HER's and CHER-RND's batches do not
         // depend on the Q-network.
-        let mut chosen = vec![false; rounds * count];
+        let mut chosen = vec![false; count * rounds];
         loop_state.staged.set_rounds(rounds);
         let sampling: Vec<bool> = (0..count)
             .map(|index| stepping[index] && states[index].failed.is_none())
             .collect();
         let sampled: Vec<Option<Result<()>>> = trainers(members)
             .into_par_iter()
-            .zip(loop_state.stages.par_iter_mut())
+            .zip(loop_state.staged.slots())
             .enumerate()
-            .map(|(index, (trainer, stage))| {
+            .map(|(index, (trainer, mut slots))| {
                 sampling[index].then(|| {
-                    stage.set_rounds(owed[index] as usize);
                     (0..owed[index] as usize).try_for_each(|round| {
-                        stage.put(round, 0, trainer.sample_update()?)?;
+                        slots.put(round, trainer.sample_update()?)?;
                         trainer.observe_update()
                     })
                 })
             })
             .collect();
         for (index, outcome) in sampled.into_iter().enumerate() {
-            let taken = owed[index] as usize;
-            let put = match outcome {
-                None => continue,
-                Some(outcome) => outcome.and_then(|()| {
-                    loop_state
-                        .staged
-                        .put_member(index, &loop_state.stages[index], taken)
-                }),
-            };
-            match put {
-                Ok(()) => (0..taken).for_each(|round| chosen[round * count + index] = true),
-                Err(error) => fail(&mut states[index], &error),
+            match outcome {
+                None => {}
+                Some(Ok(())) => chosen[index * rounds..][..owed[index] as usize].fill(true),
+                Some(Err(error)) => fail(&mut states[index], &error),
             }
         }
         // The next step's rows, for the actions of the updated networks.
@@ -358,19 +366,21 @@ fn lockstep<B: BatchEnv>(
         {
             Ok(result) => result,
             Err(error) => {
-                let any: Vec<bool> = (0..count)
-                    .map(|index| (0..rounds).any(|round| chosen[round * count + index]))
+                let any: Vec<bool> = chosen
+                    .chunks(rounds)
+                    .map(|rounds| rounds.contains(&true))
                     .collect();
                 fail_all(states, &any, &error);
                 return Ok(());
             }
         };
         loop_state.greedy = greedy;
-        for round in 0..rounds {
-            for (index, member) in members.iter_mut().enumerate() {
-                if chosen[round * count + index] {
+        for (index, member) in members.iter_mut().enumerate() {
+            for round in 0..rounds {
+                let slot = index * rounds + round;
+                if chosen[slot] {
                     states[index].stale = true;
-                    member.trainer.count_update(td[round * count + index]);
+                    member.trainer.count_update(td[slot]);
                 }
             }
         }

@@ -8,17 +8,19 @@
 //! P. The arithmetic is the faer learner's ([`QAgent::update`]); the two agree up to float
 //! rounding, which the tests below hold to 1e-5.
 //!
-//! Batches cross as dense `f32` rows (the encoded `[s; s']` inputs); shipping the compact
-//! rows and encoding them on the device is left for later. The population driver
-//! ([`super::driver`]) steps the seeds of a run through it.
+//! [`update`](JaxPopulation::update) takes the encoded `[s; s']` rows;
+//! [`update_many`](JaxPopulation::update_many) takes [`StagedBatches`], compact rows that the
+//! population encodes on the device where the env's codec has an [`InputLayout`]. The
+//! population driver ([`super::driver`]) steps the seeds of a run through it.
 
 use std::path::Path;
 
 use numpy::{PyArray1, PyArrayMethods};
 use pyo3::prelude::*;
 
+use super::StagedBatches;
 use crate::algo::dqn::{DqnConfig, LossKind, QAgent, TargetUpdate};
-use crate::env::RowElement;
+use crate::env::{InputColumn, InputLayout, RowElement};
 use crate::error::{Error, Result};
 use crate::nn::{Head, ValueStream};
 use crate::physics::kernel::describe_python_error;
@@ -38,132 +40,11 @@ pub struct MemberState {
     pub steps: u64,
 }
 
-/// The batches of several rounds of gradient steps for all members, staged on the host
-/// for one [`JaxPopulation::update_many`] call: round `k`, member `m`'s batch in slot
-/// `(k, m)` (a slot not filled holds whatever it held; its member does not step).
-pub struct StagedBatches {
-    rounds: usize,
-    members: usize,
-    batch: usize,
-    width: usize,
-    inputs: Vec<f32>,
-    actions: Vec<i32>,
-    rewards: Vec<f32>,
-    terminated: Vec<bool>,
-}
-
-impl StagedBatches {
-    /// Room for batches of `batch` transitions of `width` inputs for `members` members.
-    pub fn new(members: usize, batch: usize, width: usize) -> Self {
-        StagedBatches {
-            rounds: 0,
-            members,
-            batch,
-            width,
-            inputs: Vec::new(),
-            actions: Vec::new(),
-            rewards: Vec::new(),
-            terminated: Vec::new(),
-        }
-    }
-
-    /// Makes `rounds` rounds of slots (growing the buffers when needed).
-    pub fn set_rounds(&mut self, rounds: usize) {
-        self.rounds = rounds;
-        let slots = rounds * self.members;
-        let rows = slots * self.batch;
-        self.inputs.resize(2 * rows * self.width, 0.0);
-        self.actions.resize(rows, 0);
-        self.rewards.resize(rows, 0.0);
-        self.terminated.resize(rows, false);
-    }
-
-    /// Copies `batch` into slot `(round, member)`.
-    pub fn put<E: RowElement>(
-        &mut self,
-        round: usize,
-        member: usize,
-        batch: &LearnerBatch<E>,
-    ) -> Result<()> {
-        if round >= self.rounds || member >= self.members || batch.len() != self.batch {
-            return Err(Error::parameter(
-                "population",
-                format!(
-                    "a batch of {} rows for round {round} of {}, member {member} of {}: slots \
-                     hold {} rows",
-                    batch.len(),
-                    self.rounds,
-                    self.members,
-                    self.batch
-                ),
-            ));
-        }
-        let slot = round * self.members + member;
-        let (rows, inputs) = (self.batch, 2 * self.batch * self.width);
-        let source = batch.obs_then_next_obs_goal();
-        if source.len() != inputs {
-            return Err(Error::parameter(
-                "population",
-                format!("a batch of {} inputs for slots of {inputs}", source.len()),
-            ));
-        }
-        self.inputs[slot * inputs..(slot + 1) * inputs].copy_from_slice(source);
-        for (to, &from) in self.actions[slot * rows..(slot + 1) * rows]
-            .iter_mut()
-            .zip(batch.actions())
-        {
-            *to = from as i32;
-        }
-        self.rewards[slot * rows..(slot + 1) * rows].copy_from_slice(batch.rewards());
-        self.terminated[slot * rows..(slot + 1) * rows].copy_from_slice(batch.terminated());
-        Ok(())
-    }
-
-    /// Copies rounds `0..rounds` of `from`'s only member (a stage of one member) into
-    /// member `member`'s slots.
-    pub fn put_member(&mut self, member: usize, from: &StagedBatches, rounds: usize) -> Result<()> {
-        if from.members != 1
-            || from.batch != self.batch
-            || from.width != self.width
-            || rounds > from.rounds
-            || rounds > self.rounds
-            || member >= self.members
-        {
-            return Err(Error::parameter(
-                "population",
-                format!(
-                    "{rounds} rounds of a {}-member stage ({} rows of {} inputs, {} rounds) for \
-                     member {member} of a {}-member stage ({} rows of {} inputs, {} rounds)",
-                    from.members,
-                    from.batch,
-                    from.width,
-                    from.rounds,
-                    self.members,
-                    self.batch,
-                    self.width,
-                    self.rounds
-                ),
-            ));
-        }
-        let (rows, inputs) = (self.batch, 2 * self.batch * self.width);
-        for round in 0..rounds {
-            let slot = round * self.members + member;
-            self.inputs[slot * inputs..(slot + 1) * inputs]
-                .copy_from_slice(&from.inputs[round * inputs..(round + 1) * inputs]);
-            self.actions[slot * rows..(slot + 1) * rows]
-                .copy_from_slice(&from.actions[round * rows..(round + 1) * rows]);
-            self.rewards[slot * rows..(slot + 1) * rows]
-                .copy_from_slice(&from.rewards[round * rows..(round + 1) * rows]);
-            self.terminated[slot * rows..(slot + 1) * rows]
-                .copy_from_slice(&from.terminated[round * rows..(round + 1) * rows]);
-        }
-        Ok(())
-    }
-}
-
 /// P Double DQN learners of one shape on JAX (see the module doc).
 pub struct JaxPopulation {
     population: Py<PyAny>,
+    /// Built with an input layout: [`update_many`](Self::update_many) takes compact rows.
+    compact: bool,
     members: usize,
     input_len: usize,
     count: usize,
@@ -179,9 +60,16 @@ fn python_error(py: Python<'_>, what: &str, error: PyErr) -> Error {
 impl JaxPopulation {
     /// A population holding `agents`' online and target networks and Adam moments, built
     /// from `config` (whose head, value stream and loss they must share), with JAX taken
-    /// from the kernels' `venv`. Agents of different shapes, or an Adam already past its
-    /// first step with moments the population cannot take, are named errors.
-    pub fn from_agents(agents: &[&QAgent], config: &DqnConfig, venv: &Path) -> Result<Self> {
+    /// from the kernels' `venv`; with `layout` (the env codec's, for `config.encoding`) its
+    /// [`update_many`](Self::update_many) takes compact rows. Agents of different shapes,
+    /// or an Adam already past its first step with moments the population cannot take, are
+    /// named errors.
+    pub fn from_agents(
+        agents: &[&QAgent],
+        config: &DqnConfig,
+        layout: Option<&InputLayout>,
+        venv: &Path,
+    ) -> Result<Self> {
         let Some(first) = agents.first() else {
             return Err(Error::parameter(
                 "population",
@@ -244,10 +132,27 @@ impl JaxPopulation {
             };
             let parameters = stack(&|agent| agent.online.parameters())
                 .map_err(|error| python_error(py, "stacking parameters", error))?;
+            let compact = layout.is_some();
+            let layout = layout
+                .map(|layout| {
+                    let (offsets, one_hot): (Vec<usize>, Vec<bool>) = layout
+                        .columns
+                        .iter()
+                        .map(|column| match *column {
+                            InputColumn::OneHot { offset, .. } => (offset, true),
+                            InputColumn::Raw { offset } => (offset, false),
+                        })
+                        .unzip();
+                    let arguments = (offsets, one_hot, layout.state_len, layout.width);
+                    module.getattr("Layout")?.call1(arguments)
+                })
+                .transpose()
+                .map_err(|error| python_error(py, "the input layout", error))?;
             let population = module
                 .getattr("Population")
                 .and_then(|class| {
-                    class.call1((shape, parameters, (adam.beta1, adam.beta2, adam.epsilon)))
+                    let adam = (adam.beta1, adam.beta2, adam.epsilon);
+                    class.call1((shape, parameters, adam, layout))
                 })
                 .map_err(|error| python_error(py, "building the population", error))?;
             // The target networks and the Adam state, which need not be the online
@@ -275,6 +180,7 @@ impl JaxPopulation {
                 .map_err(|error| python_error(py, "loading the learner state", error))?;
             Ok(JaxPopulation {
                 population: population.unbind(),
+                compact,
                 members,
                 input_len: first.online.input_size(),
                 count,
@@ -376,41 +282,45 @@ impl JaxPopulation {
         })
     }
 
-    /// `rounds` gradient steps in one call (one compiled `lax.scan`): round `k` steps the
-    /// members where `chosen[k * members + m]` is true on the batch staged for it, then
-    /// Polyak-averages the targets of those among them whose config says
-    /// `target_update = "polyak"`. With `act` (`members x rows` input rows, as for
-    /// [`act`](Self::act)) also returns the greedy actions of the updated networks, by the
-    /// program `act` runs. Returns the TD errors, `rounds x members` (meaningless where not
-    /// chosen), and the actions.
-    pub fn update_many(
+    /// `rounds` gradient steps in one call (one compiled `lax.scan`): member `m`'s round
+    /// `k`, where `chosen[m * rounds + k]` is true, steps it on the batch staged for it,
+    /// then Polyak-averages its target where its config says `target_update = "polyak"`.
+    /// `staged` holds compact rows exactly when the population was built with a layout.
+    /// With `act` (`members x rows` input rows, as for [`act`](Self::act)) also returns the
+    /// greedy actions of the updated networks, by the program `act` runs. Returns the TD
+    /// errors, `members x rounds` (meaningless where not chosen), and the actions.
+    pub fn update_many<E: RowElement + numpy::Element>(
         &mut self,
         configs: &[&DqnConfig],
-        staged: &StagedBatches,
+        staged: &StagedBatches<E>,
         chosen: &[bool],
         act: Option<(&[f32], usize)>,
     ) -> Result<(Vec<f32>, Option<Vec<u32>>)> {
         let members = self.members;
-        let rounds = staged.rounds;
-        if configs.len() != members || staged.members != members {
+        let rounds = staged.rounds();
+        if configs.len() != members || staged.members() != members {
             return Err(Error::parameter(
                 "population",
                 format!(
                     "{} configs and batches staged for {} members, for {members} members",
                     configs.len(),
-                    staged.members
+                    staged.members()
                 ),
             ));
         }
-        if chosen.len() != rounds * members || staged.width != self.input_len {
+        if chosen.len() != rounds * members || staged.compact() != self.compact {
             return Err(Error::parameter(
                 "population",
                 format!(
-                    "{} choices for {rounds} rounds of {members} members, rows of {} inputs for \
-                     a network of {}",
+                    "{} choices for {rounds} rounds of {members} members, {} rows for a \
+                     population of {} rows",
                     chosen.len(),
-                    staged.width,
-                    self.input_len
+                    if staged.compact() {
+                        "compact"
+                    } else {
+                        "encoded"
+                    },
+                    if self.compact { "compact" } else { "encoded" },
                 ),
             ));
         }
@@ -433,7 +343,7 @@ impl JaxPopulation {
             .iter()
             .map(|config| config.target_update == TargetUpdate::Polyak)
             .collect();
-        let (batch, width) = (staged.batch, staged.width);
+        let (batch, width) = (staged.batch(), self.input_len);
         Python::attach(|py| {
             let call = || -> PyResult<(Vec<f32>, Option<Vec<u32>>)> {
                 let act_inputs = match act {
@@ -442,18 +352,29 @@ impl JaxPopulation {
                     }
                     None => None,
                 };
+                let rows = if staged.compact() {
+                    let ([states, next_states, goals], state_len, goal_len) = staged.compact_rows();
+                    let shaped = |rows: &[E], len: usize| {
+                        PyArray1::from_slice(py, rows).reshape([members, rounds, batch, len])
+                    };
+                    let rows = (
+                        shaped(states, state_len)?,
+                        shaped(next_states, state_len)?,
+                        shaped(goals, goal_len)?,
+                    );
+                    rows.into_pyobject(py)?.into_any()
+                } else {
+                    PyArray1::from_slice(py, staged.inputs())
+                        .reshape([members, rounds, 2 * batch, width])?
+                        .into_any()
+                };
                 let arguments = (
-                    PyArray1::from_slice(py, &staged.inputs).reshape([
-                        rounds,
-                        members,
-                        2 * batch,
-                        width,
-                    ])?,
-                    PyArray1::from_slice(py, &staged.actions).reshape([rounds, members, batch])?,
-                    PyArray1::from_slice(py, &staged.rewards).reshape([rounds, members, batch])?,
-                    PyArray1::from_slice(py, &staged.terminated)
-                        .reshape([rounds, members, batch])?,
-                    PyArray1::from_slice(py, chosen).reshape([rounds, members])?,
+                    rows,
+                    PyArray1::from_slice(py, staged.actions()).reshape([members, rounds, batch])?,
+                    PyArray1::from_slice(py, staged.rewards()).reshape([members, rounds, batch])?,
+                    PyArray1::from_slice(py, staged.terminated())
+                        .reshape([members, rounds, batch])?,
+                    PyArray1::from_slice(py, chosen).reshape([members, rounds])?,
                     PyArray1::from_vec(py, learning_rate.clone()),
                     PyArray1::from_vec(py, gamma.clone()),
                     PyArray1::from_vec(py, max_norm.clone()),
@@ -619,343 +540,5 @@ impl JaxPopulation {
     /// The shape's parameter count per member.
     pub fn parameter_count(&self) -> usize {
         self.count
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-    use crate::algo::QInput;
-    use crate::env::{BatchEnv, BitFlip, BitFlipConfig, Encoding};
-    use crate::replay::{
-        EpisodeRows, HindsightSampler, ReplayBuffer, ReplayConfig, UniformSelector,
-    };
-    use crate::rng::{Stream, StreamKey};
-
-    const MEMBERS: usize = 3;
-    const ROWS: usize = 32;
-
-    /// A BitFlip(6) replay of random episodes (four steps each), one-hot encoded.
-    fn replay(env: &BitFlip, seed: u64) -> ReplayBuffer<u8> {
-        let replay = ReplayConfig {
-            capacity: 4096,
-            ..ReplayConfig::default()
-        };
-        let mut buffer = ReplayBuffer::for_env(env, &replay).unwrap();
-        let mut stream = Stream::new(StreamKey::new(&[seed, 1]));
-        let bits = 6;
-        for episode in 0..40 {
-            let mut states = vec![0u8; 5 * bits];
-            let mut actions = vec![0u32; 4];
-            for bit in &mut states[..bits] {
-                *bit = stream.below(2) as u8;
-            }
-            for step in 0..4 {
-                let action = stream.below(bits as u64) as usize;
-                actions[step] = action as u32;
-                let (before, after) = states.split_at_mut((step + 1) * bits);
-                after[..bits].copy_from_slice(&before[step * bits..]);
-                after[action] ^= 1;
-            }
-            let goal: Vec<u8> = (0..bits).map(|_| stream.below(2) as u8).collect();
-            buffer
-                .add_episode(EpisodeRows {
-                    states: &states,
-                    actions: &actions,
-                    goal: &goal,
-                    terminated: episode % 3 == 0,
-                })
-                .unwrap();
-        }
-        buffer
-    }
-
-    fn close(what: &str, jax: &[f32], faer: &[f32], tolerance: f32) {
-        assert_eq!(jax.len(), faer.len(), "{what}: lengths");
-        let (index, difference) = jax
-            .iter()
-            .zip(faer)
-            .map(|(a, b)| (a - b).abs())
-            .enumerate()
-            .fold(
-                (0, 0.0f32),
-                |worst, (index, d)| {
-                    if d > worst.1 { (index, d) } else { worst }
-                },
-            );
-        assert!(
-            difference <= tolerance,
-            "{what}: entry {index} differs by {difference} (JAX {}, faer {})",
-            jax[index],
-            faer[index]
-        );
-    }
-
-    /// Four updates of a population of three members, each on its own batch, with its own
-    /// learning rate, against the faer learner's updates of the same agents on the same
-    /// batches: parameters, target, Adam's moments and the TD errors to 1e-5, for the plain
-    /// head, the dueling head and the separate value stream (whose off-block weights must
-    /// stay exactly zero).
-    #[test]
-    fn one_population_update_is_each_members_faer_update() {
-        let env = BitFlip::new(
-            BitFlipConfig {
-                n: 6,
-                max_steps: Some(4),
-            },
-            1,
-        )
-        .unwrap();
-        let venv = crate::venv::venv_path(None);
-        for (dueling, value_stream) in [
-            (false, ValueStream::Shared),
-            (true, ValueStream::Shared),
-            (true, ValueStream::Separate),
-        ] {
-            let configs: Vec<DqnConfig> = (0..MEMBERS)
-                .map(|member| DqnConfig {
-                    hidden: vec![16, 8],
-                    dueling,
-                    value_stream,
-                    batch_size: ROWS,
-                    encoding: Encoding::OneHot,
-                    learning_rate: [5e-4, 1e-3, 2e-4][member],
-                    gamma: [0.9, 0.98, 0.5][member],
-                    max_grad_norm: [Some(10.0), Some(0.05), None][member],
-                    ..DqnConfig::default()
-                })
-                .collect();
-            let lens = env.spec().encoded_len(Encoding::OneHot);
-            let mut agents: Vec<QAgent> = (0..MEMBERS)
-                .map(|member| {
-                    let input = QInput {
-                        lens,
-                        sparse: false,
-                    };
-                    QAgent::new(&configs[member], input, 6, 1, member as u64).unwrap()
-                })
-                .collect();
-            let mut population = {
-                let refs: Vec<&QAgent> = agents.iter().collect();
-                JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap()
-            };
-            let buffers: Vec<ReplayBuffer<u8>> = (0..MEMBERS)
-                .map(|member| replay(&env, member as u64))
-                .collect();
-            let mut samplers: Vec<HindsightSampler> = configs
-                .iter()
-                .map(|config| HindsightSampler::new(config.relabel, ROWS).unwrap())
-                .collect();
-            let mut streams: Vec<Stream> = (0..MEMBERS)
-                .map(|member| Stream::new(StreamKey::new(&[member as u64, 2])))
-                .collect();
-            for step in 0..4u64 {
-                let mut batches = Vec::new();
-                for member in 0..MEMBERS {
-                    let mut batch =
-                        LearnerBatch::new(&buffers[member], Encoding::OneHot, ROWS).unwrap();
-                    samplers[member]
-                        .sample(
-                            &buffers[member],
-                            &mut streams[member],
-                            &mut UniformSelector,
-                            &mut batch,
-                        )
-                        .unwrap();
-                    batches.push(batch);
-                }
-                let faer_td: Vec<f32> = (0..MEMBERS)
-                    .map(|member| {
-                        agents[member]
-                            .update(&configs[member], &batches[member], step)
-                            .unwrap()
-                    })
-                    .collect();
-                let config_refs: Vec<&DqnConfig> = configs.iter().collect();
-                let batch_refs: Vec<&LearnerBatch<u8>> = batches.iter().collect();
-                let jax_td = population.update(&config_refs, &batch_refs).unwrap();
-                let case = format!("dueling {dueling}, {value_stream} stream, step {step}");
-                close(&format!("{case}: TD errors"), &jax_td, &faer_td, 1e-5);
-                if step == 1 {
-                    population.sync_target().unwrap();
-                    for agent in &mut agents {
-                        agent.target = agent.online.clone();
-                    }
-                }
-                for (member, agent) in agents.iter().enumerate() {
-                    let state = population.state(member).unwrap();
-                    let (first, second, steps) = agent.adam().moments();
-                    let what = format!("{case}, member {member}");
-                    close(
-                        &format!("{what}: online"),
-                        &state.online,
-                        agent.online.parameters(),
-                        1e-5,
-                    );
-                    close(
-                        &format!("{what}: target"),
-                        &state.target,
-                        agent.target.parameters(),
-                        1e-5,
-                    );
-                    close(
-                        &format!("{what}: first moment"),
-                        &state.first_moment,
-                        first,
-                        1e-5,
-                    );
-                    close(
-                        &format!("{what}: second moment"),
-                        &state.second_moment,
-                        second,
-                        1e-6,
-                    );
-                    assert_eq!(state.steps, steps, "{what}: Adam steps");
-                    if value_stream == ValueStream::Separate {
-                        let zero_in_faer = agent.online.parameters().iter().map(|&v| v == 0.0);
-                        let zero_in_jax = state.online.iter().map(|&v| v == 0.0);
-                        assert!(
-                            zero_in_faer
-                                .zip(zero_in_jax)
-                                .all(|(faer, jax)| !faer || jax),
-                            "{what}: a weight off the blocks left zero"
-                        );
-                    }
-                }
-            }
-        }
-    }
-
-    /// Three rounds in one `update_many` call (a member sitting round 0 out, Polyak
-    /// targets, the greedy actions after) give what three masked `update_members` calls,
-    /// each followed by its Polyak average, and an `act` call give, up to rounding.
-    #[test]
-    fn rounds_in_one_call_are_the_rounds_one_by_one() {
-        let env = BitFlip::new(
-            BitFlipConfig {
-                n: 6,
-                max_steps: Some(4),
-            },
-            1,
-        )
-        .unwrap();
-        let venv = crate::venv::venv_path(None);
-        let configs: Vec<DqnConfig> = (0..2)
-            .map(|member| DqnConfig {
-                hidden: vec![16],
-                batch_size: ROWS,
-                target_update: TargetUpdate::Polyak,
-                tau: 0.1,
-                learning_rate: [5e-4, 1e-3][member],
-                ..DqnConfig::default()
-            })
-            .collect();
-        let lens = env.spec().encoded_len(Encoding::OneHot);
-        let input = QInput {
-            lens,
-            sparse: false,
-        };
-        let agents: Vec<QAgent> = (0..2)
-            .map(|member| QAgent::new(&configs[member], input, 6, 1, member as u64).unwrap())
-            .collect();
-        let refs: Vec<&QAgent> = agents.iter().collect();
-        let mut one_by_one = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
-        let mut fused = JaxPopulation::from_agents(&refs, &configs[0], &venv).unwrap();
-        let buffers: Vec<ReplayBuffer<u8>> = (0..2).map(|member| replay(&env, member)).collect();
-        let mut sampler = HindsightSampler::new(configs[0].relabel, ROWS).unwrap();
-        let mut stream = Stream::new(StreamKey::new(&[9, 2]));
-        let rounds = 3;
-        let chosen = [false, true, true, true, true, true];
-        let mut staged = StagedBatches::new(2, ROWS, lens.input());
-        staged.set_rounds(rounds);
-        let config_refs: Vec<&DqnConfig> = configs.iter().collect();
-        let mut expected_td = vec![0.0; rounds * 2];
-        for round in 0..rounds {
-            let mut batches = Vec::new();
-            for (member, buffer) in buffers.iter().enumerate() {
-                let mut batch = LearnerBatch::new(buffer, Encoding::OneHot, ROWS).unwrap();
-                sampler
-                    .sample(buffer, &mut stream, &mut UniformSelector, &mut batch)
-                    .unwrap();
-                staged.put(round, member, &batch).unwrap();
-                batches.push(batch);
-            }
-            let mask = &chosen[round * 2..(round + 1) * 2];
-            let batch_refs: Vec<&LearnerBatch<u8>> = batches.iter().collect();
-            let td = one_by_one
-                .update_members(&config_refs, &batch_refs, Some(mask))
-                .unwrap();
-            one_by_one.polyak(&[0.1, 0.1], Some(mask)).unwrap();
-            expected_td[round * 2..(round + 1) * 2].copy_from_slice(&td);
-        }
-        let act: Vec<f32> = (0..2 * 3 * lens.input())
-            .map(|i| ((i * 7) % 3) as f32 * 0.5)
-            .collect();
-        let (td, greedy) = fused
-            .update_many(&config_refs, &staged, &chosen, Some((&act, 3)))
-            .unwrap();
-        // One XLA program against three: equal up to rounding (a scan compiles the round
-        // apart from the loose update), so to 1e-6, with the same step counts.
-        for (index, &stepped) in chosen.iter().enumerate() {
-            if stepped {
-                let what = format!("TD {index}");
-                close(&what, &td[index..=index], &expected_td[index..=index], 1e-6);
-            }
-        }
-        assert_eq!(greedy.unwrap(), one_by_one.act(&act, 3).unwrap());
-        for member in 0..2 {
-            let (a, b) = (
-                fused.state(member).unwrap(),
-                one_by_one.state(member).unwrap(),
-            );
-            close("online", &a.online, &b.online, 1e-6);
-            close("target", &a.target, &b.target, 1e-6);
-            close("first moment", &a.first_moment, &b.first_moment, 1e-6);
-            close("second moment", &a.second_moment, &b.second_moment, 1e-6);
-            assert_eq!(a.steps, b.steps);
-        }
-        assert_eq!(fused.state(0).unwrap().steps, 2);
-        assert_eq!(fused.state(1).unwrap().steps, 3);
-    }
-
-    #[test]
-    fn members_of_different_shapes_are_refused() {
-        let env = BitFlip::new(
-            BitFlipConfig {
-                n: 4,
-                max_steps: Some(4),
-            },
-            1,
-        )
-        .unwrap();
-        let lens = env.spec().encoded_len(Encoding::OneHot);
-        let input = QInput {
-            lens,
-            sparse: false,
-        };
-        let small = DqnConfig {
-            hidden: vec![8],
-            ..DqnConfig::default()
-        };
-        let large = DqnConfig {
-            hidden: vec![16],
-            ..DqnConfig::default()
-        };
-        let a = QAgent::new(&small, input, 4, 1, 0).unwrap();
-        let b = QAgent::new(&large, input, 4, 1, 1).unwrap();
-        let venv = crate::venv::venv_path(None);
-        let error = JaxPopulation::from_agents(&[&a, &b], &small, &venv)
-            .err()
-            .expect("two shapes must be refused")
-            .to_string();
-        assert!(
-            error.contains("member 1") && error.contains("one shape"),
-            "{error}"
-        );
-        let error = JaxPopulation::from_agents(&[], &small, &venv)
-            .err()
-            .expect("no members must be refused")
-            .to_string();
-        assert!(error.contains("at least one member"), "{error}");
     }
 }

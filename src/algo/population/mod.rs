@@ -17,6 +17,10 @@
 
 pub mod driver;
 mod learner;
+mod staged;
+#[cfg(test)]
+mod tests;
 
 pub use driver::{Member, drive_population};
-pub use learner::{JaxPopulation, MODULE, MemberState, StagedBatches};
+pub use learner::{JaxPopulation, MODULE, MemberState};
+pub use staged::{MemberSlots, StagedBatches};

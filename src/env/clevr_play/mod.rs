@@ -55,7 +55,7 @@ pub use scripted::ScriptedGreedy;
 use super::adversary::{
     AdversaryKind, AdversaryPolicy, AntiGoal, Pass, PolicySlot, missing_policy,
 };
-use super::encode::{Encoding, debug_check_rows};
+use super::encode::{Encoding, InputLayout, debug_check_rows};
 use super::parallel::{for_each_chunk, for_each_chunk_upto, for_each_row_chunk};
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, check_batch_actions};
 use crate::error::{Error, Result};
@@ -271,6 +271,13 @@ impl RowCodec<f32> for ClevrPlayCodec {
             input[..STATE_LEN].copy_from_slice(state);
             input[STATE_LEN..].copy_from_slice(goal);
         }
+    }
+
+    fn input_layout(&self, _encoding: Encoding) -> Option<InputLayout> {
+        Some(InputLayout::packed(
+            STATE_LEN,
+            &[None; STATE_LEN + GOAL_LEN],
+        ))
     }
 
     fn achieved_goals(&self, states: &[f32], out: &mut [f32]) {

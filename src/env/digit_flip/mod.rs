@@ -39,7 +39,7 @@ pub use kernel::random_adversary_flips;
 use super::adversary::{
     AdversaryKind, AdversaryPolicy, AntiGoal, Pass, PolicySlot, missing_policy,
 };
-use super::encode::{Encoding, copy_row, debug_check_rows, set_one_hot, write_raw};
+use super::encode::{Encoding, InputLayout, copy_row, debug_check_rows, set_one_hot, write_raw};
 use super::parallel::{for_each_chunk, for_each_row_chunk};
 use super::{BatchEnv, EncodedLen, EnvSpec, RowCodec, StepRecord, check_batch_actions};
 use crate::checkpoint::{Decoder, Encoder};
@@ -208,6 +208,17 @@ impl RowCodec<u8> for DigitFlipCodec {
                 }
             }
         }
+    }
+
+    fn input_layout(&self, encoding: Encoding) -> Option<InputLayout> {
+        let (n, values) = (self.n, self.r as usize + 1);
+        let one_hot = encoding == Encoding::OneHot;
+        let digit = one_hot.then_some(values);
+        let cursor = one_hot.then_some(n);
+        let mut widths = vec![digit; n];
+        widths.extend([cursor; 2]);
+        widths.extend(vec![digit; n]);
+        Some(InputLayout::packed(self.state_len(), &widths))
     }
 
     fn achieved_goals(&self, states: &[u8], out: &mut [u8]) {
