@@ -1,6 +1,6 @@
 """The JAX population learner's own contract (kernels/igoal_kernels/population.py). Its
 equality with igoal's faer learner is held on the Rust side
-(src/algo/population/learner.rs: one_population_update_is_each_members_faer_update)."""
+(src/algo/population/tests.rs: one_population_update_is_each_members_faer_update)."""
 
 import numpy as np
 import pytest

@@ -6,6 +6,9 @@
 //!   call (or K steps in one compiled `lax.scan`, [`JaxPopulation::update_many`]), greedy
 //!   acting for all members in one call, hard and Polyak targets; tested equal to the faer
 //!   learner's update to 1e-5.
+//! - [`StagedBatches`] (`staged.rs`): the batches of one call, member-major, as compact
+//!   rows the device encodes by the codec's [`InputLayout`](crate::env::InputLayout) (or
+//!   encoded rows for a codec without one).
 //! - [`drive_population`] (`driver.rs`): the [`Trainer`](super::Trainer)s of the members
 //!   stepped in lockstep (host work on the rayon pool) through the trainer's phases,
 //!   their greedy actions and gradient steps through the population, with the evaluations, checkpoints, stop
