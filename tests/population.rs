@@ -147,11 +147,14 @@ fn what_the_population_does_not_support_is_a_named_error() {
     );
     let mut igoal = quick(Learner::Jax, 800);
     igoal.env = "digitflip:4,2".parse().unwrap();
-    igoal.env_options.adversary = Adversary::Igoal(IgoalMode::Latest);
+    igoal.env_options.adversary = Adversary::Igoal(IgoalMode::Control);
     refused(
         &igoal,
-        &["learner", "IGOAL", "igoal:latest", "learner = \"faer\""],
+        &["learner", "IGOAL", "igoal:control", "learner = \"faer\""],
     );
+    // Self-play's other modes train on the population.
+    igoal.env_options.adversary = Adversary::Igoal(IgoalMode::Latest);
+    igoal.validate().unwrap();
     // The faer learner takes both.
     eher.learner = Learner::Faer;
     eher.validate().unwrap();
@@ -247,14 +250,59 @@ fn train_cli(dir: &Path) -> Command {
 /// have a checkpoint at 400 env steps) and resumed writes the files of one never stopped.
 #[test]
 fn a_killed_population_run_resumes_to_the_same_bytes() {
-    let reference = case("reference");
+    killed_and_resumed("plain", CONFIG, &[]);
+}
+
+/// IGOAL's self-play (`latest`, HER under it) on the population: the snapshots are taken
+/// at the env steps the faer learner takes them, and a run killed in a checkpoint write
+/// (snapshots in it) resumes to the bytes of one never stopped.
+#[test]
+fn igoal_self_play_trains_on_the_population_and_resumes() {
+    let mut config = quick(Learner::Jax, 1600);
+    config.seeds = 2;
+    config.env = "digitflip:4,2".parse().unwrap();
+    config.algo = Algo::Her;
+    config.igoal.interval = 400;
+    config.env_options.adversary = Adversary::Igoal(IgoalMode::Latest);
+    let jax = train(&config);
+    config.learner = Learner::Faer;
+    let faer = train(&config);
+    assert!(jax.errors.iter().all(Option::is_none), "{:?}", jax.errors);
+    let steps = |summary: &run::RunSummary| -> Vec<Vec<u64>> {
+        let runs = summary.runs.iter();
+        runs.map(|run| run.snapshots.iter().map(|taken| taken.step).collect())
+            .collect()
+    };
+    assert_eq!(steps(&jax), steps(&faer));
+    assert_eq!(steps(&jax)[0].len(), 4, "{:?}", steps(&jax));
+    // Each snapshot is the network of its step: the first two differ (it trained between).
+    let first = &jax.runs[0].snapshots;
+    assert!(first[0].network.parameters() != first[1].network.parameters());
+    let text = CONFIG.replace("algo = \"her\"", "algo = \"igoal\"")
+        + "\n[igoal]\nmode = \"latest\"\ninterval = 400\nbase = \"her\"\n";
+    killed_and_resumed(
+        "igoal",
+        &text,
+        &[
+            "snapshots/seed-1/step-400.safetensors",
+            "snapshots/seed-1/step-1200.safetensors",
+        ],
+    );
+}
+
+/// Trains `config` through the CLI, then again killed inside its third checkpoint write
+/// and resumed, and compares the two run folders' files (the common ones and `extra`).
+fn killed_and_resumed(name: &str, config: &str, extra: &[&str]) {
+    let reference = case(&format!("{name}-reference"));
+    std::fs::write(reference.join("config.toml"), config).unwrap();
     let output = train_cli(&reference).output().unwrap();
     assert!(
         output.status.success(),
         "{}",
         String::from_utf8_lossy(&output.stderr)
     );
-    let dir = case("resumed");
+    let dir = case(&format!("{name}-resumed"));
+    std::fs::write(dir.join("config.toml"), config).unwrap();
     let output = train_cli(&dir)
         .env("IGOAL_TEST_ABORT_IN_CHECKPOINT", "3")
         .output()
@@ -280,7 +328,10 @@ fn a_killed_population_run_resumes_to_the_same_bytes() {
         "training_td_error.csv",
         "snapshots/seed-0.safetensors",
         "snapshots/seed-1.safetensors",
-    ] {
+    ]
+    .iter()
+    .chain(extra)
+    {
         let read = |dir: &Path| std::fs::read(dir.join("run").join(file)).unwrap();
         assert!(
             read(&reference) == read(&dir),

@@ -60,13 +60,158 @@ impl SelfPlay {
 /// factory (control mode needs a second batch of training envs); steps, evaluations and
 /// [`into_run`](Self::into_run) are the reported agent's.
 pub struct IgoalTrainer<B: BatchEnv> {
-    config: SelfPlay,
     agent: Trainer<B>,
     /// Control mode's agent A, whose snapshots both agents face.
     control: Option<Trainer<B>>,
+    snapshots: Snapshots,
+}
+
+/// The snapshots of one IGOAL agent's self-play: those taken, when the next is due, and
+/// the pool its (and in `control` mode B's) training adversaries act from. Shared by
+/// [`IgoalTrainer`] and the JAX population's members (`algo::population`), which bring the
+/// agent's network back from the device before a snapshot is due.
+pub struct Snapshots {
+    config: SelfPlay,
     pool: PolicyPool,
-    snapshots: Vec<TakenSnapshot>,
-    next_snapshot: u64,
+    taken: Vec<TakenSnapshot>,
+    next: u64,
+}
+
+impl Snapshots {
+    /// No snapshot yet; the first is due at `config.interval` env steps.
+    pub fn new(config: SelfPlay) -> Result<Self> {
+        config.validate()?;
+        Ok(Snapshots {
+            next: config.interval,
+            config,
+            pool: PolicyPool::default(),
+            taken: Vec::new(),
+        })
+    }
+
+    /// `env`, its adversary acting from the pool as the mode says (`seed` keys its draws).
+    pub fn install<B: BatchEnv>(&self, mut env: B, seed: u64) -> Result<B> {
+        let draw = match self.config.mode {
+            IgoalMode::Pool => Draw::PerEpisode,
+            IgoalMode::Latest | IgoalMode::Control => Draw::Latest,
+        };
+        let num_actions = env.spec().num_actions;
+        env.set_adversary_policy(Box::new(PoolAdversary::<B::Element>::new(
+            self.pool.clone(),
+            draw,
+            seed,
+            num_actions,
+        )))?;
+        Ok(env)
+    }
+
+    /// Whether a snapshot is due after a lockstep step that reached `env_steps`.
+    pub fn due(&self, env_steps: u64) -> bool {
+        env_steps >= self.next
+    }
+
+    /// Freezes `source`'s online network into the pool if a snapshot is due at its env
+    /// steps, and moves the next one past them by whole intervals.
+    pub fn take_if_due<B: BatchEnv>(&mut self, source: &Trainer<B>) {
+        let step = source.env_steps();
+        if !self.due(step) {
+            return;
+        }
+        let policy = FrozenPolicy::freeze(
+            &source.agent().online,
+            source.config().dqn.encoding,
+            format!("step {step}"),
+        );
+        self.taken.push(TakenSnapshot {
+            step,
+            network: Arc::clone(policy.network()),
+        });
+        self.pool.push(policy);
+        while self.next <= step {
+            self.next += self.config.interval;
+        }
+    }
+
+    /// The snapshots taken so far, oldest first.
+    pub fn taken(&self) -> &[TakenSnapshot] {
+        &self.taken
+    }
+
+    pub fn pool(&self) -> &PolicyPool {
+        &self.pool
+    }
+
+    pub fn into_taken(self) -> Vec<TakenSnapshot> {
+        self.taken
+    }
+
+    /// Writes when the next snapshot is due and every snapshot taken.
+    pub fn save_state(&self, out: &mut Encoder) {
+        out.section("igoal");
+        out.u64(self.next);
+        out.u64(self.taken.len() as u64);
+        for taken in &self.taken {
+            out.u64(taken.step);
+            out.slice(taken.network.parameters());
+        }
+    }
+
+    /// Reads what [`save_state`](Self::save_state) wrote into snapshots of `source`'s
+    /// network shape and encoding, and rebuilds the pool from them.
+    pub fn restore_state<B: BatchEnv>(
+        &mut self,
+        input: &mut Decoder,
+        source: &Trainer<B>,
+    ) -> Result<()> {
+        input.section("igoal")?;
+        self.next = input.u64("next snapshot")?;
+        let count = input.u64("snapshots")?;
+        let encoding = source.config().dqn.encoding;
+        let mut network = source.agent().online.clone();
+        self.taken.clear();
+        for _ in 0..count {
+            let step = input.u64("snapshot step")?;
+            input.fill("snapshot network", network.parameters_mut())?;
+            let policy = FrozenPolicy::freeze(&network, encoding, format!("step {step}"));
+            self.taken.push(TakenSnapshot {
+                step,
+                network: Arc::clone(policy.network()),
+            });
+            self.pool.push(policy);
+        }
+        Ok(())
+    }
+
+    /// Checks the restored snapshots against the `source` env steps their agent has
+    /// trained (restored after them): [`take_if_due`](Self::take_if_due) snapshots the
+    /// source whenever its env steps reach the next snapshot, then moves that past them by
+    /// whole intervals.
+    pub fn check_restored(&self, source: u64) -> Result<()> {
+        let interval = self.config.interval;
+        let mut previous = 0;
+        for (index, taken) in self.taken.iter().enumerate() {
+            if taken.step < previous.max(interval) || taken.step > source {
+                return Err(Error::Message(format!(
+                    "IGOAL snapshot {index} is of env step {}, not after the snapshot at \
+                     {previous} and within the {source} env steps trained",
+                    taken.step
+                )));
+            }
+            previous = taken.step.saturating_add(1);
+        }
+        let next = self.next;
+        if interval > 0
+            && (!next.is_multiple_of(interval)
+                || next <= source
+                || next > source.saturating_add(interval))
+        {
+            return Err(Error::Message(format!(
+                "the next IGOAL snapshot is due at env step {next}, not the first multiple of \
+                 the interval {interval} after the {source} env steps trained"
+            )));
+        }
+        Ok(())
+    }
 }
 
 impl<B: BatchEnv> IgoalTrainer<B> {
@@ -79,23 +224,8 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         make_env: &dyn Fn() -> Result<B>,
         eval_env: B,
     ) -> Result<Self> {
-        igoal.validate()?;
-        let pool = PolicyPool::default();
-        let draw = match igoal.mode {
-            IgoalMode::Pool => Draw::PerEpisode,
-            IgoalMode::Latest | IgoalMode::Control => Draw::Latest,
-        };
-        let with_adversary = |seed: u64| -> Result<B> {
-            let mut env = make_env()?;
-            let num_actions = env.spec().num_actions;
-            env.set_adversary_policy(Box::new(PoolAdversary::<B::Element>::new(
-                pool.clone(),
-                draw,
-                seed,
-                num_actions,
-            )))?;
-            Ok(env)
-        };
+        let snapshots = Snapshots::new(igoal)?;
+        let with_adversary = |seed: u64| -> Result<B> { snapshots.install(make_env()?, seed) };
         let control = match igoal.mode {
             IgoalMode::Control => {
                 let seed = StreamKey::new(&[config.seed, CONTROL_TAG]).0;
@@ -114,12 +244,9 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         };
         let agent = Trainer::new(config.clone(), with_adversary(config.seed)?, eval_env)?;
         Ok(IgoalTrainer {
-            next_snapshot: igoal.interval,
-            config: igoal,
             agent,
             control,
-            pool,
-            snapshots: Vec::new(),
+            snapshots,
         })
     }
 
@@ -131,36 +258,14 @@ impl<B: BatchEnv> IgoalTrainer<B> {
         }
         let steps = self.agent.step()?;
         let source = self.control.as_ref().unwrap_or(&self.agent);
-        if source.env_steps() >= self.next_snapshot {
-            let step = source.env_steps();
-            let network = &source.agent().online;
-            let policy = FrozenPolicy::freeze(
-                network,
-                source.config().dqn.encoding,
-                format!("step {step}"),
-            );
-            self.snapshots.push(TakenSnapshot {
-                step,
-                network: Arc::clone(policy.network()),
-            });
-            self.pool.push(policy);
-            while self.next_snapshot <= step {
-                self.next_snapshot += self.config.interval;
-            }
-        }
+        self.snapshots.take_if_due(source);
         Ok(steps)
     }
 
     /// Saves the reported agent's trainer (and control mode's A), the snapshots taken so
     /// far and when the next is due: the pool is rebuilt from the snapshots on restore.
     pub fn save_state(&self, out: &mut Encoder) -> Result<()> {
-        out.section("igoal");
-        out.u64(self.next_snapshot);
-        out.u64(self.snapshots.len() as u64);
-        for taken in &self.snapshots {
-            out.u64(taken.step);
-            out.slice(taken.network.parameters());
-        }
+        self.snapshots.save_state(out);
         self.agent.save_state(out)?;
         if let Some(control) = &self.control {
             control.save_state(out)?;
@@ -171,54 +276,14 @@ impl<B: BatchEnv> IgoalTrainer<B> {
     /// Restores what [`save_state`](Self::save_state) saved onto a driver built by
     /// [`new`](Self::new) from the same config.
     pub fn restore_state(&mut self, input: &mut Decoder) -> Result<()> {
-        input.section("igoal")?;
-        self.next_snapshot = input.u64("next snapshot")?;
-        let count = input.u64("snapshots")?;
         let source = self.control.as_ref().unwrap_or(&self.agent);
-        let encoding = source.config().dqn.encoding;
-        let mut network = source.agent().online.clone();
-        self.snapshots.clear();
-        for _ in 0..count {
-            let step = input.u64("snapshot step")?;
-            input.fill("snapshot network", network.parameters_mut())?;
-            let policy = FrozenPolicy::freeze(&network, encoding, format!("step {step}"));
-            self.snapshots.push(TakenSnapshot {
-                step,
-                network: Arc::clone(policy.network()),
-            });
-            self.pool.push(policy);
-        }
+        self.snapshots.restore_state(input, source)?;
         self.agent.restore_state(input)?;
         if let Some(control) = &mut self.control {
             control.restore_state(input)?;
         }
-        // [`step`](Self::step) snapshots the source whenever its env steps reach the next
-        // snapshot, then moves that past them by whole intervals.
-        let source = self.control.as_ref().unwrap_or(&self.agent).env_steps();
-        let interval = self.config.interval;
-        let mut previous = 0;
-        for (index, taken) in self.snapshots.iter().enumerate() {
-            if taken.step < previous.max(interval) || taken.step > source {
-                return Err(Error::Message(format!(
-                    "IGOAL snapshot {index} is of env step {}, not after the snapshot at \
-                     {previous} and within the {source} env steps trained",
-                    taken.step
-                )));
-            }
-            previous = taken.step.saturating_add(1);
-        }
-        let next = self.next_snapshot;
-        if interval > 0
-            && (!next.is_multiple_of(interval)
-                || next <= source
-                || next > source.saturating_add(interval))
-        {
-            return Err(Error::Message(format!(
-                "the next IGOAL snapshot is due at env step {next}, not the first multiple of \
-                 the interval {interval} after the {source} env steps trained"
-            )));
-        }
-        Ok(())
+        let source = self.control.as_ref().unwrap_or(&self.agent);
+        self.snapshots.check_restored(source.env_steps())
     }
 
     pub fn is_done(&self) -> bool {
@@ -240,12 +305,12 @@ impl<B: BatchEnv> IgoalTrainer<B> {
 
     /// The snapshots taken so far, oldest first.
     pub fn snapshots(&self) -> &[TakenSnapshot] {
-        &self.snapshots
+        self.snapshots.taken()
     }
 
     /// The pool the training adversaries draw from.
     pub fn pool(&self) -> &PolicyPool {
-        &self.pool
+        self.snapshots.pool()
     }
 
     /// The reported agent's trainer.
@@ -256,7 +321,7 @@ impl<B: BatchEnv> IgoalTrainer<B> {
     /// The reported agent's run, with every snapshot taken.
     pub fn into_run(self) -> SeedRun {
         let mut run = self.agent.into_run();
-        run.snapshots = self.snapshots;
+        run.snapshots = self.snapshots.into_taken();
         run
     }
 }

@@ -380,15 +380,17 @@ impl RunConfig {
 
     /// `learner = "jax"`'s scope: a build with the `python` feature, and no host code
     /// that reads the agent between two updates (EHER's TD-error ranking of candidate
-    /// goals, at sampling or at storage; IGOAL's self-play snapshots), which the population
-    /// trains on JAX's device.
+    /// goals, at sampling or at storage) or trains a second agent beside it (IGOAL's
+    /// control mode), which the population trains on JAX's device.
     fn check_learner(&self) -> Result<()> {
         if self.learner != Learner::Jax {
             return Ok(());
         }
         const SUPPORTED: &str = "learner = \"jax\" trains her and cher-rnd (relabelled at \
                                  sampling or at storage) against no, random, competent, \
-                                 snapshot or pool adversaries; use learner = \"faer\" for the rest";
+                                 snapshot or pool adversaries and in IGOAL's self-play \
+                                 (igoal:latest, igoal:pool); use learner = \"faer\" for \
+                                 the rest";
         if cfg!(not(feature = "python")) {
             return Err(Error::parameter(
                 "learner",
@@ -397,14 +399,15 @@ impl RunConfig {
                  this build has no Python, use learner = \"faer\"",
             ));
         }
-        if let Some(self_play) = self.self_play() {
+        if let Some(self_play) = self.self_play()
+            && self_play.mode == IgoalMode::Control
+        {
             return Err(Error::parameter(
                 "learner",
                 format!(
-                    "\"jax\" with IGOAL's self-play (igoal:{}): its snapshots read the agent \
-                     between updates, which the population does not bring back to the host yet; \
-                     {SUPPORTED}",
-                    self_play.mode
+                    "\"jax\" with IGOAL's control mode (igoal:control): its control agent A, \
+                     trained beside the reported agent and checkpointed with it, is not a \
+                     population member yet (igoal:latest and igoal:pool are); {SUPPORTED}"
                 ),
             ));
         }

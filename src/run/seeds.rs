@@ -507,6 +507,7 @@ fn train_population(
         where
             B::Element: numpy::Element,
         {
+            use crate::algo::igoal::Snapshots;
             use crate::algo::population::{Member, drive_population};
             let hash = config.hash();
             let paths: Vec<Option<PathBuf>> = seeds
@@ -528,7 +529,14 @@ fn train_population(
                 .collect();
             let mut members = Vec::with_capacity(seeds.len());
             for (index, &seed) in seeds.iter().enumerate() {
+                // IGOAL's self-play (`latest`, `pool`): the envs' adversary acts from the
+                // member's own snapshots, as `IgoalTrainer` builds them.
+                let self_play = config.self_play().map(Snapshots::new).transpose()?;
                 let env = train_env(make, config, adversaries, seed)?;
+                let env = match &self_play {
+                    Some(snapshots) => snapshots.install(env, seed)?,
+                    None => env,
+                };
                 let eval_env = eval_env(make, config, adversaries)?;
                 let resume = match &paths[index] {
                     Some(path) => resume_payload(config, path, &hash, seed)?,
@@ -543,6 +551,7 @@ fn train_population(
                         path: paths[index].as_deref(),
                         at_end: stage == Stage::Part,
                     },
+                    self_play,
                 });
             }
             drive_population(members, None, tick, &|index, point| {

@@ -26,15 +26,19 @@ use super::{JaxPopulation, StagedBatches};
 use crate::algo::dqn::{DqnConfig, QAgent};
 use crate::algo::driver::Checkpoints;
 use crate::algo::eval::EvalPoint;
+use crate::algo::igoal::Snapshots;
 use crate::algo::trainer::{SeedRun, Trainer};
 use crate::checkpoint::{Decoder, Encoder};
 use crate::env::{BatchEnv, RowCodec, RowElement};
 use crate::error::{Error, Result};
 
-/// One member of a population: its trainer and how it checkpoints.
+/// One member of a population: its trainer, how it checkpoints, and IGOAL's self-play
+/// snapshots of its network where its envs' adversary acts from them (`latest`, `pool`:
+/// the envs built with [`Snapshots::install`]).
 pub struct Member<'a, B: BatchEnv> {
     pub trainer: Trainer<B>,
     pub checkpoints: Checkpoints<'a>,
+    pub self_play: Option<Snapshots>,
 }
 
 /// Where a member stands in the loop.
@@ -69,9 +73,21 @@ where
     for member in &mut members {
         if let Some(payload) = &member.checkpoints.resume {
             let mut input = Decoder::new(payload);
-            member
-                .trainer
-                .restore_state(&mut input)
+            // A self-playing member's checkpoint is an `IgoalTrainer`'s of one agent.
+            let trainer = &mut member.trainer;
+            let self_play = &mut member.self_play;
+            self_play
+                .as_mut()
+                .map_or(Ok(()), |snapshots| {
+                    snapshots.restore_state(&mut input, trainer)
+                })
+                .and_then(|()| trainer.restore_state(&mut input))
+                .and_then(|()| {
+                    let steps = trainer.env_steps();
+                    self_play
+                        .as_ref()
+                        .map_or(Ok(()), |snapshots| snapshots.check_restored(steps))
+                })
                 .and_then(|()| input.finish())
                 .map_err(|error| Error::Checkpoint {
                     path: member.checkpoints.path.map(Into::into).unwrap_or_default(),
@@ -164,6 +180,25 @@ where
             &mut loop_state,
             progress,
         )?;
+        // IGOAL's snapshots due after this step, of networks brought up to date first.
+        let snapshot: Vec<bool> = members
+            .iter()
+            .zip(&states)
+            .zip(&step_now)
+            .map(|((member, state), &stepped)| {
+                let steps = member.trainer.env_steps();
+                let due = member.self_play.as_ref().is_some_and(|s| s.due(steps));
+                stepped && state.active && due
+            })
+            .collect();
+        if snapshot.contains(&true) {
+            sync(&population, &mut members, &mut states, &snapshot)?;
+            for (member, _) in members.iter_mut().zip(&snapshot).filter(|(_, due)| **due) {
+                if let Some(snapshots) = &mut member.self_play {
+                    snapshots.take_if_due(&member.trainer);
+                }
+            }
+        }
         // Evaluations and checkpoints due now, from agents brought up to date at once.
         let due: Vec<(bool, bool)> = members
             .iter()
@@ -219,6 +254,9 @@ where
         }
         let mut run = member.trainer.into_run();
         run.error = state.failed;
+        if let Some(snapshots) = member.self_play {
+            run.snapshots = snapshots.into_taken();
+        }
         runs.push(run);
     }
     Ok(runs)
@@ -460,6 +498,9 @@ fn save<B: BatchEnv>(member: &Member<'_, B>) -> Result<()> {
         return Ok(());
     };
     let mut out = Encoder::new();
+    if let Some(snapshots) = &member.self_play {
+        snapshots.save_state(&mut out);
+    }
     member.trainer.save_state(&mut out)?;
     save(member.trainer.env_steps(), &out.into_bytes())
 }
