@@ -30,6 +30,7 @@ use std::time::Instant;
 
 use rayon::prelude::*;
 
+use crate::algo::Learner;
 use crate::env::registry::EnvKind;
 use crate::error::{Error, Result};
 use crate::figures::{Figure as _, Heatmap, digitflip_log10_state_space};
@@ -175,6 +176,60 @@ pub struct SetSummary {
     pub presets: Vec<(String, Vec<(String, f64)>)>,
 }
 
+/// How a reproduction trains: on the paper's budget or the smoke one, and with which
+/// learner.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Options {
+    /// The smoke budget ([`smoke`]).
+    pub smoke: bool,
+    /// `jax`: every run the population trains ([`RunConfig::learner_refusal`] says which) on
+    /// it; the others, named on stderr, on faer.
+    pub learner: Learner,
+}
+
+impl Options {
+    /// Applies the options to every stage of `experiment` (`name` names it in notices).
+    pub fn apply(&self, name: &str, experiment: &mut Experiment) {
+        if self.smoke {
+            smoke(experiment);
+        }
+        if self.learner == Learner::Faer {
+            return;
+        }
+        // The base is the variants' template and trains nothing of its own: no notice.
+        set_learner(&mut experiment.base, self.learner, None);
+        if let Some(held_out) = &mut experiment.held_out {
+            set_learner(
+                held_out,
+                self.learner,
+                Some(&format!("{name}'s held-out agents")),
+            );
+        }
+        for variant in &mut experiment.variants {
+            let what = format!("{name}: {}", variant.name);
+            set_learner(&mut variant.config, self.learner, Some(&what));
+        }
+    }
+
+    /// The options' learner on `config` (`name` in the notice), where it trains it.
+    fn apply_config(&self, config: &mut RunConfig, name: &str) {
+        set_learner(config, self.learner, Some(name));
+    }
+}
+
+/// `config.learner = learner` where `learner` trains it; otherwise it keeps its learner,
+/// which stderr says with the reason when the run is `named`.
+fn set_learner(config: &mut RunConfig, learner: Learner, named: Option<&str>) {
+    let before = config.learner;
+    config.learner = learner;
+    if let Some(refusal) = config.learner_refusal() {
+        config.learner = before;
+        if let Some(name) = named {
+            eprintln!("igoal: reproduce: {name} trains on {before}: {refusal}");
+        }
+    }
+}
+
 /// Shrinks every stage of an experiment to the smoke budget: 1 seed, 64 env steps, one
 /// evaluation of 8 episodes, learning from step 32, IGOAL snapshots every 32 steps.
 pub fn smoke(experiment: &mut Experiment) {
@@ -229,10 +284,10 @@ pub fn preflight(parts: &[Part]) -> Result<()> {
 pub fn reproduce(
     part: &Part,
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     progress: &(dyn Fn(&str, u64, u64) + Sync),
 ) -> Result<SetSummary> {
-    reproduce_trained(part, out, smoke_budget, &Trained::default(), progress)
+    reproduce_trained(part, out, options, &Trained::default(), progress)
 }
 
 /// What was trained elsewhere (on Ray, by [`run_task`]) for [`reproduce_trained`] to finish.
@@ -254,7 +309,7 @@ pub struct Trained {
 pub fn reproduce_trained(
     part: &Part,
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     trained: &Trained,
     progress: &(dyn Fn(&str, u64, u64) + Sync),
 ) -> Result<SetSummary> {
@@ -275,7 +330,7 @@ pub fn reproduce_trained(
             .collect();
         presets.push(("difficulty-map".to_string(), finals));
     } else if part.map {
-        let cells = difficulty_map_with(&folder, smoke_budget, &trained.cells, &|done, total| {
+        let cells = difficulty_map_with(&folder, options, &trained.cells, &|done, total| {
             progress(set.name, done, total)
         })?;
         let finals = cells
@@ -291,9 +346,7 @@ pub fn reproduce_trained(
     }
     for &name in &part.presets {
         let mut experiment = Experiment::preset(name)?;
-        if smoke_budget {
-            smoke(&mut experiment);
-        }
+        options.apply(name, &mut experiment);
         let preset_folder = folder.join(name);
         if trained.skip_complete && is_complete(&experiment, &preset_folder)? {
             let json = read_summary(&preset_folder)?;
@@ -389,7 +442,7 @@ pub struct RayTask {
 pub fn ray_tasks(
     parts: &[Part],
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     threads: usize,
 ) -> Result<(Vec<RayTask>, Vec<TrainLock>)> {
     let Some(out_text) = out.to_str() else {
@@ -410,8 +463,11 @@ pub fn ray_tasks(
             let mut args: Vec<String> = ["reproduce", set.name, "--out", out_text]
                 .map(String::from)
                 .into();
-            if smoke_budget {
+            if options.smoke {
                 args.push("--smoke".into());
+            }
+            if options.learner != Learner::Faer {
+                args.extend(["--learner".into(), options.learner.to_string()]);
             }
             args.extend([
                 "--threads".into(),
@@ -434,9 +490,7 @@ pub fn ray_tasks(
         }
         for &name in &part.presets {
             let mut experiment = Experiment::preset(name)?;
-            if smoke_budget {
-                smoke(&mut experiment);
-            }
+            options.apply(name, &mut experiment);
             let run_folder = folder.join(name);
             experiment.validate()?;
             if is_complete(&experiment, &run_folder)? {
@@ -477,7 +531,7 @@ pub fn ray_tasks(
 pub fn run_task(
     set: &'static Set,
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     id: &str,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<Option<String>> {
@@ -493,7 +547,7 @@ pub fn run_task(
                 ),
             ));
         };
-        let base = map_config(smoke_budget)?;
+        let base = map_config(options)?;
         return Ok(Some(map_cell(&base, n, r, progress)?.to_line()));
     }
     let (name, stage) = match id.split_once('/') {
@@ -511,9 +565,7 @@ pub fn run_task(
         ));
     }
     let mut experiment = Experiment::preset(name)?;
-    if smoke_budget {
-        smoke(&mut experiment);
-    }
+    options.apply(name, &mut experiment);
     let folder = out.join(set.name).join(name);
     let failed = |error: Error| Error::Message(format!("reproduce {}: {id}: {error}", set.name));
     match stage {
@@ -597,14 +649,15 @@ fn refuse_map(out: &Path) -> Result<()> {
 }
 
 /// The map's run config, every cell's but for its env.
-fn map_config(smoke_budget: bool) -> Result<RunConfig> {
+fn map_config(options: Options) -> Result<RunConfig> {
     let mut base: RunConfig = run::preset("her-easy")?;
     base.algo = crate::algo::Algo::Her;
-    (base.seeds, base.steps, base.eval.episodes) = match smoke_budget {
+    (base.seeds, base.steps, base.eval.episodes) = match options.smoke {
         false => (5, 30_000, 1000),
         true => (2, 64, 8),
     };
-    if smoke_budget {
+    options.apply_config(&mut base, "difficulty-map");
+    if options.smoke {
         base.dqn.learning_starts = 32;
         base.dqn.buffer_size = 10_000;
     }
@@ -644,23 +697,23 @@ fn map_cell(
 /// The difficulty map (see the module docs) into `out`; returns the cells.
 pub fn difficulty_map(
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<Vec<Cell>> {
-    difficulty_map_with(out, smoke_budget, &[], progress)
+    difficulty_map_with(out, options, &[], progress)
 }
 
 /// [`difficulty_map`], with the cells in `trained` taken as trained (on Ray): only the
 /// others train here.
 pub fn difficulty_map_with(
     out: &Path,
-    smoke_budget: bool,
+    options: Options,
     trained: &[Cell],
     progress: &(dyn Fn(u64, u64) + Sync),
 ) -> Result<Vec<Cell>> {
     refuse_map(out)?;
     std::fs::create_dir_all(out).map_err(|error| Error::io(out, error))?;
-    let base = map_config(smoke_budget)?;
+    let base = map_config(options)?;
     let grid: Vec<(usize, usize)> = map_grid().collect();
     let per_cell = base.steps * base.seeds as u64;
     let total = per_cell * grid.len() as u64;

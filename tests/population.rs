@@ -385,3 +385,37 @@ fn compact_rows_train_the_bits_of_encoded_rows() {
         let _ = std::fs::remove_dir_all(dir);
     }
 }
+
+/// `igoal reproduce SET --learner jax`: HER's runs train on the population (their run
+/// folders' configs say so); IGOAL's control mode, which it does not train, stays on faer
+/// and is named on stderr with the reason.
+#[test]
+fn reproduce_with_the_jax_learner_trains_what_the_population_can() {
+    let dir = case("reproduce");
+    let reproduce = |set: &str| {
+        let output = cli(&dir)
+            .args([
+                "reproduce",
+                set,
+                "--smoke",
+                "--learner",
+                "jax",
+                "--out",
+                "out",
+            ])
+            .output()
+            .unwrap();
+        let said = String::from_utf8_lossy(&output.stderr).into_owned();
+        assert!(output.status.success(), "{set}: {said}");
+        said
+    };
+    reproduce("her-hard");
+    let config = std::fs::read_to_string(dir.join("out/her-hard/her-hard/config.toml")).unwrap();
+    assert!(config.contains("learner = \"jax\""), "{config}");
+    let said = reproduce("control");
+    assert!(
+        said.contains("IGOAL using control agent trains on faer") && said.contains("igoal:control"),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -16,6 +16,11 @@ pub(crate) struct ReproduceArgs {
     /// Every set on a tiny budget (1 seed, 64 env steps): checks the whole path quickly.
     #[arg(long)]
     smoke: bool,
+    /// The learner: `faer` (the default) or `jax`, the seeds of each run as one population
+    /// on JAX's device (the GPU where there is one); runs the population does not train
+    /// yet (IGOAL's control mode) stay on faer, each named on stderr with the reason.
+    #[arg(long, default_value = "faer")]
+    learner: igoal::algo::Learner,
     /// Rayon threads (seeds run in parallel); default: all cores. With --ray: each Ray
     /// task's threads and Ray CPUs, default 1.
     #[arg(long)]
@@ -37,13 +42,22 @@ pub(crate) struct ReproduceArgs {
     task: Option<String>,
 }
 
+impl ReproduceArgs {
+    fn options(&self) -> igoal::reproduce::Options {
+        igoal::reproduce::Options {
+            smoke: self.smoke,
+            learner: self.learner,
+        }
+    }
+}
+
 pub(crate) fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
     use igoal::reproduce;
+    let options = args.options();
     if let Some(id) = &args.task {
         let set = reproduce::set(&args.name)?;
         let pool = rayon_pool(args.threads.unwrap_or_else(available_threads))?;
-        let line =
-            pool.install(|| reproduce::run_task(set, &args.out, args.smoke, id, &|_, _| {}))?;
+        let line = pool.install(|| reproduce::run_task(set, &args.out, options, id, &|_, _| {}))?;
         if let Some(line) = line {
             println!("{}{line}", reproduce::CELL_PREFIX);
         }
@@ -77,7 +91,7 @@ pub(crate) fn reproduce(args: &ReproduceArgs) -> igoal::Result<()> {
             reproduce::reproduce_trained(
                 part,
                 &args.out,
-                args.smoke,
+                options,
                 &trained,
                 &|preset, done, total| {
                     bar.set_length(total);
@@ -153,7 +167,7 @@ fn reproduce_on_ray(
         });
     }
     let threads = args.threads.unwrap_or(1);
-    let (tasks, locks) = reproduce::ray_tasks(sets, &args.out, args.smoke, threads)?;
+    let (tasks, locks) = reproduce::ray_tasks(sets, &args.out, args.options(), threads)?;
     let mut trained = reproduce::Trained {
         cells: Vec::new(),
         skip_complete: true,

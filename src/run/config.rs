@@ -378,6 +378,12 @@ impl RunConfig {
         .validate()
     }
 
+    /// Why the config's learner cannot train it (`None` where it can): the named error
+    /// [`validate`](Self::validate) gives for it.
+    pub fn learner_refusal(&self) -> Option<Error> {
+        self.check_learner().err()
+    }
+
     /// `learner = "jax"`'s scope: a build with the `python` feature, and no host code
     /// that reads the agent between two updates (EHER's TD-error ranking of candidate
     /// goals, at sampling or at storage) or trains a second agent beside it (IGOAL's

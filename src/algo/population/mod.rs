@@ -14,9 +14,11 @@
 //!   their greedy actions and gradient steps through the population, with the evaluations, checkpoints, stop
 //!   requests and `on_eval` callbacks of [`super::driver::drive`] per member.
 //!
-//! Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`): EHER's
-//! TD-error ranking of candidate goals and IGOAL's self-play snapshots, host code that
-//! reads the agent between updates.
+//! IGOAL's self-play (`latest`, `pool`) runs here too: a member carries its
+//! [`Snapshots`](crate::algo::igoal::Snapshots), taken from its network brought back from
+//! the device. Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`):
+//! EHER's TD-error ranking of candidate goals (host code that reads the agent between
+//! updates) and IGOAL's control mode (a second agent per seed).
 
 pub mod driver;
 mod learner;
