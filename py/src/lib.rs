@@ -38,6 +38,7 @@ mod ceiling;
 mod error;
 mod language;
 mod policy;
+mod reproduce;
 mod sweep;
 mod train;
 mod vector;
@@ -60,6 +61,9 @@ mod _native {
 
     #[pymodule_export]
     use crate::train::{config_json, config_toml, presets, train};
+
+    #[pymodule_export]
+    use crate::reproduce::reproduce;
 
     #[pymodule_export]
     use crate::sweep::sweep_plan;

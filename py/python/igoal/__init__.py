@@ -9,6 +9,8 @@
   interpreter (CLEVR-Play's kernels from its ``sys.path``).
 - ``ceiling``: DigitFlip's exact success ceilings (the best success rate of any policy, and
   the greedy solver's), as ``igoal ceiling --json`` reports them.
+- ``reproduce``: the paper's experiment sets, as ``igoal reproduce --json`` runs and
+  reports them (``learner="jax"``: each run's seeds as one population on the GPU).
 - ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store; ``load_run``: a
   run or experiment folder (config, status, summary, ``seeds.csv``, variants). DataFrames
   with pandas (``pip install igoal[pandas]``), else lists of dicts with a warning.
@@ -32,6 +34,7 @@ from igoal._native import Policy, __version__
 from igoal.bench import bench_env, bench_physics
 from igoal.ceilings import ceiling
 from igoal.registration import register_envs
+from igoal.reproduction import reproduce
 from igoal.runs import Run, load_run
 from igoal.sweep import SweepData, load_sweep
 from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
@@ -60,6 +63,7 @@ __all__ = [
     "preset",
     "presets",
     "register_envs",
+    "reproduce",
     "resolve_config",
     "train",
 ]
