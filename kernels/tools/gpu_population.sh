@@ -4,7 +4,7 @@
 # preinstalled there). Needs `.whl/gpu-py/` (built here by kernels/tools/build_gpu_py.sh,
 # git-ignored, carried by `run`).
 #
-#   bash kernels/tools/gpu_population.sh [CASE ...]     # CASE: PRESET:LEARNER:SEEDS, default below
+#   bash kernels/tools/gpu_population.sh [CASE ...]     # CASE: PRESET:LEARNER:SEEDS[:KEY=VALUE,...], default below
 #
 # Prints the card, JAX and the commit, then one RESULT line per case (wall time, median final
 # success, medians and IQRs at every evaluation). Results: benches/runs/*-population-*.txt.

@@ -2,7 +2,9 @@
 
 usage: python kernels/tools/gpu_population_case.py PRESET LEARNER SEEDS [KEY=VALUE ...]
   LEARNER: faer (seeds in parallel on the host's cores) | jax (the seeds as one population
-  on JAX's default device). KEY=VALUE sets a top-level config key (ints parsed).
+  on JAX's default device). KEY=VALUE sets a config key, dotted for a table's
+  (`eval.adversary=random`; ints parsed); several in one argument are comma-separated
+  (`algo=eher,dqn.relabel.mu=0.5`), as kernels/tools/gpu_population.sh passes a case's.
 Prints one line starting with RESULT: the wall time, the median final success and the
 median success at every evaluation.
 """
@@ -21,9 +23,13 @@ def main():
     config["seeds"] = int(seeds)
     if learner != "faer":  # the default, and a build before `learner` existed has no key
         config["learner"] = learner
-    for item in sets:
+    for item in (part for group in sets for part in group.split(",")):
         key, value = item.split("=", 1)
-        config[key] = int(value) if value.lstrip("-").isdigit() else value
+        *tables, leaf = key.split(".")
+        table = config
+        for name in tables:
+            table = table.setdefault(name, {})
+        table[leaf] = int(value) if value.lstrip("-").isdigit() else (float(value) if value.replace('.', '', 1).isdigit() else value)
     started = time.perf_counter()
     result = igoal.train(config)
     wall = time.perf_counter() - started
