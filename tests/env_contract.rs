@@ -1,7 +1,10 @@
 //! The contract every registered env keeps, checked over `common::contract_cases()`.
 
 use igoal::env::registry::EnvOptions;
-use igoal::env::{BatchEnv, RowCodec};
+use igoal::env::{
+    BatchEnv, BitFlip, BitFlipConfig, DigitFlip, DigitFlipConfig, Encoding, RowCodec, RowElement,
+};
+use igoal::rng::{Stream, StreamKey};
 use igoal::with_discrete_env;
 
 use crate::common::{Threads, contract_cases, make, random_actions, record_id};
@@ -202,4 +205,85 @@ fn encoders_write_whole_rows() {
             }
         }, _ => crate::common::not_discrete(id));
     });
+}
+
+/// The codec's own encoding of `states` and `goals` against its layout's.
+fn assert_layout_encodes<E: RowElement, C: RowCodec<E>>(
+    codec: &C,
+    encoding: Encoding,
+    states: &[E],
+    goals: &[E],
+    what: &str,
+) {
+    let layout = codec
+        .input_layout(encoding)
+        .unwrap_or_else(|| panic!("{what}: a layout"));
+    let width = codec.encoded_len(encoding).input();
+    assert_eq!(layout.width, width, "{what}: width");
+    assert_eq!(layout.state_len, codec.state_len(), "{what}: state length");
+    let rows = goals.len() / codec.goal_len();
+    let (mut by_codec, mut by_layout) = (vec![7.0; rows * width], vec![7.0; rows * width]);
+    codec.encode(states, goals, encoding, &mut by_codec);
+    layout.encode(states, goals, &mut by_layout);
+    assert!(
+        by_codec == by_layout,
+        "{what}: the layout encodes otherwise"
+    );
+}
+
+/// Envs' states after resets and random steps, against their goals and against goals
+/// of other envs, under every encoding: the layout is the codec's encoding exactly.
+#[test]
+fn input_layouts_encode_as_their_codecs() {
+    fn check<B: BatchEnv>(mut env: B, what: &str) {
+        let mut stream = Stream::new(StreamKey::new(&[3, 1]));
+        let (envs, spec) = (env.num_envs(), env.spec().clone());
+        env.reset(5);
+        for step in 0..6 {
+            let actions: Vec<u32> = (0..envs)
+                .map(|_| stream.below(spec.num_actions as u64) as u32)
+                .collect();
+            env.step(&actions).unwrap();
+            let mut states = vec![B::Element::default(); envs * spec.state_len];
+            let mut goals = vec![B::Element::default(); envs * spec.goal_len];
+            env.write_states(&mut states);
+            env.write_goals(&mut goals);
+            goals.rotate_left(spec.goal_len * (step % envs));
+            for encoding in [Encoding::OneHot, Encoding::Raw] {
+                let case = format!("{what}, {encoding}, step {step}");
+                assert_layout_encodes(env.codec(), encoding, &states, &goals, &case);
+            }
+        }
+    }
+    check(
+        DigitFlip::new(DigitFlipConfig::new(5, 3), 16).unwrap(),
+        "(5,3)",
+    );
+    check(
+        DigitFlip::new(DigitFlipConfig::new(9, 4), 16).unwrap(),
+        "(9,4)",
+    );
+    check(
+        DigitFlip::new(DigitFlipConfig::new(1, 1), 4).unwrap(),
+        "(1,1)",
+    );
+    let bits = BitFlipConfig {
+        n: 7,
+        max_steps: None,
+    };
+    check(BitFlip::new(bits, 16).unwrap(), "BitFlip(7)");
+    #[cfg(feature = "python")]
+    clevr_play_rows();
+}
+
+#[cfg(feature = "python")]
+fn clevr_play_rows() {
+    let codec = igoal::env::clevr_play::ClevrPlayCodec::new(0.1);
+    let mut stream = Stream::new(StreamKey::new(&[4, 1]));
+    let mut draw =
+        |len: usize| -> Vec<f32> { (0..len).map(|_| 4.0 * stream.next_f32() - 2.0).collect() };
+    let (states, goals) = (draw(8 * codec.state_len()), draw(8 * codec.goal_len()));
+    for encoding in [Encoding::OneHot, Encoding::Raw] {
+        assert_layout_encodes(&codec, encoding, &states, &goals, "CLEVR-Play");
+    }
 }

@@ -286,11 +286,13 @@ const ALGO: &[(&str, &[&str])] = &[
     // The loop over a trainer or a driver around trainers, checkpoints and stop requests.
     ("driver.rs", &["eval", "trainer"]),
     ("igoal.rs", &["driver", "eval", "policy", "trainer"]),
-    // `learner = "jax"`: the JAX learner, and the lockstep loop over trainers through it.
+    // `learner = "jax"`: the JAX learner, its staged batches, and the lockstep loop over
+    // trainers through it (IGOAL's snapshots carried by its members).
     ("population/learner.rs", &["dqn"]),
+    ("population/staged.rs", &[]),
     (
         "population/driver.rs",
-        &["driver", "dqn", "eval", "trainer"],
+        &["driver", "dqn", "eval", "igoal", "trainer"],
     ),
 ];
 
