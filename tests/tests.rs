@@ -29,6 +29,8 @@ mod overrides;
 mod parallel;
 #[cfg(feature = "python")]
 mod population;
+#[cfg(all(feature = "python", feature = "sweep"))]
+mod population_sweep;
 mod presets;
 mod relabel;
 mod report;

@@ -31,6 +31,17 @@ pub(crate) struct SweepArgs {
     /// Also train again the trials that failed.
     #[arg(long)]
     retry_failed: bool,
+    /// Train every trial with this learner, over the sweep file's `learner`: `faer`, or
+    /// `jax` (the pending trials that share a network shape, num_envs and dqn.batch_size
+    /// train as one JAX population, each into its own folder; trials of EHER or IGOAL's
+    /// self-play fail, named). The learner is part of each trial's config: resume the
+    /// sweep with the same flag.
+    #[arg(long, value_name = "faer|jax", value_parser = parse_learner, conflicts_with = "ray")]
+    learner: Option<igoal::algo::Learner>,
+    /// The most trials one JAX population trains at once (default: all the pending trials
+    /// of a network shape); results do not depend on it.
+    #[arg(long, value_name = "N", allow_negative_numbers = true, value_parser = super::whole::<usize>, conflicts_with = "ray")]
+    population_size: Option<usize>,
     /// Print the store's summary (counts by status, the best trials) and train nothing.
     #[arg(long)]
     status: bool,
@@ -46,6 +57,11 @@ pub(crate) struct SweepArgs {
     /// same store.
     #[arg(long, value_name = "ADDRESS", conflicts_with_all = ["jobs", "threads"])]
     ray: Option<String>,
+}
+
+fn parse_learner(text: &str) -> Result<igoal::algo::Learner, String> {
+    text.parse()
+        .map_err(|error: igoal::Error| error.to_string())
 }
 
 /// `igoal sweep FILE --ray ADDRESS`: `igoal.tune.sweep` in the venv's Python, then the
@@ -119,7 +135,10 @@ pub(crate) fn sweep(args: &SweepArgs) -> igoal::Result<()> {
             .file
             .as_ref()
             .expect("clap requires FILE without --status");
-        let plan = sweep::Sweep::load(file)?;
+        let mut plan = sweep::Sweep::load(file)?;
+        if let Some(learner) = args.learner {
+            plan.set_learner(learner);
+        }
         plan.validate()?;
         print_sweep_trials(&plan);
         return Ok(());
@@ -144,7 +163,10 @@ pub(crate) fn sweep(args: &SweepArgs) -> igoal::Result<()> {
     if let Some(address) = &args.ray {
         return sweep_on_ray(file, out, args, address);
     }
-    let plan = sweep::Sweep::load(file)?;
+    let mut plan = sweep::Sweep::load(file)?;
+    if let Some(learner) = args.learner {
+        plan.set_learner(learner);
+    }
     // Valid settings that would make trials useless, said once per distinct warning.
     let mut warnings: std::collections::BTreeMap<String, Vec<String>> = Default::default();
     for trial in &plan.trials {
@@ -167,6 +189,7 @@ pub(crate) fn sweep(args: &SweepArgs) -> igoal::Result<()> {
         jobs: args.jobs,
         threads: args.threads,
         retry_failed: args.retry_failed,
+        population_size: args.population_size,
         top: args.top,
     };
     let bar = env_steps_bar(0, args.json);

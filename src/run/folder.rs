@@ -111,7 +111,7 @@ pub fn config_file(out: &Path) -> PathBuf {
 }
 
 /// A panic's message, where it has one.
-fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
+pub(super) fn panic_message(panic: &(dyn std::any::Any + Send)) -> String {
     panic
         .downcast_ref::<&str>()
         .map(|text| text.to_string())

@@ -45,6 +45,8 @@
 //! - [`folder`]: the run folder's status, checkpoint and snapshot paths, resume checks and
 //!   the train lock.
 //! - [`seeds`]: the parallel seed runner ([`run`]) and the run folder's outputs.
+//! - [`group`]: runs of `learner = "jax"` that share a [`population_key`] trained as one
+//!   population ([`run_group`]; a `jax` run of its own is a group of one).
 //! - [`provenance`]: `provenance.json`, what started training into a folder.
 //! - [`metrics`]: the live `metrics.jsonl` and TensorBoard event files, and what of them a
 //!   resumed run keeps.
@@ -54,6 +56,7 @@ pub mod config;
 pub mod evaluate;
 pub mod experiment;
 pub mod folder;
+pub mod group;
 pub mod merge;
 pub mod metrics;
 pub mod presets;
@@ -73,6 +76,7 @@ pub use folder::{
     CHECKPOINT_DIR, RunFolder, STATUS_FILE, TRAIN_LOCK_FILE, TrainLock, checkpoint_file,
     describe_resume,
 };
+pub use group::{GroupRun, PopulationKey, population_key, run_group};
 pub use merge::merge_config;
 pub use metrics::{METRICS_FILE, MetricsLine, read_metrics};
 pub use presets::{PRESET_ABOUT, PRESET_HELP, PRESET_SHORT_HELP, PRESETS, preset};

@@ -109,7 +109,8 @@ pub fn run_observed(
 }
 
 /// [`run_observed`] with `out` treated as `stage` says: a run of its own, or a stage of an
-/// experiment (trained, or reloaded from its final checkpoints).
+/// experiment (trained, or reloaded from its final checkpoints). `learner = "jax"` trains
+/// the run as a population of one run ([`super::group`]).
 pub(super) fn run_in(
     config: &RunConfig,
     out: Option<&Path>,
@@ -117,6 +118,17 @@ pub(super) fn run_in(
     on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
     stage: Stage,
 ) -> Result<RunSummary> {
+    if config.learner == Learner::Jax {
+        let run = super::group::GroupRun {
+            config,
+            out,
+            progress,
+            on_eval,
+        };
+        let outcome = super::group::group_in(&[run], stage).pop();
+        let outcome = outcome.expect("a group answers for each of its runs");
+        return outcome.unwrap_or_else(|panic| std::panic::resume_unwind(panic));
+    }
     config.validate()?;
     // Snapshots and pools are read once here, and every seed's envs share their networks.
     let adversaries = RunAdversaries::load(config)?;
@@ -124,71 +136,142 @@ pub(super) fn run_in(
         folder::open(out, config, stage)?;
     }
     let result = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-        train_and_write(config, &adversaries, out, progress, on_eval, stage)
+        let prepared = Prepared::open(config, out, stage, progress, on_eval)?;
+        let runs = prepared
+            .seeds
+            .par_iter()
+            .map(|&seed| {
+                train_seed(
+                    config,
+                    &adversaries,
+                    seed,
+                    out,
+                    stage,
+                    &|steps| prepared.tick(steps),
+                    &|point| prepared.record(seed, point),
+                )
+            })
+            .collect();
+        prepared.finish(runs)
     }));
-    if let Some(out) = out.filter(|_| stage != Stage::Reload) {
-        folder::record_failure(out, &result);
-    }
+    record_failure(out, stage, &result);
     result.unwrap_or_else(|panic| std::panic::resume_unwind(panic))
 }
 
-/// [`run_in`]'s training and writing, once the folder is prepared.
-fn train_and_write(
-    config: &RunConfig,
-    adversaries: &RunAdversaries,
+/// Records a failed (or panicked) training in the run folder `out`, as `status`.
+pub(super) fn record_failure(
     out: Option<&Path>,
-    progress: &(dyn Fn(u64, u64) + Sync),
-    on_eval: &(dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
     stage: Stage,
-) -> Result<RunSummary> {
-    let started = Instant::now();
-    let total = config.steps * config.seeds as u64;
-    let done = AtomicU64::new(0);
-    let tick = |steps: u64| {
-        let now = done.fetch_add(steps, Ordering::Relaxed) + steps;
-        progress(now.min(total), total);
-    };
-    let seeds: Vec<u64> = (0..config.seeds as u64)
-        .map(|k| config.first_seed + k)
-        .collect();
-    // metrics.jsonl and the event files, from what the checkpoints cover on.
-    let log = match out.filter(|_| stage != Stage::Reload) {
-        Some(out) => {
-            let mut covered = Vec::with_capacity(seeds.len());
-            for &seed in &seeds {
-                covered.push((seed, checkpointed_steps(config, out, seed)?));
+    result: &std::thread::Result<Result<RunSummary>>,
+) {
+    if let Some(out) = out.filter(|_| stage != Stage::Reload) {
+        folder::record_failure(out, result);
+    }
+}
+
+/// A run whose folder is open, between training and writing: its seeds, its progress and
+/// evaluation callbacks and its `metrics.jsonl`.
+pub(super) struct Prepared<'a> {
+    config: &'a RunConfig,
+    out: Option<&'a Path>,
+    stage: Stage,
+    started: Instant,
+    pub(super) seeds: Vec<u64>,
+    log: Option<MetricsLog>,
+    total: u64,
+    done: AtomicU64,
+    progress: &'a (dyn Fn(u64, u64) + Sync),
+    on_eval: &'a (dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+}
+
+impl<'a> Prepared<'a> {
+    /// Opens `metrics.jsonl` and the event files of `out` from what its checkpoints cover
+    /// on.
+    pub(super) fn open(
+        config: &'a RunConfig,
+        out: Option<&'a Path>,
+        stage: Stage,
+        progress: &'a (dyn Fn(u64, u64) + Sync),
+        on_eval: &'a (dyn Fn(u64, &EvalPoint) -> ControlFlow<()> + Sync),
+    ) -> Result<Self> {
+        let started = Instant::now();
+        let seeds: Vec<u64> = (0..config.seeds as u64)
+            .map(|k| config.first_seed + k)
+            .collect();
+        let log = match out.filter(|_| stage != Stage::Reload) {
+            Some(out) => {
+                let mut covered = Vec::with_capacity(seeds.len());
+                for &seed in &seeds {
+                    covered.push((seed, checkpointed_steps(config, out, seed)?));
+                }
+                let covered =
+                    |seed: u64| covered.iter().find(|(s, _)| *s == seed).and_then(|c| c.1);
+                Some(MetricsLog::open(out, &seeds, &covered)?)
             }
-            let covered = |seed: u64| covered.iter().find(|(s, _)| *s == seed).and_then(|c| c.1);
-            Some(MetricsLog::open(out, &seeds, &covered)?)
-        }
-        None => None,
-    };
-    let record = |seed: u64, point: &EvalPoint| {
-        if let Some(log) = &log {
+            None => None,
+        };
+        Ok(Prepared {
+            config,
+            out,
+            stage,
+            started,
+            seeds,
+            log,
+            total: config.steps * config.seeds as u64,
+            done: AtomicU64::new(0),
+            progress,
+            on_eval,
+        })
+    }
+
+    /// `steps` more env steps of one of the run's seeds.
+    pub(super) fn tick(&self, steps: u64) {
+        let now = self.done.fetch_add(steps, Ordering::Relaxed) + steps;
+        (self.progress)(now.min(self.total), self.total);
+    }
+
+    /// An evaluation of seed `seed`: into `metrics.jsonl`, then to the run's `on_eval`.
+    pub(super) fn record(&self, seed: u64, point: &EvalPoint) -> ControlFlow<()> {
+        if let Some(log) = &self.log {
             log.record(seed, point);
         }
-        on_eval(seed, point)
-    };
-    let runs: Result<Vec<SeedRun>> = match config.learner {
-        Learner::Faer => seeds
-            .par_iter()
-            .map(|&seed| {
-                train_seed(config, adversaries, seed, out, stage, &tick, &|point| {
-                    record(seed, point)
-                })
-            })
-            .collect(),
-        Learner::Jax => train_population(config, adversaries, &seeds, out, stage, &tick, &record),
-    };
-    let runs = match (runs, out) {
-        (Ok(runs), _) => runs,
-        (Err(error), None) => return Err(error),
-        (Err(error), Some(out)) => {
-            folder::record_stop(out, &error)?;
-            return Err(error);
-        }
-    };
+        (self.on_eval)(seed, point)
+    }
 
+    /// The run's summary from its seeds' runs, and (but for a reload) its folder written
+    /// and completed; a training that failed is recorded as the folder's stop.
+    pub(super) fn finish(self, runs: Result<Vec<SeedRun>>) -> Result<RunSummary> {
+        let Prepared {
+            config,
+            out,
+            stage,
+            started,
+            seeds,
+            log,
+            ..
+        } = self;
+        let runs = match (runs, out) {
+            (Ok(runs), _) => runs,
+            (Err(error), None) => return Err(error),
+            (Err(error), Some(out)) => {
+                folder::record_stop(out, &error)?;
+                return Err(error);
+            }
+        };
+        write_run(config, out, stage, started, seeds, log.as_ref(), runs)
+    }
+}
+
+/// The end of a run's training: its summary, its folder's outputs and status.
+fn write_run(
+    config: &RunConfig,
+    out: Option<&Path>,
+    stage: Stage,
+    started: Instant,
+    seeds: Vec<u64>,
+    log: Option<&MetricsLog>,
+    runs: Vec<SeedRun>,
+) -> Result<RunSummary> {
     let final_success: Vec<f64> = runs
         .iter()
         .map(|run| {
@@ -244,7 +327,7 @@ fn train_and_write(
         return Ok(summary);
     }
     let written = out.map(|out| {
-        if let Some(log) = &log {
+        if let Some(log) = log {
             log.finish(&summary.runs)?;
         }
         write_outputs(config, &summary, out)
@@ -289,14 +372,14 @@ fn checkpointed_steps(config: &RunConfig, out: &Path, seed: u64) -> Result<Optio
 }
 
 /// A run's snapshot and pool adversaries (training and test), loaded once for all seeds.
-struct RunAdversaries {
+pub(super) struct RunAdversaries {
     /// `None` for built-in kinds and for IGOAL, whose driver installs its own.
     train: Option<LoadedAdversary>,
     eval: Option<LoadedAdversary>,
 }
 
 impl RunAdversaries {
-    fn load(config: &RunConfig) -> Result<Self> {
+    pub(super) fn load(config: &RunConfig) -> Result<Self> {
         let spec = registry::spec(&config.env, &config.env_options)?;
         let train = LoadedAdversary::load(&config.env_options.adversary, &spec)?;
         let spec = registry::spec(&config.env, &config.eval_options())?;
@@ -404,7 +487,7 @@ fn train_seed(
 }
 
 /// Seed `seed`'s training envs from `make`, with the run's training adversary installed.
-fn train_env<B: BatchEnv>(
+pub(super) fn train_env<B: BatchEnv>(
     make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
     config: &RunConfig,
     adversaries: &RunAdversaries,
@@ -418,7 +501,7 @@ fn train_env<B: BatchEnv>(
 }
 
 /// The run's evaluation envs from `make` (the same for every seed).
-fn eval_env<B: BatchEnv>(
+pub(super) fn eval_env<B: BatchEnv>(
     make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
     config: &RunConfig,
     adversaries: &RunAdversaries,
@@ -435,7 +518,7 @@ fn eval_env<B: BatchEnv>(
 
 /// Seed `seed`'s checkpoint payload in `path` to resume from (`None` without one); a
 /// checkpoint of another seed or config is refused by name.
-fn resume_payload(
+pub(super) fn resume_payload(
     config: &RunConfig,
     path: &Path,
     hash: &str,
@@ -453,7 +536,7 @@ fn resume_payload(
 }
 
 /// Writes seed `seed`'s checkpoint payload taken at `env_steps` to `path`.
-fn save_payload(
+pub(super) fn save_payload(
     config: &RunConfig,
     path: &Path,
     hash: &str,
@@ -468,108 +551,6 @@ fn save_payload(
         env_steps,
     };
     checkpoint::write(path, &header, payload)
-}
-
-/// `learner = "jax"`: the seeds as one population stepped in lockstep from this thread
-/// ([`crate::algo::population::drive_population`]), each with the envs, checkpoints and
-/// evaluation callbacks [`train_seed`] gives one seed.
-#[allow(clippy::too_many_arguments)]
-fn train_population(
-    config: &RunConfig,
-    adversaries: &RunAdversaries,
-    seeds: &[u64],
-    out: Option<&Path>,
-    stage: Stage,
-    tick: &(dyn Fn(u64) + Sync),
-    on_eval: &dyn Fn(u64, &EvalPoint) -> ControlFlow<()>,
-) -> Result<Vec<SeedRun>> {
-    #[cfg(not(feature = "python"))]
-    {
-        let _ = (adversaries, seeds, out, stage, tick, on_eval);
-        Err(config
-            .validate()
-            .err()
-            .unwrap_or_else(|| Error::parameter("learner", "\"jax\" needs the python feature")))
-    }
-    #[cfg(feature = "python")]
-    {
-        #[allow(clippy::too_many_arguments)]
-        fn on<B: BatchEnv>(
-            make: fn(&EnvId, usize, &EnvOptions) -> Result<B>,
-            config: &RunConfig,
-            adversaries: &RunAdversaries,
-            seeds: &[u64],
-            out: Option<&Path>,
-            stage: Stage,
-            tick: &(dyn Fn(u64) + Sync),
-            on_eval: &dyn Fn(u64, &EvalPoint) -> ControlFlow<()>,
-        ) -> Result<Vec<SeedRun>>
-        where
-            B::Element: numpy::Element,
-        {
-            use crate::algo::igoal::Snapshots;
-            use crate::algo::population::{Member, drive_population};
-            let hash = config.hash();
-            let paths: Vec<Option<PathBuf>> = seeds
-                .iter()
-                .map(|&seed| out.map(|out| checkpoint_file(out, seed)))
-                .collect();
-            type Save<'a> = Box<driver::SaveCheckpoint<'a>>;
-            let saves: Vec<Option<Save<'_>>> = seeds
-                .iter()
-                .zip(&paths)
-                .map(|(&seed, path)| {
-                    let hash = &hash;
-                    path.as_deref().map(|path| {
-                        Box::new(move |env_steps: u64, payload: &[u8]| {
-                            save_payload(config, path, hash, seed, env_steps, payload)
-                        }) as Save<'_>
-                    })
-                })
-                .collect();
-            let mut members = Vec::with_capacity(seeds.len());
-            for (index, &seed) in seeds.iter().enumerate() {
-                // IGOAL's self-play (`latest`, `pool`): the envs' adversary acts from the
-                // member's own snapshots, as `IgoalTrainer` builds them.
-                let self_play = config.self_play().map(Snapshots::new).transpose()?;
-                let env = train_env(make, config, adversaries, seed)?;
-                let env = match &self_play {
-                    Some(snapshots) => snapshots.install(env, seed)?,
-                    None => env,
-                };
-                let eval_env = eval_env(make, config, adversaries)?;
-                let resume = match &paths[index] {
-                    Some(path) => resume_payload(config, path, &hash, seed)?,
-                    None => None,
-                };
-                members.push(Member {
-                    trainer: Trainer::new(config.trainer_config(seed), env, eval_env)?,
-                    checkpoints: driver::Checkpoints {
-                        interval: config.checkpoint_interval,
-                        save: saves[index].as_deref(),
-                        resume,
-                        path: paths[index].as_deref(),
-                        at_end: stage == Stage::Part,
-                    },
-                    self_play,
-                });
-            }
-            drive_population(members, None, tick, &|index, point| {
-                on_eval(seeds[index], point)
-            })
-        }
-        macro_rules! train_with {
-            ($make:expr) => {
-                on($make, config, adversaries, seeds, out, stage, tick, on_eval)
-            };
-        }
-        match config.env.kind() {
-            EnvKind::DigitFlip { .. } => train_with!(registry::make_digit_flip),
-            EnvKind::BitFlip { .. } => train_with!(registry::make_bit_flip),
-            EnvKind::ClevrPlay => train_with!(registry::make_clevr_play),
-            EnvKind::ClevrLanguage => train_with!(policy::make_clevr_language),
-        }
-    }
 }
 
 /// One seed's training: the relabelling (`config.algo`, in the trainer config) against the

@@ -3,6 +3,7 @@
 
 use std::path::{Path, PathBuf};
 
+use crate::algo::Learner;
 use crate::error::{Error, Result};
 use crate::rng::{StreamKey, uniform_below};
 use crate::run::{self as experiment, Experiment, PRESETS, RunConfig};
@@ -253,10 +254,21 @@ impl Sweep {
         })
     }
 
-    /// Validates every trial's config (errors name the trial and its overrides).
+    /// Sets every trial's `learner` (`igoal sweep --learner`): each stored trial config
+    /// then says which learner trained it.
+    pub fn set_learner(&mut self, learner: Learner) {
+        for trial in &mut self.trials {
+            trial.config.learner = learner;
+        }
+    }
+
+    /// Validates every trial's config (errors name the trial and its overrides). A trial
+    /// whose config is refused only for its `learner = "jax"` (what the population does not
+    /// train yet: `RunConfig::validate` names it; the config is valid with `faer`) passes:
+    /// that refusal is the trial's failure when it trains, not the sweep's.
     pub fn validate(&self) -> Result<()> {
         for trial in &self.trials {
-            trial.config.validate().map_err(|error| {
+            validate_trial(&trial.config).map_err(|error| {
                 Error::Message(format!(
                     "{}: trial {} ({}): {error}",
                     self.file,
@@ -274,6 +286,18 @@ impl Sweep {
             .iter()
             .map(|trial| trial_steps(&trial.config))
             .sum()
+    }
+}
+
+/// [`Sweep::validate`] for one trial's config.
+fn validate_trial(config: &RunConfig) -> Result<()> {
+    match config.validate() {
+        Err(_) if config.learner == Learner::Jax && cfg!(feature = "python") => RunConfig {
+            learner: Learner::Faer,
+            ..config.clone()
+        }
+        .validate(),
+        result => result,
     }
 }
 

@@ -61,10 +61,11 @@ pub use store::{
     EvalRow, SCHEMA, SCHEMA_VERSION, STORE_FILE, Store, StoredSweep, TrialRecord, TrialStatus,
 };
 
+use crate::algo::Learner;
 use crate::config_enum::ConfigName;
 use crate::env::parallel::rayon_pool;
 use crate::error::{Error, Result};
-use crate::run::{self as experiment, RunSummary, metric_values};
+use crate::run::{self as experiment, PopulationKey, RunSummary, metric_values, population_key};
 
 /// The lock file inside a sweep's output folder.
 pub const LOCK_FILE: &str = "sweep.lock";
@@ -151,6 +152,9 @@ pub struct SweepOptions {
     pub threads: Option<usize>,
     /// Rerun trials that failed before.
     pub retry_failed: bool,
+    /// The most trials of one population (`learner = "jax"`, see [`run_sweep`]); `None`:
+    /// every pending trial of a population key in one.
+    pub population_size: Option<usize>,
     /// Trials listed in [`SweepStatus::best`].
     pub top: usize,
 }
@@ -161,6 +165,7 @@ impl Default for SweepOptions {
             jobs: 1,
             threads: None,
             retry_failed: false,
+            population_size: None,
             top: 5,
         }
     }
@@ -365,6 +370,12 @@ fn missing_folders(dir: &Path, records: &[TrialRecord]) -> Vec<i64> {
 /// for a new store), `options.jobs` at a time; see the module docs. Every trial's config
 /// is validated before anything trains. A trial that fails is marked failed with its error
 /// and the others go on; the outcome lists the failures.
+///
+/// Pending trials with `learner = "jax"` that share a [`population_key`] train as one
+/// population ([`experiment::run_group`], at most `options.population_size` trials each),
+/// one of the `jobs`, announced by an [`Event::Notice`] (`population of N trials (key
+/// ...)`); each keeps its own folder, store rows and status. A trial whose config the
+/// population refuses (EHER, IGOAL's self-play) fails with that error.
 pub fn run_sweep(
     sweep: &Sweep,
     dir: &Path,
@@ -375,6 +386,12 @@ pub fn run_sweep(
         return Err(Error::parameter(
             "jobs",
             "0; run at least 1 trial at a time",
+        ));
+    }
+    if options.population_size == Some(0) {
+        return Err(Error::parameter(
+            "--population-size",
+            "0; a population holds at least 1 trial (leave it out for all of a key's trials)",
         ));
     }
     sweep.validate()?;
@@ -459,7 +476,7 @@ pub fn run_sweep(
     let runner = Runner {
         dir,
         store: Mutex::new(store),
-        queue: Mutex::new(pending.iter().copied().collect()),
+        queue: Mutex::new(units(&pending, options.population_size).into()),
         fatal: Mutex::new(None),
         trials_done: AtomicUsize::new(done_before),
         trials_total: sweep.trials.len(),
@@ -469,7 +486,9 @@ pub fn run_sweep(
         on_event,
     };
     runner.report();
-    let workers = options.jobs.min(pending.len());
+    let workers = options
+        .jobs
+        .min(runner.queue.lock().expect("not poisoned").len());
     std::thread::scope(|scope| {
         for _ in 0..workers {
             scope.spawn(|| match &pool {
@@ -502,7 +521,7 @@ pub fn run_sweep(
 struct Runner<'a> {
     dir: &'a Path,
     store: Mutex<Store>,
-    queue: Mutex<std::collections::VecDeque<&'a Trial>>,
+    queue: Mutex<std::collections::VecDeque<Unit<'a>>>,
     /// A store write that failed: the sweep stops after the trials running now.
     fatal: Mutex<Option<Error>>,
     trials_done: AtomicUsize,
@@ -530,10 +549,14 @@ impl Runner<'_> {
             if self.fatal.lock().expect("not poisoned").is_some() {
                 return;
             }
-            let Some(trial) = self.queue.lock().expect("not poisoned").pop_front() else {
+            let Some(unit) = self.queue.lock().expect("not poisoned").pop_front() else {
                 return;
             };
-            if let Err(error) = self.run_trial(trial) {
+            let trained = match unit {
+                Unit::Trial(trial) => self.run_trial(trial),
+                Unit::Population(key, trials) => self.run_population(&key, &trials),
+            };
+            if let Err(error) = trained {
                 self.fatal
                     .lock()
                     .expect("not poisoned")
@@ -546,6 +569,64 @@ impl Runner<'_> {
     /// Trains one trial into its folder and records the result; an error only when the
     /// store or the folder cannot be written.
     fn run_trial(&self, trial: &Trial) -> Result<()> {
+        let folder = self.begin(trial)?;
+        let started = Instant::now();
+        let seen = AtomicU64::new(0);
+        let tick = self.tick(&seen);
+        let result = catch_unwind(AssertUnwindSafe(|| {
+            experiment::run(&trial.config, Some(&folder), &tick)
+        }));
+        self.end(trial, result, started.elapsed().as_secs_f64(), &seen)
+    }
+
+    /// Trains `trials` (of one population key) as one population, each into its folder,
+    /// and records each result as [`Runner::run_trial`] does.
+    fn run_population(&self, key: &PopulationKey, trials: &[&Trial]) -> Result<()> {
+        let mut folders = Vec::with_capacity(trials.len());
+        for trial in trials {
+            folders.push(self.begin(trial)?);
+        }
+        let ids: Vec<String> = trials.iter().map(|trial| trial.id.to_string()).collect();
+        (self.on_event)(Event::Notice(&format!(
+            "population of {} (key {key}): trial(s) {}",
+            crate::output::counted(trials.len() as u64, "trial", "trials"),
+            ids.join(", ")
+        )));
+        let started = Instant::now();
+        let seen: Vec<AtomicU64> = trials.iter().map(|_| AtomicU64::new(0)).collect();
+        let ticks: Vec<_> = seen.iter().map(|seen| self.tick(seen)).collect();
+        let no_eval = |_: u64, _: &crate::algo::EvalPoint| std::ops::ControlFlow::Continue(());
+        let runs: Vec<experiment::GroupRun<'_>> = trials
+            .iter()
+            .zip(&folders)
+            .zip(&ticks)
+            .map(|((trial, folder), tick)| experiment::GroupRun {
+                config: &trial.config,
+                out: Some(folder),
+                progress: tick,
+                on_eval: &no_eval,
+            })
+            .collect();
+        let results = catch_unwind(AssertUnwindSafe(|| experiment::run_group(&runs)));
+        let seconds = started.elapsed().as_secs_f64();
+        let results: Vec<std::thread::Result<Result<RunSummary>>> = match results {
+            Ok(results) => results.into_iter().map(Ok).collect(),
+            Err(panic) => {
+                let message = panic_text(panic.as_ref());
+                trials
+                    .iter()
+                    .map(|_| Ok(Err(Error::Message(format!("panicked: {message}")))))
+                    .collect()
+            }
+        };
+        for ((trial, result), seen) in trials.iter().zip(results).zip(&seen) {
+            self.end(trial, result, seconds, seen)?;
+        }
+        Ok(())
+    }
+
+    /// Marks `trial` running and prepares its folder (see [`Runner::run_trial`]).
+    fn begin(&self, trial: &Trial) -> Result<PathBuf> {
         let id = trial.id as i64;
         let folder = self.dir.join(trial.folder());
         self.store.lock().expect("not poisoned").mark_running(id)?;
@@ -559,21 +640,32 @@ impl Runner<'_> {
         }
         self.running.fetch_add(1, Ordering::Relaxed);
         self.report();
-        let started = Instant::now();
-        let total = trial_steps(&trial.config);
-        let seen = AtomicU64::new(0);
-        let tick = |done: u64, _total: u64| {
+        Ok(folder)
+    }
+
+    /// A trial's progress callback: its env steps into the sweep's, `seen` keeping what it
+    /// counted.
+    fn tick<'s>(&'s self, seen: &'s AtomicU64) -> impl Fn(u64, u64) + Sync + 's {
+        move |done: u64, _total: u64| {
             // Calls from the seeds' threads may arrive out of order: count only growth.
             let before = seen.fetch_max(done, Ordering::Relaxed);
             if done > before {
                 self.steps_done.fetch_add(done - before, Ordering::Relaxed);
                 self.report();
             }
-        };
-        let result = catch_unwind(AssertUnwindSafe(|| {
-            experiment::run(&trial.config, Some(&folder), &tick)
-        }));
-        let seconds = started.elapsed().as_secs_f64();
+        }
+    }
+
+    /// Records how `trial` ended.
+    fn end(
+        &self,
+        trial: &Trial,
+        result: std::thread::Result<Result<RunSummary>>,
+        seconds: f64,
+        seen: &AtomicU64,
+    ) -> Result<()> {
+        let id = trial.id as i64;
+        let total = trial_steps(&trial.config);
         // A trial that stopped early still moves the bar to its end.
         let before = seen.swap(total, Ordering::Relaxed);
         self.steps_done
@@ -586,11 +678,7 @@ impl Runner<'_> {
             }
             Ok(Err(error)) => store.fail(id, &error.to_string(), seconds)?,
             Err(panic) => {
-                let message = panic
-                    .downcast_ref::<&str>()
-                    .map(|text| text.to_string())
-                    .or_else(|| panic.downcast_ref::<String>().cloned())
-                    .unwrap_or_else(|| "a panic without a message".into());
+                let message = panic_text(panic.as_ref());
                 store.fail(id, &format!("panicked: {message}"), seconds)?;
             }
         }
@@ -600,6 +688,56 @@ impl Runner<'_> {
         self.report();
         Ok(())
     }
+}
+
+/// A panic's message.
+fn panic_text(panic: &(dyn std::any::Any + Send)) -> String {
+    panic
+        .downcast_ref::<&str>()
+        .map(|text| text.to_string())
+        .or_else(|| panic.downcast_ref::<String>().cloned())
+        .unwrap_or_else(|| "a panic without a message".into())
+}
+
+/// What one worker of [`run_sweep`] trains at a time.
+enum Unit<'a> {
+    Trial(&'a Trial),
+    /// Trials of one population key, trained as one population.
+    Population(PopulationKey, Vec<&'a Trial>),
+}
+
+/// The pending trials as units, in the order of their first trial: each `learner =
+/// "jax"` trial that validates in a population of its key (at most `size` trials each),
+/// every other trial on its own.
+fn units<'a>(pending: &[&'a Trial], size: Option<usize>) -> Vec<Unit<'a>> {
+    let size = size.unwrap_or(usize::MAX);
+    let mut units: Vec<Unit<'a>> = Vec::new();
+    // The unit still taking trials of each key.
+    let mut open: BTreeMap<PopulationKey, usize> = BTreeMap::new();
+    for &trial in pending {
+        let config = &trial.config;
+        let key = (config.learner == Learner::Jax && config.validate().is_ok())
+            .then(|| population_key(config).ok())
+            .flatten();
+        let Some(key) = key else {
+            units.push(Unit::Trial(trial));
+            continue;
+        };
+        if let Some(&at) = open.get(&key)
+            && let Unit::Population(_, trials) = &mut units[at]
+        {
+            trials.push(trial);
+            if trials.len() >= size {
+                open.remove(&key);
+            }
+            continue;
+        }
+        if size > 1 {
+            open.insert(key.clone(), units.len());
+        }
+        units.push(Unit::Population(key, vec![trial]));
+    }
+    units
 }
 
 /// Every evaluation of every seed of a run, as store rows.

@@ -53,8 +53,8 @@ struct State {
 }
 
 /// Trains the members in lockstep through one JAX population with JAX from `venv` (the
-/// default venv, [`crate::venv::venv_path`], with `None`; see the module doc) and returns each member's run, in order. `progress(steps)` gets every
-/// member's env steps of every lockstep step; `on_eval(member, point)` each evaluation
+/// default venv, [`crate::venv::venv_path`], with `None`; see the module doc) and returns each member's run, in order. `progress(member, steps)` gets
+/// every member's env steps of every lockstep step (from the rayon pool); `on_eval(member, point)` each evaluation
 /// (`ControlFlow::Break` stops that member there). Checkpoints and failures are per member
 /// as [`crate::algo::driver::drive`] has them for one seed; a stop request saves every
 /// member and returns [`Error::Interrupted`]. Members must share the network shape, the
@@ -63,14 +63,14 @@ struct State {
 pub fn drive_population<B: BatchEnv>(
     mut members: Vec<Member<'_, B>>,
     venv: Option<&Path>,
-    progress: &(dyn Fn(u64) + Sync),
+    progress: &(dyn Fn(usize, u64) + Sync),
     on_eval: &dyn Fn(usize, &EvalPoint) -> ControlFlow<()>,
 ) -> Result<Vec<SeedRun>>
 where
     B::Element: numpy::Element,
 {
     check_members(&members)?;
-    for member in &mut members {
+    for (index, member) in members.iter_mut().enumerate() {
         if let Some(payload) = &member.checkpoints.resume {
             let mut input = Decoder::new(payload);
             // A self-playing member's checkpoint is an `IgoalTrainer`'s of one agent.
@@ -93,7 +93,7 @@ where
                     path: member.checkpoints.path.map(Into::into).unwrap_or_default(),
                     problem: format!("it does not fit this run: {error}"),
                 })?;
-            progress(member.trainer.env_steps());
+            progress(index, member.trainer.env_steps());
         }
     }
     let mut states: Vec<State> = members
@@ -317,7 +317,7 @@ fn lockstep<B: BatchEnv>(
     states: &mut [State],
     stepping: &[bool],
     loop_state: &mut Lockstep<B::Element>,
-    progress: &(dyn Fn(u64) + Sync),
+    progress: &(dyn Fn(usize, u64) + Sync),
 ) -> Result<()>
 where
     B::Element: numpy::Element,
@@ -347,7 +347,7 @@ where
         .map(|(index, trainer)| {
             stepping[index].then(|| {
                 let steps = trainer.finish_step(&greedy[index * rows..(index + 1) * rows])?;
-                progress(rows as u64);
+                progress(index, rows as u64);
                 Ok(steps)
             })
         })

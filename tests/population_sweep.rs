@@ -1,0 +1,249 @@
+//! `igoal sweep FILE --learner jax`: the pending trials of one population key trained as
+//! one JAX population (CPU JAX here, the kernels' venv), each trial keeping its own
+//! folder, store rows and status; a member trains to the same bits in a population of one
+//! as among others; a killed sweep resumes to the same bytes; trials of two keys train as
+//! two populations; what the population refuses fails its trial alone.
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::Mutex;
+
+use igoal::algo::Learner;
+use igoal::run::RunFolder;
+use igoal::sweep::{self, Event, Store, Sweep, SweepOptions, TrialStatus};
+
+/// HER on DigitFlip(4,2), one seed a trial, 4 envs: 2 learning rates x 2 seeds.
+const SWEEP: &str = r#"
+env = "digitflip:4,2"
+algo = "her"
+seeds = 1
+steps = 1600
+num_envs = 4
+checkpoint_interval = 400
+
+[dqn]
+buffer_size = 1000
+learning_starts = 200
+hidden = [32]
+
+[eval]
+interval = 600
+episodes = 10
+
+[grid]
+"dqn.learning_rate" = [5e-4, 1e-3]
+first_seed = [0, 1]
+"#;
+
+fn temp_dir(name: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!(
+        "igoal-population-sweep-{name}-{}",
+        std::process::id()
+    ));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    dir
+}
+
+fn cli(dir: &Path, args: &[&str]) -> Command {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_igoal"));
+    command
+        .current_dir(dir)
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .env_remove("IGOAL_TEST_ABORT_IN_CHECKPOINT");
+    command
+}
+
+/// `igoal sweep sweep.toml --out OUT --learner jax` with `extra` arguments; its stderr.
+fn sweep_cli(dir: &Path, out: &str, extra: &[&str]) -> String {
+    let mut args = vec!["sweep", "sweep.toml", "--out", out, "--learner", "jax"];
+    args.extend_from_slice(extra);
+    let output = cli(dir, &args).output().unwrap();
+    let said = String::from_utf8_lossy(&output.stderr).into_owned();
+    assert!(output.status.success(), "{said}");
+    said
+}
+
+/// Every eval row of the store in `out`, floats as bits.
+fn rows(out: &Path) -> Vec<(i64, u64, u64, Vec<Option<u64>>)> {
+    Store::open(out)
+        .unwrap()
+        .evals(None)
+        .unwrap()
+        .iter()
+        .map(|row| {
+            let metrics = row.metrics.iter().map(|m| m.map(f64::to_bits)).collect();
+            (row.trial, row.seed, row.step, metrics)
+        })
+        .collect()
+}
+
+/// The files of a trial folder that training writes deterministically.
+const FILES: [&str; 3] = ["seeds.csv", "success.csv", "config.toml"];
+
+fn same_files(a: &Path, b: &Path, trials: usize) {
+    for trial in 0..trials {
+        let folder = |out: &Path| out.join("trials").join(trial.to_string());
+        for file in FILES {
+            let read = |out: &Path| std::fs::read(folder(out).join(file)).unwrap();
+            assert!(read(a) == read(b), "trial {trial}: {file} differs");
+        }
+        let seed = if trial % 2 == 0 { 0 } else { 1 };
+        let snapshot = format!("snapshots/seed-{seed}.safetensors");
+        let read = |out: &Path| std::fs::read(folder(out).join(&snapshot)).unwrap();
+        assert!(read(a) == read(b), "trial {trial}: {snapshot} differs");
+    }
+}
+
+/// Four trials as one population: all done, complete folders, `learner = "jax"` in each
+/// stored config, the population announced; and the same bits as four populations of one
+/// (`--population-size 1`): a member does not see the others on CPU XLA.
+#[test]
+fn a_jax_sweep_trains_its_trials_as_one_population_to_the_bits_of_each_alone() {
+    let dir = temp_dir("one");
+    std::fs::write(dir.join("sweep.toml"), SWEEP).unwrap();
+    let said = sweep_cli(&dir, "together", &[]);
+    assert!(
+        said.contains("population of 4 trials") && said.contains("trial(s) 0, 1, 2, 3"),
+        "{said}"
+    );
+    let together = dir.join("together");
+    let trials = Store::open(&together).unwrap().trials().unwrap();
+    assert_eq!(trials.len(), 4);
+    for trial in &trials {
+        assert_eq!(trial.status, TrialStatus::Done, "{trial:?}");
+        assert!(
+            trial.config.contains("learner = \"jax\""),
+            "{}",
+            trial.config
+        );
+        assert!(matches!(
+            RunFolder::read(&together.join(&trial.folder)),
+            Ok(RunFolder::Complete)
+        ));
+    }
+    // Every trial evaluated at 0, 600, 1200 and 1600 env steps, and learning something.
+    let together_rows = rows(&together);
+    assert_eq!(together_rows.len(), 4 * 4);
+    let said = sweep_cli(&dir, "alone", &["--population-size", "1"]);
+    assert_eq!(said.matches("population of 1 trial ").count(), 4, "{said}");
+    let alone = dir.join("alone");
+    assert_eq!(together_rows, rows(&alone));
+    same_files(&together, &alone, 4);
+    // The two learning rates are different trials, not the same run twice.
+    let final_of = |trial: i64| {
+        together_rows
+            .iter()
+            .filter(|row| row.0 == trial)
+            .last()
+            .map(|row| row.3.clone())
+    };
+    assert_ne!(
+        final_of(0),
+        final_of(2),
+        "learning rates 5e-4 and 1e-3 agree"
+    );
+    // The sweep was started with --learner jax: without it the trials differ, by name.
+    let output = cli(&dir, &["sweep", "sweep.toml", "--out", "together"])
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && said.contains("learner = \"jax\""),
+        "{said}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A population sweep killed inside a checkpoint write (the sixth: the second round of
+/// the four members' checkpoints) resumes, all four trials as one population again, to
+/// the store rows and files of one never stopped.
+#[test]
+fn a_killed_population_sweep_resumes_to_the_same_bytes() {
+    let dir = temp_dir("kill");
+    std::fs::write(dir.join("sweep.toml"), SWEEP).unwrap();
+    sweep_cli(&dir, "whole", &[]);
+    let output = cli(
+        &dir,
+        &["sweep", "sweep.toml", "--out", "killed", "--learner", "jax"],
+    )
+    .env("IGOAL_TEST_ABORT_IN_CHECKPOINT", "6")
+    .output()
+    .unwrap();
+    let said = String::from_utf8_lossy(&output.stderr);
+    assert!(
+        !output.status.success() && said.contains("aborting inside a checkpoint write"),
+        "{said}"
+    );
+    let killed = dir.join("killed");
+    let before = Store::open(&killed).unwrap().trials().unwrap();
+    assert!(
+        before.iter().all(|t| t.status == TrialStatus::Running),
+        "{before:?}"
+    );
+    let said = sweep_cli(&dir, "killed", &[]);
+    assert!(
+        said.contains("continue from their checkpoints") && said.contains("population of 4"),
+        "{said}"
+    );
+    assert_eq!(rows(&killed), rows(&dir.join("whole")));
+    same_files(&dir.join("whole"), &killed, 4);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Trials of two network shapes train as two populations (one notice each); an EHER
+/// trial, which the population does not train, fails by name and alone.
+#[test]
+fn two_keys_train_as_two_populations_and_a_refused_trial_fails_alone() {
+    let dir = temp_dir("keys");
+    let text = SWEEP
+        .replace("steps = 1600", "steps = 400")
+        .replace("learning_starts = 200", "learning_starts = 100")
+        .replace("interval = 600", "interval = 200")
+        .replace(
+            "\"dqn.learning_rate\" = [5e-4, 1e-3]",
+            "\"dqn.hidden\" = [[32], [16]]",
+        );
+    let mut plan = Sweep::from_toml(&text, "keys.toml", Path::new(".")).unwrap();
+    plan.set_learner(Learner::Jax);
+    let notices = Mutex::new(Vec::new());
+    let options = SweepOptions::default();
+    let on_event = |event: Event| {
+        if let Event::Notice(text) = event {
+            notices.lock().unwrap().push(text.to_string());
+        }
+    };
+    let outcome = sweep::run_sweep(&plan, &dir.join("out"), &options, &on_event).unwrap();
+    assert_eq!(outcome.status.counts["done"], 4);
+    let notices = notices.into_inner().unwrap();
+    let populations: Vec<&String> = notices
+        .iter()
+        .filter(|text| text.starts_with("population of 2 trials"))
+        .collect();
+    assert_eq!(populations.len(), 2, "{notices:?}");
+    assert!(populations[0].contains("hidden [32]") && populations[0].contains("0, 1"));
+    assert!(populations[1].contains("hidden [16]") && populations[1].contains("2, 3"));
+
+    let text = text
+        .replace(
+            "\"dqn.hidden\" = [[32], [16]]",
+            "algo = [\"her\", \"eher\"]",
+        )
+        .replace("first_seed = [0, 1]\n", "");
+    let mut plan = Sweep::from_toml(&text, "eher.toml", Path::new(".")).unwrap();
+    plan.set_learner(Learner::Jax);
+    let outcome = sweep::run_sweep(&plan, &dir.join("eher"), &options, &|_| {}).unwrap();
+    assert_eq!(outcome.status.counts["done"], 1);
+    let failed = &outcome.status.failed;
+    assert_eq!(failed.len(), 1);
+    assert_eq!(failed[0].id, 1);
+    let error = failed[0].error.as_deref().unwrap_or_default();
+    assert!(
+        error.contains("learner") && error.contains("eher"),
+        "{error}"
+    );
+    let _ = std::fs::remove_dir_all(&dir);
+}
