@@ -23,6 +23,10 @@
 //!
 //! Each trial's results are a function of its config alone: the seeds' streams do not
 //! depend on which thread, or how many, ran them, so `jobs` changes nothing but the time.
+//! Trials of `learner = "jax"` (`igoal sweep --learner jax`) train as populations, the
+//! pending trials of one [`population_key`] together ([`run_sweep`]); on the CPU their
+//! bits depend on the population they trained in too (XLA rounds by its size), their
+//! learning does not (docs/algorithms.md).
 //!
 //! ```toml
 //! base = "her-easy-4-2"            # a preset, or a run config file relative to this one
@@ -375,7 +379,7 @@ fn missing_folders(dir: &Path, records: &[TrialRecord]) -> Vec<i64> {
 /// population ([`experiment::run_group`], at most `options.population_size` trials each),
 /// one of the `jobs`, announced by an [`Event::Notice`] (`population of N trials (key
 /// ...)`); each keeps its own folder, store rows and status. A trial whose config the
-/// population refuses (EHER, IGOAL's self-play) fails with that error.
+/// population refuses (EHER, IGOAL's control mode) fails with that error.
 pub fn run_sweep(
     sweep: &Sweep,
     dir: &Path,
