@@ -211,8 +211,8 @@ fn train<'a>(
 #[cfg(feature = "python")]
 mod population {
     use super::*;
-    use crate::algo::policy;
     use crate::algo::igoal::Snapshots;
+    use crate::algo::policy;
     use crate::algo::population::{Member, drive_population};
     use crate::algo::{SeedRun, Trainer, driver};
     use crate::env::BatchEnv;
