@@ -66,7 +66,7 @@ mod _native {
     use crate::reproduce::reproduce;
 
     #[pymodule_export]
-    use crate::sweep::sweep_plan;
+    use crate::sweep::{sweep_plan, sweep_run};
 
     #[pymodule_export]
     use crate::language::{language_became_true, language_holds, language_parse, language_triples};

@@ -200,3 +200,37 @@ def test_cli_ray_without_a_venv_names_the_setup(tmp_path):
     )
     assert refused.returncode != 0
     assert "py/setup_venv.sh" in refused.stderr and "no-venv" in refused.stderr
+
+
+def test_run_sweep_trains_what_the_cli_trains(tmp_path):
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(TINY_SWEEP)
+    outcome = igoal.run_sweep(sweep, tmp_path / "door", jobs=2)
+    assert outcome["ran"] == 2
+    door, door_evals = igoal.load_sweep(tmp_path / "door", pandas=False)
+    assert [t["status"] for t in door] == ["done", "done"]
+    binary = _binary()
+    subprocess.run(
+        [binary, "sweep", str(sweep), "--out", str(tmp_path / "cli"), "--jobs", "2"],
+        check=True, capture_output=True, timeout=300,
+    )
+    cli, cli_evals = igoal.load_sweep(tmp_path / "cli", pandas=False)
+    assert [t["median_final_success"] for t in door] == [t["median_final_success"] for t in cli]
+    strip = lambda rows: [{k: v for k, v in row.items() if k != "seconds"} for row in rows]
+    assert strip(door_evals) == strip(cli_evals)
+    # Run again: the store is done, nothing trains.
+    assert igoal.run_sweep(sweep, tmp_path / "door")["ran"] == 0
+    with pytest.raises(ValueError, match="learner"):
+        igoal.run_sweep(sweep, tmp_path / "other", learner="torch")
+
+
+def test_run_sweep_with_the_jax_learner(tmp_path):
+    pytest.importorskip("jax", reason="learner='jax' needs JAX in this interpreter")
+    sweep = tmp_path / "sweep.toml"
+    sweep.write_text(TINY_SWEEP)
+    outcome = igoal.run_sweep(sweep, tmp_path / "out", learner="jax")
+    assert outcome["ran"] == 2
+    trials, _ = igoal.load_sweep(tmp_path / "out", pandas=False)
+    assert [t["status"] for t in trials] == ["done", "done"]
+    config = (Path(trials[0]["folder"]) / "config.toml").read_text()
+    assert 'learner = "jax"' in config

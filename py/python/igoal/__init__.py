@@ -11,7 +11,9 @@
   the greedy solver's), as ``igoal ceiling --json`` reports them.
 - ``reproduce``: the paper's experiment sets, as ``igoal reproduce --json`` runs and
   reports them (``learner="jax"``: each run's seeds as one population on the GPU).
-- ``load_sweep``: the trials and evaluations of an ``igoal sweep`` store; ``load_run``: a
+- ``run_sweep``: an ``igoal sweep`` file trained here, as the CLI trains it (``learner="jax"``:
+  trials of one network shape as one population); ``load_sweep``: the trials and
+  evaluations of an ``igoal sweep`` store; ``load_run``: a
   run or experiment folder (config, status, summary, ``seeds.csv``, variants). DataFrames
   with pandas (``pip install igoal[pandas]``), else lists of dicts with a warning.
 - gymnasium ids, registered on import: ``gym.make("igoal/DigitFlip-v0", n=5, r=3)``,
@@ -36,7 +38,7 @@ from igoal.ceilings import ceiling
 from igoal.registration import register_envs
 from igoal.reproduction import reproduce
 from igoal.runs import Run, load_run
-from igoal.sweep import SweepData, load_sweep
+from igoal.sweep import SweepData, load_sweep, run_sweep
 from igoal.training import config_toml, load_policy, preset, presets, resolve_config, train
 from igoal.vector import BitFlipVectorEnv, DigitFlipVectorEnv, IgoalEnv, IgoalVectorEnv
 
@@ -65,5 +67,6 @@ __all__ = [
     "register_envs",
     "reproduce",
     "resolve_config",
+    "run_sweep",
     "train",
 ]

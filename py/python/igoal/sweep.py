@@ -436,3 +436,31 @@ class StoreWriter:
                 )
             ]
         )
+
+
+def run_sweep(
+    path: str | os.PathLike,
+    out: str | os.PathLike,
+    *,
+    learner: str | None = None,
+    jobs: int = 1,
+    population_size: int | None = None,
+    retry_failed: bool = False,
+    threads: int | None = None,
+) -> dict[str, Any]:
+    """Trains the sweep file at ``path`` into ``out`` (its store and a run folder per trial),
+    exactly as ``igoal sweep FILE --out OUT`` does, resuming a stopped sweep the same way:
+    ``learner`` is ``--learner`` (``jax``: the pending trials that share a network shape
+    train as one JAX population, on the GPU where there is one), ``population_size``
+    ``--population-size``, ``jobs``, ``retry_failed`` and ``threads`` the flags of those
+    names. Returns the outcome ``igoal sweep --json`` prints (``ran``, ``seconds``, the
+    store's counts and best trials); ``load_sweep(out)`` reads the store. The training runs
+    with the GIL released; bad input is a ``ValueError`` naming the problem.
+    """
+    from igoal import _native
+
+    text = _native.sweep_run(
+        os.fspath(path), os.fspath(out), learner, int(jobs), population_size,
+        bool(retry_failed), threads,
+    )
+    return json.loads(text)
