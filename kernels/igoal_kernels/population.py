@@ -538,3 +538,74 @@ class Population:
         ``[P, count]`` numpy float32) and the step counts ``[P]``."""
         online, target, first, second = (np.asarray(array) for array in self.state)
         return online, target, first, second, self.steps.copy()
+
+    def score_pairs(self, inputs, next_inputs, transition, actions, rewards, terminated, gamma,
+                    observation_len):
+        """EHER's scores: the TD error of every (transition, candidate goal) pair of every
+        member under its **online** network, as igoal's faer scorer computes it
+        (``QAgent::td_errors``): ``|r + gamma (1 - terminated) max_a' Q(s', g, a') - Q(s, g,
+        a)|``, no target network and no Double DQN action (Algorithm 1 of the paper).
+
+        ``inputs`` ``[P, N, input_len]``: one ``[s | g]`` row per pair; ``next_inputs`` ``[P,
+        T, input_len]``: one ``[s' | g]`` row per transition with pairs, whose observation
+        part (the first ``observation_len`` columns) every pair of that transition shares
+        (its goal part is the pair's own); ``transition`` ``[P, N]``: each pair's row of
+        ``next_inputs``; ``actions``, ``rewards``, ``terminated`` ``[P, N]``: the action of
+        each pair's transition, the reward and terminal flag under its goal; ``gamma`` one
+        per member or one. Members' pair lists are padded to ``N`` with zero rows (any
+        ``transition`` in range), whose scores are meaningless. Returns ``[P, N]`` float32
+        (numpy), by one compiled program for all members."""
+        inputs = jnp.asarray(inputs, dtype=jnp.float32)
+        next_inputs = jnp.asarray(next_inputs, dtype=jnp.float32)
+        p, pairs, width = inputs.shape
+        observation_len = int(observation_len)
+        if (p != self.members or width != self.shape.input_len
+                or next_inputs.shape[0] != p or next_inputs.shape[2] != width
+                or not 0 <= observation_len <= width):
+            raise ValueError(
+                f"pair inputs of shape {inputs.shape} and next inputs of shape "
+                f"{next_inputs.shape} (observation {observation_len} wide): expected "
+                f"[{self.members}, pairs, {width}] and [{self.members}, transitions, {width}]"
+            )
+        transition = np.asarray(transition, dtype=np.int32)
+        if transition.shape != (p, pairs) or (
+            pairs and (transition.min() < 0 or transition.max() >= next_inputs.shape[1])
+        ):
+            raise ValueError(
+                f"pair transitions of shape {transition.shape}: expected {(p, pairs)}, each a "
+                f"row of the {next_inputs.shape[1]} next inputs"
+            )
+        scores = _score_pairs(
+            self.shape,
+            observation_len,
+            self.state[0],
+            inputs,
+            next_inputs,
+            jnp.asarray(transition),
+            *_device_batch(inputs, actions, rewards, terminated)[1:],
+            jnp.asarray(self._members("gamma", gamma, np.float32)),
+        )
+        return np.asarray(scores)
+
+
+def _member_scores(shape, observation_len, flat, inputs, next_inputs, transition, actions,
+                   rewards, terminated, gamma):
+    """One member's pair scores (see :meth:`Population.score_pairs`)."""
+    # Each pair's [s' | g]: its transition's s' (a gather: no gradient, so no scatter)
+    # and its own goal.
+    columns = jnp.arange(inputs.shape[1]) < observation_len
+    next_rows = jnp.where(columns[None, :], next_inputs[transition], inputs)
+    q = q_values(shape, flat, jnp.concatenate([inputs, next_rows], axis=0))
+    pairs = inputs.shape[0]
+    q_now, q_next = q[:pairs], q[pairs:]
+    taken = jnp.sum(q_now * jax.nn.one_hot(actions, shape.num_actions, dtype=q.dtype), axis=1)
+    bootstrap = jnp.where(terminated, 0.0, gamma * jnp.max(q_next, axis=1))
+    return jnp.abs(rewards + bootstrap - taken)
+
+
+@partial(jax.jit, static_argnums=(0, 1))
+def _score_pairs(shape, observation_len, flat, inputs, next_inputs, transition, actions,
+                 rewards, terminated, gamma):
+    return jax.vmap(partial(_member_scores, shape, observation_len))(
+        flat, inputs, next_inputs, transition, actions, rewards, terminated, gamma
+    )

@@ -173,3 +173,46 @@ def test_compact_rows_train_bit_for_bit_as_their_encoded_inputs():
     with pytest.raises(ValueError, match="encodes rows of 13 inputs"):
         pop.Population(pop.Shape((12, 8, 3)), parameters(pop.Shape((12, 8, 3)), 2, 5),
                        layout=LAYOUT)
+
+
+def test_pair_scores_are_each_members_online_td_errors():
+    # EHER's scores, against a per-pair numpy forward of the online network (the faer
+    # scorer's equality is held in src/algo/population/tests_eher.rs).
+    shape = pop.Shape((6, 8, 3), head="dueling")
+    members, observation = 2, 4
+    flat = parameters(shape, members, 11)
+    population = pop.Population(shape, flat)
+    population.load(parameters(shape, members, 12), np.zeros_like(flat), np.zeros_like(flat),
+                    np.zeros(members, np.int64))
+    rng = np.random.default_rng(13)
+    pairs, transitions = 7, 3
+    inputs = (rng.random((members, pairs, 6)) < 0.4).astype(np.float32)
+    next_inputs = (rng.random((members, transitions, 6)) < 0.4).astype(np.float32)
+    transition = rng.integers(0, transitions, (members, pairs))
+    actions = rng.integers(0, 3, (members, pairs))
+    rewards = -(rng.random((members, pairs)) < 0.6).astype(np.float32)
+    terminated = rewards == 0.0
+    gamma = np.array([0.9, 0.5], np.float32)
+    scores = population.score_pairs(inputs, next_inputs, transition, actions, rewards,
+                                    terminated, gamma, observation)
+    assert scores.shape == (members, pairs)
+
+    def q(member, row):
+        x = row
+        layers = pop._layers(shape, flat[member])
+        for weight, bias in layers[:-1]:
+            x = np.maximum(np.asarray(weight) @ x + np.asarray(bias), 0.0)
+        weight, bias = layers[-1]
+        out = np.asarray(weight) @ x + np.asarray(bias)
+        return out[0] + out[1:] - out[1:].mean()
+
+    for m in range(members):
+        for i in range(pairs):
+            next_row = np.concatenate([next_inputs[m, transition[m, i], :observation],
+                                       inputs[m, i, observation:]])
+            bootstrap = 0.0 if terminated[m, i] else gamma[m] * q(m, next_row).max()
+            expected = abs(rewards[m, i] + bootstrap - q(m, inputs[m, i])[actions[m, i]])
+            np.testing.assert_allclose(scores[m, i], expected, rtol=1e-5, atol=1e-6)
+    with pytest.raises(ValueError, match="pair transitions"):
+        population.score_pairs(inputs, next_inputs, transition + transitions, actions, rewards,
+                               terminated, gamma, observation)
