@@ -541,4 +541,125 @@ impl JaxPopulation {
     pub fn parameter_count(&self) -> usize {
         self.count
     }
+
+    /// EHER's scores for the members' candidate pairs in one call: the TD error of each
+    /// pair of `pairs[m]` under member `m`'s **online** network with discount `gammas[m]`,
+    /// exactly what [`QAgent::td_errors`] computes on the host (no target network, the
+    /// max over `s'`, absolute; equal to 1e-5, `tests_eher.rs`). Returns one score vector
+    /// per member, empty where `pairs[m]` is `None` or holds no pairs. The members' pairs
+    /// are padded with zero rows to one length per call, a power of two (so the program
+    /// compiles once per size class, not per count), and the padding's scores dropped.
+    pub fn score_pairs<E: RowElement>(
+        &self,
+        gammas: &[f32],
+        pairs: &[Option<&crate::replay::PairBatch<E>>],
+    ) -> Result<Vec<Vec<f32>>> {
+        let members = self.members;
+        if pairs.len() != members || gammas.len() != members {
+            return Err(Error::parameter(
+                "population",
+                format!(
+                    "{} pair batches and {} discounts for {members} members: one each",
+                    pairs.len(),
+                    gammas.len()
+                ),
+            ));
+        }
+        let width = self.input_len;
+        let mut observation = None;
+        for (member, batch) in pairs.iter().enumerate() {
+            let Some(batch) = batch.filter(|batch| !batch.is_empty()) else {
+                continue;
+            };
+            if batch.input_len() != width
+                || observation.is_some_and(|len| len != batch.observation_len())
+            {
+                return Err(Error::parameter(
+                    "population",
+                    format!(
+                        "member {member}'s candidate pairs are {} floats wide (observation \
+                         {}), the networks read {width}: encode them with the learner's \
+                         encoding",
+                        batch.input_len(),
+                        batch.observation_len()
+                    ),
+                ));
+            }
+            observation = Some(batch.observation_len());
+        }
+        let Some(observation) = observation else {
+            return Ok(vec![Vec::new(); members]);
+        };
+        let size = |count: usize| count.max(1).next_power_of_two();
+        let live = || pairs.iter().flatten();
+        let rows = size(live().map(|batch| batch.len()).max().unwrap_or(0));
+        let nexts = size(
+            live()
+                .map(|batch| batch.transitions_with_pairs())
+                .max()
+                .unwrap_or(0),
+        );
+        let mut inputs = vec![0f32; members * rows * width];
+        let mut next_inputs = vec![0f32; members * nexts * width];
+        let mut transition = vec![0i32; members * rows];
+        let mut actions = vec![0i32; members * rows];
+        let mut rewards = vec![0f32; members * rows];
+        let mut terminated = vec![false; members * rows];
+        for (member, batch) in pairs.iter().enumerate() {
+            let Some(batch) = batch else { continue };
+            let (count, next) = (batch.len(), batch.transitions_with_pairs());
+            let at = member * rows;
+            inputs[at * width..(at + count) * width].copy_from_slice(batch.inputs());
+            let next_at = member * nexts * width;
+            next_inputs[next_at..next_at + next * width].copy_from_slice(batch.next_inputs());
+            rewards[at..at + count].copy_from_slice(batch.rewards());
+            terminated[at..at + count].copy_from_slice(batch.terminated());
+            // Each pair's row of the next inputs (the transitions with pairs, in order) and
+            // its transition's action.
+            let mut row = 0;
+            for index in 0..batch.transitions() {
+                let range = batch.pairs(index);
+                if range.is_empty() {
+                    continue;
+                }
+                let action = batch.actions()[index] as i32;
+                for pair in range {
+                    transition[at + pair] = row;
+                    actions[at + pair] = action;
+                }
+                row += 1;
+            }
+        }
+        Python::attach(|py| {
+            let call = || -> PyResult<Vec<f32>> {
+                let arguments = (
+                    PyArray1::from_vec(py, inputs).reshape([members, rows, width])?,
+                    PyArray1::from_vec(py, next_inputs).reshape([members, nexts, width])?,
+                    PyArray1::from_vec(py, transition).reshape([members, rows])?,
+                    PyArray1::from_vec(py, actions).reshape([members, rows])?,
+                    PyArray1::from_vec(py, rewards).reshape([members, rows])?,
+                    PyArray1::from_vec(py, terminated).reshape([members, rows])?,
+                    PyArray1::from_slice(py, gammas),
+                    observation,
+                );
+                let scores = self
+                    .population
+                    .bind(py)
+                    .call_method1("score_pairs", arguments)?;
+                let scores = scores.cast_into::<numpy::PyArray2<f32>>()?;
+                let scores = scores.readonly();
+                Ok(scores.as_slice()?.to_vec())
+            };
+            let scores =
+                call().map_err(|error| python_error(py, "scoring candidate pairs", error))?;
+            Ok(pairs
+                .iter()
+                .enumerate()
+                .map(|(member, batch)| match batch {
+                    Some(batch) => scores[member * rows..member * rows + batch.len()].to_vec(),
+                    None => Vec::new(),
+                })
+                .collect())
+        })
+    }
 }

@@ -25,6 +25,8 @@ mod learner;
 mod staged;
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod tests_eher;
 
 pub use driver::{Member, drive_population};
 pub use learner::{JaxPopulation, MODULE, MemberState};
