@@ -101,6 +101,86 @@ fn a_population_learns_and_repeats_itself_and_agrees_with_faer() {
     );
 }
 
+/// The bits of every evaluation of every seed.
+fn eval_bits(run: &igoal::algo::SeedRun) -> Vec<(u64, Vec<u64>)> {
+    run.evals
+        .iter()
+        .map(|point| {
+            let metrics = point
+                .metrics()
+                .iter()
+                .map(|value| value.to_bits())
+                .collect();
+            (point.step, metrics)
+        })
+        .collect()
+}
+
+/// EHER on the population: the candidate pairs of each round scored on JAX by the
+/// networks after the previous round's update. 4 seeds learn BitFlip(6), as 4 faer EHER
+/// seeds do (final success IQRs overlap), the same bits again on one thread, and the
+/// ranked fraction of the picks (mu = 0.5: about half) reported as faer reports it.
+#[test]
+fn an_eher_population_learns_as_faer_does_and_repeats_itself() {
+    let mut config = quick(Learner::Jax, 3000);
+    config.algo = Algo::Eher;
+    let jax = train(&config);
+    assert!(jax.errors.iter().all(Option::is_none), "{:?}", jax.errors);
+    let [_, median, _] = quartiles(&jax);
+    assert!(
+        median >= 0.9,
+        "the EHER population's median final success {median} < 0.9: {:?}",
+        jax.final_success
+    );
+    let one_thread = rayon::ThreadPoolBuilder::new()
+        .num_threads(1)
+        .build()
+        .unwrap();
+    let again = one_thread.install(|| train(&config));
+    for (a, b) in jax.runs.iter().zip(&again.runs) {
+        assert_eq!(
+            eval_bits(a),
+            eval_bits(b),
+            "seed {}: evaluations differ",
+            a.seed
+        );
+        assert_eq!(a.network.parameters(), b.network.parameters());
+    }
+    config.learner = Learner::Faer;
+    let faer = train(&config);
+    let (j, f) = (quartiles(&jax), quartiles(&faer));
+    assert!(
+        j[0] <= f[2] && f[0] <= j[2],
+        "final success quartiles: JAX {j:?} ({:?}), faer {f:?} ({:?})",
+        jax.final_success,
+        faer.final_success
+    );
+    // The pick counts: every evaluation after learning began reports the ranked fraction
+    // of the picks since the last, near mu's complement on both learners.
+    for (learner, summary) in [("JAX", &jax), ("faer", &faer)] {
+        for run in &summary.runs {
+            let fractions: Vec<f64> = run
+                .evals
+                .iter()
+                .map(|point| point.ranked_fraction)
+                .collect();
+            assert!(
+                fractions
+                    .iter()
+                    .skip(1)
+                    .all(|&fraction| (0.35..=0.65).contains(&fraction)),
+                "{learner} seed {}: ranked fractions {fractions:?}",
+                run.seed
+            );
+        }
+    }
+    assert_ne!(
+        jax.runs[0].network.parameters(),
+        faer.runs[0].network.parameters(),
+        "the population trained nothing of its own"
+    );
+}
+
 /// CHER-RND (its predictor trained on the host on each update's batch), a Polyak target
 /// and storage-time relabelling go through the population too.
 #[test]
@@ -141,9 +221,18 @@ fn what_the_population_does_not_support_is_a_named_error() {
     };
     let mut eher = quick(Learner::Jax, 800);
     eher.algo = Algo::Eher;
+    eher.validate().unwrap();
+    eher.dqn.relabel.when = igoal::replay::RelabelTiming::EpisodeEnd;
+    eher.dqn.terminal = igoal::replay::TerminalRule::StableBaselines;
     refused(
         &eher,
-        &["learner", "eher", "her and cher-rnd", "learner = \"faer\""],
+        &[
+            "learner",
+            "eher",
+            "episode-end",
+            "relabel.when = \"sample\"",
+            "learner = \"faer\"",
+        ],
     );
     let mut igoal = quick(Learner::Jax, 800);
     igoal.env = "digitflip:4,2".parse().unwrap();

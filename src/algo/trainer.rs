@@ -660,7 +660,8 @@ impl<B: BatchEnv> Trainer<B> {
     }
 
     /// Samples the batch of one owed gradient step with the run's relabelling (EHER's reads
-    /// the agent's TD errors: a population driver refuses it).
+    /// the agent's TD errors: a population driver uses
+    /// [`prepare_update`](Self::prepare_update) instead).
     pub fn sample_update(&mut self) -> Result<&LearnerBatch<B::Element>> {
         let progress = self.progress();
         match &mut self.stored {
@@ -676,6 +677,79 @@ impl<B: BatchEnv> Trainer<B> {
                 &mut self.batch,
             )?,
         }
+        Ok(&self.batch)
+    }
+
+    /// EHER's sampling in two phases, for a learner that scores candidate pairs elsewhere
+    /// (the population's [`score_pairs`](super::population::JaxPopulation::score_pairs),
+    /// many members' in one call): where the run's relabelling ranks by the agent's TD
+    /// errors at sampling time, draws the next owed batch's transitions, candidates and
+    /// picks and returns the pairs to score (perhaps none), to be handed back scored to
+    /// [`finish_prepared_update`](Self::finish_prepared_update). `None` for every other
+    /// relabelling: [`sample_update`](Self::sample_update) samples its batches as they are.
+    /// The stream draws, choices and pick counts are those of `sample_update` with a
+    /// scorer of the same scores.
+    pub fn prepare_update(&mut self) -> Result<Option<&PairBatch<B::Element>>> {
+        let progress = self.progress();
+        match (&mut self.relabelling, &self.stored) {
+            (Relabelling::TdRanked(selector), None) => {
+                self.sampler
+                    .sample_transitions(&self.buffer, &mut self.replay_stream)?;
+                let pairs = selector.prepare(
+                    &self.buffer,
+                    self.sampler.transitions(),
+                    self.sampler.candidates(),
+                    &mut self.replay_stream,
+                    progress,
+                )?;
+                Ok(Some(pairs))
+            }
+            _ => Ok(None),
+        }
+    }
+
+    /// Whether this trainer's batches need the agent's scores of candidate pairs as they
+    /// are sampled (EHER relabelling at sampling time): a population driver then samples
+    /// them through [`prepare_update`](Self::prepare_update), one gradient step at a time.
+    pub fn scores_at_sampling(&self) -> bool {
+        matches!(self.relabelling, Relabelling::TdRanked(_)) && self.stored.is_none()
+    }
+
+    /// The pairs of the last [`prepare_update`](Self::prepare_update) (`None` where
+    /// batches need no scores).
+    pub fn prepared_pairs(&self) -> Option<&PairBatch<B::Element>> {
+        match &self.relabelling {
+            Relabelling::TdRanked(selector) if self.stored.is_none() => {
+                Some(selector.last_scored().0)
+            }
+            _ => None,
+        }
+    }
+
+    /// The second phase of [`prepare_update`](Self::prepare_update): with the scores of
+    /// its pairs (one each, by the agent's networks as they are now), picks the goals and
+    /// fills the batch, as [`sample_update`](Self::sample_update) would have.
+    pub fn finish_prepared_update(&mut self, scores: &[f32]) -> Result<&LearnerBatch<B::Element>> {
+        let progress = self.progress();
+        let Relabelling::TdRanked(selector) = &mut self.relabelling else {
+            return Err(Error::Message(
+                "finish_prepared_update without an EHER batch prepared (prepare_update \
+                 returned None)"
+                    .into(),
+            ));
+        };
+        selector.set_scores(scores)?;
+        let mut context = SelectContext {
+            progress,
+            scorer: None,
+        };
+        self.sampler.finish(
+            &self.buffer,
+            &mut self.replay_stream,
+            selector,
+            &mut context,
+            &mut self.batch,
+        )?;
         Ok(&self.batch)
     }
 

@@ -185,6 +185,10 @@ pub struct RankedSelector<E: RowElement> {
     local_scores: Vec<f32>,
     taken: Vec<bool>,
     stats: PickStats,
+    /// Set by [`prepare`](RankedSelector::prepare) to the batch's transition count: its
+    /// picks are decided and its pairs filled, to be scored elsewhere, and the next
+    /// selection replays them.
+    prepared: Option<usize>,
 }
 
 impl<E: RowElement> RankedSelector<E> {
@@ -216,6 +220,7 @@ impl<E: RowElement> RankedSelector<E> {
             local_scores: Vec::with_capacity(max_candidates),
             taken: Vec::with_capacity(max_candidates),
             stats: PickStats::default(),
+            prepared: None,
         })
     }
 
@@ -273,69 +278,39 @@ impl<E: RowElement> RankedSelector<E> {
         mut emit: impl FnMut(usize, GoalChoice) -> Result<()>,
     ) -> Result<()> {
         let count = candidates.len();
-        if count > self.trained_pick.len() {
-            return Err(Error::parameter(
-                "ranked selector batch",
-                format!(
-                    "{count} transitions exceed the {} it was built for",
-                    self.trained_pick.len()
-                ),
-            ));
-        }
-        let mu = self.mu.at(context.progress);
-        let k = self.k as usize;
-
-        // 1. Decide every pick from the stream; note which transitions need scores.
-        self.scored.clear();
-        for transition in 0..count {
-            let steps = candidates.steps(transition);
-            let m = steps.len();
-            if m == 0 {
-                self.scored.push(candidates.episodes()[transition], 0..0);
-                continue;
-            }
-            let trained = match output {
-                Output::DrawnPick => stream.below(m.min(k) as u64) as usize,
-                Output::AllPicks => m.min(k) - 1,
-            };
-            self.trained_pick[transition] = trained as u32;
-            let mut any_ranked = false;
-            for pick in 0..=trained {
-                let ranked = stream_f64(stream) >= mu;
-                let among_left = if ranked {
-                    0
-                } else {
-                    stream.below((m - pick) as u64) as u32
-                };
-                any_ranked |= ranked;
-                self.picks[transition * k + pick] = Pick { ranked, among_left };
-            }
-            let scored_steps = if any_ranked { steps } else { 0..0 };
-            self.scored
-                .push(candidates.episodes()[transition], scored_steps);
-        }
-
-        // 2. Score the candidates of the transitions with a ranked pick, in one batch.
-        let mut total = 0;
-        self.pairs.clear();
-        if self.scored.total() > 0 {
-            let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
-                Error::Message(
-                    "a ranked goal selector (EHER, CHER-RND) was called without a scorer".into(),
-                )
-            })?;
-            buffer.fill_pairs(transitions, &self.scored, &mut self.pairs)?;
-            total = self.pairs.len();
-            let scores = &mut self.scores[..total];
-            scorer.score(&self.pairs, scores)?;
-            if let Some(bad) = scores.iter().position(|score| !score.is_finite()) {
+        match self.prepared.take() {
+            // Picks decided and pairs filled by `prepare`, their scores set by `set_scores`.
+            Some(prepared) if prepared == count && output == Output::DrawnPick => {}
+            Some(prepared) => {
                 return Err(Error::Message(format!(
-                    "the relabelling scorer returned {} for candidate pair {bad}; the \
-                     networks have diverged (lower learning_rate, keep max_grad_norm set)",
-                    scores[bad]
+                    "a ranked selector prepared for {prepared} sampled transitions was asked \
+                     for {output:?} of {count}; prepare, set_scores and select one batch at a \
+                     time"
                 )));
             }
+            None => {
+                // 1. Decide every pick from the stream; note which transitions need scores.
+                self.decide(candidates, stream, context.progress, output)?;
+                // 2. Score the candidates of the transitions with a ranked pick, in one
+                //    batch.
+                self.pairs.clear();
+                if self.scored.total() > 0 {
+                    let scorer = context.scorer.as_deref_mut().ok_or_else(|| {
+                        Error::Message(
+                            "a ranked goal selector (EHER, CHER-RND) was called without a \
+                             scorer"
+                                .into(),
+                        )
+                    })?;
+                    buffer.fill_pairs(transitions, &self.scored, &mut self.pairs)?;
+                    let scores = &mut self.scores[..self.pairs.len()];
+                    scorer.score(&self.pairs, scores)?;
+                    check_scores(scores)?;
+                }
+            }
         }
+        let total = self.pairs.len();
+        let k = self.k as usize;
 
         // 3. Replay each transition's picks: a ranked one takes the best score left.
         for transition in 0..count {
@@ -373,6 +348,103 @@ impl<E: RowElement> RankedSelector<E> {
         }
         self.stats.scored_pairs += total as u64;
         Ok(())
+    }
+
+    /// Step 1 of [`run`](Self::run): decides every pick of `candidates`' transitions from
+    /// the stream and notes in `scored` which transitions need scores.
+    fn decide(
+        &mut self,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        progress: f64,
+        output: Output,
+    ) -> Result<()> {
+        let count = candidates.len();
+        if count > self.trained_pick.len() {
+            return Err(Error::parameter(
+                "ranked selector batch",
+                format!(
+                    "{count} transitions exceed the {} it was built for",
+                    self.trained_pick.len()
+                ),
+            ));
+        }
+        let mu = self.mu.at(progress);
+        let k = self.k as usize;
+        self.scored.clear();
+        for transition in 0..count {
+            let steps = candidates.steps(transition);
+            let m = steps.len();
+            if m == 0 {
+                self.scored.push(candidates.episodes()[transition], 0..0);
+                continue;
+            }
+            let trained = match output {
+                Output::DrawnPick => stream.below(m.min(k) as u64) as usize,
+                Output::AllPicks => m.min(k) - 1,
+            };
+            self.trained_pick[transition] = trained as u32;
+            let mut any_ranked = false;
+            for pick in 0..=trained {
+                let ranked = stream_f64(stream) >= mu;
+                let among_left = if ranked {
+                    0
+                } else {
+                    stream.below((m - pick) as u64) as u32
+                };
+                any_ranked |= ranked;
+                self.picks[transition * k + pick] = Pick { ranked, among_left };
+            }
+            let scored_steps = if any_ranked { steps } else { 0..0 };
+            self.scored
+                .push(candidates.episodes()[transition], scored_steps);
+        }
+        Ok(())
+    }
+
+    /// The first half of a sampling-time selection whose pairs are scored elsewhere (a
+    /// population learner scoring many members' pairs in one call): decides the picks of
+    /// `candidates`' transitions from the stream as a selection does and fills the pairs
+    /// to score (none when no pick is ranked). Then [`set_scores`](Self::set_scores) with
+    /// their scores, and the next [`GoalSelector::select`] (over the same transitions and
+    /// candidates) replays the picks without drawing or scoring again: the stream draws
+    /// and choices of one selection whose scorer gave those scores.
+    pub fn prepare(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        transitions: &SampledTransitions,
+        candidates: &CandidateBatch,
+        stream: &mut Stream,
+        progress: f64,
+    ) -> Result<&PairBatch<E>> {
+        self.prepared = None;
+        self.decide(candidates, stream, progress, Output::DrawnPick)?;
+        self.pairs.clear();
+        if self.scored.total() > 0 {
+            buffer.fill_pairs(transitions, &self.scored, &mut self.pairs)?;
+        }
+        self.prepared = Some(candidates.len());
+        Ok(&self.pairs)
+    }
+
+    /// The scores of the pairs [`prepare`](Self::prepare) filled, one each (finite).
+    pub fn set_scores(&mut self, scores: &[f32]) -> Result<()> {
+        let total = self.pairs.len();
+        if self.prepared.is_none() || scores.len() != total {
+            let what = match self.prepared {
+                Some(_) => "the prepared batch",
+                None => "no prepared batch",
+            };
+            return Err(Error::parameter(
+                "ranked selector scores",
+                format!(
+                    "{} scores for the {total} pairs of {what}: score what prepare filled",
+                    scores.len()
+                ),
+            ));
+        }
+        self.scores[..total].copy_from_slice(scores);
+        check_scores(&self.scores[..total])
     }
 }
 
@@ -449,6 +521,18 @@ impl<E: RowElement> CopySelector<E> for RankedSelector<E> {
             written += 1;
         }
         Ok(())
+    }
+}
+
+/// A scorer's scores must be finite (a diverged network's are not).
+fn check_scores(scores: &[f32]) -> Result<()> {
+    match scores.iter().position(|score| !score.is_finite()) {
+        None => Ok(()),
+        Some(bad) => Err(Error::Message(format!(
+            "the relabelling scorer returned {} for candidate pair {bad}; the networks have \
+             diverged (lower learning_rate, keep max_grad_norm set)",
+            scores[bad]
+        ))),
     }
 }
 

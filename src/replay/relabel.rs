@@ -545,13 +545,40 @@ impl HindsightSampler {
         context: &mut SelectContext<'_, E>,
         out: &mut LearnerBatch<E>,
     ) -> Result<()> {
+        self.sample_transitions(buffer, stream)?;
+        self.finish(buffer, stream, selector, context, out)
+    }
+
+    /// The first half of [`sample_with`](Self::sample_with): draws the transitions, the
+    /// relabel decisions and the candidates ([`transitions`](Self::transitions),
+    /// [`candidates`](Self::candidates)). A ranked selector may then
+    /// [`prepare`](super::RankedSelector::prepare) its picks for a scorer elsewhere before
+    /// [`finish`](Self::finish).
+    pub fn sample_transitions<E: RowElement>(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        stream: &mut Stream,
+    ) -> Result<()> {
         buffer.sample_transitions(stream, self.batch_size, &mut self.transitions)?;
         buffer.candidates(
             &self.transitions,
             &self.relabel,
             stream,
             &mut self.candidates,
-        )?;
+        )
+    }
+
+    /// The second half of [`sample_with`](Self::sample_with): the selector's choices for
+    /// the transitions of [`sample_transitions`](Self::sample_transitions), then encoding
+    /// and rewards into `out`.
+    pub fn finish<E: RowElement>(
+        &mut self,
+        buffer: &ReplayBuffer<E>,
+        stream: &mut Stream,
+        selector: &mut impl GoalSelector<E>,
+        context: &mut SelectContext<'_, E>,
+        out: &mut LearnerBatch<E>,
+    ) -> Result<()> {
         self.choices.fill(GoalChoice::Original);
         selector.select(
             buffer,

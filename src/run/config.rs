@@ -19,6 +19,7 @@ use crate::algo::{
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::env::{Adversary, IgoalMode};
 use crate::error::{Error, Result};
+use crate::replay::RelabelTiming;
 
 /// Everything that defines a run. TOML in and out goes through the file spelling (see the
 /// module docs).
@@ -385,18 +386,19 @@ impl RunConfig {
     }
 
     /// `learner = "jax"`'s scope: a build with the `python` feature, and no host code
-    /// that reads the agent between two updates (EHER's TD-error ranking of candidate
-    /// goals, at sampling or at storage) or trains a second agent beside it (IGOAL's
+    /// that reads the agent between two updates other than EHER's ranking at sampling time
+    /// (scored on JAX; EHER's ranking at storage time does, and EHER within IGOAL's
+    /// self-play is not tested on it yet) or trains a second agent beside it (IGOAL's
     /// control mode), which the population trains on JAX's device.
     fn check_learner(&self) -> Result<()> {
         if self.learner != Learner::Jax {
             return Ok(());
         }
         const SUPPORTED: &str = "learner = \"jax\" trains her and cher-rnd (relabelled at \
-                                 sampling or at storage) against no, random, competent, \
-                                 snapshot or pool adversaries and in IGOAL's self-play \
-                                 (igoal:latest, igoal:pool); use learner = \"faer\" for \
-                                 the rest";
+                                 sampling or at storage) and eher (relabelled at sampling) \
+                                 against no, random, competent, snapshot or pool adversaries, \
+                                 her and cher-rnd in IGOAL's self-play (igoal:latest, \
+                                 igoal:pool); use learner = \"faer\" for the rest";
         if cfg!(not(feature = "python")) {
             return Err(Error::parameter(
                 "learner",
@@ -417,13 +419,23 @@ impl RunConfig {
                 ),
             ));
         }
-        if self.algo == Algo::Eher {
+        if self.algo == Algo::Eher && self.self_play().is_some() {
             return Err(Error::parameter(
                 "learner",
                 format!(
-                    "\"jax\" with algo = \"eher\": EHER ranks candidate goals by the agent's TD \
-                     errors between updates, which the population does not compute on JAX yet; \
-                     {SUPPORTED}"
+                    "\"jax\" with algo = \"eher\" in IGOAL's self-play: EHER's pairs scored on \
+                     JAX are not tested with the population's snapshots yet; {SUPPORTED}"
+                ),
+            ));
+        }
+        if self.algo == Algo::Eher && self.dqn.relabel.when == RelabelTiming::EpisodeEnd {
+            return Err(Error::parameter(
+                "learner",
+                format!(
+                    "\"jax\" with algo = \"eher\" and dqn.relabel.when = \"episode-end\": \
+                     storage-time EHER ranks the copies by the agent's TD errors as each \
+                     lockstep step stores its episodes, which the population does not score \
+                     on JAX yet (relabel.when = \"sample\" does); {SUPPORTED}"
                 ),
             ));
         }

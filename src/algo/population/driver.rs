@@ -361,7 +361,11 @@ where
         }
     }
     let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
-    if rounds > 0 {
+    let ranked =
+        (0..count).any(|index| stepping[index] && members[index].trainer.scores_at_sampling());
+    if rounds > 0 && ranked {
+        ranked_rounds(population, members, states, stepping, &owed, loop_state)?;
+    } else if rounds > 0 {
         // Every owed batch sampled (and observed: CHER-RND's predictor) in the order one
         // trainer alone would, the updates run after: HER's and CHER-RND's batches do not
         // depend on the Q-network.
@@ -434,6 +438,135 @@ where
         && let Err(error) = population.sync_target_members(Some(&copy))
     {
         fail_all(states, &copy, &error);
+    }
+    Ok(())
+}
+
+/// The owed gradient steps of a lockstep step where some member's batches are ranked by
+/// the TD errors of its networks as they are (EHER at sampling time), one round at a time:
+/// every member's round-`k` transitions, picks and candidate pairs drawn on the host
+/// ([`Trainer::prepare_update`]), the pairs of all members scored in one population call
+/// by the networks after round `k - 1` ([`JaxPopulation::score_pairs`]), the goals picked
+/// and the batches filled on the host ([`Trainer::finish_prepared_update`]; members that
+/// need no scores sample as they are), then round `k`'s update of all members in one
+/// call, the last one returning the next step's greedy actions. Two round trips per
+/// round (`2 K` for `K` owed steps, against HER's one per lockstep step): a fused
+/// update-and-score program would make it `K + 1`.
+fn ranked_rounds<B: BatchEnv>(
+    population: &mut JaxPopulation,
+    members: &mut [Member<'_, B>],
+    states: &mut [State],
+    stepping: &[bool],
+    owed: &[u64],
+    loop_state: &mut Lockstep,
+) -> Result<()> {
+    let count = members.len();
+    let block = loop_state.inputs.len() / count;
+    let rows = members[0].trainer.env().num_envs();
+    let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
+    let gammas: Vec<f32> = members
+        .iter()
+        .map(|member| member.trainer.config().dqn.gamma)
+        .collect();
+    loop_state.staged.set_rounds(1);
+    for round in 0..rounds {
+        let live = |states: &[State]| -> Vec<bool> {
+            (0..count)
+                .map(|index| {
+                    stepping[index]
+                        && states[index].failed.is_none()
+                        && (round as u64) < owed[index]
+                })
+                .collect()
+        };
+        // The round's transitions, picks and pairs, each member on its own streams.
+        let sampling = live(states);
+        let prepared: Vec<Option<Result<bool>>> = trainers(members)
+            .into_par_iter()
+            .enumerate()
+            .map(|(index, trainer)| {
+                sampling[index].then(|| trainer.prepare_update().map(|pairs| pairs.is_some()))
+            })
+            .collect();
+        let mut scored = vec![false; count];
+        for (index, outcome) in prepared.into_iter().enumerate() {
+            match outcome {
+                Some(Ok(pairs)) => scored[index] = pairs,
+                Some(Err(error)) => fail(&mut states[index], &error),
+                None => {}
+            }
+        }
+        let scores = {
+            let pairs: Vec<_> = members
+                .iter()
+                .zip(&scored)
+                .map(|(member, &scored)| scored.then(|| member.trainer.prepared_pairs()).flatten())
+                .collect();
+            population.score_pairs(&gammas, &pairs)
+        };
+        let scores = match scores {
+            Ok(scores) => scores,
+            Err(error) => {
+                fail_all(states, &scored, &error);
+                vec![Vec::new(); count]
+            }
+        };
+        // The goals picked, the batches filled and staged.
+        let sampling = live(states);
+        let filled: Vec<Option<Result<()>>> = trainers(members)
+            .into_par_iter()
+            .zip(loop_state.stages.par_iter_mut())
+            .enumerate()
+            .map(|(index, (trainer, stage))| {
+                sampling[index].then(|| {
+                    stage.set_rounds(1);
+                    let batch = match scored[index] {
+                        true => trainer.finish_prepared_update(&scores[index])?,
+                        false => trainer.sample_update()?,
+                    };
+                    stage.put(0, 0, batch)?;
+                    trainer.observe_update()
+                })
+            })
+            .collect();
+        let mut chosen = vec![false; count];
+        for (index, outcome) in filled.into_iter().enumerate() {
+            let Some(outcome) = outcome else { continue };
+            let put = outcome.and_then(|()| {
+                loop_state
+                    .staged
+                    .put_member(index, &loop_state.stages[index], 1)
+            });
+            match put {
+                Ok(()) => chosen[index] = true,
+                Err(error) => fail(&mut states[index], &error),
+            }
+        }
+        // The round's updates; after the last, the next step's greedy actions.
+        let last = round + 1 == rounds;
+        if last {
+            let next: Vec<bool> = (0..count)
+                .map(|index| stepping[index] && states[index].failed.is_none())
+                .collect();
+            fill_inputs(members, &next, &mut loop_state.inputs, block);
+        }
+        let configs: Vec<&DqnConfig> = members
+            .iter()
+            .map(|member| &member.trainer.config().dqn)
+            .collect();
+        let act = last.then_some((loop_state.inputs.as_slice(), rows));
+        match population.update_many(&configs, &loop_state.staged, &chosen, act) {
+            Ok((td, greedy)) => {
+                loop_state.greedy = greedy;
+                for (index, member) in members.iter_mut().enumerate() {
+                    if chosen[index] {
+                        states[index].stale = true;
+                        member.trainer.count_update(td[index]);
+                    }
+                }
+            }
+            Err(error) => fail_all(states, &chosen, &error),
+        }
     }
     Ok(())
 }
