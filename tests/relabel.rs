@@ -841,6 +841,85 @@ fn a_batch_without_ranked_picks_reports_nothing_scored() {
     }
 }
 
+/// The two-phase selection a population learner uses (`prepare`, the pairs scored
+/// elsewhere, `set_scores`, `select`) makes the choices, the stream draws and the pick
+/// counts of one selection with a scorer of the same scores, batch after batch; a
+/// selection prepared for another batch, or scores of another count, are named errors.
+#[test]
+fn prepared_selections_are_scored_selections() {
+    let (buffer, spec) = rollout(4, 2, 16, 200, 21);
+    let (mut agent, _) = agent(&spec, vec![32], spec.one_hot, 22);
+    let relabel = RelabelConfig::default();
+    let build = || RankedSelector::new(&buffer, Encoding::OneHot, 64, 4, MixIn::Constant(0.5));
+    let (mut scored, mut prepared) = (build().unwrap(), build().unwrap());
+    let mut stream_a = Stream::new(StreamKey::new(&[23]));
+    let mut stream_b = stream_a.clone();
+    let (mut choices_a, mut choices_b) = (
+        vec![GoalChoice::Original; 64],
+        vec![GoalChoice::Original; 64],
+    );
+    for batch in 0..3 {
+        let (transitions, candidates) = draw(&buffer, &relabel, 64, &mut stream_a);
+        let mut context = SelectContext {
+            progress: 0.2,
+            scorer: Some(&mut agent),
+        };
+        scored
+            .select(
+                &buffer,
+                &transitions,
+                &candidates,
+                &mut stream_a,
+                &mut context,
+                &mut choices_a,
+            )
+            .unwrap();
+        let (again, again_candidates) = draw(&buffer, &relabel, 64, &mut stream_b);
+        let pairs = prepared
+            .prepare(&buffer, &again, &again_candidates, &mut stream_b, 0.2)
+            .unwrap();
+        let mut scores = vec![0.0; pairs.len()];
+        agent.td_errors(pairs, &mut scores).unwrap();
+        assert!(!scores.is_empty(), "batch {batch}: nothing to score");
+        let error = prepared.set_scores(&scores[1..]).unwrap_err().to_string();
+        assert!(error.contains("score what prepare filled"), "{error}");
+        prepared.set_scores(&scores).unwrap();
+        let mut unscored = SelectContext::unscored();
+        unscored.progress = 0.2;
+        prepared
+            .select(
+                &buffer,
+                &again,
+                &again_candidates,
+                &mut stream_b,
+                &mut unscored,
+                &mut choices_b,
+            )
+            .unwrap();
+        assert_eq!(choices_a, choices_b, "batch {batch}: choices");
+        assert_eq!(stream_a.next_u64(), stream_b.next_u64(), "batch {batch}: stream");
+        assert_eq!(scored.take_stats(), prepared.take_stats(), "batch {batch}");
+    }
+    // Prepared for 64 transitions, asked for a batch of another size.
+    let (transitions, candidates) = draw(&buffer, &relabel, 64, &mut stream_b);
+    prepared
+        .prepare(&buffer, &transitions, &candidates, &mut stream_b, 0.2)
+        .unwrap();
+    let (small, small_candidates) = draw(&buffer, &relabel, 8, &mut stream_b);
+    let error = prepared
+        .select(
+            &buffer,
+            &small,
+            &small_candidates,
+            &mut stream_b,
+            &mut SelectContext::unscored(),
+            &mut choices_b,
+        )
+        .unwrap_err()
+        .to_string();
+    assert!(error.contains("prepared for 64"), "{error}");
+}
+
 // ---------------------------------------------------------------------------------------
 // Batched TD errors
 // ---------------------------------------------------------------------------------------

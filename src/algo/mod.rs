@@ -22,9 +22,11 @@
 //! `population::drive_population` steps their trainers in lockstep through the trainer's
 //! phases ([`Trainer::act_inputs`], [`Trainer::finish_step`], [`Trainer::sample_update`],
 //! [`Trainer::observe_update`], [`Trainer::count_update`], [`Trainer::target_copy_due`]), copying each network back
-//! into its `QAgent` before the host reads it (evaluations, checkpoints, the end). Still
-//! to come: EHER's TD-error scoring and IGOAL's snapshots on the population (refused
-//! today), variants, map cells and sweep trials as populations.
+//! into its `QAgent` before the host reads it (evaluations, checkpoints, the end); EHER's
+//! candidate pairs are scored on JAX between its rounds ([`Trainer::prepare_update`],
+//! [`Trainer::finish_prepared_update`]). Still to come: storage-time EHER and IGOAL's
+//! snapshots on the population (refused today), variants, map cells and sweep trials as
+//! populations.
 
 pub mod dqn;
 pub mod driver;

@@ -681,10 +681,10 @@ impl<B: BatchEnv> Trainer<B> {
     }
 
     /// EHER's sampling in two phases, for a learner that scores candidate pairs elsewhere
-    /// (the population's [`score_pairs`](super::population::JaxPopulation::score_pairs),
-    /// many members' in one call): where the run's relabelling ranks by the agent's TD
-    /// errors at sampling time, draws the next owed batch's transitions, candidates and
-    /// picks and returns the pairs to score (perhaps none), to be handed back scored to
+    /// (the population's `JaxPopulation::score_pairs`, many members' in one call): where
+    /// the run's relabelling ranks by the agent's TD errors at sampling time, draws the
+    /// next owed batch's transitions, candidates and picks and returns the pairs to score
+    /// (perhaps none), to be handed back scored to
     /// [`finish_prepared_update`](Self::finish_prepared_update). `None` for every other
     /// relabelling: [`sample_update`](Self::sample_update) samples its batches as they are.
     /// The stream draws, choices and pick counts are those of `sample_update` with a

@@ -11,7 +11,10 @@
 //! networks on every member's next rows: one round trip to JAX per lockstep step (two
 //! where no gradient step is owed, or after a resume: acting is then a call of its own,
 //! by the same compiled program). Members owing fewer steps (a replay that filled later)
-//! sit the rest of the rounds out. Hard target copies go through the population. Each member's faer agent is brought
+//! sit the rest of the rounds out. EHER's batches do depend on it (their candidate goals
+//! are ranked by its TD errors): its members' owed steps run one round at a time, each
+//! round's candidate pairs of all members scored in one call by the networks after the
+//! previous round (`ranked_rounds`). Hard target copies go through the population. Each member's faer agent is brought
 //! up to date from the population before anything on the host reads it: its evaluations
 //! (which stay the faer code), its checkpoints and the end of the run. A run is a pure
 //! function of its config and seeds on one backend and machine (XLA on the CPU is

@@ -14,11 +14,17 @@
 //!   their greedy actions and gradient steps through the population, with the evaluations, checkpoints, stop
 //!   requests and `on_eval` callbacks of [`super::driver::drive`] per member.
 //!
+//! - EHER (relabelling at sampling time): the candidate pairs of every member's batch
+//!   scored in one call by the networks after the previous gradient step
+//!   ([`JaxPopulation::score_pairs`], faer's `QAgent::td_errors` on JAX, tested equal to
+//!   1e-5 in `tests_eher.rs`), the owed steps run one round at a time (two round trips per
+//!   round: the scores, then the update), the picks and batches on the host.
+//!
 //! IGOAL's self-play (`latest`, `pool`) runs here too: a member carries its
 //! [`Snapshots`](crate::algo::igoal::Snapshots), taken from its network brought back from
 //! the device. Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`):
-//! EHER's TD-error ranking of candidate goals (host code that reads the agent between
-//! updates) and IGOAL's control mode (a second agent per seed).
+//! EHER's ranking at storage time (host code that reads the agent between updates), EHER
+//! within IGOAL's self-play (untested) and IGOAL's control mode (a second agent per seed).
 
 pub mod driver;
 mod learner;
