@@ -897,7 +897,11 @@ fn prepared_selections_are_scored_selections() {
             )
             .unwrap();
         assert_eq!(choices_a, choices_b, "batch {batch}: choices");
-        assert_eq!(stream_a.next_u64(), stream_b.next_u64(), "batch {batch}: stream");
+        assert_eq!(
+            stream_a.next_u64(),
+            stream_b.next_u64(),
+            "batch {batch}: stream"
+        );
         assert_eq!(scored.take_stats(), prepared.take_stats(), "batch {batch}");
     }
     // Prepared for 64 transitions, asked for a batch of another size.

@@ -290,6 +290,12 @@ impl Default for DqnConfig {
 }
 
 impl DqnConfig {
+    /// Whether goals are relabelled as batches are sampled (`relabel.when = "sample"`, the
+    /// default), not stored as copies at episode end.
+    pub fn relabels_at_sampling(&self) -> bool {
+        self.relabel.when == crate::replay::RelabelTiming::Sample
+    }
+
     pub fn validate(&self) -> Result<()> {
         let bad = |what: &str, reason: String| Err(Error::parameter(what, reason));
         if !(self.learning_rate > 0.0 && self.learning_rate.is_finite()) {

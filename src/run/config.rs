@@ -19,7 +19,6 @@ use crate::algo::{
 use crate::env::registry::{self, EnvId, EnvKind, EnvOptions};
 use crate::env::{Adversary, IgoalMode};
 use crate::error::{Error, Result};
-use crate::replay::RelabelTiming;
 
 /// Everything that defines a run. TOML in and out goes through the file spelling (see the
 /// module docs).
@@ -428,7 +427,7 @@ impl RunConfig {
                 ),
             ));
         }
-        if self.algo == Algo::Eher && self.dqn.relabel.when == RelabelTiming::EpisodeEnd {
+        if self.algo == Algo::Eher && !self.dqn.relabels_at_sampling() {
             return Err(Error::parameter(
                 "learner",
                 format!(
