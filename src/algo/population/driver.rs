@@ -461,8 +461,11 @@ fn ranked_rounds<B: BatchEnv>(
     states: &mut [State],
     stepping: &[bool],
     owed: &[u64],
-    loop_state: &mut Lockstep,
-) -> Result<()> {
+    loop_state: &mut Lockstep<B::Element>,
+) -> Result<()>
+where
+    B::Element: numpy::Element,
+{
     let count = members.len();
     let block = loop_state.inputs.len() / count;
     let rows = members[0].trainer.env().num_envs();
@@ -518,31 +521,26 @@ fn ranked_rounds<B: BatchEnv>(
         let sampling = live(states);
         let filled: Vec<Option<Result<()>>> = trainers(members)
             .into_par_iter()
-            .zip(loop_state.stages.par_iter_mut())
+            .zip(loop_state.staged.slots())
             .enumerate()
-            .map(|(index, (trainer, stage))| {
+            .map(|(index, (trainer, mut slots))| {
                 sampling[index].then(|| {
-                    stage.set_rounds(1);
-                    let batch = match scored[index] {
-                        true => trainer.finish_prepared_update(&scores[index])?,
-                        false => trainer.sample_update()?,
+                    let batch = if scored[index] {
+                        trainer.finish_prepared_update(&scores[index])?
+                    } else {
+                        trainer.sample_update()?
                     };
-                    stage.put(0, 0, batch)?;
+                    slots.put(0, batch)?;
                     trainer.observe_update()
                 })
             })
             .collect();
         let mut chosen = vec![false; count];
         for (index, outcome) in filled.into_iter().enumerate() {
-            let Some(outcome) = outcome else { continue };
-            let put = outcome.and_then(|()| {
-                loop_state
-                    .staged
-                    .put_member(index, &loop_state.stages[index], 1)
-            });
-            match put {
-                Ok(()) => chosen[index] = true,
-                Err(error) => fail(&mut states[index], &error),
+            match outcome {
+                None => {}
+                Some(Ok(())) => chosen[index] = true,
+                Some(Err(error)) => fail(&mut states[index], &error),
             }
         }
         // The round's updates; after the last, the next step's greedy actions.
