@@ -342,15 +342,17 @@ fn a_killed_population_run_resumes_to_the_same_bytes() {
     killed_and_resumed("plain", CONFIG, &[]);
 }
 
-/// IGOAL's self-play (`latest`, HER under it) on the population: the snapshots are taken
-/// at the env steps the faer learner takes them, and a run killed in a checkpoint write
-/// (snapshots in it) resumes to the bytes of one never stopped.
+/// IGOAL's self-play (`latest`) on the population: with EHER under it (the paper's IGOAL)
+/// the snapshots are taken at the env steps the faer learner takes them; with HER under
+/// it a run killed in a checkpoint write (snapshots in it) resumes to the bytes of one
+/// never stopped.
 #[test]
 fn igoal_self_play_trains_on_the_population_and_resumes() {
     let mut config = quick(Learner::Jax, 1600);
     config.seeds = 2;
     config.env = "digitflip:4,2".parse().unwrap();
-    config.algo = Algo::Her;
+    config.algo = Algo::Eher;
+    config.dqn.relabel.mu = igoal::replay::MixIn::Constant(0.5);
     config.igoal.interval = 400;
     config.env_options.adversary = Adversary::Igoal(IgoalMode::Latest);
     let jax = train(&config);

@@ -221,8 +221,8 @@ fn a_killed_population_sweep_resumes_to_the_same_bytes() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// Trials of two network shapes train as two populations (one notice each); an EHER
-/// trial, which the population does not train, fails by name and alone.
+/// Trials of two network shapes train as two populations (one notice each); a trial of
+/// IGOAL's control mode, which the population does not train, fails by name and alone.
 #[test]
 fn two_keys_train_as_two_populations_and_a_refused_trial_fails_alone() {
     let dir = temp_dir("keys");
@@ -257,19 +257,19 @@ fn two_keys_train_as_two_populations_and_a_refused_trial_fails_alone() {
     let text = text
         .replace(
             "\"dqn.hidden\" = [[32], [16]]",
-            "algo = [\"her\", \"eher\"]",
+            "\"env_options.adversary\" = [\"random\", \"igoal:control\"]",
         )
         .replace("first_seed = [0, 1]\n", "");
-    let mut plan = Sweep::from_toml(&text, "eher.toml", Path::new(".")).unwrap();
+    let mut plan = Sweep::from_toml(&text, "control.toml", Path::new(".")).unwrap();
     plan.set_learner(Learner::Jax);
-    let outcome = sweep::run_sweep(&plan, &dir.join("eher"), &options, &|_| {}).unwrap();
+    let outcome = sweep::run_sweep(&plan, &dir.join("control"), &options, &|_| {}).unwrap();
     assert_eq!(outcome.status.counts["done"], 1);
     let failed = &outcome.status.failed;
     assert_eq!(failed.len(), 1);
     assert_eq!(failed[0].id, 1);
     let error = failed[0].error.as_deref().unwrap_or_default();
     assert!(
-        error.contains("learner") && error.contains("eher"),
+        error.contains("learner") && error.contains("igoal:control"),
         "{error}"
     );
     let _ = std::fs::remove_dir_all(&dir);

@@ -33,7 +33,7 @@ pub(crate) struct SweepArgs {
     retry_failed: bool,
     /// Train every trial with this learner, over the sweep file's `learner`: `faer`, or
     /// `jax` (the pending trials that share a network shape, num_envs and dqn.batch_size
-    /// train as one JAX population, each into its own folder; trials of EHER or IGOAL's
+    /// train as one JAX population, each into its own folder; trials of IGOAL's
     /// control mode fail, named). The learner is part of each trial's config: resume the
     /// sweep with the same flag.
     #[arg(long, value_name = "faer|jax", value_parser = parse_learner, conflicts_with = "ray")]

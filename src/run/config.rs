@@ -386,18 +386,17 @@ impl RunConfig {
 
     /// `learner = "jax"`'s scope: a build with the `python` feature, and no host code
     /// that reads the agent between two updates other than EHER's ranking at sampling time
-    /// (scored on JAX; EHER's ranking at storage time does, and EHER within IGOAL's
-    /// self-play is not tested on it yet) or trains a second agent beside it (IGOAL's
-    /// control mode), which the population trains on JAX's device.
+    /// (scored on JAX; EHER's ranking at storage time does) or trains a second agent beside
+    /// it (IGOAL's control mode), which the population trains on JAX's device.
     fn check_learner(&self) -> Result<()> {
         if self.learner != Learner::Jax {
             return Ok(());
         }
         const SUPPORTED: &str = "learner = \"jax\" trains her and cher-rnd (relabelled at \
                                  sampling or at storage) and eher (relabelled at sampling) \
-                                 against no, random, competent, snapshot or pool adversaries, \
-                                 her and cher-rnd in IGOAL's self-play (igoal:latest, \
-                                 igoal:pool); use learner = \"faer\" for the rest";
+                                 against no, random, competent, snapshot or pool adversaries \
+                                 and in IGOAL's self-play (igoal:latest, igoal:pool); use \
+                                 learner = \"faer\" for the rest";
         if cfg!(not(feature = "python")) {
             return Err(Error::parameter(
                 "learner",
@@ -415,15 +414,6 @@ impl RunConfig {
                     "\"jax\" with IGOAL's control mode (igoal:control): its control agent A, \
                      trained beside the reported agent and checkpointed with it, is not a \
                      population member yet (igoal:latest and igoal:pool are); {SUPPORTED}"
-                ),
-            ));
-        }
-        if self.algo == Algo::Eher && self.self_play().is_some() {
-            return Err(Error::parameter(
-                "learner",
-                format!(
-                    "\"jax\" with algo = \"eher\" in IGOAL's self-play: EHER's pairs scored on \
-                     JAX are not tested with the population's snapshots yet; {SUPPORTED}"
                 ),
             ));
         }

@@ -379,7 +379,7 @@ fn missing_folders(dir: &Path, records: &[TrialRecord]) -> Vec<i64> {
 /// population ([`experiment::run_group`], at most `options.population_size` trials each),
 /// one of the `jobs`, announced by an [`Event::Notice`] (`population of N trials (key
 /// ...)`); each keeps its own folder, store rows and status. A trial whose config the
-/// population refuses (EHER, IGOAL's control mode) fails with that error.
+/// population refuses (IGOAL's control mode, storage-time EHER) fails with that error.
 pub fn run_sweep(
     sweep: &Sweep,
     dir: &Path,

@@ -23,8 +23,8 @@
 //! IGOAL's self-play (`latest`, `pool`) runs here too: a member carries its
 //! [`Snapshots`](crate::algo::igoal::Snapshots), taken from its network brought back from
 //! the device. Not yet on JAX (refused by `RunConfig::validate` with `learner = "jax"`):
-//! EHER's ranking at storage time (host code that reads the agent between updates), EHER
-//! within IGOAL's self-play (untested) and IGOAL's control mode (a second agent per seed).
+//! EHER's ranking at storage time (host code that reads the agent between updates) and
+//! IGOAL's control mode (a second agent per seed).
 
 pub mod driver;
 mod learner;
