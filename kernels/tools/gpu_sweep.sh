@@ -6,7 +6,8 @@
 #   bash kernels/tools/gpu_sweep.sh CASE ...   # CASE: FILE:LEARNER[:JOBS], e.g. sweeps/her-easy-256.toml:jax
 #
 # Prints the card, JAX and the commit, then one RESULT line per case: the wall time and the
-# outcome `igoal sweep --json` prints. Stores and trial folders go to /tmp/sweep-N there.
+# outcome `igoal sweep --json` prints. Stores and trial folders go to /tmp/sweep-FILE-LEARNER
+# there (a case run again resumes its store).
 set -u
 export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:---xla_gpu_deterministic_ops=true}"
 export XLA_PYTHON_CLIENT_PREALLOCATE=false
@@ -19,12 +20,11 @@ export PYTHONPATH=/tmp/site:$W/pkg:$W/kernels
   nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
   python3 -c "import sys, jax, igoal; print(sys.version.split()[0], 'jax', jax.__version__, jax.devices(), 'igoal', igoal.__version__)"
 } 2>&1 | tee -a "$OUT/env.txt"
-index=0
 for case in "$@"; do
   IFS=: read -r file learner jobs <<< "$case"
-  index=$((index + 1))
+  store="/tmp/sweep-$(basename "$file" .toml)-$learner"
   echo "=== $case start $(date -u +%T)"
-  timeout -k 5 ${CASE_TIMEOUT:-280} python3 - "$PWD/$file" "$learner" "${jobs:-1}" "/tmp/sweep-$index" <<'PY' 2>&1 | grep -v "^$" | tail -6 | tee -a "$OUT/sweep.txt"
+  timeout -k 5 ${CASE_TIMEOUT:-280} python3 - "$PWD/$file" "$learner" "${jobs:-1}" "$store" <<'PY' 2>&1 | grep -v "^$" | tail -6 | tee -a "$OUT/sweep.txt"
 import json, sys, time
 import igoal
 file, learner, jobs, out = sys.argv[1:]
