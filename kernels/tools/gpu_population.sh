@@ -9,17 +9,7 @@
 # Prints the card, JAX and the commit, then one RESULT line per case (wall time, median final
 # success, medians and IQRs at every evaluation). Results: benches/runs/*-population-*.txt.
 set -u
-export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:---xla_gpu_deterministic_ops=true}"
-export XLA_PYTHON_CLIENT_PREALLOCATE=false
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
-W=$PWD/.whl/gpu-py
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site $W/whl/*.whl 2>&1 | tail -2
-export PYTHONPATH=/tmp/site:$W/pkg:$W/kernels
-{
-  date -u; echo "nproc $(nproc)"; echo "build: $(cat $W/commit)"
-  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-  python3 -c "import sys, jax, igoal; print(sys.version.split()[0], 'jax', jax.__version__, jax.devices(), 'igoal', igoal.__version__)"
-} 2>&1 | tee "$OUT/env.txt"
+source "$(dirname "${BASH_SOURCE[0]}")/gpu_env.sh"
 cases=("$@")
 [ ${#cases[@]} -eq 0 ] && cases=(her-easy:jax:6 her-easy:faer:6 her-easy:jax:1 her-easy:jax:64 her-easy:jax:256)
 for case in "${cases[@]}"; do

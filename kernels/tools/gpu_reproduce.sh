@@ -9,17 +9,7 @@
 # Prints the card, JAX and the commit, then one RESULT line per case (wall time and the sets'
 # summaries, as `igoal reproduce --json` gives them). Runs write under /tmp/reproduce-CASE/ there (not brought back).
 set -u
-export PYTHONUNBUFFERED=1 XLA_FLAGS="${XLA_FLAGS:---xla_gpu_deterministic_ops=true}"
-export XLA_PYTHON_CLIENT_PREALLOCATE=false
-OUT=${OUT:-/tmp/out}; mkdir -p "$OUT"
-W=$PWD/.whl/gpu-py
-python3 -m pip install -q --no-index --no-deps --no-compile --target /tmp/site $W/whl/*.whl 2>&1 | grep -v "already exists" | tail -2
-export PYTHONPATH=/tmp/site:$W/pkg:$W/kernels
-{
-  date -u; echo "nproc $(nproc)"; echo "build: $(cat $W/commit)"
-  nvidia-smi --query-gpu=name,memory.total,driver_version --format=csv,noheader
-  python3 -c "import sys, jax, igoal; print(sys.version.split()[0], 'jax', jax.__version__, jax.devices(), 'igoal', igoal.__version__)"
-} 2>&1 | tee -a "$OUT/env.txt"
+source "$(dirname "${BASH_SOURCE[0]}")/gpu_env.sh"
 for case in "$@"; do
   IFS=: read -r set learner smoke <<< "$case"
   echo "=== $case start $(date -u +%T)"

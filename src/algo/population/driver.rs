@@ -397,38 +397,10 @@ where
                 Some(Err(error)) => fail(&mut states[index], &error),
             }
         }
-        // The next step's rows, for the actions of the updated networks.
-        let next: Vec<bool> = (0..count)
-            .map(|index| stepping[index] && states[index].failed.is_none())
-            .collect();
-        fill_inputs(members, &next, &mut loop_state.inputs, block);
-        let configs: Vec<&DqnConfig> = members
-            .iter()
-            .map(|member| &member.trainer.config().dqn)
-            .collect();
-        let act = Some((loop_state.inputs.as_slice(), rows));
-        let (td, greedy) = match population.update_many(&configs, &loop_state.staged, &chosen, act)
-        {
-            Ok(result) => result,
-            Err(error) => {
-                let any: Vec<bool> = chosen
-                    .chunks(rounds)
-                    .map(|rounds| rounds.contains(&true))
-                    .collect();
-                fail_all(states, &any, &error);
-                return Ok(());
-            }
-        };
-        loop_state.greedy = greedy;
-        for (index, member) in members.iter_mut().enumerate() {
-            for round in 0..rounds {
-                let slot = index * rounds + round;
-                if chosen[slot] {
-                    states[index].stale = true;
-                    member.trainer.count_update(td[slot]);
-                }
-            }
-        }
+        // The updates, then the greedy actions of the updated networks on the next rows.
+        update_staged(
+            population, members, states, stepping, loop_state, &chosen, true,
+        );
     }
     let copy: Vec<bool> = members
         .iter_mut()
@@ -467,8 +439,6 @@ where
     B::Element: numpy::Element,
 {
     let count = members.len();
-    let block = loop_state.inputs.len() / count;
-    let rows = members[0].trainer.env().num_envs();
     let rounds = owed.iter().copied().max().unwrap_or(0) as usize;
     let gammas: Vec<f32> = members
         .iter()
@@ -545,31 +515,64 @@ where
         }
         // The round's updates; after the last, the next step's greedy actions.
         let last = round + 1 == rounds;
-        if last {
-            let next: Vec<bool> = (0..count)
-                .map(|index| stepping[index] && states[index].failed.is_none())
-                .collect();
-            fill_inputs(members, &next, &mut loop_state.inputs, block);
-        }
-        let configs: Vec<&DqnConfig> = members
-            .iter()
-            .map(|member| &member.trainer.config().dqn)
+        update_staged(
+            population, members, states, stepping, loop_state, &chosen, last,
+        );
+    }
+    Ok(())
+}
+
+/// Runs the rounds staged in `loop_state.staged` for the `chosen` slots (member-major,
+/// `members x rounds`) in one population call and counts each member's updates; with
+/// `act`, the call also returns the greedy actions of the updated networks on every live
+/// member's next rows, kept for the next step. A failed call fails the members it held.
+fn update_staged<B: BatchEnv>(
+    population: &mut JaxPopulation,
+    members: &mut [Member<'_, B>],
+    states: &mut [State],
+    stepping: &[bool],
+    loop_state: &mut Lockstep<B::Element>,
+    chosen: &[bool],
+    act: bool,
+) where
+    B::Element: numpy::Element,
+{
+    let count = members.len();
+    let rounds = chosen.len() / count.max(1);
+    let rows = members[0].trainer.env().num_envs();
+    if act {
+        let next: Vec<bool> = (0..count)
+            .map(|index| stepping[index] && states[index].failed.is_none())
             .collect();
-        let act = last.then_some((loop_state.inputs.as_slice(), rows));
-        match population.update_many(&configs, &loop_state.staged, &chosen, act) {
-            Ok((td, greedy)) => {
-                loop_state.greedy = greedy;
-                for (index, member) in members.iter_mut().enumerate() {
-                    if chosen[index] {
+        let block = loop_state.inputs.len() / count;
+        fill_inputs(members, &next, &mut loop_state.inputs, block);
+    }
+    let configs: Vec<&DqnConfig> = members
+        .iter()
+        .map(|member| &member.trainer.config().dqn)
+        .collect();
+    let act = act.then_some((loop_state.inputs.as_slice(), rows));
+    match population.update_many(&configs, &loop_state.staged, chosen, act) {
+        Ok((td, greedy)) => {
+            loop_state.greedy = greedy;
+            for (index, member) in members.iter_mut().enumerate() {
+                for round in 0..rounds {
+                    let slot = index * rounds + round;
+                    if chosen[slot] {
                         states[index].stale = true;
-                        member.trainer.count_update(td[index]);
+                        member.trainer.count_update(td[slot]);
                     }
                 }
             }
-            Err(error) => fail_all(states, &chosen, &error),
+        }
+        Err(error) => {
+            let held: Vec<bool> = chosen
+                .chunks(rounds.max(1))
+                .map(|rounds| rounds.contains(&true))
+                .collect();
+            fail_all(states, &held, &error);
         }
     }
-    Ok(())
 }
 
 /// Writes the encoded rows of the chosen members into their blocks of `inputs`.
