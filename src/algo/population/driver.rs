@@ -374,9 +374,7 @@ where
         // depend on the Q-network.
         let mut chosen = vec![false; count * rounds];
         loop_state.staged.set_rounds(rounds);
-        let sampling: Vec<bool> = (0..count)
-            .map(|index| stepping[index] && states[index].failed.is_none())
-            .collect();
+        let sampling = live(stepping, states);
         let sampled: Vec<Option<Result<()>>> = trainers(members)
             .into_par_iter()
             .zip(loop_state.staged.slots())
@@ -446,17 +444,16 @@ where
         .collect();
     loop_state.staged.set_rounds(1);
     for round in 0..rounds {
-        let live = |states: &[State]| -> Vec<bool> {
-            (0..count)
-                .map(|index| {
-                    stepping[index]
-                        && states[index].failed.is_none()
-                        && (round as u64) < owed[index]
-                })
+        // The members that step, have not failed and owe round `round`.
+        let owing = |states: &[State]| -> Vec<bool> {
+            let live = live(stepping, states);
+            live.iter()
+                .zip(owed)
+                .map(|(&live, &owed)| live && (round as u64) < owed)
                 .collect()
         };
         // The round's transitions, picks and pairs, each member on its own streams.
-        let sampling = live(states);
+        let sampling = owing(states);
         let prepared: Vec<Option<Result<bool>>> = trainers(members)
             .into_par_iter()
             .enumerate()
@@ -488,7 +485,7 @@ where
             }
         };
         // The goals picked, the batches filled and staged.
-        let sampling = live(states);
+        let sampling = owing(states);
         let filled: Vec<Option<Result<()>>> = trainers(members)
             .into_par_iter()
             .zip(loop_state.staged.slots())
@@ -541,9 +538,7 @@ fn update_staged<B: BatchEnv>(
     let rounds = chosen.len() / count.max(1);
     let rows = members[0].trainer.env().num_envs();
     if act {
-        let next: Vec<bool> = (0..count)
-            .map(|index| stepping[index] && states[index].failed.is_none())
-            .collect();
+        let next = live(stepping, states);
         let block = loop_state.inputs.len() / count;
         fill_inputs(members, &next, &mut loop_state.inputs, block);
     }
@@ -573,6 +568,15 @@ fn update_staged<B: BatchEnv>(
             fail_all(states, &held, &error);
         }
     }
+}
+
+/// The members that step this lockstep step and have not failed.
+fn live(stepping: &[bool], states: &[State]) -> Vec<bool> {
+    stepping
+        .iter()
+        .zip(states)
+        .map(|(&stepping, state)| stepping && state.failed.is_none())
+        .collect()
 }
 
 /// Writes the encoded rows of the chosen members into their blocks of `inputs`.

@@ -12,6 +12,15 @@ use crate::rng::{Stream, StreamKey};
 const MEMBERS: usize = 3;
 const ROWS: usize = 32;
 
+/// The BitFlip(6) env of [`replay`]'s episodes (four steps each).
+fn bit_flip() -> BitFlip {
+    let config = BitFlipConfig {
+        n: 6,
+        max_steps: Some(4),
+    };
+    BitFlip::new(config, 1).unwrap()
+}
+
 /// A BitFlip(6) replay of random episodes (four steps each), one-hot encoded.
 fn replay(env: &BitFlip, seed: u64) -> ReplayBuffer<u8> {
     let replay = ReplayConfig {
@@ -75,14 +84,7 @@ fn close(what: &str, jax: &[f32], faer: &[f32], tolerance: f32) {
 /// stay exactly zero).
 #[test]
 fn one_population_update_is_each_members_faer_update() {
-    let env = BitFlip::new(
-        BitFlipConfig {
-            n: 6,
-            max_steps: Some(4),
-        },
-        1,
-    )
-    .unwrap();
+    let env = bit_flip();
     let venv = crate::venv::venv_path(None);
     for (dueling, value_stream) in [
         (false, ValueStream::Shared),
@@ -210,14 +212,7 @@ fn one_population_update_is_each_members_faer_update() {
 /// the encoded rows' bits exactly.
 #[test]
 fn rounds_in_one_call_are_the_rounds_one_by_one() {
-    let env = BitFlip::new(
-        BitFlipConfig {
-            n: 6,
-            max_steps: Some(4),
-        },
-        1,
-    )
-    .unwrap();
+    let env = bit_flip();
     let venv = crate::venv::venv_path(None);
     let configs: Vec<DqnConfig> = (0..2)
         .map(|member| DqnConfig {
